@@ -1,0 +1,167 @@
+"""Stage 1 of `cargo xtask codegen`: a model's CasADi script -> instruction-list IR (JSON).
+
+Run by the codegen crate with the project's pinned venv; never by hand. Reads a JSON
+request on stdin (written by Rust from the validated model.yaml), imports the model's
+`model.py`, builds the symbolic functions below with CasADi SX, and writes their
+instruction lists and output sparsity to stdout as JSON, one instruction per line:
+
+    ["input", w, arg, nz]   w <- input `arg`, nonzero `nz`
+    ["output", w, out, nz]  output `out`, nonzero `nz` <- w
+    ["const", w, value]     w <- value
+    [op, w, a(, b)]         w <- op(w_a(, w_b))   (op is CasADi's OP_* name, lower case)
+
+Errors in the user's script are printed with their traceback to stderr and exit code 2;
+errors in what it returns (wrong type or shape) name the function and exit code 3.
+"""
+
+import importlib.util
+import json
+import sys
+import traceback
+import types
+
+import casadi as ca
+
+OPS = {getattr(ca, n): n[3:].lower() for n in dir(ca) if n.startswith("OP_")}
+
+
+class ModelError(Exception):
+    """A problem with what model.py defines or returns."""
+
+
+def load_module(path):
+    spec = importlib.util.spec_from_file_location("smpc_model", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def as_column(value, fname, rows, what):
+    if isinstance(value, (list, tuple)):
+        value = ca.vertcat(*value)
+    if isinstance(value, (int, float)):
+        value = ca.SX(value)
+    if isinstance(value, ca.DM):
+        value = ca.SX(value)
+    if isinstance(value, ca.MX):
+        raise ModelError(f"{fname} returned a CasADi MX expression; build it from the SX arguments")
+    if not isinstance(value, ca.SX):
+        raise ModelError(f"{fname} returned {type(value).__name__}, expected a CasADi SX column or a list")
+    shape = (value.size1(), value.size2())
+    if rows is not None and shape != (rows, 1):
+        raise ModelError(f"{fname} returned shape {shape}, expected ({rows}, 1) ({what})")
+    if rows is None and (shape[1] != 1 or not 1 <= shape[0] <= 3):
+        raise ModelError(f"{fname} returned shape {shape}, expected (npos, 1) with 1 <= npos <= 3")
+    return ca.densify(value)
+
+
+def export(fn, inputs):
+    instrs = []
+    for k in range(fn.n_instructions()):
+        op = fn.instruction_id(k)
+        ins = list(fn.instruction_input(k))
+        outs = list(fn.instruction_output(k))
+        name = OPS.get(op)
+        if name is None:
+            raise ModelError(f"{fn.name()}: CasADi operation id {op} has no name")
+        if name == "input":
+            instrs.append(["input", outs[0], ins[0], ins[1]])
+        elif name == "output":
+            instrs.append(["output", ins[0], outs[0], outs[1]])
+        elif name == "const":
+            value = float(fn.instruction_constant(k))
+            if value != value or value in (float("inf"), float("-inf")):
+                raise ModelError(f"{fn.name()}: non-finite constant {value}")
+            instrs.append(["const", outs[0], value])
+        else:
+            instrs.append([name, outs[0], *ins])
+    outputs = []
+    for i in range(fn.n_out()):
+        sp = fn.sparsity_out(i)
+        colind, row = sp.get_ccs()
+        outputs.append({"rows": sp.size1(), "cols": sp.size2(), "colind": list(colind), "row": list(row)})
+    return {"name": fn.name(), "inputs": inputs, "outputs": outputs, "instructions": instrs}
+
+
+def build(req):
+    module = load_module(req["model_py"])
+    for name in ("dynamics", "endpoint"):
+        if not callable(getattr(module, name, None)):
+            raise ModelError(f"model.py must define a function `{name}`")
+    nx, nu = len(req["states"]), len(req["inputs"])
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", nu)
+    p = ca.SX.sym("p", len(req["parameters"]))
+    params = types.SimpleNamespace(**{n: p[i] for i, n in enumerate(req["parameters"])})
+
+    try:
+        f = module.dynamics(x, u, params)
+    except Exception:
+        raise_user("dynamics")
+    f = as_column(f, "dynamics(x, u, p)", nx, "one row per state in model.yaml")
+    try:
+        e = module.endpoint(x, params)
+    except Exception:
+        raise_user("endpoint")
+    npos = len(req["position_states"]) or None
+    e = as_column(e, "endpoint(x, p)", npos, "one row per endpoint state in model.yaml")
+
+    z = ca.vertcat(x, u)
+    hess = [ca.hessian(f[i], z)[0] for i in range(nx)]
+    xup = [x, u, p]
+    fns = [
+        (ca.Function("f", xup, [f]), ["x", "u", "p"]),
+        (ca.Function("jac_x", xup, [ca.jacobian(f, x)]), ["x", "u", "p"]),
+        (ca.Function("jac_u", xup, [ca.jacobian(f, u)]), ["x", "u", "p"]),
+        (ca.Function("hessians", xup, hess), ["x", "u", "p"]),
+        (ca.Function("endpoint", [x, p], [e]), ["x", "p"]),
+        (ca.Function("endpoint_jac", [x, p], [ca.jacobian(e, x)]), ["x", "p"]),
+    ]
+    return {
+        "format": 1,
+        "casadi": ca.__version__,
+        "model": req["name"],
+        "functions": [export(fn, inputs) for fn, inputs in fns],
+    }
+
+
+def raise_user(fname):
+    tb = traceback.format_exc()
+    print(f"model.py: {fname}(...) raised:\n{tb}", file=sys.stderr)
+    sys.exit(2)
+
+
+def write(ir, out):
+    out.write("{\n")
+    out.write(f'  "format": {ir["format"]},\n  "casadi": {json.dumps(ir["casadi"])},\n')
+    out.write(f'  "model": {json.dumps(ir["model"])},\n  "functions": [\n')
+    for i, fn in enumerate(ir["functions"]):
+        out.write("    {\n")
+        out.write(f'      "name": {json.dumps(fn["name"])},\n')
+        out.write(f'      "inputs": {json.dumps(fn["inputs"])},\n')
+        out.write(f'      "outputs": {json.dumps(fn["outputs"])},\n')
+        out.write('      "instructions": [\n')
+        lines = [f"        {json.dumps(ins)}" for ins in fn["instructions"]]
+        out.write(",\n".join(lines))
+        out.write("\n      ]\n    }" + ("," if i + 1 < len(ir["functions"]) else "") + "\n")
+    out.write("  ]\n}\n")
+
+
+def main():
+    req = json.load(sys.stdin)
+    try:
+        ir = build(req)
+    except ModelError as e:
+        print(f"model.py: {e}", file=sys.stderr)
+        sys.exit(3)
+    except SystemExit:
+        raise
+    except Exception:
+        # The script failed at import time (syntax error, raise at top level, ...).
+        print(f"model.py raised:\n{traceback.format_exc()}", file=sys.stderr)
+        sys.exit(2)
+    write(ir, sys.stdout)
+
+
+if __name__ == "__main__":
+    main()

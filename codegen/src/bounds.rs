@@ -1,0 +1,408 @@
+//! Certified bounds l1, l2, η_R over the constraint box (Assumptions 1–2, Lemma 2).
+//!
+//! * l1 ≥ sup ‖∂f/∂x‖₂ and l2 ≥ sup ‖∂f/∂u‖₂ over the state × input box;
+//! * η_R ≥ sup sqrt(Σᵢ ‖∇²fᵢ‖₂²), the Hessians taken in z = (x, u). This bounds the
+//!   second-order term of Lemma 2: ‖∇²f(ξ)[d, d]‖ ≤ η_R ‖d‖² for every ξ in the box.
+//!
+//! **Soundness.** Over a sub-box, interval evaluation of the IR ([`crate::interval`])
+//! encloses every entry of the matrix, so its magnitudes form a nonnegative matrix `M`
+//! with `|A| ≤ M` entrywise for every `A` in the sub-box, hence `‖A‖₂ ≤ ‖M‖₂`
+//! (Perron–Frobenius). `‖M‖₂²` = ρ(MᵀM) is bounded above by the Collatz–Wielandt ratio
+//! `maxᵢ (MᵀM v)ᵢ / vᵢ` for any positive `v`, computed with a rounding margin. A
+//! branch-and-bound bisects the sub-box with the largest bound, splitting the widest
+//! dimension the function depends on, until the largest bound is within
+//! [`REL_TOL`] of the best value found at a point, or [`MAX_BOXES`] sub-boxes are used;
+//! the certificate is the largest bound over all leaves, rounded up.
+//!
+//! **Sampled maximum.** The same norm evaluated exactly (SVD) at [`SAMPLES`] seeded
+//! uniform points, the box corners and the branch-and-bound centres, so the user sees
+//! how tight each certificate is.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use nalgebra::DMatrix;
+
+use crate::interval::Interval;
+use crate::ir::{Arith, Function, Sparsity};
+
+/// Relative gap between certificate and best point value at which bisection stops.
+pub const REL_TOL: f64 = 1e-3;
+/// Largest number of sub-boxes per bound.
+pub const MAX_BOXES: usize = 20_000;
+/// Uniform random samples per bound.
+pub const SAMPLES: usize = 20_000;
+/// Significant digits kept in the generated file (certificates rounded up, samples down).
+pub const DIGITS: i32 = 6;
+
+/// A certified bound with the largest value found by sampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bound {
+    /// Sound upper bound over the box.
+    pub certified: f64,
+    /// Largest value found at sampled points (a lower bound on the supremum).
+    pub sampled: f64,
+    /// Sub-boxes the branch-and-bound used.
+    pub boxes: usize,
+}
+
+/// Why a bound could not be certified.
+#[derive(Debug, thiserror::Error)]
+pub enum BoundError {
+    /// Interval evaluation diverged (division by an interval containing 0, `log` of a
+    /// non-positive number, ...), so no finite certificate exists with this box.
+    #[error(
+        "cannot certify a finite bound on `{function}` over the constraint box (interval evaluation is unbounded: a division by or a logarithm of an expression that can reach 0 inside the box?); narrow the bounds in model.yaml"
+    )]
+    Unbounded {
+        /// IR function name.
+        function: String,
+    },
+}
+
+/// The box: one interval per element of `x` and `u`; `p` fixed at its nominal value.
+pub struct Domain<'a> {
+    /// State intervals.
+    pub x: Vec<Interval>,
+    /// Input intervals.
+    pub u: Vec<Interval>,
+    /// Parameter values.
+    pub p: &'a [f64],
+}
+
+/// How a function's outputs make up the norm being bounded.
+#[derive(Clone, Copy)]
+pub enum NormKind {
+    /// Spectral norm of the single output matrix.
+    Spectral,
+    /// sqrt(Σ ‖output_i‖₂²) over all outputs (the Hessian stack).
+    RootSumSquares,
+}
+
+#[derive(Clone)]
+struct Leaf {
+    ub: f64,
+    zlo: Vec<f64>,
+    zhi: Vec<f64>,
+}
+
+impl PartialEq for Leaf {
+    fn eq(&self, o: &Self) -> bool {
+        self.ub.total_cmp(&o.ub) == Ordering::Equal
+    }
+}
+impl Eq for Leaf {}
+impl PartialOrd for Leaf {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Leaf {
+    fn cmp(&self, o: &Self) -> Ordering {
+        self.ub.total_cmp(&o.ub)
+    }
+}
+
+struct Evaluator<'a> {
+    fun: &'a Function,
+    kind: NormKind,
+    nx: usize,
+    p: &'a [f64],
+    iwork: Vec<Interval>,
+    iout: Vec<Vec<Interval>>,
+    fwork: Vec<f64>,
+    fout: Vec<Vec<f64>>,
+}
+
+impl Evaluator<'_> {
+    fn split_args<'b, T: Copy>(&self, z: &'b [T], p: &'b [T]) -> Vec<&'b [T]> {
+        self.fun
+            .inputs
+            .iter()
+            .map(|a| match a.as_str() {
+                "x" => &z[..self.nx],
+                "u" => &z[self.nx..],
+                _ => p,
+            })
+            .collect()
+    }
+
+    fn upper(&mut self, zlo: &[f64], zhi: &[f64]) -> f64 {
+        let z: Vec<Interval> = zlo
+            .iter()
+            .zip(zhi)
+            .map(|(&l, &h)| Interval::new(l, h))
+            .collect();
+        let p: Vec<Interval> = self.p.iter().map(|&v| Interval::from_f64(v)).collect();
+        let args = self.split_args(&z, &p);
+        let mut work = std::mem::take(&mut self.iwork);
+        let mut out = std::mem::take(&mut self.iout);
+        self.fun.eval(&args, &mut work, &mut out);
+        let mut total = 0.0f64;
+        let mut result = 0.0f64;
+        for (vals, sp) in out.iter().zip(&self.fun.outputs) {
+            let m = magnitudes(vals, sp);
+            let b = spectral_upper(&m);
+            match self.kind {
+                NormKind::Spectral => result = result.max(b),
+                NormKind::RootSumSquares => total += b * b,
+            }
+        }
+        self.iwork = work;
+        self.iout = out;
+        match self.kind {
+            NormKind::Spectral => result,
+            NormKind::RootSumSquares => (total * (1.0 + 8.0 * f64::EPSILON)).sqrt().next_up(),
+        }
+    }
+
+    fn point(&mut self, z: &[f64]) -> f64 {
+        let args = self.split_args(z, self.p);
+        let mut work = std::mem::take(&mut self.fwork);
+        let mut out = std::mem::take(&mut self.fout);
+        self.fun.eval(&args, &mut work, &mut out);
+        let mut total = 0.0f64;
+        let mut result = 0.0f64;
+        for (vals, sp) in out.iter().zip(&self.fun.outputs) {
+            let n = dense(vals, sp).singular_values().max();
+            result = result.max(n);
+            total += n * n;
+        }
+        self.fwork = work;
+        self.fout = out;
+        match self.kind {
+            NormKind::Spectral => result,
+            NormKind::RootSumSquares => total.sqrt(),
+        }
+    }
+}
+
+fn magnitudes(vals: &[Interval], sp: &Sparsity) -> DMatrix<f64> {
+    let mut m = DMatrix::zeros(sp.rows, sp.cols);
+    for (v, (r, c)) in vals.iter().zip(sp.entries()) {
+        m[(r, c)] = v.mag();
+    }
+    m
+}
+
+fn dense(vals: &[f64], sp: &Sparsity) -> DMatrix<f64> {
+    let mut m = DMatrix::zeros(sp.rows, sp.cols);
+    for (v, (r, c)) in vals.iter().zip(sp.entries()) {
+        m[(r, c)] = *v;
+    }
+    m
+}
+
+/// A sound upper bound on ‖M‖₂ for a nonnegative matrix `M` (Collatz–Wielandt on MᵀM).
+pub fn spectral_upper(m: &DMatrix<f64>) -> f64 {
+    if m.iter().any(|v| !v.is_finite()) {
+        return f64::INFINITY;
+    }
+    let s = m.transpose() * m;
+    let n = s.nrows();
+    if n == 0 || s.iter().all(|&v| v == 0.0) {
+        return 0.0;
+    }
+    let mut v = nalgebra::DVector::from_element(n, 1.0);
+    for _ in 0..200 {
+        let w = &s * &v;
+        let norm = w.max();
+        if norm <= 0.0 {
+            break;
+        }
+        v = w / norm;
+    }
+    let floor = 1e-6 * v.max();
+    v.iter_mut().for_each(|x| *x = x.max(floor));
+    let sv = &s * &v;
+    let ratio = sv
+        .iter()
+        .zip(v.iter())
+        .map(|(a, b)| a / b)
+        .fold(0.0f64, f64::max);
+    // Each entry of MᵀM v is a sum of n·rows nonnegative products: relative error ≤ (2n + rows + 2)·eps.
+    let k = (2 * n + m.nrows() + 4) as f64;
+    (ratio * (1.0 + k * f64::EPSILON)).sqrt().next_up()
+}
+
+/// SplitMix64: a small, portable, seeded generator (the same stream everywhere).
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    /// Next value in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Certifies and samples the norm of `fun`'s outputs over `dom`.
+///
+/// # Errors
+/// [`BoundError::Unbounded`] when no finite certificate is found.
+pub fn certify(
+    fun: &Function,
+    kind: NormKind,
+    dom: &Domain<'_>,
+    seed: u64,
+) -> Result<Bound, BoundError> {
+    let nx = dom.x.len();
+    let zlo: Vec<f64> = dom.x.iter().chain(&dom.u).map(|i| i.lo).collect();
+    let zhi: Vec<f64> = dom.x.iter().chain(&dom.u).map(|i| i.hi).collect();
+    let width0: Vec<f64> = zlo.iter().zip(&zhi).map(|(l, h)| h - l).collect();
+    // Global z index of every element of x and u the function reads.
+    let deps: Vec<usize> = fun
+        .used_inputs()
+        .into_iter()
+        .filter_map(|(arg, nz)| match fun.inputs[arg].as_str() {
+            "x" => Some(nz),
+            "u" => Some(nx + nz),
+            _ => None,
+        })
+        .filter(|&k| width0[k] > 0.0)
+        .collect();
+
+    let mut ev = Evaluator {
+        fun,
+        kind,
+        nx,
+        p: dom.p,
+        iwork: Vec::new(),
+        iout: vec![Vec::new(); fun.outputs.len()],
+        fwork: Vec::new(),
+        fout: vec![Vec::new(); fun.outputs.len()],
+    };
+
+    // Sampled maximum: corners of the dependent dimensions (when few), then uniform points.
+    let mut sampled = 0.0f64;
+    let mid: Vec<f64> = zlo.iter().zip(&zhi).map(|(l, h)| 0.5 * (l + h)).collect();
+    if deps.len() <= 10 {
+        for mask in 0..(1usize << deps.len()) {
+            let mut z = mid.clone();
+            for (j, &k) in deps.iter().enumerate() {
+                z[k] = if mask >> j & 1 == 1 { zhi[k] } else { zlo[k] };
+            }
+            sampled = sampled.max(ev.point(&z));
+        }
+    }
+    let mut rng = SplitMix64(seed);
+    let mut z = mid.clone();
+    for _ in 0..SAMPLES {
+        for k in 0..z.len() {
+            z[k] = zlo[k] + rng.next_f64() * width0[k];
+        }
+        sampled = sampled.max(ev.point(&z));
+    }
+
+    // Branch and bound on the certificate.
+    let mut best = sampled.max(ev.point(&mid));
+    let mut heap = BinaryHeap::new();
+    let ub = ev.upper(&zlo, &zhi);
+    heap.push(Leaf { ub, zlo, zhi });
+    let mut boxes = 1;
+    while boxes < MAX_BOXES {
+        let Some(top) = heap.peek() else { break };
+        if !top.ub.is_finite() && deps.is_empty() {
+            break;
+        }
+        if top.ub <= best * (1.0 + REL_TOL) || deps.is_empty() {
+            break;
+        }
+        let Some(leaf) = heap.pop() else { break };
+        let Some(&k) = deps.iter().max_by(|&&a, &&b| {
+            ((leaf.zhi[a] - leaf.zlo[a]) / width0[a])
+                .total_cmp(&((leaf.zhi[b] - leaf.zlo[b]) / width0[b]))
+        }) else {
+            break;
+        };
+        let cut = 0.5 * (leaf.zlo[k] + leaf.zhi[k]);
+        for half in 0..2 {
+            let (mut lo, mut hi) = (leaf.zlo.clone(), leaf.zhi.clone());
+            if half == 0 {
+                hi[k] = cut;
+            } else {
+                lo[k] = cut;
+            }
+            let c: Vec<f64> = lo.iter().zip(&hi).map(|(l, h)| 0.5 * (l + h)).collect();
+            best = best.max(ev.point(&c));
+            let ub = ev.upper(&lo, &hi);
+            heap.push(Leaf {
+                ub,
+                zlo: lo,
+                zhi: hi,
+            });
+        }
+        sampled = sampled.max(best);
+        boxes += 1;
+    }
+    let certified = heap.peek().map_or(0.0, |l| l.ub);
+    if !certified.is_finite() {
+        return Err(BoundError::Unbounded {
+            function: fun.name.clone(),
+        });
+    }
+    Ok(Bound {
+        certified: round_sig(certified, DIGITS, true),
+        sampled: round_sig(sampled, DIGITS, false),
+        boxes,
+    })
+}
+
+/// Rounds `v ≥ 0` to `digits` significant digits, up or down, as a decimal that prints exactly.
+pub fn round_sig(v: f64, digits: i32, up: bool) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let e = v.abs().log10().floor() as i32 - (digits - 1);
+    let scale = 10f64.powi(e.abs());
+    let scaled = if e >= 0 { v / scale } else { v * scale };
+    let r = if up { scaled.ceil() } else { scaled.floor() };
+    let out = if e >= 0 { r * scale } else { r / scale };
+    // Guard against the scaling's own rounding crossing the value.
+    if up && out < v {
+        out.next_up()
+    } else if !up && out > v {
+        out.next_down()
+    } else {
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spectral_upper_is_sound_and_tight() {
+        let mut rng = SplitMix64(3);
+        for _ in 0..500 {
+            let (r, c) = (
+                1 + (rng.next_f64() * 6.0) as usize,
+                1 + (rng.next_f64() * 6.0) as usize,
+            );
+            let m = DMatrix::from_fn(r, c, |_, _| {
+                if rng.next_f64() < 0.3 {
+                    0.0
+                } else {
+                    rng.next_f64()
+                }
+            });
+            let exact = m.clone().singular_values().max();
+            let ub = spectral_upper(&m);
+            assert!(ub >= exact, "{ub} < {exact}");
+            assert!(ub <= exact * (1.0 + 1e-3) + 1e-300, "{ub} loose vs {exact}");
+        }
+    }
+
+    #[test]
+    fn rounding_goes_the_asked_way() {
+        for v in [0.8781234567, 123456.789, 3.0e-7, 1.0] {
+            assert!(round_sig(v, 6, true) >= v);
+            assert!(round_sig(v, 6, false) <= v);
+        }
+        assert_eq!(round_sig(0.87812345, 6, true), 0.878124);
+    }
+}

@@ -1,0 +1,544 @@
+//! Stage 2 of `cargo xtask codegen`: IR + validated spec → Rust source, with `quote!` and
+//! `prettyplease` (never string templates). Deterministic: no timestamps or paths beyond
+//! the repository-relative inputs, floats printed shortest-round-trip.
+
+use std::collections::BTreeMap;
+
+use proc_macro2::{Literal, TokenStream};
+use quote::{format_ident, quote};
+
+use crate::bounds::Bound;
+use crate::ir::{Function, Instr, Ir, Op};
+use crate::spec::ModelSpec;
+
+/// Everything one generated model file is made of.
+pub struct ModelOutput<'a> {
+    /// The validated `model.yaml`.
+    pub spec: &'a ModelSpec,
+    /// The validated IR.
+    pub ir: &'a Ir,
+    /// l1, l2, η_R.
+    pub bounds: [Bound; 3],
+    /// Initial state with endpoint states filled in.
+    pub initial_state: Vec<f64>,
+}
+
+/// A float literal (negative values as unary minus).
+pub fn float(v: f64) -> TokenStream {
+    let lit = Literal::f64_suffixed(v.abs());
+    if v.is_sign_negative() && v != 0.0 {
+        quote!(-#lit)
+    } else {
+        quote!(#lit)
+    }
+}
+
+fn usize_lit(v: usize) -> Literal {
+    Literal::usize_unsuffixed(v)
+}
+
+/// Rust field name of a parameter.
+pub fn param_field(name: &str) -> String {
+    name.to_ascii_lowercase()
+}
+
+fn header(lines: &[String]) -> TokenStream {
+    let docs = lines.iter().map(|l| {
+        let l = format!(" {l}");
+        quote!(#![doc = #l])
+    });
+    quote!(#(#docs)*)
+}
+
+/// Straight-line body of one IR function. `args[i]` renders element `nz` of input `i`;
+/// `store(out, nz, value)` renders the write of one output nonzero.
+fn body(
+    fun: &Function,
+    args: &[&dyn Fn(usize) -> TokenStream],
+    store: &dyn Fn(usize, usize, &TokenStream) -> TokenStream,
+) -> TokenStream {
+    let mut slot: BTreeMap<usize, proc_macro2::Ident> = BTreeMap::new();
+    let mut stmts = Vec::with_capacity(fun.instructions.len());
+    for (k, ins) in fun.instructions.iter().enumerate() {
+        let v = format_ident!("v{}", k);
+        let var = |w: &usize| {
+            slot.get(w)
+                .map(|id| quote!(#id))
+                .unwrap_or_else(|| quote!(0.0))
+        };
+        match ins {
+            Instr::Input { w, arg, nz } => {
+                let src = args[*arg](*nz);
+                stmts.push(quote!(let #v: f64 = #src;));
+                slot.insert(*w, v);
+            }
+            Instr::Const { w, value } => {
+                let c = float(*value);
+                stmts.push(quote!(let #v: f64 = #c;));
+                slot.insert(*w, v);
+            }
+            Instr::Output { w, out, nz } => {
+                let src = var(w);
+                stmts.push(store(*out, *nz, &src));
+            }
+            Instr::Op {
+                op,
+                w,
+                args: [a, b],
+            } => {
+                let (a, b) = (var(a), var(b));
+                let e = match op {
+                    Op::Assign => quote!(#a),
+                    Op::Add => quote!(#a + #b),
+                    Op::Sub => quote!(#a - #b),
+                    Op::Mul => quote!(#a * #b),
+                    Op::Div => quote!(#a / #b),
+                    Op::Neg => quote!(-#a),
+                    Op::Sq => quote!(#a * #a),
+                    Op::Twice => quote!(2.0 * #a),
+                    Op::Sqrt => quote!(#a.sqrt()),
+                    Op::Inv => quote!(1.0 / #a),
+                    Op::Sin => quote!(#a.sin()),
+                    Op::Cos => quote!(#a.cos()),
+                    Op::Tan => quote!(#a.tan()),
+                    Op::Asin => quote!(#a.asin()),
+                    Op::Acos => quote!(#a.acos()),
+                    Op::Atan => quote!(#a.atan()),
+                    Op::Exp => quote!(#a.exp()),
+                    Op::Log => quote!(#a.ln()),
+                    Op::Pow | Op::Constpow => quote!(#a.powf(#b)),
+                    Op::Fabs => quote!(#a.abs()),
+                    Op::Sinh => quote!(#a.sinh()),
+                    Op::Cosh => quote!(#a.cosh()),
+                    Op::Tanh => quote!(#a.tanh()),
+                    Op::Fmin => quote!(#a.min(#b)),
+                    Op::Fmax => quote!(#a.max(#b)),
+                };
+                stmts.push(quote!(let #v: f64 = #e;));
+                slot.insert(*w, v);
+            }
+        }
+    }
+    quote!(#(#stmts)*)
+}
+
+fn pattern(sp: &crate::ir::Sparsity) -> TokenStream {
+    let (rows, cols) = (usize_lit(sp.rows), usize_lit(sp.cols));
+    let colptr = sp.colind.iter().map(|&c| usize_lit(c));
+    let rowind = sp.row.iter().map(|&r| usize_lit(r));
+    quote!(crate::CscPattern { rows: #rows, cols: #cols, colptr: &[#(#colptr),*], rowind: &[#(#rowind),*] })
+}
+
+fn bound(b: &Bound) -> TokenStream {
+    let (c, s) = (float(b.certified), float(b.sampled));
+    quote!(crate::CertifiedBound { certified: #c, sampled: #s })
+}
+
+fn floats(v: &[f64]) -> TokenStream {
+    let items = v.iter().map(|&x| float(x));
+    quote!([#(#items),*])
+}
+
+fn weights(v: &[Option<f64>]) -> TokenStream {
+    let items = v.iter().map(|w| match w {
+        Some(x) => {
+            let x = float(*x);
+            quote!(Some(#x))
+        }
+        None => quote!(None),
+    });
+    quote!([#(#items),*])
+}
+
+/// The generated module `generated/src/<model>.rs`.
+///
+/// # Errors
+/// When the IR lacks one of the six functions.
+pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
+    let s = o.spec;
+    let name = &s.name;
+    let (nx, nu, np) = (s.nx(), s.nu(), s.np());
+    let f = o.ir.function("f", 1)?;
+    let jx = o.ir.function("jac_x", 1)?;
+    let ju = o.ir.function("jac_u", 1)?;
+    let hs = o.ir.function("hessians", nx)?;
+    let ep = o.ir.function("endpoint", 1)?;
+    let ej = o.ir.function("endpoint_jac", 1)?;
+    let npos = ep.outputs[0].rows;
+
+    let mut head = vec![
+        format!("Generated by `cargo xtask codegen {name}` from `models/{name}/model.yaml` and"),
+        format!(
+            "`models/{name}/model.py` via `generated/ir/{name}.json` (CasADi {}); do not edit by hand.",
+            o.ir.casadi
+        ),
+        String::new(),
+    ];
+    head.extend(s.description.lines().map(str::to_owned));
+    head.push(String::new());
+    head.push(
+        "States: ".to_owned() + &s.states.join(", ") + "; inputs: " + &s.inputs.join(", ") + ".",
+    );
+    let head = header(&head);
+
+    let x_in = |nz: usize| {
+        let i = usize_lit(nz);
+        quote!(x[#i])
+    };
+    let u_in = |nz: usize| {
+        let i = usize_lit(nz);
+        quote!(u[#i])
+    };
+    let fields: Vec<proc_macro2::Ident> = s
+        .parameters
+        .iter()
+        .map(|(n, _)| format_ident!("{}", param_field(n)))
+        .collect();
+    let p_in = |nz: usize| {
+        let fld = &fields[nz];
+        quote!(p.#fld)
+    };
+    let store_mat = |sp: &crate::ir::Sparsity| {
+        let entries = sp.entries();
+        move |_out: usize, nz: usize, v: &TokenStream| {
+            let (r, c) = entries[nz];
+            let (r, c) = (usize_lit(r), usize_lit(c));
+            quote!(out[(#r, #c)] = #v;)
+        }
+    };
+    let xup: [&dyn Fn(usize) -> TokenStream; 3] = [&x_in, &u_in, &p_in];
+    let xp: [&dyn Fn(usize) -> TokenStream; 2] = [&x_in, &p_in];
+
+    let f_body = body(f, &xup, &store_mat(&f.outputs[0]));
+    let jx_body = body(jx, &xup, &store_mat(&jx.outputs[0]));
+    let ju_body = body(ju, &xup, &store_mat(&ju.outputs[0]));
+    let ep_body = body(ep, &xp, &store_mat(&ep.outputs[0]));
+    let ej_body = body(ej, &xp, &store_mat(&ej.outputs[0]));
+    let h_entries: Vec<Vec<(usize, usize)>> = hs.outputs.iter().map(|sp| sp.entries()).collect();
+    let h_store = |out: usize, nz: usize, v: &TokenStream| {
+        let (r, c) = h_entries[out][nz];
+        let (o, r, c) = (usize_lit(out), usize_lit(r), usize_lit(c));
+        quote!(out[#o][(#r, #c)] = #v;)
+    };
+    let hs_body = body(hs, &xup, &h_store);
+
+    let nx_l = usize_lit(nx);
+    let nu_l = usize_lit(nu);
+    let np_l = usize_lit(np);
+    let npos_l = usize_lit(npos);
+    let nz_l = usize_lit(nx + nu);
+    let dt = float(s.sample_period);
+    let horizon = usize_lit(s.horizon);
+    let eta = float(s.disturbance_bound);
+    let state_names = &s.states;
+    let input_names = &s.inputs;
+    let param_names: Vec<&String> = s.parameters.iter().map(|(n, _)| n).collect();
+    let param_vals: Vec<TokenStream> = s.parameters.iter().map(|(_, v)| float(*v)).collect();
+    let field_docs: Vec<String> = s
+        .parameters
+        .iter()
+        .map(|(n, v)| format!(" `{n}` (model.yaml value {v})"))
+        .collect();
+    let smin = floats(&s.state_min);
+    let smax = floats(&s.state_max);
+    let imin = floats(&s.input_min);
+    let imax = floats(&s.input_max);
+    let sw = weights(&s.state_weights);
+    let iw = weights(&s.input_weights);
+    let x0 = floats(&o.initial_state);
+    let pos = if s.position_states.is_empty() {
+        quote!(None)
+    } else {
+        let idx = s.position_states.iter().map(|&i| usize_lit(i));
+        quote!(Some([#(#idx),*]))
+    };
+    let [l1, l2, eta_r] = &o.bounds;
+    let (b_l1, b_l2, b_eta) = (bound(l1), bound(l2), bound(eta_r));
+    let (pjx, pju, pej) = (
+        pattern(&jx.outputs[0]),
+        pattern(&ju.outputs[0]),
+        pattern(&ej.outputs[0]),
+    );
+    let description = s.description.trim();
+    let casadi = &o.ir.casadi;
+    let fields2 = fields.clone();
+
+    let file = quote! {
+        #head
+        #![allow(unused_variables, clippy::approx_constant, clippy::excessive_precision, clippy::unreadable_literal, clippy::too_many_lines)]
+
+        use nalgebra::{SMatrix, SVector};
+
+        /// Model name.
+        pub const NAME: &str = #name;
+        /// Number of states.
+        pub const NX: usize = #nx_l;
+        /// Number of inputs.
+        pub const NU: usize = #nu_l;
+        /// Length of z = (x, u), the variable of the Hessians.
+        pub const NZ: usize = #nz_l;
+        /// Number of parameters.
+        pub const NP: usize = #np_l;
+        /// Dimension of the endpoint position.
+        pub const NPOS: usize = #npos_l;
+        /// Sample period δ in seconds.
+        pub const SAMPLE_PERIOD: f64 = #dt;
+        /// Prediction horizon N in samples.
+        pub const N_HORIZON: usize = #horizon;
+        /// State names, in state order.
+        pub const STATE_NAMES: [&str; NX] = [#(#state_names),*];
+        /// Input names, in input order.
+        pub const INPUT_NAMES: [&str; NU] = [#(#input_names),*];
+        /// Parameter names, in the order of [`Params`]' fields.
+        pub const PARAM_NAMES: [&str; NP] = [#(#param_names),*];
+        /// Lower state bounds (the constraint box X).
+        pub const STATE_MIN: [f64; NX] = #smin;
+        /// Upper state bounds.
+        pub const STATE_MAX: [f64; NX] = #smax;
+        /// Lower input bounds (the constraint box U).
+        pub const INPUT_MIN: [f64; NU] = #imin;
+        /// Upper input bounds.
+        pub const INPUT_MAX: [f64; NU] = #imax;
+        /// Stage-cost weight of each state; `None` is a free dimension.
+        pub const STATE_WEIGHTS: [Option<f64>; NX] = #sw;
+        /// Stage-cost weight of each input; `None` is a free dimension.
+        pub const INPUT_WEIGHTS: [Option<f64>; NU] = #iw;
+        /// Declared bound η₁ on the external disturbance, ‖e(t)‖ ≤ η₁.
+        pub const DISTURBANCE_BOUND: f64 = #eta;
+        /// Indices of the states that carry the endpoint position, if it is part of the state.
+        pub const POSITION_STATES: Option<[usize; NPOS]> = #pos;
+        /// Initial state (endpoint states computed from `endpoint(x0)`).
+        pub const INITIAL_STATE: [f64; NX] = #x0;
+
+        /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
+        /// [`BOUNDS`] is certified.
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub struct Params {
+            #(#[doc = #field_docs] pub #fields: f64,)*
+        }
+
+        impl Params {
+            /// The values of model.yaml.
+            pub const NOMINAL: Params = Params { #(#fields2: #param_vals),* };
+        }
+
+        impl Default for Params {
+            fn default() -> Self {
+                Self::NOMINAL
+            }
+        }
+
+        /// Certified bounds over the constraint box at [`Params::NOMINAL`] (Assumptions 1–2):
+        /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
+        pub const BOUNDS: crate::ModelBounds = crate::ModelBounds { l1: #b_l1, l2: #b_l2, eta_r: #b_eta };
+
+        /// Structural nonzeros of A = ∂f/∂x.
+        pub const JAC_X_PATTERN: crate::CscPattern = #pjx;
+        /// Structural nonzeros of B = ∂f/∂u.
+        pub const JAC_U_PATTERN: crate::CscPattern = #pju;
+        /// Structural nonzeros of ∂endpoint/∂x.
+        pub const ENDPOINT_JAC_PATTERN: crate::CscPattern = #pej;
+
+        /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
+        #[must_use]
+        pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
+            let mut out = SVector::<f64, NX>::zeros();
+            #f_body
+            out
+        }
+
+        /// A = ∂f/∂x at (x, u) (Eq. 5).
+        #[must_use]
+        pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NX> {
+            let mut out = SMatrix::<f64, NX, NX>::zeros();
+            #jx_body
+            out
+        }
+
+        /// B = ∂f/∂u at (x, u) (Eq. 5).
+        #[must_use]
+        pub fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NU> {
+            let mut out = SMatrix::<f64, NX, NU>::zeros();
+            #ju_body
+            out
+        }
+
+        /// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6).
+        #[must_use]
+        pub fn hessians(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> [SMatrix<f64, NZ, NZ>; NX] {
+            let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
+            #hs_body
+            out
+        }
+
+        /// Endpoint position from the state (forward kinematics).
+        #[must_use]
+        pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
+            let mut out = SVector::<f64, NPOS>::zeros();
+            #ep_body
+            out
+        }
+
+        /// ∂endpoint/∂x.
+        #[must_use]
+        pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> {
+            let mut out = SMatrix::<f64, NPOS, NX>::zeros();
+            #ej_body
+            out
+        }
+
+        /// Run-time description of this model, for listings and dynamic dispatch.
+        pub static INFO: crate::ModelInfo = crate::ModelInfo {
+            name: NAME,
+            description: #description,
+            casadi_version: #casadi,
+            nx: NX,
+            nu: NU,
+            np: NP,
+            npos: NPOS,
+            sample_period: SAMPLE_PERIOD,
+            horizon: N_HORIZON,
+            state_names: &STATE_NAMES,
+            input_names: &INPUT_NAMES,
+            param_names: &PARAM_NAMES,
+            param_values: &[#(#param_vals),*],
+            state_min: &STATE_MIN,
+            state_max: &STATE_MAX,
+            input_min: &INPUT_MIN,
+            input_max: &INPUT_MAX,
+            disturbance_bound: DISTURBANCE_BOUND,
+            bounds: BOUNDS,
+        };
+    };
+    Ok(unparse(file))
+}
+
+/// The crate root `generated/src/lib.rs`: shared types and the list of models.
+pub fn lib_file(models: &[String]) -> String {
+    let mods: Vec<proc_macro2::Ident> = models.iter().map(|m| format_ident!("{}", m)).collect();
+    let n = usize_lit(models.len());
+    let head = header(&[
+        "Generated by `cargo xtask codegen` from the models under `models/`; do not edit by hand."
+            .to_owned(),
+        String::new(),
+        "One module per model: dims, parameters, `f`, `A = ∂f/∂x`, `B = ∂f/∂u`, Hessians and"
+            .to_owned(),
+        "endpoint map as straight-line code (no heap allocation), with the certified bounds"
+            .to_owned(),
+        "l1, l2, η_R over the constraint box. Regenerate with `cargo xtask codegen --all`."
+            .to_owned(),
+    ]);
+    let file = quote! {
+        #head
+
+        #(pub mod #mods;)*
+
+        /// A compressed-column sparsity pattern (structural nonzeros).
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        pub struct CscPattern {
+            /// Rows.
+            pub rows: usize,
+            /// Columns.
+            pub cols: usize,
+            /// Column pointers, `cols + 1` entries.
+            pub colptr: &'static [usize],
+            /// Row index of each nonzero.
+            pub rowind: &'static [usize],
+        }
+
+        impl CscPattern {
+            /// Number of structural nonzeros.
+            #[must_use]
+            pub const fn nnz(&self) -> usize {
+                self.rowind.len()
+            }
+
+            /// Whether entry (row, col) is a structural nonzero.
+            #[must_use]
+            pub fn contains(&self, row: usize, col: usize) -> bool {
+                col < self.cols && self.rowind[self.colptr[col]..self.colptr[col + 1]].contains(&row)
+            }
+        }
+
+        /// A sound upper bound and the largest value sampled, so the gap shows how tight it is.
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub struct CertifiedBound {
+            /// Proven upper bound over the constraint box.
+            pub certified: f64,
+            /// Largest value found by dense sampling of the box.
+            pub sampled: f64,
+        }
+
+        /// The model constants of Assumptions 1–2.
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub struct ModelBounds {
+            /// l1 ≥ sup‖∂f/∂x‖₂ (Eq. 7).
+            pub l1: CertifiedBound,
+            /// l2 ≥ sup‖∂f/∂u‖₂ (Eq. 7).
+            pub l2: CertifiedBound,
+            /// η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½ (Eq. 6).
+            pub eta_r: CertifiedBound,
+        }
+
+        /// Run-time description of a model.
+        #[derive(Debug)]
+        pub struct ModelInfo {
+            /// Name (folder under `models/`).
+            pub name: &'static str,
+            /// Free text from model.yaml.
+            pub description: &'static str,
+            /// CasADi version that produced the IR.
+            pub casadi_version: &'static str,
+            /// Number of states.
+            pub nx: usize,
+            /// Number of inputs.
+            pub nu: usize,
+            /// Number of parameters.
+            pub np: usize,
+            /// Endpoint dimension.
+            pub npos: usize,
+            /// Sample period δ [s].
+            pub sample_period: f64,
+            /// Horizon N [samples].
+            pub horizon: usize,
+            /// State names.
+            pub state_names: &'static [&'static str],
+            /// Input names.
+            pub input_names: &'static [&'static str],
+            /// Parameter names.
+            pub param_names: &'static [&'static str],
+            /// Parameter values (model.yaml).
+            pub param_values: &'static [f64],
+            /// Lower state bounds.
+            pub state_min: &'static [f64],
+            /// Upper state bounds.
+            pub state_max: &'static [f64],
+            /// Lower input bounds.
+            pub input_min: &'static [f64],
+            /// Upper input bounds.
+            pub input_max: &'static [f64],
+            /// Declared disturbance bound η₁.
+            pub disturbance_bound: f64,
+            /// Certified l1, l2, η_R.
+            pub bounds: ModelBounds,
+        }
+
+        /// Every built-in model, sorted by name.
+        pub static MODELS: [&ModelInfo; #n] = [#(&#mods::INFO),*];
+
+        /// The built-in model called `name`.
+        #[must_use]
+        pub fn find(name: &str) -> Option<&'static ModelInfo> {
+            MODELS.iter().copied().find(|m| m.name == name)
+        }
+    };
+    unparse(file)
+}
+
+fn unparse(tokens: TokenStream) -> String {
+    match syn::parse2::<syn::File>(tokens) {
+        Ok(file) => prettyplease::unparse(&file),
+        // Our own quote! output always parses; keep the raw tokens so a bug is visible.
+        Err(e) => format!("compile_error!({:?});\n", e.to_string()),
+    }
+}

@@ -1,0 +1,368 @@
+//! The pipeline: validate `model.yaml` → run `model.py` through CasADi (stage 1, IR) →
+//! certify bounds and emit Rust (stage 2) → write every file aside, then rename, or
+//! compare with what is checked in (`--check`).
+
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use anyhow::{Context, Result, anyhow, bail};
+
+use crate::bounds::{self, Bound, Domain, NormKind};
+use crate::emit::{self, ModelOutput};
+use crate::interval::Interval;
+use crate::ir::Ir;
+use crate::spec::{self, ModelSpec};
+
+/// Where a run reads models and writes generated code.
+#[derive(Debug, Clone)]
+pub struct Paths {
+    /// Workspace root (holds `codegen/python/export.py` and `.venv`).
+    pub root: PathBuf,
+    /// Folder of model folders (normally `<root>/models`).
+    pub models: PathBuf,
+    /// The generated crate (normally `<root>/generated`).
+    pub out: PathBuf,
+}
+
+impl Paths {
+    /// The workspace this crate was built in.
+    pub fn workspace() -> Paths {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        Paths {
+            models: root.join("models"),
+            out: root.join("generated"),
+            root,
+        }
+    }
+}
+
+/// Which stages to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stages {
+    /// CasADi (IR) and Rust.
+    Full,
+    /// Rust only, from the checked-in IR (no Python).
+    RustOnly,
+}
+
+/// One output file, relative to [`Paths::out`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutFile {
+    /// Path relative to the generated crate.
+    pub rel: PathBuf,
+    /// Content.
+    pub text: String,
+}
+
+/// The models under `models_dir`: every folder with a `model.yaml`, sorted.
+///
+/// # Errors
+/// When the folder cannot be read.
+pub fn list_models(models_dir: &Path) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    for e in
+        fs::read_dir(models_dir).with_context(|| format!("reading {}", models_dir.display()))?
+    {
+        let e = e?;
+        if e.path().join("model.yaml").is_file()
+            && let Some(n) = e.file_name().to_str()
+        {
+            out.push(n.to_owned());
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn rel_display(paths: &Paths, p: &Path) -> PathBuf {
+    p.strip_prefix(&paths.root)
+        .map_or_else(|_| p.to_owned(), Path::to_path_buf)
+}
+
+/// Loads and validates `models/<name>/model.yaml`.
+///
+/// # Errors
+/// Unknown model, or every problem in the file with line, field and value.
+pub fn load_spec(paths: &Paths, name: &str) -> Result<ModelSpec> {
+    let yaml = paths.models.join(name).join("model.yaml");
+    if !yaml.is_file() {
+        let known = list_models(&paths.models).unwrap_or_default();
+        bail!(
+            "unknown model `{name}`: there is no {} (models: {})",
+            rel_display(paths, &yaml).display(),
+            known.join(", ")
+        );
+    }
+    let shown = rel_display(paths, &yaml);
+    let text = fs::read_to_string(&yaml).with_context(|| format!("reading {}", shown.display()))?;
+    spec::parse(&text, &shown, name).map_err(|e| anyhow!("{e}"))
+}
+
+/// Stage 1: runs `model.py` through CasADi with `python`, returning the IR text.
+///
+/// # Errors
+/// The script's traceback, or the shape problem it has, naming `model.py`.
+pub fn run_casadi(paths: &Paths, spec: &ModelSpec, python: &Path) -> Result<String> {
+    let model_py = paths.models.join(&spec.name).join("model.py");
+    let shown = rel_display(paths, &model_py);
+    if !model_py.is_file() {
+        bail!(
+            "{} is missing (every model needs a CasADi script)",
+            shown.display()
+        );
+    }
+    let request = serde_json::json!({
+        "name": spec.name,
+        "model_py": model_py,
+        "states": spec.states,
+        "inputs": spec.inputs,
+        "parameters": spec.parameters.iter().map(|(n, _)| n).collect::<Vec<_>>(),
+        "position_states": spec.position_states,
+    });
+    let script = paths.root.join("codegen").join("python").join("export.py");
+    let mut child = Command::new(python)
+        .arg(&script)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {} {}", python.display(), script.display()))?;
+    if let Some(mut stdin) = child.stdin.take() {
+        stdin.write_all(request.to_string().as_bytes())?;
+    }
+    let out = child.wait_with_output()?;
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        bail!(
+            "{}: CasADi export failed ({}):\n{}",
+            shown.display(),
+            out.status,
+            stderr.trim_end()
+        );
+    }
+    String::from_utf8(out.stdout).context("export.py wrote non-UTF-8 output")
+}
+
+/// Parses IR text for `spec`.
+///
+/// # Errors
+/// A malformed or inconsistent IR.
+pub fn parse_ir(spec: &ModelSpec, text: &str, shown: &Path) -> Result<Ir> {
+    let (nx, nu, np) = (spec.nx(), spec.nu(), spec.np());
+    let dims = move |a: &str| match a {
+        "x" => Some(nx),
+        "u" => Some(nu),
+        "p" => Some(np),
+        _ => None,
+    };
+    let ir = Ir::parse(text, &dims).with_context(|| format!("reading {}", shown.display()))?;
+    if ir.model != spec.name {
+        bail!(
+            "{}: IR is for model `{}`, not `{}`",
+            shown.display(),
+            ir.model,
+            spec.name
+        );
+    }
+    Ok(ir)
+}
+
+/// Stage 2: certified bounds and the Rust source of one model.
+///
+/// # Errors
+/// Bounds that cannot be certified, an IR that lacks a function, or an initial state
+/// whose endpoint states contradict `endpoint(x0)`.
+pub fn emit_model(spec: &ModelSpec, ir: &Ir) -> Result<String> {
+    let params: Vec<f64> = spec.parameters.iter().map(|(_, v)| *v).collect();
+    let dom = Domain {
+        x: spec
+            .state_min
+            .iter()
+            .zip(&spec.state_max)
+            .map(|(&l, &h)| Interval::new(l, h))
+            .collect(),
+        u: spec
+            .input_min
+            .iter()
+            .zip(&spec.input_max)
+            .map(|(&l, &h)| Interval::new(l, h))
+            .collect(),
+        p: &params,
+    };
+    let certify = |fname: &str, n_out: usize, kind: NormKind, seed: u64| -> Result<Bound> {
+        let fun = ir.function(fname, n_out)?;
+        bounds::certify(fun, kind, &dom, seed).with_context(|| format!("model `{}`", spec.name))
+    };
+    let l1 = certify("jac_x", 1, NormKind::Spectral, 1)?;
+    let l2 = certify("jac_u", 1, NormKind::Spectral, 2)?;
+    let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, 3)?;
+    let initial_state = resolve_initial_state(spec, ir, &params)?;
+    let o = ModelOutput {
+        spec,
+        ir,
+        bounds: [l1, l2, eta_r],
+        initial_state,
+    };
+    Ok(emit::model_file(&o)?)
+}
+
+fn resolve_initial_state(spec: &ModelSpec, ir: &Ir, params: &[f64]) -> Result<Vec<f64>> {
+    let ep = ir.function("endpoint", 1)?;
+    let x0: Vec<f64> = spec
+        .initial_state
+        .iter()
+        .map(|v| v.unwrap_or(0.0))
+        .collect();
+    let mut out = vec![Vec::new()];
+    ep.eval(&[&x0, params], &mut Vec::new(), &mut out);
+    let pos = &out[0];
+    if !spec.position_states.is_empty() && pos.len() != spec.position_states.len() {
+        bail!(
+            "model `{}`: endpoint(x) has {} rows but endpoint.states lists {}",
+            spec.name,
+            pos.len(),
+            spec.position_states.len()
+        );
+    }
+    let mut x = x0;
+    for (j, &i) in spec.position_states.iter().enumerate() {
+        match spec.initial_state[i] {
+            None => x[i] = pos[j],
+            Some(v) if (v - pos[j]).abs() > 1e-9 * (1.0 + v.abs()) => bail!(
+                "models/{}/model.yaml: field `initial_state[{i}]`: {} = {v} but endpoint(x0)[{j}] = {}; the endpoint states must equal the forward kinematics (write `endpoint` to compute them)",
+                spec.name,
+                spec.states[i],
+                pos[j]
+            ),
+            Some(_) => {}
+        }
+        if !(spec.state_min[i]..=spec.state_max[i]).contains(&x[i]) {
+            bail!(
+                "models/{}/model.yaml: field `initial_state[{i}]`: endpoint {} = {} lies outside its bounds [{}, {}]",
+                spec.name,
+                spec.states[i],
+                x[i],
+                spec.state_min[i],
+                spec.state_max[i]
+            );
+        }
+    }
+    Ok(x)
+}
+
+/// Generates every file for `names` (plus `src/lib.rs` listing all models) in memory.
+///
+/// # Errors
+/// The first model that fails, with its message; nothing is written.
+pub fn generate(
+    paths: &Paths,
+    names: &[String],
+    stages: Stages,
+    python: Option<&Path>,
+) -> Result<Vec<OutFile>> {
+    let mut files = Vec::new();
+    for name in names {
+        let spec = load_spec(paths, name)?;
+        let ir_rel = PathBuf::from("ir").join(format!("{name}.json"));
+        let ir_text = match stages {
+            Stages::Full => {
+                let py =
+                    python.ok_or_else(|| anyhow!("the CasADi stage needs a Python interpreter"))?;
+                run_casadi(paths, &spec, py)?
+            }
+            Stages::RustOnly => {
+                let p = paths.out.join(&ir_rel);
+                fs::read_to_string(&p).with_context(|| {
+                    format!(
+                        "reading {} (run `cargo xtask codegen {name}` to create it)",
+                        p.display()
+                    )
+                })?
+            }
+        };
+        let ir = parse_ir(&spec, &ir_text, &ir_rel)?;
+        let rust = emit_model(&spec, &ir)?;
+        if stages == Stages::Full {
+            files.push(OutFile {
+                rel: ir_rel,
+                text: ir_text,
+            });
+        }
+        files.push(OutFile {
+            rel: PathBuf::from("src").join(format!("{name}.rs")),
+            text: rust,
+        });
+    }
+    let all = list_models(&paths.models)?;
+    files.push(OutFile {
+        rel: PathBuf::from("src").join("lib.rs"),
+        text: emit::lib_file(&all),
+    });
+    Ok(files)
+}
+
+/// Writes `files` under `out`: each to a temporary sibling first, then all renamed.
+///
+/// # Errors
+/// I/O errors; temporary files are removed on failure.
+pub fn write_all(out: &Path, files: &[OutFile]) -> Result<()> {
+    let mut staged = Vec::new();
+    let result = (|| -> Result<()> {
+        for f in files {
+            let dest = out.join(&f.rel);
+            if let Some(dir) = dest.parent() {
+                fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            }
+            let tmp = dest.with_extension("tmp-smpc");
+            fs::write(&tmp, &f.text).with_context(|| format!("writing {}", tmp.display()))?;
+            staged.push((tmp, dest));
+        }
+        Ok(())
+    })();
+    if let Err(e) = result {
+        for (tmp, _) in &staged {
+            let _ = fs::remove_file(tmp);
+        }
+        return Err(e);
+    }
+    for (tmp, dest) in &staged {
+        fs::rename(tmp, dest)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), dest.display()))?;
+    }
+    Ok(())
+}
+
+/// Compares `files` with what is under `out`; the error holds a unified diff per stale file.
+///
+/// # Errors
+/// When any file differs or is missing.
+pub fn check(out: &Path, files: &[OutFile]) -> Result<()> {
+    let mut stale = Vec::new();
+    for f in files {
+        let path = out.join(&f.rel);
+        let have = fs::read_to_string(&path).unwrap_or_default();
+        if have != f.text {
+            let diff = similar::TextDiff::from_lines(&have, &f.text);
+            let shown = format!("generated/{}", f.rel.display());
+            stale.push(format!(
+                "{}",
+                diff.unified_diff().context_radius(2).header(
+                    &format!("{shown} (checked in)"),
+                    &format!("{shown} (regenerated)")
+                )
+            ));
+        }
+    }
+    if stale.is_empty() {
+        Ok(())
+    } else {
+        bail!(
+            "generated code is stale; run `cargo xtask codegen --all` and commit:\n{}",
+            stale.join("\n")
+        )
+    }
+}

@@ -1,0 +1,664 @@
+//! `models/<name>/model.yaml`: the schema, its loader and its validation.
+//!
+//! The schema is documented for users in `models/README.md`. Every error names the file,
+//! the line and column, the field path and the offending value.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::de::{self, Deserializer, Visitor};
+use serde::{Deserialize, Serialize};
+use serde_saphyr::Spanned;
+
+use crate::expr;
+
+/// One problem found in a `model.yaml`, with where it is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Diagnostic {
+    /// The YAML file.
+    pub file: PathBuf,
+    /// 1-based line, 0 when unknown.
+    pub line: usize,
+    /// 1-based column, 0 when unknown.
+    pub column: usize,
+    /// Dotted field path, e.g. `bounds.state.min[2]`.
+    pub field: String,
+    /// What is wrong, naming the value.
+    pub message: String,
+}
+
+impl fmt::Display for Diagnostic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}:{}: ", self.file.display(), self.line, self.column)?;
+        if !self.field.is_empty() {
+            write!(f, "field `{}`: ", self.field)?;
+        }
+        f.write_str(&self.message)
+    }
+}
+
+/// Why a `model.yaml` was rejected: every problem found, not just the first.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    /// The file could not be read.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The YAML is malformed or does not match the schema, or values are inconsistent.
+    #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("\n"))]
+    Invalid(Vec<Diagnostic>),
+}
+
+/// A number or a constant expression such as `pi/16` (see [`crate::expr`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Scalar {
+    /// A YAML number.
+    Number(f64),
+    /// A YAML string, evaluated as an expression.
+    Expr(String),
+}
+
+impl<'de> Deserialize<'de> for Scalar {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Scalar;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number or an expression string such as `pi/16`")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Scalar, E> {
+                Ok(Scalar::Number(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Scalar, E> {
+                Ok(Scalar::Number(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Scalar, E> {
+                Ok(Scalar::Number(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<Scalar, E> {
+                Ok(Scalar::Expr(v.to_owned()))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// A weight: a number, or `free` (or `~`) for a dimension the cost does not weigh.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RawWeight {
+    /// A weight value.
+    Value(Scalar),
+    /// A free dimension.
+    Free,
+}
+
+impl<'de> Deserialize<'de> for RawWeight {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = RawWeight;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a number, an expression string, or `free`")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<RawWeight, E> {
+                Ok(RawWeight::Value(Scalar::Number(v)))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<RawWeight, E> {
+                Ok(RawWeight::Value(Scalar::Number(v as f64)))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<RawWeight, E> {
+                Ok(RawWeight::Value(Scalar::Number(v as f64)))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<RawWeight, E> {
+                Ok(if v == "free" {
+                    RawWeight::Free
+                } else {
+                    RawWeight::Value(Scalar::Expr(v.to_owned()))
+                })
+            }
+            fn visit_unit<E: de::Error>(self) -> Result<RawWeight, E> {
+                Ok(RawWeight::Free)
+            }
+            fn visit_none<E: de::Error>(self) -> Result<RawWeight, E> {
+                Ok(RawWeight::Free)
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+type SVec<T> = Spanned<Vec<Spanned<T>>>;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModel {
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    sample_period: Spanned<Scalar>,
+    horizon: Spanned<i64>,
+    #[serde(default)]
+    parameters: BTreeMap<String, Spanned<Scalar>>,
+    states: SVec<String>,
+    inputs: SVec<String>,
+    bounds: RawBounds,
+    weights: RawWeights,
+    disturbance_bound: Spanned<Scalar>,
+    #[serde(default)]
+    endpoint: Option<RawEndpoint>,
+    initial_state: SVec<Scalar>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBounds {
+    state: RawBox,
+    input: RawBox,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBox {
+    min: SVec<Scalar>,
+    max: SVec<Scalar>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWeights {
+    state: SVec<RawWeight>,
+    input: SVec<RawWeight>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEndpoint {
+    states: SVec<String>,
+}
+
+/// A validated model description: every expression evaluated, every dimension checked.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelSpec {
+    /// Model name (the folder name under `models/`).
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Sample period δ in seconds.
+    pub sample_period: f64,
+    /// Prediction horizon N in samples.
+    pub horizon: usize,
+    /// Parameters by name, sorted by name (the order of the CasADi parameter vector).
+    pub parameters: Vec<(String, f64)>,
+    /// State names.
+    pub states: Vec<String>,
+    /// Input names.
+    pub inputs: Vec<String>,
+    /// Lower state bounds.
+    pub state_min: Vec<f64>,
+    /// Upper state bounds.
+    pub state_max: Vec<f64>,
+    /// Lower input bounds.
+    pub input_min: Vec<f64>,
+    /// Upper input bounds.
+    pub input_max: Vec<f64>,
+    /// State weights; `None` is a free dimension.
+    pub state_weights: Vec<Option<f64>>,
+    /// Input weights; `None` is a free dimension.
+    pub input_weights: Vec<Option<f64>>,
+    /// Bound η₁ on the external disturbance, ‖e(t)‖ ≤ η₁.
+    pub disturbance_bound: f64,
+    /// Indices of the states that carry the endpoint position (empty: it is not a state).
+    pub position_states: Vec<usize>,
+    /// Initial state; `None` entries are endpoint states filled in from `endpoint(x0)`.
+    pub initial_state: Vec<Option<f64>>,
+}
+
+impl ModelSpec {
+    /// Number of states.
+    pub fn nx(&self) -> usize {
+        self.states.len()
+    }
+    /// Number of inputs.
+    pub fn nu(&self) -> usize {
+        self.inputs.len()
+    }
+    /// Number of parameters.
+    pub fn np(&self) -> usize {
+        self.parameters.len()
+    }
+}
+
+struct Ctx<'a> {
+    file: &'a Path,
+    diags: Vec<Diagnostic>,
+}
+
+impl Ctx<'_> {
+    fn err<T>(&mut self, at: &Spanned<T>, field: impl Into<String>, message: impl Into<String>) {
+        self.diags.push(Diagnostic {
+            file: self.file.to_owned(),
+            line: at.referenced.line() as usize,
+            column: at.referenced.column() as usize,
+            field: field.into(),
+            message: message.into(),
+        });
+    }
+
+    fn scalar(
+        &mut self,
+        s: &Spanned<Scalar>,
+        field: &str,
+        vars: &BTreeMap<String, f64>,
+    ) -> Option<f64> {
+        match &s.value {
+            Scalar::Number(v) if v.is_finite() => Some(*v),
+            Scalar::Number(v) => {
+                self.err(s, field, format!("value {v} is not finite"));
+                None
+            }
+            Scalar::Expr(text) => match expr::eval(text, vars) {
+                Ok(v) => Some(v),
+                Err(e) => {
+                    self.err(s, field, format!("cannot evaluate `{text}`: {e}"));
+                    None
+                }
+            },
+        }
+    }
+
+    fn vector(
+        &mut self,
+        v: &SVec<Scalar>,
+        field: &str,
+        names: &[String],
+        what: &str,
+        vars: &BTreeMap<String, f64>,
+    ) -> Option<Vec<f64>> {
+        if v.value.len() != names.len() {
+            self.err(
+                v,
+                field,
+                format!(
+                    "expected {} values (one per {what}: {}), got {}",
+                    names.len(),
+                    names.join(", "),
+                    v.value.len()
+                ),
+            );
+            return None;
+        }
+        let out: Vec<Option<f64>> = v
+            .value
+            .iter()
+            .enumerate()
+            .map(|(i, s)| self.scalar(s, &format!("{field}[{i}]"), vars))
+            .collect();
+        out.into_iter().collect()
+    }
+
+    fn weights(
+        &mut self,
+        v: &SVec<RawWeight>,
+        field: &str,
+        names: &[String],
+        what: &str,
+        vars: &BTreeMap<String, f64>,
+    ) -> Option<Vec<Option<f64>>> {
+        if v.value.len() != names.len() {
+            self.err(
+                v,
+                field,
+                format!(
+                    "expected {} weights (one per {what}: {}), got {}",
+                    names.len(),
+                    names.join(", "),
+                    v.value.len()
+                ),
+            );
+            return None;
+        }
+        let mut out = Vec::with_capacity(names.len());
+        let mut ok = true;
+        for (i, w) in v.value.iter().enumerate() {
+            let f = format!("{field}[{i}]");
+            match &w.value {
+                RawWeight::Free => out.push(None),
+                RawWeight::Value(s) => {
+                    let sp = Spanned {
+                        value: s.clone(),
+                        referenced: w.referenced,
+                        defined: w.defined,
+                    };
+                    match self.scalar(&sp, &f, vars) {
+                        Some(x) if x >= 0.0 => out.push(Some(x)),
+                        Some(x) => {
+                            self.err(
+                                w,
+                                &f,
+                                format!("weight {x} for {what} `{}` is negative", names[i]),
+                            );
+                            ok = false;
+                        }
+                        None => ok = false,
+                    }
+                }
+            }
+        }
+        ok.then_some(out)
+    }
+
+    fn names(&mut self, v: &SVec<String>, field: &str) -> Vec<String> {
+        let mut seen = BTreeMap::new();
+        for (i, n) in v.value.iter().enumerate() {
+            if !is_identifier(&n.value) {
+                self.err(
+                    n,
+                    format!("{field}[{i}]"),
+                    format!("`{}` is not a valid name (letters, digits, `_`; not starting with a digit)", n.value),
+                );
+            }
+            if seen.insert(n.value.clone(), i).is_some() {
+                self.err(
+                    n,
+                    format!("{field}[{i}]"),
+                    format!("duplicate name `{}`", n.value),
+                );
+            }
+        }
+        if v.value.is_empty() {
+            self.err(v, field, "must list at least one name");
+        }
+        v.value.iter().map(|n| n.value.clone()).collect()
+    }
+
+    fn min_max(&mut self, at: &RawBox, field: &str, names: &[String], lo: &[f64], hi: &[f64]) {
+        for i in 0..names.len() {
+            if lo[i] > hi[i] {
+                self.err(
+                    &at.min.value[i],
+                    format!("{field}.min[{i}]"),
+                    format!("min {} > max {} for `{}`", lo[i], hi[i], names[i]),
+                );
+            }
+        }
+    }
+}
+
+/// Whether `s` is a valid Rust/Python identifier in ASCII.
+pub fn is_identifier(s: &str) -> bool {
+    let mut c = s.chars();
+    matches!(c.next(), Some(ch) if ch.is_ascii_alphabetic() || ch == '_')
+        && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
+}
+
+/// Loads and validates `path`; `expected_name` is the folder name the file lives in.
+///
+/// # Errors
+/// [`SpecError::Invalid`] with every problem found, each naming line, field and value.
+pub fn load(path: &Path, expected_name: &str) -> Result<ModelSpec, SpecError> {
+    let text = std::fs::read_to_string(path).map_err(|source| SpecError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse(&text, path, expected_name)
+}
+
+/// Parses and validates YAML text (see [`load`]).
+///
+/// # Errors
+/// As [`load`].
+pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, SpecError> {
+    let raw: RawModel = serde_saphyr::from_str(text).map_err(|e| {
+        let (line, column) = e
+            .location()
+            .map_or((0, 0), |l| (l.line() as usize, l.column() as usize));
+        SpecError::Invalid(vec![Diagnostic {
+            file: path.to_owned(),
+            line,
+            column,
+            field: String::new(),
+            message: first_line_message(&e.to_string()),
+        }])
+    })?;
+    let mut cx = Ctx {
+        file: path,
+        diags: Vec::new(),
+    };
+
+    if raw.name.value != expected_name {
+        cx.err(
+            &raw.name,
+            "name",
+            format!(
+                "`{}` differs from the folder name `{expected_name}`",
+                raw.name.value
+            ),
+        );
+    }
+    let mut vars = BTreeMap::new();
+    let mut parameters = Vec::new();
+    for (k, v) in &raw.parameters {
+        let field = format!("parameters.{k}");
+        if !is_identifier(k) || matches!(k.as_str(), "pi" | "e") {
+            cx.err(v, &field, format!("`{k}` is not a valid parameter name"));
+            continue;
+        }
+        // Parameters may use constants but not each other, so their order never matters.
+        if let Some(x) = cx.scalar(v, &field, &BTreeMap::new()) {
+            vars.insert(k.clone(), x);
+            parameters.push((k.clone(), x));
+        }
+    }
+    let sample_period = cx.scalar(&raw.sample_period, "sample_period", &vars);
+    if let Some(d) = sample_period
+        && d <= 0.0
+    {
+        cx.err(
+            &raw.sample_period,
+            "sample_period",
+            format!("{d} must be > 0"),
+        );
+    }
+    let horizon = raw.horizon.value;
+    if horizon < 1 {
+        cx.err(&raw.horizon, "horizon", format!("{horizon} must be >= 1"));
+    }
+    let disturbance_bound = cx.scalar(&raw.disturbance_bound, "disturbance_bound", &vars);
+    if let Some(e) = disturbance_bound
+        && e < 0.0
+    {
+        cx.err(
+            &raw.disturbance_bound,
+            "disturbance_bound",
+            format!("{e} must be >= 0"),
+        );
+    }
+
+    let states = cx.names(&raw.states, "states");
+    let inputs = cx.names(&raw.inputs, "inputs");
+    let state_min = cx.vector(
+        &raw.bounds.state.min,
+        "bounds.state.min",
+        &states,
+        "state",
+        &vars,
+    );
+    let state_max = cx.vector(
+        &raw.bounds.state.max,
+        "bounds.state.max",
+        &states,
+        "state",
+        &vars,
+    );
+    let input_min = cx.vector(
+        &raw.bounds.input.min,
+        "bounds.input.min",
+        &inputs,
+        "input",
+        &vars,
+    );
+    let input_max = cx.vector(
+        &raw.bounds.input.max,
+        "bounds.input.max",
+        &inputs,
+        "input",
+        &vars,
+    );
+    if let (Some(lo), Some(hi)) = (&state_min, &state_max) {
+        cx.min_max(&raw.bounds.state, "bounds.state", &states, lo, hi);
+    }
+    if let (Some(lo), Some(hi)) = (&input_min, &input_max) {
+        cx.min_max(&raw.bounds.input, "bounds.input", &inputs, lo, hi);
+    }
+    let state_weights = cx.weights(&raw.weights.state, "weights.state", &states, "state", &vars);
+    let input_weights = cx.weights(&raw.weights.input, "weights.input", &inputs, "input", &vars);
+
+    let mut position_states = Vec::new();
+    if let Some(ep) = &raw.endpoint {
+        for (i, n) in ep.states.value.iter().enumerate() {
+            match states.iter().position(|s| *s == n.value) {
+                Some(k) if !position_states.contains(&k) => position_states.push(k),
+                Some(_) => cx.err(
+                    n,
+                    format!("endpoint.states[{i}]"),
+                    format!("`{}` listed twice", n.value),
+                ),
+                None => cx.err(
+                    n,
+                    format!("endpoint.states[{i}]"),
+                    format!(
+                        "`{}` is not a state (states: {})",
+                        n.value,
+                        states.join(", ")
+                    ),
+                ),
+            }
+        }
+        if ep.states.value.is_empty() {
+            cx.err(
+                &ep.states,
+                "endpoint.states",
+                "must list at least one state (or omit `endpoint`)",
+            );
+        }
+    }
+
+    let mut initial_state = Vec::new();
+    if raw.initial_state.value.len() != states.len() {
+        cx.err(
+            &raw.initial_state,
+            "initial_state",
+            format!(
+                "expected {} values (one per state: {}), got {}",
+                states.len(),
+                states.join(", "),
+                raw.initial_state.value.len()
+            ),
+        );
+    } else {
+        for (i, s) in raw.initial_state.value.iter().enumerate() {
+            let field = format!("initial_state[{i}]");
+            if s.value == Scalar::Expr("endpoint".to_owned()) {
+                if position_states.contains(&i) {
+                    initial_state.push(None);
+                } else {
+                    cx.err(
+                        s,
+                        &field,
+                        format!(
+                            "`endpoint` is allowed only for endpoint states, not `{}`",
+                            states[i]
+                        ),
+                    );
+                }
+                continue;
+            }
+            match cx.scalar(s, &field, &vars) {
+                Some(x) => {
+                    if let (Some(lo), Some(hi)) = (&state_min, &state_max)
+                        && !(lo[i]..=hi[i]).contains(&x)
+                    {
+                        cx.err(
+                            s,
+                            &field,
+                            format!(
+                                "{x} for `{}` lies outside its bounds [{}, {}]",
+                                states[i], lo[i], hi[i]
+                            ),
+                        );
+                    }
+                    initial_state.push(Some(x));
+                }
+                None => initial_state.push(None),
+            }
+        }
+    }
+
+    if !cx.diags.is_empty() {
+        return Err(SpecError::Invalid(cx.diags));
+    }
+    // Every `None` below was reported above, so these are all present.
+    let (Some(sample_period), Some(disturbance_bound)) = (sample_period, disturbance_bound) else {
+        return Err(missing(path));
+    };
+    let (Some(state_min), Some(state_max), Some(input_min), Some(input_max)) =
+        (state_min, state_max, input_min, input_max)
+    else {
+        return Err(missing(path));
+    };
+    let (Some(state_weights), Some(input_weights)) = (state_weights, input_weights) else {
+        return Err(missing(path));
+    };
+    Ok(ModelSpec {
+        name: raw.name.value,
+        description: raw.description,
+        sample_period,
+        horizon: usize::try_from(horizon).unwrap_or(1),
+        parameters,
+        states,
+        inputs,
+        state_min,
+        state_max,
+        input_min,
+        input_max,
+        state_weights,
+        input_weights,
+        disturbance_bound,
+        position_states,
+        initial_state,
+    })
+}
+
+fn missing(path: &Path) -> SpecError {
+    SpecError::Invalid(vec![Diagnostic {
+        file: path.to_owned(),
+        line: 0,
+        column: 0,
+        field: String::new(),
+        message: "internal: a value was missing without a diagnostic".to_owned(),
+    }])
+}
+
+/// serde-saphyr's message is `error: line L column C: message` followed by a source
+/// snippet; we print our own `file:line:col` prefix, so keep the message and the snippet.
+fn first_line_message(full: &str) -> String {
+    let mut lines = full.lines();
+    let first = lines.next().unwrap_or_default();
+    let msg = first
+        .split_once(": ")
+        .and_then(|(_, rest)| rest.split_once(": ").map(|(_, m)| m))
+        .unwrap_or(first);
+    let snippet: Vec<&str> = lines
+        .filter(|l| !l.trim_start().starts_with("-->"))
+        .collect();
+    if snippet.is_empty() {
+        msg.to_owned()
+    } else {
+        format!("{msg}\n{}", snippet.join("\n"))
+    }
+}

@@ -1,0 +1,84 @@
+//! The project-local Python environment with the pinned CasADi (`codegen/requirements.txt`).
+//!
+//! Created on first use at `<workspace>/.venv` from `python3` (or `$SMPC_BASE_PYTHON`),
+//! re-installed when the requirements file changes (a stamp file records its content).
+//! `$SMPC_PYTHON` names an interpreter to use instead, without installing anything.
+//! Creation holds a lock file so parallel tests never race on it.
+
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+/// Where the venv of workspace `root` lives.
+pub fn dir(root: &Path) -> PathBuf {
+    root.join(".venv")
+}
+
+fn python_in(venv: &Path) -> PathBuf {
+    venv.join("bin").join("python")
+}
+
+/// Returns a Python interpreter with the pinned requirements, creating the venv if needed.
+///
+/// # Errors
+/// When no base Python is found or `pip install` fails (the message says which).
+pub fn ensure(root: &Path) -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("SMPC_PYTHON") {
+        return Ok(PathBuf::from(p));
+    }
+    let req_path = root.join("codegen").join("requirements.txt");
+    let req =
+        fs::read_to_string(&req_path).with_context(|| format!("reading {}", req_path.display()))?;
+    let venv = dir(root);
+    let stamp = venv.join(".smpc-requirements");
+    let fresh = || fs::read_to_string(&stamp).is_ok_and(|s| s == req) && python_in(&venv).exists();
+    if fresh() {
+        return Ok(python_in(&venv));
+    }
+    let lock_path = root.join(".venv.lock");
+    let lock =
+        File::create(&lock_path).with_context(|| format!("creating {}", lock_path.display()))?;
+    lock.lock()
+        .with_context(|| format!("locking {}", lock_path.display()))?;
+    if fresh() {
+        return Ok(python_in(&venv));
+    }
+    let base = std::env::var("SMPC_BASE_PYTHON").unwrap_or_else(|_| "python3".to_owned());
+    eprintln!(
+        "smooth-mpc: creating {} with {base} and {}",
+        venv.display(),
+        req_path.display()
+    );
+    if !python_in(&venv).exists() {
+        run(
+            Command::new(&base).arg("-m").arg("venv").arg(&venv),
+            &format!("`{base} -m venv`"),
+        )?;
+    }
+    run(
+        Command::new(python_in(&venv))
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "-q",
+                "-r",
+            ])
+            .arg(&req_path),
+        "`pip install -r codegen/requirements.txt`",
+    )?;
+    fs::write(&stamp, &req).with_context(|| format!("writing {}", stamp.display()))?;
+    drop(lock);
+    Ok(python_in(&venv))
+}
+
+fn run(cmd: &mut Command, what: &str) -> Result<()> {
+    let status = cmd.status().with_context(|| format!("starting {what}"))?;
+    if !status.success() {
+        bail!("{what} failed with {status}");
+    }
+    Ok(())
+}
