@@ -126,7 +126,9 @@ def build(req):
 
 
 def raise_user(fname):
-    tb = traceback.format_exc()
+    # Drop this script's own frame: the user's file and line come first.
+    etype, value, tb = sys.exc_info()
+    tb = "".join(traceback.format_exception(etype, value, tb.tb_next if tb else None))
     print(f"model.py: {fname}(...) raised:\n{tb}", file=sys.stderr)
     sys.exit(2)
 

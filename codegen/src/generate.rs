@@ -197,9 +197,18 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir) -> Result<String> {
         let fun = ir.function(fname, n_out)?;
         bounds::certify(fun, kind, &dom, seed).with_context(|| format!("model `{}`", spec.name))
     };
-    let l1 = certify("jac_x", 1, NormKind::Spectral, 1)?;
-    let l2 = certify("jac_u", 1, NormKind::Spectral, 2)?;
-    let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, 3)?;
+    // The three bounds are independent: certify them on separate threads.
+    let (l1, l2, eta_r) = std::thread::scope(|s| {
+        let l1 = s.spawn(|| certify("jac_x", 1, NormKind::Spectral, 1));
+        let l2 = s.spawn(|| certify("jac_u", 1, NormKind::Spectral, 2));
+        let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, 3);
+        let join = |h: std::thread::ScopedJoinHandle<'_, Result<Bound>>| {
+            h.join()
+                .unwrap_or_else(|_| Err(anyhow!("bound certification panicked")))
+        };
+        (join(l1), join(l2), eta_r)
+    });
+    let (l1, l2, eta_r) = (l1?, l2?, eta_r?);
     let initial_state = resolve_initial_state(spec, ir, &params)?;
     let o = ModelOutput {
         spec,

@@ -276,8 +276,8 @@ mod tests {
             let a = Interval::new(c - w, c + w);
             let b = Interval::new(c * 0.5 - 0.1, c * 0.5 + 0.7);
             for t in [0.0, 0.25, 0.5, 0.9, 1.0] {
-                let x = a.lo + t * (a.hi - a.lo);
-                let y = b.lo + (1.0 - t) * (b.hi - b.lo);
+                let x = (a.lo + t * (a.hi - a.lo)).clamp(a.lo, a.hi);
+                let y = (b.lo + (1.0 - t) * (b.hi - b.lo)).clamp(b.lo, b.hi);
                 for op in UNARY {
                     let v = f64::apply(op, x, 0.0);
                     if v.is_finite() {

@@ -83,6 +83,10 @@ fn run(cli: Cli) -> Result<()> {
                     generate::list_models(&paths.models)?.join(", ")
                 ),
             };
+            // Validate every model.yaml before anything slow (the venv, CasADi) runs.
+            for n in &names {
+                generate::load_spec(&paths, n)?;
+            }
             let start = std::time::Instant::now();
             let stages = if rust_only {
                 Stages::RustOnly

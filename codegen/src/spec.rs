@@ -454,6 +454,10 @@ pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, 
             parameters.push((k.clone(), x));
         }
     }
+    if !cx.diags.is_empty() {
+        // Every later expression may use the parameters: report only the root cause.
+        return Err(SpecError::Invalid(cx.diags));
+    }
     let sample_period = cx.scalar(&raw.sample_period, "sample_period", &vars);
     if let Some(d) = sample_period
         && d <= 0.0

@@ -26,7 +26,8 @@ impl CscPattern {
     /// Whether entry (row, col) is a structural nonzero.
     #[must_use]
     pub fn contains(&self, row: usize, col: usize) -> bool {
-        col < self.cols && self.rowind[self.colptr[col]..self.colptr[col + 1]].contains(&row)
+        col < self.cols
+            && self.rowind[self.colptr[col]..self.colptr[col + 1]].contains(&row)
     }
 }
 /// A sound upper bound and the largest value sampled, so the gap shows how tight it is.

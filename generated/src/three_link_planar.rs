@@ -63,9 +63,19 @@ pub const INPUT_MAX: [f64; NU] = [
     0.19634954084936207f64,
 ];
 /// Stage-cost weight of each state; `None` is a free dimension.
-pub const STATE_WEIGHTS: [Option<f64>; NX] = [Some(0.1f64), Some(0.1f64), None, None, None];
+pub const STATE_WEIGHTS: [Option<f64>; NX] = [
+    Some(0.1f64),
+    Some(0.1f64),
+    None,
+    None,
+    None,
+];
 /// Stage-cost weight of each input; `None` is a free dimension.
-pub const INPUT_WEIGHTS: [Option<f64>; NU] = [Some(0.01f64), Some(0.01f64), Some(0.01f64)];
+pub const INPUT_WEIGHTS: [Option<f64>; NU] = [
+    Some(0.01f64),
+    Some(0.01f64),
+    Some(0.01f64),
+];
 /// Declared bound η₁ on the external disturbance, ‖e(t)‖ ≤ η₁.
 pub const DISTURBANCE_BOUND: f64 = 0.2f64;
 /// Indices of the states that carry the endpoint position, if it is part of the state.
@@ -184,7 +194,11 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
-pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NX> {
+pub fn jac_x(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SMatrix<f64, NX, NX> {
     let mut out = SMatrix::<f64, NX, NX>::zeros();
     let v0: f64 = u[0];
     let v1: f64 = p.l1;
@@ -229,7 +243,11 @@ pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
-pub fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NU> {
+pub fn jac_u(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SMatrix<f64, NX, NU> {
     let mut out = SMatrix::<f64, NX, NU>::zeros();
     let v0: f64 = p.l1;
     let v1: f64 = x[2];
@@ -417,11 +435,7 @@ pub static INFO: crate::ModelInfo = crate::ModelInfo {
     state_names: &STATE_NAMES,
     input_names: &INPUT_NAMES,
     param_names: &PARAM_NAMES,
-    param_values: &[
-        2.23606797749979f64,
-        2.23606797749979f64,
-        3.1622776601683795f64,
-    ],
+    param_values: &[2.23606797749979f64, 2.23606797749979f64, 3.1622776601683795f64],
     state_min: &STATE_MIN,
     state_max: &STATE_MAX,
     input_min: &INPUT_MIN,

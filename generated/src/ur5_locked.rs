@@ -33,7 +33,17 @@ pub const STATE_NAMES: [&str; NX] = ["px", "py", "pz", "q1", "q3", "q5"];
 /// Input names, in input order.
 pub const INPUT_NAMES: [&str; NU] = ["w1", "w3", "w5"];
 /// Parameter names, in the order of [`Params`]' fields.
-pub const PARAM_NAMES: [&str; NP] = ["a2", "a3", "d1", "d4", "d5", "d6", "q2", "q4", "q6"];
+pub const PARAM_NAMES: [&str; NP] = [
+    "a2",
+    "a3",
+    "d1",
+    "d4",
+    "d5",
+    "d6",
+    "q2",
+    "q4",
+    "q6",
+];
 /// Lower state bounds (the constraint box X).
 pub const STATE_MIN: [f64; NX] = [
     -1.1033499999999998f64,
@@ -65,10 +75,20 @@ pub const INPUT_MAX: [f64; NU] = [
     0.39269908169872414f64,
 ];
 /// Stage-cost weight of each state; `None` is a free dimension.
-pub const STATE_WEIGHTS: [Option<f64>; NX] =
-    [Some(0.1f64), Some(0.1f64), Some(0.1f64), None, None, None];
+pub const STATE_WEIGHTS: [Option<f64>; NX] = [
+    Some(0.1f64),
+    Some(0.1f64),
+    Some(0.1f64),
+    None,
+    None,
+    None,
+];
 /// Stage-cost weight of each input; `None` is a free dimension.
-pub const INPUT_WEIGHTS: [Option<f64>; NU] = [Some(0.01f64), Some(0.01f64), Some(0.01f64)];
+pub const INPUT_WEIGHTS: [Option<f64>; NU] = [
+    Some(0.01f64),
+    Some(0.01f64),
+    Some(0.01f64),
+];
 /// Declared bound η₁ on the external disturbance, ‖e(t)‖ ≤ η₁.
 pub const DISTURBANCE_BOUND: f64 = 0.02f64;
 /// Indices of the states that carry the endpoint position, if it is part of the state.
@@ -458,7 +478,11 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
-pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NX> {
+pub fn jac_x(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SMatrix<f64, NX, NX> {
     let mut out = SMatrix::<f64, NX, NX>::zeros();
     let v0: f64 = u[0];
     let v1: f64 = p.d6;
@@ -1096,7 +1120,11 @@ pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
-pub fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NU> {
+pub fn jac_u(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SMatrix<f64, NX, NU> {
     let mut out = SMatrix::<f64, NX, NU>::zeros();
     let v0: f64 = p.d6;
     let v1: f64 = x[5];

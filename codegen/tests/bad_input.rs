@@ -1,0 +1,302 @@
+//! Bad model input: a clear message naming file, line/field and value, a non-zero exit,
+//! and nothing written to the generated crate. Each case runs the real `cargo xtask
+//! codegen` binary on a copy of `three_link_planar` with one defect.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use smooth_mpc_codegen::generate::Paths;
+use smooth_mpc_codegen::venv;
+
+const MODEL: &str = "three_link_planar";
+
+struct Case {
+    _dir: tempfile::TempDir,
+    models: PathBuf,
+    out: PathBuf,
+}
+
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in fs::read_dir(&d).expect("readable") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), fs::read(&p).expect("readable"));
+            }
+        }
+    }
+    out
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    fs::create_dir_all(to).expect("mkdir");
+    for e in fs::read_dir(from).expect("readable") {
+        let p = e.expect("entry").path();
+        let dest = to.join(p.file_name().expect("name"));
+        if p.is_dir() {
+            copy_dir(&p, &dest);
+        } else {
+            fs::copy(&p, &dest).expect("copy");
+        }
+    }
+}
+
+/// A scratch copy of the model and of the generated crate.
+fn case() -> Case {
+    let ws = Paths::workspace();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let models = dir.path().join("models");
+    copy_dir(&ws.models.join(MODEL), &models.join(MODEL));
+    let out = dir.path().join("generated");
+    copy_dir(&ws.out, &out);
+    Case {
+        _dir: dir,
+        models,
+        out,
+    }
+}
+
+impl Case {
+    /// Replaces the first `from` by `to` in the model's `file`; returns the 1-based line
+    /// where the replacement starts.
+    fn edit(&self, file: &str, from: &str, to: &str) -> usize {
+        let p = self.models.join(MODEL).join(file);
+        let text = fs::read_to_string(&p).expect("readable");
+        let at = text
+            .find(from)
+            .unwrap_or_else(|| panic!("fixture lacks {from:?}"));
+        fs::write(&p, text.replacen(from, to, 1)).expect("writable");
+        1 + text[..at].matches('\n').count()
+    }
+
+    /// Runs codegen for `name`; asserts failure, no change under `out`, and returns stderr.
+    fn fails(&self, name: &str) -> String {
+        let before = snapshot(&self.out);
+        let python = venv::ensure(&Paths::workspace().root).expect("venv");
+        let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
+            .args(["codegen", name, "--models"])
+            .arg(&self.models)
+            .arg("--out")
+            .arg(&self.out)
+            .env("SMPC_PYTHON", python)
+            .output()
+            .expect("runs");
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(
+            !out.status.success(),
+            "codegen succeeded on bad input; stderr:\n{stderr}"
+        );
+        assert_eq!(out.status.code(), Some(1), "exit code; stderr:\n{stderr}");
+        assert!(!stderr.contains("panicked"), "panic:\n{stderr}");
+        assert!(
+            before == snapshot(&self.out),
+            "codegen wrote to the generated crate despite the error:\n{stderr}"
+        );
+        stderr
+    }
+}
+
+fn assert_has(stderr: &str, parts: &[&str]) {
+    for p in parts {
+        assert!(stderr.contains(p), "message lacks {p:?}:\n{stderr}");
+    }
+}
+
+#[test]
+fn the_unmodified_copy_generates_the_checked_in_file() {
+    // The fixture itself is good, so each failure below comes from its one defect.
+    let c = case();
+    let python = venv::ensure(&Paths::workspace().root).expect("venv");
+    let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
+        .args(["codegen", MODEL, "--models"])
+        .arg(&c.models)
+        .arg("--out")
+        .arg(&c.out)
+        .env("SMPC_PYTHON", python)
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let rel = format!("src/{MODEL}.rs");
+    let ours = fs::read_to_string(c.out.join(&rel)).expect("written");
+    let theirs = fs::read_to_string(Paths::workspace().out.join(&rel)).expect("checked in");
+    assert!(
+        ours == theirs,
+        "generating from a copy of models/{MODEL} differs from generated/{rel}"
+    );
+}
+
+#[test]
+fn missing_key() {
+    let c = case();
+    c.edit("model.yaml", "horizon: 30 ", "");
+    let e = c.fails(MODEL);
+    assert_has(&e, &["model.yaml:", "missing field `horizon`"]);
+}
+
+#[test]
+fn unknown_key() {
+    let c = case();
+    let line = c.edit("model.yaml", "horizon: 30 ", "horizon: 30\nhorizn: 31 ");
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:1", line + 1),
+            "unknown field `horizn`",
+        ],
+    );
+}
+
+#[test]
+fn wrong_dimension_of_a_bound() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "max: [pi/16, pi/16, pi/16]",
+        "max: [pi/16, pi/16]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:10"),
+            "field `bounds.input.max`",
+            "expected 3 values",
+            "got 2",
+        ],
+    );
+}
+
+#[test]
+fn wrong_dimension_of_a_weight() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "state: [0.1, 0.1, free, free, free]",
+        "state: [0.1, 0.1, free, free]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:10"),
+            "field `weights.state`",
+            "expected 5 weights",
+            "got 4",
+        ],
+    );
+}
+
+#[test]
+fn min_above_max() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "min: [-pi/16, -pi/16, -pi/16]",
+        "min: [-pi/16, 0.5, -pi/16]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:19"),
+            "field `bounds.input.min[1]`",
+            "min 0.5 > max 0.19634954084936207",
+            "`omega2`",
+        ],
+    );
+}
+
+#[test]
+fn bad_expression() {
+    let c = case();
+    let line = c.edit("model.yaml", "L3: sqrt(10)", "L3: sqrt(10) * L7");
+    let e = c.fails(MODEL);
+    assert!(
+        !e.contains("bounds.state"),
+        "only the root cause is reported:\n{e}"
+    );
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:7"),
+            "field `parameters.L3`",
+            "unknown name `L7`",
+        ],
+    );
+}
+
+#[test]
+fn script_that_raises() {
+    let c = case();
+    let line = c.edit(
+        "model.py",
+        "    th = x[2:5]\n",
+        "    th = x[2:5]\n    raise RuntimeError('boom in the model')\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "models/three_link_planar/model.py",
+            "CasADi export failed",
+            "RuntimeError: boom in the model",
+            &format!("line {}, in dynamics", line + 1),
+        ],
+    );
+    assert!(
+        !e.contains("export.py"),
+        "the traceback starts in the user's script:\n{e}"
+    );
+}
+
+#[test]
+fn script_with_wrong_shape() {
+    let c = case();
+    c.edit(
+        "model.py",
+        "return [px_dot, py_dot, u[0], u[1], u[2]]",
+        "return [px_dot, py_dot, u[0], u[1]]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "model.py",
+            "dynamics(x, u, p) returned shape (4, 1), expected (5, 1)",
+        ],
+    );
+}
+
+#[test]
+fn initial_state_contradicting_the_kinematics() {
+    // The paper's Eq. 43 prints p = (-1, 4) for angles whose endpoint is (0, 4).
+    let c = case();
+    c.edit(
+        "model.yaml",
+        "  - endpoint\n  - endpoint\n",
+        "  - -1\n  - 4\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &["field `initial_state[0]`", "px = -1 but endpoint(x0)[0] = "],
+    );
+}
+
+#[test]
+fn unknown_model_name() {
+    let c = case();
+    let e = c.fails("four_link_planar");
+    assert_has(
+        &e,
+        &["unknown model `four_link_planar`", "three_link_planar"],
+    );
+}
