@@ -88,6 +88,11 @@ impl Interval {
         }
     }
 
+    /// Width below `w` (false for NaN ends, so a broken interval is treated as wide).
+    fn narrower_than(self, w: f64) -> bool {
+        self.hi - self.lo < w
+    }
+
     fn clamp_below(self, min: f64) -> Interval {
         Interval::new(self.lo.max(min), self.hi.max(min))
     }
@@ -105,7 +110,7 @@ impl Interval {
     }
 
     fn sin(a: Interval) -> Interval {
-        if !(a.hi - a.lo < 2.0 * PI) {
+        if !a.narrower_than(2.0 * PI) {
             return Interval::new(-1.0, 1.0);
         }
         let (s1, s2) = (a.lo.sin(), a.hi.sin());
@@ -123,7 +128,7 @@ impl Interval {
     }
 
     fn cos(a: Interval) -> Interval {
-        if !(a.hi - a.lo < 2.0 * PI) {
+        if !a.narrower_than(2.0 * PI) {
             return Interval::new(-1.0, 1.0);
         }
         let (c1, c2) = (a.lo.cos(), a.hi.cos());
@@ -197,7 +202,7 @@ impl Arith for Interval {
             Op::Cos => Interval::cos(a),
             Op::Tan => {
                 let poles = Interval::new(a.lo, a.hi).hits(FRAC_PI_2, PI);
-                if poles || !(a.hi - a.lo < PI) {
+                if poles || !a.narrower_than(PI) {
                     Interval::ENTIRE
                 } else {
                     Interval::increasing(a, f64::tan)

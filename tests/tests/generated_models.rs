@@ -1,0 +1,229 @@
+//! The generated model code against finite differences and the certified bounds, for
+//! every built-in model: A, B, the Hessians and the endpoint Jacobian at 1000 seeded
+//! random points of the constraint box; the certified l1, l2, η_R against dense sampling.
+
+use nalgebra::{SMatrix, SVector};
+use smooth_mpc_tests::{Rng, spectral};
+
+/// Central-difference step, scaled per coordinate.
+fn step(v: f64) -> f64 {
+    1e-6 * (1.0 + v.abs())
+}
+
+/// ‖actual − expected‖_F ≤ rel · ‖expected‖_F + abs.
+fn assert_rel<const R: usize, const C: usize>(
+    actual: &SMatrix<f64, R, C>,
+    expected: &SMatrix<f64, R, C>,
+    rel: f64,
+    what: &str,
+) -> f64 {
+    let err = (actual - expected).norm();
+    let scale = expected.norm();
+    assert!(
+        err <= rel * scale + 1e-9,
+        "{what}: |error| = {err:e} vs |value| = {scale:e}\n{actual}\n{expected}"
+    );
+    if scale > 0.0 { err / scale } else { 0.0 }
+}
+
+macro_rules! model_tests {
+    ($m:ident) => {
+        mod $m {
+            use super::*;
+            use smooth_mpc_generated::$m as model;
+            use model::{NX, NU, NZ, NPOS, Params};
+
+            const POINTS: usize = 1000;
+            const SAMPLES: usize = 20_000;
+
+            fn point(rng: &mut Rng) -> (SVector<f64, NX>, SVector<f64, NU>) {
+                (rng.in_box(&model::STATE_MIN, &model::STATE_MAX), rng.in_box(&model::INPUT_MIN, &model::INPUT_MAX))
+            }
+
+            fn fd_jacobians(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> (SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
+                let mut a = SMatrix::<f64, NX, NX>::zeros();
+                let mut b = SMatrix::<f64, NX, NU>::zeros();
+                for j in 0..NX {
+                    let h = step(x[j]);
+                    let (mut xp, mut xm) = (*x, *x);
+                    xp[j] += h;
+                    xm[j] -= h;
+                    a.set_column(j, &((model::f(&xp, u, p) - model::f(&xm, u, p)) / (2.0 * h)));
+                }
+                for j in 0..NU {
+                    let h = step(u[j]);
+                    let (mut up, mut um) = (*u, *u);
+                    up[j] += h;
+                    um[j] -= h;
+                    b.set_column(j, &((model::f(x, &up, p) - model::f(x, &um, p)) / (2.0 * h)));
+                }
+                (a, b)
+            }
+
+            /// Row i of [A B] is ∇fᵢ in z; differentiate it by central differences.
+            fn fd_hessians(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> [SMatrix<f64, NZ, NZ>; NX] {
+                let grad = |x: &SVector<f64, NX>, u: &SVector<f64, NU>| {
+                    let (a, b) = (model::jac_x(x, u, p), model::jac_u(x, u, p));
+                    SMatrix::<f64, NX, NZ>::from_fn(|i, k| if k < NX { a[(i, k)] } else { b[(i, k - NX)] })
+                };
+                let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
+                for k in 0..NZ {
+                    let (mut xp, mut xm, mut up, mut um) = (*x, *x, *u, *u);
+                    let h = if k < NX { step(x[k]) } else { step(u[k - NX]) };
+                    if k < NX {
+                        xp[k] += h;
+                        xm[k] -= h;
+                    } else {
+                        up[k - NX] += h;
+                        um[k - NX] -= h;
+                    }
+                    let d = (grad(&xp, &up) - grad(&xm, &um)) / (2.0 * h);
+                    for (i, hi) in out.iter_mut().enumerate() {
+                        for r in 0..NZ {
+                            hi[(r, k)] = d[(i, r)];
+                        }
+                    }
+                }
+                out
+            }
+
+            fn eta_of(h: &[SMatrix<f64, NZ, NZ>; NX]) -> f64 {
+                h.iter().map(|m| spectral(m).powi(2)).sum::<f64>().sqrt()
+            }
+
+            #[test]
+            fn jacobians_and_hessians_match_finite_differences() {
+                let p = Params::NOMINAL;
+                let mut rng = Rng(0x5EED_0001);
+                let mut worst = [0.0f64; 4];
+                for _ in 0..POINTS {
+                    let (x, u) = point(&mut rng);
+                    let (a_fd, b_fd) = fd_jacobians(&x, &u, &p);
+                    worst[0] = worst[0].max(assert_rel(&model::jac_x(&x, &u, &p), &a_fd, 1e-6, "A = df/dx"));
+                    worst[1] = worst[1].max(assert_rel(&model::jac_u(&x, &u, &p), &b_fd, 1e-6, "B = df/du"));
+                    let h = model::hessians(&x, &u, &p);
+                    for (i, (hi, hi_fd)) in h.iter().zip(fd_hessians(&x, &u, &p).iter()).enumerate() {
+                        worst[2] = worst[2].max(assert_rel(hi, hi_fd, 1e-6, &format!("Hessian of f[{i}]")));
+                        assert_eq!(hi, &hi.transpose(), "Hessian of f[{i}] is symmetric");
+                    }
+                    let mut e_fd = SMatrix::<f64, NPOS, NX>::zeros();
+                    for j in 0..NX {
+                        let hj = step(x[j]);
+                        let (mut xp, mut xm) = (x, x);
+                        xp[j] += hj;
+                        xm[j] -= hj;
+                        e_fd.set_column(j, &((model::endpoint(&xp, &p) - model::endpoint(&xm, &p)) / (2.0 * hj)));
+                    }
+                    worst[3] = worst[3].max(assert_rel(&model::endpoint_jac(&x, &p), &e_fd, 1e-6, "d endpoint/dx"));
+                }
+                eprintln!("{}: worst relative FD error A {:.1e}, B {:.1e}, H {:.1e}, endpoint {:.1e}", model::NAME, worst[0], worst[1], worst[2], worst[3]);
+            }
+
+            #[test]
+            fn sparsity_patterns_hold_every_nonzero() {
+                let p = Params::NOMINAL;
+                let mut rng = Rng(0x5EED_0002);
+                for _ in 0..POINTS {
+                    let (x, u) = point(&mut rng);
+                    let (a, b) = (model::jac_x(&x, &u, &p), model::jac_u(&x, &u, &p));
+                    for ((r, c), v) in (0..NX).flat_map(|c| (0..NX).map(move |r| (r, c))).map(|rc| (rc, a[rc])) {
+                        assert!(v == 0.0 || model::JAC_X_PATTERN.contains(r, c), "A[{r},{c}] = {v} outside its pattern");
+                    }
+                    for ((r, c), v) in (0..NU).flat_map(|c| (0..NX).map(move |r| (r, c))).map(|rc| (rc, b[rc])) {
+                        assert!(v == 0.0 || model::JAC_U_PATTERN.contains(r, c), "B[{r},{c}] = {v} outside its pattern");
+                    }
+                }
+            }
+
+            #[test]
+            fn certified_bounds_dominate_dense_sampling_and_finite_differences() {
+                let p = Params::NOMINAL;
+                let b = model::BOUNDS;
+                let mut rng = Rng(0x5EED_0003);
+                let (mut l1, mut l2, mut eta) = (0.0f64, 0.0f64, 0.0f64);
+                for k in 0..SAMPLES {
+                    let (x, u) = point(&mut rng);
+                    l1 = l1.max(spectral(&model::jac_x(&x, &u, &p)));
+                    l2 = l2.max(spectral(&model::jac_u(&x, &u, &p)));
+                    eta = eta.max(eta_of(&model::hessians(&x, &u, &p)));
+                    if k < POINTS {
+                        let (a_fd, b_fd) = fd_jacobians(&x, &u, &p);
+                        l1 = l1.max(spectral(&a_fd));
+                        l2 = l2.max(spectral(&b_fd));
+                        eta = eta.max(eta_of(&fd_hessians(&x, &u, &p)));
+                    }
+                }
+                eprintln!(
+                    "{}: l1 {} >= {l1:.6}, l2 {} >= {l2:.6}, eta_R {} >= {eta:.6} (certified >= sampled here)",
+                    model::NAME, b.l1.certified, b.l2.certified, b.eta_r.certified
+                );
+                assert!(b.l1.certified >= l1, "l1 certified {} < sampled {l1}", b.l1.certified);
+                assert!(b.l2.certified >= l2, "l2 certified {} < sampled {l2}", b.l2.certified);
+                assert!(b.eta_r.certified >= eta, "eta_R certified {} < sampled {eta}", b.eta_r.certified);
+                for (name, c) in [("l1", b.l1), ("l2", b.l2), ("eta_R", b.eta_r)] {
+                    assert!(c.certified >= c.sampled && c.sampled > 0.0, "{name}: {c:?}");
+                }
+            }
+
+            #[test]
+            fn endpoint_states_follow_the_kinematics() {
+                let p = Params::NOMINAL;
+                let x0 = SVector::<f64, NX>::from(model::INITIAL_STATE);
+                let Some(pos) = model::POSITION_STATES else { return };
+                let e0 = model::endpoint(&x0, &p);
+                for (j, &i) in pos.iter().enumerate() {
+                    assert!((x0[i] - e0[j]).abs() < 1e-12, "x0[{i}] = {} but endpoint(x0)[{j}] = {}", x0[i], e0[j]);
+                }
+                // d/dt FK(q) = (dFK/dx) f(x, u): the endpoint rows of f are the kinematics.
+                let mut rng = Rng(0x5EED_0004);
+                for _ in 0..POINTS {
+                    let (x, u) = point(&mut rng);
+                    let fx = model::f(&x, &u, &p);
+                    let rate = model::endpoint_jac(&x, &p) * fx;
+                    for (j, &i) in pos.iter().enumerate() {
+                        assert!((fx[i] - rate[j]).abs() <= 1e-12 * (1.0 + rate[j].abs()), "f[{i}] = {} vs d endpoint/dt = {}", fx[i], rate[j]);
+                    }
+                }
+            }
+        }
+    };
+}
+
+model_tests!(three_link_planar);
+model_tests!(ur5_locked);
+
+/// The paper's arm has closed forms: with all links aligned and |ωᵢ| at the bound,
+/// sup‖A‖₂ = ω̄ (ΣLᵢ²)^½ and sup‖B‖₂ = (1 + ΣLᵢ²)^½ (B = [J; I], J of rank one).
+#[test]
+fn three_link_bounds_against_closed_forms() {
+    use smooth_mpc_generated::three_link_planar as m;
+    let sum_l2: f64 = 5.0 + 5.0 + 10.0;
+    let omega = std::f64::consts::PI / 16.0;
+    let (l1, l2) = (omega * sum_l2.sqrt(), (1.0 + sum_l2).sqrt());
+    let b = m::BOUNDS;
+    assert!(b.l1.certified >= l1 && b.l2.certified >= l2);
+    assert!(
+        (b.l1.sampled - l1).abs() < 1e-3 * l1,
+        "sampled l1 {} vs closed form {l1}",
+        b.l1.sampled
+    );
+    assert!(
+        (b.l2.sampled - l2).abs() < 1e-3 * l2,
+        "sampled l2 {} vs closed form {l2}",
+        b.l2.sampled
+    );
+    // Far below the paper's l1 = max Lᵢ = √10 (DESIGN.md §2), and within 10 % of the supremum.
+    assert!(b.l1.certified < 10f64.sqrt() / 3.0, "l1 {}", b.l1.certified);
+    assert!(b.l1.certified <= 1.1 * l1 && b.l2.certified <= 1.1 * l2);
+}
+
+#[test]
+fn three_link_initial_endpoint_is_the_papers_text() {
+    use smooth_mpc_generated::three_link_planar as m;
+    let x0 = SVector::<f64, { m::NX }>::from(m::INITIAL_STATE);
+    let p0 = m::endpoint(&x0, &m::Params::NOMINAL);
+    assert!(
+        (p0[0] - 0.0).abs() < 1e-12 && (p0[1] - 4.0).abs() < 1e-12,
+        "p0 = {p0}"
+    );
+}
