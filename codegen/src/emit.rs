@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use proc_macro2::{Literal, TokenStream};
+use proc_macro2::TokenStream;
 use quote::{format_ident, quote};
 
 use crate::bounds::Bound;
@@ -23,19 +23,7 @@ pub struct ModelOutput<'a> {
     pub initial_state: Vec<f64>,
 }
 
-/// A float literal (negative values as unary minus).
-pub fn float(v: f64) -> TokenStream {
-    let lit = Literal::f64_suffixed(v.abs());
-    if v.is_sign_negative() && v != 0.0 {
-        quote!(-#lit)
-    } else {
-        quote!(#lit)
-    }
-}
-
-fn usize_lit(v: usize) -> Literal {
-    Literal::usize_unsuffixed(v)
-}
+use smooth_mpc_qp_emit::{Csc, float, index as usize_lit};
 
 /// Rust field name of a parameter.
 pub fn param_field(name: &str) -> String {
@@ -123,10 +111,13 @@ fn body(
 }
 
 fn pattern(sp: &crate::ir::Sparsity) -> TokenStream {
-    let (rows, cols) = (usize_lit(sp.rows), usize_lit(sp.cols));
-    let colptr = sp.colind.iter().map(|&c| usize_lit(c));
-    let rowind = sp.row.iter().map(|&r| usize_lit(r));
-    quote!(crate::CscPattern { rows: #rows, cols: #cols, colptr: &[#(#colptr),*], rowind: &[#(#rowind),*] })
+    let csc = Csc {
+        rows: sp.rows,
+        cols: sp.cols,
+        colptr: sp.colind.clone(),
+        rowind: sp.row.clone(),
+    };
+    csc.to_tokens(&quote!(crate::CscPattern))
 }
 
 fn bound(b: &Bound) -> TokenStream {

@@ -154,8 +154,52 @@ fn run(cli: Cli) -> Result<()> {
                 ],
                 &[],
             )?;
-            step("the test suite", &["test", "--workspace"], &args)?;
+            // The test suite: stdout is echoed line by line and its `test result:` lines
+            // are summed, so the run ends with one plain total (the last binary cargo
+            // reports is often a doc-test target with 0 tests).
+            eprintln!("==> cargo test --workspace {}", args.join(" "));
+            let mut child = Command::new(&cargo)
+                .args(["test", "--workspace"])
+                .args(&args)
+                .current_dir(&paths.root)
+                .env("SMPC_PYTHON", &py)
+                .stdout(std::process::Stdio::piped())
+                .spawn()
+                .context("starting cargo test")?;
+            let mut totals = [0u64; 3];
+            if let Some(out) = child.stdout.take() {
+                for line in std::io::BufRead::lines(std::io::BufReader::new(out)) {
+                    let line = line?;
+                    println!("{line}");
+                    if let Some(rest) = line.strip_prefix("test result: ") {
+                        for (k, what) in ["passed", "failed", "ignored"].iter().enumerate() {
+                            totals[k] += count_before(rest, what);
+                        }
+                    }
+                }
+            }
+            let status = child.wait()?;
+            println!(
+                "summary: {} passed, {} failed, {} skipped",
+                totals[0], totals[1], totals[2]
+            );
+            if !status.success() {
+                bail!("the test suite failed ({status})");
+            }
             Ok(())
         }
     }
+}
+
+/// The number just before ` {what}` in a `test result:` line (`ok. 6 passed; 0 failed; ...`).
+fn count_before(line: &str, what: &str) -> u64 {
+    line.split(';')
+        .filter_map(|part| {
+            part.trim()
+                .trim_start_matches("ok. ")
+                .trim_start_matches("FAILED. ")
+                .strip_suffix(what)
+        })
+        .find_map(|n| n.trim().parse().ok())
+        .unwrap_or(0)
 }
