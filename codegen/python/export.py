@@ -56,6 +56,9 @@ def as_column(value, fname, rows, what):
 
 
 def export(fn, inputs):
+    # Common-subexpression elimination across all outputs, then the instruction list.
+    outs = ca.cse(fn.call(fn.sx_in()))
+    fn = ca.Function(fn.name(), fn.sx_in(), outs)
     instrs = []
     for k in range(fn.n_instructions()):
         op = fn.instruction_id(k)
