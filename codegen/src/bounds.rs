@@ -8,7 +8,11 @@
 //! encloses every entry of the matrix, so its magnitudes form a nonnegative matrix `M`
 //! with `|A| ≤ M` entrywise for every `A` in the sub-box, hence `‖A‖₂ ≤ ‖M‖₂`
 //! (Perron–Frobenius). `‖M‖₂²` = ρ(MᵀM) is bounded above by the Collatz–Wielandt ratio
-//! `maxᵢ (MᵀM v)ᵢ / vᵢ` for any positive `v`, computed with a rounding margin. A
+//! `maxᵢ (MᵀM v)ᵢ / vᵢ` for any positive `v`, computed with a rounding margin. As `|A|`
+//! loses the signs, the bound `‖A_mid‖₂ + ‖Δ‖₂` (midpoint matrix and entry radii) is used
+//! where smaller ([`enclosure_norm_upper`]), and the entries of a Jacobian are also
+//! enclosed by the centred form `A(c) + ∇A(box)·(z − c)` with `∇A` from the Hessians
+//! ([`Slope`]), so the overestimate shrinks quadratically with the sub-box. A
 //! branch-and-bound bisects the sub-box with the largest bound, splitting the widest
 //! dimension the function depends on, until the largest bound is within
 //! [`REL_TOL`] of the best value found at a point, or [`MAX_BOXES`] sub-boxes are used;
@@ -24,7 +28,7 @@ use std::collections::BinaryHeap;
 use nalgebra::DMatrix;
 
 use crate::interval::Interval;
-use crate::ir::{Arith, Function, Sparsity};
+use crate::ir::{Arith, Function, Op, Sparsity};
 
 /// Relative gap between certificate and best point value at which bisection stops.
 pub const REL_TOL: f64 = 1e-3;
@@ -103,8 +107,21 @@ impl Ord for Leaf {
     }
 }
 
+/// Derivatives of a Jacobian's entries, for the centred (mean-value) form: entry (i, j)
+/// of `∂f/∂x` (offset 0) or `∂f/∂u` (offset nx) has gradient row `offset + j` of the
+/// Hessian of fᵢ.
+pub struct Slope<'a> {
+    /// The IR function `hessians` (one output per state).
+    pub hessians: &'a Function,
+    /// 0 for `∂f/∂x`, nx for `∂f/∂u`.
+    pub offset: usize,
+}
+
 struct Evaluator<'a> {
     fun: &'a Function,
+    slope: Option<&'a Slope<'a>>,
+    /// For each Hessian output, the nonzero index of each (row, col), row-major.
+    hess_index: Vec<Vec<Option<usize>>>,
     kind: NormKind,
     nx: usize,
     p: &'a [f64],
@@ -115,9 +132,8 @@ struct Evaluator<'a> {
 }
 
 impl Evaluator<'_> {
-    fn split_args<'b, T: Copy>(&self, z: &'b [T], p: &'b [T]) -> Vec<&'b [T]> {
-        self.fun
-            .inputs
+    fn split_args<'b, T: Copy>(&self, fun: &Function, z: &'b [T], p: &'b [T]) -> Vec<&'b [T]> {
+        fun.inputs
             .iter()
             .map(|a| match a.as_str() {
                 "x" => &z[..self.nx],
@@ -134,15 +150,17 @@ impl Evaluator<'_> {
             .map(|(&l, &h)| Interval::new(l, h))
             .collect();
         let p: Vec<Interval> = self.p.iter().map(|&v| Interval::from_f64(v)).collect();
-        let args = self.split_args(&z, &p);
+        let args = self.split_args(self.fun, &z, &p);
         let mut work = std::mem::take(&mut self.iwork);
         let mut out = std::mem::take(&mut self.iout);
         self.fun.eval(&args, &mut work, &mut out);
+        if let Some(slope) = self.slope {
+            self.centred_form(slope, &z, &p, &mut work, &mut out);
+        }
         let mut total = 0.0f64;
         let mut result = 0.0f64;
         for (vals, sp) in out.iter().zip(&self.fun.outputs) {
-            let m = magnitudes(vals, sp);
-            let b = spectral_upper(&m);
+            let b = enclosure_norm_upper(vals, sp);
             match self.kind {
                 NormKind::Spectral => result = result.max(b),
                 NormKind::RootSumSquares => total += b * b,
@@ -156,8 +174,47 @@ impl Evaluator<'_> {
         }
     }
 
+    /// Intersects each entry's natural enclosure with A(c) + Σₖ ∂A/∂zₖ(box)·(zₖ − cₖ),
+    /// c the box centre: the overestimate then shrinks with the square of the width.
+    fn centred_form(
+        &self,
+        slope: &Slope<'_>,
+        z: &[Interval],
+        p: &[Interval],
+        work: &mut Vec<Interval>,
+        out: &mut [Vec<Interval>],
+    ) {
+        let c: Vec<Interval> = z
+            .iter()
+            .map(|i| Interval::from_f64(0.5 * (i.lo + i.hi)))
+            .collect();
+        let mut at_c = vec![Vec::new(); self.fun.outputs.len()];
+        self.fun
+            .eval(&self.split_args(self.fun, &c, p), work, &mut at_c);
+        let mut hess = vec![Vec::new(); slope.hessians.outputs.len()];
+        slope
+            .hessians
+            .eval(&self.split_args(slope.hessians, z, p), work, &mut hess);
+        let nz = z.len();
+        let dz: Vec<Interval> = z
+            .iter()
+            .zip(&c)
+            .map(|(&zi, &ci)| Interval::apply(Op::Sub, zi, ci))
+            .collect();
+        for (k, (r, col)) in self.fun.outputs[0].entries().into_iter().enumerate() {
+            let mut acc = at_c[0][k];
+            for (m, &d) in dz.iter().enumerate() {
+                if let Some(h) = self.hess_index[r][(slope.offset + col) * nz + m] {
+                    acc = Interval::apply(Op::Add, acc, Interval::apply(Op::Mul, hess[r][h], d));
+                }
+            }
+            let nat = out[0][k];
+            out[0][k] = Interval::new(nat.lo.max(acc.lo), nat.hi.min(acc.hi));
+        }
+    }
+
     fn point(&mut self, z: &[f64]) -> f64 {
-        let args = self.split_args(z, self.p);
+        let args = self.split_args(self.fun, z, self.p);
         let mut work = std::mem::take(&mut self.fwork);
         let mut out = std::mem::take(&mut self.fout);
         self.fun.eval(&args, &mut work, &mut out);
@@ -177,12 +234,30 @@ impl Evaluator<'_> {
     }
 }
 
-fn magnitudes(vals: &[Interval], sp: &Sparsity) -> DMatrix<f64> {
-    let mut m = DMatrix::zeros(sp.rows, sp.cols);
+/// An upper bound on ‖A‖₂ over every matrix `A` whose entries lie in the intervals `vals`:
+/// the smaller of ‖M‖₂ (M the entry magnitudes, which loses signs) and
+/// ‖A_mid‖₂ + ‖Δ‖₂ (midpoint matrix plus radii, which keeps them; triangle inequality
+/// and |E| ≤ Δ ⇒ ‖E‖₂ ≤ ‖Δ‖₂). ‖A_mid‖₂ comes from a backward-stable SVD, inflated by
+/// its error bound (a small multiple of eps·‖A_mid‖_F).
+pub fn enclosure_norm_upper(vals: &[Interval], sp: &Sparsity) -> f64 {
+    let mut mag = DMatrix::zeros(sp.rows, sp.cols);
+    let mut mid = DMatrix::zeros(sp.rows, sp.cols);
+    let mut rad = DMatrix::zeros(sp.rows, sp.cols);
     for (v, (r, c)) in vals.iter().zip(sp.entries()) {
-        m[(r, c)] = v.mag();
+        mag[(r, c)] = v.mag();
+        let m = 0.5 * v.lo + 0.5 * v.hi;
+        mid[(r, c)] = m;
+        rad[(r, c)] = (v.hi - m).max(m - v.lo).next_up();
     }
-    m
+    let by_magnitude = spectral_upper(&mag);
+    if !by_magnitude.is_finite() {
+        return by_magnitude;
+    }
+    let n = (sp.rows.max(sp.cols) + 1) as f64;
+    let sigma = mid.clone().singular_values().max();
+    let svd_error = 16.0 * n * n * f64::EPSILON * mid.norm();
+    let by_midpoint = ((sigma + svd_error) + spectral_upper(&rad)).next_up();
+    by_magnitude.min(by_midpoint)
 }
 
 fn dense(vals: &[f64], sp: &Sparsity) -> DMatrix<f64> {
@@ -239,7 +314,8 @@ impl SplitMix64 {
     }
 }
 
-/// Certifies and samples the norm of `fun`'s outputs over `dom`.
+/// Certifies and samples the norm of `fun`'s outputs over `dom`; `slope`, when given,
+/// tightens the enclosures of a Jacobian by the centred form.
 ///
 /// # Errors
 /// [`BoundError::Unbounded`] when no finite certificate is found.
@@ -247,6 +323,7 @@ pub fn certify(
     fun: &Function,
     kind: NormKind,
     dom: &Domain<'_>,
+    slope: Option<&Slope<'_>>,
     seed: u64,
 ) -> Result<Bound, BoundError> {
     let nx = dom.x.len();
@@ -265,8 +342,24 @@ pub fn certify(
         .filter(|&k| width0[k] > 0.0)
         .collect();
 
+    let nzt = dom.x.len() + dom.u.len();
+    let hess_index = slope.map_or_else(Vec::new, |s| {
+        s.hessians
+            .outputs
+            .iter()
+            .map(|sp| {
+                let mut idx = vec![None; nzt * nzt];
+                for (k, (r, c)) in sp.entries().into_iter().enumerate() {
+                    idx[r * nzt + c] = Some(k);
+                }
+                idx
+            })
+            .collect()
+    });
     let mut ev = Evaluator {
         fun,
+        slope,
+        hess_index,
         kind,
         nx,
         p: dom.p,
@@ -394,6 +487,39 @@ mod tests {
             let ub = spectral_upper(&m);
             assert!(ub >= exact, "{ub} < {exact}");
             assert!(ub <= exact * (1.0 + 1e-3) + 1e-300, "{ub} loose vs {exact}");
+        }
+    }
+
+    #[test]
+    fn enclosure_bound_holds_for_every_member_matrix() {
+        let mut rng = SplitMix64(5);
+        for _ in 0..300 {
+            let (r, c) = (
+                1 + (rng.next_f64() * 5.0) as usize,
+                1 + (rng.next_f64() * 5.0) as usize,
+            );
+            let sp = Sparsity {
+                rows: r,
+                cols: c,
+                colind: (0..=c).map(|j| j * r).collect(),
+                row: (0..c).flat_map(|_| 0..r).collect(),
+            };
+            let vals: Vec<Interval> = (0..r * c)
+                .map(|_| {
+                    let m = 4.0 * rng.next_f64() - 2.0;
+                    let w = rng.next_f64() * rng.next_f64();
+                    Interval::new(m - w, m + w)
+                })
+                .collect();
+            let ub = enclosure_norm_upper(&vals, &sp);
+            for _ in 0..50 {
+                let picked: Vec<f64> = vals
+                    .iter()
+                    .map(|v| v.lo + rng.next_f64() * (v.hi - v.lo))
+                    .collect();
+                let n = dense(&picked, &sp).singular_values().max();
+                assert!(n <= ub, "{n} > {ub}");
+            }
         }
     }
 

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result, anyhow, bail};
 
-use crate::bounds::{self, Bound, Domain, NormKind};
+use crate::bounds::{self, Bound, Domain, NormKind, Slope};
 use crate::emit::{self, ModelOutput};
 use crate::interval::Interval;
 use crate::ir::Ir;
@@ -193,15 +193,30 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir) -> Result<String> {
             .collect(),
         p: &params,
     };
-    let certify = |fname: &str, n_out: usize, kind: NormKind, seed: u64| -> Result<Bound> {
+    let hessians = ir.function("hessians", spec.nx())?;
+    let slope_x = Slope {
+        hessians,
+        offset: 0,
+    };
+    let slope_u = Slope {
+        hessians,
+        offset: spec.nx(),
+    };
+    let certify = |fname: &str,
+                   n_out: usize,
+                   kind: NormKind,
+                   slope: Option<&Slope<'_>>,
+                   seed: u64|
+     -> Result<Bound> {
         let fun = ir.function(fname, n_out)?;
-        bounds::certify(fun, kind, &dom, seed).with_context(|| format!("model `{}`", spec.name))
+        bounds::certify(fun, kind, &dom, slope, seed)
+            .with_context(|| format!("model `{}`", spec.name))
     };
     // The three bounds are independent: certify them on separate threads.
     let (l1, l2, eta_r) = std::thread::scope(|s| {
-        let l1 = s.spawn(|| certify("jac_x", 1, NormKind::Spectral, 1));
-        let l2 = s.spawn(|| certify("jac_u", 1, NormKind::Spectral, 2));
-        let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, 3);
+        let l1 = s.spawn(|| certify("jac_x", 1, NormKind::Spectral, Some(&slope_x), 1));
+        let l2 = s.spawn(|| certify("jac_u", 1, NormKind::Spectral, Some(&slope_u), 2));
+        let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, None, 3);
         let join = |h: std::thread::ScopedJoinHandle<'_, Result<Bound>>| {
             h.join()
                 .unwrap_or_else(|_| Err(anyhow!("bound certification panicked")))

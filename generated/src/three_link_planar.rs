@@ -116,11 +116,11 @@ impl Default for Params {
 /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
 pub const BOUNDS: crate::ModelBounds = crate::ModelBounds {
     l1: crate::CertifiedBound {
-        certified: 0.924993f64,
+        certified: 0.887932f64,
         sampled: 0.878101f64,
     },
     l2: crate::CertifiedBound {
-        certified: 4.64486f64,
+        certified: 4.58716f64,
         sampled: 4.58257f64,
     },
     eta_r: crate::CertifiedBound {

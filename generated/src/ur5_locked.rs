@@ -148,15 +148,15 @@ impl Default for Params {
 /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
 pub const BOUNDS: crate::ModelBounds = crate::ModelBounds {
     l1: crate::CertifiedBound {
-        certified: 0.784503f64,
+        certified: 0.784139f64,
         sampled: 0.387423f64,
     },
     l2: crate::CertifiedBound {
-        certified: 1.30798f64,
+        certified: 1.29397f64,
         sampled: 1.23527f64,
     },
     eta_r: crate::CertifiedBound {
-        certified: 2.22679f64,
+        certified: 2.13784f64,
         sampled: 1.04135f64,
     },
 };

@@ -212,9 +212,18 @@ fn three_link_bounds_against_closed_forms() {
         "sampled l2 {} vs closed form {l2}",
         b.l2.sampled
     );
-    // Far below the paper's l1 = max Lᵢ = √10 (DESIGN.md §2), and within 10 % of the supremum.
+    // Far below the paper's l1 = max Lᵢ = √10 (DESIGN.md §2), and within 2 % of the supremum.
     assert!(b.l1.certified < 10f64.sqrt() / 3.0, "l1 {}", b.l1.certified);
-    assert!(b.l1.certified <= 1.1 * l1 && b.l2.certified <= 1.1 * l2);
+    assert!(
+        b.l1.certified <= 1.02 * l1,
+        "l1 certified {} vs sup {l1}",
+        b.l1.certified
+    );
+    assert!(
+        b.l2.certified <= 1.02 * l2,
+        "l2 certified {} vs sup {l2}",
+        b.l2.certified
+    );
 }
 
 #[test]
