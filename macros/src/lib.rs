@@ -5,6 +5,8 @@
 //! call it directly. Today it holds the pieces both emitters need: float literals that
 //! round-trip exactly and compressed-column (CSC) sparsity patterns.
 
+pub mod ocp2;
+
 use proc_macro2::{Literal, TokenStream};
 use quote::quote;
 

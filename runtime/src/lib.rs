@@ -2,10 +2,24 @@
 //! `cargo xtask codegen` (see `shared/DESIGN.md` beside the repository).
 //!
 //! This crate owns the `smpc` binary. Today it lists the built-in models and reports
-//! their certified constants ([`check`]); the controllers, tube design and simulator
-//! build on the same model registry ([`models`]).
+//! their certified constants ([`check`]), and holds the sparse QP of OCP 2 ([`qp`]) with
+//! its warm Clarabel solver; the controllers, tube design and simulator build on these.
+
+// Lets `qp_layout!` expansions name `::smooth_mpc_runtime` inside this crate too.
+extern crate self as smooth_mpc_runtime;
 
 pub mod check;
+pub mod qp;
+
+/// The QP-layout proc-macro (see `macros/README.md`).
+pub use smooth_mpc_macros::qp_layout;
+
+/// Paths used by macro expansions; not part of the public API.
+#[doc(hidden)]
+pub mod __private {
+    pub use clarabel;
+    pub use nalgebra;
+}
 
 /// The generated model registry: one module per model plus [`models::MODELS`].
 pub use smooth_mpc_generated as models;
