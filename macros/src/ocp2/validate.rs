@@ -230,6 +230,7 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
                 "`m` = 0: the ahead-solve budget is at least one sample",
             );
         } else if let Some(h) = n
+            && h > 0
             && mm > h
         {
             errs.push(m_span, format!("`m` = {mm} exceeds `horizon` = {h}: the plan must cover the samples it is applied for"));
