@@ -262,3 +262,51 @@ fn the_macro_carries_its_dims() {
     assert_eq!(Dims::N_VAR, 31 * 5 + 30 * 3 + 1);
     assert_eq!(Dims::P_COLPTR.len(), Dims::N_VAR + 1);
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    qp_layout! { name = PropQp, nx = 5, nu = 3, horizon = 6, m = 2, state_bounds = [2, 3, 4], initial = cone, input = feedback }
+
+    /// Stage data from a flat list of arbitrary values (cycled), any sign and scale.
+    fn data_from(vals: &[f64]) -> Ocp2Data<5, 3> {
+        let mut it = vals.iter().copied().cycle();
+        let mut next = || it.next().unwrap_or(0.0);
+        let mut d = Ocp2Data::<5, 3>::new(6);
+        for k in 0..6 {
+            d.a[k] = SMatrix::from_fn(|_, _| next());
+            d.b[k] = SMatrix::from_fn(|_, _| next());
+            d.c[k] = SVector::from_fn(|_, _| next());
+            d.k[k] = SMatrix::from_fn(|_, _| next());
+            d.u_min[k] = SVector::from_fn(|_, _| next());
+            d.u_max[k] = SVector::from_fn(|_, _| next());
+        }
+        for k in 0..=6 {
+            d.x_ref[k] = SVector::from_fn(|_, _| next());
+            d.x_min[k] = SVector::from_fn(|_, _| next());
+            d.x_max[k] = SVector::from_fn(|_, _| next());
+        }
+        d.q = SVector::from_fn(|_, _| next());
+        d.r = SVector::from_fn(|_, _| next());
+        d.terminal_p = SMatrix::from_fn(|_, _| next());
+        d.terminal_factor = SMatrix::from_fn(|_, _| next());
+        d.eps = next();
+        d.x_hat = SVector::from_fn(|_, _| next());
+        d.r_init = next();
+        d.slack_weight = next();
+        d
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+        #[test]
+        fn random_stage_data_gives_equal_matrices(vals in prop::collection::vec(-1e3f64..1e3, 1..512)) {
+            let d = data_from(&vals);
+            let mut ours = PropQp::new();
+            ours.fill(&d);
+            let reference = qp::assemble(&PropQp::structure(), &d).expect("fits");
+            assert_same(&ours, &reference, "proptest");
+        }
+    }
+}

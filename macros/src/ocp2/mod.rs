@@ -728,3 +728,69 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
         }
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn structure(src: &str) -> syn::Result<Structure> {
+        let input: parse::Input = syn::parse_str(src)?;
+        validate::validate(&input, Span::call_site())
+    }
+
+    /// The smallest problem, derived by hand from the layout contract.
+    #[test]
+    fn one_state_one_input_one_stage_by_hand() {
+        let s = structure("name = T, nx = 1, nu = 1, horizon = 1, m = 1").expect("valid");
+        let sz = s.sizes();
+        assert_eq!((sz.n_var, sz.n_zero, sz.n_nonneg, sz.n_con), (4, 2, 5, 9));
+        let (p, a) = patterns(&s);
+        // z = (x0, v0, x1, sigma); rows: x0 = x̂ | dynamics | x1 ≤, −x1 ≤ | v0 ≤, −v0 ≤ | σ ≥ 0 | SOC(σ, L x1).
+        assert_eq!(a.colptr, [0, 2, 5, 9, 11]);
+        assert_eq!(a.rowind, [0, 1, 1, 4, 5, 1, 2, 3, 8, 6, 7]);
+        assert_eq!(p.colptr, [0, 1, 2, 3, 3]);
+        assert_eq!(p.rowind, [0, 1, 2]);
+    }
+
+    #[test]
+    fn feedback_couples_state_and_input_blocks() {
+        let s = structure(
+            "name = T, nx = 2, nu = 1, horizon = 2, m = 1, input = feedback, terminal = none",
+        )
+        .expect("valid");
+        let (p, a) = patterns(&s);
+        // Column v0 of P holds x0's two rows and its own diagonal.
+        assert_eq!(&p.rowind[p.colptr[2]..p.colptr[3]], &[0, 1, 2]);
+        // Column x0 of A: the initial equality, the dynamics (2 rows), then K on both
+        // input-bound rows of stage 0.
+        assert_eq!(a.colptr[1] - a.colptr[0], 1 + 2 + 2);
+    }
+
+    #[test]
+    fn expansion_of_bad_input_is_a_compile_error() {
+        let out = expand(quote!(name = T, nx = 5, nu = 3, horizon = 30, m = 31)).to_string();
+        assert!(
+            out.contains("compile_error") && out.contains("exceeds `horizon` = 30"),
+            "{out}"
+        );
+        let out = expand(quote!(name = T, nx = 5)).to_string();
+        assert!(
+            out.contains("missing `nu`")
+                && out.contains("missing `horizon`")
+                && out.contains("missing `m`"),
+            "{out}"
+        );
+    }
+
+    #[test]
+    fn expansion_defines_the_type_with_a_loop_over_stages() {
+        let out = expand(quote!(name = ArmQp, nx = 5, nu = 3, horizon = 30, m = 4)).to_string();
+        assert!(out.contains("pub struct ArmQp"));
+        assert!(
+            out.contains("for k in 1usize .. 30usize") || out.contains("for k in 1 .. 30"),
+            "{out}"
+        );
+        // The code stays small: the stage body is emitted once, not 30 times.
+        assert!(out.len() < 120_000, "expansion is {} bytes", out.len());
+    }
+}
