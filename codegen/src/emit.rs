@@ -253,6 +253,11 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
     let description = s.description.trim();
     let casadi = &o.ir.casadi;
     let fields2 = fields.clone();
+    let mac = format_ident!("{}_qp_layout", name);
+    let mac_doc = format!(
+        " `qp_layout!` with this model's dims filled in: `{name}_qp_layout!(name = MyQp, horizon = {}, m = 4)` (see `macros/README.md`).",
+        s.horizon
+    );
 
     let file = quote! {
         #head
@@ -376,6 +381,12 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
             let mut out = SMatrix::<f64, NPOS, NX>::zeros();
             #ej_body
             out
+        }
+
+        #[doc = #mac_doc]
+        #[macro_export]
+        macro_rules! #mac {
+            ($($arg:tt)*) => { ::smooth_mpc_runtime::qp_layout! { nx = #nx_l, nu = #nu_l, $($arg)* } };
         }
 
         /// Run-time description of this model, for listings and dynamic dispatch.

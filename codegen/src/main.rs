@@ -39,6 +39,8 @@ enum Cmd {
     },
     /// Create (or update) the project-local venv with the pinned CasADi.
     Venv,
+    /// Print the medians of the last `cargo bench` run (target/criterion) as Markdown tables.
+    BenchTable,
     /// Everything CI runs: fmt, clippy, the venv, then `cargo test --workspace`.
     Test {
         /// Extra arguments for `cargo test`.
@@ -110,6 +112,13 @@ fn run(cli: Cli) -> Result<()> {
                     start.elapsed().as_secs_f64()
                 );
             }
+            Ok(())
+        }
+        Cmd::BenchTable => {
+            print!(
+                "{}",
+                bench_table(&paths.root.join("target").join("criterion"))?
+            );
             Ok(())
         }
         Cmd::Venv => {
@@ -202,4 +211,101 @@ fn count_before(line: &str, what: &str) -> u64 {
         })
         .find_map(|n| n.trim().parse().ok())
         .unwrap_or(0)
+}
+
+/// Criterion medians as Markdown: one table per group, a row per parameter, a column per
+/// function, and the ratio of every other function to the first one.
+fn bench_table(dir: &std::path::Path) -> Result<String> {
+    use std::collections::BTreeMap;
+    use std::fmt::Write as _;
+    let mut groups: BTreeMap<String, BTreeMap<String, BTreeMap<String, f64>>> = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.ends_with("new/estimates.json") {
+                let rel: Vec<String> = p
+                    .strip_prefix(dir)
+                    .unwrap_or(&p)
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                    .collect();
+                // group/function[/param]/new/estimates.json
+                let (group, function, param) = match rel.len() {
+                    5 => (rel[0].clone(), rel[1].clone(), rel[2].clone()),
+                    4 => (rel[0].clone(), rel[1].clone(), String::new()),
+                    _ => continue,
+                };
+                let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p)?)?;
+                if let Some(m) = v["median"]["point_estimate"].as_f64() {
+                    groups
+                        .entry(group)
+                        .or_default()
+                        .entry(function)
+                        .or_default()
+                        .insert(param, m);
+                }
+            }
+        }
+    }
+    if groups.is_empty() {
+        bail!(
+            "no criterion results under {}; run `cargo bench` first",
+            dir.display()
+        );
+    }
+    let fmt_ns = |ns: f64| {
+        if ns >= 1e6 {
+            format!("{:.2} ms", ns / 1e6)
+        } else if ns >= 1e3 {
+            format!("{:.2} µs", ns / 1e3)
+        } else {
+            format!("{ns:.0} ns")
+        }
+    };
+    let mut out = String::new();
+    for (group, functions) in &groups {
+        let names: Vec<&String> = functions.keys().collect();
+        let mut params: Vec<&String> = functions.values().flat_map(|m| m.keys()).collect();
+        params.sort_by_key(|p| (p.parse::<f64>().unwrap_or(f64::MAX) as u64, (*p).clone()));
+        params.dedup();
+        let _ = writeln!(out, "\n### {group} (median)\n");
+        let mut head = String::from("| param |");
+        for n in &names {
+            let _ = write!(head, " {n} |");
+        }
+        for n in names.iter().skip(1) {
+            let _ = write!(head, " {n} / {} |", names[0]);
+        }
+        let _ = writeln!(out, "{head}");
+        let _ = writeln!(
+            out,
+            "|{}",
+            "---|".repeat(1 + names.len() + names.len().saturating_sub(1))
+        );
+        for p in params {
+            let mut row = format!("| {p} |");
+            let vals: Vec<Option<f64>> = names
+                .iter()
+                .map(|n| functions[*n].get(p).copied())
+                .collect();
+            for v in &vals {
+                let _ = write!(row, " {} |", v.map_or_else(|| "-".to_owned(), fmt_ns));
+            }
+            for v in vals.iter().skip(1) {
+                let r = match (v, vals[0]) {
+                    (Some(a), Some(b)) if b > 0.0 => format!("{:.2}", a / b),
+                    _ => "-".to_owned(),
+                };
+                let _ = write!(row, " {r} |");
+            }
+            let _ = writeln!(out, "{row}");
+        }
+    }
+    Ok(out)
 }

@@ -412,6 +412,13 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(1, 4)] = v25;
     out
 }
+/// `qp_layout!` with this model's dims filled in: `three_link_planar_qp_layout!(name = MyQp, horizon = 30, m = 4)` (see `macros/README.md`).
+#[macro_export]
+macro_rules! three_link_planar_qp_layout {
+    ($($arg:tt)*) => {
+        ::smooth_mpc_runtime::qp_layout! { nx = 5, nu = 3, $($arg)* }
+    };
+}
 /// Run-time description of this model, for listings and dynamic dispatch.
 pub static INFO: crate::ModelInfo = crate::ModelInfo {
     name: NAME,

@@ -2578,6 +2578,13 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(2, 5)] = v248;
     out
 }
+/// `qp_layout!` with this model's dims filled in: `ur5_locked_qp_layout!(name = MyQp, horizon = 30, m = 4)` (see `macros/README.md`).
+#[macro_export]
+macro_rules! ur5_locked_qp_layout {
+    ($($arg:tt)*) => {
+        ::smooth_mpc_runtime::qp_layout! { nx = 6, nu = 3, $($arg)* }
+    };
+}
 /// Run-time description of this model, for listings and dynamic dispatch.
 pub static INFO: crate::ModelInfo = crate::ModelInfo {
     name: NAME,

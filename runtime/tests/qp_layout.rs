@@ -310,3 +310,26 @@ mod properties {
         }
     }
 }
+
+/// One line per generated model: the wrapper fills in nx and nu.
+#[test]
+fn generated_models_invoke_the_macro_in_one_line() {
+    smooth_mpc_runtime::models::three_link_planar_qp_layout!(
+        name = ArmQp,
+        horizon = 30,
+        m = 4,
+        initial = cone
+    );
+    smooth_mpc_runtime::models::ur5_locked_qp_layout!(name = Ur5Qp, horizon = 30, m = 4);
+    use smooth_mpc_runtime::models::{three_link_planar as arm, ur5_locked as ur5};
+    assert_eq!((ArmQp::NX, ArmQp::NU), (arm::NX, arm::NU));
+    assert_eq!((Ur5Qp::NX, Ur5Qp::NU), (ur5::NX, ur5::NU));
+    let d = random_data::<{ arm::NX }, { arm::NU }>(30, 9);
+    let mut ours = ArmQp::new();
+    ours.fill(&d);
+    assert_same(
+        &ours,
+        &qp::assemble(&ArmQp::structure(), &d).expect("fits"),
+        "three_link_planar wrapper",
+    );
+}

@@ -8,7 +8,7 @@ use proc_macro::TokenStream;
 
 /// Defines a type holding the OCP 2 QP for the given structure; see `macros/README.md`.
 ///
-/// ```ignore
+/// ```text
 /// smooth_mpc_macros::qp_layout! {
 ///     name = ArmQp, nx = 5, nu = 3, horizon = 30, m = 4,
 ///     state_bounds = [2, 3, 4], initial = cone, terminal = ellipsoid,
