@@ -389,7 +389,7 @@ fn stage_fill(
         let base = index(r.start);
         let body = writes(buf, &m.src[r], &quote!(#base), s.input);
         let kk = index(k);
-        out.push(quote!({ let k: usize = #kk; #prelude #body }));
+        out.push(quote!({ let k: ::core::primitive::usize = #kk; #prelude #body }));
     }
     if first_loop_stage < s.n {
         let t0 = range(first_loop_stage);
@@ -436,7 +436,7 @@ fn stage_fill(
     let base = index(tail.start);
     let kk = index(s.n);
     let body = writes(buf, &m.src[tail], &quote!(#base), s.input);
-    out.push(quote!({ let k: usize = #kk; let _ = k; #body }));
+    out.push(quote!({ let k: ::core::primitive::usize = #kk; let _ = k; #body }));
     Ok(quote!(#(#out)*))
 }
 
@@ -481,13 +481,15 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     );
     let (n_pcp, n_acp) = (index(p.csc.colptr.len()), index(a.csc.colptr.len()));
     let na = quote!(#rt::__private::nalgebra);
+    let us = quote!(::core::primitive::usize);
+    let fl = quote!(::core::primitive::f64);
 
     let (a_prelude, p_prelude) = match s.input {
         InputMode::Nominal => (quote!(), quote!()),
         InputMode::Feedback => (
             quote!(let abar = d.a[k] + d.b[k] * d.k[k];),
             quote! {
-                let rk = #na::SMatrix::<f64, #nu, #nx>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
+                let rk = #na::SMatrix::<::core::primitive::f64, #nu, #nx>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
                 let hxx = d.k[k].transpose() * rk;
             },
         ),
@@ -598,38 +600,38 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
         /// pass into buffers allocated by [`Self::new`]; the patterns are constants.
         #[derive(Debug, Clone)]
         pub struct #name {
-            p_values: ::std::vec::Vec<f64>,
-            a_values: ::std::vec::Vec<f64>,
-            q_values: ::std::vec::Vec<f64>,
-            b_values: ::std::vec::Vec<f64>,
+            p_values: ::std::vec::Vec<#fl>,
+            a_values: ::std::vec::Vec<#fl>,
+            q_values: ::std::vec::Vec<#fl>,
+            b_values: ::std::vec::Vec<#fl>,
         }
 
         #[allow(clippy::identity_op, clippy::erasing_op, clippy::neg_multiply, clippy::too_many_lines, clippy::unreadable_literal, clippy::approx_constant)]
         impl #name {
             /// States.
-            pub const NX: usize = #nx;
+            pub const NX: #us = #nx;
             /// Inputs.
-            pub const NU: usize = #nu;
+            pub const NU: #us = #nu;
             /// Horizon N.
-            pub const N: usize = #n;
+            pub const N: #us = #n;
             /// Ahead-solve budget m.
-            pub const M: usize = #m;
+            pub const M: #us = #m;
             /// Variables.
-            pub const N_VAR: usize = #n_var;
+            pub const N_VAR: #us = #n_var;
             /// Constraint rows.
-            pub const N_CON: usize = #n_con;
+            pub const N_CON: #us = #n_con;
             /// Nonzeros of the upper triangle of P.
-            pub const P_NNZ: usize = #p_nnz;
+            pub const P_NNZ: #us = #p_nnz;
             /// Nonzeros of A.
-            pub const A_NNZ: usize = #a_nnz;
+            pub const A_NNZ: #us = #a_nnz;
             /// Column pointers of P (upper triangle).
-            pub const P_COLPTR: [usize; #n_pcp] = #pcp;
+            pub const P_COLPTR: [#us; #n_pcp] = #pcp;
             /// Row indices of P.
-            pub const P_ROWIND: [usize; #p_nnz] = #pri;
+            pub const P_ROWIND: [#us; #p_nnz] = #pri;
             /// Column pointers of A.
-            pub const A_COLPTR: [usize; #n_acp] = #acp;
+            pub const A_COLPTR: [#us; #n_acp] = #acp;
             /// Row indices of A.
-            pub const A_ROWIND: [usize; #a_nnz] = #ari;
+            pub const A_ROWIND: [#us; #a_nnz] = #ari;
 
             /// Zeroed value buffers (the only allocation; do it at set-up).
             #[must_use]
@@ -712,17 +714,17 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
         }
 
         impl #rt::qp::QpProblem for #name {
-            fn n_var(&self) -> usize { Self::N_VAR }
-            fn n_con(&self) -> usize { Self::N_CON }
-            fn p_colptr(&self) -> &[usize] { &Self::P_COLPTR }
-            fn p_rowind(&self) -> &[usize] { &Self::P_ROWIND }
-            fn a_colptr(&self) -> &[usize] { &Self::A_COLPTR }
-            fn a_rowind(&self) -> &[usize] { &Self::A_ROWIND }
-            fn p_values(&self) -> &::std::vec::Vec<f64> { &self.p_values }
-            fn a_values(&self) -> &::std::vec::Vec<f64> { &self.a_values }
-            fn q(&self) -> &::std::vec::Vec<f64> { &self.q_values }
-            fn b(&self) -> &::std::vec::Vec<f64> { &self.b_values }
-            fn cones(&self) -> ::std::vec::Vec<#rt::__private::clarabel::solver::SupportedConeT<f64>> {
+            fn n_var(&self) -> #us { Self::N_VAR }
+            fn n_con(&self) -> #us { Self::N_CON }
+            fn p_colptr(&self) -> &[#us] { &Self::P_COLPTR }
+            fn p_rowind(&self) -> &[#us] { &Self::P_ROWIND }
+            fn a_colptr(&self) -> &[#us] { &Self::A_COLPTR }
+            fn a_rowind(&self) -> &[#us] { &Self::A_ROWIND }
+            fn p_values(&self) -> &::std::vec::Vec<#fl> { &self.p_values }
+            fn a_values(&self) -> &::std::vec::Vec<#fl> { &self.a_values }
+            fn q(&self) -> &::std::vec::Vec<#fl> { &self.q_values }
+            fn b(&self) -> &::std::vec::Vec<#fl> { &self.b_values }
+            fn cones(&self) -> ::std::vec::Vec<#rt::__private::clarabel::solver::SupportedConeT<#fl>> {
                 ::std::vec![#(#cones),*]
             }
         }
