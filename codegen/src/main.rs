@@ -41,7 +41,7 @@ enum Cmd {
     Venv,
     /// Print the medians of the last `cargo bench` run (target/criterion) as Markdown tables.
     BenchTable,
-    /// Everything CI runs: fmt, clippy, the venv, then `cargo test --workspace`.
+    /// Everything CI runs: the venv, fmt, clippy, `cargo bench --no-run`, then `cargo test --workspace`.
     Test {
         /// Extra arguments for `cargo test`.
         #[arg(trailing_var_arg = true)]
