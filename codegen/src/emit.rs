@@ -383,6 +383,44 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
             out
         }
 
+        /// This model as a type, for code generic over models ([`crate::DynamicsModel`]),
+        /// evaluated at [`Params::NOMINAL`].
+        #[derive(Debug, Clone, Copy, Default)]
+        pub struct Model;
+
+        impl crate::DynamicsModel<NX, NU, NPOS> for Model {
+            const NAME: &'static str = NAME;
+            const SAMPLE_PERIOD: f64 = SAMPLE_PERIOD;
+            const N_HORIZON: usize = N_HORIZON;
+            const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+            const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+            const STATE_MIN: [f64; NX] = STATE_MIN;
+            const STATE_MAX: [f64; NX] = STATE_MAX;
+            const INPUT_MIN: [f64; NU] = INPUT_MIN;
+            const INPUT_MAX: [f64; NU] = INPUT_MAX;
+            const STATE_WEIGHTS: [Option<f64>; NX] = STATE_WEIGHTS;
+            const INPUT_WEIGHTS: [Option<f64>; NU] = INPUT_WEIGHTS;
+            const DISTURBANCE_BOUND: f64 = DISTURBANCE_BOUND;
+            const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
+            const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
+            const BOUNDS: crate::ModelBounds = BOUNDS;
+            fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
+                f(x, u, &Params::NOMINAL)
+            }
+            fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
+                jac_x(x, u, &Params::NOMINAL)
+            }
+            fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
+                jac_u(x, u, &Params::NOMINAL)
+            }
+            fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS> {
+                endpoint(x, &Params::NOMINAL)
+            }
+            fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
+                endpoint_jac(x, &Params::NOMINAL)
+            }
+        }
+
         #[doc = #mac_doc]
         #[macro_export]
         macro_rules! #mac {
@@ -523,6 +561,51 @@ pub fn lib_file(models: &[String]) -> String {
             pub disturbance_bound: f64,
             /// Certified l1, l2, η_R.
             pub bounds: ModelBounds,
+        }
+
+        /// A generated model as a type: dims as const parameters, functions at the nominal
+        /// parameters. Each model module defines `Model` implementing it.
+        pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
+            /// Model name.
+            const NAME: &'static str;
+            /// Sample period δ [s].
+            const SAMPLE_PERIOD: f64;
+            /// Horizon N.
+            const N_HORIZON: usize;
+            /// State names.
+            const STATE_NAMES: [&'static str; NX];
+            /// Input names.
+            const INPUT_NAMES: [&'static str; NU];
+            /// Lower state bounds.
+            const STATE_MIN: [f64; NX];
+            /// Upper state bounds.
+            const STATE_MAX: [f64; NX];
+            /// Lower input bounds.
+            const INPUT_MIN: [f64; NU];
+            /// Upper input bounds.
+            const INPUT_MAX: [f64; NU];
+            /// State weights (`None`: free).
+            const STATE_WEIGHTS: [Option<f64>; NX];
+            /// Input weights (`None`: free).
+            const INPUT_WEIGHTS: [Option<f64>; NU];
+            /// Declared disturbance bound η₁.
+            const DISTURBANCE_BOUND: f64;
+            /// Endpoint states, if the position is part of the state.
+            const POSITION_STATES: Option<[usize; NPOS]>;
+            /// Initial state.
+            const INITIAL_STATE: [f64; NX];
+            /// Certified l1, l2, η_R.
+            const BOUNDS: ModelBounds;
+            /// ẋ = f(x, u).
+            fn f(x: &nalgebra::SVector<f64, NX>, u: &nalgebra::SVector<f64, NU>) -> nalgebra::SVector<f64, NX>;
+            /// ∂f/∂x.
+            fn jac_x(x: &nalgebra::SVector<f64, NX>, u: &nalgebra::SVector<f64, NU>) -> nalgebra::SMatrix<f64, NX, NX>;
+            /// ∂f/∂u.
+            fn jac_u(x: &nalgebra::SVector<f64, NX>, u: &nalgebra::SVector<f64, NU>) -> nalgebra::SMatrix<f64, NX, NU>;
+            /// Endpoint position.
+            fn endpoint(x: &nalgebra::SVector<f64, NX>) -> nalgebra::SVector<f64, NPOS>;
+            /// ∂endpoint/∂x.
+            fn endpoint_jac(x: &nalgebra::SVector<f64, NX>) -> nalgebra::SMatrix<f64, NPOS, NX>;
         }
 
         /// Every built-in model, sorted by name.

@@ -90,6 +90,59 @@ pub struct ModelInfo {
     /// Certified l1, l2, η_R.
     pub bounds: ModelBounds,
 }
+/// A generated model as a type: dims as const parameters, functions at the nominal
+/// parameters. Each model module defines `Model` implementing it.
+pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// Model name.
+    const NAME: &'static str;
+    /// Sample period δ [s].
+    const SAMPLE_PERIOD: f64;
+    /// Horizon N.
+    const N_HORIZON: usize;
+    /// State names.
+    const STATE_NAMES: [&'static str; NX];
+    /// Input names.
+    const INPUT_NAMES: [&'static str; NU];
+    /// Lower state bounds.
+    const STATE_MIN: [f64; NX];
+    /// Upper state bounds.
+    const STATE_MAX: [f64; NX];
+    /// Lower input bounds.
+    const INPUT_MIN: [f64; NU];
+    /// Upper input bounds.
+    const INPUT_MAX: [f64; NU];
+    /// State weights (`None`: free).
+    const STATE_WEIGHTS: [Option<f64>; NX];
+    /// Input weights (`None`: free).
+    const INPUT_WEIGHTS: [Option<f64>; NU];
+    /// Declared disturbance bound η₁.
+    const DISTURBANCE_BOUND: f64;
+    /// Endpoint states, if the position is part of the state.
+    const POSITION_STATES: Option<[usize; NPOS]>;
+    /// Initial state.
+    const INITIAL_STATE: [f64; NX];
+    /// Certified l1, l2, η_R.
+    const BOUNDS: ModelBounds;
+    /// ẋ = f(x, u).
+    fn f(
+        x: &nalgebra::SVector<f64, NX>,
+        u: &nalgebra::SVector<f64, NU>,
+    ) -> nalgebra::SVector<f64, NX>;
+    /// ∂f/∂x.
+    fn jac_x(
+        x: &nalgebra::SVector<f64, NX>,
+        u: &nalgebra::SVector<f64, NU>,
+    ) -> nalgebra::SMatrix<f64, NX, NX>;
+    /// ∂f/∂u.
+    fn jac_u(
+        x: &nalgebra::SVector<f64, NX>,
+        u: &nalgebra::SVector<f64, NU>,
+    ) -> nalgebra::SMatrix<f64, NX, NU>;
+    /// Endpoint position.
+    fn endpoint(x: &nalgebra::SVector<f64, NX>) -> nalgebra::SVector<f64, NPOS>;
+    /// ∂endpoint/∂x.
+    fn endpoint_jac(x: &nalgebra::SVector<f64, NX>) -> nalgebra::SMatrix<f64, NPOS, NX>;
+}
 /// Every built-in model, sorted by name.
 pub static MODELS: [&ModelInfo; 2] = [&three_link_planar::INFO, &ur5_locked::INFO];
 /// The built-in model called `name`.

@@ -2578,6 +2578,42 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(2, 5)] = v248;
     out
 }
+/// This model as a type, for code generic over models ([`crate::DynamicsModel`]),
+/// evaluated at [`Params::NOMINAL`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Model;
+impl crate::DynamicsModel<NX, NU, NPOS> for Model {
+    const NAME: &'static str = NAME;
+    const SAMPLE_PERIOD: f64 = SAMPLE_PERIOD;
+    const N_HORIZON: usize = N_HORIZON;
+    const STATE_NAMES: [&'static str; NX] = STATE_NAMES;
+    const INPUT_NAMES: [&'static str; NU] = INPUT_NAMES;
+    const STATE_MIN: [f64; NX] = STATE_MIN;
+    const STATE_MAX: [f64; NX] = STATE_MAX;
+    const INPUT_MIN: [f64; NU] = INPUT_MIN;
+    const INPUT_MAX: [f64; NU] = INPUT_MAX;
+    const STATE_WEIGHTS: [Option<f64>; NX] = STATE_WEIGHTS;
+    const INPUT_WEIGHTS: [Option<f64>; NU] = INPUT_WEIGHTS;
+    const DISTURBANCE_BOUND: f64 = DISTURBANCE_BOUND;
+    const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
+    const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
+    const BOUNDS: crate::ModelBounds = BOUNDS;
+    fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
+        f(x, u, &Params::NOMINAL)
+    }
+    fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
+        jac_x(x, u, &Params::NOMINAL)
+    }
+    fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
+        jac_u(x, u, &Params::NOMINAL)
+    }
+    fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS> {
+        endpoint(x, &Params::NOMINAL)
+    }
+    fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
+        endpoint_jac(x, &Params::NOMINAL)
+    }
+}
 /// `qp_layout!` with this model's dims filled in: `ur5_locked_qp_layout!(name = MyQp, horizon = 30, m = 4)` (see `macros/README.md`).
 #[macro_export]
 macro_rules! ur5_locked_qp_layout {

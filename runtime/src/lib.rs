@@ -9,7 +9,10 @@
 extern crate self as smooth_mpc_runtime;
 
 pub mod check;
+pub mod linearise;
+pub mod plant;
 pub mod qp;
+pub mod rng;
 
 /// The QP-layout proc-macro (see `macros/README.md`).
 pub use smooth_mpc_macros::qp_layout;
