@@ -10,6 +10,7 @@ extern crate self as smooth_mpc_runtime;
 
 pub mod check;
 pub mod linearise;
+pub mod ocp;
 pub mod plant;
 pub mod qp;
 pub mod rng;

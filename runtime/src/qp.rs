@@ -155,6 +155,15 @@ pub trait QpProblem {
     fn cones(&self) -> Vec<SupportedConeT<f64>>;
 }
 
+/// A QP layout for OCP 2 data of dims (NX, NU): what `qp_layout!` types implement, so
+/// that solvers (OCP 1's SQP, the smooth controller) are generic over the layout.
+pub trait Ocp2Layout<const NX: usize, const NU: usize>: QpProblem {
+    /// Writes all values from `d` (no allocation for `qp_layout!` types).
+    fn fill_from(&mut self, d: &Ocp2Data<NX, NU>);
+    /// The structure of the layout.
+    fn layout_structure(&self) -> Ocp2Structure;
+}
+
 /// A QP built at run time by [`assemble`] (the reference for `qp_layout!`).
 #[derive(Debug, Clone)]
 pub struct AssembledQp {
@@ -540,6 +549,16 @@ impl QpSolver {
     /// Objective ½zᵀPz + qᵀz of the last solve.
     pub fn objective(&self) -> f64 {
         self.solver.solution.obj_val
+    }
+
+    /// Dual solution of the last solve, one entry per row (Clarabel's `z`).
+    pub fn duals(&self) -> &[f64] {
+        &self.solver.solution.z
+    }
+
+    /// Clarabel's own solve time of the last solve [s].
+    pub fn solve_time(&self) -> f64 {
+        self.solver.solution.solve_time
     }
 
     /// Interior-point iterations of the last solve.

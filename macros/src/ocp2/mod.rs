@@ -713,6 +713,15 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
             }
         }
 
+        impl #rt::qp::Ocp2Layout<#nx, #nu> for #name {
+            fn fill_from(&mut self, d: &#rt::qp::Ocp2Data<#nx, #nu>) {
+                self.fill(d);
+            }
+            fn layout_structure(&self) -> #rt::qp::Ocp2Structure {
+                Self::structure()
+            }
+        }
+
         impl #rt::qp::QpProblem for #name {
             fn n_var(&self) -> #us { Self::N_VAR }
             fn n_con(&self) -> #us { Self::N_CON }
