@@ -14,6 +14,7 @@ pub mod ocp;
 pub mod plant;
 pub mod qp;
 pub mod rng;
+pub mod tube;
 
 /// The QP-layout proc-macro (see `macros/README.md`).
 pub use smooth_mpc_macros::qp_layout;
