@@ -9,11 +9,14 @@
 extern crate self as smooth_mpc_runtime;
 
 pub mod check;
+pub mod controller;
 pub mod linearise;
 pub mod ocp;
 pub mod plant;
 pub mod qp;
 pub mod rng;
+pub mod sim;
+pub mod task;
 pub mod tube;
 
 /// The QP-layout proc-macro (see `macros/README.md`).

@@ -15,6 +15,23 @@ use smooth_mpc_generated::DynamicsModel;
 
 use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, default_settings};
 
+/// Predicted merit decrease, relative to 1 + |merit|, below which a point whose line search
+/// fails counts as stationary: a hundred times the QPs' duality-gap tolerance
+/// ([`QP_TOLERANCE`]), the accuracy to which their objective is known.
+pub const STATIONARY_DECREASE: f64 = 1e-8;
+
+/// Gap and feasibility tolerance of OCP 1's QPs (Clarabel's default is 1e-8); tighter, so
+/// that SQP steps are not dominated by interior-point inaccuracy near convergence.
+pub const QP_TOLERANCE: f64 = 1e-10;
+
+fn qp_settings() -> clarabel::solver::DefaultSettings<f64> {
+    let mut s = default_settings();
+    s.tol_gap_abs = QP_TOLERANCE;
+    s.tol_gap_rel = QP_TOLERANCE;
+    s.tol_feas = QP_TOLERANCE;
+    s
+}
+
 /// One RK4 shooting step over `dt` and its exact Jacobians ∂F/∂x, ∂F/∂u.
 pub fn rk4_with_jacobians<
     M: DynamicsModel<NX, NU, NPOS>,
@@ -304,7 +321,7 @@ where
                         );
                     }
                 },
-                slot @ None => match QpSolver::new(&self.layout, default_settings()) {
+                slot @ None => match QpSolver::new(&self.layout, qp_settings()) {
                     Ok(s) => slot.insert(s),
                     Err(_) => {
                         return self.report(
@@ -372,13 +389,29 @@ where
                 }
             };
             let Some(sig) = accepted else {
-                return self.report(Ocp1Status::LineSearchFailed, it, qp_iterations, last_step);
+                // No decrease at any step length. At a dynamically feasible point whose
+                // predicted decrease is at the QP's own accuracy, that is stationarity
+                // (the step left is interior-point noise in a flat direction).
+                let (_, defect) = self.defect_l1(&self.xs, &self.us);
+                if std::env::var_os("SMPC_DEBUG_SQP").is_some() {
+                    eprintln!(
+                        "  LS fail: phi0 {phi0:e} dphi {dphi:e} mu {mu:e} grad_d {grad_d:e} c0 {c0:e} step {step:e}"
+                    );
+                }
+                let status = if defect <= self.settings.tol_defect
+                    && dphi.abs() <= STATIONARY_DECREASE * (1.0 + phi0.abs())
+                {
+                    Ocp1Status::Converged
+                } else {
+                    Ocp1Status::LineSearchFailed
+                };
+                return self.report(status, it, qp_iterations, last_step);
             };
             std::mem::swap(&mut self.xs, &mut self.trial_x);
             std::mem::swap(&mut self.us, &mut self.trial_u);
             self.sigma = sig;
             let (_, defect) = self.defect_l1(&self.xs, &self.us);
-            if defect <= self.settings.tol_defect && step * alpha <= self.settings.tol_step {
+            if defect <= self.settings.tol_defect && step <= self.settings.tol_step {
                 return self.report(Ocp1Status::Converged, it, qp_iterations, step);
             }
         }

@@ -1,0 +1,105 @@
+//! Controllers (Algorithms 1–2): one trait, driven by the simulator (and later by the
+//! real-time scheduler).
+//!
+//! * [`ideal::Ideal`] — OCP 1 solved to convergence at every sample, applied at once.
+//! * [`time_triggered::TimeTriggered`] — the same OCP 1, its answer available m samples
+//!   after the state was sampled; the previous input is held meanwhile.
+
+pub mod ideal;
+pub mod time_triggered;
+
+use nalgebra::{SMatrix, SVector};
+use smooth_mpc_generated::DynamicsModel;
+
+use crate::qp::Ocp2Data;
+use crate::task::Task;
+
+/// What a controller did at one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Action<const NU: usize> {
+    /// The input applied over the next sample.
+    pub u: SVector<f64, NU>,
+    /// Wall time of the solve that finished at this sample, if one did [s].
+    pub solve_time: Option<f64>,
+    /// Whether the terminal slack of that solve was used (σ > [`SLACK_USED`]).
+    pub slack_used: bool,
+    /// Whether that solve failed and the documented fallback was applied.
+    pub fallback: bool,
+}
+
+/// σ above this counts as a use of the terminal slack.
+pub const SLACK_USED: f64 = 1e-6;
+
+/// A controller of a model with NX states and NU inputs.
+pub trait Controller<const NX: usize, const NU: usize> {
+    /// Name (`ideal`, `time-triggered`, `smooth`).
+    fn name(&self) -> &'static str;
+    /// The input for sample `k` at time `t` with measured state `x`.
+    fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU>;
+}
+
+/// Weight of the terminal cost on the endpoint, relative to the stage weight Q.
+pub const TERMINAL_WEIGHT_FACTOR: f64 = 10.0;
+/// Radius ε of the terminal ellipsoid on the endpoint [m].
+pub const TERMINAL_RADIUS: f64 = 0.1;
+/// Weight of the exact-penalty terminal slack σ.
+pub const SLACK_WEIGHT: f64 = 100.0;
+
+/// The OCP data shared by all controllers: weights, box bounds, and a terminal cost and
+/// ellipsoid on the endpoint states (the joint angles of the reach target are free).
+pub fn base_data<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    d: &mut Ocp2Data<NX, NU>,
+) {
+    let n = d.horizon();
+    d.q = SVector::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+    d.r = SVector::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+    for k in 0..=n {
+        d.x_min[k] = SVector::from(M::STATE_MIN);
+        d.x_max[k] = SVector::from(M::STATE_MAX);
+    }
+    for k in 0..n {
+        d.u_min[k] = SVector::from(M::INPUT_MIN);
+        d.u_max[k] = SVector::from(M::INPUT_MAX);
+    }
+    let mut p = SMatrix::<f64, NX, NX>::zeros();
+    let mut l = SMatrix::<f64, NX, NX>::zeros();
+    if let Some(pos) = M::POSITION_STATES {
+        for &i in &pos {
+            p[(i, i)] = TERMINAL_WEIGHT_FACTOR * d.q[i];
+            l[(i, i)] = 1.0;
+        }
+    }
+    d.terminal_p = p;
+    d.terminal_factor = l;
+    d.eps = TERMINAL_RADIUS;
+    d.slack_weight = SLACK_WEIGHT;
+}
+
+/// Writes the task's reference over the horizon starting at `t` into `d.x_ref`.
+pub fn set_reference<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    d: &mut Ocp2Data<NX, NU>,
+    task: &Task<NPOS>,
+    t: f64,
+) {
+    let n = d.horizon();
+    for k in 0..=n {
+        let p = task.reference(t + k as f64 * M::SAMPLE_PERIOD);
+        let mut r = SVector::<f64, NX>::zeros();
+        if let Some(pos) = M::POSITION_STATES {
+            for (j, &i) in pos.iter().enumerate() {
+                r[i] = p[j];
+            }
+        }
+        d.x_ref[k] = r;
+    }
+}

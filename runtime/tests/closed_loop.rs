@@ -1,0 +1,60 @@
+//! Closed loop on the paper's arm without disturbance: the ideal and time-triggered
+//! controllers (OCP 1 by SQP) against the plant.
+
+use nalgebra::SVector;
+use smooth_mpc_runtime::controller::ideal::Ideal;
+use smooth_mpc_runtime::controller::time_triggered::TimeTriggered;
+use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
+use smooth_mpc_runtime::ocp::Ocp1Settings;
+use smooth_mpc_runtime::plant::{Plant, PlantSettings};
+use smooth_mpc_runtime::sim::simulate;
+use smooth_mpc_runtime::task::Task;
+
+smooth_mpc_runtime::models::three_link_planar_qp_layout!(name = Ocp1Qp, horizon = 30, m = 4);
+
+fn settings() -> Ocp1Settings {
+    Ocp1Settings {
+        dt: arm::SAMPLE_PERIOD,
+        substeps: 4,
+        ..Ocp1Settings::default()
+    }
+}
+
+fn plant() -> Plant<Arm, 5, 3, 2> {
+    Plant::new(
+        SVector::from(arm::INITIAL_STATE),
+        PlantSettings {
+            substeps: 4,
+            ..PlantSettings::default()
+        },
+    )
+}
+
+#[test]
+fn ideal_reaches_the_target_and_time_triggered_pays_for_its_delay() {
+    let task = Task::Reach {
+        target: SVector::<f64, 2>::new(2.0, 6.0),
+    };
+    let mut ideal = Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings()).expect("layout");
+    let run = simulate(&mut ideal, &mut plant(), &task, 6.0, 0).expect("finite");
+    let s = &run.summary;
+    eprintln!("ideal: {s:?}");
+    assert!(s.final_pos_err <= 1e-3, "final error {}", s.final_pos_err);
+    assert_eq!(s.max_state_violation, 0.0);
+    assert_eq!(s.max_input_violation, 0.0);
+    assert_eq!(s.fallbacks, 0);
+
+    let mut tt =
+        TimeTriggered::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings(), 4).expect("layout");
+    let run_tt = simulate(&mut tt, &mut plant(), &task, 6.0, 0).expect("finite");
+    let t = &run_tt.summary;
+    eprintln!("time-triggered: {t:?}");
+    assert_eq!(t.max_state_violation, 0.0);
+    assert_eq!(t.max_input_violation, 0.0);
+    assert!(
+        t.total_cost >= 1.2 * s.total_cost,
+        "time-triggered J {} vs ideal {}",
+        t.total_cost,
+        s.total_cost
+    );
+}
