@@ -393,11 +393,6 @@ where
                 // predicted decrease is at the QP's own accuracy, that is stationarity
                 // (the step left is interior-point noise in a flat direction).
                 let (_, defect) = self.defect_l1(&self.xs, &self.us);
-                if std::env::var_os("SMPC_DEBUG_SQP").is_some() {
-                    eprintln!(
-                        "  LS fail: phi0 {phi0:e} dphi {dphi:e} mu {mu:e} grad_d {grad_d:e} c0 {c0:e} step {step:e}"
-                    );
-                }
                 let status = if defect <= self.settings.tol_defect
                     && dphi.abs() <= STATIONARY_DECREASE * (1.0 + phi0.abs())
                 {
