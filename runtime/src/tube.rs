@@ -2,33 +2,43 @@
 //! Riccati equation, with the uncontrollable directions handled explicitly.
 //!
 //! Models like the paper's arm carry the endpoint p = FK(θ) as extra states, so (A, B) is
-//! not stabilisable in every direction: the kinematic-consistency defect p − FK(θ) moves
-//! only with the disturbance, whatever the input. Such directions cannot be weighed in a
-//! Riccati equation (their cost would grow without bound), so:
+//! not stabilisable in every direction: the kinematic-consistency defect ξ = p − FK(θ)
+//! moves only with the disturbance, whatever the input. Such directions cannot be weighed
+//! in a Riccati equation (their cost would grow without bound), so:
 //!
-//! 1. the controllable subspace 𝒞 = range[B, AB, …, A^{n−1}B] is computed (its orthogonal
-//!    projector Π from the eigen-decomposition of the controllability Gramian-like
-//!    matrix C Cᵀ, rank by a relative tolerance);
-//! 2. the Riccati recursion runs on 𝒞 with Q projected, Q_𝒞 = Π Q Π, and P kept in 𝒞;
-//!    K = −(R + BᵀPB)⁻¹BᵀPA acts on the controllable components only;
-//! 3. [`Lqr`] reports the dimension of 𝒞, the spectral radius of A + BK on 𝒞 (the
-//!    stability of Theorem 1 (i)), and the largest |eigenvalue| of A on 𝒞⊥ (what the
-//!    tube must absorb without feedback).
+//! 1. the controllable subspace 𝒞 = range[B, AB, …, A^{n−1}B] is computed, and completed
+//!    to the whole space by *coordinate axes*, the `complement_first` states (the endpoint
+//!    states) tried first. For the arm the complement is spanned by the p axes, so the
+//!    split x = x_𝒞 + x_𝒰 is exactly (joint motion with its endpoint motion) + ξ;
+//! 2. the Riccati equation runs in coordinates z of 𝒞 (x_𝒞 = T z) with Q_z = TᵀQT plus an
+//!    explicit [`LqrSettings::redundancy_weight`] on z: the arm has three joints for a planar
+//!    endpoint, and the self-motion of the joints is invisible to Q; without this weight
+//!    that direction would be neutral (|λ| = 1) and the tube could not bound the joints;
+//! 3. K = K_z S, where S x = z reads the 𝒞-coordinates along the complement, so the
+//!    feedback ignores ξ (nothing can correct it) and P = Sᵀ P_z S.
 //!
-//! This is design-time code (set-up, not the control loop): the one eigen-decomposition
-//! and the norms of [`power_sum`] go through dynamic matrices.
+//! [`Lqr`] reports dim 𝒞, the spectral radius of A + BK on 𝒞 (Theorem 1 (i) there) and
+//! of A on the complement (what the tube absorbs without feedback).
+//!
+//! This is design-time code (set-up, not the control loop): rank decisions, inverses and
+//! eigenvalues go through dynamic matrices.
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{DMatrix, SMatrix, SVector};
 
 /// Settings of the Riccati iteration.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LqrSettings {
-    /// Relative eigenvalue tolerance that decides the rank of 𝒞.
+    /// Relative singular-value tolerance that decides the rank of 𝒞.
     pub rank_tol: f64,
     /// Relative change of P at which the iteration stops.
     pub tol: f64,
     /// Largest number of Riccati steps.
     pub max_iterations: usize,
+    /// Weight added to every 𝒞-coordinate, relative to the largest entry of Q (see the
+    /// module docs: it makes redundant self-motion asymptotically stable).
+    pub redundancy_weight: f64,
+    /// States whose axes complete 𝒞 first (the endpoint states).
+    pub complement_first: Vec<usize>,
 }
 
 impl Default for LqrSettings {
@@ -37,6 +47,8 @@ impl Default for LqrSettings {
             rank_tol: 1e-9,
             tol: 1e-12,
             max_iterations: 100_000,
+            redundancy_weight: 1e-2,
+            complement_first: Vec::new(),
         }
     }
 }
@@ -46,16 +58,16 @@ impl Default for LqrSettings {
 pub struct Lqr<const NX: usize, const NU: usize> {
     /// Feedback gain, u = K x.
     pub k: SMatrix<f64, NU, NX>,
-    /// Riccati solution on 𝒞 (the terminal weight of Eq. 12).
+    /// Riccati solution (the terminal weight of Eq. 12), zero on the complement.
     pub p: SMatrix<f64, NX, NX>,
-    /// Orthogonal projector onto the controllable subspace 𝒞.
+    /// Projector onto 𝒞 along the coordinate complement.
     pub controllable: SMatrix<f64, NX, NX>,
     /// dim 𝒞.
     pub rank: usize,
     /// Spectral radius of A + BK restricted to 𝒞 (< 1: Theorem 1 (i) holds there).
     pub closed_loop_radius: f64,
-    /// Largest |eigenvalue| of the compression of A to 𝒞⊥ (1 for the arm's consistency
-    /// directions), 0 when 𝒞 is everything.
+    /// Spectral radius of A on the complement (1 for the arm's consistency defect), 0 when
+    /// 𝒞 is everything.
     pub uncontrollable_radius: f64,
     /// Riccati iterations used.
     pub iterations: usize,
@@ -75,6 +87,12 @@ pub fn spectral_radius<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
         .fold(0.0, f64::max)
 }
 
+fn rank(m: &DMatrix<f64>, tol: f64) -> usize {
+    let sv = m.clone().singular_values();
+    let top = sv.max();
+    sv.iter().filter(|&&s| s > tol * top.max(1e-300)).count()
+}
+
 /// Designs K and P for x⁺ = A x + B u with stage cost xᵀQx + uᵀRu (R ≻ 0).
 pub fn lqr<const NX: usize, const NU: usize>(
     a: &SMatrix<f64, NX, NX>,
@@ -83,37 +101,81 @@ pub fn lqr<const NX: usize, const NU: usize>(
     r: &SMatrix<f64, NU, NU>,
     settings: &LqrSettings,
 ) -> Lqr<NX, NU> {
-    // Controllable subspace: range of C Cᵀ = Σ AⁱB Bᵀ(Aⁱ)ᵀ.
-    let mut gram = SMatrix::<f64, NX, NX>::zeros();
+    let dyn_ = |m: &dyn Fn(usize, usize) -> f64, rows: usize, cols: usize| {
+        DMatrix::from_fn(rows, cols, |i, j| m(i, j))
+    };
+    // Orthonormal basis of 𝒞 from the SVD of the controllability matrix.
+    let mut ctrb = DMatrix::<f64>::zeros(NX, NX * NU);
     let mut aib = *b;
-    for _ in 0..NX {
-        gram += aib * aib.transpose();
+    for i in 0..NX {
+        for c in 0..NU {
+            for row in 0..NX {
+                ctrb[(row, i * NU + c)] = aib[(row, c)];
+            }
+        }
         aib = a * aib;
     }
-    // (Design time, not the control loop: nalgebra's generic-size decompositions need
-    // typenum bounds, so this one eigen-decomposition goes through a dynamic matrix.)
-    let eig = nalgebra::DMatrix::from_fn(NX, NX, |i, j| gram[(i, j)]).symmetric_eigen();
-    let top = eig.eigenvalues.amax();
-    let mut proj = SMatrix::<f64, NX, NX>::zeros();
-    let mut rank = 0;
-    for i in 0..NX {
-        if eig.eigenvalues[i] > settings.rank_tol * top {
-            let v = SVector::<f64, NX>::from_fn(|r, _| eig.eigenvectors[(r, i)]);
-            proj += v * v.transpose();
-            rank += 1;
+    let svd = ctrb.clone().svd(true, false);
+    let top = svd.singular_values.max();
+    let rk = svd
+        .singular_values
+        .iter()
+        .filter(|&&s| s > settings.rank_tol * top.max(1e-300))
+        .count();
+    let mut basis = DMatrix::<f64>::zeros(NX, NX);
+    if let Some(uu) = &svd.u {
+        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+        order.sort_by(|&i, &j| svd.singular_values[j].total_cmp(&svd.singular_values[i]));
+        for (c, &i) in order.iter().take(rk).enumerate() {
+            basis.set_column(c, &uu.column(i));
         }
     }
-    let qc = proj * q * proj;
-    let mut p = qc;
-    let mut k = SMatrix::<f64, NU, NX>::zeros();
+    // Complete with coordinate axes, the preferred ones first.
+    let mut axes: Vec<usize> = settings
+        .complement_first
+        .iter()
+        .copied()
+        .filter(|&i| i < NX)
+        .collect();
+    axes.extend((0..NX).filter(|i| !settings.complement_first.contains(i)));
+    let mut cols = rk;
+    for &i in &axes {
+        if cols == NX {
+            break;
+        }
+        basis[(i, cols)] = 1.0;
+        if rank(&basis.columns(0, cols + 1).into_owned(), settings.rank_tol) == cols + 1 {
+            cols += 1;
+        } else {
+            basis[(i, cols)] = 0.0;
+        }
+    }
+    let inv = basis
+        .clone()
+        .try_inverse()
+        .unwrap_or_else(|| DMatrix::identity(NX, NX));
+    // x_𝒞 = T z with T the first rk columns; z = S x with S the first rk rows of the inverse.
+    let t = basis.columns(0, rk).into_owned();
+    let s_rows = inv.rows(0, rk).into_owned();
+    let ad = dyn_(&|i, j| a[(i, j)], NX, NX);
+    let bd = dyn_(&|i, j| b[(i, j)], NX, NU);
+    let qd = dyn_(&|i, j| q[(i, j)], NX, NX);
+    let rd = dyn_(&|i, j| r[(i, j)], NU, NU);
+    let az = &s_rows * &ad * &t;
+    let bz = &s_rows * &bd;
+    let qmax = q.amax().max(1e-300);
+    let qz =
+        t.transpose() * &qd * &t + DMatrix::identity(rk, rk) * (settings.redundancy_weight * qmax);
+    let mut p = qz.clone();
+    let mut kz = DMatrix::<f64>::zeros(NU, rk);
     let (mut iterations, mut converged) = (0, false);
     for it in 1..=settings.max_iterations {
-        let s = r + b.transpose() * p * b;
-        let Some(s_inv) = s.try_inverse() else { break };
-        k = -(s_inv * b.transpose() * p * a);
-        let next = qc + a.transpose() * p * a + a.transpose() * p * b * k;
-        let next = proj * (0.5 * (next + next.transpose())) * proj;
-        let change = (next - p).norm() / next.norm().max(1e-300);
+        let sm = &rd + bz.transpose() * &p * &bz;
+        let Some(sinv) = sm.try_inverse() else { break };
+        kz = -(sinv * bz.transpose() * &p * &az);
+        let next = &qz + az.transpose() * &p * &az + az.transpose() * &p * &bz * &kz;
+        let next = (&next + next.transpose()) * 0.5;
+        let change = (&next - &p).norm() / next.norm().max(1e-300);
         p = next;
         iterations = it;
         if change < settings.tol {
@@ -121,23 +183,37 @@ pub fn lqr<const NX: usize, const NU: usize>(
             break;
         }
     }
-    let s = r + b.transpose() * p * b;
-    if let Some(s_inv) = s.try_inverse() {
-        k = -(s_inv * b.transpose() * p * a) * proj;
-    }
-    let acl = a + b * k;
-    let closed_loop_radius = spectral_radius(&(proj * acl * proj));
-    let perp = SMatrix::<f64, NX, NX>::identity() - proj;
-    let uncontrollable_radius = if rank == NX {
+    let kfull = &kz * &s_rows;
+    let pfull = s_rows.transpose() * &p * &s_rows;
+    let proj = &t * &s_rows;
+    let k = SMatrix::<f64, NU, NX>::from_fn(|i, j| kfull[(i, j)]);
+    let controllable = SMatrix::<f64, NX, NX>::from_fn(|i, j| proj[(i, j)]);
+    let acl_z = &az + &bz * &kz;
+    let closed_loop_radius = if rk == 0 {
         0.0
     } else {
-        spectral_radius(&(perp * a * perp))
+        acl_z
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
+    };
+    let uncontrollable_radius = if rk == NX {
+        0.0
+    } else {
+        let tu = basis.columns(rk, NX - rk).into_owned();
+        let su = inv.rows(rk, NX - rk).into_owned();
+        (su * &ad * tu)
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
     };
     Lqr {
         k,
-        p,
-        controllable: proj,
-        rank,
+        p: SMatrix::from_fn(|i, j| pfull[(i, j)]),
+        controllable,
+        rank: rk,
         closed_loop_radius,
         uncontrollable_radius,
         iterations,
@@ -184,7 +260,11 @@ mod tests {
         let b = SMatrix::<f64, 2, 1>::new(0.5 * dt * dt, dt);
         let q = SMatrix::<f64, 2, 2>::identity();
         let r = SMatrix::<f64, 1, 1>::new(0.1);
-        let l = lqr(&a, &b, &q, &r, &LqrSettings::default());
+        let settings = LqrSettings {
+            redundancy_weight: 0.0,
+            ..LqrSettings::default()
+        };
+        let l = lqr(&a, &b, &q, &r, &settings);
         assert!(l.converged && l.rank == 2);
         assert!(l.closed_loop_radius < 1.0);
         // P solves the DARE: P = Q + AᵀPA − AᵀPB(R + BᵀPB)⁻¹BᵀPA.
@@ -210,37 +290,58 @@ mod tests {
         let r = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::from(
             arm::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)),
         ));
-        let l = lqr(&d.a, &d.b, &q, &r, &LqrSettings::default());
+        let settings = LqrSettings {
+            complement_first: vec![0, 1],
+            ..LqrSettings::default()
+        };
+        let l = lqr(&d.a, &d.b, &q, &r, &settings);
         assert_eq!(
             l.rank, 3,
             "controllable subspace = range(B): the joint motions"
         );
         assert!(
             (l.uncontrollable_radius - 1.0).abs() < 1e-9,
-            "consistency directions are neutral: {}",
+            "the consistency defect is neutral: {}",
             l.uncontrollable_radius
         );
         assert!(l.converged);
-        // The feedback sees only controllable components and the endpoint error moves
-        // towards zero under it; self-motion of the redundant joints is not weighed, so
-        // the radius on 𝒞 is at most 1 (exactly 1 along the self-motion direction).
-        assert!((l.k * (SMatrix::identity() - l.controllable)).norm() < 1e-12);
+        // With the redundancy weight the closed loop is strictly stable on 𝒞 …
+        assert!(l.closed_loop_radius < 1.0, "{}", l.closed_loop_radius);
+        // … and K ignores the consistency defect ξ = p − FK(θ): a pure endpoint offset.
+        let xi = SVector::<f64, 5>::new(0.3, -0.2, 0.0, 0.0, 0.0);
         assert!(
-            l.closed_loop_radius <= 1.0 + 1e-9,
-            "{}",
+            (l.k * xi).norm() < 1e-12,
+            "K reacts to the uncorrectable defect: {}",
+            l.k * xi
+        );
+        // A joint error (with its endpoint motion) decays under A + BK.
+        let e0 = d.b * SVector::<f64, 3>::new(0.3, -0.2, 0.1);
+        let mut e = e0;
+        for _ in 0..200 {
+            e = (d.a + d.b * l.k) * e;
+        }
+        assert!(
+            e.norm() < 1e-2 * e0.norm(),
+            "{} -> {} (radius {})",
+            e0.norm(),
+            e.norm(),
             l.closed_loop_radius
         );
-        let e = d.b * SVector::<f64, 3>::new(0.3, -0.2, 0.1); // a reachable error
-        let mut err = e;
-        for _ in 0..200 {
-            err = (d.a + d.b * l.k) * err;
-        }
-        let pos = |v: &SVector<f64, 5>| v.fixed_rows::<2>(0).norm();
+        // Without the redundancy weight, self-motion is neutral: |λ| = 1 on 𝒞.
+        let bare = lqr(
+            &d.a,
+            &d.b,
+            &q,
+            &r,
+            &LqrSettings {
+                redundancy_weight: 0.0,
+                ..settings
+            },
+        );
         assert!(
-            pos(&err) < 1e-3 * pos(&e),
-            "endpoint error {} -> {}",
-            pos(&e),
-            pos(&err)
+            (bare.closed_loop_radius - 1.0).abs() < 1e-6,
+            "{}",
+            bare.closed_loop_radius
         );
     }
 }
