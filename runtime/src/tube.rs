@@ -101,9 +101,6 @@ pub fn lqr<const NX: usize, const NU: usize>(
     r: &SMatrix<f64, NU, NU>,
     settings: &LqrSettings,
 ) -> Lqr<NX, NU> {
-    let dyn_ = |m: &dyn Fn(usize, usize) -> f64, rows: usize, cols: usize| {
-        DMatrix::from_fn(rows, cols, |i, j| m(i, j))
-    };
     // Orthonormal basis of 𝒞 from the SVD of the controllability matrix.
     let mut ctrb = DMatrix::<f64>::zeros(NX, NX * NU);
     let mut aib = *b;
@@ -157,10 +154,10 @@ pub fn lqr<const NX: usize, const NU: usize>(
     // x_𝒞 = T z with T the first rk columns; z = S x with S the first rk rows of the inverse.
     let t = basis.columns(0, rk).into_owned();
     let s_rows = inv.rows(0, rk).into_owned();
-    let ad = dyn_(&|i, j| a[(i, j)], NX, NX);
-    let bd = dyn_(&|i, j| b[(i, j)], NX, NU);
-    let qd = dyn_(&|i, j| q[(i, j)], NX, NX);
-    let rd = dyn_(&|i, j| r[(i, j)], NU, NU);
+    let ad = DMatrix::from_fn(NX, NX, |i, j| a[(i, j)]);
+    let bd = DMatrix::from_fn(NX, NU, |i, j| b[(i, j)]);
+    let qd = DMatrix::from_fn(NX, NX, |i, j| q[(i, j)]);
+    let rd = DMatrix::from_fn(NU, NU, |i, j| r[(i, j)]);
     let az = &s_rows * &ad * &t;
     let bz = &s_rows * &bd;
     let qmax = q.amax().max(1e-300);
