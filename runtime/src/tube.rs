@@ -69,6 +69,10 @@ pub struct Lqr<const NX: usize, const NU: usize> {
     /// Spectral radius of A on the complement (1 for the arm's consistency defect), 0 when
     /// 𝒞 is everything.
     pub uncontrollable_radius: f64,
+    /// T: the first `rank` columns span 𝒞 (x_𝒞 = T z); the rest are zero.
+    pub basis: SMatrix<f64, NX, NX>,
+    /// S: the first `rank` rows read z = S x along the complement; the rest are zero.
+    pub coords: SMatrix<f64, NX, NX>,
     /// Riccati iterations used.
     pub iterations: usize,
     /// Whether the iteration met its tolerance.
@@ -211,11 +215,20 @@ pub fn lqr<const NX: usize, const NU: usize>(
         p: SMatrix::from_fn(|i, j| pfull[(i, j)]),
         controllable,
         rank: rk,
+        basis: SMatrix::from_fn(|i, j| if j < rk { t[(i, j)] } else { 0.0 }),
+        coords: SMatrix::from_fn(|i, j| if i < rk { s_rows[(i, j)] } else { 0.0 }),
         closed_loop_radius,
         uncontrollable_radius,
         iterations,
         converged,
     }
+}
+
+/// Spectral norm ‖M‖₂ (design time).
+pub fn norm2<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
+    DMatrix::from_fn(R, C, |i, j| m[(i, j)])
+        .singular_values()
+        .max()
 }
 
 /// γ = Σ_{i≥0} ‖Φⁱ‖₂ for a Schur-stable Φ (the disturbance-invariant radius factor of

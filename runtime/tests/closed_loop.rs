@@ -58,3 +58,48 @@ fn ideal_reaches_the_target_and_time_triggered_pays_for_its_delay() {
         s.total_cost
     );
 }
+
+smooth_mpc_runtime::models::three_link_planar_qp_layout!(
+    name = Ocp2Qp,
+    horizon = 30,
+    m = 4,
+    state_bounds = [2, 3, 4]
+);
+
+#[test]
+fn smooth_reaches_without_violations_close_to_ideal_cost() {
+    use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
+    let task = Task::Reach {
+        target: SVector::<f64, 2>::new(2.0, 6.0),
+    };
+    let s = SmoothSettings {
+        m: 4,
+        eta: arm::DISTURBANCE_BOUND,
+        linearise: Linearise::Plan,
+        ocp1: settings(),
+    };
+    let mut smooth =
+        Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp1Qp::new(), task, s).expect("layouts");
+    eprintln!(
+        "r_m = {}, K = {}",
+        smooth.predicted_radius(),
+        smooth.tube().k
+    );
+    let run = simulate(&mut smooth, &mut plant(), &task, 6.0, 0).expect("finite");
+    let sm = &run.summary;
+    eprintln!("smooth: {sm:?}");
+    let mut ideal = Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings()).expect("layout");
+    let id = simulate(&mut ideal, &mut plant(), &task, 6.0, 0)
+        .expect("finite")
+        .summary;
+    eprintln!("J smooth / ideal = {}", sm.total_cost / id.total_cost);
+    assert_eq!(sm.max_state_violation, 0.0);
+    assert_eq!(sm.max_input_violation, 0.0);
+    assert_eq!(sm.fallbacks, 0, "every OCP 2 solve succeeded");
+    assert!(
+        sm.total_cost <= 1.05 * id.total_cost,
+        "smooth J {} vs ideal {}",
+        sm.total_cost,
+        id.total_cost
+    );
+}

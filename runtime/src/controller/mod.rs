@@ -4,8 +4,11 @@
 //! * [`ideal::Ideal`] — OCP 1 solved to convergence at every sample, applied at once.
 //! * [`time_triggered::TimeTriggered`] — the same OCP 1, its answer available m samples
 //!   after the state was sampled; the previous input is held meanwhile.
+//! * [`smooth::Smooth`] — Algorithm 2: the stored plan with tube feedback, OCP 2 solved
+//!   ahead from the predicted set.
 
 pub mod ideal;
+pub mod smooth;
 pub mod time_triggered;
 
 use nalgebra::{SMatrix, SVector};

@@ -1,0 +1,478 @@
+//! Robust tube-based smooth MPC (Algorithm 2).
+//!
+//! The plan is changed every m samples. At a switch sample t_k the controller
+//! 1. takes over the plan solved ahead for t_k (if the solve succeeded), and from then on
+//!    applies u = v*ᵢ + K(x − x*ᵢ) (Eq. 30) sample by sample, clamped to U;
+//! 2. predicts x̂(t_{k+m}) with the nominal model from the sampled x(t_k) under that law;
+//! 3. solves OCP 2 (Eq. 31–32, one QP of the `qp_layout!` type) for t_{k+m}: initial set
+//!    ‖x₀ − x̂‖ ≤ r_m (Lemma 3), dynamics linearised per stage along the shifted plan
+//!    (`Linearise::Plan`, the default; `Linearise::Point` is the paper's single point at
+//!    x̂), bounds tightened by the tube radius of each stage, terminal ellipsoid with its
+//!    exact-penalty slack; the answer waits until t_{k+m}.
+//!
+//! Dual mode (Algorithms 1–2): for a fixed target, once x is inside the terminal set of
+//! the current plan, u = K(x − x_N*) — K acts on the joint configuration, x_N* supplies the
+//! joint angles that realise the target endpoint.
+//!
+//! **Tube radii.** K, the controllable coordinates z = S x and the closed loop Φ_z are
+//! designed once at set-up ([`crate::tube::lqr`] at the initial state). The per-sample
+//! disturbance bound is w̄ = η₁ δ e^{l1 δ}. The prediction error grows as
+//! r_{i+1} = L r_i + w̄, L = e^{l1 δ} (Lemma 3, discrete), over the m samples. NOT YET
+//! IN: the Lemma 2 remainder of the linearisation (½ δ η_R (1 + ‖K‖)² ρ² per sample makes
+//! the recursion diverge with this K; issue 4 is open on it). Along the plan, the controllable error obeys
+//! ζ_j ≤ ‖Φ_z^j‖ ζ₀ + Σ_{l<j} ‖Φ_z^l‖ ‖S‖ w̄, with ζ₀ = ‖S‖ 2 r_m, and a bounded state i
+//! is tightened by ‖Tᵢ‖ ζ_j (the consistency defect ξ has no joint components), an input c
+//! by ‖(K T)_c‖ ζ_j. The stage radii use the design-time Φ_z; that the real state stays
+//! inside the predicted set is measured by the simulator (containment), not assumed.
+
+use std::time::Instant;
+
+use nalgebra::{SMatrix, SVector};
+use smooth_mpc_generated::DynamicsModel;
+
+use super::{Action, Controller, SLACK_USED, base_data, set_reference};
+use crate::ocp::{Ocp1Settings, Ocp1Solver, rk4_with_jacobians};
+use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, default_settings};
+use crate::task::Task;
+use crate::tube::{self, Lqr, LqrSettings};
+
+/// Largest tightening of a bound, as a fraction of its half-range. Where the tube asks for
+/// more (the declared η cannot be rejected within U over the horizon, so no robust
+/// guarantee exists), the tightening is capped here, OCP 2 stays feasible, and
+/// [`Smooth::tightening_capped`] reports that the guarantee is void.
+pub const MAX_TIGHTENING: f64 = 0.5;
+
+/// Where OCP 2 linearises the dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Linearise {
+    /// Per stage, along the shifted previous plan (default).
+    Plan,
+    /// Once, at the predicted initial state with the first planned input (Eq. 32b).
+    Point,
+}
+
+/// Settings of the smooth controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothSettings {
+    /// Samples per plan (the computation budget m).
+    pub m: usize,
+    /// Disturbance bound η₁ used for the tube.
+    pub eta: f64,
+    /// Linearisation scheme.
+    pub linearise: Linearise,
+    /// Settings of the initial OCP 1 solve and of the plant model (δ, sub-steps).
+    pub ocp1: Ocp1Settings,
+}
+
+/// Statistics of the last prediction, for containment checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction<const NX: usize> {
+    /// Sample the prediction is for.
+    pub k: usize,
+    /// x̂.
+    pub x_hat: SVector<f64, NX>,
+    /// r_m.
+    pub radius: f64,
+}
+
+/// (w̄, r_m): the per-sample disturbance bound η₁ δ e^{l1 δ} and the predicted-set radius
+/// r_m = w̄ Σ_{i<m} e^{i l1 δ} (Lemma 3 in discrete time, with the sound growth factor
+/// e^{l1 δ} ≥ 1 + l1 δ).
+pub fn disturbance_radius<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    settings: &SmoothSettings,
+) -> (f64, f64) {
+    let dt = settings.ocp1.dt;
+    let grow = (M::BOUNDS.l1.certified * dt).exp();
+    let w = settings.eta * dt * grow;
+    let mut r = 0.0;
+    for _ in 0..settings.m {
+        r = grow * r + w;
+    }
+    (w, r)
+}
+
+/// A candidate tube: K and the numbers the stage radii need.
+struct TubeDesign<const NX: usize, const NU: usize> {
+    lqr: Lqr<NX, NU>,
+    phi_powers: Vec<f64>,
+    s_norm: f64,
+    /// Largest stage radius ζ over the horizon for the nominal r_m.
+    zeta_max: f64,
+}
+
+impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
+    fn new<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
+        lqr: Lqr<NX, NU>,
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        n: usize,
+        settings: &SmoothSettings,
+        initial_cone: bool,
+    ) -> Self {
+        let phi_z = lqr.coords * (a + b * lqr.k) * lqr.basis;
+        let restrict =
+            SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < lqr.rank { 1.0 } else { 0.0 });
+        let mut phi_powers = Vec::with_capacity(n + 1);
+        let mut p = SMatrix::<f64, NX, NX>::identity();
+        for _ in 0..=n {
+            phi_powers.push(tube::norm2(&(restrict * p * restrict)));
+            p = phi_z * p;
+        }
+        let s_norm = tube::norm2(&lqr.coords);
+        let (w, r_m) = disturbance_radius::<M, NX, NU, NPOS>(settings);
+        let e0 = if initial_cone { 2.0 * r_m } else { r_m };
+        let (mut sum, mut zeta_max) = (0.0f64, 0.0f64);
+        for &c in &phi_powers {
+            zeta_max = zeta_max.max(c * s_norm * e0 + sum * s_norm);
+            sum += c * w;
+        }
+        TubeDesign {
+            lqr,
+            phi_powers,
+            s_norm,
+            zeta_max,
+        }
+    }
+
+    fn fits<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> bool {
+        let kt = self.lqr.k * self.lqr.basis;
+        let inputs_ok = (0..NU).all(|c| {
+            kt.row(c).norm() * self.zeta_max <= 0.25 * (M::INPUT_MAX[c] - M::INPUT_MIN[c])
+        });
+        let states_ok = (0..NX).all(|i| {
+            let free = M::POSITION_STATES.is_some_and(|p| p.contains(&i));
+            free || self.lqr.basis.row(i).norm() * self.zeta_max
+                <= 0.125 * (M::STATE_MAX[i] - M::STATE_MIN[i])
+        });
+        self.zeta_max.is_finite() && inputs_ok && states_ok
+    }
+}
+
+/// Algorithm 2 with the layout `L` (initial cone, nominal inputs) for OCP 2.
+pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
+    settings: SmoothSettings,
+    task: Task<NPOS>,
+    layout: L,
+    solver: Option<QpSolver>,
+    data: Ocp2Data<NX, NU>,
+    lqr: Lqr<NX, NU>,
+    /// ‖Φ_z^l‖ for l = 0..=N.
+    phi_powers: Vec<f64>,
+    s_norm: f64,
+    /// Current plan and the sample it starts at.
+    plan_x: Vec<SVector<f64, NX>>,
+    plan_v: Vec<SVector<f64, NU>>,
+    plan_start: usize,
+    /// Plan solved ahead, due at `pending_at`.
+    next_x: Vec<SVector<f64, NX>>,
+    next_v: Vec<SVector<f64, NU>>,
+    pending: Option<(usize, f64, bool, bool)>,
+    prediction: Option<Prediction<NX>>,
+    initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
+    initial_cone: bool,
+    capped: bool,
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Smooth<M, L, I, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+    I: Ocp2Layout<NX, NU>,
+{
+    /// A smooth controller. `ocp2` must have `initial = cone`, `input = nominal`; `ocp1`
+    /// (`initial = equality`) computes the first plan before the run starts.
+    ///
+    /// # Errors
+    /// When a layout does not fit.
+    pub fn new(
+        ocp2: L,
+        ocp1: I,
+        task: Task<NPOS>,
+        settings: SmoothSettings,
+    ) -> Result<Self, crate::ocp::Ocp1Error> {
+        let s = ocp2.layout_structure();
+        if s.feedback || s.nx != NX || s.nu != NU {
+            return Err(crate::ocp::Ocp1Error::Layout);
+        }
+        let initial_cone = s.initial_cone;
+        let n = s.n;
+        let mut data = Ocp2Data::new(n);
+        base_data::<M, NX, NU, NPOS>(&mut data);
+        // Tube design at the initial state.
+        let x0 = SVector::from(M::INITIAL_STATE);
+        let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            &x0,
+            &SVector::zeros(),
+            settings.ocp1.dt,
+            settings.ocp1.substeps,
+        );
+        let q = SMatrix::from_diagonal(&data.q);
+        let r = SMatrix::from_diagonal(&data.r);
+        let lqr_settings = LqrSettings {
+            complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
+            ..LqrSettings::default()
+        };
+        // K is designed with R scaled up (1, 3, 10, …) until the tube's input tightening
+        // takes at most half of every input range and its state tightening at most a
+        // quarter of every bounded state range: an aggressive K would spend the whole
+        // input authority on rejecting the declared disturbance.
+        let mut chosen = None;
+        for scale in [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5] {
+            let lqr = tube::lqr(&a, &b, &q, &(r * scale), &lqr_settings);
+            let design = TubeDesign::new::<M, NPOS>(lqr, &a, &b, n, &settings, initial_cone);
+            let fits = design.fits::<M, NPOS>();
+            chosen = Some(design);
+            if fits {
+                break;
+            }
+        }
+        let Some(design) = chosen else {
+            return Err(crate::ocp::Ocp1Error::Layout);
+        };
+        let TubeDesign {
+            lqr,
+            phi_powers,
+            s_norm,
+            ..
+        } = design;
+        let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
+        Ok(Smooth {
+            settings,
+            task,
+            layout: ocp2,
+            solver: None,
+            data,
+            lqr,
+            phi_powers,
+            s_norm,
+            plan_x: vec![SVector::zeros(); n + 1],
+            plan_v: vec![SVector::zeros(); n],
+            plan_start: 0,
+            next_x: vec![SVector::zeros(); n + 1],
+            next_v: vec![SVector::zeros(); n],
+            pending: None,
+            prediction: None,
+            initial: Some(initial),
+            initial_cone,
+            capped: false,
+            _model: std::marker::PhantomData,
+        })
+    }
+
+    /// The tube design (K, P, subspace split).
+    pub fn tube(&self) -> &Lqr<NX, NU> {
+        &self.lqr
+    }
+
+    /// Whether some tightening was capped at [`MAX_TIGHTENING`] (the robust guarantee is
+    /// void for the declared η).
+    pub fn tightening_capped(&self) -> bool {
+        self.capped
+    }
+
+    /// The last prediction made (for containment statistics).
+    pub fn prediction(&self) -> Option<Prediction<NX>> {
+        self.prediction
+    }
+
+    fn horizon(&self) -> usize {
+        self.plan_v.len()
+    }
+
+    /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
+    pub fn predicted_radius(&self) -> f64 {
+        disturbance_radius::<M, NX, NU, NPOS>(&self.settings).1
+    }
+
+    fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        let n = self.horizon();
+        let (xs, vs) = if i < n {
+            (self.plan_x[i], self.plan_v[i])
+        } else {
+            (self.plan_x[n], SVector::zeros())
+        };
+        let u = vs + self.lqr.k * (x - xs);
+        SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+    }
+
+    /// Solves OCP 2 for sample `due` from the prediction made from `x` at the current
+    /// sample `k`; the answer goes into `next_*`.
+    fn solve_ahead(&mut self, k: usize, due: usize, x: &SVector<f64, NX>) -> (f64, bool, bool) {
+        let n = self.horizon();
+        let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        // Nominal prediction under the law being applied.
+        let mut xh = *x;
+        for i in (k - self.plan_start)..(due - self.plan_start) {
+            let u = self.input_at(i, &xh);
+            xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
+        }
+        let r_m = self.predicted_radius();
+        self.prediction = Some(Prediction {
+            k: due,
+            x_hat: xh,
+            radius: r_m,
+        });
+        // Linearisation trajectory: the current plan shifted to start at `due`, extended
+        // by holding its last input.
+        let shift = due - self.plan_start;
+        let start = Instant::now();
+        let mut xl = xh;
+        for j in 0..n {
+            let src = shift + j;
+            let ul = if src < n {
+                self.plan_v[src]
+            } else {
+                self.plan_v[n - 1]
+            };
+            let (xa, ua) = match self.settings.linearise {
+                Linearise::Plan => (
+                    if src <= n {
+                        self.plan_x[src.min(n)]
+                    } else {
+                        xl
+                    },
+                    ul,
+                ),
+                Linearise::Point => (xh, self.plan_v[shift.min(n - 1)]),
+            };
+            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xa, &ua, dt, sub);
+            self.data.a[j] = a;
+            self.data.b[j] = b;
+            self.data.c[j] = xn - a * xa - b * ua;
+            xl = xn;
+        }
+        set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
+        self.data.x_hat = xh;
+        self.data.r_init = r_m;
+        // Tube radii per stage and tightened bounds: the plan starts at x̂ (equality) or
+        // within r_m of it (cone), the real state within r_m of x̂.
+        let e0 = if self.initial_cone { 2.0 * r_m } else { r_m };
+        let zeta0 = self.s_norm * e0;
+        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings);
+        let mut sum = 0.0;
+        for j in 0..=n {
+            let zeta = self.phi_powers[j] * zeta0 + sum * self.s_norm;
+            if j < n {
+                sum += self.phi_powers[j] * w;
+            }
+            for i in 0..NX {
+                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+                let want = self.lqr.basis.row(i).norm() * zeta;
+                let rho = want.min(MAX_TIGHTENING * half);
+                self.capped |= want > rho;
+                self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
+                self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
+            }
+            if j < n {
+                let kt = self.lqr.k * self.lqr.basis;
+                for c in 0..NU {
+                    let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
+                    let want = kt.row(c).norm() * zeta;
+                    let rho = want.min(MAX_TIGHTENING * half);
+                    self.capped |= want > rho;
+                    self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
+                    self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
+                }
+            }
+        }
+        self.layout.fill_from(&self.data);
+        let status = match &mut self.solver {
+            Some(s) => match s.update(&self.layout) {
+                Ok(()) => s.solve(),
+                Err(_) => QpStatus::Failed,
+            },
+            slot @ None => match QpSolver::new(&self.layout, default_settings()) {
+                Ok(s) => slot.insert(s).solve(),
+                Err(_) => QpStatus::Failed,
+            },
+        };
+        let time = start.elapsed().as_secs_f64();
+        if status != QpStatus::Solved {
+            return (time, false, true);
+        }
+        let Some(solver) = &self.solver else {
+            return (time, false, true);
+        };
+        let z = solver.x();
+        let stage = NX + NU;
+        for j in 0..=n {
+            self.next_x[j] = SVector::from_fn(|i, _| z[j * stage + i]);
+            if j < n {
+                self.next_v[j] = SVector::from_fn(|c, _| z[j * stage + NX + c]);
+            }
+        }
+        let sigma = z.get(n * stage + NX).copied().unwrap_or(0.0);
+        (time, sigma > SLACK_USED, false)
+    }
+
+    fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {
+        matches!(self.task, Task::Reach { .. }) && {
+            let n = self.horizon();
+            let e = self.data.terminal_factor * (x - self.plan_x[n]);
+            e.norm() <= self.data.eps && (self.plan_start > 0)
+        }
+    }
+}
+
+impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
+    for Smooth<M, L, I, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+    I: Ocp2Layout<NX, NU>,
+{
+    fn name(&self) -> &'static str {
+        "smooth"
+    }
+
+    fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
+        let mut action = Action {
+            u: SVector::zeros(),
+            solve_time: None,
+            slack_used: false,
+            fallback: false,
+        };
+        if let Some(mut init) = self.initial.take() {
+            // The first plan, before the run starts (Algorithm 2's "Require" step).
+            base_data::<M, NX, NU, NPOS>(&mut init.data);
+            set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
+            init.data.x_hat = *x;
+            init.cold_start();
+            let _ = init.solve();
+            self.plan_x.copy_from_slice(init.states());
+            self.plan_v.copy_from_slice(init.inputs());
+            self.plan_start = k;
+        }
+        let m = self.settings.m.max(1);
+        if (k - self.plan_start).is_multiple_of(m) {
+            if let Some((_due, time, slack, failed)) = self.pending.take() {
+                action.solve_time = Some(time);
+                action.slack_used = slack;
+                action.fallback = failed;
+                if !failed {
+                    std::mem::swap(&mut self.plan_x, &mut self.next_x);
+                    std::mem::swap(&mut self.plan_v, &mut self.next_v);
+                    self.plan_start = k;
+                }
+                // On failure the current plan goes on (shifted), as the tube allows.
+            }
+            let due = k + m;
+            let (time, slack, failed) = self.solve_ahead(k, due, x);
+            self.pending = Some((due, time, slack, failed));
+        }
+        action.u = if self.in_terminal_set(x) {
+            let n = self.horizon();
+            let u = self.lqr.k * (x - self.plan_x[n]);
+            SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+        } else {
+            self.input_at(k - self.plan_start, x)
+        };
+        action
+    }
+}
