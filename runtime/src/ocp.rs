@@ -229,7 +229,20 @@ where
             );
             self.xs[k + 1] = xn;
         }
-        self.sigma = 0.0;
+        self.sigma = self.feasible_slack(0.0);
+    }
+
+    /// The smallest σ ≥ `at_least` for which the iterate satisfies the terminal cone, so
+    /// that the iterate is feasible for every linear constraint (the merit function only
+    /// measures the dynamics; the line search keeps convex constraints satisfied).
+    fn feasible_slack(&self, at_least: f64) -> f64 {
+        if self.slack_col.is_none() {
+            return 0.0;
+        }
+        let n = self.horizon();
+        let need =
+            (self.data.terminal_factor * (self.xs[n] - self.data.x_ref[n])).norm() - self.data.eps;
+        at_least.max(need).max(0.0)
     }
 
     /// Shifts the last plan by `steps` samples (warm start for the next solve), keeping
@@ -257,6 +270,7 @@ where
             self.xs[k] = xn;
         }
         self.xs[0] = self.data.x_hat;
+        self.sigma = self.feasible_slack(self.sigma);
     }
 
     fn cost(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], sigma: f64) -> f64 {

@@ -70,6 +70,12 @@ pub struct Summary {
     pub terminal_slack_used: usize,
     /// Solves that failed and fell back.
     pub fallbacks: usize,
+    /// Predicted sets checked against the real state (smooth controller).
+    pub predictions: usize,
+    /// Fraction of them that contained the real state (1 when none were made).
+    pub containment: f64,
+    /// Largest ‖x − x̂‖ / r_m seen.
+    pub worst_deviation_ratio: f64,
 }
 
 /// A finished run.
@@ -128,9 +134,20 @@ where
     let mut rows = Vec::with_capacity(samples + 1);
     let (mut slack, mut fallbacks, mut times) = (0, 0, Vec::new());
     let (mut xv, mut uv) = (0.0f64, 0.0f64);
+    let (mut predictions, mut contained, mut worst) = (0usize, 0usize, 0.0f64);
+    let mut pending: Option<(usize, SVector<f64, NX>, f64)> = None;
     for k in 0..=samples {
         let t = k as f64 * dt;
         let x = *plant.state();
+        if let Some((due, x_hat, r)) = pending
+            && due == k
+        {
+            let ratio = (x - x_hat).norm() / r.max(1e-300);
+            predictions += 1;
+            contained += usize::from(ratio <= 1.0);
+            worst = worst.max(ratio);
+            pending = None;
+        }
         let reference = task.reference(t);
         let e = position::<M, NX, NU, NPOS>(&x) - reference;
         let (u, solve_time) = if k < samples {
@@ -139,6 +156,11 @@ where
             fallbacks += usize::from(a.fallback);
             if let Some(s) = a.solve_time {
                 times.push(s);
+            }
+            if let Some(p) = controller.prediction()
+                && p.0 > k
+            {
+                pending = Some(p);
             }
             (a.u, a.solve_time)
         } else {
@@ -185,6 +207,13 @@ where
         deadline_misses: 0,
         terminal_slack_used: slack,
         fallbacks,
+        predictions,
+        containment: if predictions == 0 {
+            1.0
+        } else {
+            contained as f64 / predictions as f64
+        },
+        worst_deviation_ratio: worst,
     };
     Ok(Run { rows, summary })
 }

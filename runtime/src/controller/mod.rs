@@ -39,6 +39,12 @@ pub trait Controller<const NX: usize, const NU: usize> {
     fn name(&self) -> &'static str;
     /// The input for sample `k` at time `t` with measured state `x`.
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU>;
+
+    /// The predicted set made most recently: (sample it is for, centre x̂, radius r_m);
+    /// `None` for controllers that do not predict.
+    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
+        None
+    }
 }
 
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.

@@ -75,9 +75,11 @@ pub struct Prediction<const NX: usize> {
     pub radius: f64,
 }
 
-/// (w̄, r_m): the per-sample disturbance bound η₁ δ e^{l1 δ} and the predicted-set radius
-/// r_m = w̄ Σ_{i<m} e^{i l1 δ} (Lemma 3 in discrete time, with the sound growth factor
-/// e^{l1 δ} ≥ 1 + l1 δ).
+/// (w̄, r_m): the per-sample disturbance bound w̄ = η₁ δ e^{l1 δ} and the predicted-set
+/// radius r_m = w̄ Σ_{i<m} Lⁱ (Lemma 3 in discrete time). The growth factor is
+/// L = max(e^{l1 δ}, ‖A_d + B_d K‖₂): the open-loop bound of Lemma 3 (with the sound
+/// e^{l1 δ} ≥ 1 + l1 δ), or the closed loop's when the tube feedback, which real and
+/// predicted states both run, can separate them faster.
 pub fn disturbance_radius<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -85,10 +87,12 @@ pub fn disturbance_radius<
     const NPOS: usize,
 >(
     settings: &SmoothSettings,
+    closed_loop_norm: f64,
 ) -> (f64, f64) {
     let dt = settings.ocp1.dt;
-    let grow = (M::BOUNDS.l1.certified * dt).exp();
-    let w = settings.eta * dt * grow;
+    let open = (M::BOUNDS.l1.certified * dt).exp();
+    let grow = open.max(closed_loop_norm);
+    let w = settings.eta * dt * open;
     let mut r = 0.0;
     for _ in 0..settings.m {
         r = grow * r + w;
@@ -96,11 +100,30 @@ pub fn disturbance_radius<
     (w, r)
 }
 
+/// ‖M‖₂ by power iteration on MᵀM (static, allocation-free), padded by 1 % for the
+/// iteration's shortfall.
+pub fn norm2_static<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
+    let g = m.transpose() * m;
+    let mut v = SVector::<f64, N>::repeat(1.0);
+    let mut lambda = 0.0;
+    for _ in 0..50 {
+        let w = g * v;
+        let n = w.norm();
+        if n == 0.0 {
+            return 0.0;
+        }
+        lambda = n / v.norm();
+        v = w / n;
+    }
+    1.01 * lambda.sqrt()
+}
+
 /// A candidate tube: K and the numbers the stage radii need.
 struct TubeDesign<const NX: usize, const NU: usize> {
     lqr: Lqr<NX, NU>,
     phi_powers: Vec<f64>,
     s_norm: f64,
+    cl_norm: f64,
     /// Largest stage radius ζ over the horizon for the nominal r_m.
     zeta_max: f64,
 }
@@ -124,7 +147,8 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
             p = phi_z * p;
         }
         let s_norm = tube::norm2(&lqr.coords);
-        let (w, r_m) = disturbance_radius::<M, NX, NU, NPOS>(settings);
+        let cl_norm = tube::norm2(&(a + b * lqr.k));
+        let (w, r_m) = disturbance_radius::<M, NX, NU, NPOS>(settings, cl_norm);
         let e0 = if initial_cone { 2.0 * r_m } else { r_m };
         let (mut sum, mut zeta_max) = (0.0f64, 0.0f64);
         for &c in &phi_powers {
@@ -135,21 +159,35 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
             lqr,
             phi_powers,
             s_norm,
+            cl_norm,
             zeta_max,
         }
     }
 
-    fn fits<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> bool {
+    /// The largest input tightening the tube asks for, as a fraction of the bound's half-range.
+    fn worst_fraction<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> f64 {
+        if !self.zeta_max.is_finite() {
+            return f64::INFINITY;
+        }
         let kt = self.lqr.k * self.lqr.basis;
-        let inputs_ok = (0..NU).all(|c| {
-            kt.row(c).norm() * self.zeta_max <= 0.25 * (M::INPUT_MAX[c] - M::INPUT_MIN[c])
-        });
-        let states_ok = (0..NX).all(|i| {
-            let free = M::POSITION_STATES.is_some_and(|p| p.contains(&i));
-            free || self.lqr.basis.row(i).norm() * self.zeta_max
-                <= 0.125 * (M::STATE_MAX[i] - M::STATE_MIN[i])
-        });
-        self.zeta_max.is_finite() && inputs_ok && states_ok
+        (0..NU)
+            .map(|c| kt.row(c).norm() * self.zeta_max / (0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c])))
+            .fold(0.0, f64::max)
+    }
+
+    /// The largest state tightening asked for, as a fraction of the bound's half-range
+    /// (non-endpoint states).
+    fn state_fraction<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> f64 {
+        if !self.zeta_max.is_finite() {
+            return f64::INFINITY;
+        }
+        (0..NX)
+            .filter(|i| !M::POSITION_STATES.is_some_and(|p| p.contains(i)))
+            .map(|i| {
+                self.lqr.basis.row(i).norm() * self.zeta_max
+                    / (0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]))
+            })
+            .fold(0.0, f64::max)
     }
 }
 
@@ -164,6 +202,8 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     /// ‖Φ_z^l‖ for l = 0..=N.
     phi_powers: Vec<f64>,
     s_norm: f64,
+    /// ‖A_d + B_d K‖₂ at the design point.
+    cl_norm: f64,
     /// Current plan and the sample it starts at.
     plan_x: Vec<SVector<f64, NX>>,
     plan_v: Vec<SVector<f64, NU>>,
@@ -218,20 +258,23 @@ where
             complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
             ..LqrSettings::default()
         };
-        // K is designed with R scaled up (1, 3, 10, …) until the tube's input tightening
-        // takes at most half of every input range and its state tightening at most a
-        // quarter of every bounded state range: an aggressive K would spend the whole
-        // input authority on rejecting the declared disturbance.
-        let mut chosen = None;
+        // K is designed with R scaled up (1, 3, 10, …, 1e5) until the tube's tightening fits:
+        // an aggressive K would spend the whole input authority on rejecting the declared
+        // disturbance.
+        let mut chosen: Option<(f64, TubeDesign<NX, NU>)> = None;
         for scale in [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5] {
             let lqr = tube::lqr(&a, &b, &q, &(r * scale), &lqr_settings);
             let design = TubeDesign::new::<M, NPOS>(lqr, &a, &b, n, &settings, initial_cone);
-            let fits = design.fits::<M, NPOS>();
-            chosen = Some(design);
+            // First fit: at most half of every input range and a quarter of every joint
+            // range; the timidest K is kept when none fits.
+            let fits = design.worst_fraction::<M, NPOS>() <= 0.5
+                && design.state_fraction::<M, NPOS>() <= 0.25;
+            chosen = Some((0.0, design));
             if fits {
                 break;
             }
         }
+        let chosen = chosen.map(|(_, d)| d);
         let Some(design) = chosen else {
             return Err(crate::ocp::Ocp1Error::Layout);
         };
@@ -239,6 +282,7 @@ where
             lqr,
             phi_powers,
             s_norm,
+            cl_norm,
             ..
         } = design;
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
@@ -251,6 +295,7 @@ where
             lqr,
             phi_powers,
             s_norm,
+            cl_norm,
             plan_x: vec![SVector::zeros(); n + 1],
             plan_v: vec![SVector::zeros(); n],
             plan_start: 0,
@@ -287,7 +332,7 @@ where
 
     /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
     pub fn predicted_radius(&self) -> f64 {
-        disturbance_radius::<M, NX, NU, NPOS>(&self.settings).1
+        disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm).1
     }
 
     fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
@@ -306,13 +351,19 @@ where
     fn solve_ahead(&mut self, k: usize, due: usize, x: &SVector<f64, NX>) -> (f64, bool, bool) {
         let n = self.horizon();
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
-        // Nominal prediction under the law being applied.
+        // Nominal prediction under the law being applied, and the radius of the set the
+        // real state will lie in: each sample the deviation grows by at most
+        // L_i = max(e^{l1 δ}, ‖A_i + B_i K‖₂) along the prediction and gains w̄.
+        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm);
+        let open = (M::BOUNDS.l1.certified * dt).exp();
         let mut xh = *x;
+        let mut r_m = 0.0;
         for i in (k - self.plan_start)..(due - self.plan_start) {
-            let u = self.input_at(i, &xh);
-            xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
+            let u = self.control(i, &xh);
+            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
+            r_m = open.max(norm2_static(&(a + b * self.lqr.k))) * r_m + w;
+            xh = xn;
         }
-        let r_m = self.predicted_radius();
         self.prediction = Some(Prediction {
             k: due,
             x_hat: xh,
@@ -354,7 +405,7 @@ where
         // within r_m of it (cone), the real state within r_m of x̂.
         let e0 = if self.initial_cone { 2.0 * r_m } else { r_m };
         let zeta0 = self.s_norm * e0;
-        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings);
+        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm);
         let mut sum = 0.0;
         for j in 0..=n {
             let zeta = self.phi_powers[j] * zeta0 + sum * self.s_norm;
@@ -411,6 +462,18 @@ where
         (time, sigma > SLACK_USED, false)
     }
 
+    /// The law applied at plan index `i` in state `x` (the prediction runs the same one):
+    /// dual mode inside the terminal set, else the plan with tube feedback.
+    fn control(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        if self.in_terminal_set(x) {
+            let n = self.horizon();
+            let u = self.lqr.k * (x - self.plan_x[n]);
+            SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+        } else {
+            self.input_at(i, x)
+        }
+    }
+
     fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {
         matches!(self.task, Task::Reach { .. }) && {
             let n = self.horizon();
@@ -429,6 +492,10 @@ where
 {
     fn name(&self) -> &'static str {
         "smooth"
+    }
+
+    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
+        self.prediction.map(|p| (p.k, p.x_hat, p.radius))
     }
 
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
@@ -466,13 +533,7 @@ where
             let (time, slack, failed) = self.solve_ahead(k, due, x);
             self.pending = Some((due, time, slack, failed));
         }
-        action.u = if self.in_terminal_set(x) {
-            let n = self.horizon();
-            let u = self.lqr.k * (x - self.plan_x[n]);
-            SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
-        } else {
-            self.input_at(k - self.plan_start, x)
-        };
+        action.u = self.control(k - self.plan_start, x);
         action
     }
 }
