@@ -143,6 +143,21 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     /// ∂endpoint/∂x.
     fn endpoint_jac(x: &nalgebra::SVector<f64, NX>) -> nalgebra::SMatrix<f64, NPOS, NX>;
 }
+/// Calls the generic function `$f::<Model, NX, NU, NPOS>($args…)` of the model named
+/// `$name` (a `&str` at run time), giving `Some(result)`, or `None` for an unknown name:
+/// how a binary dispatches to code monomorphised per model.
+#[macro_export]
+macro_rules! dispatch_model {
+    ($name:expr, $f:ident $(, $arg:expr)*) => {
+        match $name { "three_link_planar" => ::core::option::Option::Some($f :: <
+        $crate::three_link_planar::Model, { $crate::three_link_planar::NX }, {
+        $crate::three_link_planar::NU }, { $crate::three_link_planar::NPOS } >
+        ($($arg),*)), "ur5_locked" => ::core::option::Option::Some($f :: <
+        $crate::ur5_locked::Model, { $crate::ur5_locked::NX }, { $crate::ur5_locked::NU
+        }, { $crate::ur5_locked::NPOS } > ($($arg),*)), _ =>
+        ::core::option::Option::None, }
+    };
+}
 /// Every built-in model, sorted by name.
 pub static MODELS: [&ModelInfo; 2] = [&three_link_planar::INFO, &ur5_locked::INFO];
 /// The built-in model called `name`.

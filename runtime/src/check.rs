@@ -1,11 +1,18 @@
 //! `smpc check`: the numbers the theory depends on, as computed from the model.
 //!
-//! Today: dims and the certified constants l1, l2, η_R of Assumptions 1–2 (with the
-//! sampled maxima). The report is a struct so later sections (tube radii, K, Theorem 1)
-//! are added as fields, keeping `--json` backward compatible.
+//! Dims, the certified constants l1, l2, η_R of Assumptions 1–2 (with the sampled maxima),
+//! and the tube: K by the Riccati equation at the initial state (with the model's R; the
+//! smooth controller may scale R up, see `controller::smooth`), its controllable subspace,
+//! A + BK stability on it (Theorem 1 (i), Eq. 33), the predicted-set radius r_m both ways,
+//! and condition (34).
 
+use nalgebra::{SMatrix, SVector};
 use serde::Serialize;
-use smooth_mpc_generated::{CertifiedBound, ModelInfo};
+use smooth_mpc_generated::{CertifiedBound, DynamicsModel, ModelInfo};
+
+use crate::controller::smooth::{Linearise, SmoothSettings, disturbance_radius};
+use crate::ocp::{Ocp1Settings, rk4_with_jacobians};
+use crate::tube::{self, LqrSettings};
 use std::fmt::Write as _;
 
 /// A certified bound with its sampled maximum (`{certified, sampled}` in JSON).
@@ -49,6 +56,43 @@ pub struct CheckReport {
     pub l2: BoundReport,
     /// η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½.
     pub eta_r: BoundReport,
+    /// Tube design and Theorem 1, when computed (see [`CheckReport::with_tube`]).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub tube: Option<TubeReport>,
+}
+
+/// r_m, the predicted-set radius after m samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RadiusReport {
+    /// Discrete Gronwall with the sound growth factor (what the smooth controller uses).
+    pub tight: f64,
+    /// The paper's m·η·(1 + l1)^m (Eq. 18).
+    pub paper: f64,
+}
+
+/// The tube section of `smpc check`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TubeReport {
+    /// Computation budget m [samples].
+    pub m: usize,
+    /// Feedback gain K (rows per input).
+    pub k: Vec<Vec<f64>>,
+    /// dim of the controllable subspace.
+    pub controllable_dim: usize,
+    /// Spectral radius of A + BK on the controllable subspace.
+    pub closed_loop_radius: f64,
+    /// Spectral radius of A on the complement (1: uncorrectable drift such as p − FK(θ)).
+    pub uncontrollable_radius: f64,
+    /// r_m both ways.
+    pub r_m: RadiusReport,
+    /// A + BK Schur-stable on the controllable subspace (Eq. 33).
+    pub abk_stable: bool,
+    /// m(1 + l1)^m, the left side of (34) divided by η.
+    pub theorem1_lhs: f64,
+    /// Σᵢ‖(A + BK)ⁱ‖ on the controllable subspace, the right side of (34) divided by η.
+    pub theorem1_rhs: f64,
+    /// (33) and (34) both hold.
+    pub theorem1_holds: bool,
 }
 
 impl CheckReport {
@@ -65,7 +109,23 @@ impl CheckReport {
             l1: m.bounds.l1.into(),
             l2: m.bounds.l2.into(),
             eta_r: m.bounds.eta_r.into(),
+            tube: None,
         }
+    }
+
+    /// The report with its tube section for model `M` and budget `m`.
+    pub fn with_tube<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        info: &ModelInfo,
+        m: usize,
+    ) -> Self {
+        let mut r = CheckReport::new(info);
+        r.tube = Some(tube_report::<M, NX, NU, NPOS>(m));
+        r
     }
 
     /// Human-readable form.
@@ -97,7 +157,95 @@ impl CheckReport {
                 b.certified, b.sampled
             );
         }
+        if let Some(t) = &self.tube {
+            let _ = writeln!(s, "  tube (m = {}): K by DARE at the initial state", t.m);
+            let _ = writeln!(
+                s,
+                "    controllable subspace dim {} of {}; A+BK radius on it {:.4} ({}); A on the rest {:.4}",
+                t.controllable_dim,
+                self.nx,
+                t.closed_loop_radius,
+                if t.abk_stable { "stable" } else { "NOT stable" },
+                t.uncontrollable_radius
+            );
+            let _ = writeln!(
+                s,
+                "    r_m tight {:.6}   paper m*eta*(1+l1)^m {:.6}",
+                t.r_m.tight, t.r_m.paper
+            );
+            let _ = writeln!(
+                s,
+                "    Theorem 1 (34): m(1+l1)^m = {:.4} <= sum ||(A+BK)^i|| = {:.4}: {}",
+                t.theorem1_lhs,
+                t.theorem1_rhs,
+                if t.theorem1_holds {
+                    "holds"
+                } else {
+                    "does NOT hold: no guarantee for this m, delta, eta"
+                }
+            );
+        }
         s
+    }
+}
+
+/// The tube section for model `M` (see the module docs).
+pub fn tube_report<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    m: usize,
+) -> TubeReport {
+    let dt = M::SAMPLE_PERIOD;
+    let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
+    let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&x0, &SVector::zeros(), dt, 4);
+    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
+        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let r = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
+        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let settings = LqrSettings {
+        complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
+        ..LqrSettings::default()
+    };
+    let l = tube::lqr(&a, &b, &q, &r, &settings);
+    let restrict =
+        SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < l.rank { 1.0 } else { 0.0 });
+    let phi_z = restrict * l.coords * (a + b * l.k) * l.basis * restrict;
+    let rhs = tube::power_sum(&phi_z, 1e-12);
+    let l1 = M::BOUNDS.l1.certified;
+    let eta = M::DISTURBANCE_BOUND;
+    let smooth = SmoothSettings {
+        m,
+        eta,
+        linearise: Linearise::Plan,
+        ocp1: Ocp1Settings {
+            dt,
+            ..Ocp1Settings::default()
+        },
+    };
+    let (_, tight) = disturbance_radius::<M, NX, NU, NPOS>(&smooth, tube::norm2(&(a + b * l.k)));
+    let lhs = m as f64 * (1.0 + l1).powi(m as i32);
+    let abk_stable = l.closed_loop_radius < 1.0;
+    TubeReport {
+        m,
+        k: (0..NU)
+            .map(|i| (0..NX).map(|j| l.k[(i, j)]).collect())
+            .collect(),
+        controllable_dim: l.rank,
+        closed_loop_radius: l.closed_loop_radius,
+        uncontrollable_radius: l.uncontrollable_radius,
+        r_m: RadiusReport {
+            tight,
+            paper: m as f64 * eta * (1.0 + l1).powi(m as i32),
+        },
+        abk_stable,
+        theorem1_lhs: lhs,
+        theorem1_rhs: rhs,
+        theorem1_holds: abk_stable && lhs <= rhs,
     }
 }
 

@@ -26,6 +26,9 @@ enum Cmd {
         /// One JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Computation budget m in samples (for r_m and Theorem 1).
+        #[arg(long, default_value_t = 4)]
+        m: usize,
     },
 }
 
@@ -37,6 +40,18 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+fn check_with_tube<
+    M: smooth_mpc_generated::DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    info: &'static smooth_mpc_generated::ModelInfo,
+    m: usize,
+) -> CheckReport {
+    CheckReport::with_tube::<M, NX, NU, NPOS>(info, m)
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -59,8 +74,18 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Cmd::Check { model: name, json } => {
-            let report = CheckReport::new(model(&name)?);
+        Cmd::Check {
+            model: name,
+            json,
+            m,
+        } => {
+            let info = model(&name)?;
+            if m == 0 {
+                anyhow::bail!("--m must be at least 1");
+            }
+            let report =
+                smooth_mpc_generated::dispatch_model!(name.as_str(), check_with_tube, info, m)
+                    .ok_or_else(|| anyhow::anyhow!("unknown model `{name}`"))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
