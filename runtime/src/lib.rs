@@ -12,6 +12,7 @@ pub mod check;
 pub mod controller;
 pub mod linearise;
 pub mod ocp;
+pub mod output;
 pub mod plant;
 pub mod qp;
 pub mod rng;

@@ -2,9 +2,20 @@
 
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use nalgebra::SVector;
+use smooth_mpc_generated::DynamicsModel;
 use smooth_mpc_runtime::check::CheckReport;
+use smooth_mpc_runtime::controller::ideal::Ideal;
+use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
+use smooth_mpc_runtime::controller::time_triggered::TimeTriggered;
+use smooth_mpc_runtime::ocp::Ocp1Settings;
+use smooth_mpc_runtime::output::write_run;
+use smooth_mpc_runtime::plant::{Disturbance, Plant, PlantSettings};
+use smooth_mpc_runtime::qp::{DynamicLayout, Ocp2Structure};
+use smooth_mpc_runtime::sim::{Summary, simulate};
+use smooth_mpc_runtime::task::Task;
 use smooth_mpc_runtime::{model, models};
 
 #[derive(Parser)]
@@ -18,6 +29,8 @@ struct Cli {
 enum Cmd {
     /// List the built-in models with their dims.
     Models,
+    /// Simulate one closed-loop run and write trajectory.csv and summary.json.
+    Simulate(SimArgs),
     /// Print the model constants the theory depends on (l1, l2, eta_R, ...).
     Check {
         /// Model name (see `smpc models`).
@@ -30,6 +43,188 @@ enum Cmd {
         #[arg(long, default_value_t = 4)]
         m: usize,
     },
+}
+
+/// Arguments of `smpc simulate`.
+#[derive(clap::Args, Debug, Clone)]
+struct SimArgs {
+    /// Model name (see `smpc models`).
+    #[arg(long)]
+    model: String,
+    /// Task.
+    #[arg(long, value_enum)]
+    task: TaskArg,
+    /// Controller.
+    #[arg(long, value_enum)]
+    controller: ControllerArg,
+    /// Disturbance seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Disturbance profile.
+    #[arg(long, value_enum, default_value_t = DisturbanceArg::None)]
+    disturbance: DisturbanceArg,
+    /// Disturbance bound eta1 [default: the model's].
+    #[arg(long)]
+    eta: Option<f64>,
+    /// Computation budget m in samples.
+    #[arg(long = "delay-steps", default_value_t = 4)]
+    delay_steps: usize,
+    /// Horizon N [default: the model's].
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Run length [s] [default: 6 for reach, 4 for track].
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Reach target `x,y[,z]` [default for planar models: 2,6].
+    #[arg(long)]
+    target: Option<String>,
+    /// Output directory.
+    #[arg(long)]
+    out: std::path::PathBuf,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum TaskArg {
+    Reach,
+    Track,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum ControllerArg {
+    Ideal,
+    TimeTriggered,
+    Smooth,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum DisturbanceArg {
+    None,
+    Uniform,
+    WorstCase,
+}
+
+fn simulate_cmd<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SimArgs,
+) -> Result<Summary> {
+    let m = a.delay_steps;
+    let n = a.horizon.unwrap_or(M::N_HORIZON);
+    if m == 0 {
+        bail!("--delay-steps must be at least 1");
+    }
+    if n < m {
+        bail!(
+            "--horizon {n} is shorter than --delay-steps {m}: the plan must cover the samples it is applied for"
+        );
+    }
+    let eta = a.eta.unwrap_or(M::DISTURBANCE_BOUND);
+    if !eta.is_finite() || eta < 0.0 {
+        bail!("--eta {eta} must be a finite number >= 0");
+    }
+    let task = match a.task {
+        TaskArg::Track if NPOS != 2 => bail!(
+            "--task track is the planar path of Eq. 45; model `{}` has a {NPOS}-D endpoint",
+            M::NAME
+        ),
+        TaskArg::Track => Task::Track,
+        TaskArg::Reach => {
+            let target: SVector<f64, NPOS> = match &a.target {
+                Some(t) => {
+                    let v: Vec<f64> = t
+                        .split(',')
+                        .map(|c| c.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .with_context(|| {
+                            format!("--target `{t}`: expected {NPOS} comma-separated numbers")
+                        })?;
+                    if v.len() != NPOS || v.iter().any(|x| !x.is_finite()) {
+                        bail!(
+                            "--target `{t}`: expected {NPOS} finite comma-separated numbers for model `{}`",
+                            M::NAME
+                        );
+                    }
+                    SVector::from_fn(|i, _| v[i])
+                }
+                None if NPOS == 2 => SVector::from_fn(|i, _| [2.0, 6.0][i]),
+                None => bail!("--task reach on model `{}` needs --target x,y,z", M::NAME),
+            };
+            if let Some(pos) = M::POSITION_STATES {
+                for (j, &i) in pos.iter().enumerate() {
+                    if !(M::STATE_MIN[i]..=M::STATE_MAX[i]).contains(&target[j]) {
+                        bail!(
+                            "--target: {} = {} lies outside the reachable box [{}, {}] of model `{}`",
+                            M::STATE_NAMES[i],
+                            target[j],
+                            M::STATE_MIN[i],
+                            M::STATE_MAX[i],
+                            M::NAME
+                        );
+                    }
+                }
+            }
+            Task::Reach { target }
+        }
+    };
+    let duration = a.duration.unwrap_or(task.default_duration());
+    if !duration.is_finite() || duration <= 0.0 {
+        bail!("--duration {duration} must be a positive number of seconds");
+    }
+    let free: Vec<usize> = M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default();
+    let structure = |initial_cone: bool| Ocp2Structure {
+        nx: NX,
+        nu: NU,
+        n,
+        m,
+        state_bounds: (0..NX).filter(|i| !free.contains(i)).collect(),
+        input_bounds: (0..NU).collect(),
+        terminal: true,
+        terminal_slack: true,
+        initial_cone,
+        feedback: false,
+    };
+    let layout = || DynamicLayout::<NX, NU>::new(structure(false)).map_err(anyhow::Error::from);
+    let ocp1 = Ocp1Settings {
+        dt: M::SAMPLE_PERIOD,
+        substeps: 4,
+        ..Ocp1Settings::default()
+    };
+    let plant_settings = PlantSettings {
+        substeps: 4,
+        disturbance: match a.disturbance {
+            DisturbanceArg::None => Disturbance::None,
+            DisturbanceArg::Uniform => Disturbance::Uniform,
+            DisturbanceArg::WorstCase => Disturbance::WorstCase,
+        },
+        eta,
+        seed: a.seed,
+    };
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), plant_settings);
+    let run = match a.controller {
+        ControllerArg::Ideal => {
+            let mut c = Ideal::<M, _, NX, NU, NPOS>::new(layout()?, task, ocp1)?;
+            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+        }
+        ControllerArg::TimeTriggered => {
+            let mut c = TimeTriggered::<M, _, NX, NU, NPOS>::new(layout()?, task, ocp1, m)?;
+            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+        }
+        ControllerArg::Smooth => {
+            let settings = SmoothSettings {
+                m,
+                eta: M::DISTURBANCE_BOUND.max(eta),
+                linearise: Linearise::Plan,
+                ocp1,
+            };
+            let mut c = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, task, settings)?;
+            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+        }
+    };
+    write_run::<M, NX, NU, NPOS>(&a.out, &run)?;
+    Ok(run.summary)
 }
 
 fn main() -> ExitCode {
@@ -73,6 +268,32 @@ fn run(cli: Cli) -> Result<()> {
                     m.description.split(':').next().unwrap_or_default()
                 );
             }
+        }
+        Cmd::Simulate(args) => {
+            model(&args.model)?;
+            let summary =
+                smooth_mpc_generated::dispatch_model!(args.model.as_str(), simulate_cmd, &args)
+                    .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))??;
+            println!(
+                "{} {} {}: final error {:.3e}, RMS error {:.4}, J {:.4}, max violation state {:.2e} input {:.2e}, {} solves (median {:.2} ms), slack {}, fallbacks {}, containment {:.1} %",
+                summary.model,
+                summary.task,
+                summary.controller,
+                summary.final_pos_err,
+                summary.rms_pos_err,
+                summary.total_cost,
+                summary.max_state_violation,
+                summary.max_input_violation,
+                summary.solves,
+                1e3 * summary.solve_time_s.median,
+                summary.terminal_slack_used,
+                summary.fallbacks,
+                100.0 * summary.containment
+            );
+            println!(
+                "wrote {}/trajectory.csv and summary.json",
+                args.out.display()
+            );
         }
         Cmd::Check {
             model: name,

@@ -215,6 +215,73 @@ impl QpProblem for AssembledQp {
     }
 }
 
+/// A layout whose structure is known only at run time: [`assemble`] on every fill
+/// (allocating; the `qp_layout!` types are the allocation-free path).
+#[derive(Debug, Clone)]
+pub struct DynamicLayout<const NX: usize, const NU: usize> {
+    structure: Ocp2Structure,
+    qp: AssembledQp,
+}
+
+impl<const NX: usize, const NU: usize> DynamicLayout<NX, NU> {
+    /// A layout for `structure` (its dims must be NX, NU).
+    ///
+    /// # Errors
+    /// [`QpError`] when the structure does not fit NX, NU.
+    pub fn new(structure: Ocp2Structure) -> Result<Self, QpError> {
+        let qp = assemble(&structure, &Ocp2Data::<NX, NU>::new(structure.n))?;
+        Ok(DynamicLayout { structure, qp })
+    }
+}
+
+impl<const NX: usize, const NU: usize> Ocp2Layout<NX, NU> for DynamicLayout<NX, NU> {
+    fn fill_from(&mut self, d: &Ocp2Data<NX, NU>) {
+        // The structure was checked in `new` and the data are sized by the solvers.
+        if let Ok(qp) = assemble(&self.structure, d) {
+            self.qp = qp;
+        }
+    }
+    fn layout_structure(&self) -> Ocp2Structure {
+        self.structure.clone()
+    }
+}
+
+impl<const NX: usize, const NU: usize> QpProblem for DynamicLayout<NX, NU> {
+    fn n_var(&self) -> usize {
+        self.qp.n_var()
+    }
+    fn n_con(&self) -> usize {
+        self.qp.n_con()
+    }
+    fn p_colptr(&self) -> &[usize] {
+        self.qp.p_colptr()
+    }
+    fn p_rowind(&self) -> &[usize] {
+        self.qp.p_rowind()
+    }
+    fn a_colptr(&self) -> &[usize] {
+        self.qp.a_colptr()
+    }
+    fn a_rowind(&self) -> &[usize] {
+        self.qp.a_rowind()
+    }
+    fn p_values(&self) -> &Vec<f64> {
+        self.qp.p_values()
+    }
+    fn a_values(&self) -> &Vec<f64> {
+        self.qp.a_values()
+    }
+    fn q(&self) -> &Vec<f64> {
+        self.qp.q()
+    }
+    fn b(&self) -> &Vec<f64> {
+        self.qp.b()
+    }
+    fn cones(&self) -> Vec<SupportedConeT<f64>> {
+        self.qp.cones()
+    }
+}
+
 /// Why a structure and data do not fit together.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum QpError {

@@ -84,3 +84,145 @@ fn unknown_model_is_a_clear_error() {
     );
     assert!(o.stdout.is_empty());
 }
+
+#[test]
+fn simulate_writes_the_run_files() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let o = smpc(&[
+        "simulate",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--controller",
+        "smooth",
+        "--duration",
+        "1",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).expect("csv");
+    let header = csv.lines().next().expect("header");
+    assert_eq!(
+        header,
+        "t,px,py,theta1,theta2,theta3,omega1,omega2,omega3,ref_x,ref_y,pos_err,stage_cost,solve_time_s"
+    );
+    assert_eq!(csv.lines().count(), 1 + 11, "header + samples 0..=10");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+            .expect("valid");
+    for k in [
+        "model",
+        "task",
+        "controller",
+        "seed",
+        "final_pos_err",
+        "rms_pos_err",
+        "total_cost",
+        "max_state_violation",
+        "max_input_violation",
+        "solves",
+        "deadline_misses",
+        "terminal_slack_used",
+    ] {
+        assert!(v.get(k).is_some(), "summary lacks `{k}`");
+    }
+    for k in ["median", "p99", "max"] {
+        assert!(v["solve_time_s"][k].as_f64().is_some(), "solve_time_s.{k}");
+    }
+    assert_eq!(v["controller"], "smooth");
+}
+
+#[test]
+fn simulate_rejects_bad_input_with_a_clear_message() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let o = out.to_str().expect("utf-8");
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &[
+                "--model",
+                "four_link",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+            ],
+            "unknown model `four_link`",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "wander",
+                "--controller",
+                "smooth",
+            ],
+            "invalid value 'wander'",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "fast",
+            ],
+            "invalid value 'fast'",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "ideal",
+                "--target",
+                "40,6",
+            ],
+            "lies outside the reachable box",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+                "--horizon",
+                "3",
+            ],
+            "shorter than --delay-steps 4",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+                "--eta",
+                "NaN",
+            ],
+            "must be a finite number",
+        ),
+    ];
+    for (args, needle) in cases {
+        let mut full = vec!["simulate"];
+        full.extend_from_slice(args);
+        full.extend_from_slice(&["--out", o]);
+        let r = smpc(&full);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "{args:?} succeeded");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote output");
+    }
+}

@@ -1,0 +1,90 @@
+//! Run files (DESIGN.md §4): `trajectory.csv` and `summary.json`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use smooth_mpc_generated::DynamicsModel;
+
+use crate::sim::Run;
+
+/// Why writing the run files failed.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// The directory or a file could not be written.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The summary could not be serialised.
+    #[error("serialising the summary: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// The CSV text: `t`, states by name, inputs by name, `ref_*`, `pos_err`, `stage_cost`,
+/// `solve_time_s` (empty where no solve ended).
+pub fn trajectory_csv<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    run: &Run<NX, NU, NPOS>,
+) -> String {
+    let axes = ["x", "y", "z"];
+    let mut s = String::from("t");
+    for n in M::STATE_NAMES.iter().chain(M::INPUT_NAMES.iter()) {
+        s.push(',');
+        s.push_str(n);
+    }
+    for a in axes.iter().take(NPOS) {
+        let _ = write!(s, ",ref_{a}");
+    }
+    s.push_str(",pos_err,stage_cost,solve_time_s\n");
+    for r in &run.rows {
+        let _ = write!(s, "{}", r.t);
+        for v in r.x.iter().chain(r.u.iter()).chain(r.reference.iter()) {
+            let _ = write!(s, ",{v}");
+        }
+        let _ = write!(s, ",{},{},", r.pos_err, r.stage_cost);
+        if let Some(t) = r.solve_time {
+            let _ = write!(s, "{t}");
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Writes `trajectory.csv` and `summary.json` into `dir` (created if missing); each file is
+/// written aside and renamed, so a reader never sees a partial file.
+///
+/// # Errors
+/// [`OutputError`] naming the path.
+pub fn write_run<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    dir: &Path,
+    run: &Run<NX, NU, NPOS>,
+) -> Result<(), OutputError> {
+    let io = |path: &Path| {
+        let path = path.display().to_string();
+        move |source| OutputError::Io { path, source }
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let summary = serde_json::to_string_pretty(&run.summary)? + "\n";
+    for (name, text) in [
+        ("trajectory.csv", trajectory_csv::<M, NX, NU, NPOS>(run)),
+        ("summary.json", summary),
+    ] {
+        let dest = dir.join(name);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, text).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &dest).map_err(io(&dest))?;
+    }
+    Ok(())
+}
