@@ -29,6 +29,13 @@ struct Cli {
 enum Cmd {
     /// List the built-in models with their dims.
     Models,
+    /// The paper's two simulations: reach and track × ideal, time-triggered, smooth on
+    /// three_link_planar; a table on stdout and every run's files under DIR/<task>/<controller>.
+    Demo {
+        /// Output directory.
+        #[arg(long, default_value = "out/demo")]
+        out: std::path::PathBuf,
+    },
     /// Simulate one closed-loop run and write trajectory.csv and summary.json.
     Simulate(SimArgs),
     /// Print the model constants the theory depends on (l1, l2, eta_R, ...).
@@ -268,6 +275,62 @@ fn run(cli: Cli) -> Result<()> {
                     m.description.split(':').next().unwrap_or_default()
                 );
             }
+        }
+        Cmd::Demo { out } => {
+            let mut rows = Vec::new();
+            for task in [TaskArg::Reach, TaskArg::Track] {
+                for controller in [
+                    ControllerArg::Ideal,
+                    ControllerArg::TimeTriggered,
+                    ControllerArg::Smooth,
+                ] {
+                    let args = SimArgs {
+                        model: "three_link_planar".to_owned(),
+                        task,
+                        controller,
+                        seed: 0,
+                        disturbance: DisturbanceArg::None,
+                        eta: None,
+                        delay_steps: 4,
+                        horizon: None,
+                        duration: None,
+                        target: None,
+                        out: out
+                            .join(format!("{task:?}").to_lowercase())
+                            .join(format!("{controller:?}").to_lowercase()),
+                    };
+                    let summary =
+                        simulate_cmd::<smooth_mpc_generated::three_link_planar::Model, 5, 3, 2>(
+                            &args,
+                        )?;
+                    rows.push(summary);
+                }
+            }
+            println!(
+                "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"
+            );
+            println!("|---|---|---|---|---|---|---|---|---|---|---|");
+            for r in &rows {
+                let tt = rows
+                    .iter()
+                    .find(|t| t.task == r.task && t.controller == "time-triggered")
+                    .map_or(f64::NAN, |t| t.solve_time_s.median);
+                println!(
+                    "| {} | {} | {:.2e} | {:.4} | {:.4} | {:.1e} | {:.1e} | {} | {:.2} ms | {:.2} ms | {:.3} |",
+                    r.task,
+                    r.controller,
+                    r.final_pos_err,
+                    r.rms_pos_err,
+                    r.total_cost,
+                    r.max_state_violation,
+                    r.max_input_violation,
+                    r.solves,
+                    1e3 * r.solve_time_s.median,
+                    1e3 * r.solve_time_s.p99,
+                    r.solve_time_s.median / tt
+                );
+            }
+            println!("runs written under {}", out.display());
         }
         Cmd::Simulate(args) => {
             model(&args.model)?;
