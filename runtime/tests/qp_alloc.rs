@@ -1,38 +1,13 @@
 //! After the first solve, `fill` + Clarabel's value-only updates allocate nothing; the
 //! test also measures and prints what one Clarabel `solve` allocates.
 
-#![allow(unsafe_code)] // a counting global allocator is an `unsafe impl`
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use nalgebra::{SMatrix, SVector};
 use smooth_mpc_runtime::qp::{self, Ocp2Data, QpSolver, QpStatus};
 use smooth_mpc_runtime::qp_layout;
-
-struct Counting;
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged, only counting calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: the caller upholds `alloc`'s contract.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: the caller upholds `dealloc`'s contract.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: the caller upholds `realloc`'s contract.
-        unsafe { System.realloc(ptr, layout, new) }
-    }
-}
+use smooth_mpc_tests::CountingAllocator;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator::new();
 
 qp_layout! { name = PaperQp, nx = 5, nu = 3, horizon = 30, m = 4, state_bounds = [2, 3, 4], initial = cone }
 
@@ -77,12 +52,12 @@ fn fill_and_update_allocate_nothing_after_the_first_solve() {
     let mut fill_update = 0;
     let mut solve = Vec::new();
     for d in &datas[1..] {
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let before = GLOBAL.count();
         layout.fill(d);
         solver.update(&layout).expect("update");
-        let mid = ALLOCATIONS.load(Ordering::SeqCst);
+        let mid = GLOBAL.count();
         let status = solver.solve();
-        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        let after = GLOBAL.count();
         assert_eq!(status, QpStatus::Solved);
         fill_update += mid - before;
         solve.push(after - mid);
@@ -98,7 +73,7 @@ fn fill_and_update_allocate_nothing_after_the_first_solve() {
         "fill + update_P/A/q/b allocated {fill_update} times over 19 steps"
     );
     // The counter counts (a Vec is seen).
-    let probe = ALLOCATIONS.load(Ordering::SeqCst);
+    let probe = GLOBAL.count();
     let v = std::hint::black_box(vec![0u8; 32]);
-    assert!(ALLOCATIONS.load(Ordering::SeqCst) > probe && v.len() == 32);
+    assert!(GLOBAL.count() > probe && v.len() == 32);
 }

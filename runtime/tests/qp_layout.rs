@@ -5,15 +5,11 @@ use nalgebra::{SMatrix, SVector};
 use smooth_mpc_runtime::qp::{self, Ocp2Data, QpProblem, QpSolver, QpStatus};
 use smooth_mpc_runtime::qp_layout;
 
-/// SplitMix64 in [0, 1).
-struct Rng(u64);
+/// The project's seeded generator, with the two draws these tests use.
+struct Rng(smooth_mpc_runtime::rng::SplitMix64);
 impl Rng {
     fn f(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        self.0.next_f64()
     }
     fn s(&mut self) -> f64 {
         2.0 * self.f() - 1.0
@@ -22,7 +18,7 @@ impl Rng {
 
 /// Well-posed random stage data: near-identity dynamics, generous bounds, SPD terminal weight.
 pub fn random_data<const NX: usize, const NU: usize>(n: usize, seed: u64) -> Ocp2Data<NX, NU> {
-    let mut g = Rng(seed);
+    let mut g = Rng(smooth_mpc_runtime::rng::SplitMix64::new(seed));
     let mut d = Ocp2Data::<NX, NU>::new(n);
     for k in 0..n {
         d.a[k] = SMatrix::identity() + SMatrix::from_fn(|_, _| 0.05 * g.s());

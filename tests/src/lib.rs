@@ -1,18 +1,65 @@
 //! Shared helpers of smooth-mpc's integration tests.
 
+// `CountingAllocator` is an `unsafe impl GlobalAlloc`; nothing else here is unsafe.
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use nalgebra::{SMatrix, SVector};
 
-/// SplitMix64: the seeded generator of every randomized test (same stream everywhere).
-pub struct Rng(pub u64);
+/// A global allocator that forwards to the system one and counts allocations, for the
+/// no-allocation tests (declare it with `#[global_allocator]` in the test binary).
+pub struct CountingAllocator(pub AtomicUsize);
+
+impl CountingAllocator {
+    /// A counter at zero.
+    pub const fn new() -> Self {
+        CountingAllocator(AtomicUsize::new(0))
+    }
+
+    /// Allocations (and reallocations) so far.
+    pub fn count(&self) -> usize {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+impl Default for CountingAllocator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+// SAFETY: forwards every call to the system allocator unchanged, only counting.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        self.0.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: the caller upholds `alloc`'s contract.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: the caller upholds `dealloc`'s contract.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
+        self.0.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: the caller upholds `realloc`'s contract.
+        unsafe { System.realloc(ptr, layout, new) }
+    }
+}
+
+/// The seeded generator of every randomized test (the runtime's SplitMix64).
+pub struct Rng(pub smooth_mpc_runtime::rng::SplitMix64);
 
 impl Rng {
+    /// A generator for `seed`.
+    pub fn new(seed: u64) -> Self {
+        Rng(smooth_mpc_runtime::rng::SplitMix64::new(seed))
+    }
+
     /// Next value in [0, 1).
     pub fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        self.0.next_f64()
     }
 
     /// A uniform point of the box `[lo, hi]`.

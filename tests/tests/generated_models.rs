@@ -94,7 +94,7 @@ macro_rules! model_tests {
             #[test]
             fn jacobians_and_hessians_match_finite_differences() {
                 let p = Params::NOMINAL;
-                let mut rng = Rng(0x5EED_0001);
+                let mut rng = Rng::new(0x5EED_0001);
                 let mut worst = [0.0f64; 4];
                 for _ in 0..POINTS {
                     let (x, u) = point(&mut rng);
@@ -122,7 +122,7 @@ macro_rules! model_tests {
             #[test]
             fn sparsity_patterns_hold_every_nonzero() {
                 let p = Params::NOMINAL;
-                let mut rng = Rng(0x5EED_0002);
+                let mut rng = Rng::new(0x5EED_0002);
                 for _ in 0..POINTS {
                     let (x, u) = point(&mut rng);
                     let (a, b) = (model::jac_x(&x, &u, &p), model::jac_u(&x, &u, &p));
@@ -139,7 +139,7 @@ macro_rules! model_tests {
             fn certified_bounds_dominate_dense_sampling_and_finite_differences() {
                 let p = Params::NOMINAL;
                 let b = model::BOUNDS;
-                let mut rng = Rng(0x5EED_0003);
+                let mut rng = Rng::new(0x5EED_0003);
                 let (mut l1, mut l2, mut eta) = (0.0f64, 0.0f64, 0.0f64);
                 for k in 0..SAMPLES {
                     let (x, u) = point(&mut rng);
@@ -175,7 +175,7 @@ macro_rules! model_tests {
                     assert!((x0[i] - e0[j]).abs() < 1e-12, "x0[{i}] = {} but endpoint(x0)[{j}] = {}", x0[i], e0[j]);
                 }
                 // d/dt FK(q) = (dFK/dx) f(x, u): the endpoint rows of f are the kinematics.
-                let mut rng = Rng(0x5EED_0004);
+                let mut rng = Rng::new(0x5EED_0004);
                 for _ in 0..POINTS {
                     let (x, u) = point(&mut rng);
                     let fx = model::f(&x, &u, &p);

@@ -1,34 +1,11 @@
 //! The generated model functions never touch the heap: a counting global allocator
 //! sees zero allocations across thousands of calls of every function of every model.
 
-// A global allocator is an `unsafe impl`; this test binary is the one place that needs it.
-#![allow(unsafe_code)]
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use nalgebra::SVector;
-use smooth_mpc_tests::Rng;
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator unchanged, only counting calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use smooth_mpc_tests::{CountingAllocator, Rng};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator::new();
 
 macro_rules! count_calls {
     ($m:ident, $rng:expr) => {{
@@ -41,7 +18,7 @@ macro_rules! count_calls {
                     $rng.in_box(&m::INPUT_MIN, &m::INPUT_MAX),
                 )
             });
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let before = GLOBAL.count();
         let mut sink = 0.0;
         for _ in 0..200 {
             for (x, u) in &points {
@@ -53,7 +30,7 @@ macro_rules! count_calls {
                 sink += m::endpoint_jac(x, &p)[(0, 0)];
             }
         }
-        let n = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        let n = GLOBAL.count() - before;
         assert!(sink.is_finite());
         (m::NAME, n)
     }};
@@ -62,10 +39,10 @@ macro_rules! count_calls {
 #[test]
 fn generated_functions_do_not_allocate() {
     // The counter itself works: a Vec is seen.
-    let probe = ALLOCATIONS.load(Ordering::SeqCst);
+    let probe = GLOBAL.count();
     let v = std::hint::black_box(vec![1u8; 64]);
-    assert!(ALLOCATIONS.load(Ordering::SeqCst) > probe && v.len() == 64);
-    let mut rng = Rng(11);
+    assert!(GLOBAL.count() > probe && v.len() == 64);
+    let mut rng = Rng::new(11);
     for (name, n) in [
         count_calls!(three_link_planar, rng),
         count_calls!(ur5_locked, rng),
