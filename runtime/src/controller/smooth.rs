@@ -4,8 +4,10 @@
 //! 1. takes over the plan solved ahead for t_k (if the solve succeeded), and from then on
 //!    applies u = v*ᵢ + K(x − x*ᵢ) (Eq. 30) sample by sample, clamped to U;
 //! 2. predicts x̂(t_{k+m}) with the nominal model from the sampled x(t_k) under that law;
-//! 3. solves OCP 2 (Eq. 31–32, one QP of the `qp_layout!` type) for t_{k+m}: initial set
-//!    ‖x₀ − x̂‖ ≤ r_m (Lemma 3), dynamics linearised per stage along the shifted plan
+//! 3. solves OCP 2 (Eq. 31–32, one QP of the layout `L`) for t_{k+m}: the initial set
+//!    ‖x₀ − x̂‖ ≤ r_m of Lemma 3 (layout `initial = cone`, the paper's Eq. 32a) or x₀ = x̂
+//!    (`initial = equality`, used by `smpc`: it halves the initial tube error, since the
+//!    real state is within r_m of x̂ either way), dynamics linearised per stage along the shifted plan
 //!    (`Linearise::Plan`, the default; `Linearise::Point` is the paper's single point at
 //!    x̂), bounds tightened by the tube radius of each stage, terminal ellipsoid with its
 //!    exact-penalty slack; the answer waits until t_{k+m}.
@@ -191,7 +193,7 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
     }
 }
 
-/// Algorithm 2 with the layout `L` (initial cone, nominal inputs) for OCP 2.
+/// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
 pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
     task: Task<NPOS>,
@@ -225,7 +227,7 @@ where
     L: Ocp2Layout<NX, NU>,
     I: Ocp2Layout<NX, NU>,
 {
-    /// A smooth controller. `ocp2` must have `initial = cone`, `input = nominal`; `ocp1`
+    /// A smooth controller. `ocp2` must have `input = nominal` (either initial form); `ocp1`
     /// (`initial = equality`) computes the first plan before the run starts.
     ///
     /// # Errors
