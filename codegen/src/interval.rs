@@ -263,21 +263,12 @@ mod tests {
         Op::Inv,
     ];
 
-    /// Deterministic pseudo-random numbers in [0, 1).
-    fn rng(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = *seed;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     #[test]
     fn every_op_encloses_its_point_values() {
-        let mut s = 7;
+        let mut g = crate::bounds::SplitMix64(7);
         for _ in 0..20_000 {
-            let c = 8.0 * rng(&mut s) - 4.0;
-            let w = 3.0 * rng(&mut s) * rng(&mut s);
+            let c = 8.0 * g.next_f64() - 4.0;
+            let w = 3.0 * g.next_f64() * g.next_f64();
             let a = Interval::new(c - w, c + w);
             let b = Interval::new(c * 0.5 - 0.1, c * 0.5 + 0.7);
             for t in [0.0, 0.25, 0.5, 0.9, 1.0] {

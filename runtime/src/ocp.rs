@@ -323,29 +323,14 @@ where
                 self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
             }
             self.layout.fill_from(&self.data);
-            let solver = match &mut self.solver {
-                Some(s) => match s.update(&self.layout) {
-                    Ok(()) => s,
-                    Err(_) => {
-                        return self.report(
-                            Ocp1Status::QpFailed(QpStatus::Failed),
-                            it,
-                            qp_iterations,
-                            last_step,
-                        );
-                    }
-                },
-                slot @ None => match QpSolver::new(&self.layout, qp_settings()) {
-                    Ok(s) => slot.insert(s),
-                    Err(_) => {
-                        return self.report(
-                            Ocp1Status::QpFailed(QpStatus::Failed),
-                            it,
-                            qp_iterations,
-                            last_step,
-                        );
-                    }
-                },
+            let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
+            else {
+                return self.report(
+                    Ocp1Status::QpFailed(QpStatus::Failed),
+                    it,
+                    qp_iterations,
+                    last_step,
+                );
             };
             let status = solver.solve();
             qp_iterations += solver.iterations();

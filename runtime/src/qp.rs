@@ -583,6 +583,25 @@ impl QpSolver {
         Ok(QpSolver { solver })
     }
 
+    /// The warm solver in `slot` with `qp`'s values, building it on first use: the one
+    /// place where the controllers' "set up once, then update values" happens.
+    ///
+    /// # Errors
+    /// As [`QpSolver::new`] and [`QpSolver::update`].
+    pub fn update_or_build<'a>(
+        slot: &'a mut Option<QpSolver>,
+        qp: &impl QpProblem,
+        settings: impl FnOnce() -> DefaultSettings<f64>,
+    ) -> Result<&'a mut QpSolver, SolverSetupError> {
+        match slot {
+            Some(s) => {
+                s.update(qp)?;
+                Ok(s)
+            }
+            None => Ok(slot.insert(QpSolver::new(qp, settings())?)),
+        }
+    }
+
     /// Copies `qp`'s values into the solver (no allocation).
     ///
     /// # Errors

@@ -435,16 +435,11 @@ where
             }
         }
         self.layout.fill_from(&self.data);
-        let status = match &mut self.solver {
-            Some(s) => match s.update(&self.layout) {
-                Ok(()) => s.solve(),
+        let status =
+            match QpSolver::update_or_build(&mut self.solver, &self.layout, default_settings) {
+                Ok(s) => s.solve(),
                 Err(_) => QpStatus::Failed,
-            },
-            slot @ None => match QpSolver::new(&self.layout, default_settings()) {
-                Ok(s) => slot.insert(s).solve(),
-                Err(_) => QpStatus::Failed,
-            },
-        };
+            };
         let time = start.elapsed().as_secs_f64();
         if status != QpStatus::Solved {
             return (time, false, true);
