@@ -1,18 +1,17 @@
 //! `smpc check`: the numbers the theory depends on, as computed from the model.
 //!
 //! Dims, the certified constants l1, l2, η_R of Assumptions 1–2 (with the sampled maxima),
-//! and the tube: K by the Riccati equation at the initial state (with the model's R; the
-//! smooth controller may scale R up, see `controller::smooth`), its controllable subspace,
+//! and the tube: K by the Riccati equation at the initial state ([`crate::tube::design`],
+//! the design the smooth controller uses, R scale included), its controllable subspace,
 //! A + BK stability on it (Theorem 1 (i), Eq. 33), the predicted-set radius r_m both ways,
 //! and condition (34).
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::SVector;
 use serde::Serialize;
 use smooth_mpc_generated::{CertifiedBound, DynamicsModel, ModelInfo};
 
-use crate::controller::smooth::{Linearise, SmoothSettings, disturbance_radius};
-use crate::ocp::{Ocp1Settings, rk4_with_jacobians};
-use crate::tube::{self, LqrSettings};
+use crate::ocp::rk4_with_jacobians;
+use crate::tube::{self, TubeSpec};
 use std::fmt::Write as _;
 
 /// A certified bound with its sampled maximum (`{certified, sampled}` in JSON).
@@ -93,6 +92,22 @@ pub struct TubeReport {
     pub theorem1_rhs: f64,
     /// (33) and (34) both hold.
     pub theorem1_holds: bool,
+    /// Factor on the model's R that the tube design chose for K.
+    pub r_scale: f64,
+    /// ‖K‖₂.
+    pub k_norm: f64,
+    /// Per-sample disturbance bound w̄ = η₁ δ e^{l1 δ}.
+    pub w_bar: f64,
+    /// Step Lipschitz constant L = e^{l1 δ}(1 + δ l2 ‖K‖) of r_m.
+    pub growth: f64,
+    /// Largest input tightening over the horizon / half-range (uncapped).
+    pub input_tightening_fraction: f64,
+    /// Largest joint-state tightening over the horizon / half-range (uncapped).
+    pub state_tightening_fraction: f64,
+    /// The tightening fits the bounds (≤ 0.5 of every input range, ≤ 0.25 of every state range).
+    pub tube_fits: bool,
+    /// Theorem 1 holds and the tube fits: the robust guarantee holds for this m, δ, η.
+    pub guarantee_holds: bool,
 }
 
 impl CheckReport {
@@ -184,6 +199,30 @@ impl CheckReport {
                     "does NOT hold: no guarantee for this m, delta, eta"
                 }
             );
+            let _ = writeln!(
+                s,
+                "    K: R x {} (|K| = {:.4}); w = {:.6}, L = {:.6}; tightening wants {:.3} of the input range, {:.3} of a joint range: {}",
+                t.r_scale,
+                t.k_norm,
+                t.w_bar,
+                t.growth,
+                t.input_tightening_fraction,
+                t.state_tightening_fraction,
+                if t.tube_fits {
+                    "fits"
+                } else {
+                    "does NOT fit (capped at 0.5 in OCP 2)"
+                }
+            );
+            let _ = writeln!(
+                s,
+                "    robust guarantee: {}",
+                if t.guarantee_holds {
+                    "holds"
+                } else {
+                    "VOID for the declared eta (runs still work; containment is measured)"
+                }
+            );
         }
         s
     }
@@ -201,35 +240,16 @@ pub fn tube_report<
     let dt = M::SAMPLE_PERIOD;
     let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
     let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&x0, &SVector::zeros(), dt, 4);
-    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
-        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)),
-    ));
-    let r = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
-        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)),
-    ));
-    let settings = LqrSettings {
-        complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
-        ..LqrSettings::default()
-    };
-    let l = tube::lqr(&a, &b, &q, &r, &settings);
-    let restrict =
-        SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < l.rank { 1.0 } else { 0.0 });
-    let phi_z = restrict * l.coords * (a + b * l.k) * l.basis * restrict;
-    let rhs = tube::power_sum(&phi_z, 1e-12);
-    let l1 = M::BOUNDS.l1.certified;
-    let eta = M::DISTURBANCE_BOUND;
-    let smooth = SmoothSettings {
+    let spec = TubeSpec {
         m,
-        eta,
-        linearise: Linearise::Plan,
-        ocp1: Ocp1Settings {
-            dt,
-            ..Ocp1Settings::default()
-        },
+        n: M::N_HORIZON,
+        dt,
+        eta: M::DISTURBANCE_BOUND,
+        initial_cone: false,
     };
-    let (_, tight) = disturbance_radius::<M, NX, NU, NPOS>(&smooth, tube::norm2(&(a + b * l.k)));
-    let lhs = m as f64 * (1.0 + l1).powi(m as i32);
-    let abk_stable = l.closed_loop_radius < 1.0;
+    let design = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
+    let l = &design.lqr;
+    let t1 = design.theorem1;
     TubeReport {
         m,
         k: (0..NU)
@@ -239,13 +259,21 @@ pub fn tube_report<
         closed_loop_radius: l.closed_loop_radius,
         uncontrollable_radius: l.uncontrollable_radius,
         r_m: RadiusReport {
-            tight,
-            paper: m as f64 * eta * (1.0 + l1).powi(m as i32),
+            tight: design.r_m,
+            paper: m as f64 * M::DISTURBANCE_BOUND * (1.0 + M::BOUNDS.l1.certified).powi(m as i32),
         },
-        abk_stable,
-        theorem1_lhs: lhs,
-        theorem1_rhs: rhs,
-        theorem1_holds: abk_stable && lhs <= rhs,
+        abk_stable: t1.abk_stable,
+        theorem1_lhs: t1.lhs,
+        theorem1_rhs: t1.rhs,
+        theorem1_holds: t1.holds(),
+        r_scale: design.r_scale,
+        k_norm: design.k_norm,
+        w_bar: design.w_bar,
+        growth: design.growth,
+        input_tightening_fraction: design.input_fraction,
+        state_tightening_fraction: design.state_fraction,
+        tube_fits: design.fits(),
+        guarantee_holds: design.guarantee_holds(),
     }
 }
 

@@ -14,6 +14,7 @@ pub mod linearise;
 pub mod ocp;
 pub mod output;
 pub mod plant;
+pub mod plot;
 pub mod qp;
 pub mod rng;
 pub mod sim;

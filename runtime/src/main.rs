@@ -7,12 +7,14 @@ use clap::{Parser, Subcommand};
 use nalgebra::SVector;
 use smooth_mpc_generated::DynamicsModel;
 use smooth_mpc_runtime::check::CheckReport;
+use smooth_mpc_runtime::controller::Controller;
 use smooth_mpc_runtime::controller::ideal::Ideal;
 use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
 use smooth_mpc_runtime::controller::time_triggered::TimeTriggered;
 use smooth_mpc_runtime::ocp::Ocp1Settings;
-use smooth_mpc_runtime::output::write_run;
+use smooth_mpc_runtime::output::{plot_info, plot_run, write_run};
 use smooth_mpc_runtime::plant::{Disturbance, Plant, PlantSettings};
+use smooth_mpc_runtime::plot::{PlotRun, write_plots};
 use smooth_mpc_runtime::qp::{DynamicLayout, Ocp2Structure};
 use smooth_mpc_runtime::sim::{Summary, simulate};
 use smooth_mpc_runtime::task::Task;
@@ -85,9 +87,19 @@ struct SimArgs {
     /// Reach target `x,y[,z]` [default for planar models: 2,6].
     #[arg(long)]
     target: Option<String>,
+    /// Where OCP 2 linearises the dynamics (smooth controller): along the shifted plan, or
+    /// once at the predicted point (the paper's Eq. 32b).
+    #[arg(long, value_enum, default_value_t = LineariseArg::Plan)]
+    linearise: LineariseArg,
     /// Output directory.
     #[arg(long)]
     out: std::path::PathBuf,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum LineariseArg {
+    Plan,
+    Point,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,6 +113,17 @@ enum ControllerArg {
     Ideal,
     TimeTriggered,
     Smooth,
+}
+
+impl ControllerArg {
+    /// The name used on the command line and in the run files.
+    fn name(self) -> &'static str {
+        match self {
+            ControllerArg::Ideal => "ideal",
+            ControllerArg::TimeTriggered => "time-triggered",
+            ControllerArg::Smooth => "smooth",
+        }
+    }
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,7 +140,7 @@ fn simulate_cmd<
     const NPOS: usize,
 >(
     a: &SimArgs,
-) -> Result<Summary> {
+) -> Result<(Summary, PlotRun)> {
     let m = a.delay_steps;
     let n = a.horizon.unwrap_or(M::N_HORIZON);
     if m == 0 {
@@ -223,15 +246,40 @@ fn simulate_cmd<
             let settings = SmoothSettings {
                 m,
                 eta: M::DISTURBANCE_BOUND.max(eta),
-                linearise: Linearise::Plan,
+                linearise: match a.linearise {
+                    LineariseArg::Plan => Linearise::Plan,
+                    LineariseArg::Point => Linearise::Point,
+                },
                 ocp1,
             };
             let mut c = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, task, settings)?;
+            if let Some(g) = c.guarantee()
+                && !g.holds
+            {
+                let t = c.tube();
+                eprintln!(
+                    "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
+                    M::NAME,
+                    settings.eta,
+                    if !g.theorem1_holds {
+                        "Theorem 1's condition (34) or A+BK stability fails".to_owned()
+                    } else {
+                        format!(
+                            "the tube wants {:.2} of an input range and {:.2} of a joint range; tightening is capped at {}",
+                            t.input_fraction,
+                            t.state_fraction,
+                            smooth_mpc_runtime::controller::smooth::MAX_TIGHTENING
+                        )
+                    },
+                    M::NAME
+                );
+            }
             simulate(&mut c, &mut plant, &task, duration, a.seed)?
         }
     };
     write_run::<M, NX, NU, NPOS>(&a.out, &run)?;
-    Ok(run.summary)
+    let plot = plot_run(&run.summary.controller, &run);
+    Ok((run.summary, plot))
 }
 
 fn main() -> ExitCode {
@@ -278,7 +326,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Demo { out } => {
             let mut rows = Vec::new();
+            let mut plots = Vec::new();
             for task in [TaskArg::Reach, TaskArg::Track] {
+                let mut curves = Vec::new();
                 for controller in [
                     ControllerArg::Ideal,
                     ControllerArg::TimeTriggered,
@@ -295,16 +345,23 @@ fn run(cli: Cli) -> Result<()> {
                         horizon: None,
                         duration: None,
                         target: None,
+                        linearise: LineariseArg::Plan,
                         out: out
                             .join(format!("{task:?}").to_lowercase())
-                            .join(format!("{controller:?}").to_lowercase()),
+                            .join(controller.name()),
                     };
-                    let summary =
+                    let (summary, curve) =
                         simulate_cmd::<smooth_mpc_generated::three_link_planar::Model, 5, 3, 2>(
                             &args,
                         )?;
                     rows.push(summary);
+                    curves.push(curve);
                 }
+                let dir = out.join(format!("{task:?}").to_lowercase());
+                let info = plot_info::<smooth_mpc_generated::three_link_planar::Model, 5, 3, 2>(
+                    &format!("three_link_planar {}", format!("{task:?}").to_lowercase()),
+                );
+                plots.extend(write_plots(&dir, &info, &curves)?);
             }
             println!(
                 "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"
@@ -330,11 +387,20 @@ fn run(cli: Cli) -> Result<()> {
                     r.solve_time_s.median / tt
                 );
             }
-            println!("runs written under {}", out.display());
+            println!(
+                "runs written under {}; plots comparing the controllers:",
+                out.display()
+            );
+            for p in plots
+                .iter()
+                .filter(|p| p.extension().is_some_and(|e| e == "png"))
+            {
+                println!("  {}", p.display());
+            }
         }
         Cmd::Simulate(args) => {
             model(&args.model)?;
-            let summary =
+            let (summary, _) =
                 smooth_mpc_generated::dispatch_model!(args.model.as_str(), simulate_cmd, &args)
                     .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))??;
             println!(
@@ -353,8 +419,16 @@ fn run(cli: Cli) -> Result<()> {
                 summary.fallbacks,
                 100.0 * summary.containment
             );
+            if let Some(g) = summary.guarantee {
+                println!(
+                    "robust guarantee: {} (eta {}, r_m {:.4})",
+                    if g.holds { "holds" } else { "VOID" },
+                    g.eta,
+                    g.r_m
+                );
+            }
             println!(
-                "wrote {}/trajectory.csv and summary.json",
+                "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs .png/.svg)",
                 args.out.display()
             );
         }

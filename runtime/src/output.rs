@@ -5,6 +5,7 @@ use std::path::Path;
 
 use smooth_mpc_generated::DynamicsModel;
 
+use crate::plot::{PlotError, PlotInfo, PlotRun, write_plots};
 use crate::sim::Run;
 
 /// Why writing the run files failed.
@@ -21,6 +22,48 @@ pub enum OutputError {
     /// The summary could not be serialised.
     #[error("serialising the summary: {0}")]
     Json(#[from] serde_json::Error),
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+}
+
+/// The plotted view of a run, labelled `label`: endpoint in the work plane (x, y; a 3-D
+/// endpoint is projected), error, stage cost and inputs per sample.
+pub fn plot_run<const NX: usize, const NU: usize, const NPOS: usize>(
+    label: &str,
+    run: &Run<NX, NU, NPOS>,
+) -> PlotRun {
+    let plane = |p: &nalgebra::SVector<f64, NPOS>| (p[0], if NPOS > 1 { p[1] } else { 0.0 });
+    PlotRun {
+        label: label.to_owned(),
+        t: run.rows.iter().map(|r| r.t).collect(),
+        pos: run.rows.iter().map(|r| plane(&r.pos)).collect(),
+        reference: run.rows.iter().map(|r| plane(&r.reference)).collect(),
+        pos_err: run.rows.iter().map(|r| r.pos_err).collect(),
+        stage_cost: run.rows.iter().map(|r| r.stage_cost).collect(),
+        inputs: (0..NU)
+            .map(|j| run.rows.iter().map(|r| r.u[j]).collect())
+            .collect(),
+    }
+}
+
+/// Axis names, input names and bounds of model `M` for [`write_plots`], titled `title`.
+pub fn plot_info<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    title: &str,
+) -> PlotInfo {
+    PlotInfo {
+        title: title.to_owned(),
+        input_names: M::INPUT_NAMES.iter().map(|s| (*s).to_owned()).collect(),
+        input_bounds: (0..NU)
+            .map(|j| (M::INPUT_MIN[j], M::INPUT_MAX[j]))
+            .collect(),
+        plane: ("x".to_owned(), "y".to_owned()),
+    }
 }
 
 /// The CSV text: `t`, states by name, inputs by name, `ref_*`, `pos_err`, `stage_cost`,
@@ -57,8 +100,9 @@ pub fn trajectory_csv<
     s
 }
 
-/// Writes `trajectory.csv` and `summary.json` into `dir` (created if missing); each file is
-/// written aside and renamed, so a reader never sees a partial file.
+/// Writes the plots (see [`crate::plot`]), `trajectory.csv` and `summary.json` into `dir`
+/// (created if missing); each file is written aside and renamed, so a reader never sees a
+/// partial file, and a missing font fails before anything is written.
 ///
 /// # Errors
 /// [`OutputError`] naming the path.
@@ -75,7 +119,19 @@ pub fn write_run<
         let path = path.display().to_string();
         move |source| OutputError::Io { path, source }
     };
+    crate::plot::check_font()?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let title = format!(
+        "{} {} {}",
+        M::NAME,
+        run.summary.task,
+        run.summary.controller
+    );
+    write_plots(
+        dir,
+        &plot_info::<M, NX, NU, NPOS>(&title),
+        &[plot_run(&run.summary.controller, run)],
+    )?;
     let summary = serde_json::to_string_pretty(&run.summary)? + "\n";
     for (name, text) in [
         ("trajectory.csv", trajectory_csv::<M, NX, NU, NPOS>(run)),

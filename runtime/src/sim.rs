@@ -5,7 +5,7 @@ use nalgebra::SVector;
 use serde::Serialize;
 use smooth_mpc_generated::DynamicsModel;
 
-use crate::controller::Controller;
+use crate::controller::{Controller, Guarantee};
 use crate::plant::{Plant, PlantError};
 use crate::task::Task;
 
@@ -18,6 +18,8 @@ pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
     pub x: SVector<f64, NX>,
     /// Input applied over [t, t + δ).
     pub u: SVector<f64, NU>,
+    /// Endpoint at t.
+    pub pos: SVector<f64, NPOS>,
     /// Reference endpoint at t.
     pub reference: SVector<f64, NPOS>,
     /// ‖p(t) − p^T(t)‖.
@@ -76,6 +78,8 @@ pub struct Summary {
     pub containment: f64,
     /// Largest ‖x − x̂‖ / r_m seen.
     pub worst_deviation_ratio: f64,
+    /// The robust guarantee (smooth controller; `null` for the others).
+    pub guarantee: Option<Guarantee>,
 }
 
 /// A finished run.
@@ -149,7 +153,8 @@ where
             pending = None;
         }
         let reference = task.reference(t);
-        let e = position::<M, NX, NU, NPOS>(&x) - reference;
+        let pos = position::<M, NX, NU, NPOS>(&x);
+        let e = pos - reference;
         let (u, solve_time) = if k < samples {
             let a = controller.step(k, t, &x);
             slack += usize::from(a.slack_used);
@@ -177,6 +182,7 @@ where
             t,
             x,
             u,
+            pos,
             reference,
             pos_err: e.norm(),
             stage_cost,
@@ -214,6 +220,7 @@ where
             contained as f64 / predictions as f64
         },
         worst_deviation_ratio: worst,
+        guarantee: controller.guarantee(),
     };
     Ok(Run { rows, summary })
 }

@@ -24,6 +24,7 @@
 //! eigenvalues go through dynamic matrices.
 
 use nalgebra::{DMatrix, SMatrix, SVector};
+use smooth_mpc_generated::DynamicsModel;
 
 /// Settings of the Riccati iteration.
 #[derive(Debug, Clone, PartialEq)]
@@ -257,6 +258,256 @@ pub fn row_norms<const NX: usize, const NU: usize>(k: &SMatrix<f64, NU, NX>) -> 
     SVector::from_fn(|j, _| k.row(j).norm())
 }
 
+/// What a tube is designed for: the computation budget, horizon, sample period and
+/// disturbance bound of one controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TubeSpec {
+    /// Samples per plan (m).
+    pub m: usize,
+    /// Horizon N.
+    pub n: usize,
+    /// Sample period δ [s].
+    pub dt: f64,
+    /// Disturbance bound η₁ (‖e(t)‖ ≤ η₁).
+    pub eta: f64,
+    /// OCP 2 starts in the cone ‖x₀ − x̂‖ ≤ r_m (true) or at x̂ (false).
+    pub initial_cone: bool,
+}
+
+/// R scales tried, in order, by [`design`]: the first K whose tube fits is kept.
+pub const R_SCALES: [f64; 11] = [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5];
+/// A tube fits when it tightens no input bound by more than this fraction of its half-range …
+pub const FIT_INPUT_FRACTION: f64 = 0.5;
+/// … and no bounded non-endpoint state by more than this fraction.
+pub const FIT_STATE_FRACTION: f64 = 0.25;
+
+/// Per-sample disturbance bound and step Lipschitz constant (Lemma 3 in discrete time).
+///
+/// Under u = sat(v + K(x − x*)) held over a sample (ZOH), the gap Δ between the real and the
+/// nominal state obeys Δ̇ ≤ l1 Δ + l2 ‖K‖ Δ(t_k) + η₁ inside the sample, so by Gronwall
+/// Δ(t_{k+1}) ≤ L Δ(t_k) + w̄ with L = e^{l1 δ}(1 + δ l2 ‖K‖₂) and w̄ = η₁ δ e^{l1 δ}
+/// (sat is 1-Lipschitz; e^{l1 δ} ≥ the 1 + δ l1 of DESIGN.md, which is not an upper bound).
+/// Returns (w̄, L).
+pub fn step_constants(l1: f64, l2: f64, k_norm: f64, dt: f64, eta: f64) -> (f64, f64) {
+    let open = (l1 * dt).exp();
+    (eta * dt * open, open * (1.0 + dt * l2 * k_norm))
+}
+
+/// r_m = w̄ Σ_{i<m} Lⁱ: the radius of the set the real state lies in m samples after it was
+/// sampled, around the nominal prediction (Lemma 3, Eq. 26–27, discrete).
+pub fn predicted_radius(w_bar: f64, growth: f64, m: usize) -> f64 {
+    (0..m).fold(0.0, |r, _| growth * r + w_bar)
+}
+
+/// A tube: K (from the Riccati equation with R scaled by `r_scale`), the predicted-set
+/// constants and the per-stage tightening factors of Eq. 10c / 32d.
+///
+/// The error e_j = x − x*_j of the real state from the plan obeys, to first order,
+/// e_{j+1} = Φ e_j + w_j with Φ = A + BK and ‖w_j‖ ≤ w̄, so a state bound i at stage j is
+/// tightened by ρ = ‖(Φʲ)ᵢ‖ ‖e₀‖ + Σ_{l<j} ‖(Φˡ)ᵢ‖ w̄ and an input bound c by the same sums of
+/// the rows of KΦʲ (row-wise, as Chisci et al. 2001: no submultiplicative norm products).
+/// ‖e₀‖ ≤ r_m (OCP 2 starts at x̂) or 2 r_m (cone start). Φ is the design-time
+/// linearisation; the Lemma 2 remainder along the plan is measured by the controller, not
+/// part of ρ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TubeDesign<const NX: usize, const NU: usize> {
+    /// K, P and the subspace split.
+    pub lqr: Lqr<NX, NU>,
+    /// Factor applied to the model's R for this K.
+    pub r_scale: f64,
+    /// ‖K‖₂.
+    pub k_norm: f64,
+    /// ‖A + BK‖₂ at the design point.
+    pub closed_loop_norm: f64,
+    /// Per-sample disturbance bound w̄.
+    pub w_bar: f64,
+    /// Step Lipschitz constant L of [`step_constants`].
+    pub growth: f64,
+    /// r_m for the spec's m.
+    pub r_m: f64,
+    /// Whether OCP 2 starts in the cone (‖e₀‖ ≤ 2 r_m).
+    pub initial_cone: bool,
+    alpha_x: Vec<SVector<f64, NX>>,
+    beta_x: Vec<SVector<f64, NX>>,
+    alpha_u: Vec<SVector<f64, NU>>,
+    beta_u: Vec<SVector<f64, NU>>,
+    /// Largest input tightening over the horizon, as a fraction of the half-range (uncapped).
+    pub input_fraction: f64,
+    /// Largest tightening of a bounded non-endpoint state, as a fraction (uncapped).
+    pub state_fraction: f64,
+    /// Theorem 1's conditions for this K.
+    pub theorem1: Theorem1,
+}
+
+/// Theorem 1: (33) A + BK Schur-stable on the controllable subspace, and (34)
+/// m (1 + l1)^m ≤ Σᵢ ‖Φ_zⁱ‖ (both sides divided by η).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Theorem1 {
+    /// (33).
+    pub abk_stable: bool,
+    /// m (1 + l1)^m.
+    pub lhs: f64,
+    /// Σᵢ ‖Φ_zⁱ‖ on the controllable subspace.
+    pub rhs: f64,
+}
+
+impl Theorem1 {
+    /// (33) and (34) both hold.
+    pub fn holds(&self) -> bool {
+        self.abk_stable && self.lhs <= self.rhs
+    }
+}
+
+impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
+    /// Tightening of the state and input bounds at stage `j` when the plan starts within
+    /// `e0` of the real state (stage N has no input; its input radii are those of N − 1).
+    pub fn radii(&self, j: usize, e0: f64) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let ju = j.min(self.alpha_u.len() - 1);
+        (
+            self.alpha_x[j] * e0 + self.beta_x[j] * self.w_bar,
+            self.alpha_u[ju] * e0 + self.beta_u[ju] * self.w_bar,
+        )
+    }
+
+    /// ‖e₀‖ bound for the nominal r_m.
+    pub fn initial_error(&self, r_m: f64) -> f64 {
+        if self.initial_cone { 2.0 * r_m } else { r_m }
+    }
+
+    /// Whether the tube fits the bounds (see [`FIT_INPUT_FRACTION`], [`FIT_STATE_FRACTION`]).
+    pub fn fits(&self) -> bool {
+        self.input_fraction <= FIT_INPUT_FRACTION && self.state_fraction <= FIT_STATE_FRACTION
+    }
+
+    /// The robust guarantee holds: Theorem 1 and a tube that fits.
+    pub fn guarantee_holds(&self) -> bool {
+        self.theorem1.holds() && self.fits()
+    }
+
+    /// The tube for one K.
+    pub fn new<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
+        lqr: Lqr<NX, NU>,
+        r_scale: f64,
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        spec: &TubeSpec,
+    ) -> Self {
+        let phi = a + b * lqr.k;
+        let k_norm = norm2(&lqr.k);
+        let (w_bar, growth) = step_constants(
+            M::BOUNDS.l1.certified,
+            M::BOUNDS.l2.certified,
+            k_norm,
+            spec.dt,
+            spec.eta,
+        );
+        let r_m = predicted_radius(w_bar, growth, spec.m);
+        let rows = |m: &SMatrix<f64, NX, NX>| SVector::<f64, NX>::from_fn(|i, _| m.row(i).norm());
+        let rows_u = |m: &SMatrix<f64, NU, NX>| SVector::<f64, NU>::from_fn(|i, _| m.row(i).norm());
+        let mut power = SMatrix::<f64, NX, NX>::identity();
+        let (mut sx, mut su) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
+        let mut design = TubeDesign {
+            lqr,
+            r_scale,
+            k_norm,
+            closed_loop_norm: norm2(&phi),
+            w_bar,
+            growth,
+            r_m,
+            initial_cone: spec.initial_cone,
+            alpha_x: Vec::with_capacity(spec.n + 1),
+            beta_x: Vec::with_capacity(spec.n + 1),
+            alpha_u: Vec::with_capacity(spec.n),
+            beta_u: Vec::with_capacity(spec.n),
+            input_fraction: 0.0,
+            state_fraction: 0.0,
+            theorem1: Theorem1 {
+                abk_stable: lqr.closed_loop_radius < 1.0,
+                lhs: spec.m as f64 * (1.0 + M::BOUNDS.l1.certified).powi(spec.m as i32),
+                rhs: {
+                    let restrict = SMatrix::<f64, NX, NX>::from_fn(|i, j| {
+                        if i == j && i < lqr.rank { 1.0 } else { 0.0 }
+                    });
+                    power_sum(&(restrict * lqr.coords * phi * lqr.basis * restrict), 1e-12)
+                },
+            },
+        };
+        for j in 0..=spec.n {
+            let ax = rows(&power);
+            let au = rows_u(&(lqr.k * power));
+            design.alpha_x.push(ax);
+            design.beta_x.push(sx);
+            if j < spec.n {
+                design.alpha_u.push(au);
+                design.beta_u.push(su);
+            }
+            sx += ax;
+            su += au;
+            power = phi * power;
+        }
+        let e0 = design.initial_error(r_m);
+        for j in 0..=spec.n {
+            let (rx, ru) = design.radii(j, e0);
+            for i in (0..NX).filter(|i| !M::POSITION_STATES.is_some_and(|p| p.contains(i))) {
+                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+                design.state_fraction = design.state_fraction.max(rx[i] / half);
+            }
+            for c in 0..NU {
+                let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
+                design.input_fraction = design.input_fraction.max(ru[c] / half);
+            }
+        }
+        if !design.input_fraction.is_finite() {
+            design.input_fraction = f64::INFINITY;
+        }
+        if !design.state_fraction.is_finite() {
+            design.state_fraction = f64::INFINITY;
+        }
+        design
+    }
+}
+
+/// Designs the tube at (A, B) with the model's Q and R: K by the Riccati equation with R
+/// scaled by each of [`R_SCALES`] in turn, keeping the first whose tube fits (an aggressive
+/// K spends the input authority on rejecting the declared disturbance). When none fits, the
+/// timidest K (the last scale) is kept: it leaves the nominal plan its input authority and
+/// OCP 2 caps the state tightening; [`TubeDesign::fits`] is then false and no robust
+/// guarantee exists for this η, m, δ.
+pub fn design<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    spec: &TubeSpec,
+) -> TubeDesign<NX, NU> {
+    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
+        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let r = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
+        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let settings = LqrSettings {
+        complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
+        ..LqrSettings::default()
+    };
+    let mut last = None;
+    for scale in R_SCALES {
+        let lqr = lqr(a, b, &q, &(r * scale), &settings);
+        let d = TubeDesign::new::<M, NPOS>(lqr, scale, a, b, spec);
+        if d.fits() {
+            return d;
+        }
+        last = Some(d);
+    }
+    // R_SCALES is not empty, so `last` is the timidest K.
+    last.unwrap_or_else(|| {
+        TubeDesign::new::<M, NPOS>(lqr(a, b, &q, &r, &settings), 1.0, a, b, spec)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -353,5 +604,112 @@ mod tests {
             "{}",
             bare.closed_loop_radius
         );
+    }
+
+    fn arm_design() -> (TubeDesign<5, 3>, SMatrix<f64, 5, 5>, TubeSpec) {
+        let x = SVector::<f64, 5>::from(arm::INITIAL_STATE);
+        let (_, a, b) = crate::ocp::rk4_with_jacobians::<Arm, 5, 3, 2>(
+            &x,
+            &SVector::zeros(),
+            arm::SAMPLE_PERIOD,
+            4,
+        );
+        let spec = TubeSpec {
+            m: 4,
+            n: 30,
+            dt: arm::SAMPLE_PERIOD,
+            eta: arm::DISTURBANCE_BOUND,
+            initial_cone: false,
+        };
+        let d = design::<Arm, 5, 3, 2>(&a, &b, &spec);
+        let phi = a + b * d.lqr.k;
+        (d, phi, spec)
+    }
+
+    #[test]
+    fn stage_radii_bound_the_linear_error_and_an_adversary_attains_them() {
+        let (d, phi, spec) = arm_design();
+        let e0 = d.initial_error(d.r_m);
+        let mut rng = crate::rng::SplitMix64::new(7);
+        let mut ball = |r: f64| rng.in_ball::<5>(r);
+        // Random errors and disturbances inside their balls stay inside the radii.
+        for _ in 0..200 {
+            let mut e = ball(e0);
+            for j in 0..=spec.n {
+                let (rx, ru) = d.radii(j, e0);
+                let u = d.lqr.k * e;
+                for i in 0..5 {
+                    assert!(e[i].abs() <= rx[i] * (1.0 + 1e-12), "stage {j} state {i}");
+                }
+                for c in 0..3 {
+                    assert!(u[c].abs() <= ru[c] * (1.0 + 1e-12), "stage {j} input {c}");
+                }
+                e = phi * e + ball(d.w_bar);
+            }
+        }
+        // The bound is tight: aligning e₀ and every w with the row attains it (state 2, θ1).
+        let (j, i) = (12, 2);
+        let row = |p: SMatrix<f64, 5, 5>| p.row(i).transpose();
+        let mut powers = vec![SMatrix::<f64, 5, 5>::identity()];
+        for _ in 0..j {
+            powers.push(phi * powers.last().expect("nonempty"));
+        }
+        let align = |p: SMatrix<f64, 5, 5>, r: f64| row(p) * (r / row(p).norm());
+        let mut e = align(powers[j], e0);
+        for l in 0..j {
+            e = phi * e + align(powers[j - 1 - l], d.w_bar);
+        }
+        let (rx, _) = d.radii(j, e0);
+        assert!(
+            (e[i] - rx[i]).abs() <= 1e-9 * rx[i],
+            "adversary {} vs radius {}",
+            e[i],
+            rx[i]
+        );
+    }
+
+    #[test]
+    fn the_arm_tube_for_the_declared_eta_does_not_fit_and_says_so() {
+        // eta = 0.2 against |omega| <= pi/16 = 0.196: no tube fits (issue 7), the timidest K
+        // is kept and the guarantee is void; with a tenth of the disturbance one fits.
+        let (d, _, spec) = arm_design();
+        assert!(!d.fits());
+        assert!(!d.guarantee_holds());
+        assert_eq!(d.r_scale, *R_SCALES.last().expect("nonempty"));
+        assert!(
+            d.input_fraction < FIT_INPUT_FRACTION,
+            "{}",
+            d.input_fraction
+        );
+        assert!(
+            d.state_fraction > FIT_STATE_FRACTION,
+            "{}",
+            d.state_fraction
+        );
+        let x = SVector::<f64, 5>::from(arm::INITIAL_STATE);
+        let (_, a, b) = crate::ocp::rk4_with_jacobians::<Arm, 5, 3, 2>(
+            &x,
+            &SVector::zeros(),
+            arm::SAMPLE_PERIOD,
+            4,
+        );
+        let small = design::<Arm, 5, 3, 2>(&a, &b, &TubeSpec { eta: 0.02, ..spec });
+        assert!(
+            small.fits(),
+            "{} {}",
+            small.input_fraction,
+            small.state_fraction
+        );
+        assert!(small.r_scale < d.r_scale);
+        // r_m follows its recursion with L = e^{l1 δ}(1 + δ l2 |K|).
+        let (w, l) = step_constants(
+            arm::BOUNDS.l1.certified,
+            arm::BOUNDS.l2.certified,
+            d.k_norm,
+            spec.dt,
+            spec.eta,
+        );
+        assert_eq!((w, l), (d.w_bar, d.growth));
+        assert!((d.r_m - w * (1.0 + l + l * l + l * l * l)).abs() < 1e-15);
     }
 }

@@ -133,6 +133,88 @@ fn simulate_writes_the_run_files() {
         assert!(v["solve_time_s"][k].as_f64().is_some(), "solve_time_s.{k}");
     }
     assert_eq!(v["controller"], "smooth");
+    // The tube of the declared eta = 0.2 does not fit the arm's bounds: said on stderr and
+    // in the summary, and the run still completes.
+    assert_eq!(v["guarantee"]["holds"], false);
+    assert_eq!(v["guarantee"]["tube_fits"], false);
+    assert!(v["guarantee"]["r_m"].as_f64().is_some_and(|r| r > 0.0));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("robust guarantee is VOID"), "{err}");
+    assert_plots(&out);
+}
+
+/// The four plots exist as a decodable PNG and an SVG document each.
+fn assert_plots(dir: &std::path::Path) {
+    for name in ["trajectory", "error", "cost", "inputs"] {
+        let png = std::fs::read(dir.join(format!("{name}.png"))).expect("png");
+        assert!(
+            png.starts_with(b"\x89PNG\r\n\x1a\n") && png.len() > 10_000,
+            "{name}.png: {} bytes",
+            png.len()
+        );
+        let svg = std::fs::read_to_string(dir.join(format!("{name}.svg"))).expect("svg");
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{name}.svg"
+        );
+        assert!(svg.contains("<polyline"), "{name}.svg has no curve");
+    }
+}
+
+#[test]
+fn the_ideal_controller_has_no_guarantee_entry() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let o = smpc(&[
+        "simulate",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "track",
+        "--controller",
+        "ideal",
+        "--duration",
+        "0.5",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+            .expect("valid");
+    assert!(v["guarantee"].is_null());
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("VOID"));
+}
+
+#[test]
+fn demo_prints_the_table_and_writes_comparison_plots() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("demo");
+    let o = smpc(&["demo", "--out", out.to_str().expect("utf-8")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = stdout(&o);
+    for task in ["reach", "track"] {
+        for c in ["ideal", "time-triggered", "smooth"] {
+            assert!(
+                text.lines()
+                    .any(|l| l.starts_with(&format!("| {task} | {c} |"))),
+                "no row for {task}/{c}:\n{text}"
+            );
+            let run = out.join(task).join(c);
+            assert!(run.join("summary.json").is_file(), "{}", run.display());
+            assert_plots(&run);
+        }
+        assert_plots(&out.join(task));
+        // The comparison plots carry one curve per controller (and the reference).
+        let svg = std::fs::read_to_string(out.join(task).join("error.svg")).expect("svg");
+        for colour in ["#1F77B4", "#D62728", "#2CA02C"] {
+            assert_eq!(
+                svg.matches(&format!("stroke=\"{colour}\"")).count(),
+                2,
+                "{colour}: one curve and one legend mark"
+            );
+        }
+    }
 }
 
 #[test]
@@ -225,4 +307,37 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         assert!(!out.exists(), "{args:?} wrote output");
     }
+}
+
+#[test]
+fn a_bad_plot_font_is_a_clear_error_before_anything_is_written() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let not_a_font = dir.path().join("font.ttf");
+    std::fs::write(&not_a_font, "not a font").expect("write");
+    let out = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .env("SMPC_FONT", &not_a_font)
+        .args([
+            "simulate",
+            "--model",
+            "three_link_planar",
+            "--task",
+            "reach",
+            "--controller",
+            "ideal",
+            "--duration",
+            "0.3",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ])
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("SMPC_FONT=") && err.contains("not a TrueType/OpenType font"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!out.exists(), "wrote output");
 }

@@ -83,7 +83,7 @@ fn smooth_reaches_without_violations_close_to_ideal_cost() {
     eprintln!(
         "r_m = {}, K = {}",
         smooth.predicted_radius(),
-        smooth.tube().k
+        smooth.lqr().k
     );
     let run = simulate(&mut smooth, &mut plant(), &task, 6.0, 0).expect("finite");
     let sm = &run.summary;
@@ -151,8 +151,12 @@ fn track_time_triggered_pays_twenty_percent_and_smooth_is_measured() {
     }
     assert_eq!(sm.fallbacks, 0);
     assert!(t.total_cost >= 1.20 * id.total_cost);
-    // Issue 4 asks smooth <= 1.10 x ideal here; with the tube designed for the declared
-    // eta = 0.2 it is 1.125 today (0.997 with a zero-eta tube): reported, not yet asserted.
+    assert!(
+        sm.total_cost <= 1.10 * id.total_cost,
+        "smooth J {} vs ideal {}",
+        sm.total_cost,
+        id.total_cost
+    );
 }
 
 #[test]
@@ -194,4 +198,6 @@ fn smooth_under_uniform_disturbance_keeps_bounds_and_prediction() {
     );
     assert_eq!(violations, 0.0);
     assert_eq!(contained, total);
+    assert!(total >= 50 * 10, "predictions were checked: {total}");
+    assert!(worst > 0.0 && worst <= 1.0, "{worst}");
 }

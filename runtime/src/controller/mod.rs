@@ -45,6 +45,28 @@ pub trait Controller<const NX: usize, const NU: usize> {
     fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
         None
     }
+
+    /// Whether the robust guarantee holds (tube controllers); `None` for the others.
+    fn guarantee(&self) -> Option<Guarantee> {
+        None
+    }
+}
+
+/// The robust guarantee of a tube controller, as written to `summary.json`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Guarantee {
+    /// Theorem 1 holds, the tube fits and no tightening was capped.
+    pub holds: bool,
+    /// Theorem 1 (33) and (34).
+    pub theorem1_holds: bool,
+    /// The tube's tightening fits the bounds.
+    pub tube_fits: bool,
+    /// Some tightening was capped during the run.
+    pub tightening_capped: bool,
+    /// η₁ the tube was designed for.
+    pub eta: f64,
+    /// r_m of the design.
+    pub r_m: f64,
 }
 
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.

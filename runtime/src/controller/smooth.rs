@@ -16,27 +16,26 @@
 //! the current plan, u = K(x − x_N*) — K acts on the joint configuration, x_N* supplies the
 //! joint angles that realise the target endpoint.
 //!
-//! **Tube radii.** K, the controllable coordinates z = S x and the closed loop Φ_z are
-//! designed once at set-up ([`crate::tube::lqr`] at the initial state). The per-sample
-//! disturbance bound is w̄ = η₁ δ e^{l1 δ}. The prediction error grows as
-//! r_{i+1} = L r_i + w̄, L = e^{l1 δ} (Lemma 3, discrete), over the m samples. NOT YET
-//! IN: the Lemma 2 remainder of the linearisation (½ δ η_R (1 + ‖K‖)² ρ² per sample makes
-//! the recursion diverge with this K; issue 4 is open on it). Along the plan, the controllable error obeys
-//! ζ_j ≤ ‖Φ_z^j‖ ζ₀ + Σ_{l<j} ‖Φ_z^l‖ ‖S‖ w̄, with ζ₀ = ‖S‖ 2 r_m, and a bounded state i
-//! is tightened by ‖Tᵢ‖ ζ_j (the consistency defect ξ has no joint components), an input c
-//! by ‖(K T)_c‖ ζ_j. The stage radii use the design-time Φ_z; that the real state stays
-//! inside the predicted set is measured by the simulator (containment), not assumed.
+//! **Tube radii.** K, r_m and the per-stage tightening come from [`crate::tube::design`]
+//! at the initial state (the same design `smpc check` prints). The predicted-set radius
+//! r_m = w̄ Σ_{i<m} Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖) is sound for the nonlinear plant
+//! under the applied law (Gronwall, [`crate::tube::step_constants`]); the stage
+//! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
+//! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, the
+//! tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that
+//! the robust guarantee is void. That the real state stays inside the predicted set is
+//! measured by the simulator (containment), not assumed.
 
 use std::time::Instant;
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::SVector;
 use smooth_mpc_generated::DynamicsModel;
 
-use super::{Action, Controller, SLACK_USED, base_data, set_reference};
+use super::{Action, Controller, Guarantee, SLACK_USED, base_data, set_reference};
 use crate::ocp::{Ocp1Settings, Ocp1Solver, rk4_with_jacobians};
 use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, default_settings};
 use crate::task::Task;
-use crate::tube::{self, Lqr, LqrSettings};
+use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
 
 /// Largest tightening of a bound, as a fraction of its half-range. Where the tube asks for
 /// more (the declared η cannot be rejected within U over the horizon, so no robust
@@ -77,122 +76,6 @@ pub struct Prediction<const NX: usize> {
     pub radius: f64,
 }
 
-/// (w̄, r_m): the per-sample disturbance bound w̄ = η₁ δ e^{l1 δ} and the predicted-set
-/// radius r_m = w̄ Σ_{i<m} Lⁱ (Lemma 3 in discrete time). The growth factor is
-/// L = max(e^{l1 δ}, ‖A_d + B_d K‖₂): the open-loop bound of Lemma 3 (with the sound
-/// e^{l1 δ} ≥ 1 + l1 δ), or the closed loop's when the tube feedback, which real and
-/// predicted states both run, can separate them faster.
-pub fn disturbance_radius<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    settings: &SmoothSettings,
-    closed_loop_norm: f64,
-) -> (f64, f64) {
-    let dt = settings.ocp1.dt;
-    let open = (M::BOUNDS.l1.certified * dt).exp();
-    let grow = open.max(closed_loop_norm);
-    let w = settings.eta * dt * open;
-    let mut r = 0.0;
-    for _ in 0..settings.m {
-        r = grow * r + w;
-    }
-    (w, r)
-}
-
-/// ‖M‖₂ by power iteration on MᵀM (static, allocation-free), padded by 1 % for the
-/// iteration's shortfall.
-pub fn norm2_static<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
-    let g = m.transpose() * m;
-    let mut v = SVector::<f64, N>::repeat(1.0);
-    let mut lambda = 0.0;
-    for _ in 0..50 {
-        let w = g * v;
-        let n = w.norm();
-        if n == 0.0 {
-            return 0.0;
-        }
-        lambda = n / v.norm();
-        v = w / n;
-    }
-    1.01 * lambda.sqrt()
-}
-
-/// A candidate tube: K and the numbers the stage radii need.
-struct TubeDesign<const NX: usize, const NU: usize> {
-    lqr: Lqr<NX, NU>,
-    phi_powers: Vec<f64>,
-    s_norm: f64,
-    cl_norm: f64,
-    /// Largest stage radius ζ over the horizon for the nominal r_m.
-    zeta_max: f64,
-}
-
-impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
-    fn new<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
-        lqr: Lqr<NX, NU>,
-        a: &SMatrix<f64, NX, NX>,
-        b: &SMatrix<f64, NX, NU>,
-        n: usize,
-        settings: &SmoothSettings,
-        initial_cone: bool,
-    ) -> Self {
-        let phi_z = lqr.coords * (a + b * lqr.k) * lqr.basis;
-        let restrict =
-            SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < lqr.rank { 1.0 } else { 0.0 });
-        let mut phi_powers = Vec::with_capacity(n + 1);
-        let mut p = SMatrix::<f64, NX, NX>::identity();
-        for _ in 0..=n {
-            phi_powers.push(tube::norm2(&(restrict * p * restrict)));
-            p = phi_z * p;
-        }
-        let s_norm = tube::norm2(&lqr.coords);
-        let cl_norm = tube::norm2(&(a + b * lqr.k));
-        let (w, r_m) = disturbance_radius::<M, NX, NU, NPOS>(settings, cl_norm);
-        let e0 = if initial_cone { 2.0 * r_m } else { r_m };
-        let (mut sum, mut zeta_max) = (0.0f64, 0.0f64);
-        for &c in &phi_powers {
-            zeta_max = zeta_max.max(c * s_norm * e0 + sum * s_norm);
-            sum += c * w;
-        }
-        TubeDesign {
-            lqr,
-            phi_powers,
-            s_norm,
-            cl_norm,
-            zeta_max,
-        }
-    }
-
-    /// The largest input tightening the tube asks for, as a fraction of the bound's half-range.
-    fn worst_fraction<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> f64 {
-        if !self.zeta_max.is_finite() {
-            return f64::INFINITY;
-        }
-        let kt = self.lqr.k * self.lqr.basis;
-        (0..NU)
-            .map(|c| kt.row(c).norm() * self.zeta_max / (0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c])))
-            .fold(0.0, f64::max)
-    }
-
-    /// The largest state tightening asked for, as a fraction of the bound's half-range
-    /// (non-endpoint states).
-    fn state_fraction<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(&self) -> f64 {
-        if !self.zeta_max.is_finite() {
-            return f64::INFINITY;
-        }
-        (0..NX)
-            .filter(|i| !M::POSITION_STATES.is_some_and(|p| p.contains(i)))
-            .map(|i| {
-                self.lqr.basis.row(i).norm() * self.zeta_max
-                    / (0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]))
-            })
-            .fold(0.0, f64::max)
-    }
-}
-
 /// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
 pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
@@ -200,12 +83,7 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     layout: L,
     solver: Option<QpSolver>,
     data: Ocp2Data<NX, NU>,
-    lqr: Lqr<NX, NU>,
-    /// ‖Φ_z^l‖ for l = 0..=N.
-    phi_powers: Vec<f64>,
-    s_norm: f64,
-    /// ‖A_d + B_d K‖₂ at the design point.
-    cl_norm: f64,
+    tube: TubeDesign<NX, NU>,
     /// Current plan and the sample it starts at.
     plan_x: Vec<SVector<f64, NX>>,
     plan_v: Vec<SVector<f64, NU>>,
@@ -216,7 +94,6 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     pending: Option<(usize, f64, bool, bool)>,
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
-    initial_cone: bool,
     capped: bool,
     _model: std::marker::PhantomData<M>,
 }
@@ -254,39 +131,14 @@ where
             settings.ocp1.dt,
             settings.ocp1.substeps,
         );
-        let q = SMatrix::from_diagonal(&data.q);
-        let r = SMatrix::from_diagonal(&data.r);
-        let lqr_settings = LqrSettings {
-            complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
-            ..LqrSettings::default()
+        let spec = TubeSpec {
+            m: settings.m,
+            n,
+            dt: settings.ocp1.dt,
+            eta: settings.eta,
+            initial_cone,
         };
-        // K is designed with R scaled up (1, 3, 10, …, 1e5) until the tube's tightening fits:
-        // an aggressive K would spend the whole input authority on rejecting the declared
-        // disturbance.
-        let mut chosen: Option<(f64, TubeDesign<NX, NU>)> = None;
-        for scale in [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5] {
-            let lqr = tube::lqr(&a, &b, &q, &(r * scale), &lqr_settings);
-            let design = TubeDesign::new::<M, NPOS>(lqr, &a, &b, n, &settings, initial_cone);
-            // First fit: at most half of every input range and a quarter of every joint
-            // range; the timidest K is kept when none fits.
-            let fits = design.worst_fraction::<M, NPOS>() <= 0.5
-                && design.state_fraction::<M, NPOS>() <= 0.25;
-            chosen = Some((0.0, design));
-            if fits {
-                break;
-            }
-        }
-        let chosen = chosen.map(|(_, d)| d);
-        let Some(design) = chosen else {
-            return Err(crate::ocp::Ocp1Error::Layout);
-        };
-        let TubeDesign {
-            lqr,
-            phi_powers,
-            s_norm,
-            cl_norm,
-            ..
-        } = design;
+        let tube = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         Ok(Smooth {
             settings,
@@ -294,10 +146,7 @@ where
             layout: ocp2,
             solver: None,
             data,
-            lqr,
-            phi_powers,
-            s_norm,
-            cl_norm,
+            tube,
             plan_x: vec![SVector::zeros(); n + 1],
             plan_v: vec![SVector::zeros(); n],
             plan_start: 0,
@@ -306,15 +155,19 @@ where
             pending: None,
             prediction: None,
             initial: Some(initial),
-            initial_cone,
             capped: false,
             _model: std::marker::PhantomData,
         })
     }
 
-    /// The tube design (K, P, subspace split).
-    pub fn tube(&self) -> &Lqr<NX, NU> {
-        &self.lqr
+    /// The tube feedback (K, P, subspace split).
+    pub fn lqr(&self) -> &Lqr<NX, NU> {
+        &self.tube.lqr
+    }
+
+    /// The whole tube design (K, r_m, tightening factors).
+    pub fn tube(&self) -> &TubeDesign<NX, NU> {
+        &self.tube
     }
 
     /// Whether some tightening was capped at [`MAX_TIGHTENING`] (the robust guarantee is
@@ -334,7 +187,7 @@ where
 
     /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
     pub fn predicted_radius(&self) -> f64 {
-        disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm).1
+        self.tube.r_m
     }
 
     fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
@@ -344,7 +197,7 @@ where
         } else {
             (self.plan_x[n], SVector::zeros())
         };
-        let u = vs + self.lqr.k * (x - xs);
+        let u = vs + self.tube.lqr.k * (x - xs);
         SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
     }
 
@@ -354,18 +207,13 @@ where
         let n = self.horizon();
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         // Nominal prediction under the law being applied, and the radius of the set the
-        // real state will lie in: each sample the deviation grows by at most
-        // L_i = max(e^{l1 δ}, ‖A_i + B_i K‖₂) along the prediction and gains w̄.
-        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm);
-        let open = (M::BOUNDS.l1.certified * dt).exp();
+        // real state will lie in (Lemma 3: each sample the gap grows by L and gains w̄).
         let mut xh = *x;
-        let mut r_m = 0.0;
         for i in (k - self.plan_start)..(due - self.plan_start) {
             let u = self.control(i, &xh);
-            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
-            r_m = open.max(norm2_static(&(a + b * self.lqr.k))) * r_m + w;
-            xh = xn;
+            xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
         }
+        let r_m = tube::predicted_radius(self.tube.w_bar, self.tube.growth, due - k);
         self.prediction = Some(Prediction {
             k: due,
             x_hat: xh,
@@ -403,32 +251,22 @@ where
         set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
         self.data.x_hat = xh;
         self.data.r_init = r_m;
-        // Tube radii per stage and tightened bounds: the plan starts at x̂ (equality) or
-        // within r_m of it (cone), the real state within r_m of x̂.
-        let e0 = if self.initial_cone { 2.0 * r_m } else { r_m };
-        let zeta0 = self.s_norm * e0;
-        let (w, _) = disturbance_radius::<M, NX, NU, NPOS>(&self.settings, self.cl_norm);
-        let mut sum = 0.0;
+        // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
+        let e0 = self.tube.initial_error(r_m);
         for j in 0..=n {
-            let zeta = self.phi_powers[j] * zeta0 + sum * self.s_norm;
-            if j < n {
-                sum += self.phi_powers[j] * w;
-            }
+            let (rx, ru) = self.tube.radii(j, e0);
             for i in 0..NX {
                 let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
-                let want = self.lqr.basis.row(i).norm() * zeta;
-                let rho = want.min(MAX_TIGHTENING * half);
-                self.capped |= want > rho;
+                let rho = rx[i].min(MAX_TIGHTENING * half);
+                self.capped |= rx[i] > rho;
                 self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
                 self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
             }
             if j < n {
-                let kt = self.lqr.k * self.lqr.basis;
                 for c in 0..NU {
                     let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
-                    let want = kt.row(c).norm() * zeta;
-                    let rho = want.min(MAX_TIGHTENING * half);
-                    self.capped |= want > rho;
+                    let rho = ru[c].min(MAX_TIGHTENING * half);
+                    self.capped |= ru[c] > rho;
                     self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
                     self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
                 }
@@ -464,7 +302,7 @@ where
     fn control(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
         if self.in_terminal_set(x) {
             let n = self.horizon();
-            let u = self.lqr.k * (x - self.plan_x[n]);
+            let u = self.tube.lqr.k * (x - self.plan_x[n]);
             SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
         } else {
             self.input_at(i, x)
@@ -493,6 +331,17 @@ where
 
     fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
         self.prediction.map(|p| (p.k, p.x_hat, p.radius))
+    }
+
+    fn guarantee(&self) -> Option<Guarantee> {
+        Some(Guarantee {
+            holds: self.tube.guarantee_holds() && !self.capped,
+            theorem1_holds: self.tube.theorem1.holds(),
+            tube_fits: self.tube.fits(),
+            tightening_capped: self.capped,
+            eta: self.settings.eta,
+            r_m: self.tube.r_m,
+        })
     }
 
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
