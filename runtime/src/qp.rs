@@ -215,12 +215,15 @@ impl QpProblem for AssembledQp {
     }
 }
 
-/// A layout whose structure is known only at run time: [`assemble`] on every fill
-/// (allocating; the `qp_layout!` types are the allocation-free path).
+/// A layout whose structure is known only at run time: built once by [`assemble`], then
+/// every fill writes the values in place through precomputed CSC slots (no allocation;
+/// the `qp_layout!` types are the faster, fully unrolled path).
 #[derive(Debug, Clone)]
 pub struct DynamicLayout<const NX: usize, const NU: usize> {
     structure: Ocp2Structure,
     qp: AssembledQp,
+    a_slot: Vec<usize>,
+    p_slot: Vec<usize>,
 }
 
 impl<const NX: usize, const NU: usize> DynamicLayout<NX, NU> {
@@ -229,17 +232,35 @@ impl<const NX: usize, const NU: usize> DynamicLayout<NX, NU> {
     /// # Errors
     /// [`QpError`] when the structure does not fit NX, NU.
     pub fn new(structure: Ocp2Structure) -> Result<Self, QpError> {
-        let qp = assemble(&structure, &Ocp2Data::<NX, NU>::new(structure.n))?;
-        Ok(DynamicLayout { structure, qp })
+        let data = Ocp2Data::<NX, NU>::new(structure.n);
+        let qp = assemble(&structure, &data)?;
+        let mut sink = Collect::default();
+        emit(&structure, &data, &mut sink);
+        Ok(DynamicLayout {
+            a_slot: slots(&sink.a),
+            p_slot: slots(&sink.p),
+            structure,
+            qp,
+        })
     }
 }
 
 impl<const NX: usize, const NU: usize> Ocp2Layout<NX, NU> for DynamicLayout<NX, NU> {
     fn fill_from(&mut self, d: &Ocp2Data<NX, NU>) {
-        // The structure was checked in `new` and the data are sized by the solvers.
-        if let Ok(qp) = assemble(&self.structure, d) {
-            self.qp = qp;
+        // The structure was checked in `new`; data of another horizon are ignored (the
+        // solvers size them from the structure).
+        if d.horizon() != self.structure.n {
+            return;
         }
+        let mut sink = Scatter {
+            qp: &mut self.qp,
+            a_slot: &self.a_slot,
+            p_slot: &self.p_slot,
+            ia: 0,
+            ip: 0,
+            ib: 0,
+        };
+        emit(&self.structure, d, &mut sink);
     }
     fn layout_structure(&self) -> Ocp2Structure {
         self.structure.clone()
@@ -357,22 +378,123 @@ pub fn assemble<const NX: usize, const NU: usize>(
             return Err(QpError::BoundIndex { what, index, dim });
         }
     }
+    let mut sink = Collect::default();
+    let (n_var, rows) = emit(s, d, &mut sink);
+    Ok(AssembledQp {
+        p: csc(n_var, n_var, sink.p),
+        a: csc(rows, n_var, sink.a),
+        q: sink.q,
+        b: sink.b,
+        cones: sink.cones,
+    })
+}
+
+/// Receives the entries of the QP in the one order [`emit`] produces them.
+trait Sink {
+    fn a(&mut self, row: usize, col: usize, v: f64);
+    fn p(&mut self, row: usize, col: usize, v: f64);
+    fn b(&mut self, v: f64);
+    fn zero_q(&mut self, n: usize);
+    fn q(&mut self, i: usize, v: f64);
+    fn cone(&mut self, c: SupportedConeT<f64>);
+}
+
+/// Collects triplets (what [`assemble`] turns into CSC).
+#[derive(Default)]
+struct Collect {
+    a: Vec<(usize, usize, f64)>,
+    p: Vec<(usize, usize, f64)>,
+    b: Vec<f64>,
+    q: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+}
+
+impl Sink for Collect {
+    fn a(&mut self, row: usize, col: usize, v: f64) {
+        self.a.push((row, col, v));
+    }
+    fn p(&mut self, row: usize, col: usize, v: f64) {
+        self.p.push((row, col, v));
+    }
+    fn b(&mut self, v: f64) {
+        self.b.push(v);
+    }
+    fn zero_q(&mut self, n: usize) {
+        self.q = vec![0.0; n];
+    }
+    fn q(&mut self, i: usize, v: f64) {
+        self.q[i] = v;
+    }
+    fn cone(&mut self, c: SupportedConeT<f64>) {
+        self.cones.push(c);
+    }
+}
+
+/// Writes the values in place through the triplet → CSC slot maps of a fixed structure
+/// (what [`DynamicLayout::fill_from`] uses: no allocation).
+struct Scatter<'a> {
+    qp: &'a mut AssembledQp,
+    a_slot: &'a [usize],
+    p_slot: &'a [usize],
+    ia: usize,
+    ip: usize,
+    ib: usize,
+}
+
+impl Sink for Scatter<'_> {
+    fn a(&mut self, _: usize, _: usize, v: f64) {
+        self.qp.a.nzval[self.a_slot[self.ia]] = v;
+        self.ia += 1;
+    }
+    fn p(&mut self, _: usize, _: usize, v: f64) {
+        self.qp.p.nzval[self.p_slot[self.ip]] = v;
+        self.ip += 1;
+    }
+    fn b(&mut self, v: f64) {
+        self.qp.b[self.ib] = v;
+        self.ib += 1;
+    }
+    fn zero_q(&mut self, _: usize) {
+        self.qp.q.fill(0.0);
+    }
+    fn q(&mut self, i: usize, v: f64) {
+        self.qp.q[i] = v;
+    }
+    fn cone(&mut self, _: SupportedConeT<f64>) {}
+}
+
+/// Slot of each triplet (in emission order) in the CSC value array: the order [`csc`] sorts to.
+fn slots(t: &[(usize, usize, f64)]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..t.len()).collect();
+    order.sort_by_key(|&i| (t[i].1, t[i].0));
+    let mut slot = vec![0; t.len()];
+    for (pos, &i) in order.iter().enumerate() {
+        slot[i] = pos;
+    }
+    slot
+}
+
+/// Emits every entry of the QP for (s, d) into `sink`; returns (variables, rows). The
+/// structure and data must have been checked by [`assemble`]'s checks.
+fn emit<S: Sink, const NX: usize, const NU: usize>(
+    s: &Ocp2Structure,
+    d: &Ocp2Data<NX, NU>,
+    sink: &mut S,
+) -> (usize, usize) {
     let n = s.n;
     let stage = NX + NU;
     let x = |k: usize| k * stage;
     let v = |k: usize| k * stage + NX;
     let n_var = n * stage + NX + usize::from(s.terminal_slack);
+    sink.zero_q(n_var);
     let sigma = n * stage + NX;
 
     // Constraint rows, appended in cone order.
-    let mut rows: Vec<(usize, usize, f64)> = Vec::new();
-    let mut b = Vec::new();
-    let mut cones = Vec::new();
     let mut row = 0usize;
     if !s.initial_cone {
         for i in 0..NX {
-            rows.push((row, x(0) + i, 1.0));
-            b.push(d.x_hat[i]);
+            sink.a(row, x(0) + i, 1.0);
+            sink.b(d.x_hat[i]);
             row += 1;
         }
     }
@@ -383,78 +505,76 @@ pub fn assemble<const NX: usize, const NU: usize>(
             d.a[k]
         };
         for r in 0..NX {
-            rows.push((row, x(k + 1) + r, 1.0));
+            sink.a(row, x(k + 1) + r, 1.0);
             for c in 0..NX {
-                rows.push((row, x(k) + c, -abar[(r, c)]));
+                sink.a(row, x(k) + c, -abar[(r, c)]);
             }
             for c in 0..NU {
-                rows.push((row, v(k) + c, -d.b[k][(r, c)]));
+                sink.a(row, v(k) + c, -d.b[k][(r, c)]);
             }
-            b.push(d.c[k][r]);
+            sink.b(d.c[k][r]);
             row += 1;
         }
     }
-    cones.push(SupportedConeT::ZeroConeT(row));
+    sink.cone(SupportedConeT::ZeroConeT(row));
     let nonneg_start = row;
     for k in 1..=n {
         for &i in &s.state_bounds {
-            rows.push((row, x(k) + i, 1.0));
-            b.push(d.x_max[k][i]);
-            rows.push((row + 1, x(k) + i, -1.0));
-            b.push(-d.x_min[k][i]);
+            sink.a(row, x(k) + i, 1.0);
+            sink.b(d.x_max[k][i]);
+            sink.a(row + 1, x(k) + i, -1.0);
+            sink.b(-d.x_min[k][i]);
             row += 2;
         }
     }
     for k in 0..n {
         for &j in &s.input_bounds {
             for (sign, bound) in [(1.0, d.u_max[k][j]), (-1.0, -d.u_min[k][j])] {
-                rows.push((row, v(k) + j, sign));
+                sink.a(row, v(k) + j, sign);
                 if s.feedback {
                     for i in 0..NX {
-                        rows.push((row, x(k) + i, sign * d.k[k][(j, i)]));
+                        sink.a(row, x(k) + i, sign * d.k[k][(j, i)]);
                     }
                 }
-                b.push(bound);
+                sink.b(bound);
                 row += 1;
             }
         }
     }
     if s.terminal_slack {
-        rows.push((row, sigma, -1.0));
-        b.push(0.0);
+        sink.a(row, sigma, -1.0);
+        sink.b(0.0);
         row += 1;
     }
     if row > nonneg_start {
-        cones.push(SupportedConeT::NonnegativeConeT(row - nonneg_start));
+        sink.cone(SupportedConeT::NonnegativeConeT(row - nonneg_start));
     }
     if s.initial_cone {
-        b.push(d.r_init);
+        sink.b(d.r_init);
         for i in 0..NX {
-            rows.push((row + 1 + i, x(0) + i, 1.0));
-            b.push(d.x_hat[i]);
+            sink.a(row + 1 + i, x(0) + i, 1.0);
+            sink.b(d.x_hat[i]);
         }
         row += NX + 1;
-        cones.push(SupportedConeT::SecondOrderConeT(NX + 1));
+        sink.cone(SupportedConeT::SecondOrderConeT(NX + 1));
     }
     if s.terminal {
         if s.terminal_slack {
-            rows.push((row, sigma, -1.0));
+            sink.a(row, sigma, -1.0);
         }
-        b.push(d.eps);
+        sink.b(d.eps);
         let lx = d.terminal_factor * d.x_ref[n];
         for r in 0..NX {
             for c in 0..NX {
-                rows.push((row + 1 + r, x(n) + c, d.terminal_factor[(r, c)]));
+                sink.a(row + 1 + r, x(n) + c, d.terminal_factor[(r, c)]);
             }
-            b.push(lx[r]);
+            sink.b(lx[r]);
         }
         row += NX + 1;
-        cones.push(SupportedConeT::SecondOrderConeT(NX + 1));
+        sink.cone(SupportedConeT::SecondOrderConeT(NX + 1));
     }
 
     // Cost: upper triangle of 2·Hessian.
-    let mut pt: Vec<(usize, usize, f64)> = Vec::new();
-    let mut q = vec![0.0; n_var];
     for k in 0..n {
         let rk = SMatrix::<f64, NU, NX>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
         let hxx = d.k[k].transpose() * rk;
@@ -462,39 +582,33 @@ pub fn assemble<const NX: usize, const NU: usize>(
             if s.feedback {
                 for r in 0..=c {
                     let diag = if r == c { d.q[r] } else { 0.0 };
-                    pt.push((x(k) + r, x(k) + c, 2.0 * (diag + hxx[(r, c)])));
+                    sink.p(x(k) + r, x(k) + c, 2.0 * (diag + hxx[(r, c)]));
                 }
             } else {
-                pt.push((x(k) + c, x(k) + c, 2.0 * d.q[c]));
+                sink.p(x(k) + c, x(k) + c, 2.0 * d.q[c]);
             }
-            q[x(k) + c] = -2.0 * d.q[c] * d.x_ref[k][c];
+            sink.q(x(k) + c, -2.0 * d.q[c] * d.x_ref[k][c]);
         }
         for j in 0..NU {
             if s.feedback {
                 for i in 0..NX {
-                    pt.push((x(k) + i, v(k) + j, 2.0 * rk[(j, i)]));
+                    sink.p(x(k) + i, v(k) + j, 2.0 * rk[(j, i)]);
                 }
             }
-            pt.push((v(k) + j, v(k) + j, 2.0 * d.r[j]));
+            sink.p(v(k) + j, v(k) + j, 2.0 * d.r[j]);
         }
     }
     let px = d.terminal_p * d.x_ref[n];
     for c in 0..NX {
         for r in 0..=c {
-            pt.push((x(n) + r, x(n) + c, 2.0 * d.terminal_p[(r, c)]));
+            sink.p(x(n) + r, x(n) + c, 2.0 * d.terminal_p[(r, c)]);
         }
-        q[x(n) + c] = -2.0 * px[c];
+        sink.q(x(n) + c, -2.0 * px[c]);
     }
     if s.terminal_slack {
-        q[sigma] = d.slack_weight;
+        sink.q(sigma, d.slack_weight);
     }
-    Ok(AssembledQp {
-        p: csc(n_var, n_var, pt),
-        a: csc(row, n_var, rows),
-        q,
-        b,
-        cones,
-    })
+    (n_var, row)
 }
 
 /// CSC from triplets, keeping every entry given (explicit zeros included).

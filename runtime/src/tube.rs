@@ -31,9 +31,9 @@ use smooth_mpc_generated::DynamicsModel;
 pub struct LqrSettings {
     /// Relative singular-value tolerance that decides the rank of 𝒞.
     pub rank_tol: f64,
-    /// Relative change of P at which the iteration stops.
+    /// Relative change of P at which the doubling iteration stops.
     pub tol: f64,
-    /// Largest number of Riccati steps.
+    /// Largest number of doubling steps (at most 200 are taken).
     pub max_iterations: usize,
     /// Weight added to every 𝒞-coordinate, relative to the largest entry of Q (see the
     /// module docs: it makes redundant self-motion asymptotically stable).
@@ -168,23 +168,41 @@ pub fn lqr<const NX: usize, const NU: usize>(
     let qmax = q.amax().max(1e-300);
     let qz =
         t.transpose() * &qd * &t + DMatrix::identity(rk, rk) * (settings.redundancy_weight * qmax);
-    let mut p = qz.clone();
-    let mut kz = DMatrix::<f64>::zeros(NU, rk);
+    // Structure-preserving doubling (Chu, Fan & Lin 2005): H_k → P quadratically, so the
+    // slow modes of a timid K (|λ| ≈ 0.9999) take ~20 steps, not ~10⁵ Riccati sweeps.
     let (mut iterations, mut converged) = (0, false);
-    for it in 1..=settings.max_iterations {
-        let sm = &rd + bz.transpose() * &p * &bz;
-        let Some(sinv) = sm.try_inverse() else { break };
-        kz = -(sinv * bz.transpose() * &p * &az);
-        let next = &qz + az.transpose() * &p * &az + az.transpose() * &p * &bz * &kz;
-        let next = (&next + next.transpose()) * 0.5;
-        let change = (&next - &p).norm() / next.norm().max(1e-300);
-        p = next;
-        iterations = it;
-        if change < settings.tol {
-            converged = true;
-            break;
+    let mut p = qz.clone();
+    if let Some(rinv) = rd.clone().try_inverse() {
+        let eye = DMatrix::<f64>::identity(rk, rk);
+        let (mut ak, mut gk, mut hk) = (az.clone(), &bz * rinv * bz.transpose(), qz.clone());
+        for it in 1..=settings.max_iterations.min(200) {
+            let Some(winv) = (&eye + &gk * &hk).try_inverse() else {
+                break;
+            };
+            let a_next = &ak * &winv * &ak;
+            let g_next = &gk + &ak * &winv * &gk * ak.transpose();
+            let h_next = &hk + ak.transpose() * &hk * &winv * &ak;
+            let h_next = (&h_next + h_next.transpose()) * 0.5;
+            let change = (&h_next - &hk).norm() / h_next.norm().max(1e-300);
+            (ak, gk, hk) = (a_next, (&g_next + g_next.transpose()) * 0.5, h_next);
+            iterations = it;
+            if !change.is_finite() {
+                break;
+            }
+            if change < settings.tol {
+                converged = true;
+                break;
+            }
         }
+        p = hk;
     }
+    let kz = match (&rd + bz.transpose() * &p * &bz).try_inverse() {
+        Some(sinv) => -(sinv * bz.transpose() * &p * &az),
+        None => {
+            converged = false;
+            DMatrix::<f64>::zeros(NU, rk)
+        }
+    };
     let kfull = &kz * &s_rows;
     let pfull = s_rows.transpose() * &p * &s_rows;
     let proj = &t * &s_rows;
@@ -240,10 +258,27 @@ pub fn power_sum<const N: usize>(phi: &SMatrix<f64, N, N>, tol: f64) -> f64 {
     }
     let mut term = SMatrix::<f64, N, N>::identity();
     let mut sum = 0.0;
-    for _ in 0..1_000_000 {
-        let n = nalgebra::DMatrix::from_fn(N, N, |i, j| term[(i, j)])
-            .singular_values()
-            .max();
+    // ‖Φⁱ‖₂ by power iteration on (Φⁱ)ᵀΦⁱ, warm-started from the previous term's top right
+    // singular vector (consecutive powers share it closely), to 1e-13 relative.
+    let mut v = SVector::<f64, N>::repeat(1.0 / (N as f64).sqrt());
+    for _ in 0..10_000_000 {
+        let g = term.transpose() * term;
+        let mut lambda = 0.0f64;
+        for _ in 0..200 {
+            let w = g * v;
+            let nw = w.norm();
+            if nw == 0.0 {
+                lambda = 0.0;
+                break;
+            }
+            v = w / nw;
+            let change = (nw - lambda).abs();
+            lambda = nw;
+            if change <= 1e-13 * nw {
+                break;
+            }
+        }
+        let n = lambda.sqrt();
         sum += n;
         if n < tol {
             break;
@@ -421,15 +456,11 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
             beta_u: Vec::with_capacity(spec.n),
             input_fraction: 0.0,
             state_fraction: 0.0,
+            // Set by [`design`] for the design it keeps (the sum is slow for a timid K).
             theorem1: Theorem1 {
                 abk_stable: lqr.closed_loop_radius < 1.0,
                 lhs: spec.m as f64 * (1.0 + M::BOUNDS.l1.certified).powi(spec.m as i32),
-                rhs: {
-                    let restrict = SMatrix::<f64, NX, NX>::from_fn(|i, j| {
-                        if i == j && i < lqr.rank { 1.0 } else { 0.0 }
-                    });
-                    power_sum(&(restrict * lqr.coords * phi * lqr.basis * restrict), 1e-12)
-                },
+                rhs: f64::NAN,
             },
         };
         for j in 0..=spec.n {
@@ -497,15 +528,24 @@ pub fn design<
     for scale in R_SCALES {
         let lqr = lqr(a, b, &q, &(r * scale), &settings);
         let d = TubeDesign::new::<M, NPOS>(lqr, scale, a, b, spec);
-        if d.fits() {
-            return d;
-        }
+        let fits = d.fits();
         last = Some(d);
+        if fits {
+            break;
+        }
     }
-    // R_SCALES is not empty, so `last` is the timidest K.
-    last.unwrap_or_else(|| {
+    // R_SCALES is not empty, so `last` is set: the first fit or the timidest K.
+    let mut d = last.unwrap_or_else(|| {
         TubeDesign::new::<M, NPOS>(lqr(a, b, &q, &r, &settings), 1.0, a, b, spec)
-    })
+    });
+    let l = &d.lqr;
+    let restrict =
+        SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < l.rank { 1.0 } else { 0.0 });
+    d.theorem1.rhs = power_sum(
+        &(restrict * l.coords * (a + b * l.k) * l.basis * restrict),
+        1e-12,
+    );
+    d
 }
 
 #[cfg(test)]
@@ -711,5 +751,19 @@ mod tests {
         );
         assert_eq!((w, l), (d.w_bar, d.growth));
         assert!((d.r_m - w * (1.0 + l + l * l + l * l * l)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn power_sum_matches_singular_values() {
+        let phi = SMatrix::<f64, 3, 3>::new(0.9, 0.5, 0.0, -0.2, 0.7, 0.3, 0.0, 0.1, 0.5);
+        assert!(spectral_radius(&phi) < 1.0);
+        let (mut sum, mut term) = (0.0, SMatrix::<f64, 3, 3>::identity());
+        for _ in 0..2000 {
+            sum += norm2(&term);
+            term = phi * term;
+        }
+        let ours = power_sum(&phi, 1e-12);
+        assert!((ours - sum).abs() <= 1e-9 * sum, "{ours} vs {sum}");
+        assert_eq!(power_sum(&(phi * 2.0), 1e-12), f64::INFINITY);
     }
 }

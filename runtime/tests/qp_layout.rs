@@ -191,6 +191,13 @@ macro_rules! layout_case {
                 assert_same(&ours, &reference, &what);
                 let z = solve_both(&ours, &reference, &what);
                 check_semantics(&z, &$ty::structure(), &d, &what);
+                // The run-time layout, built once and refilled in place (after a fill with
+                // other data, so that every slot is overwritten), is the assembler's QP too.
+                let mut dynamic =
+                    qp::DynamicLayout::<$nx, $nu>::new($ty::structure()).expect("layout");
+                qp::Ocp2Layout::fill_from(&mut dynamic, &random_data::<$nx, $nu>($n, 100 + seed));
+                qp::Ocp2Layout::fill_from(&mut dynamic, &d);
+                assert_same(&dynamic, &reference, &format!("DynamicLayout {what}"));
             }
         }
     };
