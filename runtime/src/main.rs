@@ -133,6 +133,9 @@ enum DisturbanceArg {
     WorstCase,
 }
 
+/// A reach target farther than this from every reachable endpoint is rejected [m].
+const REACH_TOLERANCE: f64 = 1e-3;
+
 fn simulate_cmd<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -195,6 +198,16 @@ fn simulate_cmd<
                         );
                     }
                 }
+            }
+            let (closest, distance) =
+                smooth_mpc_runtime::task::closest_reachable::<M, NX, NU, NPOS>(&target);
+            if distance > REACH_TOLERANCE {
+                bail!(
+                    "--target {:?} is not reachable by model `{}` within its joint bounds: the closest reachable endpoint is {:?}, {distance:.4} away",
+                    target.as_slice(),
+                    M::NAME,
+                    closest.as_slice()
+                );
             }
             Task::Reach { target }
         }

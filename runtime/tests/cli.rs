@@ -222,7 +222,7 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("run");
     let o = out.to_str().expect("utf-8");
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 8] = [
         (
             &[
                 "--model",
@@ -268,6 +268,32 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
                 "40,6",
             ],
             "lies outside the reachable box",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+                "--target",
+                "3,7",
+            ],
+            "is not reachable by model `three_link_planar`",
+        ),
+        (
+            &[
+                "--model",
+                "ur5_locked",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+                "--target",
+                "0.3,0.4,0.5",
+            ],
+            "closest reachable endpoint is",
         ),
         (
             &[
