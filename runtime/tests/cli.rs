@@ -222,7 +222,7 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("run");
     let o = out.to_str().expect("utf-8");
-    let cases: [(&[&str], &str); 8] = [
+    let cases: [(&[&str], &str); 9] = [
         (
             &[
                 "--model",
@@ -320,6 +320,21 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
                 "NaN",
             ],
             "must be a finite number",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--task",
+                "reach",
+                "--controller",
+                "smooth",
+                "--disturbance",
+                "uniform",
+                "--eta",
+                "1.7e308",
+            ],
+            "the plant state became non-finite at t = 0 s",
         ),
     ];
     for (args, needle) in cases {
