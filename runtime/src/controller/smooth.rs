@@ -25,6 +25,11 @@
 //! tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that
 //! the robust guarantee is void. That the real state stays inside the predicted set is
 //! measured by the simulator (containment), not assumed.
+//!
+//! **Pieces.** [`Planner`] is the OCP 2 solve (layout, Clarabel, stage data); [`Job`] is one
+//! solve's request and answer, preallocated and moved between the two sides; [`Smooth`] is
+//! the rest (plan, feedback, dual mode, prediction). [`Controller::step`] runs them in turn
+//! on one thread (the simulator); [`crate::scheduler`] runs the planner on a worker thread.
 
 use std::time::Instant;
 
@@ -76,26 +81,195 @@ pub struct Prediction<const NX: usize> {
     pub radius: f64,
 }
 
-/// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
-pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
+/// A plan: x*₀..=N, v*₀..N−1, and the sample its stage 0 is for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan<const NX: usize, const NU: usize> {
+    /// States.
+    pub x: Vec<SVector<f64, NX>>,
+    /// Nominal inputs.
+    pub v: Vec<SVector<f64, NU>>,
+    /// Sample of stage 0.
+    pub start: usize,
+}
+
+impl<const NX: usize, const NU: usize> Plan<NX, NU> {
+    /// A zero plan of horizon `n`.
+    pub fn zeros(n: usize) -> Self {
+        Plan {
+            x: vec![SVector::zeros(); n + 1],
+            v: vec![SVector::zeros(); n],
+            start: 0,
+        }
+    }
+
+    /// Copies `other` (same horizon) without allocating.
+    pub fn copy_from(&mut self, other: &Plan<NX, NU>) {
+        self.x.copy_from_slice(&other.x);
+        self.v.copy_from_slice(&other.v);
+        self.start = other.start;
+    }
+}
+
+/// How one OCP 2 solve went.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SolveOutcome {
+    /// Wall time of fill + solve [s].
+    pub time: f64,
+    /// The terminal slack was used.
+    pub slack_used: bool,
+    /// The solve failed (the answer is not valid).
+    pub failed: bool,
+    /// Some tightening was capped at [`MAX_TIGHTENING`].
+    pub capped: bool,
+}
+
+/// One OCP 2 job: the request (due sample, x̂, r_m, the plan to linearise along) and the
+/// answer, preallocated once and moved between the control loop and the solver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job<const NX: usize, const NU: usize> {
+    /// Sample the answer is for.
+    pub due: usize,
+    /// Predicted state at `due`.
+    pub x_hat: SVector<f64, NX>,
+    /// Radius of the predicted set.
+    pub r_m: f64,
+    /// The plan being applied (linearisation trajectory, shifted to `due`).
+    pub basis: Plan<NX, NU>,
+    /// The answer (start = `due`).
+    pub answer: Plan<NX, NU>,
+    /// How the solve went.
+    pub outcome: SolveOutcome,
+}
+
+impl<const NX: usize, const NU: usize> Job<NX, NU> {
+    /// An empty job of horizon `n`.
+    pub fn new(n: usize) -> Self {
+        Job {
+            due: 0,
+            x_hat: SVector::zeros(),
+            r_m: 0.0,
+            basis: Plan::zeros(n),
+            answer: Plan::zeros(n),
+            outcome: SolveOutcome::default(),
+        }
+    }
+}
+
+/// The OCP 2 solve of Algorithm 2 (Eq. 31–32) with layout `L`.
+pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
     task: Task<NPOS>,
     layout: L,
     solver: Option<QpSolver>,
     data: Ocp2Data<NX, NU>,
     tube: TubeDesign<NX, NU>,
-    /// Current plan and the sample it starts at.
-    plan_x: Vec<SVector<f64, NX>>,
-    plan_v: Vec<SVector<f64, NU>>,
-    plan_start: usize,
-    /// Plan solved ahead, due at `pending_at`.
-    next_x: Vec<SVector<f64, NX>>,
-    next_v: Vec<SVector<f64, NU>>,
-    pending: Option<(usize, f64, bool, bool)>,
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Planner<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// Solves the job: OCP 2 for `job.due` from x̂ with radius r_m, linearised along
+    /// `job.basis` shifted to `job.due`; writes `job.answer` and `job.outcome`.
+    pub fn solve(&mut self, job: &mut Job<NX, NU>) {
+        let n = job.basis.v.len();
+        let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        let (plan_x, plan_v) = (&job.basis.x, &job.basis.v);
+        let xh = job.x_hat;
+        let r_m = job.r_m;
+        let due = job.due;
+        // Linearisation trajectory: the current plan shifted to start at `due`, extended
+        // by holding its last input.
+        let shift = due.saturating_sub(job.basis.start);
+        let start = Instant::now();
+        let mut xl = xh;
+        for j in 0..n {
+            let src = shift + j;
+            let ul = if src < n { plan_v[src] } else { plan_v[n - 1] };
+            let (xa, ua) = match self.settings.linearise {
+                Linearise::Plan => (if src <= n { plan_x[src.min(n)] } else { xl }, ul),
+                Linearise::Point => (xh, plan_v[shift.min(n - 1)]),
+            };
+            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xa, &ua, dt, sub);
+            self.data.a[j] = a;
+            self.data.b[j] = b;
+            self.data.c[j] = xn - a * xa - b * ua;
+            xl = xn;
+        }
+        set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
+        self.data.x_hat = xh;
+        self.data.r_init = r_m;
+        // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
+        let e0 = self.tube.initial_error(r_m);
+        let mut capped = false;
+        for j in 0..=n {
+            let (rx, ru) = self.tube.radii(j, e0);
+            for i in 0..NX {
+                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+                let rho = rx[i].min(MAX_TIGHTENING * half);
+                capped |= rx[i] > rho;
+                self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
+                self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
+            }
+            if j < n {
+                for c in 0..NU {
+                    let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
+                    let rho = ru[c].min(MAX_TIGHTENING * half);
+                    capped |= ru[c] > rho;
+                    self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
+                    self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
+                }
+            }
+        }
+        self.layout.fill_from(&self.data);
+        let status =
+            match QpSolver::update_or_build(&mut self.solver, &self.layout, default_settings) {
+                Ok(s) => s.solve(),
+                Err(_) => QpStatus::Failed,
+            };
+        job.outcome = SolveOutcome {
+            time: start.elapsed().as_secs_f64(),
+            slack_used: false,
+            failed: true,
+            capped,
+        };
+        let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
+            return;
+        };
+        let z = solver.x();
+        let stage = NX + NU;
+        for j in 0..=n {
+            job.answer.x[j] = SVector::from_fn(|i, _| z[j * stage + i]);
+            if j < n {
+                job.answer.v[j] = SVector::from_fn(|c, _| z[j * stage + NX + c]);
+            }
+        }
+        job.answer.start = due;
+        job.outcome.failed = false;
+        job.outcome.slack_used = z.get(n * stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
+    }
+}
+
+/// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
+pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
+    settings: SmoothSettings,
+    task: Task<NPOS>,
+    tube: TubeDesign<NX, NU>,
+    /// P^{1/2} and ε of the terminal set (dual mode).
+    terminal_factor: nalgebra::SMatrix<f64, NX, NX>,
+    eps: f64,
+    plan: Plan<NX, NU>,
+    planner: Option<Planner<M, L, NX, NU, NPOS>>,
+    job: Option<Job<NX, NU>>,
+    /// A job was solved and waits for its due sample.
+    pending: bool,
+    /// Sample at which the next plan is due.
+    next_due: usize,
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
     capped: bool,
-    _model: std::marker::PhantomData<M>,
 }
 
 impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Smooth<M, L, I, NX, NU, NPOS>
@@ -143,20 +317,25 @@ where
         Ok(Smooth {
             settings,
             task,
-            layout: ocp2,
-            solver: None,
-            data,
+            terminal_factor: data.terminal_factor,
+            eps: data.eps,
+            planner: Some(Planner {
+                settings,
+                task,
+                layout: ocp2,
+                solver: None,
+                data,
+                tube: tube.clone(),
+                _model: std::marker::PhantomData,
+            }),
             tube,
-            plan_x: vec![SVector::zeros(); n + 1],
-            plan_v: vec![SVector::zeros(); n],
-            plan_start: 0,
-            next_x: vec![SVector::zeros(); n + 1],
-            next_v: vec![SVector::zeros(); n],
-            pending: None,
+            plan: Plan::zeros(n),
+            job: Some(Job::new(n)),
+            pending: false,
+            next_due: 0,
             prediction: None,
             initial: Some(initial),
             capped: false,
-            _model: std::marker::PhantomData,
         })
     }
 
@@ -181,8 +360,24 @@ where
         self.prediction
     }
 
-    fn horizon(&self) -> usize {
-        self.plan_v.len()
+    /// Samples per plan, m.
+    pub fn m(&self) -> usize {
+        self.settings.m.max(1)
+    }
+
+    /// Horizon N.
+    pub fn horizon(&self) -> usize {
+        self.plan.v.len()
+    }
+
+    /// The plan being applied.
+    pub fn plan(&self) -> &Plan<NX, NU> {
+        &self.plan
+    }
+
+    /// Sample at which the next plan is due.
+    pub fn next_due(&self) -> usize {
+        self.next_due
     }
 
     /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
@@ -190,27 +385,48 @@ where
         self.tube.r_m
     }
 
+    /// Moves the OCP 2 solver out (for a worker thread); [`Controller::step`] then no longer
+    /// works and the caller drives [`Smooth::prepare`] / [`Smooth::adopt`].
+    pub fn take_planner(&mut self) -> Option<Planner<M, L, NX, NU, NPOS>> {
+        self.planner.take()
+    }
+
+    /// Computes the first plan by OCP 1 from `x` at sample `k` (Algorithm 2's "Require"
+    /// step); the first OCP 2 is due at k + m. Does nothing after the first call.
+    pub fn initialise(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) {
+        if let Some(mut init) = self.initial.take() {
+            base_data::<M, NX, NU, NPOS>(&mut init.data);
+            set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
+            init.data.x_hat = *x;
+            init.cold_start();
+            let _ = init.solve();
+            self.plan.x.copy_from_slice(init.states());
+            self.plan.v.copy_from_slice(init.inputs());
+            self.plan.start = k;
+            self.next_due = k;
+        }
+    }
+
     fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
         let n = self.horizon();
         let (xs, vs) = if i < n {
-            (self.plan_x[i], self.plan_v[i])
+            (self.plan.x[i], self.plan.v[i])
         } else {
-            (self.plan_x[n], SVector::zeros())
+            (self.plan.x[n], SVector::zeros())
         };
         let u = vs + self.tube.lqr.k * (x - xs);
         SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
     }
 
-    /// Solves OCP 2 for sample `due` from the prediction made from `x` at the current
-    /// sample `k`; the answer goes into `next_*`.
-    fn solve_ahead(&mut self, k: usize, due: usize, x: &SVector<f64, NX>) -> (f64, bool, bool) {
-        let n = self.horizon();
+    /// Fills `job` for the plan due at `due`, from the state `x` sampled at `k`: the
+    /// nominal prediction x̂(t_due) under the law being applied and the radius r_m of the
+    /// set the real state will lie in (Lemma 3: each sample the gap grows by L and gains
+    /// w̄), and the current plan to linearise along.
+    pub fn prepare(&mut self, k: usize, due: usize, x: &SVector<f64, NX>, job: &mut Job<NX, NU>) {
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
-        // Nominal prediction under the law being applied, and the radius of the set the
-        // real state will lie in (Lemma 3: each sample the gap grows by L and gains w̄).
         let mut xh = *x;
-        for i in (k - self.plan_start)..(due - self.plan_start) {
-            let u = self.control(i, &xh);
+        for j in k..due {
+            let u = self.control(j, &xh);
             xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
         }
         let r_m = tube::predicted_radius(self.tube.w_bar, self.tube.growth, due - k);
@@ -219,101 +435,42 @@ where
             x_hat: xh,
             radius: r_m,
         });
-        // Linearisation trajectory: the current plan shifted to start at `due`, extended
-        // by holding its last input.
-        let shift = due - self.plan_start;
-        let start = Instant::now();
-        let mut xl = xh;
-        for j in 0..n {
-            let src = shift + j;
-            let ul = if src < n {
-                self.plan_v[src]
-            } else {
-                self.plan_v[n - 1]
-            };
-            let (xa, ua) = match self.settings.linearise {
-                Linearise::Plan => (
-                    if src <= n {
-                        self.plan_x[src.min(n)]
-                    } else {
-                        xl
-                    },
-                    ul,
-                ),
-                Linearise::Point => (xh, self.plan_v[shift.min(n - 1)]),
-            };
-            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xa, &ua, dt, sub);
-            self.data.a[j] = a;
-            self.data.b[j] = b;
-            self.data.c[j] = xn - a * xa - b * ua;
-            xl = xn;
-        }
-        set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
-        self.data.x_hat = xh;
-        self.data.r_init = r_m;
-        // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
-        let e0 = self.tube.initial_error(r_m);
-        for j in 0..=n {
-            let (rx, ru) = self.tube.radii(j, e0);
-            for i in 0..NX {
-                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
-                let rho = rx[i].min(MAX_TIGHTENING * half);
-                self.capped |= rx[i] > rho;
-                self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
-                self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
-            }
-            if j < n {
-                for c in 0..NU {
-                    let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
-                    let rho = ru[c].min(MAX_TIGHTENING * half);
-                    self.capped |= ru[c] > rho;
-                    self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
-                    self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
-                }
-            }
-        }
-        self.layout.fill_from(&self.data);
-        let status =
-            match QpSolver::update_or_build(&mut self.solver, &self.layout, default_settings) {
-                Ok(s) => s.solve(),
-                Err(_) => QpStatus::Failed,
-            };
-        let time = start.elapsed().as_secs_f64();
-        if status != QpStatus::Solved {
-            return (time, false, true);
-        }
-        let Some(solver) = &self.solver else {
-            return (time, false, true);
-        };
-        let z = solver.x();
-        let stage = NX + NU;
-        for j in 0..=n {
-            self.next_x[j] = SVector::from_fn(|i, _| z[j * stage + i]);
-            if j < n {
-                self.next_v[j] = SVector::from_fn(|c, _| z[j * stage + NX + c]);
-            }
-        }
-        let sigma = z.get(n * stage + NX).copied().unwrap_or(0.0);
-        (time, sigma > SLACK_USED, false)
+        job.due = due;
+        job.x_hat = xh;
+        job.r_m = r_m;
+        job.basis.copy_from(&self.plan);
+        self.next_due = due;
     }
 
-    /// The law applied at plan index `i` in state `x` (the prediction runs the same one):
-    /// dual mode inside the terminal set, else the plan with tube feedback.
-    fn control(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+    /// Takes over a solved job's plan (when it did not fail); the old plan buffers go into
+    /// the job. Returns whether the plan changed. A plan adopted after its due sample is
+    /// applied shifted, as the tube allows.
+    pub fn adopt(&mut self, job: &mut Job<NX, NU>) -> bool {
+        self.capped |= job.outcome.capped;
+        if job.outcome.failed {
+            return false;
+        }
+        std::mem::swap(&mut self.plan, &mut job.answer);
+        true
+    }
+
+    /// The law applied at sample `k` in state `x` (the prediction runs the same one): dual
+    /// mode inside the terminal set, else the plan with tube feedback.
+    pub fn control(&self, k: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
         if self.in_terminal_set(x) {
             let n = self.horizon();
-            let u = self.tube.lqr.k * (x - self.plan_x[n]);
+            let u = self.tube.lqr.k * (x - self.plan.x[n]);
             SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
         } else {
-            self.input_at(i, x)
+            self.input_at(k.saturating_sub(self.plan.start), x)
         }
     }
 
     fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {
         matches!(self.task, Task::Reach { .. }) && {
             let n = self.horizon();
-            let e = self.data.terminal_factor * (x - self.plan_x[n]);
-            e.norm() <= self.data.eps && (self.plan_start > 0)
+            let e = self.terminal_factor * (x - self.plan.x[n]);
+            e.norm() <= self.eps && (self.plan.start > 0)
         }
     }
 }
@@ -351,35 +508,27 @@ where
             slack_used: false,
             fallback: false,
         };
-        if let Some(mut init) = self.initial.take() {
-            // The first plan, before the run starts (Algorithm 2's "Require" step).
-            base_data::<M, NX, NU, NPOS>(&mut init.data);
-            set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
-            init.data.x_hat = *x;
-            init.cold_start();
-            let _ = init.solve();
-            self.plan_x.copy_from_slice(init.states());
-            self.plan_v.copy_from_slice(init.inputs());
-            self.plan_start = k;
-        }
-        let m = self.settings.m.max(1);
-        if (k - self.plan_start).is_multiple_of(m) {
-            if let Some((_due, time, slack, failed)) = self.pending.take() {
-                action.solve_time = Some(time);
-                action.slack_used = slack;
-                action.fallback = failed;
-                if !failed {
-                    std::mem::swap(&mut self.plan_x, &mut self.next_x);
-                    std::mem::swap(&mut self.plan_v, &mut self.next_v);
-                    self.plan_start = k;
-                }
+        self.initialise(k, t, x);
+        if k == self.next_due
+            && let Some(mut job) = self.job.take()
+        {
+            if self.pending {
+                self.pending = false;
+                action.solve_time = Some(job.outcome.time);
+                action.slack_used = job.outcome.slack_used;
+                action.fallback = job.outcome.failed;
                 // On failure the current plan goes on (shifted), as the tube allows.
+                self.adopt(&mut job);
             }
-            let due = k + m;
-            let (time, slack, failed) = self.solve_ahead(k, due, x);
-            self.pending = Some((due, time, slack, failed));
+            if let Some(mut planner) = self.planner.take() {
+                self.prepare(k, k + self.m(), x, &mut job);
+                planner.solve(&mut job);
+                self.planner = Some(planner);
+                self.pending = true;
+            }
+            self.job = Some(job);
         }
-        action.u = self.control(k - self.plan_start, x);
+        action.u = self.control(k, x);
         action
     }
 }
