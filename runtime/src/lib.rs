@@ -17,9 +17,11 @@ pub mod plant;
 pub mod plot;
 pub mod qp;
 pub mod rng;
+pub mod scheduler;
 pub mod sim;
 pub mod task;
 pub mod tube;
+pub mod udp;
 
 /// The QP-layout proc-macro (see `macros/README.md`).
 pub use smooth_mpc_macros::qp_layout;

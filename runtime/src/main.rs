@@ -16,8 +16,10 @@ use smooth_mpc_runtime::output::{plot_info, plot_run, write_run};
 use smooth_mpc_runtime::plant::{Disturbance, Plant, PlantSettings};
 use smooth_mpc_runtime::plot::{PlotRun, write_plots};
 use smooth_mpc_runtime::qp::{DynamicLayout, Ocp2Structure};
+use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
 use smooth_mpc_runtime::sim::{Summary, simulate};
 use smooth_mpc_runtime::task::Task;
+use smooth_mpc_runtime::udp::{ServeSettings, UdpPlant};
 use smooth_mpc_runtime::{model, models};
 
 #[derive(Parser)]
@@ -38,8 +40,14 @@ enum Cmd {
         #[arg(long, default_value = "out/demo")]
         out: std::path::PathBuf,
     },
-    /// Simulate one closed-loop run and write trajectory.csv and summary.json.
+    /// Simulate one closed-loop run and write trajectory.csv, summary.json and the plots.
     Simulate(SimArgs),
+    /// Run the smooth controller in real time (solver on its own thread) against the
+    /// simulator or a UDP plant; the files of `simulate` plus latency.csv and a histogram.
+    Run(RunArgs),
+    /// Play the robot for `smpc run --plant udp://ADDR`: the model simulated behind a UDP
+    /// socket.
+    PlantSim(PlantSimArgs),
     /// Print the model constants the theory depends on (l1, l2, eta_R, ...).
     Check {
         /// Model name (see `smpc models`).
@@ -57,16 +65,70 @@ enum Cmd {
 /// Arguments of `smpc simulate`.
 #[derive(clap::Args, Debug, Clone)]
 struct SimArgs {
-    /// Model name (see `smpc models`).
-    #[arg(long)]
-    model: String,
-    /// Task.
-    #[arg(long, value_enum)]
-    task: TaskArg,
     /// Controller.
     #[arg(long, value_enum)]
     controller: ControllerArg,
-    /// Disturbance seed.
+    #[command(flatten)]
+    c: CommonArgs,
+}
+
+/// Arguments of `smpc run`.
+#[derive(clap::Args, Debug, Clone)]
+struct RunArgs {
+    #[command(flatten)]
+    c: CommonArgs,
+    /// Sample period δ [s] in model time [default and only value: the model's, which is
+    /// generated into it].
+    #[arg(long)]
+    period: Option<f64>,
+    /// Model time per wall time: 10 runs a 0.1 s loop every 10 ms.
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    /// `sim` (the simulator, stepped in real time) or `udp://HOST:PORT` (`smpc plant-sim`
+    /// or a robot driver speaking the protocol of `runtime/src/udp.rs`).
+    #[arg(long, default_value = "sim")]
+    plant: String,
+    /// Run length in samples [default: --duration / δ].
+    #[arg(long)]
+    samples: Option<usize>,
+    /// Consecutive deadline misses that enter safe mode.
+    #[arg(long, default_value_t = 3)]
+    max_misses: usize,
+    /// Fault injection: delay every --inject-every-th solve by this many milliseconds.
+    #[arg(long)]
+    inject_solve_delay: Option<f64>,
+    /// Which solves --inject-solve-delay hits (every N-th).
+    #[arg(long, default_value_t = 5)]
+    inject_every: usize,
+    /// UDP: wait this long for a state before counting it lost [ms; default: 30 % of the
+    /// wall period].
+    #[arg(long)]
+    udp_timeout_ms: Option<f64>,
+}
+
+/// Arguments of `smpc plant-sim`.
+#[derive(clap::Args, Debug, Clone)]
+struct PlantSimArgs {
+    /// Model name (see `smpc models`).
+    #[arg(long)]
+    model: String,
+    /// Address to listen on (port 0: any free port; the address is printed).
+    #[arg(long)]
+    listen: String,
+    /// Fault injection: probability of dropping each datagram, either way.
+    #[arg(long, default_value_t = 0.0)]
+    loss: f64,
+    #[command(flatten)]
+    d: DisturbanceArgs,
+    /// Exit after this many seconds without a packet.
+    #[arg(long, default_value_t = 30.0)]
+    idle: f64,
+}
+
+/// The plant's disturbance (simulate, run, plant-sim).
+#[derive(clap::Args, Debug, Clone)]
+struct DisturbanceArgs {
+    /// Seed of the disturbance (plant-sim: and of the drops).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Disturbance profile.
@@ -75,6 +137,46 @@ struct SimArgs {
     /// Disturbance bound eta1 [default: the model's].
     #[arg(long)]
     eta: Option<f64>,
+}
+
+impl DisturbanceArgs {
+    /// The plant settings of model `M` (4 RK4 sub-steps), η checked.
+    fn plant<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        &self,
+    ) -> Result<PlantSettings> {
+        let eta = self.eta.unwrap_or(M::DISTURBANCE_BOUND);
+        if !eta.is_finite() || eta < 0.0 {
+            bail!("--eta {eta} must be a finite number >= 0");
+        }
+        Ok(PlantSettings {
+            substeps: 4,
+            disturbance: match self.disturbance {
+                DisturbanceArg::None => Disturbance::None,
+                DisturbanceArg::Uniform => Disturbance::Uniform,
+                DisturbanceArg::WorstCase => Disturbance::WorstCase,
+            },
+            eta,
+            seed: self.seed,
+        })
+    }
+}
+
+/// Arguments shared by `simulate` and `run`.
+#[derive(clap::Args, Debug, Clone)]
+struct CommonArgs {
+    /// Model name (see `smpc models`).
+    #[arg(long)]
+    model: String,
+    /// Task.
+    #[arg(long, value_enum)]
+    task: TaskArg,
+    #[command(flatten)]
+    d: DisturbanceArgs,
     /// Computation budget m in samples.
     #[arg(long = "delay-steps", default_value_t = 4)]
     delay_steps: usize,
@@ -136,16 +238,22 @@ enum DisturbanceArg {
 /// A reach target farther than this from every reachable endpoint is rejected [m].
 const REACH_TOLERANCE: f64 = 1e-3;
 
-fn simulate_cmd<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    a: &SimArgs,
-) -> Result<(Summary, PlotRun)> {
-    let m = a.delay_steps;
-    let n = a.horizon.unwrap_or(M::N_HORIZON);
+/// What `simulate` and `run` share: the checked task, horizon, budget and settings.
+struct Prepared<const NPOS: usize> {
+    task: Task<NPOS>,
+    duration: f64,
+    m: usize,
+    eta: f64,
+    structure: Ocp2Structure,
+    ocp1: Ocp1Settings,
+    plant: PlantSettings,
+}
+
+fn prepare<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    c: &CommonArgs,
+) -> Result<Prepared<NPOS>> {
+    let m = c.delay_steps;
+    let n = c.horizon.unwrap_or(M::N_HORIZON);
     if m == 0 {
         bail!("--delay-steps must be at least 1");
     }
@@ -154,18 +262,16 @@ fn simulate_cmd<
             "--horizon {n} is shorter than --delay-steps {m}: the plan must cover the samples it is applied for"
         );
     }
-    let eta = a.eta.unwrap_or(M::DISTURBANCE_BOUND);
-    if !eta.is_finite() || eta < 0.0 {
-        bail!("--eta {eta} must be a finite number >= 0");
-    }
-    let task = match a.task {
+    let plant_settings = c.d.plant::<M, NX, NU, NPOS>()?;
+    let eta = plant_settings.eta;
+    let task = match c.task {
         TaskArg::Track if NPOS != 2 => bail!(
             "--task track is the planar path of Eq. 45; model `{}` has a {NPOS}-D endpoint",
             M::NAME
         ),
         TaskArg::Track => Task::Track,
         TaskArg::Reach => {
-            let target: SVector<f64, NPOS> = match &a.target {
+            let target: SVector<f64, NPOS> = match &c.target {
                 Some(t) => {
                     let v: Vec<f64> = t
                         .split(',')
@@ -212,7 +318,7 @@ fn simulate_cmd<
             Task::Reach { target }
         }
     };
-    let duration = a.duration.unwrap_or(task.default_duration());
+    let duration = c.duration.unwrap_or(task.default_duration());
     if !duration.is_finite() || duration <= 0.0 {
         bail!("--duration {duration} must be a positive number of seconds");
     }
@@ -229,70 +335,237 @@ fn simulate_cmd<
         initial_cone,
         feedback: false,
     };
-    let layout = || DynamicLayout::<NX, NU>::new(structure(false)).map_err(anyhow::Error::from);
     let ocp1 = Ocp1Settings {
         dt: M::SAMPLE_PERIOD,
         substeps: 4,
         ..Ocp1Settings::default()
     };
-    let plant_settings = PlantSettings {
-        substeps: 4,
-        disturbance: match a.disturbance {
-            DisturbanceArg::None => Disturbance::None,
-            DisturbanceArg::Uniform => Disturbance::Uniform,
-            DisturbanceArg::WorstCase => Disturbance::WorstCase,
-        },
+    Ok(Prepared {
+        task,
+        duration,
+        m,
         eta,
-        seed: a.seed,
+        structure: structure(false),
+        ocp1,
+        plant: plant_settings,
+    })
+}
+
+/// The smooth controller for `p` on run-time layouts (allocation-free after set-up); warns
+/// on stderr when the robust guarantee is void.
+fn smooth_controller<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    c: &CommonArgs,
+    p: &Prepared<NPOS>,
+) -> Result<Smooth<M, DynamicLayout<NX, NU>, DynamicLayout<NX, NU>, NX, NU, NPOS>> {
+    let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
+    let settings = SmoothSettings {
+        m: p.m,
+        eta: M::DISTURBANCE_BOUND.max(p.eta),
+        linearise: match c.linearise {
+            LineariseArg::Plan => Linearise::Plan,
+            LineariseArg::Point => Linearise::Point,
+        },
+        ocp1: p.ocp1,
     };
-    let mut plant = Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), plant_settings);
+    let s = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, p.task, settings)?;
+    if let Some(g) = s.guarantee()
+        && !g.holds
+    {
+        let t = s.tube();
+        eprintln!(
+            "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
+            M::NAME,
+            settings.eta,
+            if !g.theorem1_holds {
+                "Theorem 1's condition (34) or A+BK stability fails".to_owned()
+            } else {
+                format!(
+                    "the tube wants {:.2} of an input range and {:.2} of a joint range; tightening is capped at {}",
+                    t.input_fraction,
+                    t.state_fraction,
+                    smooth_mpc_runtime::controller::smooth::MAX_TIGHTENING
+                )
+            },
+            M::NAME
+        );
+    }
+    Ok(s)
+}
+
+fn simulate_cmd<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SimArgs,
+) -> Result<(Summary, PlotRun)> {
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
+    let (task, duration, seed) = (p.task, p.duration, a.c.d.seed);
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant);
     let run = match a.controller {
         ControllerArg::Ideal => {
-            let mut c = Ideal::<M, _, NX, NU, NPOS>::new(layout()?, task, ocp1)?;
-            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+            let mut c = Ideal::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1)?;
+            simulate(&mut c, &mut plant, &task, duration, seed)?
         }
         ControllerArg::TimeTriggered => {
-            let mut c = TimeTriggered::<M, _, NX, NU, NPOS>::new(layout()?, task, ocp1, m)?;
-            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+            let mut c = TimeTriggered::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1, p.m)?;
+            simulate(&mut c, &mut plant, &task, duration, seed)?
         }
         ControllerArg::Smooth => {
-            let settings = SmoothSettings {
-                m,
-                eta: M::DISTURBANCE_BOUND.max(eta),
-                linearise: match a.linearise {
-                    LineariseArg::Plan => Linearise::Plan,
-                    LineariseArg::Point => Linearise::Point,
-                },
-                ocp1,
-            };
-            let mut c = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, task, settings)?;
-            if let Some(g) = c.guarantee()
-                && !g.holds
-            {
-                let t = c.tube();
-                eprintln!(
-                    "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
-                    M::NAME,
-                    settings.eta,
-                    if !g.theorem1_holds {
-                        "Theorem 1's condition (34) or A+BK stability fails".to_owned()
-                    } else {
-                        format!(
-                            "the tube wants {:.2} of an input range and {:.2} of a joint range; tightening is capped at {}",
-                            t.input_fraction,
-                            t.state_fraction,
-                            smooth_mpc_runtime::controller::smooth::MAX_TIGHTENING
-                        )
-                    },
-                    M::NAME
-                );
-            }
-            simulate(&mut c, &mut plant, &task, duration, a.seed)?
+            let mut c = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?;
+            simulate(&mut c, &mut plant, &task, duration, seed)?
         }
     };
-    write_run::<M, NX, NU, NPOS>(&a.out, &run)?;
+    write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     let plot = plot_run(&run.summary.controller, &run);
     Ok((run.summary, plot))
+}
+
+fn run_cmd<
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &RunArgs,
+) -> Result<Summary> {
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    if let Some(period) = a.period
+        && (period - M::SAMPLE_PERIOD).abs() > 1e-12
+    {
+        bail!(
+            "--period {period}: model `{}` is generated for delta = {} s (change `sample_period` in its model.yaml and run `cargo xtask codegen {}`); use --time-scale to run faster than real time",
+            M::NAME,
+            M::SAMPLE_PERIOD,
+            M::NAME
+        );
+    }
+    if !a.time_scale.is_finite() || a.time_scale <= 0.0 {
+        bail!("--time-scale {} must be a positive number", a.time_scale);
+    }
+    let wall = M::SAMPLE_PERIOD / a.time_scale;
+    if wall < 1e-5 {
+        bail!(
+            "--time-scale {} asks for a {wall:e} s period; the loop needs at least 10 µs",
+            a.time_scale
+        );
+    }
+    let samples = match a.samples {
+        Some(0) => bail!("--samples must be at least 1"),
+        Some(n) => n,
+        None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
+    };
+    let solve_delay = match a.inject_solve_delay {
+        None => None,
+        Some(ms) if ms.is_finite() && ms >= 0.0 && a.inject_every > 0 => Some(SolveDelay {
+            delay: std::time::Duration::from_secs_f64(ms * 1e-3),
+            every: a.inject_every,
+        }),
+        Some(ms) => bail!(
+            "--inject-solve-delay {ms} must be a number of milliseconds >= 0 and --inject-every >= 1"
+        ),
+    };
+    let settings = SchedulerSettings {
+        time_scale: a.time_scale,
+        max_misses: a.max_misses.max(1),
+        solve_delay,
+    };
+    let smooth = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?;
+    let (run, timing) = if a.plant == "sim" {
+        let mut plant = SimPlant {
+            plant: Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant),
+        };
+        scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)?
+    } else if let Some(addr) = a.plant.strip_prefix("udp://") {
+        let addr: std::net::SocketAddr = std::net::ToSocketAddrs::to_socket_addrs(addr)
+            .with_context(|| format!("--plant {}: not a HOST:PORT address", a.plant))?
+            .next()
+            .ok_or_else(|| {
+                anyhow::anyhow!("--plant {}: the address resolves to nothing", a.plant)
+            })?;
+        let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
+        if !timeout.is_finite() || timeout <= 0.0 {
+            bail!("--udp-timeout-ms must be a positive number");
+        }
+        let mut plant =
+            UdpPlant::<NX, NU>::connect(addr, std::time::Duration::from_secs_f64(timeout))?;
+        let out = scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings);
+        plant.close();
+        out?
+    } else {
+        bail!("--plant `{}`: expected `sim` or `udp://HOST:PORT`", a.plant);
+    };
+    write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
+    write_timing(&a.c.out, &timing)?;
+    Ok(run.summary)
+}
+
+/// `latency.csv` (one row per sample; the solve slack where a plan was taken over) and the
+/// latency histogram `latency.png/.svg`.
+fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut csv = String::from("k,latency_s,solve_slack_s\n");
+    let mut slack = timing.solve_slack.iter().peekable();
+    for (k, l) in timing.latency.iter().enumerate() {
+        let _ = write!(csv, "{k},{l},");
+        if let Some((_, s)) = slack.next_if(|(due, _)| *due == k) {
+            let _ = write!(csv, "{s}");
+        }
+        csv.push('\n');
+    }
+    let tmp = dir.join(".latency.csv.tmp");
+    std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, dir.join("latency.csv"))
+        .with_context(|| format!("writing {}", dir.join("latency.csv").display()))?;
+    let us: Vec<f64> = timing.latency.iter().map(|l| l * 1e6).collect();
+    smooth_mpc_runtime::plot::write_histogram(
+        dir,
+        "latency",
+        "sample -> input applied",
+        "latency [µs]",
+        &us,
+    )?;
+    Ok(())
+}
+
+fn plant_sim_cmd<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &PlantSimArgs,
+) -> Result<()> {
+    if !(0.0..1.0).contains(&a.loss) {
+        bail!("--loss {} must be a probability in [0, 1)", a.loss);
+    }
+    let plant = a.d.plant::<M, NX, NU, NPOS>()?;
+    if !a.idle.is_finite() || a.idle <= 0.0 {
+        bail!("--idle {} must be a positive number of seconds", a.idle);
+    }
+    let socket = std::net::UdpSocket::bind(&a.listen)
+        .with_context(|| format!("--listen {}: cannot bind", a.listen))?;
+    println!("listening on {}", socket.local_addr()?);
+    std::io::Write::flush(&mut std::io::stdout())?;
+    let settings = ServeSettings {
+        plant,
+        loss: a.loss,
+        loss_seed: a.d.seed ^ 0x5eed,
+        idle: std::time::Duration::from_secs_f64(a.idle),
+    };
+    let stats = smooth_mpc_runtime::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
+    println!(
+        "plant-sim: {} datagrams received, {} dropped (loss injection), {} malformed, {} samples simulated",
+        stats.received, stats.dropped, stats.malformed, stats.samples
+    );
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -348,20 +621,24 @@ fn run(cli: Cli) -> Result<()> {
                     ControllerArg::Smooth,
                 ] {
                     let args = SimArgs {
-                        model: "three_link_planar".to_owned(),
-                        task,
                         controller,
-                        seed: 0,
-                        disturbance: DisturbanceArg::None,
-                        eta: None,
-                        delay_steps: 4,
-                        horizon: None,
-                        duration: None,
-                        target: None,
-                        linearise: LineariseArg::Plan,
-                        out: out
-                            .join(format!("{task:?}").to_lowercase())
-                            .join(controller.name()),
+                        c: CommonArgs {
+                            model: "three_link_planar".to_owned(),
+                            task,
+                            d: DisturbanceArgs {
+                                seed: 0,
+                                disturbance: DisturbanceArg::None,
+                                eta: None,
+                            },
+                            delay_steps: 4,
+                            horizon: None,
+                            duration: None,
+                            target: None,
+                            linearise: LineariseArg::Plan,
+                            out: out
+                                .join(format!("{task:?}").to_lowercase())
+                                .join(controller.name()),
+                        },
                     };
                     let (summary, curve) =
                         simulate_cmd::<smooth_mpc_generated::three_link_planar::Model, 5, 3, 2>(
@@ -411,11 +688,47 @@ fn run(cli: Cli) -> Result<()> {
                 println!("  {}", p.display());
             }
         }
-        Cmd::Simulate(args) => {
+        Cmd::Run(args) => {
+            model(&args.c.model)?;
+            let s = smooth_mpc_generated::dispatch_model!(args.c.model.as_str(), run_cmd, &args)
+                .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
+            if let Some(rt) = &s.realtime {
+                println!(
+                    "{} {} smooth in real time ({:.3} ms period): J {:.4}, max violation state {:.2e} input {:.2e}; {} deadline misses ({} injected delays), safe mode {}+{} samples, {} states lost; latency p50 {:.1} µs p99 {:.1} µs max {:.1} µs; solve p50 {:.3} ms p99 {:.3} ms max {:.3} ms",
+                    s.model,
+                    s.task,
+                    1e3 * rt.period_s,
+                    s.total_cost,
+                    s.max_state_violation,
+                    s.max_input_violation,
+                    rt.deadline_misses,
+                    rt.injected_delays,
+                    rt.safe_mode_samples[0],
+                    rt.safe_mode_samples[1],
+                    rt.state_losses,
+                    1e6 * rt.latency_s.median,
+                    1e6 * rt.latency_s.p99,
+                    1e6 * rt.latency_s.max,
+                    1e3 * rt.solve_s.median,
+                    1e3 * rt.solve_s.p99,
+                    1e3 * rt.solve_s.max
+                );
+            }
+            println!(
+                "wrote {}/trajectory.csv, summary.json, latency.csv and the plots",
+                args.c.out.display()
+            );
+        }
+        Cmd::PlantSim(args) => {
             model(&args.model)?;
+            smooth_mpc_generated::dispatch_model!(args.model.as_str(), plant_sim_cmd, &args)
+                .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))??;
+        }
+        Cmd::Simulate(args) => {
+            model(&args.c.model)?;
             let (summary, _) =
-                smooth_mpc_generated::dispatch_model!(args.model.as_str(), simulate_cmd, &args)
-                    .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))??;
+                smooth_mpc_generated::dispatch_model!(args.c.model.as_str(), simulate_cmd, &args)
+                    .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
             println!(
                 "{} {} {}: final error {:.3e}, RMS error {:.4}, J {:.4}, max violation state {:.2e} input {:.2e}, {} solves (median {:.2} ms), slack {}, fallbacks {}, containment {:.1} %",
                 summary.model,
@@ -442,7 +755,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!(
                 "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs .png/.svg)",
-                args.out.display()
+                args.c.out.display()
             );
         }
         Cmd::Check {

@@ -375,3 +375,105 @@ pub fn write_plots(
     }
     Ok(written)
 }
+
+/// Writes a histogram of `values` as `<name>.png` and `<name>.svg` into `dir` (40 bins
+/// between the smallest and largest value; the caption gives p50, p99 and max).
+///
+/// # Errors
+/// [`PlotError`] naming the font or the file.
+pub fn write_histogram(
+    dir: &Path,
+    name: &str,
+    title: &str,
+    x_desc: &str,
+    values: &[f64],
+) -> Result<Vec<PathBuf>, PlotError> {
+    check_font()?;
+    let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    sorted.sort_by(f64::total_cmp);
+    let q = |f: f64| {
+        if sorted.is_empty() {
+            0.0
+        } else {
+            sorted[((f * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
+        }
+    };
+    let (lo, hi) = range(sorted.iter().copied());
+    let bins = 40usize;
+    let width = (hi - lo) / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for v in &sorted {
+        let b = (((v - lo) / width) as usize).min(bins - 1);
+        counts[b] += 1;
+    }
+    let top = counts.iter().copied().max().unwrap_or(1).max(1);
+    let caption = format!(
+        "{title}: p50 {:.1}, p99 {:.1}, max {:.1} ({} samples)",
+        q(0.5),
+        q(0.99),
+        q(1.0),
+        sorted.len()
+    );
+    let mut written = Vec::new();
+    for ext in ["png", "svg"] {
+        let dest = dir.join(format!("{name}.{ext}"));
+        let tmp = dir.join(format!(".{name}.tmp.{ext}"));
+        let fail = |reason: String| PlotError::Draw {
+            path: dest.display().to_string(),
+            reason,
+        };
+        fn draw<DB: DrawingBackend>(
+            root: DrawingArea<DB, Shift>,
+            caption: &str,
+            x_desc: &str,
+            (lo, width): (f64, f64),
+            counts: &[u32],
+            top: u32,
+        ) -> DrawResult<DB> {
+            root.fill(&WHITE)?;
+            let hi = lo + width * counts.len() as f64;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(caption, ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(56)
+                .build_cartesian_2d(lo..hi, 0.0..f64::from(top) * 1.05)?;
+            chart
+                .configure_mesh()
+                .x_desc(x_desc)
+                .y_desc("samples")
+                .label_style(("sans-serif", 13))
+                .draw()?;
+            chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+                let x0 = lo + width * i as f64;
+                Rectangle::new([(x0, 0.0), (x0 + width, f64::from(c))], COLORS[0].filled())
+            }))?;
+            root.present()
+        }
+        let r = if ext == "png" {
+            draw(
+                BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
+                &caption,
+                x_desc,
+                (lo, width),
+                &counts,
+                top,
+            )
+            .map_err(|e| fail(e.to_string()))
+        } else {
+            draw(
+                SVGBackend::new(&tmp, SIZE).into_drawing_area(),
+                &caption,
+                x_desc,
+                (lo, width),
+                &counts,
+                top,
+            )
+            .map_err(|e| fail(e.to_string()))
+        };
+        r?;
+        std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
+        written.push(dest);
+    }
+    Ok(written)
+}

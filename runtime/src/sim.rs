@@ -80,6 +80,8 @@ pub struct Summary {
     pub worst_deviation_ratio: f64,
     /// The robust guarantee (smooth controller; `null` for the others).
     pub guarantee: Option<Guarantee>,
+    /// Real-time statistics (`smpc run`; `null` in simulation).
+    pub realtime: Option<crate::scheduler::RealtimeStats>,
 }
 
 /// A finished run.
@@ -115,6 +117,155 @@ pub fn position<
     }
 }
 
+/// Accumulates the rows and metrics of a run sample by sample (the simulator and the
+/// real-time scheduler share it); preallocated for the run's samples.
+pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
+    rows: Vec<Row<NX, NU, NPOS>>,
+    times: Vec<f64>,
+    slack: usize,
+    fallbacks: usize,
+    violation: (f64, f64),
+    containment: (usize, usize, f64),
+    pending: Option<(usize, SVector<f64, NX>, f64)>,
+    weights: (f64, SVector<f64, NU>),
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> Recorder<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    /// A recorder for `samples + 1` rows.
+    pub fn new(samples: usize) -> Self {
+        let q = SVector::<f64, NX>::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+        let r = SVector::<f64, NU>::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+        Recorder {
+            rows: Vec::with_capacity(samples + 1),
+            times: Vec::with_capacity(samples + 1),
+            slack: 0,
+            fallbacks: 0,
+            violation: (0.0, 0.0),
+            containment: (0, 0, 0.0),
+            pending: None,
+            weights: (M::POSITION_STATES.map_or(0.1, |p| q[p[0]]), r),
+            _model: std::marker::PhantomData,
+        }
+    }
+
+    /// Records sample `k` at time `t`: state `x`, input `u` applied over the next sample
+    /// (zero on the last row), and what the controller did.
+    pub fn record(
+        &mut self,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        action: Option<&crate::controller::Action<NU>>,
+        reference: SVector<f64, NPOS>,
+    ) {
+        if let Some((due, x_hat, r)) = self.pending
+            && due == k
+        {
+            let ratio = (x - x_hat).norm() / r.max(1e-300);
+            let c = &mut self.containment;
+            c.0 += 1;
+            c.1 += usize::from(ratio <= 1.0);
+            c.2 = c.2.max(ratio);
+            self.pending = None;
+        }
+        let solve_time = action.and_then(|a| a.solve_time);
+        if let Some(a) = action {
+            self.slack += usize::from(a.slack_used);
+            self.fallbacks += usize::from(a.fallback);
+        }
+        if let Some(s) = solve_time {
+            self.times.push(s);
+        }
+        for i in 0..NX {
+            self.violation.0 = self
+                .violation
+                .0
+                .max(M::STATE_MIN[i] - x[i])
+                .max(x[i] - M::STATE_MAX[i]);
+        }
+        for j in 0..NU {
+            self.violation.1 = self
+                .violation
+                .1
+                .max(M::INPUT_MIN[j] - u[j])
+                .max(u[j] - M::INPUT_MAX[j]);
+        }
+        let pos = position::<M, NX, NU, NPOS>(x);
+        let e = pos - reference;
+        let stage_cost =
+            self.weights.0 * e.norm_squared() + u.component_mul(u).dot(&self.weights.1);
+        self.rows.push(Row {
+            t,
+            x: *x,
+            u: *u,
+            pos,
+            reference,
+            pos_err: e.norm(),
+            stage_cost,
+            solve_time,
+        });
+    }
+
+    /// A prediction (sample, x̂, r_m) to check against the state when that sample comes.
+    pub fn predicted(&mut self, p: Option<(usize, SVector<f64, NX>, f64)>, k: usize) {
+        if let Some(p) = p
+            && p.0 > k
+        {
+            self.pending = Some(p);
+        }
+    }
+
+    /// The run and its summary.
+    pub fn finish(
+        mut self,
+        task: &Task<NPOS>,
+        controller: &str,
+        seed: u64,
+        guarantee: Option<Guarantee>,
+    ) -> Run<NX, NU, NPOS> {
+        self.times.sort_by(f64::total_cmp);
+        let rows = self.rows;
+        let times = self.times;
+        let n = rows.len().max(1) as f64;
+        let (predictions, contained, worst) = self.containment;
+        let summary = Summary {
+            model: M::NAME.to_owned(),
+            task: task.name().to_owned(),
+            controller: controller.to_owned(),
+            seed,
+            final_pos_err: rows.last().map_or(0.0, |r| r.pos_err),
+            rms_pos_err: (rows.iter().map(|r| r.pos_err * r.pos_err).sum::<f64>() / n).sqrt(),
+            total_cost: rows.iter().map(|r| r.stage_cost).sum(),
+            max_state_violation: self.violation.0.max(0.0),
+            max_input_violation: self.violation.1.max(0.0),
+            solves: times.len(),
+            solve_time_s: SolveTimes {
+                median: quantile(&times, 0.5),
+                p99: quantile(&times, 0.99),
+                max: times.last().copied().unwrap_or(0.0),
+            },
+            deadline_misses: 0,
+            terminal_slack_used: self.slack,
+            fallbacks: self.fallbacks,
+            predictions,
+            containment: if predictions == 0 {
+                1.0
+            } else {
+                contained as f64 / predictions as f64
+            },
+            worst_deviation_ratio: worst,
+            guarantee,
+            realtime: None,
+        };
+        Run { rows, summary }
+    }
+}
+
 /// Runs `controller` on `plant` for `task` over `duration` seconds.
 ///
 /// # Errors
@@ -132,95 +283,18 @@ where
 {
     let dt = M::SAMPLE_PERIOD;
     let samples = (duration / dt).round() as usize;
-    let q = SVector::<f64, NX>::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
-    let r = SVector::<f64, NU>::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
-    let qpos = M::POSITION_STATES.map_or(0.1, |p| q[p[0]]);
-    let mut rows = Vec::with_capacity(samples + 1);
-    let (mut slack, mut fallbacks, mut times) = (0, 0, Vec::new());
-    let (mut xv, mut uv) = (0.0f64, 0.0f64);
-    let (mut predictions, mut contained, mut worst) = (0usize, 0usize, 0.0f64);
-    let mut pending: Option<(usize, SVector<f64, NX>, f64)> = None;
+    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
     for k in 0..=samples {
         let t = k as f64 * dt;
         let x = *plant.state();
-        if let Some((due, x_hat, r)) = pending
-            && due == k
-        {
-            let ratio = (x - x_hat).norm() / r.max(1e-300);
-            predictions += 1;
-            contained += usize::from(ratio <= 1.0);
-            worst = worst.max(ratio);
-            pending = None;
-        }
-        let reference = task.reference(t);
-        let pos = position::<M, NX, NU, NPOS>(&x);
-        let e = pos - reference;
-        let (u, solve_time) = if k < samples {
-            let a = controller.step(k, t, &x);
-            slack += usize::from(a.slack_used);
-            fallbacks += usize::from(a.fallback);
-            if let Some(s) = a.solve_time {
-                times.push(s);
-            }
-            if let Some(p) = controller.prediction()
-                && p.0 > k
-            {
-                pending = Some(p);
-            }
-            (a.u, a.solve_time)
-        } else {
-            (SVector::zeros(), None)
-        };
-        for i in 0..NX {
-            xv = xv.max(M::STATE_MIN[i] - x[i]).max(x[i] - M::STATE_MAX[i]);
-        }
-        for j in 0..NU {
-            uv = uv.max(M::INPUT_MIN[j] - u[j]).max(u[j] - M::INPUT_MAX[j]);
-        }
-        let stage_cost = qpos * e.norm_squared() + u.component_mul(&u).dot(&r);
-        rows.push(Row {
-            t,
-            x,
-            u,
-            pos,
-            reference,
-            pos_err: e.norm(),
-            stage_cost,
-            solve_time,
-        });
         if k < samples {
-            plant.step(&u, dt)?;
+            let a = controller.step(k, t, &x);
+            rec.record(k, t, &x, &a.u, Some(&a), task.reference(t));
+            rec.predicted(controller.prediction(), k);
+            plant.step(&a.u, dt)?;
+        } else {
+            rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
         }
     }
-    times.sort_by(f64::total_cmp);
-    let n = rows.len() as f64;
-    let summary = Summary {
-        model: M::NAME.to_owned(),
-        task: task.name().to_owned(),
-        controller: controller.name().to_owned(),
-        seed,
-        final_pos_err: rows.last().map_or(0.0, |r| r.pos_err),
-        rms_pos_err: (rows.iter().map(|r| r.pos_err * r.pos_err).sum::<f64>() / n).sqrt(),
-        total_cost: rows.iter().map(|r| r.stage_cost).sum(),
-        max_state_violation: xv.max(0.0),
-        max_input_violation: uv.max(0.0),
-        solves: times.len(),
-        solve_time_s: SolveTimes {
-            median: quantile(&times, 0.5),
-            p99: quantile(&times, 0.99),
-            max: times.last().copied().unwrap_or(0.0),
-        },
-        deadline_misses: 0,
-        terminal_slack_used: slack,
-        fallbacks,
-        predictions,
-        containment: if predictions == 0 {
-            1.0
-        } else {
-            contained as f64 / predictions as f64
-        },
-        worst_deviation_ratio: worst,
-        guarantee: controller.guarantee(),
-    };
-    Ok(Run { rows, summary })
+    Ok(rec.finish(task, controller.name(), seed, controller.guarantee()))
 }

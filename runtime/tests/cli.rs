@@ -382,3 +382,122 @@ fn a_bad_plot_font_is_a_clear_error_before_anything_is_written() {
     assert!(!err.contains("panicked"), "{err}");
     assert!(!out.exists(), "wrote output");
 }
+
+#[test]
+fn run_against_plant_sim_over_udp_writes_the_run_files_and_latency() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("rt");
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .args([
+            "plant-sim",
+            "--model",
+            "three_link_planar",
+            "--listen",
+            "127.0.0.1:0",
+            "--loss",
+            "0.05",
+            "--idle",
+            "20",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("plant-sim starts");
+    let mut lines = std::io::BufReader::new(sim.stdout.take().expect("stdout")).lines();
+    let first = lines.next().expect("a line").expect("utf-8");
+    let addr = first
+        .strip_prefix("listening on ")
+        .expect(&first)
+        .to_owned();
+    let o = smpc(&[
+        "run",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--time-scale",
+        "10",
+        "--samples",
+        "40",
+        "--plant",
+        &format!("udp://{addr}"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let status = sim.wait().expect("plant-sim ends after BYE");
+    assert!(status.success());
+    let last = lines.next().expect("stats line").expect("utf-8");
+    assert!(last.starts_with("plant-sim: "), "{last}");
+    assert_plots(&out);
+    let csv = std::fs::read_to_string(out.join("latency.csv")).expect("latency.csv");
+    assert_eq!(csv.lines().next(), Some("k,latency_s,solve_slack_s"));
+    assert_eq!(csv.lines().count(), 1 + 40);
+    for ext in ["png", "svg"] {
+        assert!(out.join(format!("latency.{ext}")).is_file());
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+            .expect("valid");
+    let rt = &v["realtime"];
+    assert_eq!(rt["period_s"], 0.01);
+    assert_eq!(v["deadline_misses"], rt["deadline_misses"]);
+    assert!(rt["state_losses"].as_u64().is_some());
+    assert!(rt["latency_s"]["p99"].as_f64().is_some_and(|l| l > 0.0));
+}
+
+#[test]
+fn run_and_plant_sim_reject_bad_input() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("rt");
+    let o = out.to_str().expect("utf-8");
+    let base = ["run", "--model", "three_link_planar", "--task", "reach"];
+    let cases: [(&[&str], &str); 5] = [
+        (&["--period", "0.05"], "is generated for delta = 0.1 s"),
+        (
+            &["--time-scale", "0"],
+            "--time-scale 0 must be a positive number",
+        ),
+        (
+            &["--plant", "tcp://x"],
+            "expected `sim` or `udp://HOST:PORT`",
+        ),
+        (&["--plant", "udp://nonsense"], "not a HOST:PORT address"),
+        (&["--inject-solve-delay=-3"], "--inject-solve-delay -3"),
+    ];
+    for (args, needle) in cases {
+        let mut full = base.to_vec();
+        full.extend_from_slice(args);
+        full.extend_from_slice(&["--out", o]);
+        let r = smpc(&full);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success(), "{args:?} succeeded");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote output");
+    }
+    let r = smpc(&[
+        "plant-sim",
+        "--model",
+        "three_link_planar",
+        "--listen",
+        "127.0.0.1:0",
+        "--loss",
+        "1.5",
+    ]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--loss 1.5 must be a probability"));
+    // Nobody listening: a clear error after the HELLO timeout, not a hang or a panic.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port();
+    let mut full = base.to_vec();
+    let plant = format!("udp://127.0.0.1:{port}");
+    full.extend_from_slice(&["--plant", &plant, "--out", o]);
+    let r = smpc(&full);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.contains("no answer to HELLO"), "{err}");
+}

@@ -5,8 +5,7 @@
 use nalgebra::SVector;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_runtime::controller::Controller;
-use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
-use smooth_mpc_runtime::ocp::Ocp1Settings;
+use smooth_mpc_runtime::controller::smooth::Smooth;
 use smooth_mpc_runtime::plant::{Disturbance, Plant, PlantSettings};
 use smooth_mpc_runtime::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
 use smooth_mpc_runtime::task::Task;
@@ -15,12 +14,7 @@ use smooth_mpc_tests::CountingAllocator;
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator::new();
 
-smooth_mpc_runtime::models::three_link_planar_qp_layout!(
-    name = Ocp2Qp,
-    horizon = 30,
-    m = 4,
-    state_bounds = [2, 3, 4]
-);
+use smooth_mpc_tests::arm::Ocp2Qp;
 
 fn structure() -> Ocp2Structure {
     Ocp2Structure {
@@ -39,17 +33,7 @@ fn structure() -> Ocp2Structure {
 
 /// (samples with a solve, allocations on them, allocations on the other samples).
 fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(ocp2: L, ocp1: I) -> (usize, Vec<usize>, usize) {
-    let ocp1_settings = Ocp1Settings {
-        dt: arm::SAMPLE_PERIOD,
-        substeps: 4,
-        ..Ocp1Settings::default()
-    };
-    let settings = SmoothSettings {
-        m: 4,
-        eta: arm::DISTURBANCE_BOUND,
-        linearise: Linearise::Plan,
-        ocp1: ocp1_settings,
-    };
+    let settings = smooth_mpc_tests::arm::smooth_settings();
     let task = Task::Track;
     let mut c = Smooth::<Arm, _, _, 5, 3, 2>::new(ocp2, ocp1, task, settings).expect("layouts");
     let mut plant = Plant::<Arm, 5, 3, 2>::new(

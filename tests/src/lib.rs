@@ -95,3 +95,57 @@ pub fn spectral<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
     let d = nalgebra::DMatrix::from_fn(R, C, |r, c| m[(r, c)]);
     d.singular_values().max()
 }
+
+/// Fixtures of the paper's arm with the paper's parameters (δ = 0.1, N = 30, m = 4), shared
+/// by the closed-loop, real-time and allocation tests and the benches.
+pub mod arm {
+    use nalgebra::SVector;
+    use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
+    use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
+    use smooth_mpc_runtime::ocp::Ocp1Settings;
+    use smooth_mpc_runtime::plant::{Plant, PlantSettings};
+    use smooth_mpc_runtime::task::Task;
+
+    smooth_mpc_runtime::models::three_link_planar_qp_layout!(name = Ocp1Qp, horizon = 30, m = 4);
+    smooth_mpc_runtime::models::three_link_planar_qp_layout!(
+        name = Ocp2Qp,
+        horizon = 30,
+        m = 4,
+        state_bounds = [2, 3, 4]
+    );
+
+    /// The paper's reach task: (2, 6).
+    pub const REACH: Task<2> = Task::Reach {
+        target: SVector::<f64, 2>::new(2.0, 6.0),
+    };
+
+    /// OCP 1 at δ with 4 RK4 sub-steps.
+    pub fn ocp1_settings() -> Ocp1Settings {
+        Ocp1Settings {
+            dt: arm::SAMPLE_PERIOD,
+            substeps: 4,
+            ..Ocp1Settings::default()
+        }
+    }
+
+    /// The smooth controller's settings for the declared η, m = 4, per-stage linearisation.
+    pub fn smooth_settings() -> SmoothSettings {
+        SmoothSettings {
+            m: 4,
+            eta: arm::DISTURBANCE_BOUND,
+            linearise: Linearise::Plan,
+            ocp1: ocp1_settings(),
+        }
+    }
+
+    /// The smooth controller for `task` on the specialised layouts.
+    pub fn smooth(task: Task<2>) -> Smooth<Arm, Ocp2Qp, Ocp1Qp, 5, 3, 2> {
+        Smooth::new(Ocp2Qp::new(), Ocp1Qp::new(), task, smooth_settings())
+            .unwrap_or_else(|e| panic!("the arm's layouts fit: {e}"))
+    }
+
+    /// The plant at the paper's initial state.
+    pub fn plant(settings: PlantSettings) -> Plant<Arm, 5, 3, 2> {
+        Plant::new(SVector::from(arm::INITIAL_STATE), settings)
+    }
+}

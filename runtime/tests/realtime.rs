@@ -1,0 +1,230 @@
+//! The real-time scheduler on a wall clock: no misses at 10x real time and the same J as
+//! the simulation; injected solve delays counted exactly; a UDP plant with 5 % loss.
+//! The tests take a shared lock so that they do not compete for the 2 cores.
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use smooth_mpc_runtime::controller::smooth::Smooth;
+use smooth_mpc_runtime::models::three_link_planar::Model as Arm;
+use smooth_mpc_runtime::plant::{Disturbance, PlantSettings};
+use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay};
+use smooth_mpc_runtime::sim::simulate;
+use smooth_mpc_runtime::udp::{ServeSettings, UdpPlant, serve};
+use smooth_mpc_tests::arm::{self as arm_fixtures, REACH};
+
+static CORES: Mutex<()> = Mutex::new(());
+
+fn smooth() -> Smooth<Arm, arm_fixtures::Ocp2Qp, arm_fixtures::Ocp1Qp, 5, 3, 2> {
+    arm_fixtures::smooth(REACH)
+}
+
+fn plant(seed: u64) -> PlantSettings {
+    PlantSettings {
+        substeps: 4,
+        disturbance: Disturbance::Uniform,
+        eta: 0.2,
+        seed,
+    }
+}
+
+fn sim_plant(seed: u64) -> SimPlant<Arm, 5, 3, 2> {
+    SimPlant {
+        plant: arm_fixtures::plant(plant(seed)),
+    }
+}
+
+fn settings(delay: Option<SolveDelay>) -> SchedulerSettings {
+    SchedulerSettings {
+        time_scale: 10.0,
+        max_misses: 3,
+        solve_delay: delay,
+    }
+}
+
+#[test]
+fn reach_at_ten_times_real_time_has_no_misses_and_the_simulated_cost() {
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let seed = 4;
+    let simulated = simulate(
+        &mut smooth(),
+        &mut arm_fixtures::plant(plant(seed)),
+        &REACH,
+        6.0,
+        seed,
+    )
+    .expect("finite")
+    .summary;
+    let (run, timing) = scheduler::run(
+        smooth(),
+        &mut sim_plant(seed),
+        &REACH,
+        60,
+        seed,
+        &settings(None),
+    )
+    .expect("runs");
+    let s = &run.summary;
+    let rt = s.realtime.as_ref().expect("real-time stats");
+    eprintln!(
+        "10 ms loop: J {} (simulated {}), latency p50 {:.1} us p99 {:.1} us max {:.1} us, solve p50 {:.3} ms max {:.3} ms, slack min {:.3} ms",
+        s.total_cost,
+        simulated.total_cost,
+        1e6 * rt.latency_s.median,
+        1e6 * rt.latency_s.p99,
+        1e6 * rt.latency_s.max,
+        1e3 * rt.solve_s.median,
+        1e3 * rt.solve_s.max,
+        1e3 * timing
+            .solve_slack
+            .iter()
+            .map(|s| s.1)
+            .fold(f64::INFINITY, f64::min)
+    );
+    assert_eq!(rt.deadline_misses, 0);
+    assert_eq!(s.deadline_misses, 0);
+    assert_eq!(rt.safe_mode_samples, [0, 0]);
+    assert_eq!(timing.latency.len(), 60);
+    assert_eq!(timing.solve_slack.len(), s.solves);
+    assert!(
+        timing.solve_slack.iter().all(|s| s.1 > 0.0),
+        "a solve finished late"
+    );
+    assert!(
+        (s.total_cost - simulated.total_cost).abs() <= 0.02 * simulated.total_cost,
+        "real-time J {} vs simulated {}",
+        s.total_cost,
+        simulated.total_cost
+    );
+    assert_eq!((s.max_state_violation, s.max_input_violation), (0.0, 0.0));
+    assert_eq!(s.containment, 1.0);
+}
+
+#[test]
+fn injected_solve_delays_are_counted_exactly_and_no_bound_is_violated() {
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let seed = 4;
+    let (base, _) = scheduler::run(
+        smooth(),
+        &mut sim_plant(seed),
+        &REACH,
+        60,
+        seed,
+        &settings(None),
+    )
+    .expect("runs");
+    // 60 ms against a budget of m = 4 samples of 10 ms: every delayed job misses once.
+    let delay = SolveDelay {
+        delay: Duration::from_millis(60),
+        every: 3,
+    };
+    let (run, timing) = scheduler::run(
+        smooth(),
+        &mut sim_plant(seed),
+        &REACH,
+        60,
+        seed,
+        &settings(Some(delay)),
+    )
+    .expect("runs");
+    let s = &run.summary;
+    let rt = s.realtime.as_ref().expect("real-time stats");
+    eprintln!(
+        "delays: {} injected, {} misses, safe mode {:?}, J {} vs {} undelayed ({:+.2} %)",
+        rt.injected_delays,
+        rt.deadline_misses,
+        rt.safe_mode_samples,
+        s.total_cost,
+        base.summary.total_cost,
+        100.0 * (s.total_cost / base.summary.total_cost - 1.0)
+    );
+    assert!(rt.injected_delays >= 2, "{}", rt.injected_delays);
+    assert_eq!(rt.deadline_misses, rt.injected_delays);
+    // Late plans finish after their due time (the last may come back after the run).
+    let late = timing.solve_slack.iter().filter(|s| s.1 < 0.0).count();
+    assert!(
+        late <= rt.deadline_misses && late + 1 >= rt.deadline_misses,
+        "{late}"
+    );
+    assert_eq!((s.max_state_violation, s.max_input_violation), (0.0, 0.0));
+    assert!(s.total_cost <= 1.10 * base.summary.total_cost);
+
+    // Solves that take 0.5 s (12 plan deadlines of 40 ms each), max_misses = 2: safe mode
+    // engages, and still no violation and no panic.
+    let all = SolveDelay {
+        delay: Duration::from_millis(500),
+        every: 1,
+    };
+    let hard = SchedulerSettings {
+        max_misses: 2,
+        ..settings(Some(all))
+    };
+    let (run, _) =
+        scheduler::run(smooth(), &mut sim_plant(seed), &REACH, 60, seed, &hard).expect("runs");
+    let rt = run.summary.realtime.as_ref().expect("stats");
+    eprintln!(
+        "every solve late: {} misses, safe mode {:?}, J {}",
+        rt.deadline_misses, rt.safe_mode_samples, run.summary.total_cost
+    );
+    assert!(
+        rt.safe_mode_samples[0] > 0 && rt.safe_mode_samples[1] > 0,
+        "{:?}",
+        rt.safe_mode_samples
+    );
+    assert_eq!(
+        (
+            run.summary.max_state_violation,
+            run.summary.max_input_violation
+        ),
+        (0.0, 0.0)
+    );
+}
+
+#[test]
+fn udp_plant_with_five_percent_loss_completes_and_counts_the_losses() {
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let addr = socket.local_addr().expect("addr");
+    let serve_settings = ServeSettings {
+        plant: plant(2),
+        loss: 0.05,
+        loss_seed: 11,
+        idle: Duration::from_secs(5),
+    };
+    let server = std::thread::spawn(move || serve::<Arm, 5, 3, 2>(&socket, &serve_settings));
+    let mut udp = UdpPlant::<5, 3>::connect(addr, Duration::from_millis(8)).expect("connect");
+    let samples = 200;
+    let (run, _) =
+        scheduler::run(smooth(), &mut udp, &REACH, samples, 2, &settings(None)).expect("runs");
+    udp.close();
+    let stats = server.join().expect("no panic").expect("served");
+    let s = &run.summary;
+    let rt = s.realtime.as_ref().expect("stats");
+    eprintln!(
+        "UDP 5 % loss: {} datagrams, {} dropped ({} in session), {} states lost, J {}, latency p50 {:.1} us max {:.1} us",
+        stats.received,
+        stats.dropped,
+        stats.dropped_in_session,
+        rt.state_losses,
+        s.total_cost,
+        1e6 * rt.latency_s.median,
+        1e6 * rt.latency_s.max
+    );
+    assert!(stats.dropped_in_session >= 3, "{stats:?}");
+    // Each dropped INPUT or STATE costs exactly one state; a state later than the 8 ms
+    // timeout on a loaded machine would add one.
+    assert!(
+        rt.state_losses >= stats.dropped_in_session,
+        "{stats:?} {}",
+        rt.state_losses
+    );
+    assert!(
+        rt.state_losses <= stats.dropped_in_session + 2,
+        "{stats:?} {}",
+        rt.state_losses
+    );
+    assert_eq!(rt.plant_losses, rt.state_losses);
+    assert_eq!(run.rows.len(), samples + 1);
+    assert_eq!(s.max_input_violation, 0.0);
+    assert!(s.final_pos_err < 0.2, "{}", s.final_pos_err);
+}

@@ -1,0 +1,51 @@
+//! The real-time loop allocates nothing per sample: a run of 2·S samples allocates no more
+//! than a run of S samples plus Clarabel's one allocation per extra solve (counted on all
+//! threads, the solver worker's included). Set-up and the summary allocate the same for both.
+
+use smooth_mpc_runtime::plant::PlantSettings;
+use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant};
+use smooth_mpc_runtime::task::Task;
+use smooth_mpc_tests::{CountingAllocator, arm};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator::new();
+
+/// (allocations inside `scheduler::run`, solves) for a track run of `samples`.
+fn run(samples: usize) -> (usize, usize) {
+    let task: Task<2> = Task::Track;
+    let smooth = arm::smooth(task);
+    let mut plant = SimPlant {
+        plant: arm::plant(PlantSettings {
+            substeps: 4,
+            ..PlantSettings::default()
+        }),
+    };
+    let rt = SchedulerSettings {
+        time_scale: 20.0,
+        ..SchedulerSettings::default()
+    };
+    let before = GLOBAL.count();
+    let (run, _) = scheduler::run(smooth, &mut plant, &task, samples, 0, &rt).expect("runs");
+    let n = GLOBAL.count() - before;
+    (n, run.summary.solves)
+}
+
+#[test]
+fn the_real_time_loop_allocates_only_inside_clarabel() {
+    let (short, short_solves) = run(40);
+    let (long, long_solves) = run(80);
+    eprintln!(
+        "allocations: {short} for 40 samples ({short_solves} solves), {long} for 80 ({long_solves} solves)"
+    );
+    assert!(
+        long_solves >= short_solves + 9,
+        "{short_solves} {long_solves}"
+    );
+    // Preallocated buffers grow nowhere: at most Clarabel's one per extra warm solve.
+    assert!(
+        long <= short + (long_solves - short_solves),
+        "{} extra allocations for {} extra solves",
+        long - short,
+        long_solves - short_solves
+    );
+}
