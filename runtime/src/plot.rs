@@ -391,13 +391,7 @@ pub fn write_histogram(
     check_font()?;
     let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     sorted.sort_by(f64::total_cmp);
-    let q = |f: f64| {
-        if sorted.is_empty() {
-            0.0
-        } else {
-            sorted[((f * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1]
-        }
-    };
+    let q = |f: f64| crate::sim::quantile(&sorted, f);
     let (lo, hi) = range(sorted.iter().copied());
     let bins = 40usize;
     let width = (hi - lo) / bins as f64;

@@ -28,7 +28,7 @@ use crate::controller::Controller;
 use crate::controller::smooth::{Job, Planner, Smooth};
 use crate::plant::{Plant, PlantError};
 use crate::qp::Ocp2Layout;
-use crate::sim::{Recorder, Run, SolveTimes};
+use crate::sim::{Recorder, Run, SolveTimes, quantile};
 use crate::task::Task;
 
 /// Why a real-time plant could not be read or written.
@@ -160,16 +160,9 @@ pub struct Timing {
 
 fn stats(mut v: Vec<f64>) -> SolveTimes {
     v.sort_by(f64::total_cmp);
-    let q = |f: f64| {
-        if v.is_empty() {
-            0.0
-        } else {
-            v[((f * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
-        }
-    };
     SolveTimes {
-        median: q(0.5),
-        p99: q(0.99),
+        median: quantile(&v, 0.5),
+        p99: quantile(&v, 0.99),
         max: v.last().copied().unwrap_or(0.0),
     }
 }

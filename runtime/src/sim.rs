@@ -93,8 +93,8 @@ pub struct Run<const NX: usize, const NU: usize, const NPOS: usize> {
     pub summary: Summary,
 }
 
-/// Quantile of sorted data (nearest rank).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
+/// Quantile of sorted data (nearest rank; 0 for no data).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
