@@ -8,6 +8,7 @@
 // Lets `qp_layout!` expansions name `::smooth_mpc_runtime` inside this crate too.
 extern crate self as smooth_mpc_runtime;
 
+pub mod campaign;
 pub mod check;
 pub mod controller;
 pub mod linearise;

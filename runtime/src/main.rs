@@ -17,7 +17,7 @@ use smooth_mpc_runtime::plant::{Disturbance, Plant, PlantSettings};
 use smooth_mpc_runtime::plot::{PlotRun, write_plots};
 use smooth_mpc_runtime::qp::{DynamicLayout, Ocp2Structure};
 use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
-use smooth_mpc_runtime::sim::{Summary, simulate};
+use smooth_mpc_runtime::sim::{Faults, Summary, simulate_with};
 use smooth_mpc_runtime::task::Task;
 use smooth_mpc_runtime::udp::{ServeSettings, UdpPlant};
 use smooth_mpc_runtime::{model, models};
@@ -48,6 +48,19 @@ enum Cmd {
     /// Play the robot for `smpc run --plant udp://ADDR`: the model simulated behind a UDP
     /// socket.
     PlantSim(PlantSimArgs),
+    /// Many seeded runs per controller in parallel: campaign.csv, campaign.json,
+    /// envelope.csv and plots (J distribution, worst error envelope).
+    Campaign(CampaignArgs),
+    /// Merge the output directories of `campaign --shard i/n` runs into DIR (the same files
+    /// as the unsharded campaign).
+    CampaignMerge {
+        /// Shard directories.
+        #[arg(required = true)]
+        shards: Vec<std::path::PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// Print the model constants the theory depends on (l1, l2, eta_R, ...).
     Check {
         /// Model name (see `smpc models`).
@@ -106,6 +119,30 @@ struct RunArgs {
     udp_timeout_ms: Option<f64>,
 }
 
+/// Arguments of `smpc campaign`.
+#[derive(clap::Args, Debug, Clone)]
+struct CampaignArgs {
+    #[command(flatten)]
+    c: CommonArgs,
+    /// Controllers, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "ideal,time-triggered,smooth"
+    )]
+    controllers: Vec<ControllerArg>,
+    /// Runs per controller (seeds --seed .. --seed + runs).
+    #[arg(long)]
+    runs: u64,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Run only the i-th of n disjoint seed ranges, `i/n` (1-based).
+    #[arg(long)]
+    shard: Option<String>,
+}
+
 /// Arguments of `smpc plant-sim`.
 #[derive(clap::Args, Debug, Clone)]
 struct PlantSimArgs {
@@ -159,9 +196,44 @@ impl DisturbanceArgs {
                 DisturbanceArg::None => Disturbance::None,
                 DisturbanceArg::Uniform => Disturbance::Uniform,
                 DisturbanceArg::WorstCase => Disturbance::WorstCase,
+                DisturbanceArg::Sinusoid => Disturbance::Sinusoid,
             },
             eta,
             seed: self.seed,
+        })
+    }
+}
+
+/// Fault injection (simulation).
+#[derive(clap::Args, Debug, Clone, Default)]
+struct FaultArgs {
+    /// Measurement noise: the controller sees x + n, n uniform in the ball of this radius.
+    #[arg(long, default_value_t = 0.0)]
+    measurement_noise: f64,
+    /// The measurement of this sample is NaN (replaced by the model's prediction, counted).
+    #[arg(long)]
+    nan_measurement_at: Option<usize>,
+    /// The solve started at this sample fails (the controller's fallback runs).
+    #[arg(long)]
+    fail_solve_at: Option<usize>,
+    /// From this sample on the actuator is stuck at its previous input.
+    #[arg(long)]
+    stuck_input_from: Option<usize>,
+}
+
+impl FaultArgs {
+    fn faults(&self) -> Result<Faults> {
+        if !self.measurement_noise.is_finite() || self.measurement_noise < 0.0 {
+            bail!(
+                "--measurement-noise {} must be a finite number >= 0",
+                self.measurement_noise
+            );
+        }
+        Ok(Faults {
+            measurement_noise: self.measurement_noise,
+            nan_measurement_at: self.nan_measurement_at,
+            solve_failure_at: self.fail_solve_at,
+            stuck_input_from: self.stuck_input_from,
         })
     }
 }
@@ -180,6 +252,8 @@ struct CommonArgs {
     /// Computation budget m in samples.
     #[arg(long = "delay-steps", default_value_t = 4)]
     delay_steps: usize,
+    #[command(flatten)]
+    faults: FaultArgs,
     /// Horizon N [default: the model's].
     #[arg(long)]
     horizon: Option<usize>,
@@ -233,12 +307,14 @@ enum DisturbanceArg {
     None,
     Uniform,
     WorstCase,
+    Sinusoid,
 }
 
 /// A reach target farther than this from every reachable endpoint is rejected [m].
 const REACH_TOLERANCE: f64 = 1e-3;
 
 /// What `simulate` and `run` share: the checked task, horizon, budget and settings.
+#[derive(Clone)]
 struct Prepared<const NPOS: usize> {
     task: Task<NPOS>,
     duration: f64,
@@ -361,11 +437,14 @@ fn smooth_controller<
 >(
     c: &CommonArgs,
     p: &Prepared<NPOS>,
+    warn: bool,
 ) -> Result<Smooth<M, DynamicLayout<NX, NU>, DynamicLayout<NX, NU>, NX, NU, NPOS>> {
     let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
     let settings = SmoothSettings {
         m: p.m,
-        eta: M::DISTURBANCE_BOUND.max(p.eta),
+        // The tube is designed for the model's declared bound; a plant disturbed beyond it
+        // voids the guarantee (the run says so).
+        eta: M::DISTURBANCE_BOUND,
         linearise: match c.linearise {
             LineariseArg::Plan => Linearise::Plan,
             LineariseArg::Point => Linearise::Point,
@@ -373,7 +452,15 @@ fn smooth_controller<
         ocp1: p.ocp1,
     };
     let s = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, p.task, settings)?;
-    if let Some(g) = s.guarantee()
+    if !warn {
+    } else if p.eta > settings.eta {
+        eprintln!(
+            "warning: {} smooth: the plant's disturbance bound {} exceeds the declared {} the tube is designed for: the robust guarantee is VOID; the run goes on",
+            M::NAME,
+            p.eta,
+            settings.eta
+        );
+    } else if let Some(g) = s.guarantee()
         && !g.holds
     {
         let t = s.tube();
@@ -406,26 +493,51 @@ fn simulate_cmd<
     a: &SimArgs,
 ) -> Result<(Summary, PlotRun)> {
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
-    let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
-    let (task, duration, seed) = (p.task, p.duration, a.c.d.seed);
     let mut plant = Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant);
-    let run = match a.controller {
-        ControllerArg::Ideal => {
-            let mut c = Ideal::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1)?;
-            simulate(&mut c, &mut plant, &task, duration, seed)?
-        }
-        ControllerArg::TimeTriggered => {
-            let mut c = TimeTriggered::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1, p.m)?;
-            simulate(&mut c, &mut plant, &task, duration, seed)?
-        }
-        ControllerArg::Smooth => {
-            let mut c = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?;
-            simulate(&mut c, &mut plant, &task, duration, seed)?
-        }
-    };
+    let run = run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true)?;
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     let plot = plot_run(&run.summary.controller, &run);
     Ok((run.summary, plot))
+}
+
+/// One simulated run of `controller` for the prepared task, faults included; the smooth
+/// controller's guarantee says when the plant's η exceeds the declared one.
+fn run_controller<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    controller: ControllerArg,
+    c: &CommonArgs,
+    p: &Prepared<NPOS>,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    warn: bool,
+) -> Result<smooth_mpc_runtime::sim::Run<NX, NU, NPOS>> {
+    let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
+    let (task, duration, seed) = (p.task, p.duration, c.d.seed);
+    let faults = c.faults.faults()?;
+    let mut run = match controller {
+        ControllerArg::Ideal => {
+            let mut c = Ideal::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+        ControllerArg::TimeTriggered => {
+            let mut c = TimeTriggered::<M, _, NX, NU, NPOS>::new(layout()?, task, p.ocp1, p.m)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+        ControllerArg::Smooth => {
+            let mut c = smooth_controller::<M, NX, NU, NPOS>(c, p, warn)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+    };
+    if let Some(g) = run.summary.guarantee.as_mut()
+        && p.eta > g.eta
+    {
+        g.disturbance_exceeds_design = true;
+        g.holds = false;
+    }
+    Ok(run)
 }
 
 fn run_cmd<
@@ -437,6 +549,11 @@ fn run_cmd<
     a: &RunArgs,
 ) -> Result<Summary> {
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    if a.c.faults.faults()? != Faults::default() {
+        bail!(
+            "--measurement-noise, --nan-measurement-at, --fail-solve-at and --stuck-input-from are simulation faults (simulate, campaign); `run` injects --inject-solve-delay and the UDP plant's --loss"
+        );
+    }
     if let Some(period) = a.period
         && (period - M::SAMPLE_PERIOD).abs() > 1e-12
     {
@@ -477,7 +594,7 @@ fn run_cmd<
         max_misses: a.max_misses.max(1),
         solve_delay,
     };
-    let smooth = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?;
+    let smooth = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p, true)?;
     let (run, timing) = if a.plant == "sim" {
         let mut plant = SimPlant {
             plant: Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant),
@@ -533,6 +650,161 @@ fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
         &us,
     )?;
     Ok(())
+}
+
+fn campaign_cmd<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &CampaignArgs,
+) -> Result<()> {
+    use rayon::prelude::*;
+    use smooth_mpc_runtime::campaign::{self, CampaignRow};
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    a.c.faults.faults()?;
+    if a.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let (i, n) = match &a.shard {
+        None => (1, 1),
+        Some(s) => {
+            let parsed = s.split_once('/').and_then(|(i, n)| {
+                Some((i.trim().parse::<u64>().ok()?, n.trim().parse::<u64>().ok()?))
+            });
+            match parsed {
+                Some((i, n)) if n >= 1 && (1..=n).contains(&i) => (i, n),
+                _ => bail!("--shard `{s}`: expected i/n with 1 <= i <= n"),
+            }
+        }
+    };
+    let mut order: Vec<String> = Vec::new();
+    for c in &a.controllers {
+        if !order.iter().any(|o| o == c.name()) {
+            order.push(c.name().to_owned());
+        }
+    }
+    if a.controllers.contains(&ControllerArg::Smooth) {
+        // Once for the campaign: what the tube says (the runs are quiet).
+        smooth_controller::<M, NX, NU, NPOS>(&a.c, &p, true)?;
+    }
+    let seeds = campaign::shard_seeds(a.c.d.seed, a.runs, i, n);
+    let jobs: Vec<(ControllerArg, u64)> = a
+        .controllers
+        .iter()
+        .filter(|c| order.iter().any(|o| o == c.name()))
+        .fold(Vec::new(), |mut v: Vec<ControllerArg>, c| {
+            if !v.contains(c) {
+                v.push(*c);
+            }
+            v
+        })
+        .into_iter()
+        .flat_map(|c| seeds.clone().map(move |s| (c, s)))
+        .collect();
+    let threads = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("starting the worker threads")?;
+    let interactive =
+        std::io::IsTerminal::is_terminal(&std::io::stderr()) && std::env::var_os("CI").is_none();
+    let bar = if interactive {
+        indicatif::ProgressBar::new(jobs.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = std::time::Instant::now();
+    let results: Vec<Result<CampaignRow>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|&(controller, seed)| {
+                let mut c = a.c.clone();
+                c.d.seed = seed;
+                let mut p = p.clone();
+                p.plant.seed = seed;
+                let mut plant =
+                    Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant);
+                let run = run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false)
+                    .with_context(|| format!("{} seed {seed}", controller.name()))?;
+                bar.inc(1);
+                Ok(CampaignRow::new(
+                    &run.summary,
+                    run.rows.iter().map(|r| r.pos_err).collect(),
+                ))
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let mut rows = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let env = campaign::envelope(&rows, &order);
+    let mut spec = std::collections::BTreeMap::new();
+    spec.insert("model".to_owned(), M::NAME.to_owned());
+    spec.insert("task".to_owned(), p.task.name().to_owned());
+    spec.insert(
+        "disturbance".to_owned(),
+        format!("{:?}", a.c.d.disturbance).to_lowercase(),
+    );
+    spec.insert("eta".to_owned(), format!("{}", p.eta));
+    spec.insert(
+        "declared_eta".to_owned(),
+        format!("{}", M::DISTURBANCE_BOUND),
+    );
+    spec.insert("delay_steps".to_owned(), format!("{}", p.m));
+    spec.insert("horizon".to_owned(), format!("{}", p.structure.n));
+    spec.insert("duration_s".to_owned(), format!("{}", p.duration));
+    spec.insert("runs".to_owned(), format!("{}", a.runs));
+    spec.insert("faults".to_owned(), format!("{:?}", a.c.faults.faults()?));
+    if n > 1 {
+        spec.insert("shard".to_owned(), format!("{i}/{n}"));
+    }
+    let agg = campaign::write(&a.c.out, &mut rows, &env, &order, spec, M::SAMPLE_PERIOD)?;
+    print_campaign(&agg);
+    println!(
+        "{} runs in {wall:.1} s on {threads} threads ({:.1} runs/s); wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
+        rows.len(),
+        rows.len() as f64 / wall,
+        a.c.out.display()
+    );
+    Ok(())
+}
+
+fn print_campaign(agg: &smooth_mpc_runtime::campaign::Aggregate) {
+    println!(
+        "| controller | runs | J mean | J p50 | J p95 | J max | RMS err mean | RMS err p95 | runs with violation | max viol. x | containment | worst dev/r_m | slack uses | fallbacks | guarantee void |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, c) in &agg.controllers {
+        println!(
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {} | {:.2e} | {:.2} % | {:.3} | {} | {} | {} |",
+            c.runs,
+            c.total_cost.mean,
+            c.total_cost.p50,
+            c.total_cost.p95,
+            c.total_cost.max,
+            c.rms_pos_err.mean,
+            c.rms_pos_err.p95,
+            c.runs_with_violation,
+            c.max_state_violation,
+            100.0 * c.containment_rate,
+            c.worst_deviation_ratio,
+            c.terminal_slack_uses,
+            c.fallbacks,
+            c.guarantee_void_runs
+        );
+    }
 }
 
 fn plant_sim_cmd<
@@ -630,6 +902,7 @@ fn run(cli: Cli) -> Result<()> {
                                 disturbance: DisturbanceArg::None,
                                 eta: None,
                             },
+                            faults: FaultArgs::default(),
                             delay_steps: 4,
                             horizon: None,
                             duration: None,
@@ -718,6 +991,17 @@ fn run(cli: Cli) -> Result<()> {
                 "wrote {}/trajectory.csv, summary.json, latency.csv and the plots",
                 args.c.out.display()
             );
+        }
+        Cmd::Campaign(args) => {
+            model(&args.c.model)?;
+            smooth_mpc_generated::dispatch_model!(args.c.model.as_str(), campaign_cmd, &args)
+                .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
+        }
+        Cmd::CampaignMerge { shards, out } => {
+            let dirs: Vec<&std::path::Path> = shards.iter().map(|p| p.as_path()).collect();
+            let agg = smooth_mpc_runtime::campaign::merge(&dirs, &out)?;
+            print_campaign(&agg);
+            println!("merged {} shards into {}", dirs.len(), out.display());
         }
         Cmd::PlantSim(args) => {
             model(&args.model)?;

@@ -17,6 +17,9 @@ pub enum Disturbance {
     /// Bang-bang: ‖e‖ = η₁ always, along one seeded direction for the whole run, so the
     /// deviation accumulates as fast as the bound allows (the Gronwall worst case).
     WorstCase,
+    /// e(t_k) = η₁ d sin(2π t_k / T): a seeded unit direction d and a seeded period T in
+    /// [0.5, 2] s, so that the disturbance reverses slowly (resonant with the plan).
+    Sinusoid,
 }
 
 /// Why a plant step failed.
@@ -99,6 +102,7 @@ pub struct Plant<M, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: PlantSettings,
     rng: SplitMix64,
     direction: SVector<f64, NX>,
+    period: f64,
     last_disturbance: SVector<f64, NX>,
     _model: std::marker::PhantomData<M>,
 }
@@ -110,12 +114,15 @@ impl<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPO
     pub fn new(x0: SVector<f64, NX>, settings: PlantSettings) -> Self {
         let mut rng = SplitMix64::new(settings.seed);
         let direction = rng.unit::<NX>();
+        // Its own stream, so that the other profiles' draws do not depend on it.
+        let period = 0.5 + 1.5 * SplitMix64::new(settings.seed ^ 0x7369_6e75_736f_6964).next_f64();
         Plant {
             x: x0,
             t: 0.0,
             settings,
             rng,
             direction,
+            period,
             last_disturbance: SVector::zeros(),
             _model: std::marker::PhantomData,
         }
@@ -146,6 +153,9 @@ impl<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPO
             Disturbance::None => SVector::zeros(),
             Disturbance::Uniform => self.rng.in_ball::<NX>(eta),
             Disturbance::WorstCase => self.direction * eta,
+            Disturbance::Sinusoid => {
+                self.direction * (eta * (std::f64::consts::TAU * self.t / self.period).sin())
+            }
         };
         let next = integrate::<M, NX, NU, NPOS>(&self.x, u, &e, dt, self.settings.substeps);
         if !next.iter().all(|v| v.is_finite()) || !u.iter().all(|v| v.is_finite()) {
@@ -202,7 +212,11 @@ mod tests {
     fn disturbances_respect_the_bound_and_the_seed() {
         let x0 = SVector::<f64, 5>::from(arm::INITIAL_STATE);
         let u = SVector::<f64, 3>::zeros();
-        for profile in [Disturbance::Uniform, Disturbance::WorstCase] {
+        for profile in [
+            Disturbance::Uniform,
+            Disturbance::WorstCase,
+            Disturbance::Sinusoid,
+        ] {
             let s = PlantSettings {
                 disturbance: profile,
                 eta: 0.2,

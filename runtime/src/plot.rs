@@ -144,9 +144,11 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 
 /// A time plot of one quantity per run.
+#[allow(clippy::too_many_arguments)]
 fn time_plot<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     caption: &str,
+    x_desc: &str,
     y_desc: &str,
     runs: &[PlotRun],
     value: &dyn Fn(&PlotRun) -> &[f64],
@@ -168,7 +170,7 @@ fn time_plot<DB: DrawingBackend>(
         .build_cartesian_2d(t0..t1, y0..y1)?;
     chart
         .configure_mesh()
-        .x_desc("t [s]")
+        .x_desc(x_desc)
         .y_desc(y_desc)
         .label_style(("sans-serif", 13))
         .draw()?;
@@ -279,7 +281,7 @@ fn single<DB: DrawingBackend>(
     value: &dyn Fn(&PlotRun) -> &[f64],
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
-    time_plot(root, caption, y_desc, runs, value, None, false)?;
+    time_plot(root, caption, "t [s]", y_desc, runs, value, None, false)?;
     root.present()
 }
 
@@ -306,6 +308,7 @@ fn inputs<DB: DrawingBackend>(
         time_plot(
             area,
             &caption,
+            "t [s]",
             &info.input_names[j],
             runs,
             &|r| input(r, j),
@@ -466,6 +469,126 @@ pub fn write_histogram(
             .map_err(|e| fail(e.to_string()))
         };
         r?;
+        std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
+        written.push(dest);
+    }
+    Ok(written)
+}
+
+/// Line plots `<name>.png/.svg` of `series` (label, y per x) over `x`.
+///
+/// # Errors
+/// [`PlotError`] naming the font or the file.
+pub fn write_lines(
+    dir: &Path,
+    name: &str,
+    title: &str,
+    y_desc: &str,
+    x: &[f64],
+    series: &[(String, Vec<f64>)],
+) -> Result<Vec<PathBuf>, PlotError> {
+    let runs: Vec<PlotRun> = series
+        .iter()
+        .map(|(label, y)| PlotRun {
+            label: label.clone(),
+            t: x.to_vec(),
+            pos: Vec::new(),
+            reference: Vec::new(),
+            pos_err: y.clone(),
+            stage_cost: Vec::new(),
+            inputs: Vec::new(),
+        })
+        .collect();
+    write_xy(dir, name, title, "t [s]", y_desc, &runs)
+}
+
+/// Empirical distribution functions `<name>.png/.svg` of each series' values.
+///
+/// # Errors
+/// [`PlotError`] naming the font or the file.
+pub fn write_cdf(
+    dir: &Path,
+    name: &str,
+    title: &str,
+    x_desc: &str,
+    series: &[(String, Vec<f64>)],
+) -> Result<Vec<PathBuf>, PlotError> {
+    let runs: Vec<PlotRun> = series
+        .iter()
+        .map(|(label, v)| {
+            let mut sorted: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+            sorted.sort_by(f64::total_cmp);
+            let n = sorted.len().max(1) as f64;
+            PlotRun {
+                label: label.clone(),
+                pos_err: (1..=sorted.len()).map(|i| i as f64 / n).collect(),
+                t: sorted,
+                pos: Vec::new(),
+                reference: Vec::new(),
+                stage_cost: Vec::new(),
+                inputs: Vec::new(),
+            }
+        })
+        .collect();
+    write_xy(dir, name, title, x_desc, "fraction of runs <= x", &runs)
+}
+
+fn write_xy(
+    dir: &Path,
+    name: &str,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    runs: &[PlotRun],
+) -> Result<Vec<PathBuf>, PlotError> {
+    check_font()?;
+    let mut written = Vec::new();
+    for ext in ["png", "svg"] {
+        let dest = dir.join(format!("{name}.{ext}"));
+        let tmp = dir.join(format!(".{name}.tmp.{ext}"));
+        let fail = |reason: String| PlotError::Draw {
+            path: dest.display().to_string(),
+            reason,
+        };
+        fn draw<DB: DrawingBackend>(
+            root: DrawingArea<DB, Shift>,
+            title: &str,
+            x_desc: &str,
+            y_desc: &str,
+            runs: &[PlotRun],
+        ) -> DrawResult<DB> {
+            root.fill(&WHITE)?;
+            time_plot(
+                &root,
+                title,
+                x_desc,
+                y_desc,
+                runs,
+                &|r| &r.pos_err,
+                None,
+                false,
+            )?;
+            root.present()
+        }
+        if ext == "png" {
+            draw(
+                BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
+                title,
+                x_desc,
+                y_desc,
+                runs,
+            )
+            .map_err(|e| fail(e.to_string()))?;
+        } else {
+            draw(
+                SVGBackend::new(&tmp, SIZE).into_drawing_area(),
+                title,
+                x_desc,
+                y_desc,
+                runs,
+            )
+            .map_err(|e| fail(e.to_string()))?;
+        }
         std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
         written.push(dest);
     }

@@ -82,6 +82,10 @@ pub struct Summary {
     pub guarantee: Option<Guarantee>,
     /// Real-time statistics (`smpc run`; `null` in simulation).
     pub realtime: Option<crate::scheduler::RealtimeStats>,
+    /// Measurements that were not finite and were replaced by the model's prediction.
+    pub bad_measurements: usize,
+    /// Faults injected into the run.
+    pub faults: Faults,
 }
 
 /// A finished run.
@@ -261,9 +265,24 @@ where
             worst_deviation_ratio: worst,
             guarantee,
             realtime: None,
+            bad_measurements: 0,
+            faults: Faults::default(),
         };
         Run { rows, summary }
     }
+}
+
+/// Faults injected into a simulated run, each off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Faults {
+    /// Measurement noise: the controller sees x + n with n uniform in the ball of this radius.
+    pub measurement_noise: f64,
+    /// The measurement of this sample is NaN.
+    pub nan_measurement_at: Option<usize>,
+    /// The solve started at this sample fails (the controller's fallback runs).
+    pub solve_failure_at: Option<usize>,
+    /// From this sample on, the actuator is stuck at the input it applied before.
+    pub stuck_input_from: Option<usize>,
 }
 
 /// Runs `controller` on `plant` for `task` over `duration` seconds.
@@ -281,20 +300,72 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
 {
+    simulate_with(controller, plant, task, duration, seed, &Faults::default())
+}
+
+/// [`simulate`] with injected faults. A measurement that is not finite (the NaN fault, or a
+/// broken sensor) is never given to the controller: it gets the model's prediction from the
+/// last good measurement and the input applied since, and the sample is counted in
+/// `bad_measurements` (the documented fallback).
+///
+/// # Errors
+/// [`PlantError`] when the plant state becomes non-finite (the run stops there).
+pub fn simulate_with<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    task: &Task<NPOS>,
+    duration: f64,
+    seed: u64,
+    faults: &Faults,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
     let dt = M::SAMPLE_PERIOD;
     let samples = (duration / dt).round() as usize;
     let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut noise = crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265);
+    let mut last: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
+    let mut stuck: Option<SVector<f64, NU>> = None;
+    let mut bad = 0usize;
     for k in 0..=samples {
         let t = k as f64 * dt;
         let x = *plant.state();
-        if k < samples {
-            let a = controller.step(k, t, &x);
-            rec.record(k, t, &x, &a.u, Some(&a), task.reference(t));
-            rec.predicted(controller.prediction(), k);
-            plant.step(&a.u, dt)?;
-        } else {
+        if k == samples {
             rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
+            break;
         }
+        let mut seen = x;
+        if faults.measurement_noise > 0.0 {
+            seen += noise.in_ball::<NX>(faults.measurement_noise);
+        }
+        if faults.nan_measurement_at == Some(k) {
+            seen[0] = f64::NAN;
+        }
+        if !seen.iter().all(|v| v.is_finite()) {
+            bad += 1;
+            seen = match last {
+                Some((xs, us)) => {
+                    crate::ocp::rk4_with_jacobians::<M, NX, NU, NPOS>(&xs, &us, dt, 4).0
+                }
+                None => SVector::from(M::INITIAL_STATE),
+            };
+        }
+        if faults.solve_failure_at == Some(k) {
+            controller.inject_solve_failure();
+        }
+        let mut a = controller.step(k, t, &seen);
+        if faults.stuck_input_from.is_some_and(|s| k >= s) {
+            a.u = *stuck.get_or_insert(last.map_or(a.u, |l| l.1));
+        }
+        rec.record(k, t, &x, &a.u, Some(&a), task.reference(t));
+        rec.predicted(controller.prediction(), k);
+        last = Some((seen, a.u));
+        plant.step(&a.u, dt)?;
     }
-    Ok(rec.finish(task, controller.name(), seed, controller.guarantee()))
+    let mut run = rec.finish(task, controller.name(), seed, controller.guarantee());
+    run.summary.bad_measurements = bad;
+    run.summary.faults = *faults;
+    Ok(run)
 }

@@ -16,6 +16,8 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     ocp: Ocp1Solver<M, L, NX, NU, NPOS>,
     task: Task<NPOS>,
     started: bool,
+    /// Fault injection: the next solve fails.
+    fail_next: bool,
 }
 
 impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Ideal<M, L, NX, NU, NPOS>
@@ -38,6 +40,7 @@ where
             ocp,
             task,
             started: false,
+            fail_next: false,
         })
     }
 
@@ -52,6 +55,14 @@ where
             self.started = true;
         }
         let start = Instant::now();
+        if std::mem::take(&mut self.fail_next) {
+            // Injected failure: no solve; the shifted previous plan stands.
+            return (
+                Ocp1Status::QpFailed(crate::qp::QpStatus::Failed),
+                start.elapsed().as_secs_f64(),
+                0.0,
+            );
+        }
         let report = self.ocp.solve();
         (
             report.status,
@@ -74,6 +85,10 @@ where
 {
     fn name(&self) -> &'static str {
         "ideal"
+    }
+
+    fn inject_solve_failure(&mut self) {
+        self.fail_next = true;
     }
 
     fn step(&mut self, _k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {

@@ -50,6 +50,10 @@ pub trait Controller<const NX: usize, const NU: usize> {
     fn guarantee(&self) -> Option<Guarantee> {
         None
     }
+
+    /// Fault injection: the next solve this controller makes fails, and its documented
+    /// fallback runs.
+    fn inject_solve_failure(&mut self);
 }
 
 /// The robust guarantee of a tube controller, as written to `summary.json`.
@@ -67,6 +71,9 @@ pub struct Guarantee {
     pub eta: f64,
     /// r_m of the design.
     pub r_m: f64,
+    /// The plant's disturbance bound is above the η the tube was designed for (set by the
+    /// caller that knows the plant; `holds` is then false).
+    pub disturbance_exceeds_design: bool,
 }
 
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.

@@ -270,6 +270,8 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
     capped: bool,
+    /// Fault injection: the next OCP 2 solve fails.
+    fail_next: bool,
 }
 
 impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Smooth<M, L, I, NX, NU, NPOS>
@@ -336,6 +338,7 @@ where
             prediction: None,
             initial: Some(initial),
             capped: false,
+            fail_next: false,
         })
     }
 
@@ -498,7 +501,12 @@ where
             tightening_capped: self.capped,
             eta: self.settings.eta,
             r_m: self.tube.r_m,
+            disturbance_exceeds_design: false,
         })
+    }
+
+    fn inject_solve_failure(&mut self) {
+        self.fail_next = true;
     }
 
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
@@ -523,6 +531,9 @@ where
             if let Some(mut planner) = self.planner.take() {
                 self.prepare(k, k + self.m(), x, &mut job);
                 planner.solve(&mut job);
+                if std::mem::take(&mut self.fail_next) {
+                    job.outcome.failed = true;
+                }
                 self.planner = Some(planner);
                 self.pending = true;
             }

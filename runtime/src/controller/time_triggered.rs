@@ -54,6 +54,10 @@ where
         "time-triggered"
     }
 
+    fn inject_solve_failure(&mut self) {
+        self.inner.inject_solve_failure();
+    }
+
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
         let mut action = Action {
             u: self.held,

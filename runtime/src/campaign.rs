@@ -1,0 +1,561 @@
+//! Robustness campaigns: many seeded runs per controller, their table (`campaign.csv`), an
+//! aggregate (`campaign.json`), the worst-case error envelope (`envelope.csv`) and plots;
+//! shards of a campaign merge into exactly the unsharded result.
+//!
+//! The aggregate is computed from the rows sorted by (controller, seed), the same way for
+//! a run and for a merge, and every number is written in Rust's shortest round-trip form,
+//! so that `campaign-merge` of shards reproduces an unsharded `campaign.json` byte for byte.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::sim::{Summary, quantile};
+
+/// The columns of `campaign.csv`, in order.
+pub const COLUMNS: [&str; 19] = [
+    "seed",
+    "controller",
+    "final_pos_err",
+    "rms_pos_err",
+    "total_cost",
+    "max_state_violation",
+    "max_input_violation",
+    "solves",
+    "solve_median_s",
+    "solve_p99_s",
+    "solve_max_s",
+    "terminal_slack_used",
+    "fallbacks",
+    "predictions",
+    "contained",
+    "worst_deviation_ratio",
+    "bad_measurements",
+    "guarantee_holds",
+    "samples",
+];
+
+/// One run of a campaign.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CampaignRow {
+    /// Seed.
+    pub seed: u64,
+    /// Controller name.
+    pub controller: String,
+    /// The summary metrics (as in `summary.json`).
+    pub values: [f64; 17],
+    /// ‖p − p^T‖ per sample (for the envelope; not in the CSV).
+    pub pos_err: Vec<f64>,
+}
+
+impl CampaignRow {
+    /// The row of a run's summary and position error.
+    pub fn new(summary: &Summary, pos_err: Vec<f64>) -> Self {
+        let contained = (summary.containment * summary.predictions as f64).round();
+        CampaignRow {
+            seed: summary.seed,
+            controller: summary.controller.clone(),
+            values: [
+                summary.final_pos_err,
+                summary.rms_pos_err,
+                summary.total_cost,
+                summary.max_state_violation,
+                summary.max_input_violation,
+                summary.solves as f64,
+                summary.solve_time_s.median,
+                summary.solve_time_s.p99,
+                summary.solve_time_s.max,
+                summary.terminal_slack_used as f64,
+                summary.fallbacks as f64,
+                summary.predictions as f64,
+                contained,
+                summary.worst_deviation_ratio,
+                summary.bad_measurements as f64,
+                summary
+                    .guarantee
+                    .map_or(f64::NAN, |g| f64::from(u8::from(g.holds))),
+                pos_err.len() as f64,
+            ],
+            pos_err,
+        }
+    }
+
+    fn value(&self, column: &str) -> f64 {
+        COLUMNS
+            .iter()
+            .position(|c| *c == column)
+            .and_then(|i| i.checked_sub(2))
+            .map_or(f64::NAN, |i| self.values[i])
+    }
+}
+
+/// Why campaign files cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    /// I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A campaign file is malformed.
+    #[error("{path}:{line}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// Shards that do not fit together.
+    #[error("{0}")]
+    Mismatch(String),
+    /// Serialising the aggregate.
+    #[error("serialising campaign.json: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A plot.
+    #[error(transparent)]
+    Plot(#[from] crate::plot::PlotError),
+}
+
+/// Mean, median, 95th percentile and largest value.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+fn spread(values: impl Iterator<Item = f64>) -> Spread {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len().max(1) as f64;
+    Spread {
+        mean: v.iter().sum::<f64>() / n,
+        p50: quantile(&v, 0.5),
+        p95: quantile(&v, 0.95),
+        max: v.last().copied().unwrap_or(0.0),
+    }
+}
+
+/// The aggregate of one controller.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerAggregate {
+    /// Runs.
+    pub runs: usize,
+    /// Total cost J.
+    pub total_cost: Spread,
+    /// RMS position error.
+    pub rms_pos_err: Spread,
+    /// Runs with any state or input violation.
+    pub runs_with_violation: usize,
+    /// Largest state violation over the runs.
+    pub max_state_violation: f64,
+    /// Largest input violation over the runs.
+    pub max_input_violation: f64,
+    /// Predicted sets that contained the real state / all checked (1 when none).
+    pub containment_rate: f64,
+    /// Predicted sets checked.
+    pub predictions: usize,
+    /// Largest ‖x − x̂‖ / r_m over the runs.
+    pub worst_deviation_ratio: f64,
+    /// Solves that used the terminal slack.
+    pub terminal_slack_uses: usize,
+    /// Solves that failed, where the controller's fallback ran.
+    pub fallbacks: usize,
+    /// Non-finite measurements replaced by the prediction.
+    pub bad_measurements: usize,
+    /// Runs whose robust guarantee was void (smooth; 0 for the others).
+    pub guarantee_void_runs: usize,
+}
+
+/// `campaign.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Aggregate {
+    /// What was run (model, task, disturbance, η, faults …), as given.
+    pub spec: BTreeMap<String, String>,
+    /// Seeds covered, as ranges.
+    pub seeds: Vec<(u64, u64)>,
+    /// Per controller.
+    pub controllers: BTreeMap<String, ControllerAggregate>,
+}
+
+/// Sorts rows by (controller order, seed) and computes the aggregate.
+pub fn aggregate(
+    rows: &mut [CampaignRow],
+    order: &[String],
+    spec: BTreeMap<String, String>,
+) -> Aggregate {
+    let rank = |c: &str| order.iter().position(|o| o == c).unwrap_or(usize::MAX);
+    rows.sort_by_key(|r| (rank(&r.controller), r.seed));
+    let mut controllers = BTreeMap::new();
+    for name in order {
+        let rs: Vec<&CampaignRow> = rows.iter().filter(|r| &r.controller == name).collect();
+        if rs.is_empty() {
+            continue;
+        }
+        let sum = |c: &str| rs.iter().map(|r| r.value(c)).sum::<f64>();
+        let max = |c: &str| rs.iter().map(|r| r.value(c)).fold(0.0f64, f64::max);
+        let predictions = sum("predictions");
+        controllers.insert(
+            name.clone(),
+            ControllerAggregate {
+                runs: rs.len(),
+                total_cost: spread(rs.iter().map(|r| r.value("total_cost"))),
+                rms_pos_err: spread(rs.iter().map(|r| r.value("rms_pos_err"))),
+                runs_with_violation: rs
+                    .iter()
+                    .filter(|r| {
+                        r.value("max_state_violation") > 0.0 || r.value("max_input_violation") > 0.0
+                    })
+                    .count(),
+                max_state_violation: max("max_state_violation"),
+                max_input_violation: max("max_input_violation"),
+                containment_rate: if predictions > 0.0 {
+                    sum("contained") / predictions
+                } else {
+                    1.0
+                },
+                predictions: predictions as usize,
+                worst_deviation_ratio: max("worst_deviation_ratio"),
+                terminal_slack_uses: sum("terminal_slack_used") as usize,
+                fallbacks: sum("fallbacks") as usize,
+                bad_measurements: sum("bad_measurements") as usize,
+                guarantee_void_runs: rs
+                    .iter()
+                    .filter(|r| r.value("guarantee_holds") == 0.0)
+                    .count(),
+            },
+        );
+    }
+    let mut seeds: Vec<u64> = rows.iter().map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let mut ranges: Vec<(u64, u64)> = Vec::new();
+    for s in seeds {
+        match ranges.last_mut() {
+            Some(r) if r.1 + 1 == s => r.1 = s,
+            _ => ranges.push((s, s)),
+        }
+    }
+    Aggregate {
+        spec,
+        seeds: ranges,
+        controllers,
+    }
+}
+
+/// The seeds of shard `i` of `n` (1-based) of a campaign of `runs` runs from `first`:
+/// contiguous, disjoint, together exactly first..first + runs.
+pub fn shard_seeds(first: u64, runs: u64, i: u64, n: u64) -> std::ops::Range<u64> {
+    let (i, n) = (i.clamp(1, n.max(1)) - 1, n.max(1));
+    first + runs * i / n..first + runs * (i + 1) / n
+}
+
+/// The per-sample worst error of each controller: `order` columns of max ‖p − p^T‖.
+pub fn envelope(rows: &[CampaignRow], order: &[String]) -> Vec<Vec<f64>> {
+    order
+        .iter()
+        .map(|c| {
+            let mut env: Vec<f64> = Vec::new();
+            for r in rows.iter().filter(|r| &r.controller == c) {
+                if env.len() < r.pos_err.len() {
+                    env.resize(r.pos_err.len(), 0.0);
+                }
+                for (e, v) in env.iter_mut().zip(&r.pos_err) {
+                    *e = e.max(*v);
+                }
+            }
+            env
+        })
+        .collect()
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CampaignError + '_ {
+    move |source| CampaignError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+fn write_aside(path: &Path, text: &str) -> Result<(), CampaignError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Writes `campaign.csv`, `envelope.csv`, `campaign.json` and the plots into `dir`.
+///
+/// # Errors
+/// [`CampaignError`] naming the file.
+pub fn write(
+    dir: &Path,
+    rows: &mut [CampaignRow],
+    envelope: &[Vec<f64>],
+    order: &[String],
+    spec: BTreeMap<String, String>,
+    dt: f64,
+) -> Result<Aggregate, CampaignError> {
+    crate::plot::check_font()?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let agg = aggregate(rows, order, spec);
+    let mut csv = COLUMNS.join(",");
+    csv.push('\n');
+    for r in rows.iter() {
+        let _ = write!(csv, "{},{}", r.seed, r.controller);
+        for v in &r.values {
+            let _ = write!(csv, ",{v}");
+        }
+        csv.push('\n');
+    }
+    write_aside(&dir.join("campaign.csv"), &csv)?;
+    let mut env = String::from("t");
+    for c in order {
+        let _ = write!(env, ",{c}");
+    }
+    env.push('\n');
+    let len = envelope.iter().map(Vec::len).max().unwrap_or(0);
+    for k in 0..len {
+        let _ = write!(env, "{}", k as f64 * dt);
+        for e in envelope {
+            let _ = write!(env, ",{}", e.get(k).copied().unwrap_or(f64::NAN));
+        }
+        env.push('\n');
+    }
+    write_aside(&dir.join("envelope.csv"), &env)?;
+    write_aside(
+        &dir.join("campaign.json"),
+        &(serde_json::to_string_pretty(&agg)? + "\n"),
+    )?;
+    let costs: Vec<(String, Vec<f64>)> = order
+        .iter()
+        .map(|c| {
+            (
+                c.clone(),
+                rows.iter()
+                    .filter(|r| &r.controller == c)
+                    .map(|r| r.value("total_cost"))
+                    .collect(),
+            )
+        })
+        .collect();
+    crate::plot::write_cdf(
+        dir,
+        "j_distribution",
+        "total cost J over the runs",
+        "J",
+        &costs,
+    )?;
+    let t: Vec<f64> = (0..len).map(|k| k as f64 * dt).collect();
+    let series: Vec<(String, Vec<f64>)> = order
+        .iter()
+        .cloned()
+        .zip(envelope.iter().cloned())
+        .collect();
+    crate::plot::write_lines(
+        dir,
+        "error_envelope",
+        "worst position error over the runs",
+        "max |p - p_ref| [m]",
+        &t,
+        &series,
+    )?;
+    Ok(agg)
+}
+
+/// A shard as read back: rows, controller order, envelope columns, spec, sample period.
+pub type Shard = (
+    Vec<CampaignRow>,
+    Vec<String>,
+    Vec<Vec<f64>>,
+    BTreeMap<String, String>,
+    f64,
+);
+
+/// Reads a shard: its `campaign.csv` rows, `envelope.csv` columns and `campaign.json` spec.
+///
+/// # Errors
+/// [`CampaignError`] naming file and line.
+pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
+    let path = dir.join("campaign.csv");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let bad = |line: usize, message: String| CampaignError::Format {
+        path: path.display().to_string(),
+        line,
+        message,
+    };
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or_default();
+    if header != COLUMNS.join(",") {
+        return Err(bad(
+            1,
+            format!("header `{header}` is not the campaign header"),
+        ));
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.len() != COLUMNS.len() {
+            return Err(bad(
+                i + 2,
+                format!("{} cells, expected {}", cells.len(), COLUMNS.len()),
+            ));
+        }
+        let seed = cells[0]
+            .parse()
+            .map_err(|_| bad(i + 2, format!("seed `{}` is not an integer", cells[0])))?;
+        let mut values = [0.0; 17];
+        for (j, v) in values.iter_mut().enumerate() {
+            *v = cells[j + 2].parse().map_err(|_| {
+                bad(
+                    i + 2,
+                    format!("{} = `{}` is not a number", COLUMNS[j + 2], cells[j + 2]),
+                )
+            })?;
+        }
+        rows.push(CampaignRow {
+            seed,
+            controller: cells[1].to_owned(),
+            values,
+            pos_err: Vec::new(),
+        });
+    }
+    let path = dir.join("envelope.csv");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let bad = |line: usize, message: String| CampaignError::Format {
+        path: path.display().to_string(),
+        line,
+        message,
+    };
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .skip(1)
+        .map(str::to_owned)
+        .collect();
+    let mut env = vec![Vec::new(); header.len()];
+    let mut dt = 0.0;
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<f64> = line
+            .split(',')
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad(i + 2, format!("`{line}` is not a row of numbers")))?;
+        if cells.len() != header.len() + 1 {
+            return Err(bad(
+                i + 2,
+                format!("{} cells, expected {}", cells.len(), header.len() + 1),
+            ));
+        }
+        if i == 1 {
+            dt = cells[0];
+        }
+        for (e, v) in env.iter_mut().zip(&cells[1..]) {
+            e.push(*v);
+        }
+    }
+    let path = dir.join("campaign.json");
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| CampaignError::Format {
+        path: path.display().to_string(),
+        line: e.line(),
+        message: e.to_string(),
+    })?;
+    let spec = v["spec"]
+        .as_object()
+        .map(|o| {
+            o.iter()
+                .map(|(k, v)| (k.clone(), v.as_str().unwrap_or_default().to_owned()))
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok((rows, header, env, spec, dt))
+}
+
+/// Merges shard directories into `out` (the same files as an unsharded campaign).
+///
+/// # Errors
+/// [`CampaignError`] when a shard is unreadable, shards differ in what they ran, or a seed
+/// appears twice.
+pub fn merge(dirs: &[&Path], out: &Path) -> Result<Aggregate, CampaignError> {
+    let mut all = Vec::new();
+    let mut order: Option<Vec<String>> = None;
+    let mut spec: Option<BTreeMap<String, String>> = None;
+    let mut envelope: Vec<Vec<f64>> = Vec::new();
+    let mut dt = 0.0;
+    for d in dirs {
+        let (rows, o, env, mut s, step) = read_shard(d)?;
+        s.remove("shard");
+        match (&order, &spec) {
+            (Some(o0), Some(s0)) => {
+                if o0 != &o || s0 != &s {
+                    return Err(CampaignError::Mismatch(format!(
+                        "{} ran another campaign (controllers {o:?}, spec {s:?}) than the first shard ({o0:?}, {s0:?})",
+                        d.display()
+                    )));
+                }
+            }
+            _ => {
+                order = Some(o.clone());
+                spec = Some(s);
+                envelope = vec![Vec::new(); o.len()];
+            }
+        }
+        if step > 0.0 {
+            dt = step;
+        }
+        for (e, new) in envelope.iter_mut().zip(env) {
+            if e.len() < new.len() {
+                e.resize(new.len(), 0.0);
+            }
+            for (a, b) in e.iter_mut().zip(new) {
+                *a = a.max(b);
+            }
+        }
+        all.extend(rows);
+    }
+    let order = order.unwrap_or_default();
+    let mut seen = std::collections::BTreeSet::new();
+    for r in &all {
+        if !seen.insert((r.controller.clone(), r.seed)) {
+            return Err(CampaignError::Mismatch(format!(
+                "seed {} of {} is in more than one shard",
+                r.seed, r.controller
+            )));
+        }
+    }
+    write(
+        out,
+        &mut all,
+        &envelope,
+        &order,
+        spec.unwrap_or_default(),
+        dt,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_partition_the_seeds() {
+        for (runs, n) in [(10u64, 3u64), (1000, 3), (7, 7), (5, 8)] {
+            let mut all: Vec<u64> = (1..=n).flat_map(|i| shard_seeds(100, runs, i, n)).collect();
+            all.sort_unstable();
+            assert_eq!(all, (100..100 + runs).collect::<Vec<_>>(), "{runs} / {n}");
+        }
+    }
+}

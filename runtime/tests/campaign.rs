@@ -1,0 +1,304 @@
+//! `smpc campaign` and `campaign-merge` as a user runs them, and the simulator's fault flags.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn smpc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .args(args)
+        .env("CI", "1")
+        .output()
+        .expect("smpc runs")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("file")).expect("json")
+}
+
+/// campaign.csv without the solve-time columns (wall times differ between executions).
+fn rows_without_timing(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .expect("csv")
+        .lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| !(8..=10).contains(i))
+                .map(|(_, c)| c)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn three_shards_merged_equal_the_unsharded_campaign() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let common = [
+        "campaign",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--controllers",
+        "smooth,time-triggered",
+        "--runs",
+        "7",
+        "--duration",
+        "2",
+        "--disturbance",
+        "uniform",
+        "--eta",
+        "0.2",
+        "--seed",
+        "100",
+    ];
+    let whole = dir.path().join("whole");
+    let mut args = common.to_vec();
+    args.extend(["--out", whole.to_str().expect("utf-8")]);
+    let table = ok(&smpc(&args));
+    assert!(table.contains("| smooth | 7 |"), "{table}");
+    let mut shards = Vec::new();
+    for i in 1..=3 {
+        let out = dir.path().join(format!("shard{i}"));
+        let shard = format!("{i}/3");
+        let mut args = common.to_vec();
+        args.extend([
+            "--shard",
+            &shard,
+            "--jobs",
+            "1",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]);
+        ok(&smpc(&args));
+        shards.push(out);
+    }
+    let merged = dir.path().join("merged");
+    let mut args = vec!["campaign-merge"];
+    args.extend(shards.iter().map(|s| s.to_str().expect("utf-8")));
+    args.extend(["--out", merged.to_str().expect("utf-8")]);
+    ok(&smpc(&args));
+    assert_eq!(
+        std::fs::read_to_string(merged.join("campaign.json")).expect("merged"),
+        std::fs::read_to_string(whole.join("campaign.json")).expect("whole"),
+        "campaign.json of the merged shards differs from the unsharded one"
+    );
+    assert_eq!(
+        std::fs::read_to_string(merged.join("envelope.csv")).expect("merged"),
+        std::fs::read_to_string(whole.join("envelope.csv")).expect("whole")
+    );
+    assert_eq!(
+        rows_without_timing(&merged.join("campaign.csv")),
+        rows_without_timing(&whole.join("campaign.csv"))
+    );
+    let v = json(&whole.join("campaign.json"));
+    assert_eq!(v["seeds"], serde_json::json!([[100, 106]]));
+    assert_eq!(v["controllers"]["smooth"]["runs"], 7);
+    for f in ["j_distribution", "error_envelope"] {
+        for ext in ["png", "svg"] {
+            assert!(whole.join(format!("{f}.{ext}")).is_file(), "{f}.{ext}");
+        }
+    }
+    // A shard given twice is refused.
+    let twice = dir.path().join("twice");
+    let s1 = shards[0].to_str().expect("utf-8");
+    let o = smpc(&[
+        "campaign-merge",
+        s1,
+        s1,
+        "--out",
+        twice.to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is in more than one shard"));
+    let o = smpc(&[
+        "campaign",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--runs",
+        "3",
+        "--shard",
+        "4/3",
+        "--out",
+        "/nonexistent",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--shard `4/3`"));
+}
+
+/// One smooth campaign of 1000 seeded runs (`--jobs` all cores): its aggregate.
+fn smooth_campaign(task: &str, eta: &str, out: &Path) -> serde_json::Value {
+    let o = smpc(&[
+        "campaign",
+        "--model",
+        "three_link_planar",
+        "--task",
+        task,
+        "--controllers",
+        "smooth",
+        "--runs",
+        "1000",
+        "--disturbance",
+        "uniform",
+        "--eta",
+        eta,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    let text = ok(&o);
+    eprintln!("{task}, eta {eta}:\n{text}");
+    json(&out.join("campaign.json"))["controllers"]["smooth"].clone()
+}
+
+#[test]
+fn a_thousand_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for task in ["reach", "track"] {
+        let s = smooth_campaign(task, "0.2", &dir.path().join(task));
+        assert_eq!(s["runs"], 1000);
+        assert_eq!(s["runs_with_violation"], 0, "{task}: {s}");
+        assert_eq!(s["containment_rate"], 1.0, "{task}: {s}");
+        assert!(
+            s["predictions"].as_u64().is_some_and(|p| p >= 9000),
+            "{task}: {s}"
+        );
+        assert!(
+            s["worst_deviation_ratio"]
+                .as_f64()
+                .is_some_and(|w| w <= 1.0),
+            "{task}: {s}"
+        );
+        assert_eq!(s["fallbacks"], 0, "{task}: {s}");
+    }
+}
+
+#[test]
+fn twice_the_declared_disturbance_voids_the_guarantee_and_is_measured() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("eta04");
+    let o = smpc(&[
+        "campaign",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--controllers",
+        "smooth",
+        "--runs",
+        "200",
+        "--disturbance",
+        "uniform",
+        "--eta",
+        "0.4",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    let text = ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("exceeds the declared 0.2"), "{err}");
+    let s = &json(&out.join("campaign.json"))["controllers"]["smooth"];
+    eprintln!("eta 0.4:\n{text}");
+    assert_eq!(s["guarantee_void_runs"], 200, "{s}");
+    assert!(
+        s["containment_rate"].as_f64().is_some_and(|c| c < 1.0),
+        "{s}"
+    );
+    // Inputs are clamped to U whatever happens; state violations are measured, not assumed.
+    assert_eq!(s["max_input_violation"], 0.0, "{s}");
+}
+
+fn simulate(extra: &[&str], out: &Path) -> serde_json::Value {
+    let mut args = vec![
+        "simulate",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--controller",
+        "smooth",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    args.extend_from_slice(extra);
+    ok(&smpc(&args));
+    json(&out.join("summary.json"))
+}
+
+#[test]
+fn each_fault_flag_is_injected_and_handled() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = |n: &str| dir.path().join(n);
+    // A NaN measurement never reaches the controller: replaced by the prediction, counted.
+    let v = simulate(&["--nan-measurement-at", "10"], &d("nan"));
+    assert_eq!(v["bad_measurements"], 1);
+    assert_eq!(v["faults"]["nan_measurement_at"], 10);
+    assert_eq!(
+        (
+            v["max_state_violation"].as_f64(),
+            v["max_input_violation"].as_f64()
+        ),
+        (Some(0.0), Some(0.0))
+    );
+    // A failed solve: the fallback (the previous plan, shifted) runs and is counted.
+    let v = simulate(&["--fail-solve-at", "8"], &d("fail"));
+    assert_eq!(v["fallbacks"], 1);
+    assert_eq!(v["max_state_violation"], 0.0);
+    for c in ["ideal", "time-triggered"] {
+        let out = d(c);
+        let o = smpc(&[
+            "simulate",
+            "--model",
+            "three_link_planar",
+            "--task",
+            "reach",
+            "--controller",
+            c,
+            "--fail-solve-at",
+            "8",
+            "--duration",
+            "2",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]);
+        ok(&o);
+        assert_eq!(json(&out.join("summary.json"))["fallbacks"], 1, "{c}");
+    }
+    // Measurement noise: the run completes; what it costs is measured.
+    let v = simulate(&["--measurement-noise", "0.02"], &d("noise"));
+    assert!(v["total_cost"].as_f64().is_some_and(f64::is_finite));
+    assert_eq!(v["max_input_violation"], 0.0);
+    // A stuck actuator drives the arm into its joint limits: the run completes and reports it.
+    let v = simulate(&["--stuck-input-from", "20"], &d("stuck"));
+    assert!(
+        v["max_state_violation"].as_f64().is_some_and(|x| x > 0.0),
+        "{v}"
+    );
+    assert_eq!(v["faults"]["stuck_input_from"], 20);
+    // A disturbance above the declared bound: the summary says the guarantee is void.
+    let v = simulate(&["--disturbance", "uniform", "--eta", "0.4"], &d("eta"));
+    assert_eq!(v["guarantee"]["disturbance_exceeds_design"], true);
+    assert_eq!(v["guarantee"]["holds"], false);
+    // Bad values are errors.
+    let o = smpc(&[
+        "simulate",
+        "--model",
+        "three_link_planar",
+        "--task",
+        "reach",
+        "--controller",
+        "smooth",
+        "--measurement-noise=-1",
+        "--out",
+        d("bad").to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--measurement-noise -1"));
+    assert!(!d("bad").exists());
+}
