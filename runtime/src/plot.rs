@@ -141,6 +141,31 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Draws `$body` (with `$root` a drawing area) once with each backend into `<name>.png` and
+/// `<name>.svg` under `$dir`, each drawn aside and renamed; pushes the paths to `$written`.
+macro_rules! render {
+    ($dir:expr, $name:expr, $size:expr, $written:expr, |$root:ident| $body:expr) => {{
+        for ext in ["png", "svg"] {
+            let dest = $dir.join(format!("{}.{ext}", $name));
+            let tmp = $dir.join(format!(".{}.tmp.{ext}", $name));
+            let fail = |reason: String| PlotError::Draw {
+                path: dest.display().to_string(),
+                reason,
+            };
+            let drawn = if ext == "png" {
+                let $root = BitMapBackend::new(&tmp, $size).into_drawing_area();
+                $body.map_err(|e| fail(e.to_string()))
+            } else {
+                let $root = SVGBackend::new(&tmp, $size).into_drawing_area();
+                $body.map_err(|e| fail(e.to_string()))
+            };
+            drawn?;
+            std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
+            $written.push(dest);
+        }
+    }};
+}
+
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 
 /// A time plot of one quantity per run.
@@ -334,47 +359,18 @@ pub fn write_plots(
     let error_caption = format!("{}: position error", info.title);
     let cost_caption = format!("{}: stage cost", info.title);
     for name in ["trajectory", "error", "cost", "inputs"] {
-        for ext in ["png", "svg"] {
-            let dest = dir.join(format!("{name}.{ext}"));
-            let tmp = dir.join(format!(".{name}.tmp.{ext}"));
-            let fail = |reason: String| PlotError::Draw {
-                path: dest.display().to_string(),
-                reason,
-            };
-            macro_rules! draw {
-                ($root:expr) => {{
-                    let root = $root.into_drawing_area();
-                    match name {
-                        "trajectory" => trajectory(&root, info, runs),
-                        "error" => single(&root, &error_caption, "|p - p_ref| [m]", runs, &|r| {
-                            &r.pos_err
-                        }),
-                        "cost" => {
-                            single(&root, &cost_caption, "stage cost", runs, &|r| &r.stage_cost)
-                        }
-                        _ => inputs(&root, info, runs),
-                    }
-                    .map_err(|e| fail(e.to_string()))
-                }};
-            }
-            if ext == "png" {
-                let size = if name == "inputs" {
-                    (800, 240 * info.input_names.len().max(1) as u32)
-                } else {
-                    SIZE
-                };
-                draw!(BitMapBackend::new(&tmp, size))?;
-            } else {
-                let size = if name == "inputs" {
-                    (800, 240 * info.input_names.len().max(1) as u32)
-                } else {
-                    SIZE
-                };
-                draw!(SVGBackend::new(&tmp, size))?;
-            }
-            std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
-            written.push(dest);
-        }
+        let size = if name == "inputs" {
+            (800, 240 * info.input_names.len().max(1) as u32)
+        } else {
+            SIZE
+        };
+        render!(dir, name, size, written, |root| match name {
+            "trajectory" => trajectory(&root, info, runs),
+            "error" => single(&root, &error_caption, "|p - p_ref| [m]", runs, &|r| &r
+                .pos_err),
+            "cost" => single(&root, &cost_caption, "stage cost", runs, &|r| &r.stage_cost),
+            _ => inputs(&root, info, runs),
+        });
     }
     Ok(written)
 }
@@ -412,66 +408,42 @@ pub fn write_histogram(
         sorted.len()
     );
     let mut written = Vec::new();
-    for ext in ["png", "svg"] {
-        let dest = dir.join(format!("{name}.{ext}"));
-        let tmp = dir.join(format!(".{name}.tmp.{ext}"));
-        let fail = |reason: String| PlotError::Draw {
-            path: dest.display().to_string(),
-            reason,
-        };
-        fn draw<DB: DrawingBackend>(
-            root: DrawingArea<DB, Shift>,
-            caption: &str,
-            x_desc: &str,
-            (lo, width): (f64, f64),
-            counts: &[u32],
-            top: u32,
-        ) -> DrawResult<DB> {
-            root.fill(&WHITE)?;
-            let hi = lo + width * counts.len() as f64;
-            let mut chart = ChartBuilder::on(&root)
-                .caption(caption, ("sans-serif", 18))
-                .margin(10)
-                .x_label_area_size(40)
-                .y_label_area_size(56)
-                .build_cartesian_2d(lo..hi, 0.0..f64::from(top) * 1.05)?;
-            chart
-                .configure_mesh()
-                .x_desc(x_desc)
-                .y_desc("samples")
-                .label_style(("sans-serif", 13))
-                .draw()?;
-            chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
-                let x0 = lo + width * i as f64;
-                Rectangle::new([(x0, 0.0), (x0 + width, f64::from(c))], COLORS[0].filled())
-            }))?;
-            root.present()
-        }
-        let r = if ext == "png" {
-            draw(
-                BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
-                &caption,
-                x_desc,
-                (lo, width),
-                &counts,
-                top,
-            )
-            .map_err(|e| fail(e.to_string()))
-        } else {
-            draw(
-                SVGBackend::new(&tmp, SIZE).into_drawing_area(),
-                &caption,
-                x_desc,
-                (lo, width),
-                &counts,
-                top,
-            )
-            .map_err(|e| fail(e.to_string()))
-        };
-        r?;
-        std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
-        written.push(dest);
+    fn draw<DB: DrawingBackend>(
+        root: DrawingArea<DB, Shift>,
+        caption: &str,
+        x_desc: &str,
+        (lo, width): (f64, f64),
+        counts: &[u32],
+        top: u32,
+    ) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let hi = lo + width * counts.len() as f64;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(lo..hi, 0.0..f64::from(top) * 1.05)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc("samples")
+            .label_style(("sans-serif", 13))
+            .draw()?;
+        chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
+            let x0 = lo + width * i as f64;
+            Rectangle::new([(x0, 0.0), (x0 + width, f64::from(c))], COLORS[0].filled())
+        }))?;
+        root.present()
     }
+    render!(dir, name, SIZE, written, |root| draw(
+        root,
+        &caption,
+        x_desc,
+        (lo, width),
+        &counts,
+        top
+    ));
     Ok(written)
 }
 
@@ -543,54 +515,28 @@ fn write_xy(
 ) -> Result<Vec<PathBuf>, PlotError> {
     check_font()?;
     let mut written = Vec::new();
-    for ext in ["png", "svg"] {
-        let dest = dir.join(format!("{name}.{ext}"));
-        let tmp = dir.join(format!(".{name}.tmp.{ext}"));
-        let fail = |reason: String| PlotError::Draw {
-            path: dest.display().to_string(),
-            reason,
-        };
-        fn draw<DB: DrawingBackend>(
-            root: DrawingArea<DB, Shift>,
-            title: &str,
-            x_desc: &str,
-            y_desc: &str,
-            runs: &[PlotRun],
-        ) -> DrawResult<DB> {
-            root.fill(&WHITE)?;
-            time_plot(
-                &root,
-                title,
-                x_desc,
-                y_desc,
-                runs,
-                &|r| &r.pos_err,
-                None,
-                false,
-            )?;
-            root.present()
-        }
-        if ext == "png" {
-            draw(
-                BitMapBackend::new(&tmp, SIZE).into_drawing_area(),
-                title,
-                x_desc,
-                y_desc,
-                runs,
-            )
-            .map_err(|e| fail(e.to_string()))?;
-        } else {
-            draw(
-                SVGBackend::new(&tmp, SIZE).into_drawing_area(),
-                title,
-                x_desc,
-                y_desc,
-                runs,
-            )
-            .map_err(|e| fail(e.to_string()))?;
-        }
-        std::fs::rename(&tmp, &dest).map_err(|e| fail(e.to_string()))?;
-        written.push(dest);
+    fn draw<DB: DrawingBackend>(
+        root: DrawingArea<DB, Shift>,
+        title: &str,
+        x_desc: &str,
+        y_desc: &str,
+        runs: &[PlotRun],
+    ) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        time_plot(
+            &root,
+            title,
+            x_desc,
+            y_desc,
+            runs,
+            &|r| &r.pos_err,
+            None,
+            false,
+        )?;
+        root.present()
     }
+    render!(dir, name, SIZE, written, |root| draw(
+        root, title, x_desc, y_desc, runs
+    ));
     Ok(written)
 }
