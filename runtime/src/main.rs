@@ -427,8 +427,7 @@ fn prepare<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, con
     })
 }
 
-/// The smooth controller for `p` on run-time layouts (allocation-free after set-up); warns
-/// on stderr when the robust guarantee is void.
+/// The smooth controller for `p` on run-time layouts (allocation-free after set-up).
 fn smooth_controller<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -437,7 +436,6 @@ fn smooth_controller<
 >(
     c: &CommonArgs,
     p: &Prepared<NPOS>,
-    warn: bool,
 ) -> Result<Smooth<M, DynamicLayout<NX, NU>, DynamicLayout<NX, NU>, NX, NU, NPOS>> {
     let layout = || DynamicLayout::<NX, NU>::new(p.structure.clone()).map_err(anyhow::Error::from);
     let settings = SmoothSettings {
@@ -451,23 +449,37 @@ fn smooth_controller<
         },
         ocp1: p.ocp1,
     };
-    let s = Smooth::<M, _, _, NX, NU, NPOS>::new(layout()?, layout()?, p.task, settings)?;
-    if !warn {
-    } else if p.eta > settings.eta {
+    Ok(Smooth::<M, _, _, NX, NU, NPOS>::new(
+        layout()?,
+        layout()?,
+        p.task,
+        settings,
+    )?)
+}
+
+/// Warns on stderr when the smooth controller's robust guarantee is void for the run: the
+/// plant's η above the declared one, or a tube that does not fit / Theorem 1 failing.
+fn warn_guarantee<M, L, I, const NX: usize, const NU: usize, const NPOS: usize>(
+    s: &Smooth<M, L, I, NX, NU, NPOS>,
+    plant_eta: f64,
+) where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: smooth_mpc_runtime::qp::Ocp2Layout<NX, NU>,
+    I: smooth_mpc_runtime::qp::Ocp2Layout<NX, NU>,
+{
+    let Some(g) = s.guarantee() else { return };
+    if plant_eta > g.eta {
         eprintln!(
-            "warning: {} smooth: the plant's disturbance bound {} exceeds the declared {} the tube is designed for: the robust guarantee is VOID; the run goes on",
+            "warning: {} smooth: the plant's disturbance bound {plant_eta} exceeds the declared {} the tube is designed for: the robust guarantee is VOID; the run goes on",
             M::NAME,
-            p.eta,
-            settings.eta
+            g.eta
         );
-    } else if let Some(g) = s.guarantee()
-        && !g.holds
-    {
+    } else if !g.holds {
         let t = s.tube();
         eprintln!(
             "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
             M::NAME,
-            settings.eta,
+            g.eta,
             if !g.theorem1_holds {
                 "Theorem 1's condition (34) or A+BK stability fails".to_owned()
             } else {
@@ -481,7 +493,6 @@ fn smooth_controller<
             M::NAME
         );
     }
-    Ok(s)
 }
 
 fn simulate_cmd<
@@ -527,7 +538,10 @@ fn run_controller<
             simulate_with(&mut c, plant, &task, duration, seed, &faults)?
         }
         ControllerArg::Smooth => {
-            let mut c = smooth_controller::<M, NX, NU, NPOS>(c, p, warn)?;
+            let mut c = smooth_controller::<M, NX, NU, NPOS>(c, p)?;
+            if warn {
+                warn_guarantee(&c, p.eta);
+            }
             simulate_with(&mut c, plant, &task, duration, seed, &faults)?
         }
     };
@@ -594,7 +608,8 @@ fn run_cmd<
         max_misses: a.max_misses.max(1),
         solve_delay,
     };
-    let smooth = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p, true)?;
+    let smooth = smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?;
+    warn_guarantee(&smooth, p.eta);
     let (run, timing) = if a.plant == "sim" {
         let mut plant = SimPlant {
             plant: Plant::<M, NX, NU, NPOS>::new(SVector::from(M::INITIAL_STATE), p.plant),
@@ -679,29 +694,21 @@ fn campaign_cmd<
             }
         }
     };
-    let mut order: Vec<String> = Vec::new();
+    let mut controllers: Vec<ControllerArg> = Vec::new();
     for c in &a.controllers {
-        if !order.iter().any(|o| o == c.name()) {
-            order.push(c.name().to_owned());
+        if !controllers.contains(c) {
+            controllers.push(*c);
         }
     }
-    if a.controllers.contains(&ControllerArg::Smooth) {
+    let order: Vec<String> = controllers.iter().map(|c| c.name().to_owned()).collect();
+    if controllers.contains(&ControllerArg::Smooth) {
         // Once for the campaign: what the tube says (the runs are quiet).
-        smooth_controller::<M, NX, NU, NPOS>(&a.c, &p, true)?;
+        warn_guarantee(&smooth_controller::<M, NX, NU, NPOS>(&a.c, &p)?, p.eta);
     }
     let seeds = campaign::shard_seeds(a.c.d.seed, a.runs, i, n);
-    let jobs: Vec<(ControllerArg, u64)> = a
-        .controllers
+    let jobs: Vec<(ControllerArg, u64)> = controllers
         .iter()
-        .filter(|c| order.iter().any(|o| o == c.name()))
-        .fold(Vec::new(), |mut v: Vec<ControllerArg>, c| {
-            if !v.contains(c) {
-                v.push(*c);
-            }
-            v
-        })
-        .into_iter()
-        .flat_map(|c| seeds.clone().map(move |s| (c, s)))
+        .flat_map(|&c| seeds.clone().map(move |s| (c, s)))
         .collect();
     let threads = a
         .jobs

@@ -7,9 +7,10 @@
 //! channel; the worker solves and hands the job back. No lock is held across a solve and
 //! nothing is allocated per sample (the job travels; the channels are bounded arrays).
 //!
-//! **Deadline fallback.** A plan not back at its due sample is a *miss*: the previous plan
-//! goes on, shifted, with feedback (feasible by the tube), and the late plan is adopted,
-//! shifted, when it arrives; a failed solve is handled the same way. After
+//! **Deadline fallback.** A plan not back at its due sample is a *miss* (and another one at
+//! each further m samples it stays away): the previous plan goes on, shifted, with feedback
+//! (feasible by the tube), and the late plan is adopted, shifted, when it arrives; a failed
+//! solve is handled the same way (a fallback, counted towards safe mode). After
 //! [`SchedulerSettings::max_misses`] consecutive misses the loop enters **safe mode**:
 //! level 1, tube feedback to hold the plan state where safe mode began,
 //! u = sat(K(x − x_hold)); level 2, from 2 × `max_misses` consecutive misses or when the

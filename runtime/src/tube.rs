@@ -288,11 +288,6 @@ pub fn power_sum<const N: usize>(phi: &SMatrix<f64, N, N>, tol: f64) -> f64 {
     sum
 }
 
-/// u-direction norms of K (one per input), for tightening input bounds by ‖Kᵢ‖·r.
-pub fn row_norms<const NX: usize, const NU: usize>(k: &SMatrix<f64, NU, NX>) -> SVector<f64, NU> {
-    SVector::from_fn(|j, _| k.row(j).norm())
-}
-
 /// What a tube is designed for: the computation budget, horizon, sample period and
 /// disturbance bound of one controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
