@@ -795,7 +795,7 @@ fn print_campaign(agg: &smooth_mpc_runtime::campaign::Aggregate) {
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, c) in &agg.controllers {
         println!(
-            "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {} | {:.2e} | {:.2} % | {:.3} | {} | {} | {} |",
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {} | {:.2e} | {} | {} | {} | {} | {} |",
             c.runs,
             c.total_cost.mean,
             c.total_cost.p50,
@@ -805,8 +805,17 @@ fn print_campaign(agg: &smooth_mpc_runtime::campaign::Aggregate) {
             c.rms_pos_err.p95,
             c.runs_with_violation,
             c.max_state_violation,
-            100.0 * c.containment_rate,
-            c.worst_deviation_ratio,
+            // Only the smooth controller predicts a set.
+            if c.predictions > 0 {
+                format!("{:.2} %", 100.0 * c.containment_rate)
+            } else {
+                "n/a".to_owned()
+            },
+            if c.predictions > 0 {
+                format!("{:.3}", c.worst_deviation_ratio)
+            } else {
+                "n/a".to_owned()
+            },
             c.terminal_slack_uses,
             c.fallbacks,
             c.guarantee_void_runs
