@@ -49,10 +49,10 @@ fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(ocp2: L, ocp1: I) -> (usize, 
     let (mut solves, mut on_solve, mut elsewhere) = (0, Vec::new(), 0);
     for k in 0..40 {
         let x = *plant.state();
-        let before = GLOBAL.count();
+        let before = GLOBAL.count_this_thread();
         let a = c.step(k, k as f64 * dt, &x);
         plant.step(&a.u, dt).expect("finite");
-        let n = GLOBAL.count() - before;
+        let n = GLOBAL.count_this_thread() - before;
         // The first sample computes the first plan (OCP 1) and builds the solvers: set-up.
         if k < 5 {
             continue;

@@ -52,12 +52,12 @@ fn fill_and_update_allocate_nothing_after_the_first_solve() {
     let mut fill_update = 0;
     let mut solve = Vec::new();
     for d in &datas[1..] {
-        let before = GLOBAL.count();
+        let before = GLOBAL.count_this_thread();
         layout.fill(d);
         solver.update(&layout).expect("update");
-        let mid = GLOBAL.count();
+        let mid = GLOBAL.count_this_thread();
         let status = solver.solve();
-        let after = GLOBAL.count();
+        let after = GLOBAL.count_this_thread();
         assert_eq!(status, QpStatus::Solved);
         fill_update += mid - before;
         solve.push(after - mid);
@@ -73,7 +73,7 @@ fn fill_and_update_allocate_nothing_after_the_first_solve() {
         "fill + update_P/A/q/b allocated {fill_update} times over 19 steps"
     );
     // The counter counts (a Vec is seen).
-    let probe = GLOBAL.count();
+    let probe = GLOBAL.count_this_thread();
     let v = std::hint::black_box(vec![0u8; 32]);
-    assert!(GLOBAL.count() > probe && v.len() == 32);
+    assert!(GLOBAL.count_this_thread() > probe && v.len() == 32);
 }

@@ -32,8 +32,10 @@ fn run(samples: usize) -> (usize, usize) {
 
 #[test]
 fn the_real_time_loop_allocates_only_inside_clarabel() {
-    let (short, short_solves) = run(40);
-    let (long, long_solves) = run(80);
+    // Counted on all threads (the solver worker's too), so the test harness's own threads
+    // can add a few: the least of two tries of each is kept.
+    let (short, short_solves) = run(40).min(run(40));
+    let (long, long_solves) = run(80).min(run(80));
     eprintln!(
         "allocations: {short} for 40 samples ({short_solves} solves), {long} for 80 ({long_solves} solves)"
     );

@@ -4,6 +4,7 @@
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::{SMatrix, SVector};
@@ -18,10 +19,21 @@ impl CountingAllocator {
         CountingAllocator(AtomicUsize::new(0))
     }
 
-    /// Allocations (and reallocations) so far.
+    /// Allocations (and reallocations) so far, on all threads.
     pub fn count(&self) -> usize {
         self.0.load(Ordering::SeqCst)
     }
+
+    /// Allocations (and reallocations) so far on the calling thread only: what a
+    /// single-threaded measurement uses, immune to the test harness's own threads.
+    pub fn count_this_thread(&self) -> usize {
+        THREAD_COUNT.with(Cell::get)
+    }
+}
+
+thread_local! {
+    // `const`-initialised, no destructor: safe to touch from inside the allocator.
+    static THREAD_COUNT: Cell<usize> = const { Cell::new(0) };
 }
 
 impl Default for CountingAllocator {
@@ -34,6 +46,7 @@ impl Default for CountingAllocator {
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         self.0.fetch_add(1, Ordering::SeqCst);
+        let _ = THREAD_COUNT.try_with(|c| c.set(c.get() + 1));
         // SAFETY: the caller upholds `alloc`'s contract.
         unsafe { System.alloc(layout) }
     }
@@ -43,6 +56,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
         self.0.fetch_add(1, Ordering::SeqCst);
+        let _ = THREAD_COUNT.try_with(|c| c.set(c.get() + 1));
         // SAFETY: the caller upholds `realloc`'s contract.
         unsafe { System.realloc(ptr, layout, new) }
     }

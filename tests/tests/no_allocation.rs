@@ -18,7 +18,7 @@ macro_rules! count_calls {
                     $rng.in_box(&m::INPUT_MIN, &m::INPUT_MAX),
                 )
             });
-        let before = GLOBAL.count();
+        let before = GLOBAL.count_this_thread();
         let mut sink = 0.0;
         for _ in 0..200 {
             for (x, u) in &points {
@@ -30,7 +30,7 @@ macro_rules! count_calls {
                 sink += m::endpoint_jac(x, &p)[(0, 0)];
             }
         }
-        let n = GLOBAL.count() - before;
+        let n = GLOBAL.count_this_thread() - before;
         assert!(sink.is_finite());
         (m::NAME, n)
     }};
@@ -39,9 +39,9 @@ macro_rules! count_calls {
 #[test]
 fn generated_functions_do_not_allocate() {
     // The counter itself works: a Vec is seen.
-    let probe = GLOBAL.count();
+    let probe = GLOBAL.count_this_thread();
     let v = std::hint::black_box(vec![1u8; 64]);
-    assert!(GLOBAL.count() > probe && v.len() == 64);
+    assert!(GLOBAL.count_this_thread() > probe && v.len() == 64);
     let mut rng = Rng::new(11);
     for (name, n) in [
         count_calls!(three_link_planar, rng),
