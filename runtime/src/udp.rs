@@ -208,6 +208,7 @@ pub struct UdpPlant<const NX: usize, const NU: usize> {
     socket: UdpSocket,
     timeout: Duration,
     lost: usize,
+    late: usize,
     buf: [u8; MAX_PACKET],
 }
 
@@ -231,6 +232,7 @@ impl<const NX: usize, const NU: usize> UdpPlant<NX, NU> {
             socket,
             timeout,
             lost: 0,
+            late: 0,
             buf: [0; MAX_PACKET],
         })
     }
@@ -288,10 +290,17 @@ impl<const NX: usize, const NU: usize> UdpPlant<NX, NU> {
                         p.len
                     )));
                 }
-                // Stale or early states, and anything else, are dropped.
+                // A state that came after its sample was given up (counted), and anything
+                // else, is dropped.
+                Kind::State if (p.seq as usize) < k => self.late += 1,
                 _ => {}
             }
         }
+    }
+
+    /// States that arrived after their sample had been given up as lost.
+    pub fn late_states(&self) -> usize {
+        self.late
     }
 
     /// Ends the session (BYE).

@@ -219,16 +219,19 @@ fn udp_plant_with_five_percent_loss_completes_and_counts_the_losses() {
         1e6 * rt.latency_s.max
     );
     assert!(stats.dropped_in_session >= 3, "{stats:?}");
-    // Each dropped INPUT or STATE costs exactly one state; a state later than the 15 ms
-    // timeout on a stalled machine would add one.
+    // Each dropped INPUT or STATE costs exactly one state; on a loaded machine a state can
+    // also come after the 15 ms timeout: the plant counts those when they turn up (the last
+    // may turn up after the run).
+    let late = udp.late_states();
+    eprintln!("late states: {late}");
     assert!(
         rt.state_losses >= stats.dropped_in_session,
         "{stats:?} {}",
         rt.state_losses
     );
     assert!(
-        rt.state_losses <= stats.dropped_in_session + 2,
-        "{stats:?} {}",
+        rt.state_losses <= stats.dropped_in_session + late + 1,
+        "{stats:?} {} lost, {late} late",
         rt.state_losses
     );
     assert_eq!(rt.plant_losses, rt.state_losses);
