@@ -17,6 +17,7 @@ pub mod output;
 pub mod plant;
 pub mod plot;
 pub mod qp;
+pub mod riccati;
 pub mod rng;
 pub mod scheduler;
 pub mod sim;

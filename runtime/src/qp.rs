@@ -179,6 +179,21 @@ pub struct AssembledQp {
     pub cones: Vec<SupportedConeT<f64>>,
 }
 
+impl AssembledQp {
+    /// ½zᵀPz + qᵀz (P stored as its upper triangle): Clarabel's objective at `z`.
+    pub fn objective(&self, z: &[f64]) -> f64 {
+        let mut quad = 0.0;
+        for col in 0..self.p.n {
+            for idx in self.p.colptr[col]..self.p.colptr[col + 1] {
+                let row = self.p.rowval[idx];
+                let term = self.p.nzval[idx] * z[row] * z[col];
+                quad += if row == col { 0.5 * term } else { term };
+            }
+        }
+        quad + self.q.iter().zip(z).map(|(a, b)| a * b).sum::<f64>()
+    }
+}
+
 impl QpProblem for AssembledQp {
     fn n_var(&self) -> usize {
         self.p.n
@@ -657,6 +672,27 @@ pub fn default_settings() -> DefaultSettings<f64> {
         .input_sparse_dropzeros(false)
         .build()
         .unwrap_or_default()
+}
+
+/// Duality-gap and feasibility tolerance of OCP 2 in the control loop (Clarabel's default
+/// is 1e-8). A bound met to 1e-6 is met: every tightened bound of Eq. 32d has a margin of
+/// the tube radius (> 1e-3 for both models) to the real one, and the objective is then
+/// within 1e-7 relative of the 1e-8 solve (`cargo xtask bench-peers` checks it per solve).
+pub const OCP2_TOLERANCE: f64 = 1e-6;
+
+/// Clarabel settings of OCP 2 in the control loop: [`default_settings`] without
+/// equilibration (the QP is built in scaled units already: it costs a pass over the data
+/// and more iterations here), without iterative refinement (about 40 % of a solve; the
+/// regularised LDLᵀ is accurate enough at [`OCP2_TOLERANCE`]), and that tolerance.
+/// `bench/RESULTS.md` shows each step's effect.
+pub fn ocp2_settings() -> DefaultSettings<f64> {
+    let mut s = default_settings();
+    s.equilibrate_enable = false;
+    s.iterative_refinement_enable = false;
+    s.tol_gap_abs = OCP2_TOLERANCE;
+    s.tol_gap_rel = OCP2_TOLERANCE;
+    s.tol_feas = OCP2_TOLERANCE;
+    s
 }
 
 /// A Clarabel solver built once for a pattern and reused with value-only updates.

@@ -1,6 +1,7 @@
-//! The smooth controller's control loop allocates nothing per sample except Clarabel's one
-//! allocation inside each warm `solve` (measured in `qp_alloc.rs`), with the specialised
-//! `qp_layout!` type and with the run-time `DynamicLayout` that `smpc` uses for any horizon.
+//! The smooth controller's control loop allocates nothing per sample, solves included (the
+//! Riccati solver is preallocated; Clarabel, the backup, would allocate once inside each
+//! warm `solve`, `qp_alloc.rs`), with the specialised `qp_layout!` type and with the
+//! run-time `DynamicLayout` that `smpc` uses for any horizon.
 
 use nalgebra::SVector;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
@@ -31,8 +32,12 @@ fn structure() -> Ocp2Structure {
     }
 }
 
-/// (samples with a solve, allocations on them, allocations on the other samples).
-fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(ocp2: L, ocp1: I) -> (usize, Vec<usize>, usize) {
+/// (samples with a solve, allocations on them, allocations on the other samples, backup
+/// solves).
+fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(
+    ocp2: L,
+    ocp1: I,
+) -> (usize, Vec<usize>, usize, usize) {
     let settings = smooth_mpc_tests::arm::smooth_settings();
     let task = Task::Track;
     let mut c = Smooth::<Arm, _, _, 5, 3, 2>::new(ocp2, ocp1, task, settings).expect("layouts");
@@ -64,12 +69,13 @@ fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(ocp2: L, ocp1: I) -> (usize, 
             elsewhere += n;
         }
     }
-    (solves, on_solve, elsewhere)
+    let backups = c.planner().map_or(usize::MAX, |p| p.backup_solves());
+    (solves, on_solve, elsewhere, backups)
 }
 
 #[test]
-fn the_smooth_loop_allocates_only_inside_clarabel() {
-    for (name, (solves, on_solve, elsewhere)) in [
+fn the_smooth_loop_allocates_nothing_per_sample() {
+    for (name, (solves, on_solve, elsewhere, backups)) in [
         ("qp_layout!", count(Ocp2Qp::new(), Ocp2Qp::new())),
         (
             "DynamicLayout",
@@ -80,13 +86,14 @@ fn the_smooth_loop_allocates_only_inside_clarabel() {
         ),
     ] {
         eprintln!(
-            "{name}: {solves} solve samples, allocations there {on_solve:?}, elsewhere {elsewhere}"
+            "{name}: {solves} solve samples, allocations there {on_solve:?}, elsewhere {elsewhere}, backup solves {backups}"
         );
         assert!(solves >= 8, "{name}: {solves}");
         assert_eq!(elsewhere, 0, "{name}: samples without a solve allocated");
+        assert_eq!(backups, 0, "{name}: the Riccati solver needed Clarabel");
         assert!(
-            on_solve.iter().all(|&n| n <= 1),
-            "{name}: more than Clarabel's one allocation per solve: {on_solve:?}"
+            on_solve.iter().all(|&n| n == 0),
+            "{name}: a solve sample allocated: {on_solve:?}"
         );
     }
 }

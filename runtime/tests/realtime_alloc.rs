@@ -1,6 +1,6 @@
-//! The real-time loop allocates nothing per sample: a run of 2·S samples allocates no more
-//! than a run of S samples plus Clarabel's one allocation per extra solve (counted on all
-//! threads, the solver worker's included). Set-up and the summary allocate the same for both.
+//! The real-time loop allocates nothing per sample, solves included: a run of 2·S samples
+//! allocates no more than a run of S samples (counted on all threads, the solver worker's
+//! included). Set-up and the summary allocate the same for both.
 
 use smooth_mpc_runtime::plant::PlantSettings;
 use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant};
@@ -31,7 +31,7 @@ fn run(samples: usize) -> (usize, usize) {
 }
 
 #[test]
-fn the_real_time_loop_allocates_only_inside_clarabel() {
+fn the_real_time_loop_allocates_nothing_per_sample() {
     // Counted on all threads (the solver worker's too), so the test harness's own threads
     // can add a few: the least of two tries of each is kept.
     let (short, short_solves) = run(40).min(run(40));
@@ -43,9 +43,9 @@ fn the_real_time_loop_allocates_only_inside_clarabel() {
         long_solves >= short_solves + 9,
         "{short_solves} {long_solves}"
     );
-    // Preallocated buffers grow nowhere: at most Clarabel's one per extra warm solve.
+    // Preallocated buffers grow nowhere, and the Riccati solves allocate nothing.
     assert!(
-        long <= short + (long_solves - short_solves),
+        long <= short,
         "{} extra allocations for {} extra solves",
         long - short,
         long_solves - short_solves

@@ -9,19 +9,32 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::{SMatrix, SVector};
 
-/// A global allocator that forwards to the system one and counts allocations, for the
-/// no-allocation tests (declare it with `#[global_allocator]` in the test binary).
-pub struct CountingAllocator(pub AtomicUsize);
+/// A global allocator that forwards to the system one and counts allocations and live
+/// bytes, for the no-allocation tests and the memory-footprint report (declare it with
+/// `#[global_allocator]` in the binary).
+pub struct CountingAllocator {
+    allocations: AtomicUsize,
+    live: AtomicUsize,
+}
 
 impl CountingAllocator {
     /// A counter at zero.
     pub const fn new() -> Self {
-        CountingAllocator(AtomicUsize::new(0))
+        CountingAllocator {
+            allocations: AtomicUsize::new(0),
+            live: AtomicUsize::new(0),
+        }
     }
 
     /// Allocations (and reallocations) so far, on all threads.
     pub fn count(&self) -> usize {
-        self.0.load(Ordering::SeqCst)
+        self.allocations.load(Ordering::SeqCst)
+    }
+
+    /// Bytes allocated and not yet freed, on all threads: the difference of two readings
+    /// around a constructor is what the constructed value holds on the heap.
+    pub fn live_bytes(&self) -> usize {
+        self.live.load(Ordering::SeqCst)
     }
 
     /// Allocations (and reallocations) so far on the calling thread only: what a
@@ -45,17 +58,21 @@ impl Default for CountingAllocator {
 // SAFETY: forwards every call to the system allocator unchanged, only counting.
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        self.0.fetch_add(1, Ordering::SeqCst);
+        self.allocations.fetch_add(1, Ordering::SeqCst);
+        self.live.fetch_add(layout.size(), Ordering::SeqCst);
         let _ = THREAD_COUNT.try_with(|c| c.set(c.get() + 1));
         // SAFETY: the caller upholds `alloc`'s contract.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        self.live.fetch_sub(layout.size(), Ordering::SeqCst);
         // SAFETY: the caller upholds `dealloc`'s contract.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        self.0.fetch_add(1, Ordering::SeqCst);
+        self.allocations.fetch_add(1, Ordering::SeqCst);
+        self.live.fetch_add(new, Ordering::SeqCst);
+        self.live.fetch_sub(layout.size(), Ordering::SeqCst);
         let _ = THREAD_COUNT.try_with(|c| c.set(c.get() + 1));
         // SAFETY: the caller upholds `realloc`'s contract.
         unsafe { System.realloc(ptr, layout, new) }
@@ -161,5 +178,32 @@ pub mod arm {
     /// The plant at the paper's initial state.
     pub fn plant(settings: PlantSettings) -> Plant<Arm, 5, 3, 2> {
         Plant::new(SVector::from(arm::INITIAL_STATE), settings)
+    }
+
+    /// The OCP 2 data of every solve of an undisturbed closed-loop smooth run of `task`
+    /// (deterministic), in order.
+    pub fn ocp2_data(task: Task<2>) -> Vec<smooth_mpc_runtime::qp::Ocp2Data<5, 3>> {
+        use smooth_mpc_runtime::controller::Controller as _;
+        let mut c = smooth(task);
+        let mut plant = plant(PlantSettings {
+            substeps: 4,
+            ..PlantSettings::default()
+        });
+        let dt = arm::SAMPLE_PERIOD;
+        let mut out = Vec::new();
+        for k in 0..(task.default_duration() / dt).round() as usize {
+            let x = *plant.state();
+            let a = c.step(k, k as f64 * dt, &x);
+            if let Some(p) = c.planner()
+                && c.next_due() == k + c.m()
+                && p.qp_solver().is_some()
+            {
+                out.push(p.data().clone());
+            }
+            plant
+                .step(&a.u, dt)
+                .unwrap_or_else(|e| panic!("an undisturbed run stays finite: {e}"));
+        }
+        out
     }
 }

@@ -38,7 +38,8 @@ use smooth_mpc_generated::DynamicsModel;
 
 use super::{Action, Controller, Guarantee, SLACK_USED, base_data, set_reference};
 use crate::ocp::{Ocp1Settings, Ocp1Solver, rk4_with_jacobians};
-use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, default_settings};
+use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, ocp2_settings};
+use crate::riccati::{RiccatiSettings, RiccatiSolver};
 use crate::task::Task;
 use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
 
@@ -156,9 +157,17 @@ impl<const NX: usize, const NU: usize> Job<NX, NU> {
 }
 
 /// The OCP 2 solve of Algorithm 2 (Eq. 31–32) with layout `L`.
+///
+/// OCP 2 is solved by the Riccati interior-point solver ([`crate::riccati`]); when that
+/// does not converge, the same QP is filled into `L` and solved by Clarabel (counted in
+/// [`Planner::backup_solves`]). Layouts with the initial cone use Clarabel only. The
+/// Clarabel solver is built at the first solve either way, so that a later backup solve
+/// allocates nothing.
 pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
     task: Task<NPOS>,
+    riccati: Option<RiccatiSolver<NX, NU>>,
+    backup_solves: usize,
     layout: L,
     solver: Option<QpSolver>,
     data: Ocp2Data<NX, NU>,
@@ -171,6 +180,26 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     L: Ocp2Layout<NX, NU>,
 {
+    /// The QP of the last solve (its pattern and values).
+    pub fn qp(&self) -> &L {
+        &self.layout
+    }
+
+    /// The data of the last solve (linearisation, references, tightened bounds).
+    pub fn data(&self) -> &Ocp2Data<NX, NU> {
+        &self.data
+    }
+
+    /// Solves that the Riccati solver did not converge on and Clarabel answered instead.
+    pub fn backup_solves(&self) -> usize {
+        self.backup_solves
+    }
+
+    /// The warm Clarabel solver, once the first solve has built it.
+    pub fn qp_solver(&self) -> Option<&QpSolver> {
+        self.solver.as_ref()
+    }
+
     /// Solves the job: OCP 2 for `job.due` from x̂ with radius r_m, linearised along
     /// `job.basis` shifted to `job.due`; writes `job.answer` and `job.outcome`.
     pub fn solve(&mut self, job: &mut Job<NX, NU>) {
@@ -223,32 +252,63 @@ where
                 }
             }
         }
-        self.layout.fill_from(&self.data);
-        let status =
-            match QpSolver::update_or_build(&mut self.solver, &self.layout, default_settings) {
-                Ok(s) => s.solve(),
-                Err(_) => QpStatus::Failed,
-            };
         job.outcome = SolveOutcome {
-            time: start.elapsed().as_secs_f64(),
+            time: 0.0,
             slack_used: false,
             failed: true,
             capped,
         };
-        let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
-            return;
+        let riccati_ok = match &mut self.riccati {
+            Some(r) => r.solve(&self.data).solved(),
+            None => false,
         };
-        let z = solver.x();
-        let stage = NX + NU;
-        for j in 0..=n {
-            job.answer.x[j] = SVector::from_fn(|i, _| z[j * stage + i]);
-            if j < n {
-                job.answer.v[j] = SVector::from_fn(|c, _| z[j * stage + NX + c]);
+        if self.solver.is_none() || !riccati_ok {
+            self.layout.fill_from(&self.data);
+        }
+        // Built at the first solve (the backup must not allocate later), updated only
+        // when it is used.
+        let built = match &mut self.solver {
+            Some(_) => true,
+            None => match QpSolver::new(&self.layout, ocp2_settings()) {
+                Ok(s) => {
+                    self.solver = Some(s);
+                    true
+                }
+                Err(_) => false,
+            },
+        };
+        let n_stage = NX + NU;
+        if riccati_ok && let Some(r) = &self.riccati {
+            job.answer.x.copy_from_slice(r.states());
+            job.answer.v.copy_from_slice(r.inputs());
+            job.outcome.slack_used = r.slack() > SLACK_USED;
+        } else {
+            if self.riccati.is_some() {
+                self.backup_solves += 1;
             }
+            let status = match (&mut self.solver, built) {
+                (Some(s), true) => match s.update(&self.layout) {
+                    Ok(()) => s.solve(),
+                    Err(_) => QpStatus::Failed,
+                },
+                _ => QpStatus::Failed,
+            };
+            let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
+                job.outcome.time = start.elapsed().as_secs_f64();
+                return;
+            };
+            let z = solver.x();
+            for j in 0..=n {
+                job.answer.x[j] = SVector::from_fn(|i, _| z[j * n_stage + i]);
+                if j < n {
+                    job.answer.v[j] = SVector::from_fn(|c, _| z[j * n_stage + NX + c]);
+                }
+            }
+            job.outcome.slack_used = z.get(n * n_stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
         }
         job.answer.start = due;
         job.outcome.failed = false;
-        job.outcome.slack_used = z.get(n * stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
+        job.outcome.time = start.elapsed().as_secs_f64();
     }
 }
 
@@ -324,6 +384,10 @@ where
             planner: Some(Planner {
                 settings,
                 task,
+                // The structure-exploiting solver where the layout allows it (initial
+                // equality; the initial cone keeps Clarabel alone).
+                riccati: RiccatiSolver::new(&s, RiccatiSettings::default()).ok(),
+                backup_solves: 0,
                 layout: ocp2,
                 solver: None,
                 data,
@@ -386,6 +450,21 @@ where
     /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
     pub fn predicted_radius(&self) -> f64 {
         self.tube.r_m
+    }
+
+    /// The OCP 2 solver, unless it was moved out by [`Smooth::take_planner`].
+    pub fn planner(&self) -> Option<&Planner<M, L, NX, NU, NPOS>> {
+        self.planner.as_ref()
+    }
+
+    /// Sets the Riccati solver's settings (when the layout has one); e.g. an iteration
+    /// limit of 1 sends every solve to the Clarabel backup.
+    pub fn set_riccati_settings(&mut self, settings: RiccatiSettings) {
+        if let Some(p) = &mut self.planner
+            && let Some(r) = &mut p.riccati
+        {
+            r.set_settings(settings);
+        }
     }
 
     /// Moves the OCP 2 solver out (for a worker thread); [`Controller::step`] then no longer

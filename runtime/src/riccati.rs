@@ -1,0 +1,1100 @@
+//! Structure-exploiting interior-point solver of OCP 2 (Eq. 31–32): Mehrotra
+//! predictor–corrector, each Newton step one backward Riccati recursion over the stages.
+//!
+//! It solves the problem of [`crate::qp`]'s layout contract for `initial = equality` and
+//! `input = nominal` (what the smooth controller and OCP 1's SQP use):
+//!
+//! ```text
+//! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖v_k‖²_R + ‖x_N − x^T‖²_P + w σ
+//! s.t. x₀ = x̂,  x_{k+1} = A_k x_k + B_k v_k + c_k,
+//!      x̲_k ≤ x_k ≤ x̄_k (bounded states, k ≥ 1),  u̲_k ≤ v_k ≤ ū_k (bounded inputs),
+//!      ‖L(x_N − x^T)‖ ≤ ε + σ,  σ ≥ 0          (terminal cone and its slack)
+//! ```
+//!
+//! Inequalities are `Gz + s = b`, `s ∈ K`, with multipliers `λ ∈ K`; the box and σ rows
+//! are the nonnegative orthant, the terminal row a second-order cone with Nesterov–Todd
+//! scaling W (`W λ = W⁻¹ s = λ̃`). Eliminating `Δs`, `Δλ` leaves a stage-wise QP in
+//! `Δz` whose Hessian is the cost's plus `GᵀW⁻²G` — diagonal on the boxes, one dense
+//! (nx + 1)² block on (x_N, σ) — and the dynamics as equalities: one Riccati recursion
+//! (N Cholesky factorisations of nu × nu) solves it exactly, instead of a sparse LDLᵀ of
+//! the whole KKT matrix. Everything is preallocated in [`RiccatiSolver::new`]; a solve
+//! allocates nothing and never panics (non-finite data or a non-positive pivot is a
+//! [`RiccatiStatus::NumericalError`]).
+
+#![allow(non_snake_case)]
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::qp::{Ocp2Data, Ocp2Structure};
+
+/// Relative residual and gap that an iterate must reach to be returned as
+/// [`RiccatiStatus::AlmostSolved`] (Clarabel's reduced tolerance).
+pub const REDUCED_TOLERANCE: f64 = 5e-5;
+
+/// Settings of [`RiccatiSolver`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RiccatiSettings {
+    /// Iteration limit.
+    pub max_iter: u32,
+    /// Feasibility tolerance: primal residuals relative to 1 + the data's magnitude, dual
+    /// ones to 1 + the cost gradient's.
+    pub tol_feas: f64,
+    /// Absolute tolerance on the complementarity gap sᵀλ.
+    pub tol_gap_abs: f64,
+    /// Relative tolerance on sᵀλ / |objective|.
+    pub tol_gap_rel: f64,
+    /// Fraction of the distance to the cone boundary a step may take.
+    pub step_fraction: f64,
+}
+
+impl Default for RiccatiSettings {
+    /// Clarabel's default tolerances (1e-8), 50 iterations, steps of 0.99.
+    fn default() -> Self {
+        RiccatiSettings {
+            max_iter: 50,
+            tol_feas: 1e-8,
+            tol_gap_abs: 1e-8,
+            tol_gap_rel: 1e-8,
+            step_fraction: 0.99,
+        }
+    }
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RiccatiStatus {
+    /// Converged to the tolerances.
+    Solved,
+    /// Stopped by rounding before the tolerances, at an iterate within
+    /// [`REDUCED_TOLERANCE`] (which is the one returned).
+    AlmostSolved,
+    /// The iteration limit was reached first (e.g. an infeasible problem).
+    MaxIterations,
+    /// Non-finite data or iterate, or a Riccati pivot that is not positive.
+    NumericalError,
+}
+
+impl RiccatiStatus {
+    /// Solved or almost solved: the plan is usable.
+    pub fn solved(self) -> bool {
+        matches!(self, RiccatiStatus::Solved | RiccatiStatus::AlmostSolved)
+    }
+}
+
+/// Errors building the solver.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RiccatiError {
+    /// Only `initial = equality`, `input = nominal` layouts are supported.
+    #[error("the Riccati solver needs `initial = equality` and `input = nominal`")]
+    Structure,
+    /// The structure's dims are not (NX, NU) or a bound index is out of range.
+    #[error("structure dims ({nx}, {nu}) or its bound indices do not fit ({NX}, {NU})", NX = .expected.0, NU = .expected.1)]
+    Dims {
+        /// Structure's nx.
+        nx: usize,
+        /// Structure's nu.
+        nu: usize,
+        /// The solver's (NX, NU).
+        expected: (usize, usize),
+    },
+    /// A horizon of 0.
+    #[error("the horizon must be at least 1")]
+    Horizon,
+}
+
+/// One box: slack and multiplier of the upper and the lower row, per component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Bounds<const D: usize> {
+    su: SVector<f64, D>,
+    sl: SVector<f64, D>,
+    lu: SVector<f64, D>,
+    ll: SVector<f64, D>,
+}
+
+impl<const D: usize> Bounds<D> {
+    fn zeros() -> Self {
+        Bounds {
+            su: SVector::zeros(),
+            sl: SVector::zeros(),
+            lu: SVector::zeros(),
+            ll: SVector::zeros(),
+        }
+    }
+}
+
+/// A point of the second-order cone {(t, v) : ‖v‖ ≤ t}.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Soc<const D: usize> {
+    t: f64,
+    v: SVector<f64, D>,
+}
+
+impl<const D: usize> Soc<D> {
+    fn zeros() -> Self {
+        Soc {
+            t: 0.0,
+            v: SVector::zeros(),
+        }
+    }
+    fn e() -> Self {
+        Soc {
+            t: 1.0,
+            v: SVector::zeros(),
+        }
+    }
+    fn det(&self) -> f64 {
+        self.t * self.t - self.v.norm_squared()
+    }
+    fn dot(&self, o: &Self) -> f64 {
+        self.t * o.t + self.v.dot(&o.v)
+    }
+    /// The Jordan product x ∘ y = (xᵀy, x_t y_v + y_t x_v).
+    fn jordan(&self, o: &Self) -> Self {
+        Soc {
+            t: self.dot(o),
+            v: o.v * self.t + self.v * o.t,
+        }
+    }
+    /// d with self ∘ d = r (self in the interior).
+    fn jordan_div(&self, r: &Self) -> Self {
+        let det = self.det();
+        let t = (self.t * r.t - self.v.dot(&r.v)) / det;
+        Soc {
+            t,
+            v: (r.v - self.v * t) / self.t,
+        }
+    }
+    fn scaled(&self, a: f64) -> Self {
+        Soc {
+            t: a * self.t,
+            v: self.v * a,
+        }
+    }
+    fn axpy(&self, a: f64, o: &Self) -> Self {
+        Soc {
+            t: self.t + a * o.t,
+            v: self.v + o.v * a,
+        }
+    }
+    /// The largest α ≤ `cap` with self + α d in the cone (self in the interior).
+    fn max_step(&self, d: &Self, cap: f64) -> f64 {
+        let a = d.det();
+        let b = 2.0 * (self.t * d.t - self.v.dot(&d.v));
+        let c = self.det();
+        let mut alpha = cap;
+        if d.t < 0.0 {
+            alpha = alpha.min(-self.t / d.t);
+        }
+        // Smallest positive root of aα² + bα + c (c > 0).
+        let disc = b * b - 4.0 * a * c;
+        if a.abs() <= 1e-14 * (b.abs() + c) {
+            if b < 0.0 {
+                alpha = alpha.min(-c / b);
+            }
+        } else if disc >= 0.0 {
+            let sq = disc.sqrt();
+            let q = -0.5 * (b + b.signum() * sq);
+            for root in [q / a, c / q] {
+                if root > 0.0 && root.is_finite() {
+                    alpha = alpha.min(root);
+                }
+            }
+        }
+        alpha.max(0.0)
+    }
+}
+
+/// Nesterov–Todd scaling of the second-order cone: W = η [w₀ w₁ᵀ; w₁ I + w₁w₁ᵀ/(1 + w₀)].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NtScaling<const D: usize> {
+    eta: f64,
+    w0: f64,
+    w1: SVector<f64, D>,
+}
+
+impl<const D: usize> NtScaling<D> {
+    fn new(s: &Soc<D>, l: &Soc<D>) -> Self {
+        let (ds, dl) = (s.det().sqrt(), l.det().sqrt());
+        let sb = Soc {
+            t: s.t / ds,
+            v: s.v / ds,
+        };
+        let lb = Soc {
+            t: l.t / dl,
+            v: l.v / dl,
+        };
+        let gamma = (0.5 * (1.0 + sb.dot(&lb))).sqrt();
+        NtScaling {
+            eta: (ds / dl).sqrt(),
+            w0: (sb.t + lb.t) / (2.0 * gamma),
+            w1: (sb.v - lb.v) / (2.0 * gamma),
+        }
+    }
+    fn apply(&self, a: &Soc<D>) -> Soc<D> {
+        let wa = self.w1.dot(&a.v);
+        Soc {
+            t: self.eta * (self.w0 * a.t + wa),
+            v: (self.w1 * (a.t + wa / (1.0 + self.w0)) + a.v) * self.eta,
+        }
+    }
+    fn apply_inv(&self, a: &Soc<D>) -> Soc<D> {
+        let wa = self.w1.dot(&a.v);
+        Soc {
+            t: (self.w0 * a.t - wa) / self.eta,
+            v: (self.w1 * (-a.t + wa / (1.0 + self.w0)) + a.v) / self.eta,
+        }
+    }
+}
+
+/// The solver: structure, preallocated iterate, directions and Riccati factors.
+pub struct RiccatiSolver<const NX: usize, const NU: usize> {
+    n: usize,
+    settings: RiccatiSettings,
+    /// 1 for bounded components, 0 otherwise.
+    xmask: SVector<f64, NX>,
+    umask: SVector<f64, NU>,
+    terminal: bool,
+    slack: bool,
+    m_deg: f64,
+    // Iterate.
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    nu: Vec<SVector<f64, NX>>,
+    sigma: f64,
+    xb: Vec<Bounds<NX>>,
+    ub: Vec<Bounds<NU>>,
+    s_sig: f64,
+    l_sig: f64,
+    sc: Soc<NX>,
+    lc: Soc<NX>,
+    // Directions (the affine one is kept for the corrector).
+    dx: Vec<SVector<f64, NX>>,
+    du: Vec<SVector<f64, NU>>,
+    dnu: Vec<SVector<f64, NX>>,
+    dsigma: f64,
+    dxb: Vec<Bounds<NX>>,
+    dub: Vec<Bounds<NU>>,
+    ds_sig: f64,
+    dl_sig: f64,
+    dsc: Soc<NX>,
+    dlc: Soc<NX>,
+    // Complementarity targets r_c of the current right-hand side.
+    rcx: Vec<Bounds<NX>>,
+    rcu: Vec<Bounds<NU>>,
+    rc_sig: f64,
+    rc_soc: Soc<NX>,
+    // Residuals.
+    rp: Vec<SVector<f64, NX>>,
+    rdx: Vec<SVector<f64, NX>>,
+    rdu: Vec<SVector<f64, NU>>,
+    rd_sig: f64,
+    // Riccati.
+    qd: Vec<SVector<f64, NX>>,
+    rd: Vec<SVector<f64, NU>>,
+    gx: Vec<SVector<f64, NX>>,
+    gu: Vec<SVector<f64, NU>>,
+    g_sig: f64,
+    p: Vec<SMatrix<f64, NX, NX>>,
+    pv: Vec<SVector<f64, NX>>,
+    k: Vec<SMatrix<f64, NU, NX>>,
+    kff: Vec<SVector<f64, NU>>,
+    /// Cholesky factor of each stage's H_uu, and H_ux.
+    huu_l: Vec<SMatrix<f64, NU, NU>>,
+    hux: Vec<SMatrix<f64, NU, NX>>,
+    t_xs: SVector<f64, NX>,
+    t_ss: f64,
+    w: NtScaling<NX>,
+    best_x: Vec<SVector<f64, NX>>,
+    best_u: Vec<SVector<f64, NU>>,
+    best_sigma: f64,
+    best_cost: f64,
+    iterations: u32,
+    cost: f64,
+}
+
+impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
+    /// A solver for `s` (`initial = equality`, `input = nominal`); all memory is
+    /// allocated here.
+    ///
+    /// # Errors
+    /// [`RiccatiError`] for another structure, dims or horizon 0.
+    pub fn new(s: &Ocp2Structure, settings: RiccatiSettings) -> Result<Self, RiccatiError> {
+        if s.initial_cone || s.feedback {
+            return Err(RiccatiError::Structure);
+        }
+        if s.nx != NX
+            || s.nu != NU
+            || s.state_bounds.iter().any(|&i| i >= NX)
+            || s.input_bounds.iter().any(|&i| i >= NU)
+        {
+            return Err(RiccatiError::Dims {
+                nx: s.nx,
+                nu: s.nu,
+                expected: (NX, NU),
+            });
+        }
+        let n = s.n;
+        if n == 0 {
+            return Err(RiccatiError::Horizon);
+        }
+        let xmask: SVector<f64, NX> =
+            SVector::from_fn(|i, _| f64::from(u8::from(s.state_bounds.contains(&i))));
+        let umask: SVector<f64, NU> =
+            SVector::from_fn(|i, _| f64::from(u8::from(s.input_bounds.contains(&i))));
+        let slack = s.terminal && s.terminal_slack;
+        let m_deg = 2.0 * (n as f64 * xmask.sum() + n as f64 * umask.sum())
+            + f64::from(u8::from(slack))
+            + f64::from(u8::from(s.terminal));
+        Ok(RiccatiSolver {
+            n,
+            settings,
+            xmask,
+            umask,
+            terminal: s.terminal,
+            slack,
+            m_deg: m_deg.max(1.0),
+            x: vec![SVector::zeros(); n + 1],
+            u: vec![SVector::zeros(); n],
+            nu: vec![SVector::zeros(); n],
+            sigma: 0.0,
+            xb: vec![Bounds::zeros(); n + 1],
+            ub: vec![Bounds::zeros(); n],
+            s_sig: 1.0,
+            l_sig: 1.0,
+            sc: Soc::e(),
+            lc: Soc::e(),
+            dx: vec![SVector::zeros(); n + 1],
+            du: vec![SVector::zeros(); n],
+            dnu: vec![SVector::zeros(); n],
+            dsigma: 0.0,
+            dxb: vec![Bounds::zeros(); n + 1],
+            dub: vec![Bounds::zeros(); n],
+            ds_sig: 0.0,
+            dl_sig: 0.0,
+            dsc: Soc::zeros(),
+            dlc: Soc::zeros(),
+            rcx: vec![Bounds::zeros(); n + 1],
+            rcu: vec![Bounds::zeros(); n],
+            rc_sig: 0.0,
+            rc_soc: Soc::zeros(),
+            rp: vec![SVector::zeros(); n],
+            rdx: vec![SVector::zeros(); n + 1],
+            rdu: vec![SVector::zeros(); n],
+            rd_sig: 0.0,
+            qd: vec![SVector::zeros(); n + 1],
+            rd: vec![SVector::zeros(); n],
+            gx: vec![SVector::zeros(); n + 1],
+            gu: vec![SVector::zeros(); n],
+            g_sig: 0.0,
+            p: vec![SMatrix::zeros(); n + 1],
+            pv: vec![SVector::zeros(); n + 1],
+            k: vec![SMatrix::zeros(); n],
+            kff: vec![SVector::zeros(); n],
+            huu_l: vec![SMatrix::identity(); n],
+            hux: vec![SMatrix::zeros(); n],
+            t_xs: SVector::zeros(),
+            t_ss: 0.0,
+            w: NtScaling {
+                eta: 1.0,
+                w0: 1.0,
+                w1: SVector::zeros(),
+            },
+            best_x: vec![SVector::zeros(); n + 1],
+            best_u: vec![SVector::zeros(); n],
+            best_sigma: 0.0,
+            best_cost: f64::NAN,
+            iterations: 0,
+            cost: f64::NAN,
+        })
+    }
+
+    /// Replaces the settings.
+    pub fn set_settings(&mut self, settings: RiccatiSettings) {
+        self.settings = settings;
+    }
+
+    /// Planned states x₀..x_N of the last solve.
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.x
+    }
+
+    /// Planned inputs v₀..v_{N−1} of the last solve.
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.u
+    }
+
+    /// Terminal slack σ of the last solve (0 without one).
+    pub fn slack(&self) -> f64 {
+        if self.slack { self.sigma } else { 0.0 }
+    }
+
+    /// Iterations of the last solve.
+    pub fn iterations(&self) -> u32 {
+        self.iterations
+    }
+
+    /// The objective J (the cost above, constants included) at the last iterate.
+    pub fn cost(&self) -> f64 {
+        self.cost
+    }
+
+    /// Dynamics multipliers ν_k of x_{k+1} = A_k x_k + B_k v_k + c_k, k = 0..N−1.
+    pub fn dynamics_multipliers(&self) -> &[SVector<f64, NX>] {
+        &self.nu
+    }
+
+    fn objective(&self, d: &Ocp2Data<NX, NU>) -> f64 {
+        let mut j = 0.0;
+        for k in 0..self.n {
+            let e = self.x[k] - d.x_ref[k];
+            j += e.component_mul(&e).dot(&d.q) + self.u[k].component_mul(&self.u[k]).dot(&d.r);
+        }
+        let e = self.x[self.n] - d.x_ref[self.n];
+        j += (e.transpose() * d.terminal_p * e)[(0, 0)];
+        if self.slack {
+            j += d.slack_weight * self.sigma;
+        }
+        j
+    }
+
+    /// Solves OCP 2 for `d` from a cold start; the solution is in [`Self::states`],
+    /// [`Self::inputs`], [`Self::slack`].
+    pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> RiccatiStatus {
+        self.iterations = 0;
+        self.cost = f64::NAN;
+        if d.horizon() != self.n
+            || d.x_ref.len() != self.n + 1
+            || d.x_min.len() != self.n + 1
+            || d.u_min.len() != self.n
+            || !self.initialise(d)
+        {
+            return RiccatiStatus::NumericalError;
+        }
+        let (scale, gscale) = self.data_scale(d);
+        let mut best = f64::INFINITY;
+        let mut end = RiccatiStatus::MaxIterations;
+        for it in 0..self.settings.max_iter {
+            self.iterations = it;
+            let (res_p, res_d, gap) = self.residuals(d);
+            let cost = self.objective(d);
+            // Residuals relative to the data (Clarabel's normalisation, in ∞-norms).
+            let feas = (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale));
+            let rel_gap = gap.min(gap / cost.abs().max(1e-300));
+            if !(feas.is_finite() && rel_gap.is_finite()) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            let merit = feas.max(rel_gap.min(gap));
+            if merit < best {
+                best = merit;
+                self.keep_best(cost);
+            } else if merit > 1e3 * best {
+                // Rounding has taken over (the iterate drifts away): stop.
+                break;
+            }
+            if feas <= self.settings.tol_feas
+                && (gap <= self.settings.tol_gap_abs
+                    || gap <= self.settings.tol_gap_rel * cost.abs())
+            {
+                self.cost = cost;
+                return RiccatiStatus::Solved;
+            }
+            let mu = gap / self.m_deg;
+            if !self.scaling() || !self.factor(d) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            // Predictor: the affine direction.
+            self.affine_targets();
+            if !self.direction(d) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            let alpha_aff = self.max_step(1.0);
+            let mu_aff = self.gap_after(alpha_aff) / self.m_deg;
+            let centring = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
+            // Corrector: centring plus the second-order term of the affine direction.
+            self.combined_targets(centring * mu);
+            if !self.direction(d) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            let alpha =
+                self.settings.step_fraction * self.max_step(1.0 / self.settings.step_fraction);
+            self.take_step(alpha.min(1.0));
+            self.iterations = it + 1;
+        }
+        // The best iterate, if it meets the reduced tolerances (Clarabel's "almost solved").
+        if best <= REDUCED_TOLERANCE {
+            self.restore_best();
+            return RiccatiStatus::AlmostSolved;
+        }
+        self.cost = self.objective(d);
+        end
+    }
+
+    fn keep_best(&mut self, cost: f64) {
+        self.best_x.copy_from_slice(&self.x);
+        self.best_u.copy_from_slice(&self.u);
+        self.best_sigma = self.sigma;
+        self.best_cost = cost;
+    }
+
+    fn restore_best(&mut self) {
+        self.x.copy_from_slice(&self.best_x);
+        self.u.copy_from_slice(&self.best_u);
+        self.sigma = self.best_sigma;
+        self.cost = self.best_cost;
+    }
+
+    /// The magnitudes of the primal data (bounds, references, x̂, c) and of the cost's
+    /// gradient (2Qr, 2Px^T, w), that residuals are measured against.
+    fn data_scale(&self, d: &Ocp2Data<NX, NU>) -> (f64, f64) {
+        let mut g = if self.slack {
+            d.slack_weight.abs()
+        } else {
+            0.0
+        };
+        for k in 0..self.n {
+            g = g.max((d.x_ref[k].component_mul(&d.q) * 2.0).amax());
+        }
+        g = g.max((d.terminal_p * d.x_ref[self.n] * 2.0).amax());
+        let mut s = d.x_hat.amax();
+        for k in 0..=self.n {
+            s = s
+                .max(d.x_ref[k].amax())
+                .max(d.x_min[k].component_mul(&self.xmask).amax())
+                .max(d.x_max[k].component_mul(&self.xmask).amax());
+        }
+        for k in 0..self.n {
+            s = s
+                .max(d.u_min[k].component_mul(&self.umask).amax())
+                .max(d.u_max[k].component_mul(&self.umask).amax())
+                .max(d.c[k].amax());
+        }
+        (s, g)
+    }
+
+    /// The start: the zero-input rollout (dynamics met), slacks moved inside their cones
+    /// by at least 1, multipliers at the cones' identity elements.
+    fn initialise(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        let n = self.n;
+        self.x[0] = d.x_hat;
+        for k in 0..n {
+            self.u[k] = (d.u_min[k] + d.u_max[k]).component_mul(&self.umask) * 0.5;
+            self.x[k + 1] = d.a[k] * self.x[k] + d.b[k] * self.u[k] + d.c[k];
+            self.nu[k] = SVector::zeros();
+        }
+        let ones_x = self.xmask;
+        for k in 1..=n {
+            let b = &mut self.xb[k];
+            b.su = (d.x_max[k] - self.x[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&ones_x);
+            b.sl = (self.x[k] - d.x_min[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&ones_x);
+            b.lu = ones_x;
+            b.ll = ones_x;
+        }
+        for k in 0..n {
+            let b = &mut self.ub[k];
+            b.su = (d.u_max[k] - self.u[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&self.umask);
+            b.sl = (self.u[k] - d.u_min[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&self.umask);
+            b.lu = self.umask;
+            b.ll = self.umask;
+        }
+        // The terminal rows start feasible: σ (and its slack) large enough for the cone;
+        // their multipliers share the slack's price w, as they do at a solution with σ = 0.
+        let v = d.terminal_factor * (self.x[n] - d.x_ref[n]);
+        let need = v.norm() + 1.0 - d.eps;
+        self.sigma = if self.slack { need.max(1.0) } else { 0.0 };
+        self.s_sig = self.sigma.max(1.0);
+        let price = if self.slack {
+            (0.5 * d.slack_weight).max(1.0)
+        } else {
+            1.0
+        };
+        self.l_sig = price;
+        if self.terminal {
+            self.sc = Soc {
+                t: (d.eps + self.sigma).max(v.norm() + 1.0),
+                v,
+            };
+            self.lc = Soc::e().scaled(price);
+        }
+        self.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
+    }
+
+    /// Residuals r_p (dynamics), r_d (stationarity), the inequality residual folded into
+    /// r_p's norm, and the gap sᵀλ. Returns (‖r_p‖∞, ‖r_d‖∞, sᵀλ).
+    fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64) {
+        let n = self.n;
+        let mut res_p: f64 = 0.0;
+        let mut res_d: f64 = 0.0;
+        let mut gap = 0.0;
+        for k in 0..n {
+            self.rp[k] = d.a[k] * self.x[k] + d.b[k] * self.u[k] + d.c[k] - self.x[k + 1];
+            res_p = res_p.max(self.rp[k].amax());
+        }
+        for k in 1..=n {
+            let b = &self.xb[k];
+            let ru = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
+            let rl = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
+            res_p = res_p.max(ru.amax()).max(rl.amax());
+            gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
+            let q = if k < n {
+                (self.x[k] - d.x_ref[k]).component_mul(&d.q) * 2.0
+            } else {
+                d.terminal_p * (self.x[n] - d.x_ref[n]) * 2.0
+            };
+            let next = if k < n {
+                d.a[k].transpose() * self.nu[k]
+            } else {
+                SVector::zeros()
+            };
+            self.rdx[k] = q + next - self.nu[k - 1] + b.lu - b.ll;
+        }
+        for k in 0..n {
+            let b = &self.ub[k];
+            let ru = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
+            let rl = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
+            res_p = res_p.max(ru.amax()).max(rl.amax());
+            gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
+            self.rdu[k] =
+                self.u[k].component_mul(&d.r) * 2.0 + d.b[k].transpose() * self.nu[k] + b.lu - b.ll;
+        }
+        self.rd_sig = 0.0;
+        if self.slack {
+            // Row σ ≥ 0: s = σ; residual −σ + s.
+            res_p = res_p.max((self.s_sig - self.sigma).abs());
+            gap += self.s_sig * self.l_sig;
+            self.rd_sig = d.slack_weight - self.l_sig;
+        }
+        if self.terminal {
+            // s_c = (ε + σ, L(x_N − x^T)); residual s_c − that.
+            let v = d.terminal_factor * (self.x[n] - d.x_ref[n]);
+            res_p = res_p
+                .max((self.sc.t - d.eps - self.sigma).abs())
+                .max((self.sc.v - v).amax());
+            gap += self.sc.dot(&self.lc);
+            self.rdx[n] -= d.terminal_factor.transpose() * self.lc.v;
+            if self.slack {
+                self.rd_sig -= self.lc.t;
+            }
+        }
+        for k in 1..=n {
+            res_d = res_d.max(self.rdx[k].amax());
+        }
+        for k in 0..n {
+            res_d = res_d.max(self.rdu[k].amax());
+        }
+        res_d = res_d.max(self.rd_sig.abs());
+        (res_p, res_d, gap)
+    }
+
+    fn scaling(&mut self) -> bool {
+        if self.terminal {
+            if self.sc.det() <= 0.0 || self.lc.det() <= 0.0 || self.sc.t <= 0.0 || self.lc.t <= 0.0
+            {
+                return false;
+            }
+            self.w = NtScaling::new(&self.sc, &self.lc);
+            return self.w.eta.is_finite() && self.w.w0.is_finite();
+        }
+        true
+    }
+
+    fn affine_targets(&mut self) {
+        for k in 1..=self.n {
+            let b = &self.xb[k];
+            self.rcx[k].su = b.su.component_mul(&b.lu);
+            self.rcx[k].sl = b.sl.component_mul(&b.ll);
+        }
+        for k in 0..self.n {
+            let b = &self.ub[k];
+            self.rcu[k].su = b.su.component_mul(&b.lu);
+            self.rcu[k].sl = b.sl.component_mul(&b.ll);
+        }
+        self.rc_sig = self.s_sig * self.l_sig;
+        if self.terminal {
+            let lt = self.w.apply(&self.lc);
+            self.rc_soc = lt.jordan(&lt);
+        }
+    }
+
+    fn combined_targets(&mut self, target: f64) {
+        for k in 1..=self.n {
+            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            let m = self.xmask * target;
+            self.rcx[k].su = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
+            self.rcx[k].sl = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
+        }
+        for k in 0..self.n {
+            let (b, db) = (&self.ub[k], &self.dub[k]);
+            let m = self.umask * target;
+            self.rcu[k].su = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
+            self.rcu[k].sl = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
+        }
+        if self.slack {
+            self.rc_sig = self.s_sig * self.l_sig + self.ds_sig * self.dl_sig - target;
+        }
+        if self.terminal {
+            let lt = self.w.apply(&self.lc);
+            let a = self.w.apply_inv(&self.dsc);
+            let b = self.w.apply(&self.dlc);
+            let mut r = lt.jordan(&lt).axpy(1.0, &a.jordan(&b));
+            r.t -= target;
+            self.rc_soc = r;
+        }
+    }
+
+    /// Factorises the Newton system of the current iterate: the reduced Hessian (the
+    /// cost's plus GᵀW⁻²G) and its Riccati recursion, shared by predictor and corrector.
+    fn factor(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        let n = self.n;
+        // A box row with G = ±e_i adds W⁻² = λ/s to the diagonal.
+        for k in 1..=n {
+            let b = &self.xb[k];
+            self.qd[k] = safe_div(&b.lu, &b.su) + safe_div(&b.ll, &b.sl);
+        }
+        for k in 0..n {
+            let b = &self.ub[k];
+            self.rd[k] = safe_div(&b.lu, &b.su) + safe_div(&b.ll, &b.sl);
+        }
+        // Terminal block on (x_N, σ): cost 2P, the box diagonal, the σ row, the cone.
+        // Cone rows s = b − G z with G z = −M z, M(x_N, σ) = (σ, L x_N), add
+        // MᵀW⁻²M with W⁻² = (2ŵŵᵀ − J)/η², ŵ = (w₀, −w₁): with a = Lᵀw₁, β = 2/η²,
+        //   T_xx = B₀ + β a aᵀ,  T_xσ = −β w₀ a,  T_σσ = c₀ + β w₀²,
+        //   B₀ = 2P + box + LᵀL/η²,  c₀ = λ_σ/s_σ − 1/η².
+        // Near a solution with an active cone β is huge and σ takes up the cone's normal
+        // direction; the Schur complement P_N = B₀ + a aᵀ β c₀ / (c₀ + β w₀²) is formed
+        // in that closed form, not as T_xx − T_xσT_σxᵀ/T_σσ, which would cancel two huge
+        // terms and lose the digits of P_N.
+        let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&self.qd[n]);
+        let mut a = SVector::<f64, NX>::zeros();
+        let (mut beta, mut w0, mut c0) = (0.0, 0.0, 0.0);
+        if self.terminal {
+            let w = self.w;
+            let e2 = 1.0 / (w.eta * w.eta);
+            let l = d.terminal_factor;
+            a = l.transpose() * w.w1;
+            beta = 2.0 * e2;
+            w0 = w.w0;
+            b0 += l.transpose() * l * e2;
+            c0 -= e2;
+        }
+        if self.slack {
+            c0 += self.l_sig / self.s_sig;
+            let t_ss = c0 + beta * w0 * w0;
+            if t_ss <= 0.0 || !t_ss.is_finite() {
+                return false;
+            }
+            self.p[n] = b0 + a * a.transpose() * (beta * c0 / t_ss);
+            self.t_xs = a * (-beta * w0);
+            self.t_ss = t_ss;
+        } else {
+            self.p[n] = b0 + a * a.transpose() * beta;
+            self.t_xs = SVector::zeros();
+            self.t_ss = 1.0;
+        }
+        // Backward recursion of the matrices.
+        for k in (0..n).rev() {
+            let (a, b) = (&d.a[k], &d.b[k]);
+            let pb = self.p[k + 1];
+            let pa = pb * a;
+            let huu = SMatrix::from_diagonal(&(d.r * 2.0 + self.rd[k])) + b.transpose() * pb * b;
+            let hux = b.transpose() * pa;
+            let Some(chol) = huu.cholesky() else {
+                return false;
+            };
+            self.k[k] = -chol.solve(&hux);
+            self.huu_l[k] = chol.l();
+            self.hux[k] = hux;
+            if k > 0 {
+                let qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.qd[k]));
+                let pk = qk + a.transpose() * pa + hux.transpose() * self.k[k];
+                self.p[k] = (pk + pk.transpose()) * 0.5;
+            }
+        }
+        self.p.iter().all(|p| p.iter().all(|v| v.is_finite()))
+    }
+
+    /// The Newton direction for the current targets r_c on the factorised system: the
+    /// reduced gradient, the vector half of the Riccati recursion, then Δs, Δλ.
+    fn direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        let n = self.n;
+        // Reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d); for a box row W⁻²(r_i + W d) =
+        // (λ r_i − r_c)/s.
+        for k in 1..=n {
+            let b = &self.xb[k];
+            let ri_u = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
+            let ri_l = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
+            let vu = safe_div(&(b.lu.component_mul(&ri_u) - self.rcx[k].su), &b.su);
+            let vl = safe_div(&(b.ll.component_mul(&ri_l) - self.rcx[k].sl), &b.sl);
+            self.gx[k] = self.rdx[k] + vu - vl;
+        }
+        for k in 0..n {
+            let b = &self.ub[k];
+            let ri_u = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
+            let ri_l = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
+            let vu = safe_div(&(b.lu.component_mul(&ri_u) - self.rcu[k].su), &b.su);
+            let vl = safe_div(&(b.ll.component_mul(&ri_l) - self.rcu[k].sl), &b.sl);
+            self.gu[k] = self.rdu[k] + vu - vl;
+        }
+        let mut t_x = self.gx[n];
+        let mut t_s = 0.0;
+        if self.slack {
+            // G = −1 on σ: Gᵀ W⁻²(r_i + W d) = −(λ r_i − r_c)/s.
+            let ri = self.s_sig - self.sigma;
+            t_s += self.rd_sig - (self.l_sig * ri - self.rc_sig) / self.s_sig;
+        }
+        if self.terminal {
+            let w = self.w;
+            let l = d.terminal_factor;
+            let ri = Soc {
+                t: self.sc.t - d.eps - self.sigma,
+                v: self.sc.v - l * (self.x[n] - d.x_ref[n]),
+            };
+            let dd = w.apply(&self.lc).jordan_div(&self.rc_soc.scaled(-1.0));
+            let v = w.apply_inv(&w.apply_inv(&ri.axpy(1.0, &w.apply(&dd))));
+            // Gᵀv = −Mᵀv.
+            t_x -= l.transpose() * v.v;
+            if self.slack {
+                t_s -= v.t;
+            }
+        }
+        self.g_sig = t_s;
+        self.pv[n] = if self.slack {
+            t_x - self.t_xs * (t_s / self.t_ss)
+        } else {
+            t_x
+        };
+        // Backward recursion of the vectors.
+        for k in (0..n).rev() {
+            let pvb = self.pv[k + 1] + self.p[k + 1] * self.rp[k];
+            let hu = self.gu[k] + d.b[k].transpose() * pvb;
+            self.kff[k] = -cholesky_solve(&self.huu_l[k], &hu);
+            if k > 0 {
+                self.pv[k] =
+                    self.gx[k] + d.a[k].transpose() * pvb + self.hux[k].transpose() * self.kff[k];
+            }
+        }
+        // Forward.
+        self.dx[0] = SVector::zeros();
+        for k in 0..n {
+            self.du[k] = self.k[k] * self.dx[k] + self.kff[k];
+            self.dx[k + 1] = d.a[k] * self.dx[k] + d.b[k] * self.du[k] + self.rp[k];
+        }
+        self.dsigma = if self.slack {
+            -(self.t_xs.dot(&self.dx[n]) + self.g_sig) / self.t_ss
+        } else {
+            0.0
+        };
+        self.recover(d);
+        self.multipliers(d);
+        self.dx.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.dnu.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.dsigma.is_finite()
+    }
+
+    /// Δν from the unreduced stationarity in x, backwards:
+    /// Δν_{k−1} = 2QΔx_k + r_d,k + GᵀΔλ_k + A_kᵀΔν_k. Equal to P_kΔx_k + p_k in exact
+    /// arithmetic, but without P's λ/s ≈ λ²/μ entries, which near convergence would cost
+    /// all the digits of ν.
+    fn multipliers(&mut self, d: &Ocp2Data<NX, NU>) {
+        let n = self.n;
+        let b = &self.dxb[n];
+        let mut next = d.terminal_p * self.dx[n] * 2.0 + self.rdx[n] + b.lu - b.ll;
+        if self.terminal {
+            next -= d.terminal_factor.transpose() * self.dlc.v;
+        }
+        self.dnu[n - 1] = next;
+        for k in (1..n).rev() {
+            let b = &self.dxb[k];
+            self.dnu[k - 1] = self.dx[k].component_mul(&d.q) * 2.0 + self.rdx[k] + b.lu - b.ll
+                + d.a[k].transpose() * self.dnu[k];
+        }
+    }
+
+    /// Δs = −r_i − GΔz and Δλ = W⁻²(GΔz + r_i + W d) for every inequality.
+    fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
+        let n = self.n;
+        for k in 1..=n {
+            let b = self.xb[k];
+            let ri_u = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
+            let ri_l = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
+            let dxm = self.dx[k].component_mul(&self.xmask);
+            let db = &mut self.dxb[k];
+            db.su = -ri_u - dxm;
+            db.sl = -ri_l + dxm;
+            // NN: λ Δs + s Δλ = −r_c.
+            db.lu = safe_div(&(-self.rcx[k].su - b.lu.component_mul(&db.su)), &b.su);
+            db.ll = safe_div(&(-self.rcx[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
+        }
+        for k in 0..n {
+            let b = self.ub[k];
+            let ri_u = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
+            let ri_l = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
+            let dum = self.du[k].component_mul(&self.umask);
+            let db = &mut self.dub[k];
+            db.su = -ri_u - dum;
+            db.sl = -ri_l + dum;
+            db.lu = safe_div(&(-self.rcu[k].su - b.lu.component_mul(&db.su)), &b.su);
+            db.ll = safe_div(&(-self.rcu[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
+        }
+        if self.slack {
+            self.ds_sig = -(self.s_sig - self.sigma) + self.dsigma;
+            self.dl_sig = (-self.rc_sig - self.l_sig * self.ds_sig) / self.s_sig;
+        }
+        if self.terminal {
+            let l = d.terminal_factor;
+            let v_n = l * (self.x[n] - d.x_ref[n]);
+            let ri = Soc {
+                t: self.sc.t - d.eps - self.sigma,
+                v: self.sc.v - v_n,
+            };
+            // G Δz = −(Δσ, L Δx_N).
+            let gdz = Soc {
+                t: -self.dsigma,
+                v: -(l * self.dx[n]),
+            };
+            self.dsc = Soc {
+                t: -ri.t - gdz.t,
+                v: -ri.v - gdz.v,
+            };
+            // W⁻¹Δs + WΔλ = λ̃ ⧵ (−r_c).
+            let w = self.w;
+            let lt = w.apply(&self.lc);
+            let dd = lt.jordan_div(&self.rc_soc.scaled(-1.0));
+            let rhs = dd.axpy(-1.0, &w.apply_inv(&self.dsc));
+            self.dlc = w.apply_inv(&rhs);
+        }
+    }
+
+    /// The largest step ≤ `cap` that keeps every s and λ in its cone.
+    fn max_step(&self, cap: f64) -> f64 {
+        let mut a = cap;
+        let mut ratio = |s: f64, ds: f64| {
+            if ds < 0.0 {
+                a = a.min(-s / ds);
+            }
+        };
+        for k in 1..=self.n {
+            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            for i in 0..NX {
+                if self.xmask[i] > 0.0 {
+                    ratio(b.su[i], db.su[i]);
+                    ratio(b.sl[i], db.sl[i]);
+                    ratio(b.lu[i], db.lu[i]);
+                    ratio(b.ll[i], db.ll[i]);
+                }
+            }
+        }
+        for k in 0..self.n {
+            let (b, db) = (&self.ub[k], &self.dub[k]);
+            for i in 0..NU {
+                if self.umask[i] > 0.0 {
+                    ratio(b.su[i], db.su[i]);
+                    ratio(b.sl[i], db.sl[i]);
+                    ratio(b.lu[i], db.lu[i]);
+                    ratio(b.ll[i], db.ll[i]);
+                }
+            }
+        }
+        if self.slack {
+            ratio(self.s_sig, self.ds_sig);
+            ratio(self.l_sig, self.dl_sig);
+        }
+        if self.terminal {
+            a = self.sc.max_step(&self.dsc, a);
+            a = self.lc.max_step(&self.dlc, a);
+        }
+        a
+    }
+
+    /// sᵀλ after a step of `alpha` along the current direction.
+    fn gap_after(&self, alpha: f64) -> f64 {
+        let mut g = 0.0;
+        for k in 1..=self.n {
+            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
+                + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
+        }
+        for k in 0..self.n {
+            let (b, db) = (&self.ub[k], &self.dub[k]);
+            g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
+                + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
+        }
+        if self.slack {
+            g += (self.s_sig + alpha * self.ds_sig) * (self.l_sig + alpha * self.dl_sig);
+        }
+        if self.terminal {
+            g += self
+                .sc
+                .axpy(alpha, &self.dsc)
+                .dot(&self.lc.axpy(alpha, &self.dlc));
+        }
+        g
+    }
+
+    fn take_step(&mut self, alpha: f64) {
+        for k in 0..=self.n {
+            self.x[k] += self.dx[k] * alpha;
+        }
+        for k in 0..self.n {
+            self.u[k] += self.du[k] * alpha;
+            self.nu[k] += self.dnu[k] * alpha;
+        }
+        for k in 1..=self.n {
+            let (b, db) = (&mut self.xb[k], &self.dxb[k]);
+            b.su += db.su * alpha;
+            b.sl += db.sl * alpha;
+            b.lu += db.lu * alpha;
+            b.ll += db.ll * alpha;
+        }
+        for k in 0..self.n {
+            let (b, db) = (&mut self.ub[k], &self.dub[k]);
+            b.su += db.su * alpha;
+            b.sl += db.sl * alpha;
+            b.lu += db.lu * alpha;
+            b.ll += db.ll * alpha;
+        }
+        if self.slack {
+            self.sigma += alpha * self.dsigma;
+            self.s_sig += alpha * self.ds_sig;
+            self.l_sig += alpha * self.dl_sig;
+        }
+        if self.terminal {
+            self.sc = self.sc.axpy(alpha, &self.dsc);
+            self.lc = self.lc.axpy(alpha, &self.dlc);
+        }
+    }
+}
+
+/// x with L Lᵀ x = b, L lower triangular with a positive diagonal.
+fn cholesky_solve<const D: usize>(l: &SMatrix<f64, D, D>, b: &SVector<f64, D>) -> SVector<f64, D> {
+    let mut y = *b;
+    for i in 0..D {
+        for j in 0..i {
+            y[i] -= l[(i, j)] * y[j];
+        }
+        y[i] /= l[(i, i)];
+    }
+    for i in (0..D).rev() {
+        for j in i + 1..D {
+            y[i] -= l[(j, i)] * y[j];
+        }
+        y[i] /= l[(i, i)];
+    }
+    y
+}
+
+/// a / b componentwise, 0 where b is 0 (unbounded components carry s = λ = 0).
+fn safe_div<const D: usize>(a: &SVector<f64, D>, b: &SVector<f64, D>) -> SVector<f64, D> {
+    a.zip_map(b, |x, y| if y == 0.0 { 0.0 } else { x / y })
+}
