@@ -21,5 +21,6 @@ pub mod expr;
 pub mod generate;
 pub mod interval;
 pub mod ir;
+pub mod peers;
 pub mod spec;
 pub mod venv;

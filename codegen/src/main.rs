@@ -41,6 +41,20 @@ enum Cmd {
     Venv,
     /// Print the medians of the last `cargo bench` run (target/criterion) as Markdown tables.
     BenchTable,
+    /// The peer comparison: the paper's OCP 2 and OCP 1 solved by the project and by
+    /// CasADi + IPOPT, Clarabel-Python and OSQP-Python in alternating rounds, the scaling
+    /// in N, memory and a callgrind profile; writes and prints `bench/RESULTS.md`.
+    BenchPeers {
+        /// Rounds (each: the Rust solvers, then the Python ones).
+        #[arg(long, default_value_t = 5)]
+        rounds: usize,
+        /// Passes over the OCP 2 instances per round and solver.
+        #[arg(long, default_value_t = 20)]
+        reps: usize,
+        /// Skip the callgrind profile (it is also skipped, and said so, without valgrind).
+        #[arg(long)]
+        no_profile: bool,
+    },
     /// Everything CI runs: the venv, fmt, clippy, `cargo bench --no-run`, then `cargo test --workspace`.
     Test {
         /// Extra arguments for `cargo test`.
@@ -121,6 +135,11 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Cmd::BenchPeers {
+            rounds,
+            reps,
+            no_profile,
+        } => bench_peers(&paths.root, rounds, reps, !no_profile),
         Cmd::Venv => {
             let py = venv::ensure(&paths.root)?;
             println!("{}", py.display());
@@ -215,6 +234,261 @@ fn count_before(line: &str, what: &str) -> u64 {
 
 /// Criterion medians as Markdown: one table per group, a row per parameter, a column per
 /// function, and the ratio of every other function to the first one.
+/// Runs `cmd`, failing with its stderr; returns its stdout.
+fn output(cmd: &mut Command, what: &str) -> Result<String> {
+    let out = cmd.output().with_context(|| format!("starting {what}"))?;
+    if !out.status.success() {
+        bail!(
+            "{what} failed ({}):\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool) -> Result<()> {
+    use smooth_mpc_codegen::peers::{self, RunInfo, Timing};
+    use std::fmt::Write as _;
+    if rounds == 0 || reps == 0 {
+        bail!("--rounds and --reps must be at least 1");
+    }
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
+    let py = venv::ensure(root)?;
+    eprintln!("==> building the peers example and smpc (release)");
+    output(
+        Command::new(&cargo)
+            .args([
+                "build",
+                "--release",
+                "-p",
+                "smooth-mpc-runtime",
+                "--example",
+                "peers",
+                "--bin",
+                "smpc",
+            ])
+            .current_dir(root),
+        "cargo build",
+    )?;
+    let release = root.join("target").join("release");
+    let peers_bin = release.join("examples").join("peers");
+    let script = root.join("bench").join("peers.py");
+    let dir = root.join("target").join("peers");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let d = dir.display().to_string();
+    output(
+        Command::new(&peers_bin).args(["export", &d]),
+        "peers export",
+    )?;
+    let mut all = Vec::new();
+    for r in 0..rounds {
+        eprintln!("==> round {} of {rounds}: Rust, then Python", r + 1);
+        let (rs, reps_s) = (r.to_string(), reps.to_string());
+        output(
+            Command::new(&peers_bin).args(["time", &d, &rs, &reps_s]),
+            "peers time",
+        )?;
+        output(
+            Command::new(&py)
+                .arg(&script)
+                .args(["time", &d, &rs, &reps_s]),
+            "bench/peers.py time",
+        )?;
+        let mut round: Vec<Timing> = read_json(&dir.join(format!("rust-{r}.json")))?;
+        round.extend(read_json::<Vec<Timing>>(
+            &dir.join(format!("python-{r}.json")),
+        )?);
+        all.push(round);
+    }
+    let rows = peers::aggregate(&all);
+    let bench = root.join("bench");
+    eprintln!("==> scaling in N");
+    output(
+        Command::new(&peers_bin).args(["scaling", &bench.display().to_string(), &reps.to_string()]),
+        "peers scaling",
+    )?;
+    let scaling: Vec<peers::Scaling> = read_json(&bench.join("scaling.json"))?;
+    eprintln!("==> memory");
+    let footprint: serde_json::Value = serde_json::from_str(&output(
+        Command::new(&peers_bin).arg("memory"),
+        "peers memory",
+    )?)?;
+    let rss: serde_json::Value = serde_json::from_str(&output(
+        Command::new(&py).arg(&script).args([
+            "memory",
+            &release.join("smpc").display().to_string(),
+            &dir.join("demo").display().to_string(),
+        ]),
+        "bench/peers.py memory",
+    )?)?;
+    let versions = output(
+        Command::new(&py).arg(&script).arg("versions"),
+        "bench/peers.py versions",
+    )?;
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_owned())
+        })
+        .unwrap_or_else(|| "unknown CPU".to_owned());
+    let info = RunInfo {
+        date: output(
+            Command::new("date").args(["-u", "+%Y-%m-%d %H:%M UTC"]),
+            "date",
+        )
+        .unwrap_or_default()
+        .trim()
+        .to_owned(),
+        cpu,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        versions: versions.trim().to_owned(),
+        rounds,
+        reps,
+        instances: all
+            .first()
+            .and_then(|r| r.iter().find(|t| t.problem == "ocp2"))
+            .map_or(0, |t| t.objectives.len()),
+    };
+    let mut profile_md = String::new();
+    let have_valgrind = Command::new("valgrind")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !profile {
+        profile_md.push_str("Skipped (`--no-profile`).\n");
+    } else if !have_valgrind {
+        eprintln!("==> profile skipped: valgrind is not installed");
+        profile_md.push_str("Skipped: valgrind is not installed on this machine.\n");
+    } else {
+        eprintln!("==> callgrind profiles");
+        for (label, only, toggle) in [
+            (
+                "Clarabel-rs with the controller's settings",
+                "tuned (the controller's) ocp2",
+                "*QpSolver*solve*",
+            ),
+            (
+                "smooth-mpc Riccati IPM",
+                "Riccati IPM ocp2",
+                "*RiccatiSolver*solve*",
+            ),
+        ] {
+            let out_file = dir.join(format!(
+                "callgrind-{}.out",
+                if toggle.contains("Qp") {
+                    "clarabel"
+                } else {
+                    "riccati"
+                }
+            ));
+            output(
+                Command::new("valgrind")
+                    .arg("--tool=callgrind")
+                    .arg(format!("--callgrind-out-file={}", out_file.display()))
+                    .arg(format!("--toggle-collect={toggle}"))
+                    .arg(&peers_bin)
+                    .args(["time", &d, "99", "2", only]),
+                "valgrind",
+            )?;
+            let annotated = output(
+                Command::new("callgrind_annotate")
+                    .arg("--auto=no")
+                    .arg(&out_file),
+                "callgrind_annotate",
+            )?;
+            let top = peers::callgrind_top(&annotated, 6);
+            let _ = writeln!(
+                profile_md,
+                "\n**{label}** (OCP 2, {} instances × 2, instructions in the solve call; `valgrind --tool=callgrind --toggle-collect='{toggle}' target/release/examples/peers time target/peers 99 2 \"{only}\"`):\n\n| function (self cost) | instructions | share |\n|---|---|---|",
+                info.instances
+            );
+            for (f, c, share) in top {
+                let _ = writeln!(
+                    profile_md,
+                    "| `{}` | {c} | {:.1} % |",
+                    f.replace('|', "\\|"),
+                    share * 100.0
+                );
+            }
+        }
+    }
+    let md = results_markdown(&info, &rows, &scaling, &footprint, &rss, &profile_md);
+    let path = bench.join("RESULTS.md");
+    std::fs::write(&path, &md).with_context(|| format!("writing {}", path.display()))?;
+    println!("{md}");
+    eprintln!("wrote {}", path.display());
+    if let Some(r) = rows.iter().find(|r| !r.valid()) {
+        eprintln!(
+            "note: {} on {} did not reach the reference optimum (gap {:?}, {} failures); its time is not reported",
+            r.solver, r.problem, r.gap, r.failures
+        );
+    }
+    Ok(())
+}
+
+fn results_markdown(
+    info: &smooth_mpc_codegen::peers::RunInfo,
+    rows: &[smooth_mpc_codegen::peers::Row],
+    scaling: &[smooth_mpc_codegen::peers::Scaling],
+    footprint: &serde_json::Value,
+    rss: &serde_json::Value,
+    profile: &str,
+) -> String {
+    use smooth_mpc_codegen::peers;
+    use std::fmt::Write as _;
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# smooth-mpc: benchmark results\n\nRegenerated by `cargo xtask bench-peers` (do not edit): {}, {} ({} cores available), peers {}.\n",
+        info.date, info.cpu, info.cores, info.versions
+    );
+    let _ = writeln!(
+        md,
+        "## The paper's problem, side by side\n\nThe {} OCP 2 instances are the QPs the smooth controller solves in the paper's reach run (three-link arm, N = 30, nx = 5, nu = 3, m = 4, no disturbance), exported once (`target/peers/problems.json`); OCP 1 is the nonlinear problem from the initial state (multiple shooting, RK4 with 4 sub-steps, solved from the zero-input rollout). {} rounds, each the Rust solvers then the Python ones, {} passes over the instances per solver and round; a QP solver object is set up once and given value-only updates; the time is the solve call's alone (Python: `time.perf_counter` around it). A time is reported only when the solver solved every instance and its objective is within {:.0e} (relative) of the reference's on each: Clarabel-rs with its defaults (tolerance 1e-8) for the QPs, the project's SQP for OCP 1.\n",
+        info.instances,
+        info.rounds,
+        info.reps,
+        peers::MAX_OBJECTIVE_GAP
+    );
+    md.push_str(&peers::peer_table(rows));
+    md.push_str("\nFormulations: *every state bounded* is OCP 2 as written (the endpoint's ±8 box too); *the controller's* drops the endpoint rows, which cannot be active (‖p‖ ≤ L1 + L2 + L3 = 7.63 < 8; the objective agrees with the all-bounds one, checked above); the *pure QP* drops the terminal cone so that OSQP can take it. Clarabel's settings steps on OCP 2 are the rows from *defaults* through *tuned* (no equilibration, no iterative refinement, tolerance 1e-7: `runtime/src/qp.rs`, `ocp2_settings`); the controller solves OCP 2 with the Riccati solver (`runtime/src/riccati.rs`) and keeps tuned Clarabel as its backup.\n");
+    let _ = writeln!(
+        md,
+        "\n## OCP 2 against the horizon\n\nnx = 5, nu = 3, the `qp` bench's data (`bench/scaling.json`; log-log plot `bench/scaling.png`, `bench/scaling.svg`, dashed: linear growth through the Riccati solver's N = 30 point).\n"
+    );
+    md.push_str(&peers::scaling_table(scaling));
+    let bytes = |v: &serde_json::Value| {
+        v.as_u64().map_or_else(
+            || "-".to_owned(),
+            |b| format!("{:.1} KiB", b as f64 / 1024.0),
+        )
+    };
+    let _ = writeln!(
+        md,
+        "\n## Memory\n\n| what | bytes |\n|---|---|\n| peak resident memory of `smpc demo` (getrusage of the child) | {} |\n| smooth controller's heap after set-up (counting allocator) | {} |\n| … after its first OCP 2 (the Clarabel backup built) | {} |\n| the controller value itself (stack) | {} B |",
+        rss["peak_rss_bytes"].as_u64().map_or_else(
+            || "-".to_owned(),
+            |b| format!("{:.1} MiB", b as f64 / 1048576.0)
+        ),
+        bytes(&footprint["controller_after_setup_bytes"]),
+        bytes(&footprint["controller_after_first_ocp2_bytes"]),
+        footprint["controller_inline_bytes"]
+    );
+    let _ = writeln!(md, "\n## Profile of one OCP 2 solve\n{profile}");
+    md
+}
+
 fn bench_table(dir: &std::path::Path) -> Result<String> {
     use std::collections::BTreeMap;
     use std::fmt::Write as _;

@@ -1,15 +1,18 @@
-//! QP fill + update (specialised `qp_layout!` vs the run-time assembler) and the warm
-//! Clarabel solve of OCP 2, for the paper's problem (nx = 5, nu = 3, N = 30, m = 4) and
-//! for N = 10, 30, 100, 300, 1000.
+//! QP fill + update (specialised `qp_layout!` vs the run-time assembler) and one OCP 2
+//! solve — the warm Clarabel solver with its defaults and with the controller's settings
+//! (initial cone), and the Riccati solver (initial equality, as the controller uses it) —
+//! for the paper's problem (nx = 5, nu = 3, N = 30, m = 4) and for N = 10, 30, 100, 300,
+//! 1000.
 //!
 //! `cargo bench -p smooth-mpc-runtime --bench qp`
 
 use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use nalgebra::{SMatrix, SVector};
 use smooth_mpc_runtime::qp::{self, Ocp2Data, QpSolver, QpStatus};
 use smooth_mpc_runtime::qp_layout;
+use smooth_mpc_runtime::riccati::{RiccatiSettings, RiccatiSolver};
+use smooth_mpc_tests::arm::straight_arm_data;
 
 qp_layout! { name = Qp10, nx = 5, nu = 3, horizon = 10, m = 4, state_bounds = [2, 3, 4], initial = cone }
 qp_layout! { name = Qp30, nx = 5, nu = 3, horizon = 30, m = 4, state_bounds = [2, 3, 4], initial = cone }
@@ -17,45 +20,10 @@ qp_layout! { name = Qp100, nx = 5, nu = 3, horizon = 100, m = 4, state_bounds = 
 qp_layout! { name = Qp300, nx = 5, nu = 3, horizon = 300, m = 4, state_bounds = [2, 3, 4], initial = cone }
 qp_layout! { name = Qp1000, nx = 5, nu = 3, horizon = 1000, m = 4, state_bounds = [2, 3, 4], initial = cone }
 
-/// The paper's arm linearised along a straight configuration: dx = B u, p driven by θ̇.
-fn data(n: usize, step: usize) -> Ocp2Data<5, 3> {
-    let mut d = Ocp2Data::<5, 3>::new(n);
-    let dt = 0.1;
-    let s = 1e-3 * step as f64;
-    let (l1, l3) = (5f64.sqrt(), 10f64.sqrt());
-    for k in 0..n {
-        let th = [2.68 + s, 2.03, 0.32];
-        let lens = [l1, l1, l3];
-        d.a[k] = SMatrix::identity();
-        d.b[k] = SMatrix::from_fn(|i, j| match i {
-            0 => -dt * lens[j] * th[j].sin(),
-            1 => dt * lens[j] * th[j].cos(),
-            _ if i == j + 2 => dt,
-            _ => 0.0,
-        });
-        d.u_min[k] = SVector::repeat(-std::f64::consts::PI / 16.0);
-        d.u_max[k] = SVector::repeat(std::f64::consts::PI / 16.0);
-    }
-    for k in 0..=n {
-        d.x_ref[k] = SVector::from([2.0, 6.0, 0.0, 0.0, 0.0]);
-        d.x_min[k] = SVector::from([-8.0, -8.0, 1.58, 0.01, 0.01]);
-        d.x_max[k] = SVector::from([8.0, 8.0, 3.13, 3.13, 1.56]);
-    }
-    d.q = SVector::from([0.1, 0.1, 0.0, 0.0, 0.0]);
-    d.r = SVector::repeat(0.01);
-    d.terminal_p = SMatrix::from_diagonal(&SVector::from([1.0, 1.0, 1e-3, 1e-3, 1e-3]));
-    d.terminal_factor = SMatrix::from_diagonal(&d.terminal_p.diagonal().map(f64::sqrt));
-    d.eps = 0.5;
-    d.x_hat = SVector::from([0.0, 4.0, 2.6779, 2.0344, 0.3218]);
-    d.r_init = 0.02;
-    d.slack_weight = 100.0;
-    d
-}
-
 macro_rules! sizes {
     ($c:expr, $($ty:ident = $n:literal),*) => {$(
         {
-            let ds: Vec<Ocp2Data<5, 3>> = (0..8).map(|i| data($n, i)).collect();
+            let ds: Vec<Ocp2Data<5, 3>> = (0..8).map(|i| straight_arm_data($n, i)).collect();
             let mut layout = $ty::new();
             layout.fill(&ds[0]);
             let mut solver = QpSolver::new(&layout, qp::default_settings()).expect("solver");
@@ -82,6 +50,25 @@ macro_rules! sizes {
                     layout.fill(&ds[i]);
                     solver.update(&layout).expect("update");
                     black_box(solver.solve())
+                })
+            });
+            let mut tuned = QpSolver::new(&layout, qp::ocp2_settings()).expect("solver");
+            $c.benchmark_group("solve").bench_function(BenchmarkId::new("clarabel_tuned", $n), |b| {
+                b.iter(|| {
+                    i = (i + 1) % ds.len();
+                    layout.fill(&ds[i]);
+                    tuned.update(&layout).expect("update");
+                    black_box(tuned.solve())
+                })
+            });
+            let mut structure_eq = structure.clone();
+            structure_eq.initial_cone = false;
+            let mut riccati = RiccatiSolver::<5, 3>::new(&structure_eq, RiccatiSettings::default()).expect("structure");
+            assert!(riccati.solve(&ds[0]).solved(), "N = {}", $n);
+            $c.benchmark_group("solve").bench_function(BenchmarkId::new("riccati", $n), |b| {
+                b.iter(|| {
+                    i = (i + 1) % ds.len();
+                    black_box(riccati.solve(&ds[i]))
                 })
             });
         }

@@ -8,6 +8,8 @@
 //!   writes the times and objectives to `DIR/rust-ROUND.json`.
 //! - `peers memory`: the smooth controller's heap bytes after set-up and its first OCP 2,
 //!   as JSON on stdout.
+//! - `peers scaling DIR REPS`: OCP 2 solve time against the horizon, `DIR/scaling.json` and
+//!   the log-log plot `DIR/scaling.png/.svg`.
 //!
 //! Times are of the solve call alone, after a value-only update of the warm solver object
 //! (the update and the QP fill are benchmarked by `cargo bench --bench qp`).
@@ -152,11 +154,13 @@ impl Qp {
 }
 
 /// OCP 1 (Eq. 9–10) of the paper's arm from its initial state, as data for an NLP solver:
-/// multiple shooting with `substeps` RK4 steps per sample of the model in `model_py`.
+/// multiple shooting with `substeps` RK4 steps per sample of the model in `model_py` (the
+/// keys `bench/ocp1_casadi.py` reads).
 #[derive(Serialize, Deserialize)]
 struct Ocp1 {
     model_py: String,
-    parameters: Vec<(String, f64)>,
+    params: std::collections::BTreeMap<String, f64>,
+    #[serde(rename = "N")]
     n: usize,
     dt: f64,
     substeps: usize,
@@ -164,7 +168,9 @@ struct Ocp1 {
     x_ref: Vec<Vec<f64>>,
     q: Vec<f64>,
     r: Vec<f64>,
+    #[serde(rename = "P")]
     terminal_p: Vec<Vec<f64>>,
+    #[serde(rename = "L")]
     terminal_factor: Vec<Vec<f64>>,
     eps: f64,
     slack_weight: f64,
@@ -248,7 +254,7 @@ fn export(dir: &Path) -> Result<()> {
     let params = arm::Params::NOMINAL;
     let ocp1 = Ocp1 {
         model_py: model_py.display().to_string(),
-        parameters: arm::PARAM_NAMES
+        params: arm::PARAM_NAMES
             .iter()
             .map(|n| n.to_string())
             .zip([params.l1, params.l2, params.l3])
@@ -473,6 +479,107 @@ fn write_timings(dir: &Path, round: usize, out: &[Timing]) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// One scaling measurement: the median solve time of `solver` at horizon `n`.
+#[derive(Serialize, Deserialize)]
+struct Scaling {
+    solver: String,
+    n: usize,
+    median_s: f64,
+    mean_iterations: f64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// OCP 2 solve time against the horizon N = 10 … 1000 (nx = 5, nu = 3; the data of the
+/// `qp` criterion bench), for the Riccati solver and Clarabel (defaults and tuned):
+/// `DIR/scaling.json` and the log-log plot `DIR/scaling.png/.svg`.
+fn scaling(dir: &Path, reps: usize) -> Result<()> {
+    let mut rows = Vec::new();
+    for n in [10, 30, 100, 300, 1000] {
+        let ds: Vec<Ocp2Data<5, 3>> = (0..8).map(|i| fixtures::straight_arm_data(n, i)).collect();
+        let mut s = structure("ocp2");
+        s.n = n;
+        let mut riccati = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default())?;
+        let (mut times, mut iters) = (Vec::new(), 0u32);
+        for rep in 0..reps {
+            for d in &ds {
+                let start = Instant::now();
+                let status = riccati.solve(d);
+                times.push(start.elapsed().as_secs_f64());
+                if !status.solved() {
+                    bail!("Riccati at N = {n}: {status:?}");
+                }
+                if rep == 0 {
+                    iters += riccati.iterations();
+                }
+            }
+        }
+        rows.push(Scaling {
+            solver: "smooth-mpc Riccati IPM".to_owned(),
+            n,
+            median_s: median(&mut times),
+            mean_iterations: f64::from(iters) / ds.len() as f64,
+        });
+        let qps = ds
+            .iter()
+            .map(|d| qp::assemble(&s, d))
+            .collect::<Result<Vec<_>, _>>()?;
+        for (name, settings) in [
+            ("clarabel-rs tuned (the controller's)", qp::ocp2_settings()),
+            ("clarabel-rs defaults", qp::default_settings()),
+        ] {
+            let mut solver = QpSolver::new(&qps[0], settings)?;
+            let (mut times, mut iters) = (Vec::new(), 0u32);
+            for rep in 0..reps.div_ceil(4).max(2) {
+                for qp in &qps {
+                    solver.update(qp)?;
+                    let start = Instant::now();
+                    let status = solver.solve();
+                    times.push(start.elapsed().as_secs_f64());
+                    if status != QpStatus::Solved {
+                        bail!("{name} at N = {n}: {status:?}");
+                    }
+                    if rep == 0 {
+                        iters += solver.iterations();
+                    }
+                }
+            }
+            rows.push(Scaling {
+                solver: name.to_owned(),
+                n,
+                median_s: median(&mut times),
+                mean_iterations: f64::from(iters) / qps.len() as f64,
+            });
+        }
+    }
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join("scaling.json");
+    std::fs::write(&path, serde_json::to_string(&rows)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for r in &rows {
+        match series.iter_mut().find(|(name, _)| *name == r.solver) {
+            Some((_, p)) => p.push((r.n as f64, r.median_s * 1e6)),
+            None => series.push((r.solver.clone(), vec![(r.n as f64, r.median_s * 1e6)])),
+        }
+    }
+    smooth_mpc_runtime::plot::write_loglog(
+        dir,
+        "scaling",
+        "OCP 2 solve time vs horizon (nx = 5, nu = 3), median",
+        "horizon N",
+        "solve time [µs]",
+        &series,
+        series
+            .first()
+            .and_then(|(_, p)| p.iter().copied().find(|q| q.0 == 30.0)),
+    )?;
+    Ok(())
+}
+
 /// Heap bytes the smooth controller holds after set-up and after its first OCP 2 (which
 /// builds the Clarabel solver), and what one more closed-loop run allocates net.
 fn memory() -> Result<()> {
@@ -519,6 +626,9 @@ fn main() -> Result<()> {
             only.first().copied(),
         ),
         ["memory"] => memory(),
-        _ => bail!("usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory"),
+        ["scaling", dir, reps] => scaling(Path::new(dir), reps.parse().context("REPS")?),
+        _ => bail!(
+            "usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory | peers scaling DIR REPS"
+        ),
     }
 }

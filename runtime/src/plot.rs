@@ -540,3 +540,102 @@ fn write_xy(
     ));
     Ok(written)
 }
+
+/// A log-log plot `<name>.png/.svg` of each series' (x, y) points (positive values), with
+/// a dashed line ∝ x through `reference` (when given): the linear-growth reference a
+/// scaling plot is read against.
+///
+/// # Errors
+/// [`PlotError`] naming the font or the file.
+pub fn write_loglog(
+    dir: &Path,
+    name: &str,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+    reference: Option<(f64, f64)>,
+) -> Result<Vec<PathBuf>, PlotError> {
+    check_font()?;
+    let mut written = Vec::new();
+    fn draw<DB: DrawingBackend>(
+        root: DrawingArea<DB, Shift>,
+        title: &str,
+        x_desc: &str,
+        y_desc: &str,
+        series: &[(String, Vec<(f64, f64)>)],
+        reference: Option<(f64, f64)>,
+    ) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let pts = || series.iter().flat_map(|(_, p)| p.iter().copied());
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let (x0, x1) = pts()
+            .map(|p| p.0)
+            .filter(|v| positive(*v))
+            .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+        let (y0, y1) = pts()
+            .map(|p| p.1)
+            .filter(|v| positive(*v))
+            .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+        let (x0, x1) = if x0 < x1 {
+            (x0 / 1.3, x1 * 1.3)
+        } else {
+            (1.0, 10.0)
+        };
+        let (y0, y1) = if y0 < y1 {
+            (y0 / 2.0, y1 * 2.0)
+        } else {
+            (1.0, 10.0)
+        };
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 18))
+            .margin(8)
+            .x_label_area_size(36)
+            .y_label_area_size(72)
+            .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 13))
+            .draw()?;
+        for (i, (label, p)) in series.iter().enumerate() {
+            let c = COLORS[i % COLORS.len()];
+            let p: Vec<(f64, f64)> = p
+                .iter()
+                .copied()
+                .filter(|&(x, y)| positive(x) && positive(y))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(p.clone(), c.stroke_width(2)))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            chart.draw_series(p.iter().map(|&q| Circle::new(q, 4, c.filled())))?;
+        }
+        if let Some((px, py)) = reference {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(x0, py * x0 / px), (x1, py * x1 / px)],
+                    6,
+                    4,
+                    BLACK.mix(0.6).stroke_width(1),
+                ))?
+                .label("∝ N (linear growth)")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()?;
+        root.present()
+    }
+    render!(dir, name, SIZE, written, |root| draw(
+        root, title, x_desc, y_desc, series, reference
+    ));
+    Ok(written)
+}

@@ -674,13 +674,14 @@ pub fn default_settings() -> DefaultSettings<f64> {
         .unwrap_or_default()
 }
 
-/// Duality-gap and feasibility tolerance of OCP 2 in the control loop (Clarabel's default
-/// is 1e-8). A bound met to 1e-6 is met: every tightened bound of Eq. 32d has a margin of
-/// the tube radius (> 1e-3 for both models) to the real one, and the objective is then
-/// within 1e-7 relative of the 1e-8 solve (`cargo xtask bench-peers` checks it per solve).
-pub const OCP2_TOLERANCE: f64 = 1e-6;
+/// Duality-gap and feasibility tolerance of OCP 2 when Clarabel solves it (the Riccati
+/// solver's backup; Clarabel's default is 1e-8). A bound met to 1e-7 is met: every
+/// tightened bound of Eq. 32d keeps a margin of the tube radius to the real one. At 1e-6
+/// the objective strays 1.4e-6 (relative) from the 1e-8 solve; at 1e-7 it stays within
+/// the 1e-6 that `cargo xtask bench-peers` checks per solve.
+pub const OCP2_TOLERANCE: f64 = 1e-7;
 
-/// Clarabel settings of OCP 2 in the control loop: [`default_settings`] without
+/// Clarabel settings of OCP 2 (the backup solve): [`default_settings`] without
 /// equilibration (the QP is built in scaled units already: it costs a pass over the data
 /// and more iterations here), without iterative refinement (about 40 % of a solve; the
 /// regularised LDLᵀ is accurate enough at [`OCP2_TOLERANCE`]), and that tolerance.

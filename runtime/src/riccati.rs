@@ -19,7 +19,9 @@
 //! (N Cholesky factorisations of nu × nu) solves it exactly, instead of a sparse LDLᵀ of
 //! the whole KKT matrix. Everything is preallocated in [`RiccatiSolver::new`]; a solve
 //! allocates nothing and never panics (non-finite data or a non-positive pivot is a
-//! [`RiccatiStatus::NumericalError`]).
+//! [`RiccatiStatus::NumericalError`]). The steps of an iteration are `#[inline(never)]`,
+//! so that a profile (`cargo xtask bench-peers`) names them; each is a pass over all
+//! stages, so the call costs nothing measurable.
 
 #![allow(non_snake_case)]
 
@@ -577,6 +579,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// The start: the zero-input rollout (dynamics met), slacks moved inside their cones
     /// by at least 1, multipliers at the cones' identity elements.
+    #[inline(never)]
     fn initialise(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
         self.x[0] = d.x_hat;
@@ -632,6 +635,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// Residuals r_p (dynamics), r_d (stationarity), the inequality residual folded into
     /// r_p's norm, and the gap sᵀλ. Returns (‖r_p‖∞, ‖r_d‖∞, sᵀλ).
+    #[inline(never)]
     fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64) {
         let n = self.n;
         let mut res_p: f64 = 0.0;
@@ -697,6 +701,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         (res_p, res_d, gap)
     }
 
+    #[inline(never)]
     fn scaling(&mut self) -> bool {
         if self.terminal {
             if self.sc.det() <= 0.0 || self.lc.det() <= 0.0 || self.sc.t <= 0.0 || self.lc.t <= 0.0
@@ -709,6 +714,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         true
     }
 
+    #[inline(never)]
     fn affine_targets(&mut self) {
         for k in 1..=self.n {
             let b = &self.xb[k];
@@ -727,6 +733,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
     }
 
+    #[inline(never)]
     fn combined_targets(&mut self, target: f64) {
         for k in 1..=self.n {
             let (b, db) = (&self.xb[k], &self.dxb[k]);
@@ -755,6 +762,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// Factorises the Newton system of the current iterate: the reduced Hessian (the
     /// cost's plus GᵀW⁻²G) and its Riccati recursion, shared by predictor and corrector.
+    #[inline(never)]
     fn factor(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
         // A box row with G = ±e_i adds W⁻² = λ/s to the diagonal.
@@ -826,6 +834,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// The Newton direction for the current targets r_c on the factorised system: the
     /// reduced gradient, the vector half of the Riccati recursion, then Δs, Δλ.
+    #[inline(never)]
     fn direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
         // Reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d); for a box row W⁻²(r_i + W d) =
@@ -906,6 +915,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// Δν_{k−1} = 2QΔx_k + r_d,k + GᵀΔλ_k + A_kᵀΔν_k. Equal to P_kΔx_k + p_k in exact
     /// arithmetic, but without P's λ/s ≈ λ²/μ entries, which near convergence would cost
     /// all the digits of ν.
+    #[inline(never)]
     fn multipliers(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         let b = &self.dxb[n];
@@ -922,6 +932,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     }
 
     /// Δs = −r_i − GΔz and Δλ = W⁻²(GΔz + r_i + W d) for every inequality.
+    #[inline(never)]
     fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         for k in 1..=n {
@@ -977,6 +988,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     }
 
     /// The largest step ≤ `cap` that keeps every s and λ in its cone.
+    #[inline(never)]
     fn max_step(&self, cap: f64) -> f64 {
         let mut a = cap;
         let mut ratio = |s: f64, ds: f64| {
@@ -1018,6 +1030,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     }
 
     /// sᵀλ after a step of `alpha` along the current direction.
+    #[inline(never)]
     fn gap_after(&self, alpha: f64) -> f64 {
         let mut g = 0.0;
         for k in 1..=self.n {
@@ -1042,6 +1055,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         g
     }
 
+    #[inline(never)]
     fn take_step(&mut self, alpha: f64) {
         for k in 0..=self.n {
             self.x[k] += self.dx[k] * alpha;

@@ -130,7 +130,7 @@ pub fn spectral<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
 /// Fixtures of the paper's arm with the paper's parameters (δ = 0.1, N = 30, m = 4), shared
 /// by the closed-loop, real-time and allocation tests and the benches.
 pub mod arm {
-    use nalgebra::SVector;
+    use nalgebra::{SMatrix, SVector};
     use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
     use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
     use smooth_mpc_runtime::ocp::Ocp1Settings;
@@ -205,5 +205,41 @@ pub mod arm {
                 .unwrap_or_else(|e| panic!("an undisturbed run stays finite: {e}"));
         }
         out
+    }
+
+    /// OCP 2 data of horizon `n` for the paper's arm linearised along a fixed configuration
+    /// (dx = B u, p driven by θ̇), varied by `step`: the scaling benchmarks' problem.
+    pub fn straight_arm_data(n: usize, step: usize) -> smooth_mpc_runtime::qp::Ocp2Data<5, 3> {
+        let mut d = smooth_mpc_runtime::qp::Ocp2Data::<5, 3>::new(n);
+        let dt = 0.1;
+        let s = 1e-3 * step as f64;
+        let (l1, l3) = (5f64.sqrt(), 10f64.sqrt());
+        for k in 0..n {
+            let th = [2.68 + s, 2.03, 0.32];
+            let lens = [l1, l1, l3];
+            d.a[k] = SMatrix::identity();
+            d.b[k] = SMatrix::from_fn(|i, j| match i {
+                0 => -dt * lens[j] * th[j].sin(),
+                1 => dt * lens[j] * th[j].cos(),
+                _ if i == j + 2 => dt,
+                _ => 0.0,
+            });
+            d.u_min[k] = SVector::repeat(-std::f64::consts::PI / 16.0);
+            d.u_max[k] = SVector::repeat(std::f64::consts::PI / 16.0);
+        }
+        for k in 0..=n {
+            d.x_ref[k] = SVector::from([2.0, 6.0, 0.0, 0.0, 0.0]);
+            d.x_min[k] = SVector::from([-8.0, -8.0, 1.58, 0.01, 0.01]);
+            d.x_max[k] = SVector::from([8.0, 8.0, 3.13, 3.13, 1.56]);
+        }
+        d.q = SVector::from([0.1, 0.1, 0.0, 0.0, 0.0]);
+        d.r = SVector::repeat(0.01);
+        d.terminal_p = SMatrix::from_diagonal(&SVector::from([1.0, 1.0, 1e-3, 1e-3, 1e-3]));
+        d.terminal_factor = SMatrix::from_diagonal(&d.terminal_p.diagonal().map(f64::sqrt));
+        d.eps = 0.5;
+        d.x_hat = SVector::from([0.0, 4.0, 2.6779, 2.0344, 0.3218]);
+        d.r_init = 0.02;
+        d.slack_weight = 100.0;
+        d
     }
 }

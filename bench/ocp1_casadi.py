@@ -1,0 +1,94 @@
+"""OCP 1 (Eq. 9-10) as CasADi + IPOPT users write it: multiple shooting with RK4 sub-steps
+of the model's own `model.py`, exact Hessians, IPOPT with MUMPS.
+
+Shared by `bench/peers.py` (the peer benchmark) and `runtime/tests/python/ocp1_ipopt.py`
+(the SQP-vs-IPOPT test). The problem is a JSON object with keys model_py, params (name ->
+value), dt, substeps, N, x0, x_ref, x_min, x_max, u_min, u_max, q, r, P, L, eps,
+slack_weight and, optionally, state_bounds (the indices of bounded states; default all).
+"""
+
+import importlib.util
+import types
+
+import casadi as ca
+
+
+def build(req, ipopt_options=None):
+    """Returns (solve, unpack): solve() runs IPOPT from the zero-input rollout and returns
+    the raw result and the solver's stats; unpack(result) gives (cost, X, U, sigma)."""
+    spec = importlib.util.spec_from_file_location("model", req["model_py"])
+    model = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model)
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    p = types.SimpleNamespace(**req["params"])
+    f = ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+    h = req["dt"] / req["substeps"]
+
+    def step(x, u):
+        for _ in range(req["substeps"]):
+            k1 = f(x, u)
+            k2 = f(x + 0.5 * h * k1, u)
+            k3 = f(x + 0.5 * h * k2, u)
+            k4 = f(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    X = ca.SX.sym("X", nx, n + 1)
+    U = ca.SX.sym("U", nu, n)
+    sig = ca.SX.sym("sigma")
+    Q, R = ca.diag(req["q"]), ca.diag(req["r"])
+    P, L = ca.DM(req["P"]), ca.DM(req["L"])
+    ref = [ca.DM(r) for r in req["x_ref"]]
+    cost = 0
+    for k in range(n):
+        e = X[:, k] - ref[k]
+        cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[:, k].T, R, U[:, k]])
+    e = X[:, n] - ref[n]
+    cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
+    g = [X[:, k + 1] - step(X[:, k], U[:, k]) for k in range(n)]
+    le = ca.mtimes(L, X[:, n] - ref[n])
+    g.append(ca.dot(le, le) - (req["eps"] + sig) ** 2)
+    w = ca.vertcat(ca.vec(X), ca.vec(U), sig)
+    bounded = req.get("state_bounds", list(range(nx)))
+    inf = float("inf")
+    lbx, ubx = [], []
+    for k in range(n + 1):
+        for i in range(nx):
+            if k == 0:
+                lo = hi = req["x0"][i]
+            elif i in bounded:
+                lo, hi = req["x_min"][k][i], req["x_max"][k][i]
+            else:
+                lo, hi = -inf, inf
+            lbx.append(lo)
+            ubx.append(hi)
+    for k in range(n):
+        lbx += list(req["u_min"][k])
+        ubx += list(req["u_max"][k])
+    lbx.append(0.0)
+    ubx.append(inf)
+    lbg = [0.0] * (nx * n) + [-inf]
+    ubg = [0.0] * (nx * n) + [0.0]
+    opts = {"print_level": 0, "sb": "yes"}
+    opts.update(ipopt_options or {})
+    solver = ca.nlpsol("ocp1", "ipopt", {"x": w, "f": cost, "g": ca.vertcat(*g)}, {"print_time": False, "ipopt": opts})
+    # The zero-input rollout (the SQP's cold start).
+    x = ca.DM(req["x0"])
+    guess_x = [x]
+    for _ in range(n):
+        x = step(x, ca.DM.zeros(nu))
+        guess_x.append(x)
+    w0 = ca.vertcat(ca.vec(ca.horzcat(*guess_x)), ca.DM.zeros(nu * n), 0.0)
+
+    def solve():
+        res = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        return res, solver.stats()
+
+    def unpack(res):
+        wv = res["x"].full().ravel()
+        xv = wv[: nx * (n + 1)].reshape((n + 1, nx))
+        uv = wv[nx * (n + 1) : nx * (n + 1) + nu * n].reshape((n, nu))
+        return float(res["f"]), xv, uv, float(wv[-1])
+
+    return solve, unpack

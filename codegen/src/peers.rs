@@ -1,0 +1,417 @@
+//! `cargo xtask bench-peers`: the aggregation and the Markdown report of the peer
+//! comparison (the measurements are made by `runtime/examples/peers.rs` and
+//! `bench/peers.py`; the xtask runs them in alternating rounds, see `bench/README.md`).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use serde::Deserialize;
+
+/// Relative objective gap to the reference above which a time is not reported.
+pub const MAX_OBJECTIVE_GAP: f64 = 1e-6;
+
+/// One solver's results on one problem set in one round (what both halves write).
+#[derive(Debug, Clone, Deserialize)]
+pub struct Timing {
+    /// Solver and its settings.
+    pub solver: String,
+    /// Problem set: `ocp2_all_bounds`, `ocp2`, `ocp2_qp` or `ocp1`.
+    pub problem: String,
+    /// Solve times [s].
+    pub times: Vec<f64>,
+    /// Objective per instance.
+    pub objectives: Vec<f64>,
+    /// Iterations per instance.
+    pub iterations: Vec<u32>,
+    /// Instances not solved.
+    pub failures: usize,
+}
+
+/// One line of the report: a solver on a problem set, over all rounds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Solver.
+    pub solver: String,
+    /// Problem set.
+    pub problem: String,
+    /// Median solve time over every solve of every round [s].
+    pub median_s: f64,
+    /// Solves timed.
+    pub samples: usize,
+    /// Mean iterations per instance.
+    pub iterations: f64,
+    /// Instances not solved (any round).
+    pub failures: usize,
+    /// Largest relative objective gap to the reference over the instances (None for the
+    /// reference itself or when the instance counts differ).
+    pub gap: Option<f64>,
+}
+
+impl Row {
+    /// The time may be reported: every instance solved, at the reference's optimum.
+    pub fn valid(&self) -> bool {
+        self.failures == 0 && self.gap.is_none_or(|g| g <= MAX_OBJECTIVE_GAP)
+    }
+}
+
+/// The reference (solver, problem) each problem set's objectives are checked against:
+/// Clarabel-rs with its defaults (tolerance 1e-8) for the QPs — the all-bounds
+/// formulation has the same optimum as `ocp2`, which checks that the dropped rows were
+/// inactive — and the project's SQP for OCP 1.
+pub fn reference(problem: &str) -> (&'static str, &'static str) {
+    match problem {
+        "ocp2_qp" => ("clarabel-rs defaults", "ocp2_qp"),
+        "ocp1" => ("smooth-mpc SQP (Clarabel QPs)", "ocp1"),
+        _ => ("clarabel-rs defaults", "ocp2"),
+    }
+}
+
+/// Merges the rounds (times of the same solver and problem pooled, objectives and
+/// iterations from the first round) and checks each against its reference.
+pub fn aggregate(rounds: &[Vec<Timing>]) -> Vec<Row> {
+    let mut merged: Vec<Timing> = Vec::new();
+    for t in rounds.iter().flatten() {
+        match merged
+            .iter_mut()
+            .find(|m| m.solver == t.solver && m.problem == t.problem)
+        {
+            Some(m) => {
+                m.times.extend_from_slice(&t.times);
+                m.failures += t.failures;
+            }
+            None => merged.push(t.clone()),
+        }
+    }
+    let objectives: BTreeMap<(String, String), Vec<f64>> = merged
+        .iter()
+        .map(|m| ((m.solver.clone(), m.problem.clone()), m.objectives.clone()))
+        .collect();
+    merged
+        .into_iter()
+        .map(|m| {
+            let (rs, rp) = reference(&m.problem);
+            let gap = if m.solver == rs && m.problem == rp {
+                None
+            } else {
+                objectives
+                    .get(&(rs.to_owned(), rp.to_owned()))
+                    .filter(|r| r.len() == m.objectives.len())
+                    .map(|r| {
+                        r.iter()
+                            .zip(&m.objectives)
+                            .map(|(a, b)| (a - b).abs() / a.abs().max(1.0))
+                            .fold(0.0, f64::max)
+                    })
+                    .or(Some(f64::INFINITY))
+            };
+            let mut times = m.times.clone();
+            times.sort_by(f64::total_cmp);
+            Row {
+                median_s: times.get(times.len() / 2).copied().unwrap_or(f64::NAN),
+                samples: times.len(),
+                iterations: m.iterations.iter().map(|&i| f64::from(i)).sum::<f64>()
+                    / m.iterations.len().max(1) as f64,
+                failures: m.failures,
+                gap,
+                solver: m.solver,
+                problem: m.problem,
+            }
+        })
+        .collect()
+}
+
+/// A duration in µs or ms.
+pub fn fmt_time(s: f64) -> String {
+    if !s.is_finite() {
+        "-".to_owned()
+    } else if s >= 1.0 {
+        format!("{s:.2} s")
+    } else if s >= 1e-3 {
+        format!("{:.2} ms", s * 1e3)
+    } else {
+        format!("{:.1} µs", s * 1e6)
+    }
+}
+
+/// The largest self costs of a callgrind profile, merged by function over the source
+/// files their code was inlined from: (function, instructions, share of the total).
+pub fn callgrind_top(annotate_output: &str, top: usize) -> Vec<(String, u64, f64)> {
+    let mut total = 0u64;
+    let mut by: BTreeMap<String, u64> = BTreeMap::new();
+    for line in annotate_output.lines() {
+        let line = line.trim();
+        let Some((count, rest)) = line.split_once(' ') else {
+            continue;
+        };
+        let Ok(count) = count.replace(',', "").parse::<u64>() else {
+            continue;
+        };
+        let Some((_, name)) = rest.split_once(')') else {
+            continue;
+        };
+        let name = name.trim();
+        if name.starts_with("PROGRAM TOTALS") {
+            total = count;
+            continue;
+        }
+        if name.starts_with("events annotated") || name.starts_with('<') {
+            continue;
+        }
+        let function = name.split_once(':').map_or(name, |(_, f)| f);
+        let function = function.split(" [").next().unwrap_or(function).trim();
+        // Call counts ("(800x)") are not part of the name.
+        let function = match function.rsplit_once(" (") {
+            Some((f, count)) if count.ends_with("x)") => f,
+            _ => function,
+        };
+        *by.entry(function.to_owned()).or_default() += count;
+    }
+    let mut v: Vec<(String, u64, f64)> = by
+        .into_iter()
+        .map(|(f, c)| {
+            let share = if total > 0 {
+                c as f64 / total as f64
+            } else {
+                0.0
+            };
+            (f, c, share)
+        })
+        .collect();
+    v.sort_by_key(|e| std::cmp::Reverse(e.1));
+    v.truncate(top);
+    v
+}
+
+/// The machine and the run, for the report's header.
+#[derive(Debug, Clone, Default)]
+pub struct RunInfo {
+    /// `date -u` of the run.
+    pub date: String,
+    /// CPU model (/proc/cpuinfo).
+    pub cpu: String,
+    /// Cores the process may use.
+    pub cores: usize,
+    /// Peer versions (JSON object from `peers.py versions`).
+    pub versions: String,
+    /// Rounds and passes per round.
+    pub rounds: usize,
+    /// Passes over the instances per round.
+    pub reps: usize,
+    /// OCP 2 instances per problem set.
+    pub instances: usize,
+}
+
+/// Problem sets as the report names them.
+fn problem_name(p: &str) -> &str {
+    match p {
+        "ocp2_all_bounds" => "OCP 2, every state bounded",
+        "ocp2" => "OCP 2 (the controller's)",
+        "ocp2_qp" => "OCP 2 without terminal cone (pure QP)",
+        "ocp1" => "OCP 1 (nonlinear, from x₀)",
+        other => other,
+    }
+}
+
+/// The peer table: every row, its median, iterations, objective gap, and the ratio to
+/// the project's solve of the same problem (the Riccati solver for OCP 2, the SQP for
+/// OCP 1) and to the controller's OCP 2 solve.
+pub fn peer_table(rows: &[Row]) -> String {
+    let project = |problem: &str| {
+        let solver = if problem == "ocp1" {
+            "smooth-mpc SQP (Clarabel QPs)"
+        } else {
+            "smooth-mpc Riccati IPM"
+        };
+        rows.iter()
+            .find(|r| r.solver == solver && r.problem == problem && r.valid())
+            .map(|r| r.median_s)
+    };
+    let controller = project("ocp2");
+    let mut out = String::from(
+        "| problem | solver | median solve | iterations | objective gap | × the project on this problem | × the controller's OCP 2 |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let gap = match r.gap {
+            None => "reference".to_owned(),
+            Some(g) if g.is_finite() => format!("{g:.1e}"),
+            Some(_) => "n/a".to_owned(),
+        };
+        let (time, ratio, vs_ctrl) = if r.valid() {
+            let ratio = |base: Option<f64>| {
+                base.map_or_else(|| "-".to_owned(), |b| format!("{:.1}", r.median_s / b))
+            };
+            (
+                fmt_time(r.median_s),
+                ratio(project(&r.problem)),
+                ratio(controller),
+            )
+        } else {
+            (
+                format!("not reported ({} failed, gap {gap})", r.failures),
+                "-".to_owned(),
+                "-".to_owned(),
+            )
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {time} | {:.1} | {gap} | {ratio} | {vs_ctrl} |",
+            problem_name(&r.problem),
+            r.solver,
+            r.iterations
+        );
+    }
+    out
+}
+
+/// One scaling measurement (from `peers scaling`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct Scaling {
+    /// Solver.
+    pub solver: String,
+    /// Horizon.
+    pub n: usize,
+    /// Median solve time [s].
+    pub median_s: f64,
+    /// Mean iterations.
+    pub mean_iterations: f64,
+}
+
+/// The scaling table: time per solver and N, and the growth from N = 30 to N = 1000
+/// against the horizon's growth (≤ 1 is at most linear).
+pub fn scaling_table(rows: &[Scaling]) -> String {
+    let mut solvers: Vec<&str> = Vec::new();
+    for r in rows {
+        if !solvers.contains(&r.solver.as_str()) {
+            solvers.push(&r.solver);
+        }
+    }
+    let mut ns: Vec<usize> = rows.iter().map(|r| r.n).collect();
+    ns.sort_unstable();
+    ns.dedup();
+    let get = |s: &str, n: usize| rows.iter().find(|r| r.solver == s && r.n == n);
+    let mut out = String::from("| N |");
+    for s in &solvers {
+        let _ = write!(out, " {s} (iterations) |");
+    }
+    out.push_str(" Riccati time per stage and iteration |\n|---|");
+    out.push_str(&"---|".repeat(solvers.len() + 1));
+    out.push('\n');
+    for &n in &ns {
+        let _ = write!(out, "| {n} |");
+        for s in &solvers {
+            match get(s, n) {
+                Some(r) => {
+                    let _ = write!(
+                        out,
+                        " {} ({:.1}) |",
+                        fmt_time(r.median_s),
+                        r.mean_iterations
+                    );
+                }
+                None => out.push_str(" - |"),
+            }
+        }
+        match solvers.first().and_then(|s| get(s, n)) {
+            Some(r) => {
+                let _ = writeln!(
+                    out,
+                    " {:.2} µs |",
+                    r.median_s * 1e6 / (n as f64 * r.mean_iterations)
+                );
+            }
+            None => out.push_str(" - |\n"),
+        }
+    }
+    let _ = write!(out, "| growth 30 → 1000 / (1000/30) |");
+    for s in &solvers {
+        match (get(s, 30), get(s, 1000)) {
+            (Some(a), Some(b)) => {
+                let _ = write!(out, " {:.2} |", b.median_s / a.median_s / (1000.0 / 30.0));
+            }
+            _ => out.push_str(" - |"),
+        }
+    }
+    out.push_str(" |\n");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(solver: &str, problem: &str, times: &[f64], objectives: &[f64]) -> Timing {
+        Timing {
+            solver: solver.to_owned(),
+            problem: problem.to_owned(),
+            times: times.to_vec(),
+            objectives: objectives.to_vec(),
+            iterations: vec![10; objectives.len()],
+            failures: 0,
+        }
+    }
+
+    #[test]
+    fn rounds_pool_and_objectives_are_checked_against_the_reference() {
+        let r0 = vec![
+            t("clarabel-rs defaults", "ocp2", &[3.0, 1.0], &[-100.0, 5.0]),
+            t("smooth-mpc Riccati IPM", "ocp2", &[1.0], &[-100.00001, 5.0]),
+            t("osqp", "ocp2", &[0.5], &[-99.0, 5.0]),
+        ];
+        let r1 = vec![
+            t("clarabel-rs defaults", "ocp2", &[2.0], &[-100.0, 5.0]),
+            t(
+                "smooth-mpc Riccati IPM",
+                "ocp2",
+                &[2.0, 3.0],
+                &[-100.0, 5.0],
+            ),
+        ];
+        let rows = aggregate(&[r0, r1]);
+        let by = |s: &str| rows.iter().find(|r| r.solver == s).expect("row");
+        assert_eq!(by("clarabel-rs defaults").median_s, 2.0);
+        assert_eq!(by("clarabel-rs defaults").samples, 3);
+        assert_eq!(by("clarabel-rs defaults").gap, None);
+        let ric = by("smooth-mpc Riccati IPM");
+        assert_eq!(ric.median_s, 2.0);
+        assert!(ric.gap.expect("gap") <= 1.1e-7 && ric.valid());
+        // 1 % off: not reported.
+        assert!(!by("osqp").valid());
+        let table = peer_table(&rows);
+        assert!(table.contains("not reported"), "{table}");
+        assert!(table.contains("| OCP 2 (the controller's) | smooth-mpc Riccati IPM | 2.00 s"));
+    }
+
+    #[test]
+    fn callgrind_self_costs_merge_over_inlined_files() {
+        let out = "\
+--------------------------------------------------------------------------------
+1,000 (100.0%)  PROGRAM TOTALS
+--------------------------------------------------------------------------------
+Ir                    file:function
+--------------------------------------------------------------------------------
+400 (40.00%)  /c/qdldl.rs:clarabel::qdldl::_factor (800x) [/bin/peers]
+300 (30.00%)  /rustc/x/zip.rs:clarabel::qdldl::solve
+100 (10.00%)  /rustc/x/arith.rs:clarabel::qdldl::_factor
+";
+        let top = callgrind_top(out, 2);
+        assert_eq!(top[0].0, "clarabel::qdldl::_factor");
+        assert_eq!(top[0].1, 500);
+        assert!((top[0].2 - 0.5).abs() < 1e-12);
+        assert_eq!(top[1].0, "clarabel::qdldl::solve");
+    }
+
+    #[test]
+    fn scaling_growth_is_relative_to_the_horizon() {
+        let s = |n: usize, t: f64| Scaling {
+            solver: "smooth-mpc Riccati IPM".to_owned(),
+            n,
+            median_s: t,
+            mean_iterations: 10.0,
+        };
+        let table = scaling_table(&[s(30, 1e-4), s(1000, 1e-4 * 1000.0 / 30.0 * 0.9)]);
+        assert!(
+            table.contains("| growth 30 → 1000 / (1000/30) | 0.90 |"),
+            "{table}"
+        );
+    }
+}
