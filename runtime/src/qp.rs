@@ -699,6 +699,10 @@ pub fn ocp2_settings() -> DefaultSettings<f64> {
 /// A Clarabel solver built once for a pattern and reused with value-only updates.
 pub struct QpSolver {
     solver: DefaultSolver<f64>,
+    /// P's values as last given to Clarabel: an unchanged P (the cost weights of a
+    /// closed loop) is not handed over again, which spares Clarabel's rescaling and its
+    /// KKT update.
+    p_values: Vec<f64>,
 }
 
 impl QpSolver {
@@ -731,7 +735,10 @@ impl QpSolver {
                 "data updates would be refused".to_owned(),
             ));
         }
-        Ok(QpSolver { solver })
+        Ok(QpSolver {
+            solver,
+            p_values: qp.p_values().clone(),
+        })
     }
 
     /// The warm solver in `slot` with `qp`'s values, building it on first use: the one
@@ -759,7 +766,13 @@ impl QpSolver {
     /// [`SolverSetupError::Update`] if Clarabel refuses (a pattern mismatch).
     pub fn update(&mut self, qp: &impl QpProblem) -> Result<(), SolverSetupError> {
         let e = |e: clarabel::solver::DataUpdateError| SolverSetupError::Update(e.to_string());
-        self.solver.update_P(qp.p_values()).map_err(e)?;
+        let p = qp.p_values();
+        if p.as_slice() != self.p_values.as_slice() {
+            self.solver.update_P(p).map_err(e)?;
+            if p.len() == self.p_values.len() {
+                self.p_values.copy_from_slice(p);
+            }
+        }
         self.solver.update_A(qp.a_values()).map_err(e)?;
         self.solver.update_q(qp.q()).map_err(e)?;
         self.solver.update_b(qp.b()).map_err(e)

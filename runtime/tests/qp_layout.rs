@@ -336,3 +336,43 @@ fn generated_models_invoke_the_macro_in_one_line() {
         "three_link_planar wrapper",
     );
 }
+
+#[test]
+fn a_warm_solver_takes_a_changed_cost_and_skips_an_unchanged_one() {
+    qp_layout! { name = Warm, nx = 4, nu = 2, horizon = 8, m = 2 }
+    let d = random_data::<4, 2>(8, 21);
+    let mut layout = Warm::new();
+    layout.fill(&d);
+    let mut warm = QpSolver::new(&layout, qp::default_settings()).expect("setup");
+    assert_eq!(warm.solve(), QpStatus::Solved);
+    // Heavier input weights: the warm solver must see the new P and agree with a fresh one.
+    let mut heavier = d.clone();
+    heavier.r *= 10.0;
+    layout.fill(&heavier);
+    warm.update(&layout).expect("update");
+    assert_eq!(warm.solve(), QpStatus::Solved);
+    let mut fresh = QpSolver::new(&layout, qp::default_settings()).expect("setup");
+    assert_eq!(fresh.solve(), QpStatus::Solved);
+    let rel = (warm.objective() - fresh.objective()).abs() / fresh.objective().abs();
+    assert!(
+        rel <= 1e-7,
+        "warm {} vs fresh {}",
+        warm.objective(),
+        fresh.objective()
+    );
+    // And back to the first cost, with only q changed since.
+    let mut shifted = d.clone();
+    shifted.x_ref[3][0] += 0.5;
+    layout.fill(&shifted);
+    warm.update(&layout).expect("update");
+    assert_eq!(warm.solve(), QpStatus::Solved);
+    let mut fresh = QpSolver::new(&layout, qp::default_settings()).expect("setup");
+    assert_eq!(fresh.solve(), QpStatus::Solved);
+    let rel = (warm.objective() - fresh.objective()).abs() / fresh.objective().abs();
+    assert!(
+        rel <= 1e-7,
+        "warm {} vs fresh {}",
+        warm.objective(),
+        fresh.objective()
+    );
+}
