@@ -57,6 +57,9 @@ def time_clarabel(qps, reps, tuned):
     solver = clarabel.DefaultSolver(csc(first["p"]), np.array(first["q"]), csc(first["a"]), np.array(first["b"]), cones(first), clarabel_settings(tuned))
     data = [(np.array(q["p"]["nzval"]), np.array(q["q"]), np.array(q["a"]["nzval"]), np.array(q["b"])) for q in qps]
     out = {"times": [], "objectives": [], "iterations": [], "failures": 0}
+    for p, q, a, b in data:  # one untimed pass, as on the Rust side
+        solver.update(P=p, q=q, A=a, b=b)
+        solver.solve()
     for rep in range(reps):
         for p, q, a, b in data:
             solver.update(P=p, q=q, A=a, b=b)
@@ -91,6 +94,9 @@ def time_osqp(qps, reps):
     prob.setup(csc(first["p"]), np.array(first["q"]), csc(first["a"]), lo, hi, verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=True, max_iter=200000, warm_starting=True)
     data = [(np.array(q["p"]["nzval"]), np.array(q["q"]), np.array(q["a"]["nzval"])) + osqp_form(q) for q in qps]
     out = {"times": [], "objectives": [], "iterations": [], "failures": 0}
+    for p, q, a, lo, hi in data:  # one untimed pass, as on the Rust side
+        prob.update(Px=p, q=q, Ax=a, l=lo, u=hi)
+        prob.solve()
     for rep in range(reps):
         for p, q, a, lo, hi in data:
             prob.update(Px=p, q=q, Ax=a, l=lo, u=hi)

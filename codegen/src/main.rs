@@ -375,43 +375,45 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
         for (label, only, toggle) in [
             (
                 "Clarabel-rs with the controller's settings",
-                "tuned (the controller's) ocp2",
+                "clarabel-rs tuned (the controller's) ocp2",
                 "*QpSolver*solve*",
             ),
             (
                 "smooth-mpc Riccati IPM",
-                "Riccati IPM ocp2",
+                "smooth-mpc Riccati IPM ocp2",
                 "*RiccatiSolver*solve*",
             ),
         ] {
-            let out_file = dir.join(format!(
-                "callgrind-{}.out",
-                if toggle.contains("Qp") {
-                    "clarabel"
-                } else {
-                    "riccati"
-                }
-            ));
-            output(
-                Command::new("valgrind")
-                    .arg("--tool=callgrind")
-                    .arg(format!("--callgrind-out-file={}", out_file.display()))
-                    .arg(format!("--toggle-collect={toggle}"))
-                    .arg(&peers_bin)
-                    .args(["time", &d, "99", "2", only]),
-                "valgrind",
-            )?;
-            let annotated = output(
-                Command::new("callgrind_annotate")
-                    .arg("--auto=no")
-                    .arg(&out_file),
-                "callgrind_annotate",
-            )?;
-            let top = peers::callgrind_top(&annotated, 6);
+            let name = if toggle.contains("Qp") {
+                "clarabel"
+            } else {
+                "riccati"
+            };
+            let mut annotated = Vec::new();
+            for passes in ["1", "3"] {
+                let out_file = dir.join(format!("callgrind-{name}-{passes}.out"));
+                output(
+                    Command::new("valgrind")
+                        .arg("--tool=callgrind")
+                        .arg(format!("--callgrind-out-file={}", out_file.display()))
+                        .arg(format!("--toggle-collect={toggle}"))
+                        .arg(&peers_bin)
+                        .args(["time", &d, "99", passes, only]),
+                    "valgrind",
+                )?;
+                annotated.push(output(
+                    Command::new("callgrind_annotate")
+                        .arg("--auto=no")
+                        .arg(&out_file),
+                    "callgrind_annotate",
+                )?);
+            }
+            let (top, total) = peers::callgrind_top_difference(&annotated[1], &annotated[0], 6);
+            let solves = 2 * info.instances;
             let _ = writeln!(
                 profile_md,
-                "\n**{label}** (OCP 2, {} instances × 2, instructions in the solve call; `valgrind --tool=callgrind --toggle-collect='{toggle}' target/release/examples/peers time target/peers 99 2 \"{only}\"`):\n\n| function (self cost) | instructions | share |\n|---|---|---|",
-                info.instances
+                "\n**{label}**: {total} instructions in {solves} OCP 2 solve calls, {} per solve: the profile of 3 timed passes minus that of 1, so that the untimed first pass and any set-up cancel (`valgrind --tool=callgrind --toggle-collect='{toggle}' target/release/examples/peers time target/peers 99 <passes> \"{only}\"`, `callgrind_annotate --auto=no`):\n\n| function (self cost) | instructions | share |\n|---|---|---|",
+                total / solves.max(1) as u64
             );
             for (f, c, share) in top {
                 let _ = writeln!(

@@ -133,9 +133,9 @@ pub fn fmt_time(s: f64) -> String {
     }
 }
 
-/// The largest self costs of a callgrind profile, merged by function over the source
-/// files their code was inlined from: (function, instructions, share of the total).
-pub fn callgrind_top(annotate_output: &str, top: usize) -> Vec<(String, u64, f64)> {
+/// The self costs of a callgrind profile (`callgrind_annotate --auto=no` output), merged
+/// by function over the source files their code was inlined from, and the total.
+pub fn callgrind_self_costs(annotate_output: &str) -> (BTreeMap<String, u64>, u64) {
     let mut total = 0u64;
     let mut by: BTreeMap<String, u64> = BTreeMap::new();
     for line in annotate_output.lines() {
@@ -166,20 +166,35 @@ pub fn callgrind_top(annotate_output: &str, top: usize) -> Vec<(String, u64, f64
         };
         *by.entry(function.to_owned()).or_default() += count;
     }
-    let mut v: Vec<(String, u64, f64)> = by
+    (by, total)
+}
+
+/// The largest self costs of `long` minus `short` (two profiles of the same program that
+/// differ only in how many timed passes they make, so that one-time set-up cancels):
+/// (function, instructions, share of the difference's total), and that total.
+pub fn callgrind_top_difference(
+    long: &str,
+    short: &str,
+    top: usize,
+) -> (Vec<(String, u64, f64)>, u64) {
+    let (l, lt) = callgrind_self_costs(long);
+    let (s, st) = callgrind_self_costs(short);
+    let total = lt.saturating_sub(st);
+    let mut v: Vec<(String, u64, f64)> = l
         .into_iter()
         .map(|(f, c)| {
+            let d = c.saturating_sub(s.get(&f).copied().unwrap_or(0));
             let share = if total > 0 {
-                c as f64 / total as f64
+                d as f64 / total as f64
             } else {
                 0.0
             };
-            (f, c, share)
+            (f, d, share)
         })
         .collect();
     v.sort_by_key(|e| std::cmp::Reverse(e.1));
     v.truncate(top);
-    v
+    (v, total)
 }
 
 /// The machine and the run, for the report's header.
@@ -382,21 +397,28 @@ mod tests {
     }
 
     #[test]
-    fn callgrind_self_costs_merge_over_inlined_files() {
-        let out = "\
---------------------------------------------------------------------------------
-1,000 (100.0%)  PROGRAM TOTALS
---------------------------------------------------------------------------------
-Ir                    file:function
---------------------------------------------------------------------------------
-400 (40.00%)  /c/qdldl.rs:clarabel::qdldl::_factor (800x) [/bin/peers]
-300 (30.00%)  /rustc/x/zip.rs:clarabel::qdldl::solve
-100 (10.00%)  /rustc/x/arith.rs:clarabel::qdldl::_factor
-";
-        let top = callgrind_top(out, 2);
+    fn callgrind_self_costs_merge_over_inlined_files_and_set_up_cancels() {
+        let profile = |factor: u64, solve: u64, setup: u64| {
+            format!(
+                "{total} (100.0%)  PROGRAM TOTALS\n\
+                 Ir  file:function\n\
+                 {factor} (40.00%)  /c/qdldl.rs:clarabel::qdldl::_factor (800x) [/bin/peers]\n\
+                 {solve} (30.00%)  /rustc/x/zip.rs:clarabel::qdldl::solve\n\
+                 10 (1.00%)  /rustc/x/arith.rs:clarabel::qdldl::_factor\n\
+                 {setup} (9.00%)  /c/amd.rs:clarabel::amd\n",
+                total = factor + solve + 10 + setup
+            )
+        };
+        let (costs, total) = callgrind_self_costs(&profile(400, 300, 90));
+        assert_eq!(total, 800);
+        assert_eq!(costs["clarabel::qdldl::_factor"], 410);
+        // Three passes against one: the set-up (amd) is the same in both and cancels.
+        let (top, total) =
+            callgrind_top_difference(&profile(1200, 900, 90), &profile(400, 300, 90), 2);
+        assert_eq!(total, 1400);
         assert_eq!(top[0].0, "clarabel::qdldl::_factor");
-        assert_eq!(top[0].1, 500);
-        assert!((top[0].2 - 0.5).abs() < 1e-12);
+        assert_eq!(top[0].1, 800);
+        assert!((top[0].2 - 800.0 / 1400.0).abs() < 1e-12);
         assert_eq!(top[1].0, "clarabel::qdldl::solve");
     }
 

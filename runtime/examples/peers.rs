@@ -4,7 +4,7 @@
 //!   disturbance) and writes every OCP 2 it solves, in each formulation of [`FORMULATIONS`],
 //!   and the cold OCP 1 of the initial state, to `DIR/problems.json`.
 //! - `peers time DIR ROUND REPS [ONLY]`: solves each problem of `DIR/problems.json` REPS
-//!   times with the project's solvers (those whose "solver problem" name contains ONLY) and
+//!   times with the project's solvers (only the one whose "solver problem" is ONLY, if given) and
 //!   writes the times and objectives to `DIR/rust-ROUND.json`.
 //! - `peers memory`: the smooth controller's heap bytes after set-up and its first OCP 2,
 //!   as JSON on stdout.
@@ -338,8 +338,7 @@ fn time(dir: &Path, round: usize, reps: usize, only: Option<&str>) -> Result<()>
     let problems: Problems =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let mut out = Vec::new();
-    let wanted =
-        |name: &str, problem: &str| only.is_none_or(|o| format!("{name} {problem}").contains(o));
+    let wanted = |name: &str, problem: &str| only.is_none_or(|o| format!("{name} {problem}") == o);
     for (name, formulation, settings) in rust_solvers() {
         if !wanted(name, formulation) {
             continue;
@@ -360,6 +359,11 @@ fn time(dir: &Path, round: usize, reps: usize, only: Option<&str>) -> Result<()>
             iterations: Vec::new(),
             failures: 0,
         };
+        // One untimed pass first: Clarabel finishes its set-up in the first solve.
+        for qp in &qps {
+            solver.update(qp)?;
+            solver.solve();
+        }
         for rep in 0..reps {
             for qp in &qps {
                 solver.update(qp)?;
@@ -377,7 +381,14 @@ fn time(dir: &Path, round: usize, reps: usize, only: Option<&str>) -> Result<()>
     }
     // The Riccati solver works on the stage data, not the matrices: regenerate them and
     // check that they are the exported problems, bit for bit.
-    let data = reach_data()?;
+    let riccati_wanted = ["ocp2", "ocp2_qp"]
+        .iter()
+        .any(|f| wanted("smooth-mpc Riccati IPM", f));
+    let data = if riccati_wanted {
+        reach_data()?
+    } else {
+        Vec::new()
+    };
     for (formulation, terminal) in [("ocp2", true), ("ocp2_qp", false)] {
         let name = "smooth-mpc Riccati IPM";
         if !wanted(name, formulation) {
@@ -420,6 +431,9 @@ fn time(dir: &Path, round: usize, reps: usize, only: Option<&str>) -> Result<()>
             failures: 0,
         };
         let mut z = Vec::with_capacity(qps[0].q.len());
+        for d in &data {
+            solver.solve(d);
+        }
         for rep in 0..reps {
             for (d, qp) in data.iter().zip(&qps) {
                 let start = Instant::now();
