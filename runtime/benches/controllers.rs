@@ -21,13 +21,8 @@ use smooth_mpc_runtime::plant::{Plant, PlantSettings};
 use smooth_mpc_runtime::sim::simulate;
 use smooth_mpc_runtime::task::Task;
 
-smooth_mpc_runtime::models::three_link_planar_qp_layout!(name = ArmOcp1, horizon = 30, m = 4);
-smooth_mpc_runtime::models::three_link_planar_qp_layout!(
-    name = ArmOcp2,
-    horizon = 30,
-    m = 4,
-    state_bounds = [2, 3, 4]
-);
+use smooth_mpc_tests::arm::{Ocp1Qp as ArmOcp1, Ocp2Qp as ArmOcp2};
+
 smooth_mpc_runtime::models::ur5_locked_qp_layout!(name = Ur5Ocp1, horizon = 30, m = 4);
 smooth_mpc_runtime::models::ur5_locked_qp_layout!(
     name = Ur5Ocp2,

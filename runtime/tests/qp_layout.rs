@@ -338,41 +338,31 @@ fn generated_models_invoke_the_macro_in_one_line() {
 }
 
 #[test]
-fn a_warm_solver_takes_a_changed_cost_and_skips_an_unchanged_one() {
+fn a_warm_solver_follows_a_changed_cost_and_its_change_back() {
     qp_layout! { name = Warm, nx = 4, nu = 2, horizon = 8, m = 2 }
     let d = random_data::<4, 2>(8, 21);
     let mut layout = Warm::new();
     layout.fill(&d);
     let mut warm = QpSolver::new(&layout, qp::default_settings()).expect("setup");
     assert_eq!(warm.solve(), QpStatus::Solved);
-    // Heavier input weights: the warm solver must see the new P and agree with a fresh one.
     let mut heavier = d.clone();
     heavier.r *= 10.0;
-    layout.fill(&heavier);
-    warm.update(&layout).expect("update");
-    assert_eq!(warm.solve(), QpStatus::Solved);
-    let mut fresh = QpSolver::new(&layout, qp::default_settings()).expect("setup");
-    assert_eq!(fresh.solve(), QpStatus::Solved);
-    let rel = (warm.objective() - fresh.objective()).abs() / fresh.objective().abs();
-    assert!(
-        rel <= 1e-7,
-        "warm {} vs fresh {}",
-        warm.objective(),
-        fresh.objective()
-    );
-    // And back to the first cost, with only q changed since.
     let mut shifted = d.clone();
     shifted.x_ref[3][0] += 0.5;
-    layout.fill(&shifted);
-    warm.update(&layout).expect("update");
-    assert_eq!(warm.solve(), QpStatus::Solved);
-    let mut fresh = QpSolver::new(&layout, qp::default_settings()).expect("setup");
-    assert_eq!(fresh.solve(), QpStatus::Solved);
-    let rel = (warm.objective() - fresh.objective()).abs() / fresh.objective().abs();
-    assert!(
-        rel <= 1e-7,
-        "warm {} vs fresh {}",
-        warm.objective(),
-        fresh.objective()
-    );
+    // Heavier input weights (a new P), then the first weights with another reference
+    // (P back, q changed): the warm solver must agree with a fresh one each time.
+    for next in [heavier, shifted] {
+        layout.fill(&next);
+        warm.update(&layout).expect("update");
+        assert_eq!(warm.solve(), QpStatus::Solved);
+        let mut fresh = QpSolver::new(&layout, qp::default_settings()).expect("setup");
+        assert_eq!(fresh.solve(), QpStatus::Solved);
+        let rel = (warm.objective() - fresh.objective()).abs() / fresh.objective().abs();
+        assert!(
+            rel <= 1e-7,
+            "warm {} vs fresh {}",
+            warm.objective(),
+            fresh.objective()
+        );
+    }
 }
