@@ -182,6 +182,12 @@ fn run(cli: Cli) -> Result<()> {
                 ],
                 &[],
             )?;
+            // The benches must build (release); they run with `cargo bench`.
+            step(
+                "cargo bench --no-run",
+                &["bench", "--workspace", "--no-run"],
+                &[],
+            )?;
             // The test suite: stdout is echoed line by line and its `test result:` lines
             // are summed, so the run ends with one plain total (the last binary cargo
             // reports is often a doc-test target with 0 tests).
@@ -232,8 +238,6 @@ fn count_before(line: &str, what: &str) -> u64 {
         .unwrap_or(0)
 }
 
-/// Criterion medians as Markdown: one table per group, a row per parameter, a column per
-/// function, and the ratio of every other function to the first one.
 /// Runs `cmd`, failing with its stderr; returns its stdout.
 fn output(cmd: &mut Command, what: &str) -> Result<String> {
     let out = cmd.output().with_context(|| format!("starting {what}"))?;
@@ -491,6 +495,8 @@ fn results_markdown(
     md
 }
 
+/// Criterion medians as Markdown: one table per group, a row per parameter, a column per
+/// function, and the ratio of every other function to the first one.
 fn bench_table(dir: &std::path::Path) -> Result<String> {
     use std::collections::BTreeMap;
     use std::fmt::Write as _;
