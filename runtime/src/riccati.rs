@@ -124,6 +124,22 @@ impl<const D: usize> Bounds<D> {
     }
 }
 
+/// The residuals r_i = Gz + s − b of one box's upper and lower rows, per component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoxResidual<const D: usize> {
+    upper: SVector<f64, D>,
+    lower: SVector<f64, D>,
+}
+
+impl<const D: usize> BoxResidual<D> {
+    fn zeros() -> Self {
+        BoxResidual {
+            upper: SVector::zeros(),
+            lower: SVector::zeros(),
+        }
+    }
+}
+
 /// A point of the second-order cone {(t, v) : ‖v‖ ≤ t}.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Soc<const D: usize> {
@@ -285,8 +301,14 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     rcu: Vec<Bounds<NU>>,
     rc_sig: f64,
     rc_soc: Soc<NX>,
-    // Residuals.
+    // Residuals of the current iterate (computed once per iteration by `residuals`).
     rp: Vec<SVector<f64, NX>>,
+    rix: Vec<BoxResidual<NX>>,
+    riu: Vec<BoxResidual<NU>>,
+    ri_sig: f64,
+    ri_soc: Soc<NX>,
+    /// λ̃ ⧵ (−r_c) of the terminal cone for the current targets (`direction`, `recover`).
+    dd_soc: Soc<NX>,
     rdx: Vec<SVector<f64, NX>>,
     rdu: Vec<SVector<f64, NU>>,
     rd_sig: f64,
@@ -380,6 +402,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             rc_sig: 0.0,
             rc_soc: Soc::zeros(),
             rp: vec![SVector::zeros(); n],
+            rix: vec![BoxResidual::zeros(); n + 1],
+            riu: vec![BoxResidual::zeros(); n],
+            ri_sig: 0.0,
+            ri_soc: Soc::zeros(),
+            dd_soc: Soc::zeros(),
             rdx: vec![SVector::zeros(); n + 1],
             rdu: vec![SVector::zeros(); n],
             rd_sig: 0.0,
@@ -647,9 +674,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         for k in 1..=n {
             let b = &self.xb[k];
-            let ru = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
-            let rl = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
-            res_p = res_p.max(ru.amax()).max(rl.amax());
+            let r = BoxResidual {
+                upper: (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask),
+                lower: (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask),
+            };
+            res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
+            self.rix[k] = r;
             gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
             let q = if k < n {
                 (self.x[k] - d.x_ref[k]).component_mul(&d.q) * 2.0
@@ -665,9 +695,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         for k in 0..n {
             let b = &self.ub[k];
-            let ru = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
-            let rl = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
-            res_p = res_p.max(ru.amax()).max(rl.amax());
+            let r = BoxResidual {
+                upper: (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask),
+                lower: (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask),
+            };
+            res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
+            self.riu[k] = r;
             gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
             self.rdu[k] =
                 self.u[k].component_mul(&d.r) * 2.0 + d.b[k].transpose() * self.nu[k] + b.lu - b.ll;
@@ -675,16 +708,18 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.rd_sig = 0.0;
         if self.slack {
             // Row σ ≥ 0: s = σ; residual −σ + s.
-            res_p = res_p.max((self.s_sig - self.sigma).abs());
+            self.ri_sig = self.s_sig - self.sigma;
+            res_p = res_p.max(self.ri_sig.abs());
             gap += self.s_sig * self.l_sig;
             self.rd_sig = d.slack_weight - self.l_sig;
         }
         if self.terminal {
             // s_c = (ε + σ, L(x_N − x^T)); residual s_c − that.
-            let v = d.terminal_factor * (self.x[n] - d.x_ref[n]);
-            res_p = res_p
-                .max((self.sc.t - d.eps - self.sigma).abs())
-                .max((self.sc.v - v).amax());
+            self.ri_soc = Soc {
+                t: self.sc.t - d.eps - self.sigma,
+                v: self.sc.v - d.terminal_factor * (self.x[n] - d.x_ref[n]),
+            };
+            res_p = res_p.max(self.ri_soc.t.abs()).max(self.ri_soc.v.amax());
             gap += self.sc.dot(&self.lc);
             self.rdx[n] -= d.terminal_factor.transpose() * self.lc.v;
             if self.slack {
@@ -840,37 +875,28 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         // Reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d); for a box row W⁻²(r_i + W d) =
         // (λ r_i − r_c)/s.
         for k in 1..=n {
-            let b = &self.xb[k];
-            let ri_u = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
-            let ri_l = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
-            let vu = safe_div(&(b.lu.component_mul(&ri_u) - self.rcx[k].su), &b.su);
-            let vl = safe_div(&(b.ll.component_mul(&ri_l) - self.rcx[k].sl), &b.sl);
+            let (b, r) = (&self.xb[k], &self.rix[k]);
+            let vu = safe_div(&(b.lu.component_mul(&r.upper) - self.rcx[k].su), &b.su);
+            let vl = safe_div(&(b.ll.component_mul(&r.lower) - self.rcx[k].sl), &b.sl);
             self.gx[k] = self.rdx[k] + vu - vl;
         }
         for k in 0..n {
-            let b = &self.ub[k];
-            let ri_u = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
-            let ri_l = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
-            let vu = safe_div(&(b.lu.component_mul(&ri_u) - self.rcu[k].su), &b.su);
-            let vl = safe_div(&(b.ll.component_mul(&ri_l) - self.rcu[k].sl), &b.sl);
+            let (b, r) = (&self.ub[k], &self.riu[k]);
+            let vu = safe_div(&(b.lu.component_mul(&r.upper) - self.rcu[k].su), &b.su);
+            let vl = safe_div(&(b.ll.component_mul(&r.lower) - self.rcu[k].sl), &b.sl);
             self.gu[k] = self.rdu[k] + vu - vl;
         }
         let mut t_x = self.gx[n];
         let mut t_s = 0.0;
         if self.slack {
             // G = −1 on σ: Gᵀ W⁻²(r_i + W d) = −(λ r_i − r_c)/s.
-            let ri = self.s_sig - self.sigma;
-            t_s += self.rd_sig - (self.l_sig * ri - self.rc_sig) / self.s_sig;
+            t_s += self.rd_sig - (self.l_sig * self.ri_sig - self.rc_sig) / self.s_sig;
         }
         if self.terminal {
             let w = self.w;
             let l = d.terminal_factor;
-            let ri = Soc {
-                t: self.sc.t - d.eps - self.sigma,
-                v: self.sc.v - l * (self.x[n] - d.x_ref[n]),
-            };
-            let dd = w.apply(&self.lc).jordan_div(&self.rc_soc.scaled(-1.0));
-            let v = w.apply_inv(&w.apply_inv(&ri.axpy(1.0, &w.apply(&dd))));
+            self.dd_soc = w.apply(&self.lc).jordan_div(&self.rc_soc.scaled(-1.0));
+            let v = w.apply_inv(&w.apply_inv(&self.ri_soc.axpy(1.0, &w.apply(&self.dd_soc))));
             // Gᵀv = −Mᵀv.
             t_x -= l.transpose() * v.v;
             if self.slack {
@@ -936,54 +962,37 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         for k in 1..=n {
-            let b = self.xb[k];
-            let ri_u = (self.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask);
-            let ri_l = (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask);
+            let (b, r) = (self.xb[k], self.rix[k]);
             let dxm = self.dx[k].component_mul(&self.xmask);
             let db = &mut self.dxb[k];
-            db.su = -ri_u - dxm;
-            db.sl = -ri_l + dxm;
+            db.su = -r.upper - dxm;
+            db.sl = -r.lower + dxm;
             // NN: λ Δs + s Δλ = −r_c.
             db.lu = safe_div(&(-self.rcx[k].su - b.lu.component_mul(&db.su)), &b.su);
             db.ll = safe_div(&(-self.rcx[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
         }
         for k in 0..n {
-            let b = self.ub[k];
-            let ri_u = (self.u[k] + b.su - d.u_max[k]).component_mul(&self.umask);
-            let ri_l = (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask);
+            let (b, r) = (self.ub[k], self.riu[k]);
             let dum = self.du[k].component_mul(&self.umask);
             let db = &mut self.dub[k];
-            db.su = -ri_u - dum;
-            db.sl = -ri_l + dum;
+            db.su = -r.upper - dum;
+            db.sl = -r.lower + dum;
             db.lu = safe_div(&(-self.rcu[k].su - b.lu.component_mul(&db.su)), &b.su);
             db.ll = safe_div(&(-self.rcu[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
         }
         if self.slack {
-            self.ds_sig = -(self.s_sig - self.sigma) + self.dsigma;
+            self.ds_sig = -self.ri_sig + self.dsigma;
             self.dl_sig = (-self.rc_sig - self.l_sig * self.ds_sig) / self.s_sig;
         }
         if self.terminal {
-            let l = d.terminal_factor;
-            let v_n = l * (self.x[n] - d.x_ref[n]);
-            let ri = Soc {
-                t: self.sc.t - d.eps - self.sigma,
-                v: self.sc.v - v_n,
-            };
-            // G Δz = −(Δσ, L Δx_N).
-            let gdz = Soc {
-                t: -self.dsigma,
-                v: -(l * self.dx[n]),
-            };
+            // Δs = −r_i − GΔz with G Δz = −(Δσ, L Δx_N).
             self.dsc = Soc {
-                t: -ri.t - gdz.t,
-                v: -ri.v - gdz.v,
+                t: -self.ri_soc.t + self.dsigma,
+                v: -self.ri_soc.v + d.terminal_factor * self.dx[n],
             };
-            // W⁻¹Δs + WΔλ = λ̃ ⧵ (−r_c).
+            // W⁻¹Δs + WΔλ = λ̃ ⧵ (−r_c), the `dd_soc` of `direction`.
             let w = self.w;
-            let lt = w.apply(&self.lc);
-            let dd = lt.jordan_div(&self.rc_soc.scaled(-1.0));
-            let rhs = dd.axpy(-1.0, &w.apply_inv(&self.dsc));
-            self.dlc = w.apply_inv(&rhs);
+            self.dlc = w.apply_inv(&self.dd_soc.axpy(-1.0, &w.apply_inv(&self.dsc)));
         }
     }
 
