@@ -289,9 +289,16 @@ pub struct Scaling {
     pub median_s: f64,
     /// Mean iterations.
     pub mean_iterations: f64,
+    /// Worst relative objective gap to the reference solve of the same instances.
+    #[serde(default)]
+    pub max_objective_gap: f64,
 }
 
-/// The scaling table: time per solver and N, and the growth from N = 30 to N = 1000
+/// Objective gaps above this are flagged in the scaling table (the peer table's check).
+pub const SCALING_GAP_FLAG: f64 = 1e-6;
+
+/// The scaling table: time per solver and N (a cell whose objective strays more than
+/// [`SCALING_GAP_FLAG`] says so), and the growth from N = 30 and from N = 100 to N = 1000
 /// against the horizon's growth (≤ 1 is at most linear).
 pub fn scaling_table(rows: &[Scaling]) -> String {
     let mut solvers: Vec<&str> = Vec::new();
@@ -318,9 +325,14 @@ pub fn scaling_table(rows: &[Scaling]) -> String {
                 Some(r) => {
                     let _ = write!(
                         out,
-                        " {} ({:.1}) |",
+                        " {} ({:.1}){} |",
                         fmt_time(r.median_s),
-                        r.mean_iterations
+                        r.mean_iterations,
+                        if r.max_objective_gap > SCALING_GAP_FLAG {
+                            format!(" objective gap {:.1e}", r.max_objective_gap)
+                        } else {
+                            String::new()
+                        }
                     );
                 }
                 None => out.push_str(" - |"),
@@ -337,16 +349,22 @@ pub fn scaling_table(rows: &[Scaling]) -> String {
             None => out.push_str(" - |\n"),
         }
     }
-    let _ = write!(out, "| growth 30 → 1000 / (1000/30) |");
-    for s in &solvers {
-        match (get(s, 30), get(s, 1000)) {
-            (Some(a), Some(b)) => {
-                let _ = write!(out, " {:.2} |", b.median_s / a.median_s / (1000.0 / 30.0));
+    for from in [30usize, 100] {
+        let _ = write!(out, "| growth {from} → 1000 / (1000/{from}) |");
+        for s in &solvers {
+            match (get(s, from), get(s, 1000)) {
+                (Some(a), Some(b)) => {
+                    let _ = write!(
+                        out,
+                        " {:.2} |",
+                        b.median_s / a.median_s / (1000.0 / from as f64)
+                    );
+                }
+                _ => out.push_str(" - |"),
             }
-            _ => out.push_str(" - |"),
         }
+        out.push_str(" |\n");
     }
-    out.push_str(" |\n");
     out
 }
 
@@ -424,16 +442,28 @@ mod tests {
 
     #[test]
     fn scaling_growth_is_relative_to_the_horizon() {
-        let s = |n: usize, t: f64| Scaling {
+        let s = |n: usize, t: f64, gap: f64| Scaling {
             solver: "smooth-mpc Riccati IPM".to_owned(),
             n,
             median_s: t,
             mean_iterations: 10.0,
+            max_objective_gap: gap,
         };
-        let table = scaling_table(&[s(30, 1e-4), s(1000, 1e-4 * 1000.0 / 30.0 * 0.9)]);
+        let table = scaling_table(&[
+            s(30, 1e-4, 0.0),
+            s(100, 1e-4 * 100.0 / 30.0, 2e-5),
+            s(1000, 1e-4 * 1000.0 / 30.0 * 0.9, 1e-7),
+        ]);
         assert!(
             table.contains("| growth 30 → 1000 / (1000/30) | 0.90 |"),
             "{table}"
         );
+        assert!(
+            table.contains("| growth 100 → 1000 / (1000/100) | 0.90 |"),
+            "{table}"
+        );
+        // Only the N = 100 cell strays from the reference by more than 1e-6.
+        assert_eq!(table.matches("objective gap").count(), 1, "{table}");
+        assert!(table.contains("(10.0) objective gap 2.0e-5 |"), "{table}");
     }
 }

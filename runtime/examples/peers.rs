@@ -27,7 +27,7 @@ use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_runtime::ocp::Ocp1Solver;
 use smooth_mpc_runtime::plant::PlantSettings;
 use smooth_mpc_runtime::qp::{self, AssembledQp, Ocp2Data, Ocp2Structure, QpSolver, QpStatus};
-use smooth_mpc_runtime::riccati::{RiccatiSettings, RiccatiSolver};
+use smooth_mpc_runtime::riccati::{GapMeasure, RiccatiSettings, RiccatiSolver};
 use smooth_mpc_tests::{CountingAllocator, arm as fixtures};
 
 #[global_allocator]
@@ -500,6 +500,13 @@ struct Scaling {
     n: usize,
     median_s: f64,
     mean_iterations: f64,
+    /// Worst relative objective gap to the default Riccati solve of the same instance.
+    max_objective_gap: f64,
+}
+
+/// |a − b| / max(|b|, 1).
+fn relative_gap(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1.0)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -507,36 +514,92 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// OCP 2 solve time against the horizon N = 10 … 1000 (nx = 5, nu = 3; the data of the
-/// `qp` criterion bench), for the Riccati solver and Clarabel (defaults and tuned):
-/// `DIR/scaling.json` and the log-log plot `DIR/scaling.png/.svg`.
-fn scaling(dir: &Path, reps: usize) -> Result<()> {
-    let mut rows = Vec::new();
-    for n in [10, 30, 100, 300, 1000] {
-        let ds: Vec<Ocp2Data<5, 3>> = (0..8).map(|i| fixtures::straight_arm_data(n, i)).collect();
-        let mut s = structure("ocp2");
-        s.n = n;
-        let mut riccati = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default())?;
-        let (mut times, mut iters) = (Vec::new(), 0u32);
-        for rep in 0..reps {
-            for d in &ds {
-                let start = Instant::now();
-                let status = riccati.solve(d);
-                times.push(start.elapsed().as_secs_f64());
-                if !status.solved() {
-                    bail!("Riccati at N = {n}: {status:?}");
-                }
-                if rep == 0 {
-                    iters += riccati.iterations();
-                }
+/// Median time and mean iterations of `riccati` over `reps` timed passes of `ds` (after one
+/// untimed pass), and its objective on each instance.
+fn time_riccati(
+    riccati: &mut RiccatiSolver<5, 3>,
+    ds: &[Ocp2Data<5, 3>],
+    reps: usize,
+) -> Result<(f64, f64, Vec<f64>)> {
+    let (mut times, mut iters, mut costs) = (Vec::new(), 0u32, Vec::new());
+    for rep in 0..=reps {
+        for d in ds {
+            let start = Instant::now();
+            let status = riccati.solve(d);
+            let elapsed = start.elapsed().as_secs_f64();
+            if !status.solved() {
+                bail!("Riccati at N = {}: {status:?}", d.horizon());
+            }
+            if rep == 0 {
+                iters += riccati.iterations();
+                costs.push(riccati.cost());
+            } else {
+                times.push(elapsed);
             }
         }
-        rows.push(Scaling {
-            solver: "smooth-mpc Riccati IPM".to_owned(),
-            n,
-            median_s: median(&mut times),
-            mean_iterations: f64::from(iters) / ds.len() as f64,
-        });
+    }
+    Ok((
+        median(&mut times),
+        f64::from(iters) / ds.len() as f64,
+        costs,
+    ))
+}
+
+/// OCP 2 solve time against the horizon N = 10 … 1000 (nx = 5, nu = 3; the data of the
+/// `qp` criterion bench: a reach the arm completes by stage 21, so that N changes only the
+/// problem's size), for the Riccati solver, the same with Clarabel's total-gap stopping
+/// rule, the same on the paper's farther target (whose solution changes between N = 30
+/// and 100), and Clarabel (tuned and defaults). Each row has the worst objective gap of
+/// its solves to the default Riccati solve of the same instance (the table flags > 1e-6). `DIR/scaling.json` and the log-log
+/// plot `DIR/scaling.png/.svg`.
+fn scaling(dir: &Path, reps: usize) -> Result<()> {
+    let mut rows = Vec::new();
+    let total = RiccatiSettings {
+        gap_measure: GapMeasure::Total,
+        ..RiccatiSettings::default()
+    };
+    for n in [10, 30, 100, 300, 1000] {
+        let ds: Vec<Ocp2Data<5, 3>> = (0..8).map(|i| fixtures::straight_arm_data(n, i)).collect();
+        let far: Vec<Ocp2Data<5, 3>> = (0..8)
+            .map(|i| fixtures::straight_arm_data_to(n, i, fixtures::PAPER_TARGET))
+            .collect();
+        let mut s = structure("ocp2");
+        s.n = n;
+        let mut reference: Option<Vec<f64>> = None;
+        for (name, settings, data) in [
+            ("smooth-mpc Riccati IPM", RiccatiSettings::default(), &ds),
+            (
+                "smooth-mpc Riccati IPM, Clarabel's total-gap stop",
+                total,
+                &ds,
+            ),
+            (
+                "smooth-mpc Riccati IPM, the paper's target (2, 6)",
+                RiccatiSettings::default(),
+                &far,
+            ),
+        ] {
+            let mut riccati = RiccatiSolver::<5, 3>::new(&s, settings)?;
+            let (median_s, mean_iterations, costs) = time_riccati(&mut riccati, data, reps)?;
+            let mut max_objective_gap = 0.0f64;
+            if std::ptr::eq(data, &ds) {
+                match &reference {
+                    None => reference = Some(costs),
+                    Some(r) => {
+                        for (a, b) in r.iter().zip(&costs) {
+                            max_objective_gap = max_objective_gap.max(relative_gap(*b, *a));
+                        }
+                    }
+                }
+            }
+            rows.push(Scaling {
+                solver: name.to_owned(),
+                n,
+                median_s,
+                mean_iterations,
+                max_objective_gap,
+            });
+        }
         let qps = ds
             .iter()
             .map(|d| qp::assemble(&s, d))
@@ -546,18 +609,29 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
             ("clarabel-rs defaults", qp::default_settings()),
         ] {
             let mut solver = QpSolver::new(&qps[0], settings)?;
-            let (mut times, mut iters) = (Vec::new(), 0u32);
-            for rep in 0..reps.div_ceil(4).max(2) {
-                for qp in &qps {
+            let (mut times, mut iters, mut max_objective_gap) = (Vec::new(), 0u32, 0.0f64);
+            for rep in 0..=reps.div_ceil(4).max(2) {
+                for (i, qp) in qps.iter().enumerate() {
                     solver.update(qp)?;
                     let start = Instant::now();
                     let status = solver.solve();
-                    times.push(start.elapsed().as_secs_f64());
+                    let elapsed = start.elapsed().as_secs_f64();
                     if status != QpStatus::Solved {
                         bail!("{name} at N = {n}: {status:?}");
                     }
                     if rep == 0 {
                         iters += solver.iterations();
+                        // J = the QP's objective + Σ rᵀQr + x^TᵀPx^T.
+                        let d = &ds[i];
+                        let mut j = solver.objective()
+                            + (d.x_ref[n].transpose() * d.terminal_p * d.x_ref[n])[(0, 0)];
+                        for r in &d.x_ref[..n] {
+                            j += r.component_mul(r).dot(&d.q);
+                        }
+                        let want = reference.as_ref().map_or(j, |r| r[i]);
+                        max_objective_gap = max_objective_gap.max(relative_gap(j, want));
+                    } else {
+                        times.push(elapsed);
                     }
                 }
             }
@@ -566,6 +640,7 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
                 n,
                 median_s: median(&mut times),
                 mean_iterations: f64::from(iters) / qps.len() as f64,
+                max_objective_gap,
             });
         }
     }

@@ -17,7 +17,18 @@
 //! `Δz` whose Hessian is the cost's plus `GᵀW⁻²G` — diagonal on the boxes, one dense
 //! (nx + 1)² block on (x_N, σ) — and the dynamics as equalities: one Riccati recursion
 //! (N Cholesky factorisations of nu × nu) solves it exactly, instead of a sparse LDLᵀ of
-//! the whole KKT matrix. Everything is preallocated in [`RiccatiSolver::new`]; a solve
+//! the whole KKT matrix.
+//!
+//! The states of every iterate are the rollout of its inputs (x₀ = x̂, then the dynamics),
+//! so the equalities hold exactly and the recursion needs no P_k beyond the next stage.
+//! A solve stops on the largest single complementarity product (HPIPM's rule,
+//! [`GapMeasure::Largest`]), which asks the same of every stage at any horizon, so the
+//! iteration count does not grow with N; the fraction of a step to the boundary moves to 1
+//! as the affine step succeeds; and a direction whose u/σ stationarity rows are left
+//! inexact by the conditioning of an active terminal cone and slack (W⁻² spans ~1/μ) is
+//! refined on the same factors ([`RiccatiSolver::solve`] to the full tolerances there).
+//!
+//! Everything is preallocated in [`RiccatiSolver::new`]; a solve
 //! allocates nothing and never panics (non-finite data or a non-positive pivot is a
 //! [`RiccatiStatus::NumericalError`]). The steps of an iteration are `#[inline(never)]`,
 //! so that a profile (`cargo xtask bench-peers`) names them; each is a pass over all
@@ -33,6 +44,13 @@ use crate::qp::{Ocp2Data, Ocp2Structure};
 /// [`RiccatiStatus::AlmostSolved`] (Clarabel's reduced tolerance).
 pub const REDUCED_TOLERANCE: f64 = 5e-5;
 
+/// Iterative refinement of a direction stops once its Newton residual is below this,
+/// relative to 1 + the cost gradient's magnitude (a tenth of the default `tol_feas`).
+const REFINE_BELOW: f64 = 1e-9;
+
+/// At most this many refinement solves per direction.
+const MAX_REFINEMENTS: usize = 2;
+
 /// Settings of [`RiccatiSolver`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RiccatiSettings {
@@ -45,12 +63,32 @@ pub struct RiccatiSettings {
     pub tol_gap_abs: f64,
     /// Relative tolerance on sᵀλ / |objective|.
     pub tol_gap_rel: f64,
-    /// Fraction of the distance to the cone boundary a step may take.
+    /// Fraction of the distance to the cone boundary a step may take while far from
+    /// convergence; it moves towards 1 (at most 1 − (1 − it)/100) as the affine step's
+    /// predicted gap μ_aff/μ falls.
     pub step_fraction: f64,
+    /// What the gap tolerances measure.
+    pub gap_measure: GapMeasure,
+}
+
+/// The complementarity measure that [`RiccatiSettings::tol_gap_abs`] and
+/// [`RiccatiSettings::tol_gap_rel`] bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapMeasure {
+    /// The largest product of one row, s_iλ_i (the terminal cone's sᵀλ as one row): the
+    /// ∞-norm of the complementarity residual that HPIPM (acados' Riccati interior-point
+    /// solver) stops on. It asks the same accuracy of every stage whatever the horizon, so
+    /// the iteration count does not grow with N.
+    Largest,
+    /// The whole sᵀλ (Clarabel's and ECOS's measure), a bound on the objective's
+    /// suboptimality. It is a sum over the ≈ 2(nx + nu)N rows, so the same tolerance asks a
+    /// per-row accuracy that shrinks like 1/N: more iterations at long horizons.
+    Total,
 }
 
 impl Default for RiccatiSettings {
-    /// Clarabel's default tolerances (1e-8), 50 iterations, steps of 0.99.
+    /// Clarabel's default tolerances (1e-8) on HPIPM's per-row gap
+    /// ([`GapMeasure::Largest`]), 50 iterations, steps of 0.99.
     fn default() -> Self {
         RiccatiSettings {
             max_iter: 50,
@@ -58,6 +96,7 @@ impl Default for RiccatiSettings {
             tol_gap_abs: 1e-8,
             tol_gap_rel: 1e-8,
             step_fraction: 0.99,
+            gap_measure: GapMeasure::Largest,
         }
     }
 }
@@ -122,9 +161,30 @@ impl<const D: usize> Bounds<D> {
             ll: SVector::zeros(),
         }
     }
+
+    /// self += o.
+    fn add(&mut self, o: &Self) {
+        self.su += o.su;
+        self.sl += o.sl;
+        self.lu += o.lu;
+        self.ll += o.ll;
+    }
+
+    /// GᵀW⁻²G of the box: a row with G = ±e_i adds W⁻² = λ/s to the diagonal.
+    fn w2(&self) -> SVector<f64, D> {
+        safe_div(&self.lu, &self.su) + safe_div(&self.ll, &self.sl)
+    }
+
+    /// GᵀW⁻²(r_i + W d) of the box for residual `r` and targets `rc`: per row
+    /// (λ r_i − r_c)/s, upper minus lower.
+    fn reduced(&self, r: &BoxResidual<D>, rc: &BoxResidual<D>) -> SVector<f64, D> {
+        safe_div(&(self.lu.component_mul(&r.upper) - rc.upper), &self.su)
+            - safe_div(&(self.ll.component_mul(&r.lower) - rc.lower), &self.sl)
+    }
 }
 
-/// The residuals r_i = Gz + s − b of one box's upper and lower rows, per component.
+/// Per-component values of one box's upper and lower rows: residuals r_i = Gz + s − b or
+/// complementarity targets r_c.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct BoxResidual<const D: usize> {
     upper: SVector<f64, D>,
@@ -264,6 +324,98 @@ impl<const D: usize> NtScaling<D> {
     }
 }
 
+/// The right-hand side of a Newton system (`direction` reads it).
+struct Rhs<const NX: usize, const NU: usize> {
+    /// Complementarity targets r_c of the upper and lower box rows.
+    rcx: Vec<BoxResidual<NX>>,
+    rcu: Vec<BoxResidual<NU>>,
+    rc_sig: f64,
+    rc_soc: Soc<NX>,
+    /// Inequality residuals r_i (the dynamics' r_p is 0: the states are always the
+    /// rollout of the inputs).
+    rix: Vec<BoxResidual<NX>>,
+    riu: Vec<BoxResidual<NU>>,
+    ri_sig: f64,
+    ri_soc: Soc<NX>,
+    /// Stationarity residuals r_d.
+    rdx: Vec<SVector<f64, NX>>,
+    rdu: Vec<SVector<f64, NU>>,
+    rd_sig: f64,
+}
+
+impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
+    fn zeros(n: usize) -> Self {
+        Rhs {
+            rcx: vec![BoxResidual::zeros(); n + 1],
+            rcu: vec![BoxResidual::zeros(); n],
+            rc_sig: 0.0,
+            rc_soc: Soc::zeros(),
+            rix: vec![BoxResidual::zeros(); n + 1],
+            riu: vec![BoxResidual::zeros(); n],
+            ri_sig: 0.0,
+            ri_soc: Soc::zeros(),
+            rdx: vec![SVector::zeros(); n + 1],
+            rdu: vec![SVector::zeros(); n],
+            rd_sig: 0.0,
+        }
+    }
+}
+
+/// Storage of a Newton direction, swapped with the solver's own (no copy).
+struct Direction<const NX: usize, const NU: usize> {
+    dx: Vec<SVector<f64, NX>>,
+    du: Vec<SVector<f64, NU>>,
+    dnu: Vec<SVector<f64, NX>>,
+    dsigma: f64,
+    dxb: Vec<Bounds<NX>>,
+    dub: Vec<Bounds<NU>>,
+    ds_sig: f64,
+    dl_sig: f64,
+    dsc: Soc<NX>,
+    dlc: Soc<NX>,
+}
+
+impl<const NX: usize, const NU: usize> Direction<NX, NU> {
+    /// self += o.
+    fn add(&mut self, o: &Self) {
+        for (v, w) in self.dx.iter_mut().zip(&o.dx) {
+            *v += w;
+        }
+        for (v, w) in self.du.iter_mut().zip(&o.du) {
+            *v += w;
+        }
+        for (v, w) in self.dnu.iter_mut().zip(&o.dnu) {
+            *v += w;
+        }
+        for (v, w) in self.dxb.iter_mut().zip(&o.dxb) {
+            v.add(w);
+        }
+        for (v, w) in self.dub.iter_mut().zip(&o.dub) {
+            v.add(w);
+        }
+        self.dsigma += o.dsigma;
+        self.ds_sig += o.ds_sig;
+        self.dl_sig += o.dl_sig;
+        self.dsc = self.dsc.axpy(1.0, &o.dsc);
+        self.dlc = self.dlc.axpy(1.0, &o.dlc);
+    }
+
+    fn zeros(n: usize) -> Self {
+        Direction {
+            dx: vec![SVector::zeros(); n + 1],
+            du: vec![SVector::zeros(); n],
+            dnu: vec![SVector::zeros(); n],
+            dsigma: 0.0,
+            dxb: vec![Bounds::zeros(); n + 1],
+            dub: vec![Bounds::zeros(); n],
+            ds_sig: 0.0,
+            dl_sig: 0.0,
+            dsc: Soc::zeros(),
+            dlc: Soc::zeros(),
+        }
+    }
+}
+
 /// The solver: structure, preallocated iterate, directions and Riccati factors.
 pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     n: usize,
@@ -285,46 +437,23 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     l_sig: f64,
     sc: Soc<NX>,
     lc: Soc<NX>,
-    // Directions (the affine one is kept for the corrector).
-    dx: Vec<SVector<f64, NX>>,
-    du: Vec<SVector<f64, NU>>,
-    dnu: Vec<SVector<f64, NX>>,
-    dsigma: f64,
-    dxb: Vec<Bounds<NX>>,
-    dub: Vec<Bounds<NU>>,
-    ds_sig: f64,
-    dl_sig: f64,
-    dsc: Soc<NX>,
-    dlc: Soc<NX>,
-    // Complementarity targets r_c of the current right-hand side.
-    rcx: Vec<Bounds<NX>>,
-    rcu: Vec<Bounds<NU>>,
-    rc_sig: f64,
-    rc_soc: Soc<NX>,
-    // Residuals of the current iterate (computed once per iteration by `residuals`).
-    rp: Vec<SVector<f64, NX>>,
-    rix: Vec<BoxResidual<NX>>,
-    riu: Vec<BoxResidual<NU>>,
-    ri_sig: f64,
-    ri_soc: Soc<NX>,
+    /// The direction (the affine one is kept for the corrector's targets).
+    dir: Direction<NX, NU>,
+    /// The Newton system's right-hand side: the iterate's residuals and targets.
+    rhs: Rhs<NX, NU>,
+    /// The right-hand side of an iterative-refinement solve: what the computed direction
+    /// leaves of the stationarity rows the Riccati recursion solves (u and σ), else 0.
+    refine: Rhs<NX, NU>,
+    /// The direction being refined while its correction is solved for.
+    alt: Direction<NX, NU>,
     /// λ̃ ⧵ (−r_c) of the terminal cone for the current targets (`direction`, `recover`).
     dd_soc: Soc<NX>,
-    rdx: Vec<SVector<f64, NX>>,
-    rdu: Vec<SVector<f64, NU>>,
-    rd_sig: f64,
     // Riccati.
-    qd: Vec<SVector<f64, NX>>,
-    rd: Vec<SVector<f64, NU>>,
-    gx: Vec<SVector<f64, NX>>,
-    gu: Vec<SVector<f64, NU>>,
     g_sig: f64,
-    p: Vec<SMatrix<f64, NX, NX>>,
-    pv: Vec<SVector<f64, NX>>,
     k: Vec<SMatrix<f64, NU, NX>>,
     kff: Vec<SVector<f64, NU>>,
-    /// Cholesky factor of each stage's H_uu, and H_ux.
+    /// Cholesky factor of each stage's H_uu.
     huu_l: Vec<SMatrix<f64, NU, NU>>,
-    hux: Vec<SMatrix<f64, NU, NX>>,
     t_xs: SVector<f64, NX>,
     t_ss: f64,
     w: NtScaling<NX>,
@@ -332,6 +461,8 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     best_u: Vec<SVector<f64, NU>>,
     best_sigma: f64,
     best_cost: f64,
+    /// The largest single complementarity product of the current iterate (`residuals`).
+    largest_gap: f64,
     iterations: u32,
     cost: f64,
 }
@@ -387,40 +518,15 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             l_sig: 1.0,
             sc: Soc::e(),
             lc: Soc::e(),
-            dx: vec![SVector::zeros(); n + 1],
-            du: vec![SVector::zeros(); n],
-            dnu: vec![SVector::zeros(); n],
-            dsigma: 0.0,
-            dxb: vec![Bounds::zeros(); n + 1],
-            dub: vec![Bounds::zeros(); n],
-            ds_sig: 0.0,
-            dl_sig: 0.0,
-            dsc: Soc::zeros(),
-            dlc: Soc::zeros(),
-            rcx: vec![Bounds::zeros(); n + 1],
-            rcu: vec![Bounds::zeros(); n],
-            rc_sig: 0.0,
-            rc_soc: Soc::zeros(),
-            rp: vec![SVector::zeros(); n],
-            rix: vec![BoxResidual::zeros(); n + 1],
-            riu: vec![BoxResidual::zeros(); n],
-            ri_sig: 0.0,
-            ri_soc: Soc::zeros(),
+            dir: Direction::zeros(n),
+            rhs: Rhs::zeros(n),
+            refine: Rhs::zeros(n),
+            alt: Direction::zeros(n),
             dd_soc: Soc::zeros(),
-            rdx: vec![SVector::zeros(); n + 1],
-            rdu: vec![SVector::zeros(); n],
-            rd_sig: 0.0,
-            qd: vec![SVector::zeros(); n + 1],
-            rd: vec![SVector::zeros(); n],
-            gx: vec![SVector::zeros(); n + 1],
-            gu: vec![SVector::zeros(); n],
             g_sig: 0.0,
-            p: vec![SMatrix::zeros(); n + 1],
-            pv: vec![SVector::zeros(); n + 1],
             k: vec![SMatrix::zeros(); n],
             kff: vec![SVector::zeros(); n],
             huu_l: vec![SMatrix::identity(); n],
-            hux: vec![SMatrix::zeros(); n],
             t_xs: SVector::zeros(),
             t_ss: 0.0,
             w: NtScaling {
@@ -432,6 +538,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             best_u: vec![SVector::zeros(); n],
             best_sigma: 0.0,
             best_cost: f64::NAN,
+            largest_gap: 0.0,
             iterations: 0,
             cost: f64::NAN,
         })
@@ -504,7 +611,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut end = RiccatiStatus::MaxIterations;
         for it in 0..self.settings.max_iter {
             self.iterations = it;
-            let (res_p, res_d, gap) = self.residuals(d);
+            let (res_p, res_d, total) = self.residuals(d);
+            let gap = match self.settings.gap_measure {
+                GapMeasure::Largest => self.largest_gap,
+                GapMeasure::Total => total,
+            };
             let cost = self.objective(d);
             // Residuals relative to the data (Clarabel's normalisation, in ∞-norms).
             let feas = (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale));
@@ -516,7 +627,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let merit = feas.max(rel_gap.min(gap));
             if merit < best {
                 best = merit;
-                self.keep_best(cost);
+                // Only an iterate within the reduced tolerances is ever returned.
+                if merit <= REDUCED_TOLERANCE {
+                    self.keep_best(cost);
+                }
             } else if merit > 1e3 * best {
                 // Rounding has taken over (the iterate drifts away): stop.
                 break;
@@ -528,7 +642,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 self.cost = cost;
                 return RiccatiStatus::Solved;
             }
-            let mu = gap / self.m_deg;
+            let mu = total / self.m_deg;
             if !self.scaling() || !self.factor(d) {
                 end = RiccatiStatus::NumericalError;
                 break;
@@ -544,13 +658,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let centring = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
             // Corrector: centring plus the second-order term of the affine direction.
             self.combined_targets(centring * mu);
-            if !self.direction(d) {
+            if !self.direction(d) || !self.refine_direction(d, REFINE_BELOW * (1.0 + gscale)) {
                 end = RiccatiStatus::NumericalError;
                 break;
             }
-            let alpha =
-                self.settings.step_fraction * self.max_step(1.0 / self.settings.step_fraction);
-            self.take_step(alpha.min(1.0));
+            // Fraction to the boundary: `step_fraction` while the affine step leaves much
+            // of the gap, closer to 1 as it succeeds (τ → 1 as μ → 0, Wright 1997 §11), so
+            // that the last iterations are not held to a 1/(1 − τ) gap reduction.
+            let tau = 1.0 - (1.0 - self.settings.step_fraction) * (mu_aff / mu).clamp(0.01, 1.0);
+            let alpha = tau * self.max_step(1.0 / tau);
+            self.take_step(alpha.min(1.0), d);
             self.iterations = it + 1;
         }
         // The best iterate, if it meets the reduced tolerances (Clarabel's "almost solved").
@@ -660,18 +777,15 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
     }
 
-    /// Residuals r_p (dynamics), r_d (stationarity), the inequality residual folded into
-    /// r_p's norm, and the gap sᵀλ. Returns (‖r_p‖∞, ‖r_d‖∞, sᵀλ).
+    /// Residuals r_i (inequalities; the dynamics hold exactly), r_d (stationarity) and
+    /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ).
     #[inline(never)]
     fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64) {
         let n = self.n;
         let mut res_p: f64 = 0.0;
         let mut res_d: f64 = 0.0;
         let mut gap = 0.0;
-        for k in 0..n {
-            self.rp[k] = d.a[k] * self.x[k] + d.b[k] * self.u[k] + d.c[k] - self.x[k + 1];
-            res_p = res_p.max(self.rp[k].amax());
-        }
+        let mut largest: f64 = 0.0;
         for k in 1..=n {
             let b = &self.xb[k];
             let r = BoxResidual {
@@ -679,8 +793,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 lower: (-self.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask),
             };
             res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
-            self.rix[k] = r;
-            gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
+            self.rhs.rix[k] = r;
+            let (pu, pl) = (b.su.component_mul(&b.lu), b.sl.component_mul(&b.ll));
+            gap += pu.sum() + pl.sum();
+            largest = largest.max(pu.max()).max(pl.max());
             let q = if k < n {
                 (self.x[k] - d.x_ref[k]).component_mul(&d.q) * 2.0
             } else {
@@ -691,7 +807,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             } else {
                 SVector::zeros()
             };
-            self.rdx[k] = q + next - self.nu[k - 1] + b.lu - b.ll;
+            self.rhs.rdx[k] = q + next - self.nu[k - 1] + b.lu - b.ll;
         }
         for k in 0..n {
             let b = &self.ub[k];
@@ -700,39 +816,46 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 lower: (-self.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask),
             };
             res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
-            self.riu[k] = r;
-            gap += b.su.dot(&b.lu) + b.sl.dot(&b.ll);
-            self.rdu[k] =
+            self.rhs.riu[k] = r;
+            let (pu, pl) = (b.su.component_mul(&b.lu), b.sl.component_mul(&b.ll));
+            gap += pu.sum() + pl.sum();
+            largest = largest.max(pu.max()).max(pl.max());
+            self.rhs.rdu[k] =
                 self.u[k].component_mul(&d.r) * 2.0 + d.b[k].transpose() * self.nu[k] + b.lu - b.ll;
         }
-        self.rd_sig = 0.0;
+        self.rhs.rd_sig = 0.0;
         if self.slack {
             // Row σ ≥ 0: s = σ; residual −σ + s.
-            self.ri_sig = self.s_sig - self.sigma;
-            res_p = res_p.max(self.ri_sig.abs());
+            self.rhs.ri_sig = self.s_sig - self.sigma;
+            res_p = res_p.max(self.rhs.ri_sig.abs());
             gap += self.s_sig * self.l_sig;
-            self.rd_sig = d.slack_weight - self.l_sig;
+            largest = largest.max(self.s_sig * self.l_sig);
+            self.rhs.rd_sig = d.slack_weight - self.l_sig;
         }
         if self.terminal {
             // s_c = (ε + σ, L(x_N − x^T)); residual s_c − that.
-            self.ri_soc = Soc {
+            self.rhs.ri_soc = Soc {
                 t: self.sc.t - d.eps - self.sigma,
                 v: self.sc.v - d.terminal_factor * (self.x[n] - d.x_ref[n]),
             };
-            res_p = res_p.max(self.ri_soc.t.abs()).max(self.ri_soc.v.amax());
+            res_p = res_p
+                .max(self.rhs.ri_soc.t.abs())
+                .max(self.rhs.ri_soc.v.amax());
             gap += self.sc.dot(&self.lc);
-            self.rdx[n] -= d.terminal_factor.transpose() * self.lc.v;
+            largest = largest.max(self.sc.dot(&self.lc));
+            self.rhs.rdx[n] -= d.terminal_factor.transpose() * self.lc.v;
             if self.slack {
-                self.rd_sig -= self.lc.t;
+                self.rhs.rd_sig -= self.lc.t;
             }
         }
         for k in 1..=n {
-            res_d = res_d.max(self.rdx[k].amax());
+            res_d = res_d.max(self.rhs.rdx[k].amax());
         }
         for k in 0..n {
-            res_d = res_d.max(self.rdu[k].amax());
+            res_d = res_d.max(self.rhs.rdu[k].amax());
         }
-        res_d = res_d.max(self.rd_sig.abs());
+        res_d = res_d.max(self.rhs.rd_sig.abs());
+        self.largest_gap = largest;
         (res_p, res_d, gap)
     }
 
@@ -753,45 +876,45 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn affine_targets(&mut self) {
         for k in 1..=self.n {
             let b = &self.xb[k];
-            self.rcx[k].su = b.su.component_mul(&b.lu);
-            self.rcx[k].sl = b.sl.component_mul(&b.ll);
+            self.rhs.rcx[k].upper = b.su.component_mul(&b.lu);
+            self.rhs.rcx[k].lower = b.sl.component_mul(&b.ll);
         }
         for k in 0..self.n {
             let b = &self.ub[k];
-            self.rcu[k].su = b.su.component_mul(&b.lu);
-            self.rcu[k].sl = b.sl.component_mul(&b.ll);
+            self.rhs.rcu[k].upper = b.su.component_mul(&b.lu);
+            self.rhs.rcu[k].lower = b.sl.component_mul(&b.ll);
         }
-        self.rc_sig = self.s_sig * self.l_sig;
+        self.rhs.rc_sig = self.s_sig * self.l_sig;
         if self.terminal {
             let lt = self.w.apply(&self.lc);
-            self.rc_soc = lt.jordan(&lt);
+            self.rhs.rc_soc = lt.jordan(&lt);
         }
     }
 
     #[inline(never)]
     fn combined_targets(&mut self, target: f64) {
         for k in 1..=self.n {
-            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            let (b, db) = (&self.xb[k], &self.dir.dxb[k]);
             let m = self.xmask * target;
-            self.rcx[k].su = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
-            self.rcx[k].sl = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
+            self.rhs.rcx[k].upper = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
+            self.rhs.rcx[k].lower = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
         }
         for k in 0..self.n {
-            let (b, db) = (&self.ub[k], &self.dub[k]);
+            let (b, db) = (&self.ub[k], &self.dir.dub[k]);
             let m = self.umask * target;
-            self.rcu[k].su = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
-            self.rcu[k].sl = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
+            self.rhs.rcu[k].upper = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
+            self.rhs.rcu[k].lower = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
         }
         if self.slack {
-            self.rc_sig = self.s_sig * self.l_sig + self.ds_sig * self.dl_sig - target;
+            self.rhs.rc_sig = self.s_sig * self.l_sig + self.dir.ds_sig * self.dir.dl_sig - target;
         }
         if self.terminal {
             let lt = self.w.apply(&self.lc);
-            let a = self.w.apply_inv(&self.dsc);
-            let b = self.w.apply(&self.dlc);
+            let a = self.w.apply_inv(&self.dir.dsc);
+            let b = self.w.apply(&self.dir.dlc);
             let mut r = lt.jordan(&lt).axpy(1.0, &a.jordan(&b));
             r.t -= target;
-            self.rc_soc = r;
+            self.rhs.rc_soc = r;
         }
     }
 
@@ -800,15 +923,6 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     fn factor(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
-        // A box row with G = ±e_i adds W⁻² = λ/s to the diagonal.
-        for k in 1..=n {
-            let b = &self.xb[k];
-            self.qd[k] = safe_div(&b.lu, &b.su) + safe_div(&b.ll, &b.sl);
-        }
-        for k in 0..n {
-            let b = &self.ub[k];
-            self.rd[k] = safe_div(&b.lu, &b.su) + safe_div(&b.ll, &b.sl);
-        }
         // Terminal block on (x_N, σ): cost 2P, the box diagonal, the σ row, the cone.
         // Cone rows s = b − G z with G z = −M z, M(x_N, σ) = (σ, L x_N), add
         // MᵀW⁻²M with W⁻² = (2ŵŵᵀ − J)/η², ŵ = (w₀, −w₁): with a = Lᵀw₁, β = 2/η²,
@@ -818,7 +932,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         // direction; the Schur complement P_N = B₀ + a aᵀ β c₀ / (c₀ + β w₀²) is formed
         // in that closed form, not as T_xx − T_xσT_σxᵀ/T_σσ, which would cancel two huge
         // terms and lose the digits of P_N.
-        let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&self.qd[n]);
+        let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&self.xb[n].w2());
         let mut a = SVector::<f64, NX>::zeros();
         let (mut beta, mut w0, mut c0) = (0.0, 0.0, 0.0);
         if self.terminal {
@@ -831,40 +945,42 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             b0 += l.transpose() * l * e2;
             c0 -= e2;
         }
-        if self.slack {
+        let mut p_next = if self.slack {
             c0 += self.l_sig / self.s_sig;
             let t_ss = c0 + beta * w0 * w0;
             if t_ss <= 0.0 || !t_ss.is_finite() {
                 return false;
             }
-            self.p[n] = b0 + a * a.transpose() * (beta * c0 / t_ss);
             self.t_xs = a * (-beta * w0);
             self.t_ss = t_ss;
+            b0 + a * a.transpose() * (beta * c0 / t_ss)
         } else {
-            self.p[n] = b0 + a * a.transpose() * beta;
             self.t_xs = SVector::zeros();
             self.t_ss = 1.0;
-        }
-        // Backward recursion of the matrices.
+            b0 + a * a.transpose() * beta
+        };
+        // Backward recursion of the matrices: P_k is needed only for P_{k−1} (the states
+        // meet the dynamics exactly, so no P_{k+1} r_p term enters the vector recursion).
         for k in (0..n).rev() {
             let (a, b) = (&d.a[k], &d.b[k]);
-            let pb = self.p[k + 1];
+            let pb = p_next;
             let pa = pb * a;
-            let huu = SMatrix::from_diagonal(&(d.r * 2.0 + self.rd[k])) + b.transpose() * pb * b;
+            let huu =
+                SMatrix::from_diagonal(&(d.r * 2.0 + self.ub[k].w2())) + b.transpose() * pb * b;
             let hux = b.transpose() * pa;
             let Some(chol) = huu.cholesky() else {
                 return false;
             };
             self.k[k] = -chol.solve(&hux);
             self.huu_l[k] = chol.l();
-            self.hux[k] = hux;
             if k > 0 {
-                let qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.qd[k]));
+                let qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.xb[k].w2()));
                 let pk = qk + a.transpose() * pa + hux.transpose() * self.k[k];
-                self.p[k] = (pk + pk.transpose()) * 0.5;
+                p_next = (pk + pk.transpose()) * 0.5;
             }
         }
-        self.p.iter().all(|p| p.iter().all(|v| v.is_finite()))
+        // A NaN or ∞ anywhere propagates to P_1.
+        p_next.iter().all(|v| v.is_finite())
     }
 
     /// The Newton direction for the current targets r_c on the factorised system: the
@@ -872,31 +988,17 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     fn direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
-        // Reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d); for a box row W⁻²(r_i + W d) =
-        // (λ r_i − r_c)/s.
-        for k in 1..=n {
-            let (b, r) = (&self.xb[k], &self.rix[k]);
-            let vu = safe_div(&(b.lu.component_mul(&r.upper) - self.rcx[k].su), &b.su);
-            let vl = safe_div(&(b.ll.component_mul(&r.lower) - self.rcx[k].sl), &b.sl);
-            self.gx[k] = self.rdx[k] + vu - vl;
-        }
-        for k in 0..n {
-            let (b, r) = (&self.ub[k], &self.riu[k]);
-            let vu = safe_div(&(b.lu.component_mul(&r.upper) - self.rcu[k].su), &b.su);
-            let vl = safe_div(&(b.ll.component_mul(&r.lower) - self.rcu[k].sl), &b.sl);
-            self.gu[k] = self.rdu[k] + vu - vl;
-        }
-        let mut t_x = self.gx[n];
+        let mut t_x = self.grad_x(n);
         let mut t_s = 0.0;
         if self.slack {
             // G = −1 on σ: Gᵀ W⁻²(r_i + W d) = −(λ r_i − r_c)/s.
-            t_s += self.rd_sig - (self.l_sig * self.ri_sig - self.rc_sig) / self.s_sig;
+            t_s += self.rhs.rd_sig - (self.l_sig * self.rhs.ri_sig - self.rhs.rc_sig) / self.s_sig;
         }
         if self.terminal {
             let w = self.w;
             let l = d.terminal_factor;
-            self.dd_soc = w.apply(&self.lc).jordan_div(&self.rc_soc.scaled(-1.0));
-            let v = w.apply_inv(&w.apply_inv(&self.ri_soc.axpy(1.0, &w.apply(&self.dd_soc))));
+            self.dd_soc = w.apply(&self.lc).jordan_div(&self.rhs.rc_soc.scaled(-1.0));
+            let v = w.apply_inv(&w.apply_inv(&self.rhs.ri_soc.axpy(1.0, &w.apply(&self.dd_soc))));
             // Gᵀv = −Mᵀv.
             t_x -= l.transpose() * v.v;
             if self.slack {
@@ -904,37 +1006,95 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             }
         }
         self.g_sig = t_s;
-        self.pv[n] = if self.slack {
+        let mut pv = if self.slack {
             t_x - self.t_xs * (t_s / self.t_ss)
         } else {
             t_x
         };
-        // Backward recursion of the vectors.
+        // Backward recursion of the vectors: p_k, the cost-to-go's gradient at Δx_k = 0.
         for k in (0..n).rev() {
-            let pvb = self.pv[k + 1] + self.p[k + 1] * self.rp[k];
-            let hu = self.gu[k] + d.b[k].transpose() * pvb;
+            let hu = self.grad_u(k) + d.b[k].transpose() * pv;
             self.kff[k] = -cholesky_solve(&self.huu_l[k], &hu);
             if k > 0 {
-                self.pv[k] =
-                    self.gx[k] + d.a[k].transpose() * pvb + self.hux[k].transpose() * self.kff[k];
+                // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
+                pv = self.grad_x(k) + d.a[k].transpose() * pv + self.k[k].transpose() * hu;
             }
         }
         // Forward.
-        self.dx[0] = SVector::zeros();
+        self.dir.dx[0] = SVector::zeros();
         for k in 0..n {
-            self.du[k] = self.k[k] * self.dx[k] + self.kff[k];
-            self.dx[k + 1] = d.a[k] * self.dx[k] + d.b[k] * self.du[k] + self.rp[k];
+            self.dir.du[k] = self.k[k] * self.dir.dx[k] + self.kff[k];
+            self.dir.dx[k + 1] = d.a[k] * self.dir.dx[k] + d.b[k] * self.dir.du[k];
         }
-        self.dsigma = if self.slack {
-            -(self.t_xs.dot(&self.dx[n]) + self.g_sig) / self.t_ss
+        self.dir.dsigma = if self.slack {
+            -(self.t_xs.dot(&self.dir.dx[n]) + self.g_sig) / self.t_ss
         } else {
             0.0
         };
         self.recover(d);
         self.multipliers(d);
-        self.dx.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && self.dnu.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && self.dsigma.is_finite()
+        self.dir.dx.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.dir.dnu.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.dir.dsigma.is_finite()
+    }
+
+    /// Iterative refinement of the direction: the recovery meets every Newton equation but
+    /// the stationarity in v and σ exactly (dynamics by the forward pass, Δs, Δλ by
+    /// `recover`, stationarity in x by `multipliers`); near a solution with the terminal
+    /// cone and its slack both active, W⁻² spans ~1/μ and those rows are left with
+    /// residuals far above the tolerances. Their residual is solved for on the same
+    /// factors and added, until it is below `below`. False if a correction is not finite.
+    #[inline(never)]
+    fn refine_direction(&mut self, d: &Ocp2Data<NX, NU>, below: f64) -> bool {
+        for _ in 0..MAX_REFINEMENTS {
+            if self.newton_residual(d) <= below {
+                break;
+            }
+            std::mem::swap(&mut self.dir, &mut self.alt);
+            std::mem::swap(&mut self.rhs, &mut self.refine);
+            let finite = self.direction(d);
+            std::mem::swap(&mut self.rhs, &mut self.refine);
+            if !finite {
+                return false;
+            }
+            self.dir.add(&self.alt);
+        }
+        true
+    }
+
+    /// The residuals of the direction in the stationarity rows of v and σ, into
+    /// `refine` (the rest of `refine` stays 0); returns their ∞-norm.
+    fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
+        let mut e: f64 = 0.0;
+        for k in 0..self.n {
+            let db = &self.dir.dub[k];
+            let r = self.dir.du[k].component_mul(&d.r) * 2.0
+                + d.b[k].transpose() * self.dir.dnu[k]
+                + db.lu
+                - db.ll
+                + self.rhs.rdu[k];
+            e = e.max(r.amax());
+            self.refine.rdu[k] = r;
+        }
+        if self.slack {
+            let mut r = self.rhs.rd_sig - self.dir.dl_sig;
+            if self.terminal {
+                r -= self.dir.dlc.t;
+            }
+            e = e.max(r.abs());
+            self.refine.rd_sig = r;
+        }
+        e
+    }
+
+    /// The reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d) of x_k (k ≥ 1), box rows only.
+    fn grad_x(&self, k: usize) -> SVector<f64, NX> {
+        self.rhs.rdx[k] + self.xb[k].reduced(&self.rhs.rix[k], &self.rhs.rcx[k])
+    }
+
+    /// The reduced gradient of v_k.
+    fn grad_u(&self, k: usize) -> SVector<f64, NU> {
+        self.rhs.rdu[k] + self.ub[k].reduced(&self.rhs.riu[k], &self.rhs.rcu[k])
     }
 
     /// Δν from the unreduced stationarity in x, backwards:
@@ -944,16 +1104,17 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     fn multipliers(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
-        let b = &self.dxb[n];
-        let mut next = d.terminal_p * self.dx[n] * 2.0 + self.rdx[n] + b.lu - b.ll;
+        let b = &self.dir.dxb[n];
+        let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n] + b.lu - b.ll;
         if self.terminal {
-            next -= d.terminal_factor.transpose() * self.dlc.v;
+            next -= d.terminal_factor.transpose() * self.dir.dlc.v;
         }
-        self.dnu[n - 1] = next;
+        self.dir.dnu[n - 1] = next;
         for k in (1..n).rev() {
-            let b = &self.dxb[k];
-            self.dnu[k - 1] = self.dx[k].component_mul(&d.q) * 2.0 + self.rdx[k] + b.lu - b.ll
-                + d.a[k].transpose() * self.dnu[k];
+            let b = &self.dir.dxb[k];
+            self.dir.dnu[k - 1] = self.dir.dx[k].component_mul(&d.q) * 2.0 + self.rhs.rdx[k] + b.lu
+                - b.ll
+                + d.a[k].transpose() * self.dir.dnu[k];
         }
     }
 
@@ -962,37 +1123,49 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         for k in 1..=n {
-            let (b, r) = (self.xb[k], self.rix[k]);
-            let dxm = self.dx[k].component_mul(&self.xmask);
-            let db = &mut self.dxb[k];
+            let (b, r) = (self.xb[k], self.rhs.rix[k]);
+            let dxm = self.dir.dx[k].component_mul(&self.xmask);
+            let db = &mut self.dir.dxb[k];
             db.su = -r.upper - dxm;
             db.sl = -r.lower + dxm;
             // NN: λ Δs + s Δλ = −r_c.
-            db.lu = safe_div(&(-self.rcx[k].su - b.lu.component_mul(&db.su)), &b.su);
-            db.ll = safe_div(&(-self.rcx[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
+            db.lu = safe_div(
+                &(-self.rhs.rcx[k].upper - b.lu.component_mul(&db.su)),
+                &b.su,
+            );
+            db.ll = safe_div(
+                &(-self.rhs.rcx[k].lower - b.ll.component_mul(&db.sl)),
+                &b.sl,
+            );
         }
         for k in 0..n {
-            let (b, r) = (self.ub[k], self.riu[k]);
-            let dum = self.du[k].component_mul(&self.umask);
-            let db = &mut self.dub[k];
+            let (b, r) = (self.ub[k], self.rhs.riu[k]);
+            let dum = self.dir.du[k].component_mul(&self.umask);
+            let db = &mut self.dir.dub[k];
             db.su = -r.upper - dum;
             db.sl = -r.lower + dum;
-            db.lu = safe_div(&(-self.rcu[k].su - b.lu.component_mul(&db.su)), &b.su);
-            db.ll = safe_div(&(-self.rcu[k].sl - b.ll.component_mul(&db.sl)), &b.sl);
+            db.lu = safe_div(
+                &(-self.rhs.rcu[k].upper - b.lu.component_mul(&db.su)),
+                &b.su,
+            );
+            db.ll = safe_div(
+                &(-self.rhs.rcu[k].lower - b.ll.component_mul(&db.sl)),
+                &b.sl,
+            );
         }
         if self.slack {
-            self.ds_sig = -self.ri_sig + self.dsigma;
-            self.dl_sig = (-self.rc_sig - self.l_sig * self.ds_sig) / self.s_sig;
+            self.dir.ds_sig = -self.rhs.ri_sig + self.dir.dsigma;
+            self.dir.dl_sig = (-self.rhs.rc_sig - self.l_sig * self.dir.ds_sig) / self.s_sig;
         }
         if self.terminal {
             // Δs = −r_i − GΔz with G Δz = −(Δσ, L Δx_N).
-            self.dsc = Soc {
-                t: -self.ri_soc.t + self.dsigma,
-                v: -self.ri_soc.v + d.terminal_factor * self.dx[n],
+            self.dir.dsc = Soc {
+                t: -self.rhs.ri_soc.t + self.dir.dsigma,
+                v: -self.rhs.ri_soc.v + d.terminal_factor * self.dir.dx[n],
             };
             // W⁻¹Δs + WΔλ = λ̃ ⧵ (−r_c), the `dd_soc` of `direction`.
             let w = self.w;
-            self.dlc = w.apply_inv(&self.dd_soc.axpy(-1.0, &w.apply_inv(&self.dsc)));
+            self.dir.dlc = w.apply_inv(&self.dd_soc.axpy(-1.0, &w.apply_inv(&self.dir.dsc)));
         }
     }
 
@@ -1006,7 +1179,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             }
         };
         for k in 1..=self.n {
-            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            let (b, db) = (&self.xb[k], &self.dir.dxb[k]);
             for i in 0..NX {
                 if self.xmask[i] > 0.0 {
                     ratio(b.su[i], db.su[i]);
@@ -1017,7 +1190,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             }
         }
         for k in 0..self.n {
-            let (b, db) = (&self.ub[k], &self.dub[k]);
+            let (b, db) = (&self.ub[k], &self.dir.dub[k]);
             for i in 0..NU {
                 if self.umask[i] > 0.0 {
                     ratio(b.su[i], db.su[i]);
@@ -1028,12 +1201,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             }
         }
         if self.slack {
-            ratio(self.s_sig, self.ds_sig);
-            ratio(self.l_sig, self.dl_sig);
+            ratio(self.s_sig, self.dir.ds_sig);
+            ratio(self.l_sig, self.dir.dl_sig);
         }
         if self.terminal {
-            a = self.sc.max_step(&self.dsc, a);
-            a = self.lc.max_step(&self.dlc, a);
+            a = self.sc.max_step(&self.dir.dsc, a);
+            a = self.lc.max_step(&self.dir.dlc, a);
         }
         a
     }
@@ -1043,58 +1216,58 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn gap_after(&self, alpha: f64) -> f64 {
         let mut g = 0.0;
         for k in 1..=self.n {
-            let (b, db) = (&self.xb[k], &self.dxb[k]);
+            let (b, db) = (&self.xb[k], &self.dir.dxb[k]);
             g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
                 + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
         }
         for k in 0..self.n {
-            let (b, db) = (&self.ub[k], &self.dub[k]);
+            let (b, db) = (&self.ub[k], &self.dir.dub[k]);
             g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
                 + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
         }
         if self.slack {
-            g += (self.s_sig + alpha * self.ds_sig) * (self.l_sig + alpha * self.dl_sig);
+            g += (self.s_sig + alpha * self.dir.ds_sig) * (self.l_sig + alpha * self.dir.dl_sig);
         }
         if self.terminal {
             g += self
                 .sc
-                .axpy(alpha, &self.dsc)
-                .dot(&self.lc.axpy(alpha, &self.dlc));
+                .axpy(alpha, &self.dir.dsc)
+                .dot(&self.lc.axpy(alpha, &self.dir.dlc));
         }
         g
     }
 
     #[inline(never)]
-    fn take_step(&mut self, alpha: f64) {
-        for k in 0..=self.n {
-            self.x[k] += self.dx[k] * alpha;
-        }
+    fn take_step(&mut self, alpha: f64, d: &Ocp2Data<NX, NU>) {
+        // x + αΔx is the rollout of v + αΔv (Δx meets the linearised dynamics with r_p =
+        // 0); rolling out keeps r_p exactly 0 instead of accumulating rounding in it.
         for k in 0..self.n {
-            self.u[k] += self.du[k] * alpha;
-            self.nu[k] += self.dnu[k] * alpha;
+            self.u[k] += self.dir.du[k] * alpha;
+            self.nu[k] += self.dir.dnu[k] * alpha;
+            self.x[k + 1] = d.a[k] * self.x[k] + d.b[k] * self.u[k] + d.c[k];
         }
         for k in 1..=self.n {
-            let (b, db) = (&mut self.xb[k], &self.dxb[k]);
+            let (b, db) = (&mut self.xb[k], &self.dir.dxb[k]);
             b.su += db.su * alpha;
             b.sl += db.sl * alpha;
             b.lu += db.lu * alpha;
             b.ll += db.ll * alpha;
         }
         for k in 0..self.n {
-            let (b, db) = (&mut self.ub[k], &self.dub[k]);
+            let (b, db) = (&mut self.ub[k], &self.dir.dub[k]);
             b.su += db.su * alpha;
             b.sl += db.sl * alpha;
             b.lu += db.lu * alpha;
             b.ll += db.ll * alpha;
         }
         if self.slack {
-            self.sigma += alpha * self.dsigma;
-            self.s_sig += alpha * self.ds_sig;
-            self.l_sig += alpha * self.dl_sig;
+            self.sigma += alpha * self.dir.dsigma;
+            self.s_sig += alpha * self.dir.ds_sig;
+            self.l_sig += alpha * self.dir.dl_sig;
         }
         if self.terminal {
-            self.sc = self.sc.axpy(alpha, &self.dsc);
-            self.lc = self.lc.axpy(alpha, &self.dlc);
+            self.sc = self.sc.axpy(alpha, &self.dir.dsc);
+            self.lc = self.lc.axpy(alpha, &self.dir.dlc);
         }
     }
 }

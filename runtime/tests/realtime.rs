@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use smooth_mpc_runtime::controller::smooth::Smooth;
-use smooth_mpc_runtime::models::three_link_planar::Model as Arm;
+use smooth_mpc_runtime::models::three_link_planar::{Model as Arm, SAMPLE_PERIOD};
 use smooth_mpc_runtime::plant::{Disturbance, PlantSettings};
 use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay};
 use smooth_mpc_runtime::sim::simulate;
@@ -89,11 +89,29 @@ fn reach_at_ten_times_real_time_has_the_simulated_cost() {
     assert_eq!(rt.safe_mode_samples, [0, 0]);
     assert_eq!(timing.latency.len(), 60);
     assert_eq!(timing.solve_slack.len(), s.solves);
-    assert_eq!(
-        timing.solve_slack.iter().filter(|s| s.1 < 0.0).count(),
-        rt.deadline_misses,
-        "a late solve is a miss"
-    );
+    // A plan late by δ passes ⌈δ / (m periods)⌉ deadlines of a punctual loop (a stall of
+    // the machine can make it more than one); one more may be out when the run ends. A loop
+    // that itself woke late (an overrun) may collect a late plan before its deadline check.
+    let plan_period =
+        arm_fixtures::smooth_settings().m as f64 * SAMPLE_PERIOD / settings(None).time_scale;
+    let explained: usize = timing
+        .solve_slack
+        .iter()
+        .filter(|s| s.1 < 0.0)
+        .map(|s| (-s.1 / plan_period).ceil() as usize)
+        .sum();
+    let misses = rt.deadline_misses;
+    if rt.overruns == 0 {
+        assert!(
+            misses == explained || misses == explained + 1,
+            "{misses} misses, {explained} explained by late solves"
+        );
+    } else {
+        assert!(
+            misses <= explained + 1,
+            "{misses} misses, {explained} explained by late solves"
+        );
+    }
     assert!(
         (s.total_cost - simulated.total_cost).abs() <= 0.02 * simulated.total_cost,
         "real-time J {} vs simulated {}",

@@ -4,14 +4,15 @@
 //! objective within 1e-6 relative, and the Riccati plan feasible to 1e-7 for Clarabel's
 //! own constraint rows. Plans are not compared entry by entry: the three-link arm is
 //! redundant for a 2-D endpoint, so optima differ along its self-motion by ~1e-3 while
-//! the objective agrees to 1e-9.
+//! the objective agrees to 1e-9. The iteration count against the horizon (the scaling
+//! benchmarks' problem) and the plan's exact dynamics are asserted too.
 
 use nalgebra::SVector;
 use smooth_mpc_runtime::controller::Controller;
 use smooth_mpc_runtime::models::three_link_planar as arm;
 use smooth_mpc_runtime::plant::PlantSettings;
 use smooth_mpc_runtime::qp::{self, AssembledQp, Ocp2Data, Ocp2Structure, QpSolver, QpStatus};
-use smooth_mpc_runtime::riccati::{RiccatiSettings, RiccatiSolver, RiccatiStatus};
+use smooth_mpc_runtime::riccati::{GapMeasure, RiccatiSettings, RiccatiSolver, RiccatiStatus};
 use smooth_mpc_runtime::task::Task;
 use smooth_mpc_tests::{Rng, arm as fixtures};
 
@@ -123,7 +124,9 @@ fn riccati_matches_clarabel_on_every_closed_loop_qp() {
         for (i, d) in data.iter().enumerate() {
             let (cs, rs, gap, diff) = compare(d, &s);
             assert_eq!(cs, QpStatus::Solved, "{task:?} #{i}");
-            assert!(rs.solved(), "{task:?} #{i}: {rs:?}");
+            // To the full tolerances, also the track's QPs whose terminal slack is active
+            // (before iterative refinement they ended at the reduced tolerances).
+            assert_eq!(rs, RiccatiStatus::Solved, "{task:?} #{i}");
             assert!(gap <= 1e-6, "{task:?} #{i}: objective gap {gap:e}");
             assert!(
                 diff <= 1e-7,
@@ -267,4 +270,91 @@ fn clarabel_answers_when_the_riccati_solver_gives_up() {
         "input violation {viol} / {viol_b}"
     );
     assert!((j - j_b).abs() <= 1e-3 * j, "J {j} vs {j_b}");
+}
+
+/// J of Clarabel's solve (default settings) of `d`: its objective plus the constant
+/// Σ rᵀQr + x^TᵀPx^T that the QP leaves out.
+fn clarabel_cost(s: &Ocp2Structure, d: &Ocp2Data<5, 3>) -> f64 {
+    let assembled = qp::assemble(s, d).expect("fits");
+    let mut clarabel = QpSolver::new(&assembled, qp::default_settings()).expect("setup");
+    assert_eq!(clarabel.solve(), QpStatus::Solved);
+    let mut j =
+        clarabel.objective() + (d.x_ref[s.n].transpose() * d.terminal_p * d.x_ref[s.n])[(0, 0)];
+    for r in &d.x_ref[..s.n] {
+        j += r.component_mul(r).dot(&d.q);
+    }
+    j
+}
+
+/// The per-row stopping rule (HPIPM's, the default) and the iterate kept on the
+/// dynamics: on the scaling benchmarks' problem the iteration count does not grow from
+/// N = 30 to 1000, every solve is to the full tolerances, and J agrees with Clarabel's
+/// total-gap rule (the same solver's, and Clarabel's own solve) to 1e-6. On the paper's
+/// farther target, whose solution gains a braking arc between N = 30 and 100, it is flat
+/// from N = 100 on.
+#[test]
+fn iterations_do_not_grow_with_the_horizon() {
+    let total = RiccatiSettings {
+        gap_measure: GapMeasure::Total,
+        ..RiccatiSettings::default()
+    };
+    let mut counts = Vec::new();
+    for n in [30, 100, 300, 1000] {
+        let s = Ocp2Structure {
+            n,
+            ..structure(true, true)
+        };
+        let mut r = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
+        let mut t = RiccatiSolver::<5, 3>::new(&s, total).expect("structure");
+        let (mut near, mut far) = (0, 0);
+        for i in 0..8 {
+            let d = fixtures::straight_arm_data(n, i);
+            assert_eq!(r.solve(&d), RiccatiStatus::Solved, "N = {n}, #{i}");
+            assert_eq!(t.solve(&d), RiccatiStatus::Solved, "N = {n}, #{i}");
+            assert!(
+                (r.cost() - t.cost()).abs() <= 1e-6 * t.cost().abs(),
+                "N = {n}, #{i}: J {} against {} by the total gap",
+                r.cost(),
+                t.cost()
+            );
+            if i < 2 {
+                let j = clarabel_cost(&s, &d);
+                assert!(
+                    (r.cost() - j).abs() <= 1e-6 * j.abs(),
+                    "N = {n}, #{i}: J {} against Clarabel's {j}",
+                    r.cost()
+                );
+            }
+            near += r.iterations();
+            let d = fixtures::straight_arm_data_to(n, i, fixtures::PAPER_TARGET);
+            assert_eq!(r.solve(&d), RiccatiStatus::Solved, "N = {n}, #{i}, far");
+            far += r.iterations();
+        }
+        counts.push((n, near, far));
+    }
+    eprintln!("(N, iterations of 8 solves, of 8 to the paper's target): {counts:?}");
+    assert!(counts.iter().all(|c| c.1 <= counts[0].1), "{counts:?}");
+    assert!(counts[1..].iter().all(|c| c.2 <= counts[1].2), "{counts:?}");
+}
+
+/// The states of every iterate, and so of the plan, are the rollout of its inputs: the
+/// dynamics hold to the last bit (the vector recursion leaves out P r_p on that ground).
+#[test]
+fn plans_meet_the_dynamics_exactly() {
+    let s = structure(true, true);
+    let mut r = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
+    for task in [fixtures::REACH, Task::Track] {
+        for d in closed_loop_data(task) {
+            assert!(r.solve(&d).solved());
+            let (x, u) = (r.states(), r.inputs());
+            assert_eq!(x[0], d.x_hat);
+            for k in 0..s.n {
+                assert_eq!(
+                    x[k + 1],
+                    d.a[k] * x[k] + d.b[k] * u[k] + d.c[k],
+                    "stage {k}"
+                );
+            }
+        }
+    }
 }

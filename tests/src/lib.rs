@@ -207,9 +207,28 @@ pub mod arm {
         out
     }
 
-    /// OCP 2 data of horizon `n` for the paper's arm linearised along a fixed configuration
-    /// (dx = B u, p driven by θ̇), varied by `step`: the scaling benchmarks' problem.
+    /// The scaling benchmarks' endpoint target: from (0, 4) the linearised arm reaches it
+    /// and holds it by stage 21, so from N = 30 on a longer horizon only adds stages at
+    /// rest, and the problem does not change with N but in size.
+    pub const SCALING_TARGET: [f64; 2] = [1.0, 5.0];
+
+    /// The paper's target (2, 6): still on the way at stage 30 (inputs at their bounds,
+    /// the terminal set doing the work), reached after a braking arc at stage 37 when the
+    /// horizon allows, so between N = 30 and N = 100 the problem itself changes.
+    pub const PAPER_TARGET: [f64; 2] = [2.0, 6.0];
+
+    /// [`straight_arm_data_to`] the [`SCALING_TARGET`]: the scaling benchmarks' problem.
     pub fn straight_arm_data(n: usize, step: usize) -> smooth_mpc_runtime::qp::Ocp2Data<5, 3> {
+        straight_arm_data_to(n, step, SCALING_TARGET)
+    }
+
+    /// OCP 2 data of horizon `n` for the paper's arm linearised along a fixed configuration
+    /// (dx = B u, p driven by θ̇), varied by `step`, the endpoint driven to `target`.
+    pub fn straight_arm_data_to(
+        n: usize,
+        step: usize,
+        target: [f64; 2],
+    ) -> smooth_mpc_runtime::qp::Ocp2Data<5, 3> {
         let mut d = smooth_mpc_runtime::qp::Ocp2Data::<5, 3>::new(n);
         let dt = 0.1;
         let s = 1e-3 * step as f64;
@@ -228,7 +247,7 @@ pub mod arm {
             d.u_max[k] = SVector::repeat(std::f64::consts::PI / 16.0);
         }
         for k in 0..=n {
-            d.x_ref[k] = SVector::from([2.0, 6.0, 0.0, 0.0, 0.0]);
+            d.x_ref[k] = SVector::from([target[0], target[1], 0.0, 0.0, 0.0]);
             d.x_min[k] = SVector::from([-8.0, -8.0, 1.58, 0.01, 0.01]);
             d.x_max[k] = SVector::from([8.0, 8.0, 3.13, 3.13, 1.56]);
         }
