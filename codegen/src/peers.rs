@@ -206,6 +206,8 @@ pub struct RunInfo {
     pub cpu: String,
     /// Cores the process may use.
     pub cores: usize,
+    /// The level-2 cache of cpu0 (sysfs `cache/index*/size` of level 2), if known.
+    pub l2_cache: Option<String>,
     /// Peer versions (JSON object from `peers.py versions`).
     pub versions: String,
     /// Rounds and passes per round.
@@ -292,14 +294,18 @@ pub struct Scaling {
     /// Worst relative objective gap to the reference solve of the same instances.
     #[serde(default)]
     pub max_objective_gap: f64,
+    /// The solver's workspace plus the stage data a solve reads [bytes] (Riccati rows).
+    #[serde(default)]
+    pub memory_bytes: Option<usize>,
 }
 
 /// Objective gaps above this are flagged in the scaling table (the peer table's check).
 pub const SCALING_GAP_FLAG: f64 = 1e-6;
 
 /// The scaling table: time per solver and N (a cell whose objective strays more than
-/// [`SCALING_GAP_FLAG`] says so), and the growth from N = 30 and from N = 100 to N = 1000
-/// against the horizon's growth (≤ 1 is at most linear).
+/// [`SCALING_GAP_FLAG`] says so), the growth from N = 30 and from N = 100 to N = 1000
+/// against the horizon's growth (≤ 1 is at most linear), and the log-log slope of the
+/// time over N = 30 … 1000 (1 is linear).
 pub fn scaling_table(rows: &[Scaling]) -> String {
     let mut solvers: Vec<&str> = Vec::new();
     for r in rows {
@@ -315,7 +321,7 @@ pub fn scaling_table(rows: &[Scaling]) -> String {
     for s in &solvers {
         let _ = write!(out, " {s} (iterations) |");
     }
-    out.push_str(" Riccati time per stage and iteration |\n|---|");
+    out.push_str(" Riccati time per stage and iteration (its workspace + data) |\n|---|");
     out.push_str(&"---|".repeat(solvers.len() + 1));
     out.push('\n');
     for &n in &ns {
@@ -340,11 +346,15 @@ pub fn scaling_table(rows: &[Scaling]) -> String {
         }
         match solvers.first().and_then(|s| get(s, n)) {
             Some(r) => {
-                let _ = writeln!(
+                let _ = write!(
                     out,
-                    " {:.2} µs |",
+                    " {:.2} µs",
                     r.median_s * 1e6 / (n as f64 * r.mean_iterations)
                 );
+                if let Some(b) = r.memory_bytes {
+                    let _ = write!(out, " ({:.2} MiB)", b as f64 / (1024.0 * 1024.0));
+                }
+                out.push_str(" |\n");
             }
             None => out.push_str(" - |\n"),
         }
@@ -365,7 +375,34 @@ pub fn scaling_table(rows: &[Scaling]) -> String {
         }
         out.push_str(" |\n");
     }
+    out.push_str("| log-log slope, N = 30 … 1000 (least squares) |");
+    for s in &solvers {
+        let points: Vec<(f64, f64)> = ns
+            .iter()
+            .filter(|&&n| (30..=1000).contains(&n))
+            .filter_map(|&n| get(s, n).map(|r| ((n as f64).ln(), r.median_s.ln())))
+            .collect();
+        match loglog_slope(&points) {
+            Some(slope) => {
+                let _ = write!(out, " {slope:.3} |");
+            }
+            None => out.push_str(" - |"),
+        }
+    }
+    out.push_str(" |\n");
     out
+}
+
+/// The least-squares slope of y on x (None for fewer than two distinct x).
+fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
+    let n = points.len() as f64;
+    let (mx, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
+    let (sxy, sxx) = points.iter().fold((0.0, 0.0), |(a, b), p| {
+        (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx) * (p.0 - mx))
+    });
+    (points.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
 }
 
 #[cfg(test)]
@@ -448,6 +485,7 @@ mod tests {
             median_s: t,
             mean_iterations: 10.0,
             max_objective_gap: gap,
+            memory_bytes: Some(n * 1024 * 1024 / 1000),
         };
         let table = scaling_table(&[
             s(30, 1e-4, 0.0),
@@ -462,6 +500,23 @@ mod tests {
             table.contains("| growth 100 → 1000 / (1000/100) | 0.90 |"),
             "{table}"
         );
+        // Time ∝ N^1 from 30 to 100, then 0.9× that at 1000: the slope is below 1.
+        let slope = loglog_slope(&[
+            ((30f64).ln(), (1e-4f64).ln()),
+            ((100f64).ln(), (1e-4 * 100.0 / 30.0f64).ln()),
+            ((1000f64).ln(), (1e-4 * 1000.0 / 30.0 * 0.9f64).ln()),
+        ])
+        .expect("three points");
+        assert!(slope < 1.0 && slope > 0.95, "{slope}");
+        assert!(
+            table.contains(&format!(
+                "| log-log slope, N = 30 … 1000 (least squares) | {slope:.3} |"
+            )),
+            "{table}"
+        );
+        assert!(table.contains(" µs (1.00 MiB) |"), "{table}");
+        assert_eq!(loglog_slope(&[(1.0, 2.0), (2.0, 4.0)]), Some(2.0));
+        assert_eq!(loglog_slope(&[(1.0, 2.0)]), None);
         // Only the N = 100 cell strays from the reference by more than 1e-6.
         assert_eq!(table.matches("objective gap").count(), 1, "{table}");
         assert!(table.contains("(10.0) objective gap 2.0e-5 |"), "{table}");

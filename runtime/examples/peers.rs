@@ -502,6 +502,21 @@ struct Scaling {
     mean_iterations: f64,
     /// Worst relative objective gap to the default Riccati solve of the same instance.
     max_objective_gap: f64,
+    /// Riccati rows: the solver's workspace plus the stage data a solve reads, in bytes.
+    memory_bytes: Option<usize>,
+}
+
+/// Bytes of the stage data the Riccati solver reads (A, B, c, references, bounds).
+fn stage_data_bytes(d: &Ocp2Data<5, 3>) -> usize {
+    use std::mem::size_of_val;
+    size_of_val(&d.a[..])
+        + size_of_val(&d.b[..])
+        + size_of_val(&d.c[..])
+        + size_of_val(&d.x_ref[..])
+        + size_of_val(&d.x_min[..])
+        + size_of_val(&d.x_max[..])
+        + size_of_val(&d.u_min[..])
+        + size_of_val(&d.u_max[..])
 }
 
 /// |a − b| / max(|b|, 1).
@@ -598,6 +613,7 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
                 median_s,
                 mean_iterations,
                 max_objective_gap,
+                memory_bytes: Some(riccati.workspace_bytes() + stage_data_bytes(&data[0])),
             });
         }
         let qps = ds
@@ -641,6 +657,7 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
                 median_s: median(&mut times),
                 mean_iterations: f64::from(iters) / qps.len() as f64,
                 max_objective_gap,
+                memory_bytes: None,
             });
         }
     }

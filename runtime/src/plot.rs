@@ -82,11 +82,16 @@ pub struct PlotInfo {
     pub plane: (String, String),
 }
 
-const COLORS: [RGBColor; 4] = [
+/// The series colours (matplotlib's "tab10" order), so up to 8 series stay apart.
+const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
 ];
 const SIZE: (u32, u32) = (800, 560);
 

@@ -344,6 +344,15 @@ struct Rhs<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
+    fn bytes(&self) -> usize {
+        bytes(&self.rcx)
+            + bytes(&self.rcu)
+            + bytes(&self.rix)
+            + bytes(&self.riu)
+            + bytes(&self.rdx)
+            + bytes(&self.rdu)
+    }
+
     fn zeros(n: usize) -> Self {
         Rhs {
             rcx: vec![BoxResidual::zeros(); n + 1],
@@ -376,6 +385,10 @@ struct Direction<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Direction<NX, NU> {
+    fn bytes(&self) -> usize {
+        bytes(&self.dx) + bytes(&self.du) + bytes(&self.dnu) + bytes(&self.dxb) + bytes(&self.dub)
+    }
+
     /// self += o.
     fn add(&mut self, o: &Self) {
         for (v, w) in self.dx.iter_mut().zip(&o.dx) {
@@ -562,6 +575,25 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// Terminal slack σ of the last solve (0 without one).
     pub fn slack(&self) -> f64 {
         if self.slack { self.sigma } else { 0.0 }
+    }
+
+    /// Bytes of the solver's per-stage buffers (iterate, directions, right-hand sides,
+    /// Riccati factors, best iterate): what a solve works through besides the data.
+    pub fn workspace_bytes(&self) -> usize {
+        self.rhs.bytes()
+            + self.refine.bytes()
+            + self.dir.bytes()
+            + self.alt.bytes()
+            + bytes(&self.x)
+            + bytes(&self.u)
+            + bytes(&self.nu)
+            + bytes(&self.xb)
+            + bytes(&self.ub)
+            + bytes(&self.k)
+            + bytes(&self.kff)
+            + bytes(&self.huu_l)
+            + bytes(&self.best_x)
+            + bytes(&self.best_u)
     }
 
     /// Iterations of the last solve.
@@ -1270,6 +1302,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.lc = self.lc.axpy(alpha, &self.dir.dlc);
         }
     }
+}
+
+/// Heap bytes of a buffer.
+fn bytes<T>(v: &[T]) -> usize {
+    std::mem::size_of_val(v)
 }
 
 /// x with L Lᵀ x = b, L lower triangular with a positive diagonal.
