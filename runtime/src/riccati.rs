@@ -162,12 +162,51 @@ impl<const D: usize> Bounds<D> {
         }
     }
 
-    /// self += o.
-    fn add(&mut self, o: &Self) {
-        self.su += o.su;
-        self.sl += o.sl;
-        self.lu += o.lu;
-        self.ll += o.ll;
+    /// self += α o.
+    fn axpy(&mut self, alpha: f64, o: &Self) {
+        self.su += o.su * alpha;
+        self.sl += o.sl * alpha;
+        self.lu += o.lu * alpha;
+        self.ll += o.ll * alpha;
+    }
+
+    /// The box's sᵀλ after a step of α along `d`.
+    fn gap_along(&self, d: &Self, alpha: f64) -> f64 {
+        (self.su + d.su * alpha).dot(&(self.lu + d.lu * alpha))
+            + (self.sl + d.sl * alpha).dot(&(self.ll + d.ll * alpha))
+    }
+
+    /// The largest step ≤ `cap` along `d` that keeps the slacks and multipliers of the
+    /// bounded components (`mask`) ≥ 0.
+    fn step_bound(&self, d: &Self, mask: &SVector<f64, D>, cap: f64) -> f64 {
+        let mut a = cap;
+        let mut ratio = |s: f64, ds: f64| {
+            if ds < 0.0 {
+                a = a.min(-s / ds);
+            }
+        };
+        for i in 0..D {
+            if mask[i] > 0.0 {
+                ratio(self.su[i], d.su[i]);
+                ratio(self.sl[i], d.sl[i]);
+                ratio(self.lu[i], d.lu[i]);
+                ratio(self.ll[i], d.ll[i]);
+            }
+        }
+        a
+    }
+
+    /// The box's Δs = −r_i − GΔz and Δλ = (−r_c − λΔs)/s (λΔs + sΔλ = −r_c) for its
+    /// residual `r`, targets `rc` and the step `dz` of its bounded components.
+    fn recovered(&self, r: &BoxResidual<D>, rc: &BoxResidual<D>, dz: &SVector<f64, D>) -> Self {
+        let su = -r.upper - dz;
+        let sl = -r.lower + dz;
+        Bounds {
+            lu: safe_div(&(-rc.upper - self.lu.component_mul(&su)), &self.su),
+            ll: safe_div(&(-rc.lower - self.ll.component_mul(&sl)), &self.sl),
+            su,
+            sl,
+        }
     }
 
     /// GᵀW⁻²G of the box: a row with G = ±e_i adds W⁻² = λ/s to the diagonal.
@@ -401,10 +440,10 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
             *v += w;
         }
         for (v, w) in self.dxb.iter_mut().zip(&o.dxb) {
-            v.add(w);
+            v.axpy(1.0, w);
         }
         for (v, w) in self.dub.iter_mut().zip(&o.dub) {
-            v.add(w);
+            v.axpy(1.0, w);
         }
         self.dsigma += o.dsigma;
         self.ds_sig += o.ds_sig;
@@ -474,8 +513,6 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     best_u: Vec<SVector<f64, NU>>,
     best_sigma: f64,
     best_cost: f64,
-    /// The largest single complementarity product of the current iterate (`residuals`).
-    largest_gap: f64,
     iterations: u32,
     cost: f64,
 }
@@ -551,7 +588,6 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             best_u: vec![SVector::zeros(); n],
             best_sigma: 0.0,
             best_cost: f64::NAN,
-            largest_gap: 0.0,
             iterations: 0,
             cost: f64::NAN,
         })
@@ -643,9 +679,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut end = RiccatiStatus::MaxIterations;
         for it in 0..self.settings.max_iter {
             self.iterations = it;
-            let (res_p, res_d, total) = self.residuals(d);
+            let (res_p, res_d, total, largest) = self.residuals(d);
             let gap = match self.settings.gap_measure {
-                GapMeasure::Largest => self.largest_gap,
+                GapMeasure::Largest => largest,
                 GapMeasure::Total => total,
             };
             let cost = self.objective(d);
@@ -810,9 +846,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     }
 
     /// Residuals r_i (inequalities; the dynamics hold exactly), r_d (stationarity) and
-    /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ).
+    /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ, the
+    /// largest s_iλ_i).
     #[inline(never)]
-    fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64) {
+    fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64, f64) {
         let n = self.n;
         let mut res_p: f64 = 0.0;
         let mut res_d: f64 = 0.0;
@@ -887,8 +924,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             res_d = res_d.max(self.rhs.rdu[k].amax());
         }
         res_d = res_d.max(self.rhs.rd_sig.abs());
-        self.largest_gap = largest;
-        (res_p, res_d, gap)
+        (res_p, res_d, gap, largest)
     }
 
     #[inline(never)]
@@ -1155,35 +1191,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         for k in 1..=n {
-            let (b, r) = (self.xb[k], self.rhs.rix[k]);
-            let dxm = self.dir.dx[k].component_mul(&self.xmask);
-            let db = &mut self.dir.dxb[k];
-            db.su = -r.upper - dxm;
-            db.sl = -r.lower + dxm;
-            // NN: λ Δs + s Δλ = −r_c.
-            db.lu = safe_div(
-                &(-self.rhs.rcx[k].upper - b.lu.component_mul(&db.su)),
-                &b.su,
-            );
-            db.ll = safe_div(
-                &(-self.rhs.rcx[k].lower - b.ll.component_mul(&db.sl)),
-                &b.sl,
-            );
+            let dz = self.dir.dx[k].component_mul(&self.xmask);
+            self.dir.dxb[k] = self.xb[k].recovered(&self.rhs.rix[k], &self.rhs.rcx[k], &dz);
         }
         for k in 0..n {
-            let (b, r) = (self.ub[k], self.rhs.riu[k]);
-            let dum = self.dir.du[k].component_mul(&self.umask);
-            let db = &mut self.dir.dub[k];
-            db.su = -r.upper - dum;
-            db.sl = -r.lower + dum;
-            db.lu = safe_div(
-                &(-self.rhs.rcu[k].upper - b.lu.component_mul(&db.su)),
-                &b.su,
-            );
-            db.ll = safe_div(
-                &(-self.rhs.rcu[k].lower - b.ll.component_mul(&db.sl)),
-                &b.sl,
-            );
+            let dz = self.dir.du[k].component_mul(&self.umask);
+            self.dir.dub[k] = self.ub[k].recovered(&self.rhs.riu[k], &self.rhs.rcu[k], &dz);
         }
         if self.slack {
             self.dir.ds_sig = -self.rhs.ri_sig + self.dir.dsigma;
@@ -1205,33 +1218,17 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     fn max_step(&self, cap: f64) -> f64 {
         let mut a = cap;
+        for k in 1..=self.n {
+            a = self.xb[k].step_bound(&self.dir.dxb[k], &self.xmask, a);
+        }
+        for k in 0..self.n {
+            a = self.ub[k].step_bound(&self.dir.dub[k], &self.umask, a);
+        }
         let mut ratio = |s: f64, ds: f64| {
             if ds < 0.0 {
                 a = a.min(-s / ds);
             }
         };
-        for k in 1..=self.n {
-            let (b, db) = (&self.xb[k], &self.dir.dxb[k]);
-            for i in 0..NX {
-                if self.xmask[i] > 0.0 {
-                    ratio(b.su[i], db.su[i]);
-                    ratio(b.sl[i], db.sl[i]);
-                    ratio(b.lu[i], db.lu[i]);
-                    ratio(b.ll[i], db.ll[i]);
-                }
-            }
-        }
-        for k in 0..self.n {
-            let (b, db) = (&self.ub[k], &self.dir.dub[k]);
-            for i in 0..NU {
-                if self.umask[i] > 0.0 {
-                    ratio(b.su[i], db.su[i]);
-                    ratio(b.sl[i], db.sl[i]);
-                    ratio(b.lu[i], db.lu[i]);
-                    ratio(b.ll[i], db.ll[i]);
-                }
-            }
-        }
         if self.slack {
             ratio(self.s_sig, self.dir.ds_sig);
             ratio(self.l_sig, self.dir.dl_sig);
@@ -1248,14 +1245,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn gap_after(&self, alpha: f64) -> f64 {
         let mut g = 0.0;
         for k in 1..=self.n {
-            let (b, db) = (&self.xb[k], &self.dir.dxb[k]);
-            g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
-                + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
+            g += self.xb[k].gap_along(&self.dir.dxb[k], alpha);
         }
         for k in 0..self.n {
-            let (b, db) = (&self.ub[k], &self.dir.dub[k]);
-            g += (b.su + db.su * alpha).dot(&(b.lu + db.lu * alpha))
-                + (b.sl + db.sl * alpha).dot(&(b.ll + db.ll * alpha));
+            g += self.ub[k].gap_along(&self.dir.dub[k], alpha);
         }
         if self.slack {
             g += (self.s_sig + alpha * self.dir.ds_sig) * (self.l_sig + alpha * self.dir.dl_sig);
@@ -1279,18 +1272,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.x[k + 1] = d.a[k] * self.x[k] + d.b[k] * self.u[k] + d.c[k];
         }
         for k in 1..=self.n {
-            let (b, db) = (&mut self.xb[k], &self.dir.dxb[k]);
-            b.su += db.su * alpha;
-            b.sl += db.sl * alpha;
-            b.lu += db.lu * alpha;
-            b.ll += db.ll * alpha;
+            self.xb[k].axpy(alpha, &self.dir.dxb[k]);
         }
         for k in 0..self.n {
-            let (b, db) = (&mut self.ub[k], &self.dir.dub[k]);
-            b.su += db.su * alpha;
-            b.sl += db.sl * alpha;
-            b.lu += db.lu * alpha;
-            b.ll += db.ll * alpha;
+            self.ub[k].axpy(alpha, &self.dir.dub[k]);
         }
         if self.slack {
             self.sigma += alpha * self.dir.dsigma;
