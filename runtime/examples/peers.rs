@@ -637,13 +637,7 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
                     }
                     if rep == 0 {
                         iters += solver.iterations();
-                        // J = the QP's objective + Σ rᵀQr + x^TᵀPx^T.
-                        let d = &ds[i];
-                        let mut j = solver.objective()
-                            + (d.x_ref[n].transpose() * d.terminal_p * d.x_ref[n])[(0, 0)];
-                        for r in &d.x_ref[..n] {
-                            j += r.component_mul(r).dot(&d.q);
-                        }
+                        let j = solver.objective() + ds[i].cost_constant();
                         let want = reference.as_ref().map_or(j, |r| r[i]);
                         max_objective_gap = max_objective_gap.max(relative_gap(j, want));
                     } else {

@@ -126,6 +126,17 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
     pub fn horizon(&self) -> usize {
         self.a.len()
     }
+
+    /// Σ_{k<N} r_kᵀQr_k + x^TᵀPx^T: what OCP 2's J adds to the QP's ½zᵀPz + qᵀz (the
+    /// QP leaves out the constant terms of the tracking cost).
+    pub fn cost_constant(&self) -> f64 {
+        let n = self.horizon();
+        let mut c = (self.x_ref[n].transpose() * self.terminal_p * self.x_ref[n])[(0, 0)];
+        for r in &self.x_ref[..n] {
+            c += r.component_mul(r).dot(&self.q);
+        }
+        c
+    }
 }
 
 /// A QP in Clarabel's form with a fixed pattern; implemented by `qp_layout!` types and

@@ -100,11 +100,7 @@ fn compare(d: &Ocp2Data<5, 3>, s: &Ocp2Structure) -> (QpStatus, RiccatiStatus, f
     let gap = (obj - clarabel.objective()).abs() / clarabel.objective().abs().max(1.0);
     let viol = violation(&assembled, &z);
     // J and Clarabel's objective differ by the constant Σ rᵀQr + x^TᵀPx^T.
-    let mut constant = 0.0;
-    for k in 0..s.n {
-        constant += d.x_ref[k].component_mul(&d.x_ref[k]).dot(&d.q);
-    }
-    constant += (d.x_ref[s.n].transpose() * d.terminal_p * d.x_ref[s.n])[(0, 0)];
+    let constant = d.cost_constant();
     if rs.solved() {
         assert!(
             (r.cost() - constant - obj).abs() <= 1e-9 * obj.abs().max(1.0),
@@ -278,12 +274,7 @@ fn clarabel_cost(s: &Ocp2Structure, d: &Ocp2Data<5, 3>) -> f64 {
     let assembled = qp::assemble(s, d).expect("fits");
     let mut clarabel = QpSolver::new(&assembled, qp::default_settings()).expect("setup");
     assert_eq!(clarabel.solve(), QpStatus::Solved);
-    let mut j =
-        clarabel.objective() + (d.x_ref[s.n].transpose() * d.terminal_p * d.x_ref[s.n])[(0, 0)];
-    for r in &d.x_ref[..s.n] {
-        j += r.component_mul(r).dot(&d.q);
-    }
-    j
+    clarabel.objective() + d.cost_constant()
 }
 
 /// The per-row stopping rule (HPIPM's, the default) and the iterate kept on the
