@@ -15,15 +15,34 @@ use crate::interval::Interval;
 use crate::ir::Ir;
 use crate::spec::{self, ModelSpec};
 
+/// How the output folder is laid out.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum OutLayout {
+    /// A crate of generated code only (this repository's `generated/`): `src/lib.rs`,
+    /// `src/<name>.rs`, `ir/<name>.json`.
+    Crate,
+    /// A module inside a user's own crate (e.g. `my_robot/src/robots`): `mod.rs`,
+    /// `<name>.rs`, `ir/<name>.json`; `path` is the module's path from the crate root
+    /// (`["robots"]`), which the `dispatch_model!` macro names.
+    Module {
+        /// Module path from the crate root.
+        path: Vec<String>,
+        /// The command that regenerates it, for the file headers.
+        command: String,
+    },
+}
+
 /// Where a run reads models and writes generated code.
 #[derive(Debug, Clone)]
 pub struct Paths {
-    /// Workspace root (holds `codegen/python/export.py` and `.venv`).
+    /// This project's root (holds `codegen/python/export.py` and `.venv`).
     pub root: PathBuf,
     /// Folder of model folders (normally `<root>/models`).
     pub models: PathBuf,
-    /// The generated crate (normally `<root>/generated`).
+    /// The output folder (normally the generated crate `<root>/generated`).
     pub out: PathBuf,
+    /// Its layout.
+    pub layout: OutLayout,
 }
 
 impl Paths {
@@ -36,8 +55,123 @@ impl Paths {
             models: root.join("models"),
             out: root.join("generated"),
             root,
+            layout: OutLayout::Crate,
         }
     }
+
+    /// Models from `models`, generated into `out`: a crate of generated code when `out`
+    /// holds a `Cargo.toml`, else a module of the crate whose `src/` contains `out`.
+    ///
+    /// # Errors
+    /// When `out` is neither a crate folder nor inside some crate's `src/`.
+    pub fn user(models: &Path, out: &Path) -> Result<Paths> {
+        let ws = Paths::workspace();
+        let layout = if out.join("Cargo.toml").is_file() {
+            OutLayout::Crate
+        } else {
+            let abs = std::path::absolute(out)
+                .with_context(|| format!("--out {}: not a usable path", out.display()))?;
+            let parts: Vec<String> = abs
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            let Some(src) = parts.iter().rposition(|p| p == "src") else {
+                bail!(
+                    "--out {}: expected a generated crate (a folder with Cargo.toml) or a module folder inside a crate's src/ (e.g. my_robot/src/robots)",
+                    out.display()
+                );
+            };
+            let path: Vec<String> = parts[src + 1..].to_vec();
+            if path.is_empty() {
+                bail!(
+                    "--out {}: name a module folder inside src/ (e.g. src/robots), not src/ itself",
+                    out.display()
+                );
+            }
+            for p in &path {
+                if syn::parse_str::<syn::Ident>(p).is_err() {
+                    bail!("--out {}: `{p}` is not a Rust module name", out.display());
+                }
+            }
+            let crate_root: PathBuf = parts[..src].iter().collect();
+            let rel = |p: &Path| {
+                std::path::absolute(p)
+                    .ok()
+                    .and_then(|a| a.strip_prefix(&crate_root).ok().map(Path::to_path_buf))
+                    .unwrap_or_else(|| p.to_path_buf())
+                    .display()
+                    .to_string()
+            };
+            OutLayout::Module {
+                command: format!(
+                    "smooth-mpc-codegen codegen --models {} --out {}",
+                    rel(models),
+                    rel(out)
+                ),
+                path,
+            }
+        };
+        Ok(Paths {
+            root: ws.root,
+            models: models.to_path_buf(),
+            out: out.to_path_buf(),
+            layout,
+        })
+    }
+
+    /// Where model `name`'s Rust file goes, relative to [`Paths::out`].
+    pub fn model_rel(&self, name: &str) -> PathBuf {
+        match self.layout {
+            OutLayout::Crate => PathBuf::from("src").join(format!("{name}.rs")),
+            OutLayout::Module { .. } => PathBuf::from(format!("{name}.rs")),
+        }
+    }
+
+    /// The model list's file (`src/lib.rs` or `mod.rs`), relative to [`Paths::out`].
+    pub fn list_rel(&self) -> PathBuf {
+        match self.layout {
+            OutLayout::Crate => PathBuf::from("src").join("lib.rs"),
+            OutLayout::Module { .. } => PathBuf::from("mod.rs"),
+        }
+    }
+
+    /// The regenerate command for file headers (without model names).
+    pub fn command(&self) -> &str {
+        match &self.layout {
+            OutLayout::Crate => "cargo xtask codegen",
+            OutLayout::Module { command, .. } => command,
+        }
+    }
+
+    /// The module path of the model list from the crate root (empty for a crate).
+    pub fn module_path(&self) -> &[String] {
+        match &self.layout {
+            OutLayout::Crate => &[],
+            OutLayout::Module { path, .. } => path,
+        }
+    }
+}
+
+/// Checks that the generated code under `out` is what the generator makes today from the
+/// models under `models` and the checked-in IR (stage 2 only; no Python). For a user's own
+/// tests, as this repository's `codegen/tests/fresh.rs` does:
+///
+/// ```no_run
+/// # fn t() -> anyhow::Result<()> {
+/// smooth_mpc_codegen::generate::check_fresh(
+///     std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/models")),
+///     std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/src/robots")),
+/// )?;
+/// # Ok(()) }
+/// ```
+///
+/// # Errors
+/// A unified diff per stale file and the command that fixes it.
+pub fn check_fresh(models: &Path, out: &Path) -> Result<()> {
+    let paths = Paths::user(models, out)?;
+    let names = list_models(models)?;
+    let files = generate(&paths, &names, Stages::RustOnly, None)?;
+    check_with(&paths, &files)
 }
 
 /// Which stages to run.
@@ -176,7 +310,7 @@ pub fn parse_ir(spec: &ModelSpec, text: &str, shown: &Path) -> Result<Ir> {
 /// # Errors
 /// Bounds that cannot be certified, an IR that lacks a function, or an initial state
 /// whose endpoint states contradict `endpoint(x0)`.
-pub fn emit_model(spec: &ModelSpec, ir: &Ir) -> Result<String> {
+pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str) -> Result<String> {
     let params: Vec<f64> = spec.parameters.iter().map(|(_, v)| *v).collect();
     let dom = Domain {
         x: spec
@@ -230,6 +364,7 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir) -> Result<String> {
         ir,
         bounds: [l1, l2, eta_r],
         initial_state,
+        command,
     };
     Ok(emit::model_file(&o)?)
 }
@@ -309,7 +444,7 @@ pub fn generate(
             }
         };
         let ir = parse_ir(&spec, &ir_text, &ir_rel)?;
-        let rust = emit_model(&spec, &ir)?;
+        let rust = emit_model(&spec, &ir, paths.command())?;
         if stages == Stages::Full {
             files.push(OutFile {
                 rel: ir_rel,
@@ -317,14 +452,20 @@ pub fn generate(
             });
         }
         files.push(OutFile {
-            rel: PathBuf::from("src").join(format!("{name}.rs")),
+            rel: paths.model_rel(name),
             text: rust,
         });
     }
-    let all = list_models(&paths.models)?;
+    // The list names the models generated now and those already generated, so that
+    // generating one new model leaves a crate that builds.
+    let mut all: Vec<String> = list_models(&paths.models)?
+        .into_iter()
+        .filter(|n| names.contains(n) || paths.out.join(paths.model_rel(n)).is_file())
+        .collect();
+    all.dedup();
     files.push(OutFile {
-        rel: PathBuf::from("src").join("lib.rs"),
-        text: emit::lib_file(&all),
+        rel: paths.list_rel(),
+        text: emit::lib_file(&all, paths.module_path(), paths.command()),
     });
     Ok(files)
 }
@@ -365,13 +506,31 @@ pub fn write_all(out: &Path, files: &[OutFile]) -> Result<()> {
 /// # Errors
 /// When any file differs or is missing.
 pub fn check(out: &Path, files: &[OutFile]) -> Result<()> {
+    check_in(out, files, "cargo xtask codegen --all", "generated")
+}
+
+/// [`check`] for `paths`' output folder and regenerate command.
+///
+/// # Errors
+/// When any file differs or is missing.
+pub fn check_with(paths: &Paths, files: &[OutFile]) -> Result<()> {
+    let command = format!("{} --all", paths.command());
+    check_in(
+        &paths.out,
+        files,
+        &command,
+        &paths.out.display().to_string(),
+    )
+}
+
+fn check_in(out: &Path, files: &[OutFile], command: &str, shown_out: &str) -> Result<()> {
     let mut stale = Vec::new();
     for f in files {
         let path = out.join(&f.rel);
         let have = fs::read_to_string(&path).unwrap_or_default();
         if have != f.text {
             let diff = similar::TextDiff::from_lines(&have, &f.text);
-            let shown = format!("generated/{}", f.rel.display());
+            let shown = format!("{shown_out}/{}", f.rel.display());
             stale.push(format!(
                 "{}",
                 diff.unified_diff().context_radius(2).header(
@@ -385,7 +544,7 @@ pub fn check(out: &Path, files: &[OutFile]) -> Result<()> {
         Ok(())
     } else {
         bail!(
-            "generated code is stale; run `cargo xtask codegen --all` and commit:\n{}",
+            "generated code is stale; run `{command}` and commit:\n{}",
             stale.join("\n")
         )
     }

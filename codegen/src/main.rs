@@ -33,7 +33,9 @@ enum Cmd {
         /// Folder of model folders [default: <workspace>/models].
         #[arg(long)]
         models: Option<PathBuf>,
-        /// The generated crate to write [default: <workspace>/generated].
+        /// Where to write: a generated crate (a folder with Cargo.toml) or a module folder
+        /// inside a crate's `src/` (e.g. `my_robot/src/robots`: `mod.rs`, `<name>.rs`,
+        /// `ir/<name>.json`) [default: <workspace>/generated].
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -84,11 +86,11 @@ fn run(cli: Cli) -> Result<()> {
             models,
             out,
         } => {
-            if let Some(m) = models {
-                paths.models = m;
-            }
-            if let Some(o) = out {
-                paths.out = o;
+            if models.is_some() || out.is_some() {
+                paths = Paths::user(
+                    models.as_deref().unwrap_or(&paths.models),
+                    out.as_deref().unwrap_or(&paths.out),
+                )?;
             }
             let names = match (all, names.is_empty()) {
                 (true, true) => generate::list_models(&paths.models)?,
@@ -115,7 +117,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             let files = generate::generate(&paths, &names, stages, python.as_deref())?;
             if check {
-                generate::check(&paths.out, &files)?;
+                generate::check_with(&paths, &files)?;
                 eprintln!("generated code is fresh ({} files)", files.len());
             } else {
                 generate::write_all(&paths.out, &files)?;
@@ -265,16 +267,18 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
     }
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
     let py = venv::ensure(root)?;
-    eprintln!("==> building the peers example and smpc (release)");
+    eprintln!("==> building smpc-peers and smpc (release)");
     output(
         Command::new(&cargo)
             .args([
                 "build",
                 "--release",
                 "-p",
+                "smooth-mpc-bench",
+                "-p",
                 "smooth-mpc-runtime",
-                "--example",
-                "peers",
+                "--bin",
+                "smpc-peers",
                 "--bin",
                 "smpc",
             ])
@@ -282,7 +286,7 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
         "cargo build",
     )?;
     let release = root.join("target").join("release");
-    let peers_bin = release.join("examples").join("peers");
+    let peers_bin = release.join("smpc-peers");
     let script = root.join("bench").join("peers.py");
     let dir = root.join("target").join("peers");
     let _ = std::fs::remove_dir_all(&dir);

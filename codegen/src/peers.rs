@@ -1,5 +1,5 @@
 //! `cargo xtask bench-peers`: the aggregation and the Markdown report of the peer
-//! comparison (the measurements are made by `runtime/examples/peers.rs` and
+//! comparison (the measurements are made by `runtime/src/bin/smpc-peers.rs` and
 //! `bench/peers.py`; the xtask runs them in alternating rounds, see `bench/README.md`).
 
 use std::collections::BTreeMap;

@@ -11,7 +11,7 @@
     clippy::unreadable_literal,
     clippy::too_many_lines
 )]
-use nalgebra::{SMatrix, SVector};
+use ::smooth_mpc_control::nalgebra::{SMatrix, SVector};
 /// Model name.
 pub const NAME: &str = "three_link_planar";
 /// Number of states.
@@ -114,36 +114,36 @@ impl Default for Params {
 }
 /// Certified bounds over the constraint box at [`Params::NOMINAL`] (Assumptions 1–2):
 /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
-pub const BOUNDS: crate::ModelBounds = crate::ModelBounds {
-    l1: crate::CertifiedBound {
+pub const BOUNDS: ::smooth_mpc_control::model::ModelBounds = ::smooth_mpc_control::model::ModelBounds {
+    l1: ::smooth_mpc_control::model::CertifiedBound {
         certified: 0.887932f64,
         sampled: 0.878101f64,
     },
-    l2: crate::CertifiedBound {
+    l2: ::smooth_mpc_control::model::CertifiedBound {
         certified: 4.58716f64,
         sampled: 4.58257f64,
     },
-    eta_r: crate::CertifiedBound {
+    eta_r: ::smooth_mpc_control::model::CertifiedBound {
         certified: 3.99622f64,
         sampled: 3.89027f64,
     },
 };
 /// Structural nonzeros of A = ∂f/∂x.
-pub const JAC_X_PATTERN: crate::CscPattern = crate::CscPattern {
+pub const JAC_X_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smooth_mpc_control::model::CscPattern {
     rows: 5,
     cols: 5,
     colptr: &[0, 0, 0, 2, 4, 6],
     rowind: &[0, 1, 0, 1, 0, 1],
 };
 /// Structural nonzeros of B = ∂f/∂u.
-pub const JAC_U_PATTERN: crate::CscPattern = crate::CscPattern {
+pub const JAC_U_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smooth_mpc_control::model::CscPattern {
     rows: 5,
     cols: 3,
     colptr: &[0, 3, 6, 9],
     rowind: &[0, 1, 2, 0, 1, 3, 0, 1, 4],
 };
 /// Structural nonzeros of ∂endpoint/∂x.
-pub const ENDPOINT_JAC_PATTERN: crate::CscPattern = crate::CscPattern {
+pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smooth_mpc_control::model::CscPattern {
     rows: 2,
     cols: 5,
     colptr: &[0, 0, 0, 2, 4, 6],
@@ -412,11 +412,11 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(1, 4)] = v25;
     out
 }
-/// This model as a type, for code generic over models ([`crate::DynamicsModel`]),
+/// This model as a type, for code generic over models ([`smooth_mpc_control::model::DynamicsModel`]),
 /// evaluated at [`Params::NOMINAL`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Model;
-impl crate::DynamicsModel<NX, NU, NPOS> for Model {
+impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const NAME: &'static str = NAME;
     const SAMPLE_PERIOD: f64 = SAMPLE_PERIOD;
     const N_HORIZON: usize = N_HORIZON;
@@ -431,7 +431,7 @@ impl crate::DynamicsModel<NX, NU, NPOS> for Model {
     const DISTURBANCE_BOUND: f64 = DISTURBANCE_BOUND;
     const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
-    const BOUNDS: crate::ModelBounds = BOUNDS;
+    const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
@@ -448,15 +448,15 @@ impl crate::DynamicsModel<NX, NU, NPOS> for Model {
         endpoint_jac(x, &Params::NOMINAL)
     }
 }
-/// `qp_layout!` with this model's dims filled in: `three_link_planar_qp_layout!(name = MyQp, horizon = 30, m = 4)` (see `macros/README.md`).
+/// `qp_layout!` with this model's dims filled in: `three_link_planar_qp_layout!(name = MyQp, horizon = 30)` (see `macros/README.md`).
 #[macro_export]
 macro_rules! three_link_planar_qp_layout {
     ($($arg:tt)*) => {
-        ::smooth_mpc_runtime::qp_layout! { nx = 5, nu = 3, $($arg)* }
+        ::smooth_mpc_control::qp_layout! { nx = 5, nu = 3, $($arg)* }
     };
 }
 /// Run-time description of this model, for listings and dynamic dispatch.
-pub static INFO: crate::ModelInfo = crate::ModelInfo {
+pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::model::ModelInfo {
     name: NAME,
     description: "Three-link planar arm of the paper (Eq. 39-44): endpoint (px, py) and absolute link angles as states, joint angular velocities as inputs.",
     casadi_version: "3.7.2",

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use nalgebra::SVector;
-use smooth_mpc_generated::DynamicsModel;
+use smooth_mpc_control::model::DynamicsModel;
 use smooth_mpc_runtime::controller::Controller;
 use smooth_mpc_runtime::controller::ideal::Ideal;
 use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
@@ -23,24 +23,25 @@ use smooth_mpc_runtime::task::Task;
 
 use smooth_mpc_tests::arm::{Ocp1Qp as ArmOcp1, Ocp2Qp as ArmOcp2};
 
-smooth_mpc_runtime::models::ur5_locked_qp_layout!(name = Ur5Ocp1, horizon = 30, m = 4);
+smooth_mpc_runtime::models::ur5_locked_qp_layout!(name = Ur5Ocp1, horizon = 30);
 smooth_mpc_runtime::models::ur5_locked_qp_layout!(
     name = Ur5Ocp2,
     horizon = 30,
-    m = 4,
     state_bounds = [3, 4, 5]
 );
 
 fn ocp1_settings(dt: f64) -> Ocp1Settings {
     Ocp1Settings {
         dt,
-        substeps: 4,
+        substeps: smooth_mpc_runtime::dynamics::RK4_SUBSTEPS,
         ..Ocp1Settings::default()
     }
 }
 
 fn smooth_settings(dt: f64, eta: f64) -> SmoothSettings {
     SmoothSettings {
+        // Both benched models and their layouts are for N = 30.
+        horizon: 30,
         m: 4,
         eta,
         linearise: Linearise::Plan,
@@ -53,7 +54,7 @@ fn plant<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
     Plant::new(
         SVector::from(M::INITIAL_STATE),
         PlantSettings {
-            substeps: 4,
+            substeps: smooth_mpc_runtime::dynamics::RK4_SUBSTEPS,
             ..PlantSettings::default()
         },
     )

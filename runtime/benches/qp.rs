@@ -14,11 +14,11 @@ use smooth_mpc_runtime::qp_layout;
 use smooth_mpc_runtime::riccati::{RiccatiSettings, RiccatiSolver};
 use smooth_mpc_tests::arm::straight_arm_data;
 
-qp_layout! { name = Qp10, nx = 5, nu = 3, horizon = 10, m = 4, state_bounds = [2, 3, 4], initial = cone }
-qp_layout! { name = Qp30, nx = 5, nu = 3, horizon = 30, m = 4, state_bounds = [2, 3, 4], initial = cone }
-qp_layout! { name = Qp100, nx = 5, nu = 3, horizon = 100, m = 4, state_bounds = [2, 3, 4], initial = cone }
-qp_layout! { name = Qp300, nx = 5, nu = 3, horizon = 300, m = 4, state_bounds = [2, 3, 4], initial = cone }
-qp_layout! { name = Qp1000, nx = 5, nu = 3, horizon = 1000, m = 4, state_bounds = [2, 3, 4], initial = cone }
+qp_layout! { name = Qp10, nx = 5, nu = 3, horizon = 10, state_bounds = [2, 3, 4], initial = cone }
+qp_layout! { name = Qp30, nx = 5, nu = 3, horizon = 30, state_bounds = [2, 3, 4], initial = cone }
+qp_layout! { name = Qp100, nx = 5, nu = 3, horizon = 100, state_bounds = [2, 3, 4], initial = cone }
+qp_layout! { name = Qp300, nx = 5, nu = 3, horizon = 300, state_bounds = [2, 3, 4], initial = cone }
+qp_layout! { name = Qp1000, nx = 5, nu = 3, horizon = 1000, state_bounds = [2, 3, 4], initial = cone }
 
 macro_rules! sizes {
     ($c:expr, $($ty:ident = $n:literal),*) => {$(

@@ -179,11 +179,45 @@ pub struct ControllerAggregate {
     pub guarantee_void_runs: usize,
 }
 
+/// What a campaign ran: every setting that changes its rows (shards of one campaign
+/// agree on all of it but `shard`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct CampaignSpec {
+    /// Model name.
+    pub model: String,
+    /// Task name.
+    pub task: String,
+    /// Reach target, if given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<Vec<f64>>,
+    /// Disturbance profile.
+    pub disturbance: String,
+    /// The plant's disturbance bound η.
+    pub eta: f64,
+    /// The model's declared η (the tube's).
+    pub declared_eta: f64,
+    /// Computation budget m.
+    pub delay_steps: usize,
+    /// Horizon N.
+    pub horizon: usize,
+    /// Where OCP 2 linearises.
+    pub linearise: String,
+    /// Run length [s].
+    pub duration_s: f64,
+    /// Runs per controller (of the whole campaign).
+    pub runs: u64,
+    /// Simulator faults.
+    pub faults: smooth_mpc_control::sim::Faults,
+    /// `i/n` of a sharded run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<String>,
+}
+
 /// `campaign.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Aggregate {
-    /// What was run (model, task, disturbance, η, faults …), as given.
-    pub spec: BTreeMap<String, String>,
+    /// What was run.
+    pub spec: CampaignSpec,
     /// Seeds covered, as ranges.
     pub seeds: Vec<(u64, u64)>,
     /// Per controller.
@@ -191,11 +225,7 @@ pub struct Aggregate {
 }
 
 /// Sorts rows by (controller order, seed) and computes the aggregate.
-pub fn aggregate(
-    rows: &mut [CampaignRow],
-    order: &[String],
-    spec: BTreeMap<String, String>,
-) -> Aggregate {
+pub fn aggregate(rows: &mut [CampaignRow], order: &[String], spec: CampaignSpec) -> Aggregate {
     let rank = |c: &str| order.iter().position(|o| o == c).unwrap_or(usize::MAX);
     rows.sort_by_key(|r| (rank(&r.controller), r.seed));
     let mut controllers = BTreeMap::new();
@@ -289,9 +319,7 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CampaignError + '_ {
 }
 
 fn write_aside(path: &Path, text: &str) -> Result<(), CampaignError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    crate::output::write_aside(path, text).map_err(io(path))
 }
 
 /// Writes `campaign.csv`, `envelope.csv`, `campaign.json` and the plots into `dir`.
@@ -303,7 +331,7 @@ pub fn write(
     rows: &mut [CampaignRow],
     envelope: &[Vec<f64>],
     order: &[String],
-    spec: BTreeMap<String, String>,
+    spec: CampaignSpec,
     dt: f64,
 ) -> Result<Aggregate, CampaignError> {
     crate::plot::check_font()?;
@@ -373,14 +401,20 @@ pub fn write(
     Ok(agg)
 }
 
-/// A shard as read back: rows, controller order, envelope columns, spec, sample period.
-pub type Shard = (
-    Vec<CampaignRow>,
-    Vec<String>,
-    Vec<Vec<f64>>,
-    BTreeMap<String, String>,
-    f64,
-);
+/// A shard as read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shard {
+    /// Its rows.
+    pub rows: Vec<CampaignRow>,
+    /// The controllers, in campaign order.
+    pub order: Vec<String>,
+    /// The worst-error envelope, one column per controller.
+    pub envelope: Vec<Vec<f64>>,
+    /// What it ran.
+    pub spec: CampaignSpec,
+    /// Sample period of the envelope [s].
+    pub sample_period: f64,
+}
 
 /// Reads a shard: its `campaign.csv` rows, `envelope.csv` columns and `campaign.json` spec.
 ///
@@ -473,15 +507,19 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
         line: e.line(),
         message: e.to_string(),
     })?;
-    let spec = v["spec"]
-        .as_object()
-        .map(|o| {
-            o.iter()
-                .map(|(k, v)| (k.clone(), v.as_str().unwrap_or_default().to_owned()))
-                .collect()
-        })
-        .unwrap_or_default();
-    Ok((rows, header, env, spec, dt))
+    let spec: CampaignSpec =
+        serde_json::from_value(v["spec"].clone()).map_err(|e| CampaignError::Format {
+            path: path.display().to_string(),
+            line: 0,
+            message: format!("`spec`: {e}"),
+        })?;
+    Ok(Shard {
+        rows,
+        order: header,
+        envelope: env,
+        spec,
+        sample_period: dt,
+    })
 }
 
 /// Merges shard directories into `out` (the same files as an unsharded campaign).
@@ -492,12 +530,18 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
 pub fn merge(dirs: &[&Path], out: &Path) -> Result<Aggregate, CampaignError> {
     let mut all = Vec::new();
     let mut order: Option<Vec<String>> = None;
-    let mut spec: Option<BTreeMap<String, String>> = None;
+    let mut spec: Option<CampaignSpec> = None;
     let mut envelope: Vec<Vec<f64>> = Vec::new();
     let mut dt = 0.0;
     for d in dirs {
-        let (rows, o, env, mut s, step) = read_shard(d)?;
-        s.remove("shard");
+        let Shard {
+            rows,
+            order: o,
+            envelope: env,
+            spec: mut s,
+            sample_period: step,
+        } = read_shard(d)?;
+        s.shard = None;
         match (&order, &spec) {
             (Some(o0), Some(s0)) => {
                 if o0 != &o || s0 != &s {

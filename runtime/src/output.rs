@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use smooth_mpc_generated::DynamicsModel;
+use smooth_mpc_control::model::DynamicsModel;
 
 use crate::plot::{PlotError, PlotInfo, PlotRun, write_plots};
 use crate::sim::Run;
@@ -100,6 +100,23 @@ pub fn trajectory_csv<
     s
 }
 
+/// Writes `text` to `path` through a hidden sibling (`.<name>.tmp`) renamed over it, so a
+/// reader never sees a partial file; the sibling is removed if the write fails.
+///
+/// # Errors
+/// The I/O error of the write or the rename.
+pub fn write_aside(path: &Path, text: &str) -> std::io::Result<()> {
+    let name = path
+        .file_name()
+        .map_or_else(|| "out".into(), |n| n.to_string_lossy());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let result = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
 /// Writes the plots (see [`crate::plot`]), `trajectory.csv` and `summary.json` into `dir`
 /// (created if missing); each file is written aside and renamed, so a reader never sees a
 /// partial file, and a missing font fails before anything is written.
@@ -138,9 +155,7 @@ pub fn write_run<
         ("summary.json", summary),
     ] {
         let dest = dir.join(name);
-        let tmp = dir.join(format!(".{name}.tmp"));
-        std::fs::write(&tmp, text).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &dest).map_err(io(&dest))?;
+        write_aside(&dest, &text).map_err(io(&dest))?;
     }
     Ok(())
 }

@@ -26,7 +26,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use nalgebra::SVector;
-use smooth_mpc_generated::DynamicsModel;
+use smooth_mpc_control::model::DynamicsModel;
 
 use crate::plant::{Plant, PlantSettings};
 use crate::rng::SplitMix64;

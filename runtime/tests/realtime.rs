@@ -23,7 +23,7 @@ fn smooth() -> Smooth<Arm, arm_fixtures::Ocp2Qp, arm_fixtures::Ocp1Qp, 5, 3, 2> 
 
 fn plant(seed: u64) -> PlantSettings {
     PlantSettings {
-        substeps: 4,
+        substeps: smooth_mpc_runtime::dynamics::RK4_SUBSTEPS,
         disturbance: Disturbance::Uniform,
         eta: 0.2,
         seed,

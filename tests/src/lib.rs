@@ -80,12 +80,12 @@ unsafe impl GlobalAlloc for CountingAllocator {
 }
 
 /// The seeded generator of every randomized test (the runtime's SplitMix64).
-pub struct Rng(pub smooth_mpc_runtime::rng::SplitMix64);
+pub struct Rng(pub smooth_mpc_control::rng::SplitMix64);
 
 impl Rng {
     /// A generator for `seed`.
     pub fn new(seed: u64) -> Self {
-        Rng(smooth_mpc_runtime::rng::SplitMix64::new(seed))
+        Rng(smooth_mpc_control::rng::SplitMix64::new(seed))
     }
 
     /// Next value in [0, 1).
@@ -131,17 +131,16 @@ pub fn spectral<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
 /// by the closed-loop, real-time and allocation tests and the benches.
 pub mod arm {
     use nalgebra::{SMatrix, SVector};
-    use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
-    use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
-    use smooth_mpc_runtime::ocp::Ocp1Settings;
-    use smooth_mpc_runtime::plant::{Plant, PlantSettings};
-    use smooth_mpc_runtime::task::Task;
+    use smooth_mpc_control::controller::smooth::{Linearise, Smooth, SmoothSettings};
+    use smooth_mpc_control::ocp::Ocp1Settings;
+    use smooth_mpc_control::plant::{Plant, PlantSettings};
+    use smooth_mpc_control::task::Task;
+    use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 
-    smooth_mpc_runtime::models::three_link_planar_qp_layout!(name = Ocp1Qp, horizon = 30, m = 4);
-    smooth_mpc_runtime::models::three_link_planar_qp_layout!(
+    smooth_mpc_generated::three_link_planar_qp_layout!(name = Ocp1Qp, horizon = 30);
+    smooth_mpc_generated::three_link_planar_qp_layout!(
         name = Ocp2Qp,
         horizon = 30,
-        m = 4,
         state_bounds = [2, 3, 4]
     );
 
@@ -154,7 +153,7 @@ pub mod arm {
     pub fn ocp1_settings() -> Ocp1Settings {
         Ocp1Settings {
             dt: arm::SAMPLE_PERIOD,
-            substeps: 4,
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
             ..Ocp1Settings::default()
         }
     }
@@ -162,6 +161,7 @@ pub mod arm {
     /// The smooth controller's settings for the declared η, m = 4, per-stage linearisation.
     pub fn smooth_settings() -> SmoothSettings {
         SmoothSettings {
+            horizon: arm::N_HORIZON,
             m: 4,
             eta: arm::DISTURBANCE_BOUND,
             linearise: Linearise::Plan,
@@ -182,11 +182,11 @@ pub mod arm {
 
     /// The OCP 2 data of every solve of an undisturbed closed-loop smooth run of `task`
     /// (deterministic), in order.
-    pub fn ocp2_data(task: Task<2>) -> Vec<smooth_mpc_runtime::qp::Ocp2Data<5, 3>> {
-        use smooth_mpc_runtime::controller::Controller as _;
+    pub fn ocp2_data(task: Task<2>) -> Vec<smooth_mpc_control::qp::Ocp2Data<5, 3>> {
+        use smooth_mpc_control::controller::Controller as _;
         let mut c = smooth(task);
         let mut plant = plant(PlantSettings {
-            substeps: 4,
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
             ..PlantSettings::default()
         });
         let dt = arm::SAMPLE_PERIOD;
@@ -218,7 +218,7 @@ pub mod arm {
     pub const PAPER_TARGET: [f64; 2] = [2.0, 6.0];
 
     /// [`straight_arm_data_to`] the [`SCALING_TARGET`]: the scaling benchmarks' problem.
-    pub fn straight_arm_data(n: usize, step: usize) -> smooth_mpc_runtime::qp::Ocp2Data<5, 3> {
+    pub fn straight_arm_data(n: usize, step: usize) -> smooth_mpc_control::qp::Ocp2Data<5, 3> {
         straight_arm_data_to(n, step, SCALING_TARGET)
     }
 
@@ -228,8 +228,8 @@ pub mod arm {
         n: usize,
         step: usize,
         target: [f64; 2],
-    ) -> smooth_mpc_runtime::qp::Ocp2Data<5, 3> {
-        let mut d = smooth_mpc_runtime::qp::Ocp2Data::<5, 3>::new(n);
+    ) -> smooth_mpc_control::qp::Ocp2Data<5, 3> {
+        let mut d = smooth_mpc_control::qp::Ocp2Data::<5, 3>::new(n);
         let dt = 0.1;
         let s = 1e-3 * step as f64;
         let (l1, l3) = (5f64.sqrt(), 10f64.sqrt());

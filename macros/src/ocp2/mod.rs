@@ -1,6 +1,6 @@
-//! The sparse QP of OCP 2 (Eq. 31–32), specialised for (nx, nu, N, m) at build time.
+//! The sparse QP of OCP 2 (Eq. 31–32), specialised for (nx, nu, N) at build time.
 //!
-//! The layout is the contract documented in `smooth_mpc_runtime::qp` (which also holds
+//! The layout is the contract documented in `smooth_mpc_control::qp` (which also holds
 //! the run-time reference assembler); in short:
 //!
 //! * variables `z = (x₀, v₀, x₁, v₁, …, x_{N−1}, v_{N−1}, x_N [, σ])`;
@@ -52,8 +52,6 @@ pub struct Structure {
     pub nu: usize,
     /// Horizon N.
     pub n: usize,
-    /// Ahead-solve budget m (1 ≤ m ≤ N).
-    pub m: usize,
     /// Bounded states (sorted).
     pub state_bounds: Vec<usize>,
     /// Bounded inputs (sorted).
@@ -460,9 +458,9 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     let sz = s.sizes();
     let p = to_csc(sz.n_var, sz.n_var, s.p_entries());
     let a = to_csc(sz.n_con, sz.n_var, s.a_entries());
-    let rt = quote!(::smooth_mpc_runtime);
+    let rt = quote!(::smooth_mpc_control);
     let name = &s.name;
-    let (nx, nu, n, m) = (index(s.nx), index(s.nu), index(s.n), index(s.m));
+    let (nx, nu, n) = (index(s.nx), index(s.nu), index(s.n));
     let (n_var, n_con, p_nnz, a_nnz) = (
         index(sz.n_var),
         index(sz.n_con),
@@ -588,15 +586,15 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     let initial_cone = s.initial == Initial::Cone;
     let feedback = s.input == InputMode::Feedback;
     let doc = format!(
-        " OCP 2 (Eq. 31–32) as a sparse QP specialised for nx = {}, nu = {}, N = {}, m = {} (`qp_layout!`).",
-        s.nx, s.nu, s.n, s.m
+        " OCP 2 (Eq. 31–32) as a sparse QP specialised for nx = {}, nu = {}, N = {} (`qp_layout!`).",
+        s.nx, s.nu, s.n
     );
     let float_zero = float(0.0);
 
     Ok(quote! {
         #[doc = #doc]
         ///
-        /// Layout: see `smooth_mpc_runtime::qp`. [`Self::fill`] writes every value in one
+        /// Layout: see `smooth_mpc_control::qp`. [`Self::fill`] writes every value in one
         /// pass into buffers allocated by [`Self::new`]; the patterns are constants.
         #[derive(Debug, Clone)]
         pub struct #name {
@@ -614,8 +612,6 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
             pub const NU: #us = #nu;
             /// Horizon N.
             pub const N: #us = #n;
-            /// Ahead-solve budget m.
-            pub const M: #us = #m;
             /// Variables.
             pub const N_VAR: #us = #n_var;
             /// Constraint rows.
@@ -651,7 +647,6 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
                     nx: #nx,
                     nu: #nu,
                     n: #n,
-                    m: #m,
                     state_bounds: ::std::vec::Vec::from(#sb),
                     input_bounds: ::std::vec::Vec::from(#ib),
                     terminal: #terminal,
@@ -752,7 +747,7 @@ mod tests {
     /// The smallest problem, derived by hand from the layout contract.
     #[test]
     fn one_state_one_input_one_stage_by_hand() {
-        let s = structure("name = T, nx = 1, nu = 1, horizon = 1, m = 1").expect("valid");
+        let s = structure("name = T, nx = 1, nu = 1, horizon = 1").expect("valid");
         let sz = s.sizes();
         assert_eq!((sz.n_var, sz.n_zero, sz.n_nonneg, sz.n_con), (4, 2, 5, 9));
         let (p, a) = patterns(&s);
@@ -765,10 +760,9 @@ mod tests {
 
     #[test]
     fn feedback_couples_state_and_input_blocks() {
-        let s = structure(
-            "name = T, nx = 2, nu = 1, horizon = 2, m = 1, input = feedback, terminal = none",
-        )
-        .expect("valid");
+        let s =
+            structure("name = T, nx = 2, nu = 1, horizon = 2, input = feedback, terminal = none")
+                .expect("valid");
         let (p, a) = patterns(&s);
         // Column v0 of P holds x0's two rows and its own diagonal.
         assert_eq!(&p.rowind[p.colptr[2]..p.colptr[3]], &[0, 1, 2]);
@@ -779,23 +773,21 @@ mod tests {
 
     #[test]
     fn expansion_of_bad_input_is_a_compile_error() {
-        let out = expand(quote!(name = T, nx = 5, nu = 3, horizon = 30, m = 31)).to_string();
+        let out = expand(quote!(name = T, nx = 5, nu = 3, horizon = 30, m = 4)).to_string();
         assert!(
-            out.contains("compile_error") && out.contains("exceeds `horizon` = 30"),
+            out.contains("compile_error") && out.contains("`m` is not a layout parameter"),
             "{out}"
         );
         let out = expand(quote!(name = T, nx = 5)).to_string();
         assert!(
-            out.contains("missing `nu`")
-                && out.contains("missing `horizon`")
-                && out.contains("missing `m`"),
+            out.contains("missing `nu`") && out.contains("missing `horizon`"),
             "{out}"
         );
     }
 
     #[test]
     fn expansion_defines_the_type_with_a_loop_over_stages() {
-        let out = expand(quote!(name = ArmQp, nx = 5, nu = 3, horizon = 30, m = 4)).to_string();
+        let out = expand(quote!(name = ArmQp, nx = 5, nu = 3, horizon = 30)).to_string();
         assert!(out.contains("pub struct ArmQp"));
         assert!(
             out.contains("for k in 1usize .. 30usize") || out.contains("for k in 1 .. 30"),

@@ -1,4 +1,4 @@
-//! `qp_layout! { name = T, nx = 5, nu = 3, horizon = 30, m = 4, ... }`: the syntax.
+//! `qp_layout! { name = T, nx = 5, nu = 3, horizon = 30, ... }`: the syntax.
 
 use proc_macro2::Span;
 use syn::parse::{Parse, ParseStream};

@@ -12,7 +12,6 @@ const KEYS: &[&str] = &[
     "nx",
     "nu",
     "horizon",
-    "m",
     "state_bounds",
     "input_bounds",
     "terminal",
@@ -120,13 +119,20 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
     let mut errs = Errors(None);
     let mut seen: Vec<String> = Vec::new();
     let mut name: Option<Ident> = None;
-    let (mut nx, mut nu, mut n, mut m) = (None, None, None, None);
+    let (mut nx, mut nu, mut n) = (None, None, None);
     let (mut sb, mut ib) = (None, None);
     let (mut terminal, mut slack, mut initial, mut mode) =
         (true, None, Initial::Equality, InputMode::Nominal);
-    let (mut n_span, mut m_span, mut slack_span) = (call_site, call_site, call_site);
+    let (mut n_span, mut slack_span) = (call_site, call_site);
     for arg in &input.args {
         let key = arg.key.to_string();
+        if key == "m" {
+            errs.push(
+                arg.key.span(),
+                "`m` is not a layout parameter: OCP 2's QP is the same for every computation budget m (it sets how many plan samples are applied and the tube radius r_m, run-time settings of the controller: `SmoothSettings::m`)",
+            );
+            continue;
+        }
         if !KEYS.contains(&key.as_str()) {
             errs.push(
                 arg.key.span(),
@@ -153,10 +159,6 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
             "horizon" => {
                 n_span = v.span();
                 n = int(v, "horizon", &mut errs);
-            }
-            "m" => {
-                m_span = v.span();
-                m = int(v, "m", &mut errs);
             }
             "state_bounds" => sb = Some(indices(v, "state_bounds", &mut errs)),
             "input_bounds" => ib = Some(indices(v, "input_bounds", &mut errs)),
@@ -188,11 +190,11 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
             _ => {}
         }
     }
-    for required in ["name", "nx", "nu", "horizon", "m"] {
+    for required in ["name", "nx", "nu", "horizon"] {
         if !seen.iter().any(|s| s == required) {
             errs.push(
                 call_site,
-                format!("missing `{required}` (required: name, nx, nu, horizon, m)"),
+                format!("missing `{required}` (required: name, nx, nu, horizon)"),
             );
         }
     }
@@ -222,19 +224,6 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
             n_span,
             format!("`horizon` = {h} must be between 1 and {MAX_HORIZON}"),
         );
-    }
-    if let Some(mm) = m {
-        if mm == 0 {
-            errs.push(
-                m_span,
-                "`m` = 0: the ahead-solve budget is at least one sample",
-            );
-        } else if let Some(h) = n
-            && h > 0
-            && mm > h
-        {
-            errs.push(m_span, format!("`m` = {mm} exceeds `horizon` = {h}: the plan must cover the samples it is applied for"));
-        }
     }
     let bounded = |sel: Option<Option<(Span, Vec<usize>)>>,
                    dim: Option<usize>,
@@ -269,7 +258,7 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
     if let Some(e) = errs.0 {
         return Err(e);
     }
-    let (Some(name), Some(nx), Some(nu), Some(n), Some(m)) = (name, nx, nu, n, m) else {
+    let (Some(name), Some(nx), Some(nu), Some(n)) = (name, nx, nu, n) else {
         return Err(syn::Error::new(
             call_site,
             "internal: missing argument without a diagnostic",
@@ -280,7 +269,6 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
         nx,
         nu,
         n,
-        m,
         state_bounds,
         input_bounds,
         terminal,

@@ -1,5 +1,5 @@
-use smooth_mpc_runtime::qp_layout;
+use smooth_mpc_control::qp_layout;
 
-qp_layout! { name = Q, nx = 5, nx = 6, nu = 3, horizon = 30, m = 4 }
+qp_layout! { name = Q, nx = 5, nx = 6, nu = 3, horizon = 30 }
 
 fn main() {}

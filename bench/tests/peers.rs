@@ -1,0 +1,83 @@
+//! The peer comparison end to end, timing aside: the `smpc-peers` driver exports the paper's
+//! problems, both halves solve them once (`peers time`, `bench/peers.py time` with the
+//! project's venv), and every solver — Riccati, Clarabel-rs, Clarabel-Python, OSQP,
+//! CasADi + IPOPT — reaches the reference optimum within the 1e-6 that
+//! `cargo xtask bench-peers` requires before it reports a time.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use smooth_mpc_codegen::generate::Paths;
+use smooth_mpc_codegen::peers::{self, Timing};
+use smooth_mpc_codegen::venv;
+
+/// The bench driver `smpc-peers`, which cargo builds for this test.
+fn peers_example() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_smpc-peers"))
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("spawn");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn every_peer_reaches_the_reference_optimum_on_the_exported_problems() {
+    let paths = Paths::workspace();
+    let python = venv::ensure(&paths.root).expect("the pinned venv");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path().display().to_string();
+    let bin = peers_example();
+    run(Command::new(&bin).args(["export", &d]));
+    run(Command::new(&bin).args(["time", &d, "0", "1"]));
+    run(Command::new(&python)
+        .arg(paths.root.join("bench").join("peers.py"))
+        .args(["time", &d, "0", "1"]));
+    let read = |name: &str| -> Vec<Timing> {
+        let text = std::fs::read_to_string(dir.path().join(name)).expect(name);
+        serde_json::from_str(&text).expect(name)
+    };
+    let mut round = read("rust-0.json");
+    round.extend(read("python-0.json"));
+    let rows = peers::aggregate(&[round]);
+    for r in &rows {
+        eprintln!(
+            "{:48} {:16} gap {:?} failures {} iterations {:.1}",
+            r.solver, r.problem, r.gap, r.failures, r.iterations
+        );
+    }
+    for solver in [
+        "smooth-mpc Riccati IPM",
+        "clarabel-py defaults",
+        "osqp-py (eps 1e-7, polished, warm-started)",
+        "casadi + ipopt (mumps, exact Hessian)",
+        "smooth-mpc SQP (Clarabel QPs)",
+    ] {
+        assert!(
+            rows.iter().any(|r| r.solver == solver),
+            "{solver} missing from the results"
+        );
+    }
+    assert!(rows.len() >= 14, "{} rows", rows.len());
+    for r in &rows {
+        assert!(
+            r.valid(),
+            "{} on {}: gap {:?}, {} failures",
+            r.solver,
+            r.problem,
+            r.gap,
+            r.failures
+        );
+    }
+    // The formulation without the endpoint rows has the all-bounds one's optimum.
+    let all_bounds = rows
+        .iter()
+        .find(|r| r.problem == "ocp2_all_bounds")
+        .expect("all-bounds row");
+    assert!(all_bounds.gap.is_some_and(|g| g <= 1e-7), "{all_bounds:?}");
+}

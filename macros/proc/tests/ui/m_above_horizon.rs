@@ -1,5 +1,0 @@
-use smooth_mpc_runtime::qp_layout;
-
-qp_layout! { name = Q, nx = 5, nu = 3, horizon = 3, m = 4 }
-
-fn main() {}

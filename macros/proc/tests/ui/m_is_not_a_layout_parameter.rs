@@ -1,0 +1,5 @@
+use smooth_mpc_control::qp_layout;
+
+qp_layout! { name = Q, nx = 5, nu = 3, horizon = 30, m = 4 }
+
+fn main() {}

@@ -1,0 +1,283 @@
+//! `smpc check`: the numbers the theory depends on, as computed from the model.
+//!
+//! Dims, the certified constants l1, l2, η_R of Assumptions 1–2 (with the sampled maxima),
+//! and the tube: K by the Riccati equation at the initial state ([`crate::tube::design`],
+//! the design the smooth controller uses, R scale included), its controllable subspace,
+//! A + BK stability on it (Theorem 1 (i), Eq. 33), the predicted-set radius r_m both ways,
+//! and condition (34).
+
+use crate::model::{CertifiedBound, DynamicsModel, ModelInfo};
+use nalgebra::SVector;
+use serde::Serialize;
+
+use crate::dynamics::rk4_with_jacobians;
+use crate::tube::{self, TubeSpec};
+use std::fmt::Write as _;
+
+/// A certified bound with its sampled maximum (`{certified, sampled}` in JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BoundReport {
+    /// Proven upper bound over the constraint box.
+    pub certified: f64,
+    /// Largest value found by dense sampling.
+    pub sampled: f64,
+}
+
+impl From<CertifiedBound> for BoundReport {
+    fn from(b: CertifiedBound) -> Self {
+        BoundReport {
+            certified: b.certified,
+            sampled: b.sampled,
+        }
+    }
+}
+
+/// Everything `smpc check` reports about one model.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckReport {
+    /// Model name.
+    pub model: String,
+    /// Number of states.
+    pub nx: usize,
+    /// Number of inputs.
+    pub nu: usize,
+    /// Endpoint dimension.
+    pub npos: usize,
+    /// Sample period δ [s].
+    pub sample_period: f64,
+    /// Horizon N.
+    pub horizon: usize,
+    /// Declared disturbance bound η₁.
+    pub disturbance_bound: f64,
+    /// l1 ≥ sup‖∂f/∂x‖₂ over the constraint box.
+    pub l1: BoundReport,
+    /// l2 ≥ sup‖∂f/∂u‖₂.
+    pub l2: BoundReport,
+    /// η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½.
+    pub eta_r: BoundReport,
+    /// Tube design and Theorem 1, when computed (see [`CheckReport::with_tube`]).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub tube: Option<TubeReport>,
+}
+
+/// r_m, the predicted-set radius after m samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RadiusReport {
+    /// Discrete Gronwall with the sound growth factor (what the smooth controller uses).
+    pub tight: f64,
+    /// The paper's m·η·(1 + l1)^m (Eq. 18).
+    pub paper: f64,
+}
+
+/// The tube section of `smpc check`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TubeReport {
+    /// Computation budget m [samples].
+    pub m: usize,
+    /// Feedback gain K (rows per input).
+    pub k: Vec<Vec<f64>>,
+    /// dim of the controllable subspace.
+    pub controllable_dim: usize,
+    /// Spectral radius of A + BK on the controllable subspace.
+    pub closed_loop_radius: f64,
+    /// Spectral radius of A on the complement (1: uncorrectable drift such as p − FK(θ)).
+    pub uncontrollable_radius: f64,
+    /// r_m both ways.
+    pub r_m: RadiusReport,
+    /// A + BK Schur-stable on the controllable subspace (Eq. 33).
+    pub abk_stable: bool,
+    /// m(1 + l1)^m, the left side of (34) divided by η.
+    pub theorem1_lhs: f64,
+    /// Σᵢ‖(A + BK)ⁱ‖ on the controllable subspace, the right side of (34) divided by η.
+    pub theorem1_rhs: f64,
+    /// (33) and (34) both hold.
+    pub theorem1_holds: bool,
+    /// Factor on the model's R that the tube design chose for K.
+    pub r_scale: f64,
+    /// ‖K‖₂.
+    pub k_norm: f64,
+    /// Per-sample disturbance bound w̄ = η₁ δ e^{l1 δ}.
+    pub w_bar: f64,
+    /// Step Lipschitz constant L = e^{l1 δ}(1 + δ l2 ‖K‖) of r_m.
+    pub growth: f64,
+    /// Largest input tightening over the horizon / half-range (uncapped).
+    pub input_tightening_fraction: f64,
+    /// Largest joint-state tightening over the horizon / half-range (uncapped).
+    pub state_tightening_fraction: f64,
+    /// The tightening fits the bounds (≤ 0.5 of every input range, ≤ 0.25 of every state range).
+    pub tube_fits: bool,
+    /// Theorem 1 holds and the tube fits: the robust guarantee holds for this m, δ, η.
+    pub guarantee_holds: bool,
+}
+
+impl CheckReport {
+    /// The report for `m`.
+    pub fn new(m: &ModelInfo) -> Self {
+        CheckReport {
+            model: m.name.to_owned(),
+            nx: m.nx,
+            nu: m.nu,
+            npos: m.npos,
+            sample_period: m.sample_period,
+            horizon: m.horizon,
+            disturbance_bound: m.disturbance_bound,
+            l1: m.bounds.l1.into(),
+            l2: m.bounds.l2.into(),
+            eta_r: m.bounds.eta_r.into(),
+            tube: None,
+        }
+    }
+
+    /// The report with its tube section for model `M` and budget `m`.
+    pub fn with_tube<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        info: &ModelInfo,
+        m: usize,
+    ) -> Self {
+        let mut r = CheckReport::new(info);
+        r.tube = Some(tube_report::<M, NX, NU, NPOS>(m));
+        r
+    }
+
+    /// Human-readable form.
+    pub fn to_text(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(s, "model {}", self.model);
+        let _ = writeln!(
+            s,
+            "  dims          nx = {}, nu = {}, npos = {}; delta = {} s, N = {}, eta1 = {}",
+            self.nx, self.nu, self.npos, self.sample_period, self.horizon, self.disturbance_bound
+        );
+        let _ = writeln!(
+            s,
+            "  bound                      certified    sampled max   gap"
+        );
+        for (name, b) in [
+            ("l1    >= sup |df/dx|_2", self.l1),
+            ("l2    >= sup |df/du|_2", self.l2),
+            ("eta_R >= sup |d2f|", self.eta_r),
+        ] {
+            let gap = if b.sampled > 0.0 {
+                format!("{:+.1} %", 100.0 * (b.certified / b.sampled - 1.0))
+            } else {
+                "-".to_owned()
+            };
+            let _ = writeln!(
+                s,
+                "  {name:<25} {:>12.6} {:>12.6}   {gap}",
+                b.certified, b.sampled
+            );
+        }
+        if let Some(t) = &self.tube {
+            let _ = writeln!(s, "  tube (m = {}): K by DARE at the initial state", t.m);
+            let _ = writeln!(
+                s,
+                "    controllable subspace dim {} of {}; A+BK radius on it {:.4} ({}); A on the rest {:.4}",
+                t.controllable_dim,
+                self.nx,
+                t.closed_loop_radius,
+                if t.abk_stable { "stable" } else { "NOT stable" },
+                t.uncontrollable_radius
+            );
+            let _ = writeln!(
+                s,
+                "    r_m tight {:.6}   paper m*eta*(1+l1)^m {:.6}",
+                t.r_m.tight, t.r_m.paper
+            );
+            let _ = writeln!(
+                s,
+                "    Theorem 1 (34): m(1+l1)^m = {:.4} <= sum ||(A+BK)^i|| = {:.4}: {}",
+                t.theorem1_lhs,
+                t.theorem1_rhs,
+                if t.theorem1_holds {
+                    "holds"
+                } else {
+                    "does NOT hold: no guarantee for this m, delta, eta"
+                }
+            );
+            let _ = writeln!(
+                s,
+                "    K: R x {} (|K| = {:.4}); w = {:.6}, L = {:.6}; tightening wants {:.3} of the input range, {:.3} of a joint range: {}",
+                t.r_scale,
+                t.k_norm,
+                t.w_bar,
+                t.growth,
+                t.input_tightening_fraction,
+                t.state_tightening_fraction,
+                if t.tube_fits {
+                    "fits"
+                } else {
+                    "does NOT fit (capped at 0.5 in OCP 2)"
+                }
+            );
+            let _ = writeln!(
+                s,
+                "    robust guarantee: {}",
+                if t.guarantee_holds {
+                    "holds"
+                } else {
+                    "VOID for the declared eta (runs still work; containment is measured)"
+                }
+            );
+        }
+        s
+    }
+}
+
+/// The tube section for model `M` (see the module docs).
+pub fn tube_report<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    m: usize,
+) -> TubeReport {
+    let dt = M::SAMPLE_PERIOD;
+    let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
+    let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+        &x0,
+        &SVector::zeros(),
+        dt,
+        crate::dynamics::RK4_SUBSTEPS,
+    );
+    let spec = TubeSpec {
+        m,
+        n: M::N_HORIZON,
+        dt,
+        eta: M::DISTURBANCE_BOUND,
+        initial_cone: false,
+    };
+    let design = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
+    let l = &design.lqr;
+    let t1 = design.theorem1;
+    TubeReport {
+        m,
+        k: (0..NU)
+            .map(|i| (0..NX).map(|j| l.k[(i, j)]).collect())
+            .collect(),
+        controllable_dim: l.rank,
+        closed_loop_radius: l.closed_loop_radius,
+        uncontrollable_radius: l.uncontrollable_radius,
+        r_m: RadiusReport {
+            tight: design.r_m,
+            paper: m as f64 * M::DISTURBANCE_BOUND * (1.0 + M::BOUNDS.l1.certified).powi(m as i32),
+        },
+        abk_stable: t1.abk_stable,
+        theorem1_lhs: t1.lhs,
+        theorem1_rhs: t1.rhs,
+        theorem1_holds: t1.holds(),
+        r_scale: design.r_scale,
+        k_norm: design.k_norm,
+        w_bar: design.w_bar,
+        growth: design.growth,
+        input_tightening_fraction: design.input_fraction,
+        state_tightening_fraction: design.state_fraction,
+        tube_fits: design.fits(),
+        guarantee_holds: design.guarantee_holds(),
+    }
+}

@@ -1,0 +1,123 @@
+//! The ideal controller: OCP 1 (Eq. 9–10) solved to convergence from the sampled state and
+//! applied at the same sample, as if computation took no time (the paper's "optimal").
+
+use std::time::Instant;
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use super::{Action, Controller, SLACK_USED, base_data, set_reference};
+use crate::ocp::{Ocp1Settings, Ocp1Solver, Ocp1Status};
+use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
+use crate::settings::{IdealSettings, SetupError};
+use crate::task::Task;
+
+/// OCP 1 at every sample, no delay.
+pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
+    ocp: Ocp1Solver<M, L, NX, NU, NPOS>,
+    task: Task<NPOS>,
+    started: bool,
+    /// Fault injection: the next solve fails.
+    fail_next: bool,
+}
+
+/// The ideal controller on a run-time layout: the type [`Ideal::for_model`] builds.
+pub type IdealController<M, const NX: usize, const NU: usize, const NPOS: usize> =
+    Ideal<M, DynamicLayout<NX, NU>, NX, NU, NPOS>;
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> IdealController<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    /// The ideal controller of model `M` for `task`, on a layout of the model's standard
+    /// structure ([`Ocp2Structure::for_model`]).
+    ///
+    /// # Errors
+    /// Settings out of range, or a structure the layout cannot hold.
+    pub fn for_model(task: Task<NPOS>, settings: IdealSettings) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        Ideal::new(DynamicLayout::new(structure)?, task, settings.ocp1)
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Ideal<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// An ideal controller for `task` using `layout` (initial equality, nominal inputs).
+    ///
+    /// # Errors
+    /// SQP settings out of range, or a layout that does not fit OCP 1.
+    pub fn new(layout: L, task: Task<NPOS>, settings: Ocp1Settings) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let mut ocp = Ocp1Solver::new(layout, settings)?;
+        base_data::<M, NX, NU, NPOS>(&mut ocp.data);
+        Ok(Ideal {
+            ocp,
+            task,
+            started: false,
+            fail_next: false,
+        })
+    }
+
+    /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver.
+    pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Ocp1Status, f64, f64) {
+        set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+        self.ocp.data.x_hat = *x;
+        if self.started {
+            self.ocp.shift(1);
+        } else {
+            self.ocp.cold_start();
+            self.started = true;
+        }
+        let start = Instant::now();
+        if std::mem::take(&mut self.fail_next) {
+            // Injected failure: no solve; the shifted previous plan stands.
+            return (
+                Ocp1Status::QpFailed(crate::qp::QpStatus::Failed),
+                start.elapsed().as_secs_f64(),
+                0.0,
+            );
+        }
+        let report = self.ocp.solve();
+        (
+            report.status,
+            start.elapsed().as_secs_f64(),
+            self.ocp.slack(),
+        )
+    }
+
+    /// The current plan's inputs.
+    pub(crate) fn plan_inputs(&self) -> &[SVector<f64, NU>] {
+        self.ocp.inputs()
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
+    for Ideal<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    fn name(&self) -> &'static str {
+        "ideal"
+    }
+
+    fn inject_solve_failure(&mut self) {
+        self.fail_next = true;
+    }
+
+    fn step(&mut self, _k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
+        let (status, time, sigma) = self.plan(t, x);
+        let ok = matches!(status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
+        // Fallback on a failed solve: the shifted previous plan's first input (zero at start).
+        Action {
+            u: self.plan_inputs()[0],
+            solve_time: Some(time),
+            slack_used: ok && sigma > SLACK_USED,
+            fallback: !ok,
+        }
+    }
+}

@@ -1,0 +1,143 @@
+//! Controllers (Algorithms 1–2): one trait, driven by the simulator (and later by the
+//! real-time scheduler).
+//!
+//! * [`ideal::Ideal`] — OCP 1 solved to convergence at every sample, applied at once.
+//! * [`time_triggered::TimeTriggered`] — the same OCP 1, its answer available m samples
+//!   after the state was sampled; the previous input is held meanwhile.
+//! * [`smooth::Smooth`] — Algorithm 2: the stored plan with tube feedback, OCP 2 solved
+//!   ahead from the predicted set.
+
+pub mod ideal;
+pub mod smooth;
+pub mod time_triggered;
+
+use crate::model::DynamicsModel;
+use nalgebra::{SMatrix, SVector};
+
+use crate::qp::Ocp2Data;
+use crate::task::Task;
+
+/// What a controller did at one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Action<const NU: usize> {
+    /// The input applied over the next sample.
+    pub u: SVector<f64, NU>,
+    /// Wall time of the solve that finished at this sample, if one did [s].
+    pub solve_time: Option<f64>,
+    /// Whether the terminal slack of that solve was used (σ > [`SLACK_USED`]).
+    pub slack_used: bool,
+    /// Whether that solve failed and the documented fallback was applied.
+    pub fallback: bool,
+}
+
+/// σ above this counts as a use of the terminal slack.
+pub const SLACK_USED: f64 = 1e-6;
+
+/// A controller of a model with NX states and NU inputs.
+pub trait Controller<const NX: usize, const NU: usize> {
+    /// Name (`ideal`, `time-triggered`, `smooth`).
+    fn name(&self) -> &'static str;
+    /// The input for sample `k` at time `t` with measured state `x`.
+    fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU>;
+
+    /// The predicted set made most recently: (sample it is for, centre x̂, radius r_m);
+    /// `None` for controllers that do not predict.
+    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
+        None
+    }
+
+    /// Whether the robust guarantee holds (tube controllers); `None` for the others.
+    fn guarantee(&self) -> Option<Guarantee> {
+        None
+    }
+
+    /// Fault injection: the next solve this controller makes fails, and its documented
+    /// fallback runs.
+    fn inject_solve_failure(&mut self);
+}
+
+/// The robust guarantee of a tube controller, as written to `summary.json`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Guarantee {
+    /// Theorem 1 holds, the tube fits and no tightening was capped.
+    pub holds: bool,
+    /// Theorem 1 (33) and (34).
+    pub theorem1_holds: bool,
+    /// The tube's tightening fits the bounds.
+    pub tube_fits: bool,
+    /// Some tightening was capped during the run.
+    pub tightening_capped: bool,
+    /// η₁ the tube was designed for.
+    pub eta: f64,
+    /// r_m of the design.
+    pub r_m: f64,
+    /// The plant's disturbance bound is above the η the tube was designed for (set by the
+    /// caller that knows the plant; `holds` is then false).
+    pub disturbance_exceeds_design: bool,
+}
+
+/// Weight of the terminal cost on the endpoint, relative to the stage weight Q.
+pub const TERMINAL_WEIGHT_FACTOR: f64 = 10.0;
+/// Radius ε of the terminal ellipsoid on the endpoint [m].
+pub const TERMINAL_RADIUS: f64 = 0.1;
+/// Weight of the exact-penalty terminal slack σ.
+pub const SLACK_WEIGHT: f64 = 100.0;
+
+/// The OCP data shared by all controllers: weights, box bounds, and a terminal cost and
+/// ellipsoid on the endpoint states (the joint angles of the reach target are free).
+pub fn base_data<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    d: &mut Ocp2Data<NX, NU>,
+) {
+    let n = d.horizon();
+    d.q = SVector::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+    d.r = SVector::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+    for k in 0..=n {
+        d.x_min[k] = SVector::from(M::STATE_MIN);
+        d.x_max[k] = SVector::from(M::STATE_MAX);
+    }
+    for k in 0..n {
+        d.u_min[k] = SVector::from(M::INPUT_MIN);
+        d.u_max[k] = SVector::from(M::INPUT_MAX);
+    }
+    let mut p = SMatrix::<f64, NX, NX>::zeros();
+    let mut l = SMatrix::<f64, NX, NX>::zeros();
+    if let Some(pos) = M::POSITION_STATES {
+        for &i in &pos {
+            p[(i, i)] = TERMINAL_WEIGHT_FACTOR * d.q[i];
+            l[(i, i)] = 1.0;
+        }
+    }
+    d.terminal_p = p;
+    d.terminal_factor = l;
+    d.eps = TERMINAL_RADIUS;
+    d.slack_weight = SLACK_WEIGHT;
+}
+
+/// Writes the task's reference over the horizon starting at `t` into `d.x_ref`.
+pub fn set_reference<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    d: &mut Ocp2Data<NX, NU>,
+    task: &Task<NPOS>,
+    t: f64,
+) {
+    let n = d.horizon();
+    for k in 0..=n {
+        let p = task.reference(t + k as f64 * M::SAMPLE_PERIOD);
+        let mut r = SVector::<f64, NX>::zeros();
+        if let Some(pos) = M::POSITION_STATES {
+            for (j, &i) in pos.iter().enumerate() {
+                r[i] = p[j];
+            }
+        }
+        d.x_ref[k] = r;
+    }
+}

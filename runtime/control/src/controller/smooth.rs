@@ -1,0 +1,695 @@
+//! Robust tube-based smooth MPC (Algorithm 2).
+//!
+//! The plan is changed every m samples. At a switch sample t_k the controller
+//! 1. takes over the plan solved ahead for t_k (if the solve succeeded), and from then on
+//!    applies u = v*ᵢ + K(x − x*ᵢ) (Eq. 30) sample by sample, clamped to U;
+//! 2. predicts x̂(t_{k+m}) with the nominal model from the sampled x(t_k) under that law;
+//! 3. solves OCP 2 (Eq. 31–32, one QP of the layout `L`) for t_{k+m}: the initial set
+//!    ‖x₀ − x̂‖ ≤ r_m of Lemma 3 (layout `initial = cone`, the paper's Eq. 32a) or x₀ = x̂
+//!    (`initial = equality`, used by `smpc`: it halves the initial tube error, since the
+//!    real state is within r_m of x̂ either way), dynamics linearised per stage along the shifted plan
+//!    (`Linearise::Plan`, the default; `Linearise::Point` is the paper's single point at
+//!    x̂), bounds tightened by the tube radius of each stage, terminal ellipsoid with its
+//!    exact-penalty slack; the answer waits until t_{k+m}.
+//!
+//! Dual mode (Algorithms 1–2): for a fixed target, once x is inside the terminal set of
+//! the current plan, u = K(x − x_N*) — K acts on the joint configuration, x_N* supplies the
+//! joint angles that realise the target endpoint.
+//!
+//! **Tube radii.** K, r_m and the per-stage tightening come from [`crate::tube::design`]
+//! at the initial state (the same design `smpc check` prints). The predicted-set radius
+//! r_m = w̄ Σ_{i<m} Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖) is sound for the nonlinear plant
+//! under the applied law (Gronwall, [`crate::tube::step_constants`]); the stage
+//! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
+//! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, the
+//! tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that
+//! the robust guarantee is void. That the real state stays inside the predicted set is
+//! measured by the simulator (containment), not assumed.
+//!
+//! **Pieces.** [`Planner`] is the OCP 2 solve (layout, Clarabel, stage data); [`Job`] is one
+//! solve's request and answer, preallocated and moved between the two sides; [`Smooth`] is
+//! the rest (plan, feedback, dual mode, prediction). [`Controller::step`] runs them in turn
+//! on one thread (the simulator); [`crate::scheduler`] runs the planner on a worker thread.
+
+use std::time::Instant;
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use super::{Action, Controller, Guarantee, SLACK_USED, base_data, set_reference};
+use crate::dynamics::rk4_with_jacobians;
+use crate::ocp::{Ocp1Settings, Ocp1Solver};
+use crate::qp::{
+    DynamicLayout, Ocp2Data, Ocp2Layout, Ocp2Structure, QpSolver, QpStatus, ocp2_settings,
+};
+use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::settings::{SettingsError, SetupError};
+use crate::task::Task;
+use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
+
+/// Largest tightening of a bound, as a fraction of its half-range. Where the tube asks for
+/// more (the declared η cannot be rejected within U over the horizon, so no robust
+/// guarantee exists), the tightening is capped here, OCP 2 stays feasible, and
+/// [`Smooth::tightening_capped`] reports that the guarantee is void.
+pub const MAX_TIGHTENING: f64 = 0.5;
+
+/// Where OCP 2 linearises the dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Linearise {
+    /// Per stage, along the shifted previous plan (default).
+    Plan,
+    /// Once, at the predicted initial state with the first planned input (Eq. 32b).
+    Point,
+}
+
+/// Settings of the smooth controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothSettings {
+    /// Horizon N of OCP 2 in samples.
+    pub horizon: usize,
+    /// Samples per plan (the computation budget m, 1 ≤ m ≤ N).
+    pub m: usize,
+    /// Disturbance bound η₁ used for the tube.
+    pub eta: f64,
+    /// Linearisation scheme.
+    pub linearise: Linearise,
+    /// Settings of the initial OCP 1 solve and of the plant model (δ, sub-steps).
+    pub ocp1: Ocp1Settings,
+}
+
+impl SmoothSettings {
+    /// Model `M`'s horizon, the paper's m = 4, the declared η, per-stage linearisation and
+    /// [`Ocp1Settings::for_model`].
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >() -> Self {
+        SmoothSettings {
+            horizon: M::N_HORIZON,
+            m: crate::settings::DEFAULT_BUDGET,
+            eta: M::DISTURBANCE_BOUND,
+            linearise: Linearise::Plan,
+            ocp1: Ocp1Settings::for_model::<M, NX, NU, NPOS>(),
+        }
+    }
+
+    /// Checks every field's range (N ≥ m ≥ 1, η finite and ≥ 0, the SQP's settings).
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        crate::settings::check_budget(self.horizon, self.m)?;
+        crate::settings::check_nonnegative("eta", self.eta)?;
+        self.ocp1.validate()
+    }
+}
+
+/// The smooth controller on run-time layouts ([`DynamicLayout`]): the type
+/// [`Smooth::for_model`] builds.
+pub type SmoothController<M, const NX: usize, const NU: usize, const NPOS: usize> =
+    Smooth<M, DynamicLayout<NX, NU>, DynamicLayout<NX, NU>, NX, NU, NPOS>;
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> SmoothController<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    /// The smooth controller of model `M` for `task`, on layouts of the model's standard
+    /// structure ([`Ocp2Structure::for_model`]) built at run time.
+    ///
+    /// # Errors
+    /// Settings out of range, or a structure the layouts cannot hold.
+    pub fn for_model(task: Task<NPOS>, settings: SmoothSettings) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        Smooth::new(
+            DynamicLayout::new(structure.clone())?,
+            DynamicLayout::new(structure)?,
+            task,
+            settings,
+        )
+    }
+}
+
+/// Statistics of the last prediction, for containment checks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction<const NX: usize> {
+    /// Sample the prediction is for.
+    pub k: usize,
+    /// x̂.
+    pub x_hat: SVector<f64, NX>,
+    /// r_m.
+    pub radius: f64,
+}
+
+/// A plan: x*₀..=N, v*₀..N−1, and the sample its stage 0 is for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan<const NX: usize, const NU: usize> {
+    /// States.
+    pub x: Vec<SVector<f64, NX>>,
+    /// Nominal inputs.
+    pub v: Vec<SVector<f64, NU>>,
+    /// Sample of stage 0.
+    pub start: usize,
+}
+
+impl<const NX: usize, const NU: usize> Plan<NX, NU> {
+    /// A zero plan of horizon `n`.
+    pub fn zeros(n: usize) -> Self {
+        Plan {
+            x: vec![SVector::zeros(); n + 1],
+            v: vec![SVector::zeros(); n],
+            start: 0,
+        }
+    }
+
+    /// Copies `other` (same horizon) without allocating.
+    pub fn copy_from(&mut self, other: &Plan<NX, NU>) {
+        self.x.copy_from_slice(&other.x);
+        self.v.copy_from_slice(&other.v);
+        self.start = other.start;
+    }
+}
+
+/// How one OCP 2 solve went.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SolveOutcome {
+    /// Wall time of fill + solve [s].
+    pub time: f64,
+    /// The terminal slack was used.
+    pub slack_used: bool,
+    /// The solve failed (the answer is not valid).
+    pub failed: bool,
+    /// Some tightening was capped at [`MAX_TIGHTENING`].
+    pub capped: bool,
+}
+
+/// One OCP 2 job: the request (due sample, x̂, r_m, the plan to linearise along) and the
+/// answer, preallocated once and moved between the control loop and the solver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job<const NX: usize, const NU: usize> {
+    /// Sample the answer is for.
+    pub due: usize,
+    /// Predicted state at `due`.
+    pub x_hat: SVector<f64, NX>,
+    /// Radius of the predicted set.
+    pub r_m: f64,
+    /// The plan being applied (linearisation trajectory, shifted to `due`).
+    pub basis: Plan<NX, NU>,
+    /// The answer (start = `due`).
+    pub answer: Plan<NX, NU>,
+    /// How the solve went.
+    pub outcome: SolveOutcome,
+}
+
+impl<const NX: usize, const NU: usize> Job<NX, NU> {
+    /// An empty job of horizon `n`.
+    pub fn new(n: usize) -> Self {
+        Job {
+            due: 0,
+            x_hat: SVector::zeros(),
+            r_m: 0.0,
+            basis: Plan::zeros(n),
+            answer: Plan::zeros(n),
+            outcome: SolveOutcome::default(),
+        }
+    }
+}
+
+/// The OCP 2 solve of Algorithm 2 (Eq. 31–32) with layout `L`.
+///
+/// OCP 2 is solved by the Riccati interior-point solver ([`crate::riccati`]); when that
+/// does not converge, the same QP is filled into `L` and solved by Clarabel (counted in
+/// [`Planner::backup_solves`]). Layouts with the initial cone use Clarabel only. The
+/// Clarabel solver is built at the first solve either way, so that a later backup solve
+/// allocates nothing.
+pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
+    settings: SmoothSettings,
+    task: Task<NPOS>,
+    riccati: Option<RiccatiSolver<NX, NU>>,
+    backup_solves: usize,
+    layout: L,
+    solver: Option<QpSolver>,
+    data: Ocp2Data<NX, NU>,
+    tube: TubeDesign<NX, NU>,
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Planner<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// The QP of the last solve (its pattern and values).
+    pub fn qp(&self) -> &L {
+        &self.layout
+    }
+
+    /// The data of the last solve (linearisation, references, tightened bounds).
+    pub fn data(&self) -> &Ocp2Data<NX, NU> {
+        &self.data
+    }
+
+    /// Solves that the Riccati solver did not converge on and Clarabel answered instead.
+    pub fn backup_solves(&self) -> usize {
+        self.backup_solves
+    }
+
+    /// The warm Clarabel solver, once the first solve has built it.
+    pub fn qp_solver(&self) -> Option<&QpSolver> {
+        self.solver.as_ref()
+    }
+
+    /// Solves the job: OCP 2 for `job.due` from x̂ with radius r_m, linearised along
+    /// `job.basis` shifted to `job.due`; writes `job.answer` and `job.outcome`.
+    pub fn solve(&mut self, job: &mut Job<NX, NU>) {
+        let n = job.basis.v.len();
+        let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        let (plan_x, plan_v) = (&job.basis.x, &job.basis.v);
+        let xh = job.x_hat;
+        let r_m = job.r_m;
+        let due = job.due;
+        // Linearisation trajectory: the current plan shifted to start at `due`, extended
+        // by holding its last input.
+        let shift = due.saturating_sub(job.basis.start);
+        let start = Instant::now();
+        let mut xl = xh;
+        for j in 0..n {
+            let src = shift + j;
+            let ul = if src < n { plan_v[src] } else { plan_v[n - 1] };
+            let (xa, ua) = match self.settings.linearise {
+                Linearise::Plan => (if src <= n { plan_x[src.min(n)] } else { xl }, ul),
+                Linearise::Point => (xh, plan_v[shift.min(n - 1)]),
+            };
+            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xa, &ua, dt, sub);
+            self.data.a[j] = a;
+            self.data.b[j] = b;
+            self.data.c[j] = xn - a * xa - b * ua;
+            xl = xn;
+        }
+        set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
+        self.data.x_hat = xh;
+        self.data.r_init = r_m;
+        // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
+        let e0 = self.tube.initial_error(r_m);
+        let mut capped = false;
+        for j in 0..=n {
+            let (rx, ru) = self.tube.radii(j, e0);
+            for i in 0..NX {
+                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+                let rho = rx[i].min(MAX_TIGHTENING * half);
+                capped |= rx[i] > rho;
+                self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
+                self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
+            }
+            if j < n {
+                for c in 0..NU {
+                    let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
+                    let rho = ru[c].min(MAX_TIGHTENING * half);
+                    capped |= ru[c] > rho;
+                    self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
+                    self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
+                }
+            }
+        }
+        job.outcome = SolveOutcome {
+            time: 0.0,
+            slack_used: false,
+            failed: true,
+            capped,
+        };
+        let riccati_ok = match &mut self.riccati {
+            Some(r) => r.solve(&self.data).solved(),
+            None => false,
+        };
+        if self.solver.is_none() || !riccati_ok {
+            self.layout.fill_from(&self.data);
+        }
+        // Built at the first solve (the backup must not allocate later), updated only
+        // when it is used.
+        let built = match &mut self.solver {
+            Some(_) => true,
+            None => match QpSolver::new(&self.layout, ocp2_settings()) {
+                Ok(s) => {
+                    self.solver = Some(s);
+                    true
+                }
+                Err(_) => false,
+            },
+        };
+        let n_stage = NX + NU;
+        if riccati_ok && let Some(r) = &self.riccati {
+            job.answer.x.copy_from_slice(r.states());
+            job.answer.v.copy_from_slice(r.inputs());
+            job.outcome.slack_used = r.slack() > SLACK_USED;
+        } else {
+            if self.riccati.is_some() {
+                self.backup_solves += 1;
+            }
+            let status = match (&mut self.solver, built) {
+                (Some(s), true) => match s.update(&self.layout) {
+                    Ok(()) => s.solve(),
+                    Err(_) => QpStatus::Failed,
+                },
+                _ => QpStatus::Failed,
+            };
+            let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
+                job.outcome.time = start.elapsed().as_secs_f64();
+                return;
+            };
+            let z = solver.x();
+            for j in 0..=n {
+                job.answer.x[j] = SVector::from_fn(|i, _| z[j * n_stage + i]);
+                if j < n {
+                    job.answer.v[j] = SVector::from_fn(|c, _| z[j * n_stage + NX + c]);
+                }
+            }
+            job.outcome.slack_used = z.get(n * n_stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
+        }
+        job.answer.start = due;
+        job.outcome.failed = false;
+        job.outcome.time = start.elapsed().as_secs_f64();
+    }
+}
+
+/// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
+pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
+    settings: SmoothSettings,
+    task: Task<NPOS>,
+    tube: TubeDesign<NX, NU>,
+    /// P^{1/2} and ε of the terminal set (dual mode).
+    terminal_factor: nalgebra::SMatrix<f64, NX, NX>,
+    eps: f64,
+    plan: Plan<NX, NU>,
+    planner: Option<Planner<M, L, NX, NU, NPOS>>,
+    job: Option<Job<NX, NU>>,
+    /// A job was solved and waits for its due sample.
+    pending: bool,
+    /// Sample at which the next plan is due.
+    next_due: usize,
+    prediction: Option<Prediction<NX>>,
+    initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
+    capped: bool,
+    /// Fault injection: the next OCP 2 solve fails.
+    fail_next: bool,
+}
+
+impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Smooth<M, L, I, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+    I: Ocp2Layout<NX, NU>,
+{
+    /// A smooth controller. `ocp2` must have `input = nominal` (either initial form); `ocp1`
+    /// (`initial = equality`) computes the first plan before the run starts.
+    ///
+    /// # Errors
+    /// Settings out of range ([`SmoothSettings::validate`]), or a layout that does not fit
+    /// (another horizon than `settings.horizon`, feedback inputs, other dims).
+    pub fn new(
+        ocp2: L,
+        ocp1: I,
+        task: Task<NPOS>,
+        settings: SmoothSettings,
+    ) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let s = ocp2.layout_structure();
+        if s.feedback || s.nx != NX || s.nu != NU {
+            return Err(crate::ocp::Ocp1Error::Layout.into());
+        }
+        if s.n != settings.horizon {
+            return Err(SettingsError::LayoutHorizon {
+                layout: s.n,
+                settings: settings.horizon,
+            }
+            .into());
+        }
+        let initial_cone = s.initial_cone;
+        let n = s.n;
+        let mut data = Ocp2Data::new(n);
+        base_data::<M, NX, NU, NPOS>(&mut data);
+        // Tube design at the initial state.
+        let x0 = SVector::from(M::INITIAL_STATE);
+        let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            &x0,
+            &SVector::zeros(),
+            settings.ocp1.dt,
+            settings.ocp1.substeps,
+        );
+        let spec = TubeSpec {
+            m: settings.m,
+            n,
+            dt: settings.ocp1.dt,
+            eta: settings.eta,
+            initial_cone,
+        };
+        let tube = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
+        let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
+        Ok(Smooth {
+            settings,
+            task,
+            terminal_factor: data.terminal_factor,
+            eps: data.eps,
+            planner: Some(Planner {
+                settings,
+                task,
+                // The structure-exploiting solver where the layout allows it (initial
+                // equality; the initial cone keeps Clarabel alone).
+                riccati: RiccatiSolver::new(&s, RiccatiSettings::default()).ok(),
+                backup_solves: 0,
+                layout: ocp2,
+                solver: None,
+                data,
+                tube: tube.clone(),
+                _model: std::marker::PhantomData,
+            }),
+            tube,
+            plan: Plan::zeros(n),
+            job: Some(Job::new(n)),
+            pending: false,
+            next_due: 0,
+            prediction: None,
+            initial: Some(initial),
+            capped: false,
+            fail_next: false,
+        })
+    }
+
+    /// The tube feedback (K, P, subspace split).
+    pub fn lqr(&self) -> &Lqr<NX, NU> {
+        &self.tube.lqr
+    }
+
+    /// The whole tube design (K, r_m, tightening factors).
+    pub fn tube(&self) -> &TubeDesign<NX, NU> {
+        &self.tube
+    }
+
+    /// Whether some tightening was capped at [`MAX_TIGHTENING`] (the robust guarantee is
+    /// void for the declared η).
+    pub fn tightening_capped(&self) -> bool {
+        self.capped
+    }
+
+    /// The last prediction made (for containment statistics).
+    pub fn prediction(&self) -> Option<Prediction<NX>> {
+        self.prediction
+    }
+
+    /// Samples per plan, m.
+    pub fn m(&self) -> usize {
+        self.settings.m
+    }
+
+    /// Horizon N.
+    pub fn horizon(&self) -> usize {
+        self.plan.v.len()
+    }
+
+    /// The plan being applied.
+    pub fn plan(&self) -> &Plan<NX, NU> {
+        &self.plan
+    }
+
+    /// Sample at which the next plan is due.
+    pub fn next_due(&self) -> usize {
+        self.next_due
+    }
+
+    /// r_m: the radius of the predicted set after m samples (Lemma 3, discrete).
+    pub fn predicted_radius(&self) -> f64 {
+        self.tube.r_m
+    }
+
+    /// The OCP 2 solver, unless it was moved out by [`Smooth::take_planner`].
+    pub fn planner(&self) -> Option<&Planner<M, L, NX, NU, NPOS>> {
+        self.planner.as_ref()
+    }
+
+    /// Sets the Riccati solver's settings (when the layout has one); e.g. an iteration
+    /// limit of 1 sends every solve to the Clarabel backup.
+    pub fn set_riccati_settings(&mut self, settings: RiccatiSettings) {
+        if let Some(p) = &mut self.planner
+            && let Some(r) = &mut p.riccati
+        {
+            r.set_settings(settings);
+        }
+    }
+
+    /// Moves the OCP 2 solver out (for a worker thread); [`Controller::step`] then no longer
+    /// works and the caller drives [`Smooth::prepare`] / [`Smooth::adopt`].
+    pub fn take_planner(&mut self) -> Option<Planner<M, L, NX, NU, NPOS>> {
+        self.planner.take()
+    }
+
+    /// Computes the first plan by OCP 1 from `x` at sample `k` (Algorithm 2's "Require"
+    /// step); the first OCP 2 is due at k + m. Does nothing after the first call.
+    pub fn initialise(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) {
+        if let Some(mut init) = self.initial.take() {
+            base_data::<M, NX, NU, NPOS>(&mut init.data);
+            set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
+            init.data.x_hat = *x;
+            init.cold_start();
+            let _ = init.solve();
+            self.plan.x.copy_from_slice(init.states());
+            self.plan.v.copy_from_slice(init.inputs());
+            self.plan.start = k;
+            self.next_due = k;
+        }
+    }
+
+    fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        let n = self.horizon();
+        let (xs, vs) = if i < n {
+            (self.plan.x[i], self.plan.v[i])
+        } else {
+            (self.plan.x[n], SVector::zeros())
+        };
+        let u = vs + self.tube.lqr.k * (x - xs);
+        SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+    }
+
+    /// Fills `job` for the plan due at `due`, from the state `x` sampled at `k`: the
+    /// nominal prediction x̂(t_due) under the law being applied and the radius r_m of the
+    /// set the real state will lie in (Lemma 3: each sample the gap grows by L and gains
+    /// w̄), and the current plan to linearise along.
+    pub fn prepare(&mut self, k: usize, due: usize, x: &SVector<f64, NX>, job: &mut Job<NX, NU>) {
+        let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        let mut xh = *x;
+        for j in k..due {
+            let u = self.control(j, &xh);
+            xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
+        }
+        let r_m = tube::predicted_radius(self.tube.w_bar, self.tube.growth, due - k);
+        self.prediction = Some(Prediction {
+            k: due,
+            x_hat: xh,
+            radius: r_m,
+        });
+        job.due = due;
+        job.x_hat = xh;
+        job.r_m = r_m;
+        job.basis.copy_from(&self.plan);
+        self.next_due = due;
+    }
+
+    /// Takes over a solved job's plan (when it did not fail); the old plan buffers go into
+    /// the job. Returns whether the plan changed. A plan adopted after its due sample is
+    /// applied shifted, as the tube allows.
+    pub fn adopt(&mut self, job: &mut Job<NX, NU>) -> bool {
+        self.capped |= job.outcome.capped;
+        if job.outcome.failed {
+            return false;
+        }
+        std::mem::swap(&mut self.plan, &mut job.answer);
+        true
+    }
+
+    /// The law applied at sample `k` in state `x` (the prediction runs the same one): dual
+    /// mode inside the terminal set, else the plan with tube feedback.
+    pub fn control(&self, k: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        if self.in_terminal_set(x) {
+            let n = self.horizon();
+            let u = self.tube.lqr.k * (x - self.plan.x[n]);
+            SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+        } else {
+            self.input_at(k.saturating_sub(self.plan.start), x)
+        }
+    }
+
+    fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {
+        matches!(self.task, Task::Reach { .. }) && {
+            let n = self.horizon();
+            let e = self.terminal_factor * (x - self.plan.x[n]);
+            e.norm() <= self.eps && (self.plan.start > 0)
+        }
+    }
+}
+
+impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
+    for Smooth<M, L, I, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+    I: Ocp2Layout<NX, NU>,
+{
+    fn name(&self) -> &'static str {
+        "smooth"
+    }
+
+    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
+        self.prediction.map(|p| (p.k, p.x_hat, p.radius))
+    }
+
+    fn guarantee(&self) -> Option<Guarantee> {
+        Some(Guarantee {
+            holds: self.tube.guarantee_holds() && !self.capped,
+            theorem1_holds: self.tube.theorem1.holds(),
+            tube_fits: self.tube.fits(),
+            tightening_capped: self.capped,
+            eta: self.settings.eta,
+            r_m: self.tube.r_m,
+            disturbance_exceeds_design: false,
+        })
+    }
+
+    fn inject_solve_failure(&mut self) {
+        self.fail_next = true;
+    }
+
+    fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
+        let mut action = Action {
+            u: SVector::zeros(),
+            solve_time: None,
+            slack_used: false,
+            fallback: false,
+        };
+        self.initialise(k, t, x);
+        if k == self.next_due
+            && let Some(mut job) = self.job.take()
+        {
+            if self.pending {
+                self.pending = false;
+                action.solve_time = Some(job.outcome.time);
+                action.slack_used = job.outcome.slack_used;
+                action.fallback = job.outcome.failed;
+                // On failure the current plan goes on (shifted), as the tube allows.
+                self.adopt(&mut job);
+            }
+            if let Some(mut planner) = self.planner.take() {
+                self.prepare(k, k + self.m(), x, &mut job);
+                planner.solve(&mut job);
+                if std::mem::take(&mut self.fail_next) {
+                    job.outcome.failed = true;
+                }
+                self.planner = Some(planner);
+                self.pending = true;
+            }
+            self.job = Some(job);
+        }
+        action.u = self.control(k, x);
+        action
+    }
+}

@@ -1,0 +1,138 @@
+//! Time-triggered MPC (Algorithm 1 with computation delay): OCP 1 is solved from the state
+//! sampled at t_k, and its answer becomes available m samples later, at t_k + mδ, when the
+//! next solve starts from the state sampled then. Until an answer arrives the previous input
+//! is held; the answer's first input is then applied (late) and held for m samples.
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use super::ideal::Ideal;
+use super::{Action, Controller, SLACK_USED};
+use crate::ocp::{Ocp1Settings, Ocp1Status};
+use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
+use crate::settings::{SetupError, TimeTriggeredSettings};
+use crate::task::Task;
+
+/// The answer of a solve in flight, applied when it is due.
+#[derive(Debug, Clone, Copy)]
+struct PendingAnswer<const NU: usize> {
+    /// The first input of the plan.
+    u: SVector<f64, NU>,
+    /// Wall time of the solve [s].
+    time: f64,
+    /// The terminal slack was used.
+    slack_used: bool,
+    /// The solve failed (the held input stays).
+    failed: bool,
+}
+
+/// OCP 1 with its answer m samples late.
+pub struct TimeTriggered<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
+    inner: Ideal<M, L, NX, NU, NPOS>,
+    delay: usize,
+    held: SVector<f64, NU>,
+    pending: Option<PendingAnswer<NU>>,
+}
+
+/// The time-triggered controller on a run-time layout: the type
+/// [`TimeTriggered::for_model`] builds.
+pub type TimeTriggeredController<M, const NX: usize, const NU: usize, const NPOS: usize> =
+    TimeTriggered<M, DynamicLayout<NX, NU>, NX, NU, NPOS>;
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize>
+    TimeTriggeredController<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    /// The time-triggered controller of model `M` for `task`, on a layout of the model's
+    /// standard structure ([`Ocp2Structure::for_model`]).
+    ///
+    /// # Errors
+    /// Settings out of range, or a structure the layout cannot hold.
+    pub fn for_model(
+        task: Task<NPOS>,
+        settings: TimeTriggeredSettings,
+    ) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        TimeTriggered::new(
+            DynamicLayout::new(structure)?,
+            task,
+            settings.ocp1,
+            settings.delay,
+        )
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> TimeTriggered<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// A time-triggered controller whose answers arrive `delay` (= m ≥ 1) samples late.
+    ///
+    /// # Errors
+    /// `delay` = 0 or SQP settings out of range, or a layout that does not fit OCP 1.
+    pub fn new(
+        layout: L,
+        task: Task<NPOS>,
+        settings: Ocp1Settings,
+        delay: usize,
+    ) -> Result<Self, SetupError> {
+        crate::settings::check_at_least_one("delay", delay)?;
+        Ok(TimeTriggered {
+            inner: Ideal::new(layout, task, settings)?,
+            delay,
+            held: SVector::zeros(),
+            pending: None,
+        })
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
+    for TimeTriggered<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    fn name(&self) -> &'static str {
+        "time-triggered"
+    }
+
+    fn inject_solve_failure(&mut self) {
+        self.inner.inject_solve_failure();
+    }
+
+    fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
+        let mut action = Action {
+            u: self.held,
+            solve_time: None,
+            slack_used: false,
+            fallback: false,
+        };
+        if k.is_multiple_of(self.delay) {
+            // The answer of the solve started m samples ago arrives now.
+            if let Some(p) = self.pending.take() {
+                if !p.failed {
+                    self.held = p.u;
+                }
+                action = Action {
+                    u: self.held,
+                    solve_time: Some(p.time),
+                    slack_used: p.slack_used,
+                    fallback: p.failed,
+                };
+            }
+            // A new solve starts from the state sampled now; its answer is due at k + m.
+            let (status, time, sigma) = self.inner.plan(t, x);
+            let ok = matches!(status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
+            self.pending = Some(PendingAnswer {
+                u: self.inner.plan_inputs()[0],
+                time,
+                slack_used: ok && sigma > SLACK_USED,
+                failed: !ok,
+            });
+        }
+        action
+    }
+}

@@ -1,0 +1,154 @@
+//! The one home of the model's discrete dynamics and their linearisation (Eq. 5, 13–14).
+//!
+//! * [`rk4_with_jacobians`] / [`rk4_discrete`]: the plant's RK4 step over δ (sub-steps
+//!   inside, input held) and its exact Jacobians, by forward differentiation through the
+//!   RK4 stages — what OCP 1, OCP 2, the tube and the predictors linearise with.
+//! * [`discretise`]: the zero-order-hold discretisation of the continuous linearisation.
+//!
+//! Zero-order hold: at (x̄, ū), A = ∂f/∂x, B = ∂f/∂u and the affine
+//! term c = f(x̄, ū) − A x̄ − B ū of the generated model, discretised over δ by zero-order
+//! hold: x⁺ = A_d x + B_d u + c_d with A_d = e^{Aδ}, B_d = Γ B, c_d = Γ c,
+//! Γ = ∫₀^δ e^{As} ds — the blocks of the exponential of the augmented matrix
+//! [[A, B, c], [0, 0, 0]]·δ. Computed by scaling and squaring on static matrices
+//! (no allocation): a degree-[`TAYLOR_DEGREE`] Taylor series at δ/2^s with ‖A‖δ/2^s ≤ ½,
+//! then Φ₂ₕ = Φₕ², Γ₂ₕ = Γₕ + ΦₕΓₕ.
+
+use crate::model::DynamicsModel;
+use nalgebra::{SMatrix, SVector};
+
+/// RK4 sub-steps per sample of the plant and of every model of it (OCP 1, OCP 2, the tube
+/// design, the predictors): one number, so the controller's model is the plant's.
+pub const RK4_SUBSTEPS: usize = 4;
+
+/// Terms of the Taylor series at the scaled step.
+pub const TAYLOR_DEGREE: usize = 12;
+
+/// A discrete affine model x⁺ = a x + b u + c.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Discrete<const NX: usize, const NU: usize> {
+    /// A_d.
+    pub a: SMatrix<f64, NX, NX>,
+    /// B_d.
+    pub b: SMatrix<f64, NX, NU>,
+    /// c_d.
+    pub c: SVector<f64, NX>,
+}
+
+impl<const NX: usize, const NU: usize> Discrete<NX, NU> {
+    /// The successor of (x, u).
+    pub fn step(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.a * x + self.b * u + self.c
+    }
+}
+
+/// (Φ, Γ) = (e^{Aδ}, ∫₀^δ e^{As} ds).
+pub fn phi_gamma<const NX: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    dt: f64,
+) -> (SMatrix<f64, NX, NX>, SMatrix<f64, NX, NX>) {
+    let norm = a.abs().row_sum().max() * dt.abs(); // ∞-norm of Aδ
+    let mut s = 0u32;
+    while norm / f64::from(1u32 << s.min(30)) > 0.5 && s < 60 {
+        s += 1;
+    }
+    let h = dt / 2f64.powi(s as i32);
+    let ah = a * h;
+    // Φ = Σ (Ah)^k / k!, Γ = h Σ (Ah)^k / (k+1)!.
+    let mut term = SMatrix::<f64, NX, NX>::identity();
+    let mut phi = term;
+    let mut gamma = term * h;
+    for k in 1..=TAYLOR_DEGREE {
+        term = term * ah / k as f64;
+        phi += term;
+        gamma += term * (h / (k + 1) as f64);
+    }
+    for _ in 0..s {
+        gamma += phi * gamma;
+        phi = phi * phi;
+    }
+    (phi, gamma)
+}
+
+/// The ZOH discretisation of the linearisation of `M` at (x̄, ū) over `dt`.
+pub fn discretise<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    dt: f64,
+) -> Discrete<NX, NU> {
+    let (a, b) = (M::jac_x(x, u), M::jac_u(x, u));
+    let c = M::f(x, u) - a * x - b * u;
+    let (phi, gamma) = phi_gamma(&a, dt);
+    Discrete {
+        a: phi,
+        b: gamma * b,
+        c: gamma * c,
+    }
+}
+
+/// One RK4 shooting step over `dt` and its exact Jacobians ∂F/∂x, ∂F/∂u.
+pub fn rk4_with_jacobians<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    dt: f64,
+    substeps: usize,
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    let mut xs = *x;
+    let mut ax = SMatrix::<f64, NX, NX>::identity();
+    let mut bu = SMatrix::<f64, NX, NU>::zeros();
+    for _ in 0..n {
+        // Stage i: point X_i = X + c_i h k_{i-1}, slope k_i = f(X_i, u).
+        let mut k = [SVector::<f64, NX>::zeros(); 4];
+        let mut kx = [SMatrix::<f64, NX, NX>::zeros(); 4];
+        let mut ku = [SMatrix::<f64, NX, NU>::zeros(); 4];
+        for i in 0..4 {
+            let c = [0.0, 0.5 * h, 0.5 * h, h][i];
+            let (pt, px, pu) = if i == 0 {
+                (xs, ax, bu)
+            } else {
+                (xs + k[i - 1] * c, ax + kx[i - 1] * c, bu + ku[i - 1] * c)
+            };
+            let (ja, jb) = (M::jac_x(&pt, u), M::jac_u(&pt, u));
+            k[i] = M::f(&pt, u);
+            kx[i] = ja * px;
+            ku[i] = ja * pu + jb;
+        }
+        let w = h / 6.0;
+        xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;
+        ax += (kx[0] + kx[1] * 2.0 + kx[2] * 2.0 + kx[3]) * w;
+        bu += (ku[0] + ku[1] * 2.0 + ku[2] * 2.0 + ku[3]) * w;
+    }
+    (xs, ax, bu)
+}
+
+/// The RK4 step of `M` at (x̄, ū) as an affine model: x⁺ ≈ A x + B u + c with the exact
+/// Jacobians of the step and c = F(x̄, ū) − A x̄ − B ū (Eq. 13–14).
+pub fn rk4_discrete<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    dt: f64,
+    substeps: usize,
+) -> Discrete<NX, NU> {
+    let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, dt, substeps);
+    Discrete {
+        a,
+        b,
+        c: xn - a * x - b * u,
+    }
+}

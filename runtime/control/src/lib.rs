@@ -1,0 +1,95 @@
+//! smooth-mpc-control: robust tube-based smooth MPC as an embeddable library.
+//!
+//! MPC that solves a slow nonlinear optimal control problem (OCP 1) applies its answer
+//! late. The smooth controller instead linearises the model, bounds the linearisation error
+//! as a disturbance (Lemma 2), predicts the set the next state will lie in (Lemma 3) and
+//! solves the next *linear, convex* OCP 2 ahead of time, so its plan is ready at the
+//! sampling instant; tube feedback u = v* + K(x − x*) keeps the real state near it.
+//!
+//! The architecture, from model to loop:
+//!
+//! ```text
+//! model (generated DynamicsModel)          model::DynamicsModel
+//!   → discrete stage data (RK4 + exact Jacobians)   linearise, ocp::rk4_step
+//!   → sparse QP / Riccati stage data                qp (layouts, qp_layout!), riccati
+//!   → solvers: Riccati interior point, Clarabel backup
+//!   → tube design (K, P, r_m, tightening)           tube
+//!   → controllers: ideal, time-triggered, smooth    controller::{ideal, time_triggered, smooth}
+//!   → closed loops: simulate, real-time scheduler   sim, scheduler
+//! ```
+//!
+//! A controller is built for a model from its settings and stepped in the user's own loop:
+//!
+//! ```no_run
+//! use smooth_mpc_control::prelude::*;
+//! # fn demo<M: DynamicsModel<5, 3, 2>>() -> Result<(), Box<dyn std::error::Error>> {
+//! let task = Task::Reach { target: SVector::<f64, 2>::new(2.0, 6.0) };
+//! let mut ctrl = SmoothController::<M, 5, 3, 2>::for_model(task, SmoothSettings::for_model::<M, 5, 3, 2>())?;
+//! let mut x = SVector::<f64, 5>::from(M::INITIAL_STATE);
+//! for k in 0..60 {
+//!     let u = ctrl.step(k, k as f64 * M::SAMPLE_PERIOD, &x).u;
+//!     // … apply u to the robot, read the next x …
+//! #   let _ = (&mut x, u);
+//! }
+//! # Ok(()) }
+//! ```
+//!
+//! Everything here is allocation-free once built, and a solver that does not converge is a
+//! status, never a panic: each controller falls back to a documented safe action and counts it.
+
+// Lets `qp_layout!` expansions name `::smooth_mpc_control` inside this crate too.
+extern crate self as smooth_mpc_control;
+
+pub mod check;
+pub mod controller;
+pub mod dynamics;
+
+pub mod model;
+pub mod ocp;
+pub mod plant;
+pub mod qp;
+pub mod record;
+pub mod riccati;
+pub mod rng;
+pub mod scheduler;
+pub mod settings;
+pub mod sim;
+pub mod task;
+pub mod tube;
+
+/// The QP-layout proc-macro (see `macros/README.md`).
+pub use smooth_mpc_macros::qp_layout;
+
+/// The linear algebra crate of every public signature (`SVector`, `SMatrix`).
+pub use nalgebra;
+
+/// Paths used by macro expansions and generated code; not part of the public API.
+#[doc(hidden)]
+pub mod __private {
+    pub use clarabel;
+    pub use nalgebra;
+}
+
+pub use controller::ideal::{Ideal, IdealController};
+pub use controller::smooth::{Linearise, Smooth, SmoothController, SmoothSettings};
+pub use controller::time_triggered::{TimeTriggered, TimeTriggeredController};
+pub use controller::{Action, Controller, Guarantee};
+pub use model::{DynamicsModel, ModelInfo};
+pub use ocp::Ocp1Settings;
+pub use plant::{Disturbance, Plant, PlantSettings};
+pub use settings::{IdealSettings, SettingsError, SetupError, TimeTriggeredSettings};
+pub use task::{Task, TaskError};
+
+/// The names an embedding application needs: `use smooth_mpc_control::prelude::*;`.
+pub mod prelude {
+    pub use crate::controller::ideal::{Ideal, IdealController};
+    pub use crate::controller::smooth::{Linearise, Smooth, SmoothController, SmoothSettings};
+    pub use crate::controller::time_triggered::{TimeTriggered, TimeTriggeredController};
+    pub use crate::controller::{Action, Controller};
+    pub use crate::model::DynamicsModel;
+    pub use crate::ocp::Ocp1Settings;
+    pub use crate::plant::{Disturbance, Plant, PlantSettings};
+    pub use crate::settings::{IdealSettings, SetupError, TimeTriggeredSettings};
+    pub use crate::task::Task;
+    pub use nalgebra::{SMatrix, SVector};
+}

@@ -1,0 +1,142 @@
+//! The model interface: what `cargo xtask codegen` generates for each robot (Assumptions 1–2).
+//!
+//! A generated module defines a unit type `Model` implementing [`DynamicsModel`] (dims as
+//! const parameters, `f`, its Jacobians and the endpoint map at the nominal parameters)
+//! and a [`ModelInfo`] for run-time listing. A hand-written model implements the same trait.
+
+use nalgebra::{SMatrix, SVector};
+
+/// A compressed-column sparsity pattern (structural nonzeros).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CscPattern {
+    /// Rows.
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// Column pointers, `cols + 1` entries.
+    pub colptr: &'static [usize],
+    /// Row index of each nonzero.
+    pub rowind: &'static [usize],
+}
+
+impl CscPattern {
+    /// Number of structural nonzeros.
+    #[must_use]
+    pub const fn nnz(&self) -> usize {
+        self.rowind.len()
+    }
+
+    /// Whether entry (row, col) is a structural nonzero.
+    #[must_use]
+    pub fn contains(&self, row: usize, col: usize) -> bool {
+        col < self.cols && self.rowind[self.colptr[col]..self.colptr[col + 1]].contains(&row)
+    }
+}
+
+/// A sound upper bound and the largest value sampled, so the gap shows how tight it is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CertifiedBound {
+    /// Proven upper bound over the constraint box.
+    pub certified: f64,
+    /// Largest value found by dense sampling of the box.
+    pub sampled: f64,
+}
+
+/// The model constants of Assumptions 1–2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelBounds {
+    /// l1 ≥ sup‖∂f/∂x‖₂ (Eq. 7).
+    pub l1: CertifiedBound,
+    /// l2 ≥ sup‖∂f/∂u‖₂ (Eq. 7).
+    pub l2: CertifiedBound,
+    /// η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½ (Eq. 6).
+    pub eta_r: CertifiedBound,
+}
+
+/// Run-time description of a model.
+#[derive(Debug)]
+pub struct ModelInfo {
+    /// Name (folder under `models/`).
+    pub name: &'static str,
+    /// Free text from model.yaml.
+    pub description: &'static str,
+    /// CasADi version that produced the IR.
+    pub casadi_version: &'static str,
+    /// Number of states.
+    pub nx: usize,
+    /// Number of inputs.
+    pub nu: usize,
+    /// Number of parameters.
+    pub np: usize,
+    /// Endpoint dimension.
+    pub npos: usize,
+    /// Sample period δ [s].
+    pub sample_period: f64,
+    /// Horizon N [samples].
+    pub horizon: usize,
+    /// State names.
+    pub state_names: &'static [&'static str],
+    /// Input names.
+    pub input_names: &'static [&'static str],
+    /// Parameter names.
+    pub param_names: &'static [&'static str],
+    /// Parameter values (model.yaml).
+    pub param_values: &'static [f64],
+    /// Lower state bounds.
+    pub state_min: &'static [f64],
+    /// Upper state bounds.
+    pub state_max: &'static [f64],
+    /// Lower input bounds.
+    pub input_min: &'static [f64],
+    /// Upper input bounds.
+    pub input_max: &'static [f64],
+    /// Declared disturbance bound η₁.
+    pub disturbance_bound: f64,
+    /// Certified l1, l2, η_R.
+    pub bounds: ModelBounds,
+}
+
+/// A model as a type: dims as const parameters, functions at the nominal parameters.
+/// Each generated model module defines `Model` implementing it.
+pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// Model name.
+    const NAME: &'static str;
+    /// Sample period δ [s].
+    const SAMPLE_PERIOD: f64;
+    /// Horizon N.
+    const N_HORIZON: usize;
+    /// State names.
+    const STATE_NAMES: [&'static str; NX];
+    /// Input names.
+    const INPUT_NAMES: [&'static str; NU];
+    /// Lower state bounds.
+    const STATE_MIN: [f64; NX];
+    /// Upper state bounds.
+    const STATE_MAX: [f64; NX];
+    /// Lower input bounds.
+    const INPUT_MIN: [f64; NU];
+    /// Upper input bounds.
+    const INPUT_MAX: [f64; NU];
+    /// State weights (`None`: free).
+    const STATE_WEIGHTS: [Option<f64>; NX];
+    /// Input weights (`None`: free).
+    const INPUT_WEIGHTS: [Option<f64>; NU];
+    /// Declared disturbance bound η₁.
+    const DISTURBANCE_BOUND: f64;
+    /// Endpoint states, if the position is part of the state.
+    const POSITION_STATES: Option<[usize; NPOS]>;
+    /// Initial state.
+    const INITIAL_STATE: [f64; NX];
+    /// Certified l1, l2, η_R.
+    const BOUNDS: ModelBounds;
+    /// ẋ = f(x, u).
+    fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX>;
+    /// ∂f/∂x.
+    fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX>;
+    /// ∂f/∂u.
+    fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU>;
+    /// Endpoint position.
+    fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS>;
+    /// ∂endpoint/∂x.
+    fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX>;
+}

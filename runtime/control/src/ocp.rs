@@ -1,0 +1,416 @@
+//! OCP 1 (Eq. 9–10): the nonlinear OCP, discretised by multiple shooting with the plant's
+//! RK4 map F (sub-steps within each sample), solved by SQP on Clarabel QPs that use the
+//! OCP 2 layout of [`crate::qp`] (initial equality, nominal inputs).
+//!
+//! Each SQP iteration linearises F at the current iterate with its exact Jacobians
+//! (forward differentiation through the RK4 stages with the generated ∂f/∂x, ∂f/∂u), solves
+//! the QP in absolute variables, and takes a step along the difference with a backtracking
+//! line search on the ℓ1 merit φ(z) = J(z) + μ Σₖ‖x_{k+1} − F(x_k, u_k)‖₁, μ kept above
+//! twice the largest dynamics multiplier. It stops when the dynamics defect and the SQP
+//! step are both below tolerance: at a zero step the QP's KKT conditions are the NLP's,
+//! so these are the primal and stationarity parts of the KKT residual.
+
+use crate::dynamics::{RK4_SUBSTEPS, rk4_with_jacobians};
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, default_settings};
+
+/// Predicted merit decrease, relative to 1 + |merit|, below which a point whose line search
+/// fails counts as stationary: a hundred times the QPs' duality-gap tolerance
+/// ([`QP_TOLERANCE`]), the accuracy to which their objective is known.
+pub const STATIONARY_DECREASE: f64 = 1e-8;
+
+/// Gap and feasibility tolerance of OCP 1's QPs (Clarabel's default is 1e-8); tighter, so
+/// that SQP steps are not dominated by interior-point inaccuracy near convergence.
+pub const QP_TOLERANCE: f64 = 1e-10;
+
+fn qp_settings() -> clarabel::solver::DefaultSettings<f64> {
+    let mut s = default_settings();
+    s.tol_gap_abs = QP_TOLERANCE;
+    s.tol_gap_rel = QP_TOLERANCE;
+    s.tol_feas = QP_TOLERANCE;
+    s
+}
+
+/// SQP settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ocp1Settings {
+    /// Sample period δ.
+    pub dt: f64,
+    /// RK4 sub-steps per sample (the same as the plant's for a faithful model).
+    pub substeps: usize,
+    /// Largest number of SQP iterations.
+    pub max_iterations: usize,
+    /// Tolerance on the largest dynamics defect.
+    pub tol_defect: f64,
+    /// Tolerance on the largest component of the SQP step.
+    pub tol_step: f64,
+    /// Armijo constant of the line search.
+    pub armijo: f64,
+    /// Smallest step length tried.
+    pub min_alpha: f64,
+}
+
+impl Default for Ocp1Settings {
+    fn default() -> Self {
+        Ocp1Settings {
+            dt: 0.1,
+            substeps: RK4_SUBSTEPS,
+            max_iterations: 60,
+            tol_defect: 1e-9,
+            tol_step: 1e-7,
+            armijo: 1e-4,
+            min_alpha: 1e-8,
+        }
+    }
+}
+
+/// How an OCP 1 solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ocp1Status {
+    /// KKT residual below tolerance.
+    Converged,
+    /// Iteration limit reached; the iterate is the best available.
+    MaxIterations,
+    /// A QP subproblem failed.
+    QpFailed(QpStatus),
+    /// No step length gave sufficient decrease.
+    LineSearchFailed,
+}
+
+/// Iterations and residuals of one solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ocp1Report {
+    /// Final status.
+    pub status: Ocp1Status,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// Interior-point iterations summed over the QPs.
+    pub qp_iterations: u32,
+    /// Largest dynamics defect at the end.
+    pub defect: f64,
+    /// Largest component of the last full SQP step.
+    pub step: f64,
+    /// Objective J at the end.
+    pub cost: f64,
+}
+
+/// Errors setting up the solver.
+#[derive(Debug, thiserror::Error)]
+pub enum Ocp1Error {
+    /// The layout has an initial cone or feedback inputs; OCP 1 needs `x₀ = x̂` and `ū = v`.
+    #[error("OCP 1 needs a layout with `initial = equality` and `input = nominal`")]
+    Layout,
+    /// Clarabel rejected the QP.
+    #[error(transparent)]
+    Solver(#[from] SolverSetupError),
+}
+
+/// The OCP 1 solver: preallocated iterate, data and warm Clarabel solver.
+pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
+    layout: L,
+    solver: Option<QpSolver>,
+    /// The problem: weights, references, bounds, terminal set, `x_hat` = x₀. The
+    /// dynamics fields are overwritten by the SQP.
+    pub data: Ocp2Data<NX, NU>,
+    xs: Vec<SVector<f64, NX>>,
+    us: Vec<SVector<f64, NU>>,
+    sigma: f64,
+    trial_x: Vec<SVector<f64, NX>>,
+    trial_u: Vec<SVector<f64, NU>>,
+    settings: Ocp1Settings,
+    slack_col: Option<usize>,
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Ocp1Solver<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// A solver for horizon `layout`'s N.
+    ///
+    /// # Errors
+    /// [`Ocp1Error::Layout`] for a layout with an initial cone or feedback inputs.
+    pub fn new(layout: L, settings: Ocp1Settings) -> Result<Self, Ocp1Error> {
+        let s = layout.layout_structure();
+        if s.initial_cone || s.feedback || s.nx != NX || s.nu != NU {
+            return Err(Ocp1Error::Layout);
+        }
+        let n = s.n;
+        Ok(Ocp1Solver {
+            layout,
+            solver: None,
+            data: Ocp2Data::new(n),
+            xs: vec![SVector::zeros(); n + 1],
+            us: vec![SVector::zeros(); n],
+            sigma: 0.0,
+            trial_x: vec![SVector::zeros(); n + 1],
+            trial_u: vec![SVector::zeros(); n],
+            settings,
+            slack_col: s.terminal_slack.then_some(n * (NX + NU) + NX),
+            _model: std::marker::PhantomData,
+        })
+    }
+
+    /// Horizon N.
+    pub fn horizon(&self) -> usize {
+        self.us.len()
+    }
+
+    /// Planned states x₀..x_N of the last solve.
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.xs
+    }
+
+    /// Planned inputs u₀..u_{N−1} of the last solve.
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.us
+    }
+
+    /// Terminal slack σ of the last solve.
+    pub fn slack(&self) -> f64 {
+        self.sigma
+    }
+
+    /// Initialises the iterate with a rollout of zero input from `data.x_hat`.
+    pub fn cold_start(&mut self) {
+        let n = self.horizon();
+        self.xs[0] = self.data.x_hat;
+        for k in 0..n {
+            self.us[k] = SVector::zeros();
+            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+                &self.xs[k],
+                &self.us[k],
+                self.settings.dt,
+                self.settings.substeps,
+            );
+            self.xs[k + 1] = xn;
+        }
+        self.sigma = self.feasible_slack(0.0);
+    }
+
+    /// The smallest σ ≥ `at_least` for which the iterate satisfies the terminal cone, so
+    /// that the iterate is feasible for every linear constraint (the merit function only
+    /// measures the dynamics; the line search keeps convex constraints satisfied).
+    fn feasible_slack(&self, at_least: f64) -> f64 {
+        if self.slack_col.is_none() {
+            return 0.0;
+        }
+        let n = self.horizon();
+        let need =
+            (self.data.terminal_factor * (self.xs[n] - self.data.x_ref[n])).norm() - self.data.eps;
+        at_least.max(need).max(0.0)
+    }
+
+    /// Shifts the last plan by `steps` samples (warm start for the next solve), keeping
+    /// the last input, and re-anchors it at `data.x_hat`.
+    pub fn shift(&mut self, steps: usize) {
+        let n = self.horizon();
+        let s = steps.min(n);
+        self.xs.rotate_left(s);
+        self.us.rotate_left(s);
+        let last = if s < n {
+            self.us[n - s - 1]
+        } else {
+            SVector::zeros()
+        };
+        for k in n - s..n {
+            self.us[k] = last;
+        }
+        for k in n + 1 - s..=n {
+            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+                &self.xs[k - 1],
+                &self.us[k - 1],
+                self.settings.dt,
+                self.settings.substeps,
+            );
+            self.xs[k] = xn;
+        }
+        self.xs[0] = self.data.x_hat;
+        self.sigma = self.feasible_slack(self.sigma);
+    }
+
+    fn cost(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], sigma: f64) -> f64 {
+        let d = &self.data;
+        let n = us.len();
+        let mut j = 0.0;
+        for k in 0..n {
+            let e = xs[k] - d.x_ref[k];
+            j += e.component_mul(&e).dot(&d.q) + us[k].component_mul(&us[k]).dot(&d.r);
+        }
+        let e = xs[n] - d.x_ref[n];
+        j + (e.transpose() * d.terminal_p * e)[(0, 0)]
+            + if self.slack_col.is_some() {
+                d.slack_weight * sigma
+            } else {
+                0.0
+            }
+    }
+
+    fn defect_l1(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> (f64, f64) {
+        let mut l1 = 0.0;
+        let mut inf: f64 = 0.0;
+        for k in 0..us.len() {
+            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+                &xs[k],
+                &us[k],
+                self.settings.dt,
+                self.settings.substeps,
+            );
+            let r = xs[k + 1] - xn;
+            l1 += r.abs().sum();
+            inf = inf.max(r.amax());
+        }
+        let r0 = xs[0] - self.data.x_hat;
+        (l1 + r0.abs().sum(), inf.max(r0.amax()))
+    }
+
+    /// Solves from the current iterate (call [`Self::cold_start`] or [`Self::shift`] first).
+    pub fn solve(&mut self) -> Ocp1Report {
+        let (n, dt, sub) = (self.horizon(), self.settings.dt, self.settings.substeps);
+        let mut mu = 1.0;
+        let mut qp_iterations = 0;
+        let mut last_step = f64::INFINITY;
+        for it in 1..=self.settings.max_iterations {
+            for k in 0..n {
+                let (xn, a, b) =
+                    rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
+                self.data.a[k] = a;
+                self.data.b[k] = b;
+                self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
+            }
+            self.layout.fill_from(&self.data);
+            let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
+            else {
+                return self.report(
+                    Ocp1Status::QpFailed(QpStatus::Failed),
+                    it,
+                    qp_iterations,
+                    last_step,
+                );
+            };
+            let status = solver.solve();
+            qp_iterations += solver.iterations();
+            if status != QpStatus::Solved {
+                return self.report(Ocp1Status::QpFailed(status), it, qp_iterations, last_step);
+            }
+            let z = solver.x();
+            let stage = NX + NU;
+            let mut step: f64 = 0.0;
+            for k in 0..=n {
+                self.trial_x[k] = SVector::from_fn(|i, _| z[k * stage + i]);
+                step = step.max((self.trial_x[k] - self.xs[k]).amax());
+                if k < n {
+                    self.trial_u[k] = SVector::from_fn(|j, _| z[k * stage + NX + j]);
+                    step = step.max((self.trial_u[k] - self.us[k]).amax());
+                }
+            }
+            let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
+            // Dynamics multipliers: the zero-cone rows after the initial equality.
+            let lam = solver.duals()[NX..NX + n * NX]
+                .iter()
+                .fold(0.0f64, |m, v| m.max(v.abs()));
+            mu = f64::max(mu, 2.0 * lam + 1e-3);
+            last_step = step;
+
+            // Line search on the ℓ1 merit along d = z_qp − z.
+            let j0 = self.cost(&self.xs, &self.us, self.sigma);
+            let (c0, _) = self.defect_l1(&self.xs, &self.us);
+            let phi0 = j0 + mu * c0;
+            let grad_d = self.cost_directional(sigma_qp);
+            let dphi = grad_d - mu * c0;
+            let mut alpha = 1.0;
+            let accepted = loop {
+                // The trial buffers hold z + 2α·d from the last try (the QP point at α = 1):
+                // halve the step in place.
+                if alpha < 1.0 {
+                    for k in 0..=n {
+                        self.trial_x[k] = self.xs[k] + (self.trial_x[k] - self.xs[k]) * 0.5;
+                    }
+                    for k in 0..n {
+                        self.trial_u[k] = self.us[k] + (self.trial_u[k] - self.us[k]) * 0.5;
+                    }
+                }
+                let sig = self.sigma + alpha * (sigma_qp - self.sigma);
+                let phi = self.cost(&self.trial_x, &self.trial_u, sig)
+                    + mu * self.defect_l1(&self.trial_x, &self.trial_u).0;
+                if phi <= phi0 + self.settings.armijo * alpha * dphi.min(0.0)
+                    || phi <= phi0 - 1e-15 * phi0.abs() && alpha == 1.0
+                {
+                    break Some(sig);
+                }
+                alpha *= 0.5;
+                if alpha < self.settings.min_alpha {
+                    break None;
+                }
+            };
+            let Some(sig) = accepted else {
+                // No decrease at any step length. At a dynamically feasible point whose
+                // predicted decrease is at the QP's own accuracy, that is stationarity
+                // (the step left is interior-point noise in a flat direction).
+                let (_, defect) = self.defect_l1(&self.xs, &self.us);
+                let status = if defect <= self.settings.tol_defect
+                    && dphi.abs() <= STATIONARY_DECREASE * (1.0 + phi0.abs())
+                {
+                    Ocp1Status::Converged
+                } else {
+                    Ocp1Status::LineSearchFailed
+                };
+                return self.report(status, it, qp_iterations, last_step);
+            };
+            std::mem::swap(&mut self.xs, &mut self.trial_x);
+            std::mem::swap(&mut self.us, &mut self.trial_u);
+            self.sigma = sig;
+            let (_, defect) = self.defect_l1(&self.xs, &self.us);
+            if defect <= self.settings.tol_defect && step <= self.settings.tol_step {
+                return self.report(Ocp1Status::Converged, it, qp_iterations, step);
+            }
+        }
+        self.report(
+            Ocp1Status::MaxIterations,
+            self.settings.max_iterations,
+            qp_iterations,
+            last_step,
+        )
+    }
+
+    /// ∇J(z)·d with d = (trial − current).
+    fn cost_directional(&self, sigma_qp: f64) -> f64 {
+        let d = &self.data;
+        let n = self.us.len();
+        let mut g = 0.0;
+        for k in 0..n {
+            let e = self.xs[k] - d.x_ref[k];
+            g += 2.0 * e.component_mul(&d.q).dot(&(self.trial_x[k] - self.xs[k]));
+            g += 2.0
+                * self.us[k]
+                    .component_mul(&d.r)
+                    .dot(&(self.trial_u[k] - self.us[k]));
+        }
+        let e = self.xs[n] - d.x_ref[n];
+        g += 2.0 * (d.terminal_p * e).dot(&(self.trial_x[n] - self.xs[n]));
+        if self.slack_col.is_some() {
+            g += d.slack_weight * (sigma_qp - self.sigma);
+        }
+        g
+    }
+
+    fn report(
+        &self,
+        status: Ocp1Status,
+        iterations: usize,
+        qp_iterations: u32,
+        step: f64,
+    ) -> Ocp1Report {
+        Ocp1Report {
+            status,
+            iterations,
+            qp_iterations,
+            defect: self.defect_l1(&self.xs, &self.us).1,
+            step,
+            cost: self.cost(&self.xs, &self.us, self.sigma),
+        }
+    }
+}

@@ -1,0 +1,313 @@
+//! What a closed loop records, shared by the simulator ([`crate::sim`]) and the real-time
+//! scheduler ([`crate::scheduler`]): per-sample rows, the run summary of `summary.json`, and
+//! the preallocated [`Recorder`] both loops fill.
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+use serde::Serialize;
+
+use crate::controller::Guarantee;
+use crate::task::Task;
+
+/// One sample of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// Time [s].
+    pub t: f64,
+    /// State at t.
+    pub x: SVector<f64, NX>,
+    /// Input applied over [t, t + δ).
+    pub u: SVector<f64, NU>,
+    /// Endpoint at t.
+    pub pos: SVector<f64, NPOS>,
+    /// Reference endpoint at t.
+    pub reference: SVector<f64, NPOS>,
+    /// ‖p(t) − p^T(t)‖.
+    pub pos_err: f64,
+    /// 0.1‖p − p^T‖² + 0.01‖u‖² with the model's weights (the paper's J terms).
+    pub stage_cost: f64,
+    /// Wall time of a solve that ended at this sample.
+    pub solve_time: Option<f64>,
+}
+
+/// Solve-time statistics [s].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SolveTimes {
+    /// Median.
+    pub median: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+/// `summary.json` of a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Model.
+    pub model: String,
+    /// Task.
+    pub task: String,
+    /// Controller.
+    pub controller: String,
+    /// Disturbance seed.
+    pub seed: u64,
+    /// ‖p − p^T‖ at the end.
+    pub final_pos_err: f64,
+    /// RMS of ‖p − p^T‖ over the samples.
+    pub rms_pos_err: f64,
+    /// Σ stage costs.
+    pub total_cost: f64,
+    /// Largest amount by which a state bound was exceeded (0 if none).
+    pub max_state_violation: f64,
+    /// Largest amount by which an input bound was exceeded (0 if none).
+    pub max_input_violation: f64,
+    /// Number of solves that finished.
+    pub solves: usize,
+    /// Their wall times.
+    pub solve_time_s: SolveTimes,
+    /// Samples whose answer was not ready (real-time runs; 0 in simulation).
+    pub deadline_misses: usize,
+    /// Solves that used the terminal slack.
+    pub terminal_slack_used: usize,
+    /// Solves that failed and fell back.
+    pub fallbacks: usize,
+    /// Predicted sets checked against the real state (smooth controller).
+    pub predictions: usize,
+    /// Fraction of them that contained the real state (1 when none were made).
+    pub containment: f64,
+    /// Largest ‖x − x̂‖ / r_m seen.
+    pub worst_deviation_ratio: f64,
+    /// The robust guarantee (smooth controller; `null` for the others).
+    pub guarantee: Option<Guarantee>,
+    /// Real-time statistics (`smpc run`; `null` in simulation).
+    pub realtime: Option<RealtimeStats>,
+    /// Measurements that were not finite and were replaced by the model's prediction.
+    pub bad_measurements: usize,
+    /// Faults injected into the run.
+    pub faults: Faults,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct Run<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// Every sample.
+    pub rows: Vec<Row<NX, NU, NPOS>>,
+    /// The summary.
+    pub summary: Summary,
+}
+
+/// Quantile of sorted data (nearest rank; 0 for no data).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
+    sorted[i]
+}
+
+/// The endpoint of `x`: its position states, or the endpoint map.
+pub fn position<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+) -> SVector<f64, NPOS> {
+    match M::POSITION_STATES {
+        Some(pos) => SVector::from_fn(|j, _| x[pos[j]]),
+        None => M::endpoint(x),
+    }
+}
+
+/// Accumulates the rows and metrics of a run sample by sample (the simulator and the
+/// real-time scheduler share it); preallocated for the run's samples.
+pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
+    rows: Vec<Row<NX, NU, NPOS>>,
+    times: Vec<f64>,
+    slack: usize,
+    fallbacks: usize,
+    violation: (f64, f64),
+    containment: (usize, usize, f64),
+    pending: Option<(usize, SVector<f64, NX>, f64)>,
+    weights: (f64, SVector<f64, NU>),
+    _model: std::marker::PhantomData<M>,
+}
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> Recorder<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    /// A recorder for `samples + 1` rows.
+    pub fn new(samples: usize) -> Self {
+        let q = SVector::<f64, NX>::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+        let r = SVector::<f64, NU>::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
+        Recorder {
+            rows: Vec::with_capacity(samples + 1),
+            times: Vec::with_capacity(samples + 1),
+            slack: 0,
+            fallbacks: 0,
+            violation: (0.0, 0.0),
+            containment: (0, 0, 0.0),
+            pending: None,
+            weights: (M::POSITION_STATES.map_or(0.1, |p| q[p[0]]), r),
+            _model: std::marker::PhantomData,
+        }
+    }
+
+    /// Records sample `k` at time `t`: state `x`, input `u` applied over the next sample
+    /// (zero on the last row), and what the controller did.
+    pub fn record(
+        &mut self,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        action: Option<&crate::controller::Action<NU>>,
+        reference: SVector<f64, NPOS>,
+    ) {
+        if let Some((due, x_hat, r)) = self.pending
+            && due == k
+        {
+            let ratio = (x - x_hat).norm() / r.max(1e-300);
+            let c = &mut self.containment;
+            c.0 += 1;
+            c.1 += usize::from(ratio <= 1.0);
+            c.2 = c.2.max(ratio);
+            self.pending = None;
+        }
+        let solve_time = action.and_then(|a| a.solve_time);
+        if let Some(a) = action {
+            self.slack += usize::from(a.slack_used);
+            self.fallbacks += usize::from(a.fallback);
+        }
+        if let Some(s) = solve_time {
+            self.times.push(s);
+        }
+        for i in 0..NX {
+            self.violation.0 = self
+                .violation
+                .0
+                .max(M::STATE_MIN[i] - x[i])
+                .max(x[i] - M::STATE_MAX[i]);
+        }
+        for j in 0..NU {
+            self.violation.1 = self
+                .violation
+                .1
+                .max(M::INPUT_MIN[j] - u[j])
+                .max(u[j] - M::INPUT_MAX[j]);
+        }
+        let pos = position::<M, NX, NU, NPOS>(x);
+        let e = pos - reference;
+        let stage_cost =
+            self.weights.0 * e.norm_squared() + u.component_mul(u).dot(&self.weights.1);
+        self.rows.push(Row {
+            t,
+            x: *x,
+            u: *u,
+            pos,
+            reference,
+            pos_err: e.norm(),
+            stage_cost,
+            solve_time,
+        });
+    }
+
+    /// A prediction (sample, x̂, r_m) to check against the state when that sample comes.
+    pub fn predicted(&mut self, p: Option<(usize, SVector<f64, NX>, f64)>, k: usize) {
+        if let Some(p) = p
+            && p.0 > k
+        {
+            self.pending = Some(p);
+        }
+    }
+
+    /// The run and its summary.
+    pub fn finish(
+        mut self,
+        task: &Task<NPOS>,
+        controller: &str,
+        seed: u64,
+        guarantee: Option<Guarantee>,
+    ) -> Run<NX, NU, NPOS> {
+        self.times.sort_by(f64::total_cmp);
+        let rows = self.rows;
+        let times = self.times;
+        let n = rows.len().max(1) as f64;
+        let (predictions, contained, worst) = self.containment;
+        let summary = Summary {
+            model: M::NAME.to_owned(),
+            task: task.name().to_owned(),
+            controller: controller.to_owned(),
+            seed,
+            final_pos_err: rows.last().map_or(0.0, |r| r.pos_err),
+            rms_pos_err: (rows.iter().map(|r| r.pos_err * r.pos_err).sum::<f64>() / n).sqrt(),
+            total_cost: rows.iter().map(|r| r.stage_cost).sum(),
+            max_state_violation: self.violation.0.max(0.0),
+            max_input_violation: self.violation.1.max(0.0),
+            solves: times.len(),
+            solve_time_s: SolveTimes {
+                median: quantile(&times, 0.5),
+                p99: quantile(&times, 0.99),
+                max: times.last().copied().unwrap_or(0.0),
+            },
+            deadline_misses: 0,
+            terminal_slack_used: self.slack,
+            fallbacks: self.fallbacks,
+            predictions,
+            containment: if predictions == 0 {
+                1.0
+            } else {
+                contained as f64 / predictions as f64
+            },
+            worst_deviation_ratio: worst,
+            guarantee,
+            realtime: None,
+            bad_measurements: 0,
+            faults: Faults::default(),
+        };
+        Run { rows, summary }
+    }
+}
+
+/// Real-time statistics of a run (in `summary.json` under `realtime`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RealtimeStats {
+    /// Wall period [s].
+    pub period_s: f64,
+    /// Model time per wall time.
+    pub time_scale: f64,
+    /// Sample → input applied [s].
+    pub latency_s: SolveTimes,
+    /// Solve wall times [s] (worker, including injected delays).
+    pub solve_s: SolveTimes,
+    /// Due time − finish time of each solve [s] (negative: late).
+    pub solve_slack_s: SolveTimes,
+    /// Plan deadlines (due sample, then every m samples) passed without the plan.
+    pub deadline_misses: usize,
+    /// Jobs given an injected delay whose due sample lay inside the run.
+    pub injected_delays: usize,
+    /// Samples spent in safe mode, levels 1 and 2.
+    pub safe_mode_samples: [usize; 2],
+    /// Samples whose state was lost (the model's prediction was used).
+    pub state_losses: usize,
+    /// Losses the plant counted.
+    pub plant_losses: usize,
+    /// Samples whose wall start was later than scheduled by more than a period.
+    pub overruns: usize,
+}
+
+/// Faults injected into a simulated run, each off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct Faults {
+    /// Measurement noise: the controller sees x + n with n uniform in the ball of this radius.
+    pub measurement_noise: f64,
+    /// The measurement of this sample is NaN.
+    pub nan_measurement_at: Option<usize>,
+    /// The solve started at this sample fails (the controller's fallback runs).
+    pub solve_failure_at: Option<usize>,
+    /// From this sample on, the actuator is stuck at the input it applied before.
+    pub stuck_input_from: Option<usize>,
+}

@@ -1,0 +1,418 @@
+//! The real-time ahead-solve scheduler (Algorithm 2 on a wall clock).
+//!
+//! The control loop runs at the wall period δ / `time_scale`; OCP 2 runs on a worker thread
+//! that owns the [`Planner`]. At each sample the loop reads the state from an [`RtPlant`],
+//! applies the stored plan with tube feedback at once (u = v* + K(x − x*), Eq. 30), and at a
+//! switch sample hands the worker one preallocated [`Job`] (x̂, r_m, the plan) over a bounded
+//! channel; the worker solves and hands the job back. No lock is held across a solve and
+//! nothing is allocated per sample (the job travels; the channels are bounded arrays).
+//!
+//! **Deadline fallback.** A plan not back at its due sample is a *miss* (and another one at
+//! each further m samples it stays away): the previous plan goes on, shifted, with feedback
+//! (feasible by the tube), and the late plan is adopted, shifted, when it arrives; a failed
+//! solve is handled the same way (a fallback, counted towards safe mode). After
+//! [`SchedulerSettings::max_misses`] consecutive misses the loop enters **safe mode**:
+//! level 1, tube feedback to hold the plan state where safe mode began,
+//! u = sat(K(x − x_hold)); level 2, from 2 × `max_misses` consecutive misses or when the
+//! plan is used up, zero input (zero joint velocity for the velocity-driven arms). A fresh
+//! plan ends safe mode. Nothing in the loop panics: plant errors end the run with an error.
+
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::time::{Duration, Instant};
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use crate::controller::Action;
+use crate::controller::Controller;
+use crate::controller::smooth::{Job, Planner, Smooth};
+use crate::plant::{Plant, PlantError};
+use crate::qp::Ocp2Layout;
+use crate::record::{Recorder, Run, SolveTimes, quantile};
+use crate::task::Task;
+
+/// Why a real-time plant could not be read or written.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantIoError {
+    /// The state of sample `k` did not arrive in time (the loop goes on with the model's
+    /// prediction and counts it).
+    #[error("state of sample {k} lost")]
+    Lost {
+        /// The sample.
+        k: usize,
+    },
+    /// The plant's state is not finite.
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    /// The transport failed.
+    #[error("plant transport: {0}")]
+    Io(String),
+    /// The peer answered with something else than the protocol allows.
+    #[error("plant protocol: {0}")]
+    Protocol(String),
+}
+
+/// A plant the real-time loop drives: the simulator stepped in real time, a UDP peer, or a
+/// robot driver.
+pub trait RtPlant<const NX: usize, const NU: usize> {
+    /// The state at sample `k` (may block up to the plant's own timeout).
+    ///
+    /// # Errors
+    /// [`PlantIoError::Lost`] when it did not arrive in time; others end the run.
+    fn read(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError>;
+    /// Applies `u` over [t_k, t_{k+1}).
+    ///
+    /// # Errors
+    /// [`PlantIoError`] when the plant cannot take it.
+    fn apply(&mut self, k: usize, u: &SVector<f64, NU>) -> Result<(), PlantIoError>;
+    /// Packets (or reads) lost so far, as the plant counts them.
+    fn losses(&self) -> usize {
+        0
+    }
+}
+
+/// The simulator of [`crate::plant`] as a real-time plant: each `apply` integrates one
+/// sample period of model time.
+pub struct SimPlant<M, const NX: usize, const NU: usize, const NPOS: usize> {
+    /// The simulated plant.
+    pub plant: Plant<M, NX, NU, NPOS>,
+}
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> RtPlant<NX, NU>
+    for SimPlant<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    fn read(&mut self, _k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
+        Ok(*self.plant.state())
+    }
+    fn apply(&mut self, _k: usize, u: &SVector<f64, NU>) -> Result<(), PlantIoError> {
+        self.plant.step(u, M::SAMPLE_PERIOD)?;
+        Ok(())
+    }
+}
+
+/// An artificial delay added to some solves (fault injection).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveDelay {
+    /// Extra wall time before the solve.
+    pub delay: Duration,
+    /// Every `every`-th job (1-based: jobs every, 2·every, …) is delayed.
+    pub every: usize,
+}
+
+/// Settings of the real-time loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SchedulerSettings {
+    /// Model time per wall time: 10 runs a 0.1 s loop every 10 ms.
+    pub time_scale: f64,
+    /// Consecutive misses that enter safe mode.
+    pub max_misses: usize,
+    /// Fault injection.
+    pub solve_delay: Option<SolveDelay>,
+}
+
+impl Default for SchedulerSettings {
+    fn default() -> Self {
+        SchedulerSettings {
+            time_scale: 1.0,
+            max_misses: 3,
+            solve_delay: None,
+        }
+    }
+}
+
+pub use crate::record::RealtimeStats;
+
+/// Per-sample timing of a real-time run (for `latency.csv` and the histogram).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Timing {
+    /// Sample → input applied [s], per sample.
+    pub latency: Vec<f64>,
+    /// (due sample, due − finish [s]) per solve.
+    pub solve_slack: Vec<(usize, f64)>,
+}
+
+fn stats(mut v: Vec<f64>) -> SolveTimes {
+    v.sort_by(f64::total_cmp);
+    SolveTimes {
+        median: quantile(&v, 0.5),
+        p99: quantile(&v, 0.99),
+        max: v.last().copied().unwrap_or(0.0),
+    }
+}
+
+/// What the worker thread sends back: the job and when it finished.
+struct Done<const NX: usize, const NU: usize> {
+    job: Job<NX, NU>,
+    finished: Instant,
+    wall: f64,
+}
+
+fn worker<M, L, const NX: usize, const NU: usize, const NPOS: usize>(
+    mut planner: Planner<M, L, NX, NU, NPOS>,
+    jobs: Receiver<Job<NX, NU>>,
+    done: SyncSender<Done<NX, NU>>,
+    delay: Option<SolveDelay>,
+) where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    let mut count = 0usize;
+    while let Ok(mut job) = jobs.recv() {
+        count += 1;
+        let start = Instant::now();
+        if let Some(d) = delay
+            && d.every > 0
+            && count.is_multiple_of(d.every)
+        {
+            std::thread::sleep(d.delay);
+        }
+        planner.solve(&mut job);
+        let finished = Instant::now();
+        let wall = (finished - start).as_secs_f64();
+        if done
+            .send(Done {
+                job,
+                finished,
+                wall,
+            })
+            .is_err()
+        {
+            return;
+        }
+    }
+}
+
+/// Sleeps, then spins, until `t`.
+fn wait_until(t: Instant) {
+    loop {
+        let now = Instant::now();
+        if now >= t {
+            return;
+        }
+        let left = t - now;
+        if left > Duration::from_micros(300) {
+            std::thread::sleep(left - Duration::from_micros(200));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Runs the smooth controller on `plant` in real time for `samples` samples of the task.
+///
+/// # Errors
+/// [`PlantIoError`] other than lost states ends the run.
+pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
+    plant: &mut P,
+    task: &Task<NPOS>,
+    samples: usize,
+    seed: u64,
+    settings: &SchedulerSettings,
+) -> Result<(Run<NX, NU, NPOS>, Timing), PlantIoError>
+where
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    L: Ocp2Layout<NX, NU> + Send,
+    I: Ocp2Layout<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let dt = M::SAMPLE_PERIOD;
+    let period = Duration::from_secs_f64(dt / settings.time_scale.max(1e-9));
+    let Some(planner) = smooth.take_planner() else {
+        return Err(PlantIoError::Protocol(
+            "the controller's planner is already taken".to_owned(),
+        ));
+    };
+    let n = smooth.horizon();
+    let m = smooth.m();
+    let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
+    let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
+    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut timing = Timing {
+        latency: Vec::with_capacity(samples + 1),
+        solve_slack: Vec::with_capacity(samples / m + 2),
+    };
+    let mut solve_walls = Vec::with_capacity(samples / m + 2);
+    let mut stats_rt = RealtimeStats {
+        period_s: period.as_secs_f64(),
+        time_scale: settings.time_scale,
+        latency_s: stats(Vec::new()),
+        solve_s: stats(Vec::new()),
+        solve_slack_s: stats(Vec::new()),
+        deadline_misses: 0,
+        injected_delays: 0,
+        safe_mode_samples: [0, 0],
+        state_losses: 0,
+        plant_losses: 0,
+        overruns: 0,
+    };
+    let delay = settings.solve_delay;
+    let result = std::thread::scope(|scope| -> Result<(), PlantIoError> {
+        scope.spawn(move || worker(planner, jobs, done_tx, delay));
+        let mut spare: Option<Job<NX, NU>> = Some(Job::new(n));
+        // A job back early, waiting for its due sample.
+        let mut ready: Option<Done<NX, NU>> = None;
+        let mut in_flight: Option<usize> = None;
+        let mut next_request = 0usize;
+        let mut jobs_sent = 0usize;
+        let (mut consecutive, mut hold): (usize, Option<SVector<f64, NX>>) = (0, None);
+        let mut x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
+        // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
+        // from the first state.
+        let x0 = plant.read(0)?;
+        smooth.initialise(0, 0.0, &x0);
+        let t0 = Instant::now() + Duration::from_millis(1);
+        for k in 0..=samples {
+            let t = k as f64 * dt;
+            let scheduled = t0 + period * k as u32;
+            wait_until(scheduled);
+            if Instant::now() > scheduled + period {
+                stats_rt.overruns += 1;
+            }
+            let read = if k == 0 { Ok(x0) } else { plant.read(k) };
+            let x = match read {
+                Ok(x) => x,
+                Err(PlantIoError::Lost { .. }) => {
+                    // The model's prediction from the last state and input (documented fallback).
+                    stats_rt.state_losses += 1;
+                    match x_prev {
+                        Some((xp, up)) => {
+                            crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+                                &xp,
+                                &up,
+                                dt,
+                                crate::dynamics::RK4_SUBSTEPS,
+                            )
+                            .0
+                        }
+                        None => SVector::from(M::INITIAL_STATE),
+                    }
+                }
+                Err(e) => return Err(e),
+            };
+            if k == samples {
+                rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
+                break;
+            }
+            let mut action = Action {
+                u: SVector::zeros(),
+                solve_time: None,
+                slack_used: false,
+                fallback: false,
+            };
+            // Collect a finished job.
+            if in_flight.is_some() {
+                match from_worker.try_recv() {
+                    Ok(d) => {
+                        in_flight = None;
+                        ready = Some(d);
+                    }
+                    Err(TryRecvError::Empty) => {}
+                    Err(TryRecvError::Disconnected) => {
+                        return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+                    }
+                }
+            }
+            // A plan is expected every m samples: each such deadline that passes without
+            // it is a miss.
+            if let Some(deadline) = in_flight.as_mut()
+                && *deadline == k
+            {
+                stats_rt.deadline_misses += 1;
+                consecutive += 1;
+                *deadline += m;
+            }
+            if let Some(d) = ready.take_if(|d| d.job.due <= k) {
+                let Done {
+                    mut job,
+                    finished,
+                    wall,
+                } = d;
+                let due_at = t0 + period * job.due as u32;
+                let slack = if finished <= due_at {
+                    (due_at - finished).as_secs_f64()
+                } else {
+                    -(finished - due_at).as_secs_f64()
+                };
+                timing.solve_slack.push((job.due, slack));
+                solve_walls.push(wall);
+                action.solve_time = Some(job.outcome.time);
+                action.slack_used = job.outcome.slack_used;
+                action.fallback = job.outcome.failed;
+                if smooth.adopt(&mut job) {
+                    consecutive = 0;
+                    hold = None;
+                } else {
+                    consecutive += 1;
+                }
+                spare = Some(job);
+            }
+            // Request the next plan.
+            if in_flight.is_none()
+                && ready.is_none()
+                && k >= next_request
+                && let Some(mut job) = spare.take()
+            {
+                let due = k + m;
+                smooth.prepare(k, due, &x, &mut job);
+                jobs_sent += 1;
+                if let Some(d) = delay
+                    && d.every > 0
+                    && jobs_sent.is_multiple_of(d.every)
+                    && due < samples
+                {
+                    stats_rt.injected_delays += 1;
+                }
+                if to_worker.send(job).is_err() {
+                    return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+                }
+                in_flight = Some(due);
+                next_request = due;
+            }
+            rec.predicted(smooth.prediction().map(|p| (p.k, p.x_hat, p.radius)), k);
+            // The input: the plan with feedback, or safe mode.
+            let used_up = k >= smooth.plan().start + n;
+            let level = if consecutive >= 2 * settings.max_misses || (consecutive > 0 && used_up) {
+                2
+            } else if consecutive >= settings.max_misses {
+                1
+            } else {
+                0
+            };
+            action.u = match level {
+                0 => smooth.control(k, &x),
+                1 => {
+                    let i = (k - smooth.plan().start).min(n);
+                    let target = *hold.get_or_insert(smooth.plan().x[i]);
+                    let u = smooth.lqr().k * (x - target);
+                    SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+                }
+                _ => SVector::zeros(),
+            };
+            if level > 0 {
+                stats_rt.safe_mode_samples[level - 1] += 1;
+            }
+            plant.apply(k, &action.u)?;
+            timing.latency.push(
+                Instant::now()
+                    .saturating_duration_since(scheduled)
+                    .as_secs_f64(),
+            );
+            rec.record(k, t, &x, &action.u, Some(&action), task.reference(t));
+            x_prev = Some((x, action.u));
+        }
+        drop(to_worker);
+        Ok(())
+    });
+    result?;
+    stats_rt.plant_losses = plant.losses();
+    stats_rt.latency_s = stats(timing.latency.clone());
+    stats_rt.solve_s = stats(solve_walls);
+    stats_rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
+    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    out.summary.deadline_misses = stats_rt.deadline_misses;
+    out.summary.realtime = Some(stats_rt);
+    Ok((out, timing))
+}

@@ -1,0 +1,292 @@
+//! Settings of every controller and of the plant, with model defaults (`for_model`) and
+//! checks (`validate`), and the standard OCP 2 structure of a model — what a controller
+//! is built from, in one place, so an embedding application and the CLI build the same one.
+
+use crate::dynamics::RK4_SUBSTEPS;
+use crate::model::DynamicsModel;
+use crate::ocp::{Ocp1Error, Ocp1Settings};
+use crate::plant::{Disturbance, PlantSettings};
+use crate::qp::{Ocp2Structure, QpError};
+
+/// The paper's computation budget m in samples (Section 4).
+pub const DEFAULT_BUDGET: usize = 4;
+
+/// A setting out of its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SettingsError {
+    /// A value outside its documented range.
+    #[error("`{field}` = {value} {requirement}")]
+    Invalid {
+        /// The settings field.
+        field: &'static str,
+        /// Its value, as written.
+        value: String,
+        /// What it must be.
+        requirement: &'static str,
+    },
+    /// The horizon does not cover the samples a plan is applied for.
+    #[error(
+        "`horizon` = {horizon} is shorter than `m` = {m}: the plan must cover the samples it is applied for"
+    )]
+    HorizonBelowBudget {
+        /// N.
+        horizon: usize,
+        /// m.
+        m: usize,
+    },
+    /// The layouts handed to a controller are for another horizon than its settings.
+    #[error("the layout is for horizon {layout}, the settings for {settings}")]
+    LayoutHorizon {
+        /// The layout's N.
+        layout: usize,
+        /// The settings' N.
+        settings: usize,
+    },
+}
+
+/// Why a controller could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// Settings out of range.
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    /// The QP layout could not be built for the structure.
+    #[error(transparent)]
+    Layout(#[from] QpError),
+    /// OCP 1's solver could not be set up.
+    #[error(transparent)]
+    Ocp1(#[from] Ocp1Error),
+}
+
+fn invalid(
+    field: &'static str,
+    value: impl std::fmt::Display,
+    requirement: &'static str,
+) -> SettingsError {
+    SettingsError::Invalid {
+        field,
+        value: value.to_string(),
+        requirement,
+    }
+}
+
+pub(crate) fn check_positive(field: &'static str, v: f64) -> Result<(), SettingsError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be a finite number > 0"))
+    }
+}
+
+pub(crate) fn check_nonnegative(field: &'static str, v: f64) -> Result<(), SettingsError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be a finite number >= 0"))
+    }
+}
+
+pub(crate) fn check_at_least_one(field: &'static str, v: usize) -> Result<(), SettingsError> {
+    if v >= 1 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be at least 1"))
+    }
+}
+
+/// N ≥ m ≥ 1.
+pub(crate) fn check_budget(horizon: usize, m: usize) -> Result<(), SettingsError> {
+    check_at_least_one("m", m)?;
+    check_at_least_one("horizon", horizon)?;
+    if horizon < m {
+        return Err(SettingsError::HorizonBelowBudget { horizon, m });
+    }
+    Ok(())
+}
+
+impl Ocp1Settings {
+    /// SQP settings for model `M`: its δ, [`RK4_SUBSTEPS`], the default tolerances.
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >() -> Self {
+        Ocp1Settings {
+            dt: M::SAMPLE_PERIOD,
+            substeps: RK4_SUBSTEPS,
+            ..Ocp1Settings::default()
+        }
+    }
+
+    /// Checks every field's range.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check_positive("ocp1.dt", self.dt)?;
+        check_at_least_one("ocp1.substeps", self.substeps)?;
+        check_at_least_one("ocp1.max_iterations", self.max_iterations)?;
+        check_positive("ocp1.tol_defect", self.tol_defect)?;
+        check_positive("ocp1.tol_step", self.tol_step)?;
+        if !(self.armijo > 0.0 && self.armijo < 1.0) {
+            return Err(invalid("ocp1.armijo", self.armijo, "must lie in (0, 1)"));
+        }
+        if !(self.min_alpha > 0.0 && self.min_alpha <= 1.0) {
+            return Err(invalid(
+                "ocp1.min_alpha",
+                self.min_alpha,
+                "must lie in (0, 1]",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl PlantSettings {
+    /// The simulated plant of model `M` with [`RK4_SUBSTEPS`] (the controllers' model),
+    /// `disturbance` of bound `eta` and `seed`.
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        disturbance: Disturbance,
+        eta: f64,
+        seed: u64,
+    ) -> Self {
+        PlantSettings {
+            substeps: RK4_SUBSTEPS,
+            disturbance,
+            eta,
+            seed,
+        }
+    }
+
+    /// Checks every field's range.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check_at_least_one("substeps", self.substeps)?;
+        check_nonnegative("eta", self.eta)
+    }
+}
+
+impl Ocp2Structure {
+    /// The OCP 2 (and OCP 1) structure every controller of model `M` uses: horizon N,
+    /// every input bounded, every state bounded except the endpoint states
+    /// (they are FK(θ), bounded through the joints), the terminal cone with its slack,
+    /// initial equality, nominal inputs.
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        horizon: usize,
+    ) -> Self {
+        let free: &[usize] = match &M::POSITION_STATES {
+            Some(p) => p,
+            None => &[],
+        };
+        Ocp2Structure {
+            nx: NX,
+            nu: NU,
+            n: horizon,
+            state_bounds: (0..NX).filter(|i| !free.contains(i)).collect(),
+            input_bounds: (0..NU).collect(),
+            terminal: true,
+            terminal_slack: true,
+            initial_cone: false,
+            feedback: false,
+        }
+    }
+}
+
+/// Settings of the ideal controller ([`crate::controller::ideal::Ideal`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdealSettings {
+    /// Horizon N in samples.
+    pub horizon: usize,
+    /// The SQP of OCP 1.
+    pub ocp1: Ocp1Settings,
+}
+
+impl IdealSettings {
+    /// Model `M`'s horizon and [`Ocp1Settings::for_model`].
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >() -> Self {
+        IdealSettings {
+            horizon: M::N_HORIZON,
+            ocp1: Ocp1Settings::for_model::<M, NX, NU, NPOS>(),
+        }
+    }
+
+    /// Checks every field's range.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check_at_least_one("horizon", self.horizon)?;
+        self.ocp1.validate()
+    }
+}
+
+/// Settings of the time-triggered controller
+/// ([`crate::controller::time_triggered::TimeTriggered`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeTriggeredSettings {
+    /// Horizon N in samples.
+    pub horizon: usize,
+    /// Samples from a state to its answer (the budget m ≥ 1).
+    pub delay: usize,
+    /// The SQP of OCP 1.
+    pub ocp1: Ocp1Settings,
+}
+
+impl TimeTriggeredSettings {
+    /// Model `M`'s horizon, the paper's m = 4 and [`Ocp1Settings::for_model`].
+    #[must_use]
+    pub fn for_model<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >() -> Self {
+        TimeTriggeredSettings {
+            horizon: M::N_HORIZON,
+            delay: DEFAULT_BUDGET,
+            ocp1: Ocp1Settings::for_model::<M, NX, NU, NPOS>(),
+        }
+    }
+
+    /// Checks every field's range (N ≥ m ≥ 1).
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        check_budget(self.horizon, self.delay).map_err(|e| match e {
+            SettingsError::Invalid {
+                field: "m",
+                value,
+                requirement,
+            } => SettingsError::Invalid {
+                field: "delay",
+                value,
+                requirement,
+            },
+            e => e,
+        })?;
+        self.ocp1.validate()
+    }
+}

@@ -1,0 +1,102 @@
+//! The closed-loop simulator: a controller driving the [`Plant`] for one task, with the
+//! metrics of DESIGN.md §4 (position error, stage cost, violations, solve times).
+
+use crate::model::DynamicsModel;
+use nalgebra::SVector;
+
+use crate::controller::Controller;
+use crate::plant::{Plant, PlantError};
+use crate::task::Task;
+
+pub use crate::record::{Faults, Recorder, Row, Run, SolveTimes, Summary, position, quantile};
+
+/// Runs `controller` on `plant` for `task` over `duration` seconds.
+///
+/// # Errors
+/// [`PlantError`] when the plant state becomes non-finite (the run stops there).
+pub fn simulate<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    task: &Task<NPOS>,
+    duration: f64,
+    seed: u64,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    simulate_with(controller, plant, task, duration, seed, &Faults::default())
+}
+
+/// [`simulate`] with injected faults. A measurement that is not finite (the NaN fault, or a
+/// broken sensor) is never given to the controller: it gets the model's prediction from the
+/// last good measurement and the input applied since, and the sample is counted in
+/// `bad_measurements` (the documented fallback).
+///
+/// # Errors
+/// [`PlantError`] when the plant state becomes non-finite (the run stops there).
+pub fn simulate_with<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    task: &Task<NPOS>,
+    duration: f64,
+    seed: u64,
+    faults: &Faults,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    let dt = M::SAMPLE_PERIOD;
+    let samples = (duration / dt).round() as usize;
+    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut noise = crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265);
+    let mut last: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
+    let mut stuck: Option<SVector<f64, NU>> = None;
+    let mut bad = 0usize;
+    for k in 0..=samples {
+        let t = k as f64 * dt;
+        let x = *plant.state();
+        if k == samples {
+            rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
+            break;
+        }
+        let mut seen = x;
+        if faults.measurement_noise > 0.0 {
+            seen += noise.in_ball::<NX>(faults.measurement_noise);
+        }
+        if faults.nan_measurement_at == Some(k) {
+            seen[0] = f64::NAN;
+        }
+        if !seen.iter().all(|v| v.is_finite()) {
+            bad += 1;
+            seen = match last {
+                Some((xs, us)) => {
+                    crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+                        &xs,
+                        &us,
+                        dt,
+                        crate::dynamics::RK4_SUBSTEPS,
+                    )
+                    .0
+                }
+                None => SVector::from(M::INITIAL_STATE),
+            };
+        }
+        if faults.solve_failure_at == Some(k) {
+            controller.inject_solve_failure();
+        }
+        let mut a = controller.step(k, t, &seen);
+        if faults.stuck_input_from.is_some_and(|s| k >= s) {
+            a.u = *stuck.get_or_insert(last.map_or(a.u, |l| l.1));
+        }
+        rec.record(k, t, &x, &a.u, Some(&a), task.reference(t));
+        rec.predicted(controller.prediction(), k);
+        last = Some((seen, a.u));
+        plant.step(&a.u, dt)?;
+    }
+    let mut run = rec.finish(task, controller.name(), seed, controller.guarantee());
+    run.summary.bad_measurements = bad;
+    run.summary.faults = *faults;
+    Ok(run)
+}

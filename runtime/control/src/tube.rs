@@ -1,0 +1,544 @@
+//! Tube feedback K and terminal weight P (Eq. 12, 30, 33) by the discrete algebraic
+//! Riccati equation, with the uncontrollable directions handled explicitly.
+//!
+//! Models like the paper's arm carry the endpoint p = FK(θ) as extra states, so (A, B) is
+//! not stabilisable in every direction: the kinematic-consistency defect ξ = p − FK(θ)
+//! moves only with the disturbance, whatever the input. Such directions cannot be weighed
+//! in a Riccati equation (their cost would grow without bound), so:
+//!
+//! 1. the controllable subspace 𝒞 = range[B, AB, …, A^{n−1}B] is computed, and completed
+//!    to the whole space by *coordinate axes*, the `complement_first` states (the endpoint
+//!    states) tried first. For the arm the complement is spanned by the p axes, so the
+//!    split x = x_𝒞 + x_𝒰 is exactly (joint motion with its endpoint motion) + ξ;
+//! 2. the Riccati equation runs in coordinates z of 𝒞 (x_𝒞 = T z) with Q_z = TᵀQT plus an
+//!    explicit [`LqrSettings::redundancy_weight`] on z: the arm has three joints for a planar
+//!    endpoint, and the self-motion of the joints is invisible to Q; without this weight
+//!    that direction would be neutral (|λ| = 1) and the tube could not bound the joints;
+//! 3. K = K_z S, where S x = z reads the 𝒞-coordinates along the complement, so the
+//!    feedback ignores ξ (nothing can correct it) and P = Sᵀ P_z S.
+//!
+//! [`Lqr`] reports dim 𝒞, the spectral radius of A + BK on 𝒞 (Theorem 1 (i) there) and
+//! of A on the complement (what the tube absorbs without feedback).
+//!
+//! This is design-time code (set-up, not the control loop): rank decisions, inverses and
+//! eigenvalues go through dynamic matrices.
+
+use crate::model::DynamicsModel;
+use nalgebra::{DMatrix, SMatrix, SVector};
+
+/// Settings of the Riccati iteration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LqrSettings {
+    /// Relative singular-value tolerance that decides the rank of 𝒞.
+    pub rank_tol: f64,
+    /// Relative change of P at which the doubling iteration stops.
+    pub tol: f64,
+    /// Largest number of doubling steps (at most 200 are taken).
+    pub max_iterations: usize,
+    /// Weight added to every 𝒞-coordinate, relative to the largest entry of Q (see the
+    /// module docs: it makes redundant self-motion asymptotically stable).
+    pub redundancy_weight: f64,
+    /// States whose axes complete 𝒞 first (the endpoint states).
+    pub complement_first: Vec<usize>,
+}
+
+impl Default for LqrSettings {
+    fn default() -> Self {
+        LqrSettings {
+            rank_tol: 1e-9,
+            tol: 1e-12,
+            max_iterations: 100_000,
+            redundancy_weight: 1e-2,
+            complement_first: Vec::new(),
+        }
+    }
+}
+
+/// Result of the tube-feedback design.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lqr<const NX: usize, const NU: usize> {
+    /// Feedback gain, u = K x.
+    pub k: SMatrix<f64, NU, NX>,
+    /// Riccati solution (the terminal weight of Eq. 12), zero on the complement.
+    pub p: SMatrix<f64, NX, NX>,
+    /// Projector onto 𝒞 along the coordinate complement.
+    pub controllable: SMatrix<f64, NX, NX>,
+    /// dim 𝒞.
+    pub rank: usize,
+    /// Spectral radius of A + BK restricted to 𝒞 (< 1: Theorem 1 (i) holds there).
+    pub closed_loop_radius: f64,
+    /// Spectral radius of A on the complement (1 for the arm's consistency defect), 0 when
+    /// 𝒞 is everything.
+    pub uncontrollable_radius: f64,
+    /// T: the first `rank` columns span 𝒞 (x_𝒞 = T z); the rest are zero.
+    pub basis: SMatrix<f64, NX, NX>,
+    /// S: the first `rank` rows read z = S x along the complement; the rest are zero.
+    pub coords: SMatrix<f64, NX, NX>,
+    /// Riccati iterations used.
+    pub iterations: usize,
+    /// Whether the iteration met its tolerance.
+    pub converged: bool,
+}
+
+/// Spectral radius max |λᵢ| (eigenvalues by the real Schur form).
+pub fn spectral_radius<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
+    if !m.iter().all(|v| v.is_finite()) {
+        return f64::INFINITY;
+    }
+    nalgebra::DMatrix::from_fn(N, N, |i, j| m[(i, j)])
+        .complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
+}
+
+fn rank(m: &DMatrix<f64>, tol: f64) -> usize {
+    let sv = m.clone().singular_values();
+    let top = sv.max();
+    sv.iter().filter(|&&s| s > tol * top.max(1e-300)).count()
+}
+
+/// Designs K and P for x⁺ = A x + B u with stage cost xᵀQx + uᵀRu (R ≻ 0).
+pub fn lqr<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    q: &SMatrix<f64, NX, NX>,
+    r: &SMatrix<f64, NU, NU>,
+    settings: &LqrSettings,
+) -> Lqr<NX, NU> {
+    // Orthonormal basis of 𝒞 from the SVD of the controllability matrix.
+    let mut ctrb = DMatrix::<f64>::zeros(NX, NX * NU);
+    let mut aib = *b;
+    for i in 0..NX {
+        for c in 0..NU {
+            for row in 0..NX {
+                ctrb[(row, i * NU + c)] = aib[(row, c)];
+            }
+        }
+        aib = a * aib;
+    }
+    let svd = ctrb.clone().svd(true, false);
+    let top = svd.singular_values.max();
+    let rk = svd
+        .singular_values
+        .iter()
+        .filter(|&&s| s > settings.rank_tol * top.max(1e-300))
+        .count();
+    let mut basis = DMatrix::<f64>::zeros(NX, NX);
+    if let Some(uu) = &svd.u {
+        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+        order.sort_by(|&i, &j| svd.singular_values[j].total_cmp(&svd.singular_values[i]));
+        for (c, &i) in order.iter().take(rk).enumerate() {
+            basis.set_column(c, &uu.column(i));
+        }
+    }
+    // Complete with coordinate axes, the preferred ones first.
+    let mut axes: Vec<usize> = settings
+        .complement_first
+        .iter()
+        .copied()
+        .filter(|&i| i < NX)
+        .collect();
+    axes.extend((0..NX).filter(|i| !settings.complement_first.contains(i)));
+    let mut cols = rk;
+    for &i in &axes {
+        if cols == NX {
+            break;
+        }
+        basis[(i, cols)] = 1.0;
+        if rank(&basis.columns(0, cols + 1).into_owned(), settings.rank_tol) == cols + 1 {
+            cols += 1;
+        } else {
+            basis[(i, cols)] = 0.0;
+        }
+    }
+    let inv = basis
+        .clone()
+        .try_inverse()
+        .unwrap_or_else(|| DMatrix::identity(NX, NX));
+    // x_𝒞 = T z with T the first rk columns; z = S x with S the first rk rows of the inverse.
+    let t = basis.columns(0, rk).into_owned();
+    let s_rows = inv.rows(0, rk).into_owned();
+    let ad = DMatrix::from_fn(NX, NX, |i, j| a[(i, j)]);
+    let bd = DMatrix::from_fn(NX, NU, |i, j| b[(i, j)]);
+    let qd = DMatrix::from_fn(NX, NX, |i, j| q[(i, j)]);
+    let rd = DMatrix::from_fn(NU, NU, |i, j| r[(i, j)]);
+    let az = &s_rows * &ad * &t;
+    let bz = &s_rows * &bd;
+    let qmax = q.amax().max(1e-300);
+    let qz =
+        t.transpose() * &qd * &t + DMatrix::identity(rk, rk) * (settings.redundancy_weight * qmax);
+    // Structure-preserving doubling (Chu, Fan & Lin 2005): H_k → P quadratically, so the
+    // slow modes of a timid K (|λ| ≈ 0.9999) take ~20 steps, not ~10⁵ Riccati sweeps.
+    let (mut iterations, mut converged) = (0, false);
+    let mut p = qz.clone();
+    if let Some(rinv) = rd.clone().try_inverse() {
+        let eye = DMatrix::<f64>::identity(rk, rk);
+        let (mut ak, mut gk, mut hk) = (az.clone(), &bz * rinv * bz.transpose(), qz.clone());
+        for it in 1..=settings.max_iterations.min(200) {
+            let Some(winv) = (&eye + &gk * &hk).try_inverse() else {
+                break;
+            };
+            let a_next = &ak * &winv * &ak;
+            let g_next = &gk + &ak * &winv * &gk * ak.transpose();
+            let h_next = &hk + ak.transpose() * &hk * &winv * &ak;
+            let h_next = (&h_next + h_next.transpose()) * 0.5;
+            let change = (&h_next - &hk).norm() / h_next.norm().max(1e-300);
+            (ak, gk, hk) = (a_next, (&g_next + g_next.transpose()) * 0.5, h_next);
+            iterations = it;
+            if !change.is_finite() {
+                break;
+            }
+            if change < settings.tol {
+                converged = true;
+                break;
+            }
+        }
+        p = hk;
+    }
+    let kz = match (&rd + bz.transpose() * &p * &bz).try_inverse() {
+        Some(sinv) => -(sinv * bz.transpose() * &p * &az),
+        None => {
+            converged = false;
+            DMatrix::<f64>::zeros(NU, rk)
+        }
+    };
+    let kfull = &kz * &s_rows;
+    let pfull = s_rows.transpose() * &p * &s_rows;
+    let proj = &t * &s_rows;
+    let k = SMatrix::<f64, NU, NX>::from_fn(|i, j| kfull[(i, j)]);
+    let controllable = SMatrix::<f64, NX, NX>::from_fn(|i, j| proj[(i, j)]);
+    let acl_z = &az + &bz * &kz;
+    let closed_loop_radius = if rk == 0 {
+        0.0
+    } else {
+        acl_z
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
+    };
+    let uncontrollable_radius = if rk == NX {
+        0.0
+    } else {
+        let tu = basis.columns(rk, NX - rk).into_owned();
+        let su = inv.rows(rk, NX - rk).into_owned();
+        (su * &ad * tu)
+            .complex_eigenvalues()
+            .iter()
+            .map(|z| z.norm())
+            .fold(0.0, f64::max)
+    };
+    Lqr {
+        k,
+        p: SMatrix::from_fn(|i, j| pfull[(i, j)]),
+        controllable,
+        rank: rk,
+        basis: SMatrix::from_fn(|i, j| if j < rk { t[(i, j)] } else { 0.0 }),
+        coords: SMatrix::from_fn(|i, j| if i < rk { s_rows[(i, j)] } else { 0.0 }),
+        closed_loop_radius,
+        uncontrollable_radius,
+        iterations,
+        converged,
+    }
+}
+
+/// Spectral norm ‖M‖₂ (design time).
+pub fn norm2<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
+    DMatrix::from_fn(R, C, |i, j| m[(i, j)])
+        .singular_values()
+        .max()
+}
+
+/// γ = Σ_{i≥0} ‖Φⁱ‖₂ for a Schur-stable Φ (the disturbance-invariant radius factor of
+/// Eq. 35), summed until the terms fall below `tol` (infinite when Φ is not stable).
+pub fn power_sum<const N: usize>(phi: &SMatrix<f64, N, N>, tol: f64) -> f64 {
+    if spectral_radius(phi) >= 1.0 {
+        return f64::INFINITY;
+    }
+    let mut term = SMatrix::<f64, N, N>::identity();
+    let mut sum = 0.0;
+    // ‖Φⁱ‖₂ by power iteration on (Φⁱ)ᵀΦⁱ, warm-started from the previous term's top right
+    // singular vector (consecutive powers share it closely), to 1e-13 relative.
+    let mut v = SVector::<f64, N>::repeat(1.0 / (N as f64).sqrt());
+    for _ in 0..10_000_000 {
+        let g = term.transpose() * term;
+        let mut lambda = 0.0f64;
+        for _ in 0..200 {
+            let w = g * v;
+            let nw = w.norm();
+            if nw == 0.0 {
+                lambda = 0.0;
+                break;
+            }
+            v = w / nw;
+            let change = (nw - lambda).abs();
+            lambda = nw;
+            if change <= 1e-13 * nw {
+                break;
+            }
+        }
+        let n = lambda.sqrt();
+        sum += n;
+        if n < tol {
+            break;
+        }
+        term = phi * term;
+    }
+    sum
+}
+
+/// What a tube is designed for: the computation budget, horizon, sample period and
+/// disturbance bound of one controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TubeSpec {
+    /// Samples per plan (m).
+    pub m: usize,
+    /// Horizon N.
+    pub n: usize,
+    /// Sample period δ [s].
+    pub dt: f64,
+    /// Disturbance bound η₁ (‖e(t)‖ ≤ η₁).
+    pub eta: f64,
+    /// OCP 2 starts in the cone ‖x₀ − x̂‖ ≤ r_m (true) or at x̂ (false).
+    pub initial_cone: bool,
+}
+
+/// R scales tried, in order, by [`design`]: the first K whose tube fits is kept.
+pub const R_SCALES: [f64; 11] = [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5];
+/// A tube fits when it tightens no input bound by more than this fraction of its half-range …
+pub const FIT_INPUT_FRACTION: f64 = 0.5;
+/// … and no bounded non-endpoint state by more than this fraction.
+pub const FIT_STATE_FRACTION: f64 = 0.25;
+
+/// Per-sample disturbance bound and step Lipschitz constant (Lemma 3 in discrete time).
+///
+/// Under u = sat(v + K(x − x*)) held over a sample (ZOH), the gap Δ between the real and the
+/// nominal state obeys Δ̇ ≤ l1 Δ + l2 ‖K‖ Δ(t_k) + η₁ inside the sample, so by Gronwall
+/// Δ(t_{k+1}) ≤ L Δ(t_k) + w̄ with L = e^{l1 δ}(1 + δ l2 ‖K‖₂) and w̄ = η₁ δ e^{l1 δ}
+/// (sat is 1-Lipschitz; e^{l1 δ} ≥ the 1 + δ l1 of DESIGN.md, which is not an upper bound).
+/// Returns (w̄, L).
+pub fn step_constants(l1: f64, l2: f64, k_norm: f64, dt: f64, eta: f64) -> (f64, f64) {
+    let open = (l1 * dt).exp();
+    (eta * dt * open, open * (1.0 + dt * l2 * k_norm))
+}
+
+/// r_m = w̄ Σ_{i<m} Lⁱ: the radius of the set the real state lies in m samples after it was
+/// sampled, around the nominal prediction (Lemma 3, Eq. 26–27, discrete).
+pub fn predicted_radius(w_bar: f64, growth: f64, m: usize) -> f64 {
+    (0..m).fold(0.0, |r, _| growth * r + w_bar)
+}
+
+/// A tube: K (from the Riccati equation with R scaled by `r_scale`), the predicted-set
+/// constants and the per-stage tightening factors of Eq. 10c / 32d.
+///
+/// The error e_j = x − x*_j of the real state from the plan obeys, to first order,
+/// e_{j+1} = Φ e_j + w_j with Φ = A + BK and ‖w_j‖ ≤ w̄, so a state bound i at stage j is
+/// tightened by ρ = ‖(Φʲ)ᵢ‖ ‖e₀‖ + Σ_{l<j} ‖(Φˡ)ᵢ‖ w̄ and an input bound c by the same sums of
+/// the rows of KΦʲ (row-wise, as Chisci et al. 2001: no submultiplicative norm products).
+/// ‖e₀‖ ≤ r_m (OCP 2 starts at x̂) or 2 r_m (cone start). Φ is the design-time
+/// linearisation; the Lemma 2 remainder along the plan is measured by the controller, not
+/// part of ρ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TubeDesign<const NX: usize, const NU: usize> {
+    /// K, P and the subspace split.
+    pub lqr: Lqr<NX, NU>,
+    /// Factor applied to the model's R for this K.
+    pub r_scale: f64,
+    /// ‖K‖₂.
+    pub k_norm: f64,
+    /// ‖A + BK‖₂ at the design point.
+    pub closed_loop_norm: f64,
+    /// Per-sample disturbance bound w̄.
+    pub w_bar: f64,
+    /// Step Lipschitz constant L of [`step_constants`].
+    pub growth: f64,
+    /// r_m for the spec's m.
+    pub r_m: f64,
+    /// Whether OCP 2 starts in the cone (‖e₀‖ ≤ 2 r_m).
+    pub initial_cone: bool,
+    alpha_x: Vec<SVector<f64, NX>>,
+    beta_x: Vec<SVector<f64, NX>>,
+    alpha_u: Vec<SVector<f64, NU>>,
+    beta_u: Vec<SVector<f64, NU>>,
+    /// Largest input tightening over the horizon, as a fraction of the half-range (uncapped).
+    pub input_fraction: f64,
+    /// Largest tightening of a bounded non-endpoint state, as a fraction (uncapped).
+    pub state_fraction: f64,
+    /// Theorem 1's conditions for this K.
+    pub theorem1: Theorem1,
+}
+
+/// Theorem 1: (33) A + BK Schur-stable on the controllable subspace, and (34)
+/// m (1 + l1)^m ≤ Σᵢ ‖Φ_zⁱ‖ (both sides divided by η).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Theorem1 {
+    /// (33).
+    pub abk_stable: bool,
+    /// m (1 + l1)^m.
+    pub lhs: f64,
+    /// Σᵢ ‖Φ_zⁱ‖ on the controllable subspace.
+    pub rhs: f64,
+}
+
+impl Theorem1 {
+    /// (33) and (34) both hold.
+    pub fn holds(&self) -> bool {
+        self.abk_stable && self.lhs <= self.rhs
+    }
+}
+
+impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
+    /// Tightening of the state and input bounds at stage `j` when the plan starts within
+    /// `e0` of the real state (stage N has no input; its input radii are those of N − 1).
+    pub fn radii(&self, j: usize, e0: f64) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let ju = j.min(self.alpha_u.len() - 1);
+        (
+            self.alpha_x[j] * e0 + self.beta_x[j] * self.w_bar,
+            self.alpha_u[ju] * e0 + self.beta_u[ju] * self.w_bar,
+        )
+    }
+
+    /// ‖e₀‖ bound for the nominal r_m.
+    pub fn initial_error(&self, r_m: f64) -> f64 {
+        if self.initial_cone { 2.0 * r_m } else { r_m }
+    }
+
+    /// Whether the tube fits the bounds (see [`FIT_INPUT_FRACTION`], [`FIT_STATE_FRACTION`]).
+    pub fn fits(&self) -> bool {
+        self.input_fraction <= FIT_INPUT_FRACTION && self.state_fraction <= FIT_STATE_FRACTION
+    }
+
+    /// The robust guarantee holds: Theorem 1 and a tube that fits.
+    pub fn guarantee_holds(&self) -> bool {
+        self.theorem1.holds() && self.fits()
+    }
+
+    /// The tube for one K.
+    pub fn new<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
+        lqr: Lqr<NX, NU>,
+        r_scale: f64,
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        spec: &TubeSpec,
+    ) -> Self {
+        let phi = a + b * lqr.k;
+        let k_norm = norm2(&lqr.k);
+        let (w_bar, growth) = step_constants(
+            M::BOUNDS.l1.certified,
+            M::BOUNDS.l2.certified,
+            k_norm,
+            spec.dt,
+            spec.eta,
+        );
+        let r_m = predicted_radius(w_bar, growth, spec.m);
+        let rows = |m: &SMatrix<f64, NX, NX>| SVector::<f64, NX>::from_fn(|i, _| m.row(i).norm());
+        let rows_u = |m: &SMatrix<f64, NU, NX>| SVector::<f64, NU>::from_fn(|i, _| m.row(i).norm());
+        let mut power = SMatrix::<f64, NX, NX>::identity();
+        let (mut sx, mut su) = (SVector::<f64, NX>::zeros(), SVector::<f64, NU>::zeros());
+        let mut design = TubeDesign {
+            lqr,
+            r_scale,
+            k_norm,
+            closed_loop_norm: norm2(&phi),
+            w_bar,
+            growth,
+            r_m,
+            initial_cone: spec.initial_cone,
+            alpha_x: Vec::with_capacity(spec.n + 1),
+            beta_x: Vec::with_capacity(spec.n + 1),
+            alpha_u: Vec::with_capacity(spec.n),
+            beta_u: Vec::with_capacity(spec.n),
+            input_fraction: 0.0,
+            state_fraction: 0.0,
+            // Set by [`design`] for the design it keeps (the sum is slow for a timid K).
+            theorem1: Theorem1 {
+                abk_stable: lqr.closed_loop_radius < 1.0,
+                lhs: spec.m as f64 * (1.0 + M::BOUNDS.l1.certified).powi(spec.m as i32),
+                rhs: f64::NAN,
+            },
+        };
+        for j in 0..=spec.n {
+            let ax = rows(&power);
+            let au = rows_u(&(lqr.k * power));
+            design.alpha_x.push(ax);
+            design.beta_x.push(sx);
+            if j < spec.n {
+                design.alpha_u.push(au);
+                design.beta_u.push(su);
+            }
+            sx += ax;
+            su += au;
+            power = phi * power;
+        }
+        let e0 = design.initial_error(r_m);
+        for j in 0..=spec.n {
+            let (rx, ru) = design.radii(j, e0);
+            for i in (0..NX).filter(|i| !M::POSITION_STATES.is_some_and(|p| p.contains(i))) {
+                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+                design.state_fraction = design.state_fraction.max(rx[i] / half);
+            }
+            for c in 0..NU {
+                let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
+                design.input_fraction = design.input_fraction.max(ru[c] / half);
+            }
+        }
+        if !design.input_fraction.is_finite() {
+            design.input_fraction = f64::INFINITY;
+        }
+        if !design.state_fraction.is_finite() {
+            design.state_fraction = f64::INFINITY;
+        }
+        design
+    }
+}
+
+/// Designs the tube at (A, B) with the model's Q and R: K by the Riccati equation with R
+/// scaled by each of [`R_SCALES`] in turn, keeping the first whose tube fits (an aggressive
+/// K spends the input authority on rejecting the declared disturbance). When none fits, the
+/// timidest K (the last scale) is kept: it leaves the nominal plan its input authority and
+/// OCP 2 caps the state tightening; [`TubeDesign::fits`] is then false and no robust
+/// guarantee exists for this η, m, δ.
+pub fn design<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    spec: &TubeSpec,
+) -> TubeDesign<NX, NU> {
+    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
+        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let r = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
+        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)),
+    ));
+    let settings = LqrSettings {
+        complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
+        ..LqrSettings::default()
+    };
+    let mut last = None;
+    for scale in R_SCALES {
+        let lqr = lqr(a, b, &q, &(r * scale), &settings);
+        let d = TubeDesign::new::<M, NPOS>(lqr, scale, a, b, spec);
+        let fits = d.fits();
+        last = Some(d);
+        if fits {
+            break;
+        }
+    }
+    // R_SCALES is not empty, so `last` is set: the first fit or the timidest K.
+    let mut d = last.unwrap_or_else(|| {
+        TubeDesign::new::<M, NPOS>(lqr(a, b, &q, &r, &settings), 1.0, a, b, spec)
+    });
+    let l = &d.lqr;
+    let restrict =
+        SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < l.rank { 1.0 } else { 0.0 });
+    d.theorem1.rhs = power_sum(
+        &(restrict * l.coords * (a + b * l.k) * l.basis * restrict),
+        1e-12,
+    );
+    d
+}

@@ -1,0 +1,98 @@
+//! The smooth controller's control loop allocates nothing per sample, solves included (the
+//! Riccati solver is preallocated; Clarabel, the backup, would allocate once inside each
+//! warm `solve`, `qp_alloc.rs`), with the specialised `qp_layout!` type and with the
+//! run-time `DynamicLayout` that `smpc` uses for any horizon.
+
+use nalgebra::SVector;
+use smooth_mpc_control::controller::Controller;
+use smooth_mpc_control::controller::smooth::Smooth;
+use smooth_mpc_control::plant::{Disturbance, Plant, PlantSettings};
+use smooth_mpc_control::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
+use smooth_mpc_control::task::Task;
+use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
+use smooth_mpc_tests::CountingAllocator;
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator::new();
+
+use smooth_mpc_tests::arm::Ocp2Qp;
+
+fn structure() -> Ocp2Structure {
+    Ocp2Structure {
+        nx: 5,
+        nu: 3,
+        n: 30,
+        state_bounds: vec![2, 3, 4],
+        input_bounds: vec![0, 1, 2],
+        terminal: true,
+        terminal_slack: true,
+        initial_cone: false,
+        feedback: false,
+    }
+}
+
+/// (samples with a solve, allocations on them, allocations on the other samples, backup
+/// solves).
+fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(
+    ocp2: L,
+    ocp1: I,
+) -> (usize, Vec<usize>, usize, usize) {
+    let settings = smooth_mpc_tests::arm::smooth_settings();
+    let task = Task::Track;
+    let mut c = Smooth::<Arm, _, _, 5, 3, 2>::new(ocp2, ocp1, task, settings).expect("layouts");
+    let mut plant = Plant::<Arm, 5, 3, 2>::new(
+        SVector::from(arm::INITIAL_STATE),
+        PlantSettings {
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+            disturbance: Disturbance::Uniform,
+            eta: 0.2,
+            seed: 3,
+        },
+    );
+    let dt = arm::SAMPLE_PERIOD;
+    let (mut solves, mut on_solve, mut elsewhere) = (0, Vec::new(), 0);
+    for k in 0..40 {
+        let x = *plant.state();
+        let before = GLOBAL.count_this_thread();
+        let a = c.step(k, k as f64 * dt, &x);
+        plant.step(&a.u, dt).expect("finite");
+        let n = GLOBAL.count_this_thread() - before;
+        // The first sample computes the first plan (OCP 1) and builds the solvers: set-up.
+        if k < 5 {
+            continue;
+        }
+        if a.solve_time.is_some() {
+            solves += 1;
+            on_solve.push(n);
+        } else {
+            elsewhere += n;
+        }
+    }
+    let backups = c.planner().map_or(usize::MAX, |p| p.backup_solves());
+    (solves, on_solve, elsewhere, backups)
+}
+
+#[test]
+fn the_smooth_loop_allocates_nothing_per_sample() {
+    for (name, (solves, on_solve, elsewhere, backups)) in [
+        ("qp_layout!", count(Ocp2Qp::new(), Ocp2Qp::new())),
+        (
+            "DynamicLayout",
+            count(
+                DynamicLayout::<5, 3>::new(structure()).expect("layout"),
+                DynamicLayout::<5, 3>::new(structure()).expect("layout"),
+            ),
+        ),
+    ] {
+        eprintln!(
+            "{name}: {solves} solve samples, allocations there {on_solve:?}, elsewhere {elsewhere}, backup solves {backups}"
+        );
+        assert!(solves >= 8, "{name}: {solves}");
+        assert_eq!(elsewhere, 0, "{name}: samples without a solve allocated");
+        assert_eq!(backups, 0, "{name}: the Riccati solver needed Clarabel");
+        assert!(
+            on_solve.iter().all(|&n| n == 0),
+            "{name}: a solve sample allocated: {on_solve:?}"
+        );
+    }
+}

@@ -1,0 +1,235 @@
+//! Arguments shared by several commands, with clap value parsers for the typed ones
+//! (targets, shards, plant addresses), and what they become in the library's types.
+
+use anyhow::{Result, bail};
+use smooth_mpc_runtime::controller::smooth::Linearise;
+use smooth_mpc_runtime::plant::Disturbance;
+use smooth_mpc_runtime::sim::Faults;
+
+/// `--target x,y[,z]`: finite comma-separated numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Target(pub Vec<f64>);
+
+impl std::str::FromStr for Target {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|c| c.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| format!("`{s}`: expected comma-separated numbers"))?;
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(format!("`{s}`: expected finite comma-separated numbers"));
+        }
+        Ok(Target(v))
+    }
+}
+
+/// `--shard i/n`: the i-th of n disjoint seed ranges, 1 ≤ i ≤ n.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// 1-based index.
+    pub index: u64,
+    /// Number of shards.
+    pub count: u64,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parsed = s.split_once('/').and_then(|(i, n)| {
+            Some((i.trim().parse::<u64>().ok()?, n.trim().parse::<u64>().ok()?))
+        });
+        match parsed {
+            Some((index, count)) if count >= 1 && (1..=count).contains(&index) => {
+                Ok(Shard { index, count })
+            }
+            _ => Err(format!("`{s}`: expected i/n with 1 <= i <= n")),
+        }
+    }
+}
+
+/// `--plant sim|udp://HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PlantAddr {
+    /// The simulator, stepped in real time.
+    Sim,
+    /// A UDP peer speaking the protocol of `runtime/src/udp.rs`.
+    Udp(std::net::SocketAddr),
+}
+
+impl std::str::FromStr for PlantAddr {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "sim" {
+            return Ok(PlantAddr::Sim);
+        }
+        let Some(addr) = s.strip_prefix("udp://") else {
+            return Err(format!("`{s}`: expected `sim` or `udp://HOST:PORT`"));
+        };
+        std::net::ToSocketAddrs::to_socket_addrs(addr)
+            .map_err(|e| format!("{s}: not a HOST:PORT address ({e})"))?
+            .next()
+            .map(PlantAddr::Udp)
+            .ok_or_else(|| format!("{s}: the address resolves to nothing"))
+    }
+}
+
+/// The plant's disturbance (simulate, run, plant-sim).
+#[derive(clap::Args, Debug, Clone)]
+pub struct DisturbanceArgs {
+    /// Seed of the disturbance (plant-sim: and of the drops).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Disturbance profile.
+    #[arg(long, value_enum, default_value_t = DisturbanceArg::None)]
+    pub disturbance: DisturbanceArg,
+    /// Disturbance bound eta1 [default: the model's].
+    #[arg(long)]
+    pub eta: Option<f64>,
+}
+
+/// Fault injection (simulation).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct FaultArgs {
+    /// Measurement noise: the controller sees x + n, n uniform in the ball of this radius.
+    #[arg(long, default_value_t = 0.0)]
+    pub measurement_noise: f64,
+    /// The measurement of this sample is NaN (replaced by the model's prediction, counted).
+    #[arg(long)]
+    pub nan_measurement_at: Option<usize>,
+    /// The solve started at this sample fails (the controller's fallback runs).
+    #[arg(long)]
+    pub fail_solve_at: Option<usize>,
+    /// From this sample on the actuator is stuck at its previous input.
+    #[arg(long)]
+    pub stuck_input_from: Option<usize>,
+}
+
+impl FaultArgs {
+    /// The simulator's faults, checked.
+    pub fn faults(&self) -> Result<Faults> {
+        if !self.measurement_noise.is_finite() || self.measurement_noise < 0.0 {
+            bail!(
+                "--measurement-noise {} must be a finite number >= 0",
+                self.measurement_noise
+            );
+        }
+        Ok(Faults {
+            measurement_noise: self.measurement_noise,
+            nan_measurement_at: self.nan_measurement_at,
+            solve_failure_at: self.fail_solve_at,
+            stuck_input_from: self.stuck_input_from,
+        })
+    }
+}
+
+/// Arguments shared by `simulate`, `run` and `campaign`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CommonArgs {
+    /// Model name (see `smpc models`).
+    #[arg(long)]
+    pub model: String,
+    /// Task.
+    #[arg(long, value_enum)]
+    pub task: TaskArg,
+    #[command(flatten)]
+    pub d: DisturbanceArgs,
+    /// Computation budget m in samples.
+    #[arg(long = "delay-steps", default_value_t = 4)]
+    pub delay_steps: usize,
+    #[command(flatten)]
+    pub faults: FaultArgs,
+    /// Horizon N [default: the model's].
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Run length [s] [default: 6 for reach, 4 for track].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Reach target `x,y[,z]` [default for planar models: 2,6].
+    #[arg(long)]
+    pub target: Option<Target>,
+    /// Where OCP 2 linearises the dynamics (smooth controller): along the shifted plan, or
+    /// once at the predicted point (the paper's Eq. 32b).
+    #[arg(long, value_enum, default_value_t = LineariseArg::Plan)]
+    pub linearise: LineariseArg,
+    /// Output directory.
+    #[arg(long)]
+    pub out: std::path::PathBuf,
+}
+
+/// `--linearise`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LineariseArg {
+    /// Along the shifted plan.
+    Plan,
+    /// Once at the predicted point.
+    Point,
+}
+
+impl From<LineariseArg> for Linearise {
+    fn from(a: LineariseArg) -> Self {
+        match a {
+            LineariseArg::Plan => Linearise::Plan,
+            LineariseArg::Point => Linearise::Point,
+        }
+    }
+}
+
+/// `--task`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskArg {
+    /// Reach a point.
+    Reach,
+    /// Eq. 45's path.
+    Track,
+}
+
+/// `--controller`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerArg {
+    /// OCP 1 to convergence, no delay.
+    Ideal,
+    /// OCP 1, its answer m samples late.
+    TimeTriggered,
+    /// Algorithm 2.
+    Smooth,
+}
+
+impl ControllerArg {
+    /// The name used on the command line and in the run files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerArg::Ideal => "ideal",
+            ControllerArg::TimeTriggered => "time-triggered",
+            ControllerArg::Smooth => "smooth",
+        }
+    }
+}
+
+/// `--disturbance`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DisturbanceArg {
+    /// None.
+    None,
+    /// Uniform in the ball.
+    Uniform,
+    /// Bang-bang.
+    WorstCase,
+    /// A sinusoid.
+    Sinusoid,
+}
+
+impl From<DisturbanceArg> for Disturbance {
+    fn from(a: DisturbanceArg) -> Self {
+        match a {
+            DisturbanceArg::None => Disturbance::None,
+            DisturbanceArg::Uniform => Disturbance::Uniform,
+            DisturbanceArg::WorstCase => Disturbance::WorstCase,
+            DisturbanceArg::Sinusoid => Disturbance::Sinusoid,
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! `smpc campaign` and `smpc campaign-merge`: many seeded runs per controller in parallel,
+//! sharded by seed ranges, merged into the same files as an unsharded campaign.
+
+use anyhow::{Context, Result, bail};
+use smooth_mpc_runtime::campaign::{self, Aggregate, CampaignRow, CampaignSpec};
+use smooth_mpc_runtime::controller::smooth::SmoothController;
+use smooth_mpc_runtime::model::DynamicsModel;
+
+use super::args::{CommonArgs, ControllerArg, Shard};
+use super::{prepare, run_controller, sim_plant, warn_guarantee};
+
+/// Arguments of `smpc campaign`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CampaignArgs {
+    #[command(flatten)]
+    pub c: CommonArgs,
+    /// Controllers, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "ideal,time-triggered,smooth"
+    )]
+    pub controllers: Vec<ControllerArg>,
+    /// Runs per controller (seeds --seed .. --seed + runs).
+    #[arg(long)]
+    pub runs: u64,
+    /// Worker threads [default: all cores].
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Run only the i-th of n disjoint seed ranges, `i/n` (1-based).
+    #[arg(long)]
+    pub shard: Option<Shard>,
+}
+
+fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    a: &CampaignArgs,
+) -> Result<()> {
+    use rayon::prelude::*;
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    let faults = a.c.faults.faults()?;
+    if a.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let shard = a.shard.unwrap_or(Shard { index: 1, count: 1 });
+    let mut controllers: Vec<ControllerArg> = Vec::new();
+    for c in &a.controllers {
+        if !controllers.contains(c) {
+            controllers.push(*c);
+        }
+    }
+    let order: Vec<String> = controllers.iter().map(|c| c.name().to_owned()).collect();
+    if controllers.contains(&ControllerArg::Smooth) {
+        // Once for the campaign: what the tube says (the runs are quiet).
+        warn_guarantee(
+            &SmoothController::<M, NX, NU, NPOS>::for_model(p.task, p.smooth)?,
+            p.eta,
+        );
+    }
+    let seeds = campaign::shard_seeds(a.c.d.seed, a.runs, shard.index, shard.count);
+    let jobs: Vec<(ControllerArg, u64)> = controllers
+        .iter()
+        .flat_map(|&c| seeds.clone().map(move |s| (c, s)))
+        .collect();
+    let threads = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("starting the worker threads")?;
+    let interactive =
+        std::io::IsTerminal::is_terminal(&std::io::stderr()) && std::env::var_os("CI").is_none();
+    let bar = if interactive {
+        indicatif::ProgressBar::new(jobs.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = std::time::Instant::now();
+    let results: Vec<Result<CampaignRow>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|&(controller, seed)| {
+                let mut c = a.c.clone();
+                c.d.seed = seed;
+                let mut p = p.clone();
+                p.plant.seed = seed;
+                let mut plant = sim_plant::<M, NX, NU, NPOS>(p.plant);
+                let run = run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false)
+                    .with_context(|| format!("{} seed {seed}", controller.name()))?;
+                bar.inc(1);
+                Ok(CampaignRow::new(
+                    &run.summary,
+                    run.rows.iter().map(|r| r.pos_err).collect(),
+                ))
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let mut rows = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let env = campaign::envelope(&rows, &order);
+    let spec = CampaignSpec {
+        model: M::NAME.to_owned(),
+        task: p.task.name().to_owned(),
+        target: a.c.target.as_ref().map(|t| t.0.clone()),
+        disturbance: format!("{:?}", a.c.d.disturbance).to_lowercase(),
+        eta: p.eta,
+        declared_eta: M::DISTURBANCE_BOUND,
+        delay_steps: p.m(),
+        horizon: p.horizon(),
+        linearise: format!("{:?}", a.c.linearise).to_lowercase(),
+        duration_s: p.duration,
+        runs: a.runs,
+        faults,
+        shard: (shard.count > 1).then(|| format!("{}/{}", shard.index, shard.count)),
+    };
+    let agg = campaign::write(&a.c.out, &mut rows, &env, &order, spec, M::SAMPLE_PERIOD)?;
+    print_campaign(&agg);
+    println!(
+        "{} runs in {wall:.1} s on {threads} threads ({:.1} runs/s); wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
+        rows.len(),
+        rows.len() as f64 / wall,
+        a.c.out.display()
+    );
+    Ok(())
+}
+
+/// The campaign table (Markdown) on stdout.
+fn print_campaign(agg: &Aggregate) {
+    println!(
+        "| controller | runs | J mean | J p50 | J p95 | J max | RMS err mean | RMS err p95 | runs with violation | max viol. x | containment | worst dev/r_m | slack uses | fallbacks | guarantee void |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let na = |c: &campaign::ControllerAggregate, v: String| {
+        // Only the smooth controller predicts a set.
+        if c.predictions > 0 {
+            v
+        } else {
+            "n/a".to_owned()
+        }
+    };
+    for (name, c) in &agg.controllers {
+        println!(
+            "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {} | {:.2e} | {} | {} | {} | {} | {} |",
+            c.runs,
+            c.total_cost.mean,
+            c.total_cost.p50,
+            c.total_cost.p95,
+            c.total_cost.max,
+            c.rms_pos_err.mean,
+            c.rms_pos_err.p95,
+            c.runs_with_violation,
+            c.max_state_violation,
+            na(c, format!("{:.2} %", 100.0 * c.containment_rate)),
+            na(c, format!("{:.3}", c.worst_deviation_ratio)),
+            c.terminal_slack_uses,
+            c.fallbacks,
+            c.guarantee_void_runs
+        );
+    }
+}
+
+/// `smpc campaign`.
+pub fn main(args: &CampaignArgs) -> Result<()> {
+    smooth_mpc_runtime::model(&args.c.model)?;
+    smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), campaign, args)
+        .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))?
+}
+
+/// `smpc campaign-merge SHARDS… --out DIR`.
+pub fn merge(shards: &[std::path::PathBuf], out: &std::path::Path) -> Result<()> {
+    let dirs: Vec<&std::path::Path> = shards.iter().map(|p| p.as_path()).collect();
+    let agg = campaign::merge(&dirs, out)?;
+    print_campaign(&agg);
+    println!("merged {} shards into {}", dirs.len(), out.display());
+    Ok(())
+}

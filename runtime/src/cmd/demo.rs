@@ -1,0 +1,87 @@
+//! `smpc demo`: the paper's two simulations (reach and track × ideal, time-triggered and
+//! smooth on three_link_planar), a table on stdout, every run's files and comparison plots.
+
+use anyhow::Result;
+use smooth_mpc_runtime::models::three_link_planar::Model as Arm;
+use smooth_mpc_runtime::output::plot_info;
+use smooth_mpc_runtime::plot::write_plots;
+
+use super::args::{
+    CommonArgs, ControllerArg, DisturbanceArg, DisturbanceArgs, FaultArgs, LineariseArg, TaskArg,
+};
+use super::simulate::{SimArgs, simulate};
+
+/// `smpc demo --out DIR`.
+pub fn main(out: &std::path::Path) -> Result<()> {
+    let mut rows = Vec::new();
+    let mut plots = Vec::new();
+    for task in [TaskArg::Reach, TaskArg::Track] {
+        let task_name = format!("{task:?}").to_lowercase();
+        let mut curves = Vec::new();
+        for controller in [
+            ControllerArg::Ideal,
+            ControllerArg::TimeTriggered,
+            ControllerArg::Smooth,
+        ] {
+            let args = SimArgs {
+                controller,
+                c: CommonArgs {
+                    model: "three_link_planar".to_owned(),
+                    task,
+                    d: DisturbanceArgs {
+                        seed: 0,
+                        disturbance: DisturbanceArg::None,
+                        eta: None,
+                    },
+                    faults: FaultArgs::default(),
+                    delay_steps: 4,
+                    horizon: None,
+                    duration: None,
+                    target: None,
+                    linearise: LineariseArg::Plan,
+                    out: out.join(&task_name).join(controller.name()),
+                },
+            };
+            let (summary, curve) = simulate::<Arm, 5, 3, 2>(&args)?;
+            rows.push(summary);
+            curves.push(curve);
+        }
+        let info = plot_info::<Arm, 5, 3, 2>(&format!("three_link_planar {task_name}"));
+        plots.extend(write_plots(&out.join(&task_name), &info, &curves)?);
+    }
+    println!(
+        "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        let tt = rows
+            .iter()
+            .find(|t| t.task == r.task && t.controller == "time-triggered")
+            .map_or(f64::NAN, |t| t.solve_time_s.median);
+        println!(
+            "| {} | {} | {:.2e} | {:.4} | {:.4} | {:.1e} | {:.1e} | {} | {:.2} ms | {:.2} ms | {:.3} |",
+            r.task,
+            r.controller,
+            r.final_pos_err,
+            r.rms_pos_err,
+            r.total_cost,
+            r.max_state_violation,
+            r.max_input_violation,
+            r.solves,
+            1e3 * r.solve_time_s.median,
+            1e3 * r.solve_time_s.p99,
+            r.solve_time_s.median / tt
+        );
+    }
+    println!(
+        "runs written under {}; plots comparing the controllers:",
+        out.display()
+    );
+    for p in plots
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+    {
+        println!("  {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,244 @@
+//! The commands of `smpc`, one file each, and what `simulate`, `run` and `campaign` share:
+//! [`prepare`] (the checked task, budget and settings, built by the library's
+//! `for_model` / `validate`) and [`run_controller`] (one simulated run of a controller).
+
+pub mod args;
+pub mod campaign;
+pub mod check;
+pub mod demo;
+pub mod models;
+pub mod plant_sim;
+pub mod run;
+pub mod simulate;
+
+use anyhow::{Result, bail};
+use nalgebra::SVector;
+use smooth_mpc_runtime::controller::ideal::IdealController;
+use smooth_mpc_runtime::controller::smooth::{MAX_TIGHTENING, SmoothController, SmoothSettings};
+use smooth_mpc_runtime::controller::time_triggered::TimeTriggeredController;
+use smooth_mpc_runtime::model::DynamicsModel;
+use smooth_mpc_runtime::plant::{Plant, PlantSettings};
+use smooth_mpc_runtime::settings::{IdealSettings, SettingsError, TimeTriggeredSettings};
+use smooth_mpc_runtime::sim::{Run, simulate_with};
+use smooth_mpc_runtime::task::Task;
+
+use args::{CommonArgs, ControllerArg, DisturbanceArgs, TaskArg};
+
+/// A library settings error in the words of the command line (its flags).
+pub fn flag_error(e: SettingsError) -> anyhow::Error {
+    let flag = |field: &str| match field {
+        "m" | "delay" => "--delay-steps".to_owned(),
+        "eta" => "--eta".to_owned(),
+        f => format!("--{}", f.replace('_', "-")),
+    };
+    match e {
+        SettingsError::HorizonBelowBudget { horizon, m } => anyhow::anyhow!(
+            "--horizon {horizon} is shorter than --delay-steps {m}: the plan must cover the samples it is applied for"
+        ),
+        SettingsError::Invalid {
+            field,
+            value,
+            requirement,
+        } => anyhow::anyhow!("{} {value} {requirement}", flag(field)),
+        e => anyhow::Error::from(e),
+    }
+}
+
+impl DisturbanceArgs {
+    /// The plant settings of model `M` ([`PlantSettings::for_model`]), η checked.
+    pub fn plant<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        &self,
+    ) -> Result<PlantSettings> {
+        let eta = self.eta.unwrap_or(M::DISTURBANCE_BOUND);
+        let s =
+            PlantSettings::for_model::<M, NX, NU, NPOS>(self.disturbance.into(), eta, self.seed);
+        s.validate().map_err(flag_error)?;
+        Ok(s)
+    }
+}
+
+/// What `simulate`, `run` and `campaign` share: the checked task and the settings of
+/// every controller, each validated by the library.
+#[derive(Clone)]
+pub struct Prepared<const NPOS: usize> {
+    /// The task.
+    pub task: Task<NPOS>,
+    /// Run length [s].
+    pub duration: f64,
+    /// The plant's disturbance bound η.
+    pub eta: f64,
+    /// The simulated plant.
+    pub plant: PlantSettings,
+    /// The smooth controller (its tube for the model's declared η).
+    pub smooth: SmoothSettings,
+    /// The ideal controller.
+    pub ideal: IdealSettings,
+    /// The time-triggered controller.
+    pub time_triggered: TimeTriggeredSettings,
+}
+
+impl<const NPOS: usize> Prepared<NPOS> {
+    /// The computation budget m.
+    pub fn m(&self) -> usize {
+        self.smooth.m
+    }
+
+    /// The horizon N.
+    pub fn horizon(&self) -> usize {
+        self.smooth.horizon
+    }
+}
+
+/// Checks the shared arguments against model `M` and builds every controller's settings.
+pub fn prepare<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    c: &CommonArgs,
+) -> Result<Prepared<NPOS>> {
+    let mut smooth = SmoothSettings::for_model::<M, NX, NU, NPOS>();
+    smooth.m = c.delay_steps;
+    smooth.horizon = c.horizon.unwrap_or(M::N_HORIZON);
+    // The tube is designed for the model's declared bound; a plant disturbed beyond it
+    // voids the guarantee (the run says so).
+    smooth.linearise = c.linearise.into();
+    smooth.validate().map_err(flag_error)?;
+    let ideal = IdealSettings {
+        horizon: smooth.horizon,
+        ocp1: smooth.ocp1,
+    };
+    let time_triggered = TimeTriggeredSettings {
+        horizon: smooth.horizon,
+        delay: smooth.m,
+        ocp1: smooth.ocp1,
+    };
+    let plant = c.d.plant::<M, NX, NU, NPOS>()?;
+    let task = match c.task {
+        TaskArg::Track => {
+            Task::track_checked::<M, NX, NU>().map_err(|e| anyhow::anyhow!("--{e}"))?
+        }
+        TaskArg::Reach => {
+            let target: SVector<f64, NPOS> = match &c.target {
+                Some(t) if t.0.len() == NPOS => SVector::from_fn(|i, _| t.0[i]),
+                Some(t) => bail!(
+                    "--target {:?}: expected {NPOS} finite comma-separated numbers for model `{}`",
+                    t.0,
+                    M::NAME
+                ),
+                None if NPOS == 2 => SVector::from_fn(|i, _| [2.0, 6.0][i]),
+                None => bail!("--task reach on model `{}` needs --target x,y,z", M::NAME),
+            };
+            Task::reach_checked::<M, NX, NU>(target).map_err(|e| anyhow::anyhow!("--{e}"))?
+        }
+    };
+    let duration = c.duration.unwrap_or(task.default_duration());
+    if !duration.is_finite() || duration <= 0.0 {
+        bail!("--duration {duration} must be a positive number of seconds");
+    }
+    Ok(Prepared {
+        task,
+        duration,
+        eta: plant.eta,
+        plant,
+        smooth,
+        ideal,
+        time_triggered,
+    })
+}
+
+/// Warns on stderr when the smooth controller's robust guarantee is void for the run: the
+/// plant's η above the declared one, or a tube that does not fit / Theorem 1 failing.
+pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    s: &SmoothController<M, NX, NU, NPOS>,
+    plant_eta: f64,
+) where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    use smooth_mpc_runtime::controller::Controller as _;
+    let Some(g) = s.guarantee() else { return };
+    if plant_eta > g.eta {
+        eprintln!(
+            "warning: {} smooth: the plant's disturbance bound {plant_eta} exceeds the declared {} the tube is designed for: the robust guarantee is VOID; the run goes on",
+            M::NAME,
+            g.eta
+        );
+    } else if !g.holds {
+        let t = s.tube();
+        eprintln!(
+            "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
+            M::NAME,
+            g.eta,
+            if !g.theorem1_holds {
+                "Theorem 1's condition (34) or A+BK stability fails".to_owned()
+            } else {
+                format!(
+                    "the tube wants {:.2} of an input range and {:.2} of a joint range; tightening is capped at {}",
+                    t.input_fraction, t.state_fraction, MAX_TIGHTENING
+                )
+            },
+            M::NAME
+        );
+    }
+}
+
+/// One simulated run of `controller` for the prepared task, faults included; the smooth
+/// controller's guarantee says when the plant's η exceeds the declared one.
+pub fn run_controller<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    controller: ControllerArg,
+    c: &CommonArgs,
+    p: &Prepared<NPOS>,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    warn: bool,
+) -> Result<Run<NX, NU, NPOS>> {
+    let (task, duration, seed) = (p.task, p.duration, c.d.seed);
+    let faults = c.faults.faults()?;
+    let mut run = match controller {
+        ControllerArg::Ideal => {
+            let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task, p.ideal)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+        ControllerArg::TimeTriggered => {
+            let mut c =
+                TimeTriggeredController::<M, NX, NU, NPOS>::for_model(task, p.time_triggered)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+        ControllerArg::Smooth => {
+            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(task, p.smooth)?;
+            if warn {
+                warn_guarantee(&c, p.eta);
+            }
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+    };
+    if let Some(g) = run.summary.guarantee.as_mut()
+        && p.eta > g.eta
+    {
+        g.disturbance_exceeds_design = true;
+        g.holds = false;
+    }
+    Ok(run)
+}
+
+/// The simulated plant of model `M` at its initial state.
+pub fn sim_plant<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    settings: PlantSettings,
+) -> Plant<M, NX, NU, NPOS> {
+    Plant::new(SVector::from(M::INITIAL_STATE), settings)
+}

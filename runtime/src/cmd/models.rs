@@ -1,0 +1,21 @@
+//! `smpc models`: the built-in models with their dims.
+
+/// `smpc models`.
+pub fn main() {
+    println!(
+        "{:<20} {:>3} {:>3} {:>4} {:>3} {:>7}  description",
+        "model", "nx", "nu", "npos", "N", "delta"
+    );
+    for m in smooth_mpc_runtime::models::MODELS {
+        println!(
+            "{:<20} {:>3} {:>3} {:>4} {:>3} {:>7}  {}",
+            m.name,
+            m.nx,
+            m.nu,
+            m.npos,
+            m.horizon,
+            m.sample_period,
+            m.description.split(':').next().unwrap_or_default()
+        );
+    }
+}

@@ -1,0 +1,62 @@
+//! `smpc plant-sim`: the model simulated behind a UDP socket, playing the robot for
+//! `smpc run --plant udp://ADDR`.
+
+use anyhow::{Context, Result, bail};
+use smooth_mpc_runtime::model::DynamicsModel;
+use smooth_mpc_runtime::udp::ServeSettings;
+
+use super::args::DisturbanceArgs;
+
+/// Arguments of `smpc plant-sim`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PlantSimArgs {
+    /// Model name (see `smpc models`).
+    #[arg(long)]
+    pub model: String,
+    /// Address to listen on (port 0: any free port; the address is printed).
+    #[arg(long)]
+    pub listen: String,
+    /// Fault injection: probability of dropping each datagram, either way.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    #[command(flatten)]
+    pub d: DisturbanceArgs,
+    /// Exit after this many seconds without a packet.
+    #[arg(long, default_value_t = 30.0)]
+    pub idle: f64,
+}
+
+fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    a: &PlantSimArgs,
+) -> Result<()> {
+    if !(0.0..1.0).contains(&a.loss) {
+        bail!("--loss {} must be a probability in [0, 1)", a.loss);
+    }
+    let plant = a.d.plant::<M, NX, NU, NPOS>()?;
+    if !a.idle.is_finite() || a.idle <= 0.0 {
+        bail!("--idle {} must be a positive number of seconds", a.idle);
+    }
+    let socket = std::net::UdpSocket::bind(&a.listen)
+        .with_context(|| format!("--listen {}: cannot bind", a.listen))?;
+    println!("listening on {}", socket.local_addr()?);
+    std::io::Write::flush(&mut std::io::stdout())?;
+    let settings = ServeSettings {
+        plant,
+        loss: a.loss,
+        loss_seed: a.d.seed ^ 0x5eed,
+        idle: std::time::Duration::from_secs_f64(a.idle),
+    };
+    let stats = smooth_mpc_runtime::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
+    println!(
+        "plant-sim: {} datagrams received, {} dropped (loss injection), {} malformed, {} samples simulated",
+        stats.received, stats.dropped, stats.malformed, stats.samples
+    );
+    Ok(())
+}
+
+/// `smpc plant-sim`.
+pub fn main(args: &PlantSimArgs) -> Result<()> {
+    smooth_mpc_runtime::model(&args.model)?;
+    smooth_mpc_runtime::models::dispatch_model!(args.model.as_str(), serve, args)
+        .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))?
+}

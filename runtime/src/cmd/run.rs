@@ -1,0 +1,187 @@
+//! `smpc run`: the smooth controller on the wall clock (OCP 2 on its own thread) against
+//! the simulator or a UDP plant; the files of `simulate` plus `latency.csv` and a histogram.
+
+use anyhow::{Context, Result, bail};
+use smooth_mpc_runtime::controller::smooth::SmoothController;
+use smooth_mpc_runtime::model::DynamicsModel;
+use smooth_mpc_runtime::output::write_run;
+use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
+use smooth_mpc_runtime::sim::{Faults, Summary};
+use smooth_mpc_runtime::udp::UdpPlant;
+
+use super::args::{CommonArgs, PlantAddr};
+use super::{prepare, sim_plant, warn_guarantee};
+
+/// Arguments of `smpc run`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub c: CommonArgs,
+    /// Sample period δ [s] in model time [default and only value: the model's, which is
+    /// generated into it].
+    #[arg(long)]
+    pub period: Option<f64>,
+    /// Model time per wall time: 10 runs a 0.1 s loop every 10 ms.
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// `sim` (the simulator, stepped in real time) or `udp://HOST:PORT` (`smpc plant-sim`
+    /// or a robot driver speaking the protocol of `runtime/src/udp.rs`).
+    #[arg(long, default_value = "sim")]
+    pub plant: PlantAddr,
+    /// Run length in samples [default: --duration / δ].
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Consecutive deadline misses that enter safe mode.
+    #[arg(long, default_value_t = 3)]
+    pub max_misses: usize,
+    /// Fault injection: delay every --inject-every-th solve by this many milliseconds.
+    #[arg(long)]
+    pub inject_solve_delay: Option<f64>,
+    /// Which solves --inject-solve-delay hits (every N-th).
+    #[arg(long, default_value_t = 5)]
+    pub inject_every: usize,
+    /// UDP: wait this long for a state before counting it lost [ms; default: 30 % of the
+    /// wall period].
+    #[arg(long)]
+    pub udp_timeout_ms: Option<f64>,
+}
+
+fn run<
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &RunArgs,
+) -> Result<Summary> {
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    if a.c.faults.faults()? != Faults::default() {
+        bail!(
+            "--measurement-noise, --nan-measurement-at, --fail-solve-at and --stuck-input-from are simulation faults (simulate, campaign); `run` injects --inject-solve-delay and the UDP plant's --loss"
+        );
+    }
+    if let Some(period) = a.period
+        && (period - M::SAMPLE_PERIOD).abs() > 1e-12
+    {
+        bail!(
+            "--period {period}: model `{}` is generated for delta = {} s (change `sample_period` in its model.yaml and run `cargo xtask codegen {}`); use --time-scale to run faster than real time",
+            M::NAME,
+            M::SAMPLE_PERIOD,
+            M::NAME
+        );
+    }
+    if !a.time_scale.is_finite() || a.time_scale <= 0.0 {
+        bail!("--time-scale {} must be a positive number", a.time_scale);
+    }
+    let wall = M::SAMPLE_PERIOD / a.time_scale;
+    if wall < 1e-5 {
+        bail!(
+            "--time-scale {} asks for a {wall:e} s period; the loop needs at least 10 µs",
+            a.time_scale
+        );
+    }
+    let samples = match a.samples {
+        Some(0) => bail!("--samples must be at least 1"),
+        Some(n) => n,
+        None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
+    };
+    let solve_delay = match a.inject_solve_delay {
+        None => None,
+        Some(ms) if ms.is_finite() && ms >= 0.0 && a.inject_every > 0 => Some(SolveDelay {
+            delay: std::time::Duration::from_secs_f64(ms * 1e-3),
+            every: a.inject_every,
+        }),
+        Some(ms) => bail!(
+            "--inject-solve-delay {ms} must be a number of milliseconds >= 0 and --inject-every >= 1"
+        ),
+    };
+    let settings = SchedulerSettings {
+        time_scale: a.time_scale,
+        max_misses: a.max_misses.max(1),
+        solve_delay,
+    };
+    let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task, p.smooth)?;
+    warn_guarantee(&smooth, p.eta);
+    let (run, timing) = match a.plant {
+        PlantAddr::Sim => {
+            let mut plant = SimPlant {
+                plant: sim_plant::<M, NX, NU, NPOS>(p.plant),
+            };
+            scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)?
+        }
+        PlantAddr::Udp(addr) => {
+            let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
+            if !timeout.is_finite() || timeout <= 0.0 {
+                bail!("--udp-timeout-ms must be a positive number");
+            }
+            let mut plant =
+                UdpPlant::<NX, NU>::connect(addr, std::time::Duration::from_secs_f64(timeout))?;
+            let out = scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings);
+            plant.close();
+            out?
+        }
+    };
+    write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
+    write_timing(&a.c.out, &timing)?;
+    Ok(run.summary)
+}
+
+/// `latency.csv` (one row per sample; the solve slack where a plan was taken over) and the
+/// latency histogram `latency.png/.svg`.
+fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut csv = String::from("k,latency_s,solve_slack_s\n");
+    let mut slack = timing.solve_slack.iter().peekable();
+    for (k, l) in timing.latency.iter().enumerate() {
+        let _ = write!(csv, "{k},{l},");
+        if let Some((_, s)) = slack.next_if(|(due, _)| *due == k) {
+            let _ = write!(csv, "{s}");
+        }
+        csv.push('\n');
+    }
+    smooth_mpc_runtime::output::write_aside(&dir.join("latency.csv"), &csv)
+        .with_context(|| format!("writing {}", dir.join("latency.csv").display()))?;
+    let us: Vec<f64> = timing.latency.iter().map(|l| l * 1e6).collect();
+    smooth_mpc_runtime::plot::write_histogram(
+        dir,
+        "latency",
+        "sample -> input applied",
+        "latency [µs]",
+        &us,
+    )?;
+    Ok(())
+}
+
+/// `smpc run`.
+pub fn main(args: &RunArgs) -> Result<()> {
+    smooth_mpc_runtime::model(&args.c.model)?;
+    let s = smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), run, args)
+        .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
+    if let Some(rt) = &s.realtime {
+        println!(
+            "{} {} smooth in real time ({:.3} ms period): J {:.4}, max violation state {:.2e} input {:.2e}; {} deadline misses ({} injected delays), safe mode {}+{} samples, {} states lost; latency p50 {:.1} µs p99 {:.1} µs max {:.1} µs; solve p50 {:.3} ms p99 {:.3} ms max {:.3} ms",
+            s.model,
+            s.task,
+            1e3 * rt.period_s,
+            s.total_cost,
+            s.max_state_violation,
+            s.max_input_violation,
+            rt.deadline_misses,
+            rt.injected_delays,
+            rt.safe_mode_samples[0],
+            rt.safe_mode_samples[1],
+            rt.state_losses,
+            1e6 * rt.latency_s.median,
+            1e6 * rt.latency_s.p99,
+            1e6 * rt.latency_s.max,
+            1e3 * rt.solve_s.median,
+            1e3 * rt.solve_s.p99,
+            1e3 * rt.solve_s.max
+        );
+    }
+    println!(
+        "wrote {}/trajectory.csv, summary.json, latency.csv and the plots",
+        args.c.out.display()
+    );
+    Ok(())
+}
