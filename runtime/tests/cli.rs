@@ -186,6 +186,57 @@ fn the_ideal_controller_has_no_guarantee_entry() {
     assert!(!String::from_utf8_lossy(&o.stderr).contains("VOID"));
 }
 
+/// FNV-1a 64 of `data`, as `runtime/tests/golden/make_demo_golden.py` computes it.
+fn fnv1a64(data: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in data {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The demo's figures are bit-identical to the reference run recorded in
+/// `runtime/tests/golden/demo.json` (made by `make_demo_golden.py` from the demo before the
+/// library was split out of the application): every summary field but the wall-clock
+/// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
+/// `solve_time_s` column).
+fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
+    let golden: serde_json::Value =
+        serde_json::from_str(include_str!("golden/demo.json")).expect("golden");
+    let want = &golden[key];
+    let mut have: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary"))
+            .expect("json");
+    have.as_object_mut().expect("object").remove("solve_time_s");
+    assert_eq!(
+        &have, &want["summary"],
+        "{key}: summary.json differs from the reference"
+    );
+    let csv = std::fs::read_to_string(run.join("trajectory.csv")).expect("trajectory");
+    let rows: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+    let drop = rows[0]
+        .iter()
+        .position(|c| *c == "solve_time_s")
+        .expect("solve_time_s column");
+    let mut stripped = String::new();
+    for r in &rows {
+        let kept: Vec<&str> = r
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != drop)
+            .map(|(_, c)| *c)
+            .collect();
+        stripped.push_str(&kept.join(","));
+        stripped.push('\n');
+    }
+    assert_eq!(
+        fnv1a64(stripped.as_bytes()),
+        want["trajectory_fnv1a64"].as_str().expect("hash"),
+        "{key}: trajectory.csv differs from the reference"
+    );
+}
+
 #[test]
 fn demo_prints_the_table_and_writes_comparison_plots() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -203,6 +254,7 @@ fn demo_prints_the_table_and_writes_comparison_plots() {
             let run = out.join(task).join(c);
             assert!(run.join("summary.json").is_file(), "{}", run.display());
             assert_plots(&run);
+            assert_matches_the_reference(&run, &format!("{task}/{c}"));
         }
         assert_plots(&out.join(task));
         // The comparison plots carry one curve per controller (and the reference).

@@ -1,0 +1,565 @@
+//! Structure-exploiting interior-point solver of OCP 2 (Eq. 31–32): Mehrotra
+//! predictor–corrector, each Newton step one backward Riccati recursion over the stages.
+//!
+//! It solves the problem of [`crate::qp`]'s layout contract for `initial = equality` and
+//! `input = nominal` (what the smooth controller and OCP 1's SQP use):
+//!
+//! ```text
+//! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖v_k‖²_R + ‖x_N − x^T‖²_P + w σ
+//! s.t. x₀ = x̂,  x_{k+1} = A_k x_k + B_k v_k + c_k,
+//!      x̲_k ≤ x_k ≤ x̄_k (bounded states, k ≥ 1),  u̲_k ≤ v_k ≤ ū_k (bounded inputs),
+//!      ‖L(x_N − x^T)‖ ≤ ε + σ,  σ ≥ 0          (terminal cone and its slack)
+//! ```
+//!
+//! Inequalities are `Gz + s = b`, `s ∈ K`, with multipliers `λ ∈ K`; the box and σ rows
+//! are the nonnegative orthant, the terminal row a second-order cone with Nesterov–Todd
+//! scaling W (`W λ = W⁻¹ s = λ̃`). Eliminating `Δs`, `Δλ` leaves a stage-wise QP in
+//! `Δz` whose Hessian is the cost's plus `GᵀW⁻²G` — diagonal on the boxes, one dense
+//! (nx + 1)² block on (x_N, σ) — and the dynamics as equalities: one Riccati recursion
+//! (N Cholesky factorisations of nu × nu) solves it exactly, instead of a sparse LDLᵀ of
+//! the whole KKT matrix.
+//!
+//! The states of every iterate are the rollout of its inputs (x₀ = x̂, then the dynamics),
+//! so the equalities hold exactly and the recursion needs no P_k beyond the next stage.
+//! A solve stops on the largest single complementarity product (HPIPM's rule,
+//! [`GapMeasure::Largest`]), which asks the same of every stage at any horizon, so the
+//! iteration count does not grow with N; the fraction of a step to the boundary moves to 1
+//! as the affine step succeeds; and a direction whose u/σ stationarity rows are left
+//! inexact by the conditioning of an active terminal cone and slack (W⁻² spans ~1/μ) is
+//! refined on the same factors ([`RiccatiSolver::solve`] to the full tolerances there).
+//!
+//! Files by concept: [`boxes`] (the box rows' slacks, multipliers and residuals),
+//! [`cone`] (the terminal second-order cone and its Nesterov–Todd scaling), [`newton`]
+//! (residuals, targets, the Riccati factorisation, the direction, its refinement and the
+//! step); this file holds the settings, the solver's state grouped by lifetime
+//! (iterate, factors, best iterate) and the predictor–corrector loop.
+//!
+//! Everything is preallocated in [`RiccatiSolver::new`]; a solve
+//! allocates nothing and never panics (non-finite data or a non-positive pivot is a
+//! [`RiccatiStatus::NumericalError`]). The steps of an iteration are `#[inline(never)]`,
+//! so that a profile (`cargo xtask bench-peers`) names them; each is a pass over all
+//! stages, so the call costs nothing measurable.
+
+#![allow(non_snake_case)]
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::qp::{Ocp2Data, Ocp2Structure};
+
+mod boxes;
+mod cone;
+mod newton;
+
+use boxes::Bounds;
+use cone::{NtScaling, Soc};
+use newton::{Direction, Rhs};
+
+/// Relative residual and gap that an iterate must reach to be returned as
+/// [`RiccatiStatus::AlmostSolved`] (Clarabel's reduced tolerance).
+pub const REDUCED_TOLERANCE: f64 = 5e-5;
+
+/// Iterative refinement of a direction stops once its Newton residual is below this,
+/// relative to 1 + the cost gradient's magnitude (a tenth of the default `tol_feas`).
+const REFINE_BELOW: f64 = 1e-9;
+
+/// At most this many refinement solves per direction.
+const MAX_REFINEMENTS: usize = 2;
+
+/// Settings of [`RiccatiSolver`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RiccatiSettings {
+    /// Iteration limit.
+    pub max_iter: u32,
+    /// Feasibility tolerance: primal residuals relative to 1 + the data's magnitude, dual
+    /// ones to 1 + the cost gradient's.
+    pub tol_feas: f64,
+    /// Absolute tolerance on the complementarity gap sᵀλ.
+    pub tol_gap_abs: f64,
+    /// Relative tolerance on sᵀλ / |objective|.
+    pub tol_gap_rel: f64,
+    /// Fraction of the distance to the cone boundary a step may take while far from
+    /// convergence; it moves towards 1 (at most 1 − (1 − it)/100) as the affine step's
+    /// predicted gap μ_aff/μ falls.
+    pub step_fraction: f64,
+    /// What the gap tolerances measure.
+    pub gap_measure: GapMeasure,
+}
+
+/// The complementarity measure that [`RiccatiSettings::tol_gap_abs`] and
+/// [`RiccatiSettings::tol_gap_rel`] bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapMeasure {
+    /// The largest product of one row, s_iλ_i (the terminal cone's sᵀλ as one row): the
+    /// ∞-norm of the complementarity residual that HPIPM (acados' Riccati interior-point
+    /// solver) stops on. It asks the same accuracy of every stage whatever the horizon, so
+    /// the iteration count does not grow with N.
+    Largest,
+    /// The whole sᵀλ (Clarabel's and ECOS's measure), a bound on the objective's
+    /// suboptimality. It is a sum over the ≈ 2(nx + nu)N rows, so the same tolerance asks a
+    /// per-row accuracy that shrinks like 1/N: more iterations at long horizons.
+    Total,
+}
+
+impl Default for RiccatiSettings {
+    /// Clarabel's default tolerances (1e-8) on HPIPM's per-row gap
+    /// ([`GapMeasure::Largest`]), 50 iterations, steps of 0.99.
+    fn default() -> Self {
+        RiccatiSettings {
+            max_iter: 50,
+            tol_feas: 1e-8,
+            tol_gap_abs: 1e-8,
+            tol_gap_rel: 1e-8,
+            step_fraction: 0.99,
+            gap_measure: GapMeasure::Largest,
+        }
+    }
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RiccatiStatus {
+    /// Converged to the tolerances.
+    Solved,
+    /// Stopped by rounding before the tolerances, at an iterate within
+    /// [`REDUCED_TOLERANCE`] (which is the one returned).
+    AlmostSolved,
+    /// The iteration limit was reached first (e.g. an infeasible problem).
+    MaxIterations,
+    /// Non-finite data or iterate, or a Riccati pivot that is not positive.
+    NumericalError,
+}
+
+impl RiccatiStatus {
+    /// Solved or almost solved: the plan is usable.
+    pub fn solved(self) -> bool {
+        matches!(self, RiccatiStatus::Solved | RiccatiStatus::AlmostSolved)
+    }
+}
+
+/// Errors building the solver.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RiccatiError {
+    /// Only `initial = equality`, `input = nominal` layouts are supported.
+    #[error("the Riccati solver needs `initial = equality` and `input = nominal`")]
+    Structure,
+    /// The structure's dims are not (NX, NU) or a bound index is out of range.
+    #[error("structure dims ({nx}, {nu}) or its bound indices do not fit ({NX}, {NU})", NX = .expected.0, NU = .expected.1)]
+    Dims {
+        /// Structure's nx.
+        nx: usize,
+        /// Structure's nu.
+        nu: usize,
+        /// The solver's (NX, NU).
+        expected: (usize, usize),
+    },
+    /// A horizon of 0.
+    #[error("the horizon must be at least 1")]
+    Horizon,
+}
+
+/// The primal–dual iterate, stepped as a unit: states, inputs, dynamics multipliers, the
+/// terminal slack σ, and the slacks and multipliers of the boxes, of σ ≥ 0 and of the
+/// terminal cone.
+struct Iterate<const NX: usize, const NU: usize> {
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    nu: Vec<SVector<f64, NX>>,
+    sigma: f64,
+    xb: Vec<Bounds<NX>>,
+    ub: Vec<Bounds<NU>>,
+    s_sig: f64,
+    l_sig: f64,
+    sc: Soc<NX>,
+    lc: Soc<NX>,
+}
+
+/// The factors of one Newton step's Riccati recursion (`factor` writes, `direction`
+/// reads): feedback gains, Cholesky factors of H_uu, the terminal (x_N, σ) block's
+/// reduced terms and the cone's Nesterov–Todd scaling.
+struct Factors<const NX: usize, const NU: usize> {
+    g_sig: f64,
+    k: Vec<SMatrix<f64, NU, NX>>,
+    kff: Vec<SVector<f64, NU>>,
+    /// Cholesky factor of each stage's H_uu.
+    huu_l: Vec<SMatrix<f64, NU, NU>>,
+    t_xs: SVector<f64, NX>,
+    t_ss: f64,
+    w: NtScaling<NX>,
+}
+
+/// The best iterate within the reduced tolerances, returned as `AlmostSolved`.
+struct Best<const NX: usize, const NU: usize> {
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    sigma: f64,
+    cost: f64,
+}
+
+/// The solver: structure, preallocated iterate, directions and Riccati factors.
+pub struct RiccatiSolver<const NX: usize, const NU: usize> {
+    n: usize,
+    settings: RiccatiSettings,
+    /// 1 for bounded components, 0 otherwise.
+    xmask: SVector<f64, NX>,
+    umask: SVector<f64, NU>,
+    terminal: bool,
+    slack: bool,
+    m_deg: f64,
+    it: Iterate<NX, NU>,
+    /// The direction (the affine one is kept for the corrector's targets).
+    dir: Direction<NX, NU>,
+    /// The Newton system's right-hand side: the iterate's residuals and targets.
+    rhs: Rhs<NX, NU>,
+    /// The right-hand side of an iterative-refinement solve: what the computed direction
+    /// leaves of the stationarity rows the Riccati recursion solves (u and σ), else 0.
+    refine: Rhs<NX, NU>,
+    /// The direction being refined while its correction is solved for.
+    alt: Direction<NX, NU>,
+    /// λ̃ ⧵ (−r_c) of the terminal cone for the current targets (`direction`, `recover`).
+    dd_soc: Soc<NX>,
+    fac: Factors<NX, NU>,
+    best: Best<NX, NU>,
+    iterations: u32,
+    cost: f64,
+}
+
+impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
+    /// A solver for `s` (`initial = equality`, `input = nominal`); all memory is
+    /// allocated here.
+    ///
+    /// # Errors
+    /// [`RiccatiError`] for another structure, dims or horizon 0.
+    pub fn new(s: &Ocp2Structure, settings: RiccatiSettings) -> Result<Self, RiccatiError> {
+        if s.initial_cone || s.feedback {
+            return Err(RiccatiError::Structure);
+        }
+        if s.nx != NX
+            || s.nu != NU
+            || s.state_bounds.iter().any(|&i| i >= NX)
+            || s.input_bounds.iter().any(|&i| i >= NU)
+        {
+            return Err(RiccatiError::Dims {
+                nx: s.nx,
+                nu: s.nu,
+                expected: (NX, NU),
+            });
+        }
+        let n = s.n;
+        if n == 0 {
+            return Err(RiccatiError::Horizon);
+        }
+        let xmask: SVector<f64, NX> =
+            SVector::from_fn(|i, _| f64::from(u8::from(s.state_bounds.contains(&i))));
+        let umask: SVector<f64, NU> =
+            SVector::from_fn(|i, _| f64::from(u8::from(s.input_bounds.contains(&i))));
+        let slack = s.terminal && s.terminal_slack;
+        let m_deg = 2.0 * (n as f64 * xmask.sum() + n as f64 * umask.sum())
+            + f64::from(u8::from(slack))
+            + f64::from(u8::from(s.terminal));
+        Ok(RiccatiSolver {
+            n,
+            settings,
+            xmask,
+            umask,
+            terminal: s.terminal,
+            slack,
+            m_deg: m_deg.max(1.0),
+            it: Iterate {
+                x: vec![SVector::zeros(); n + 1],
+                u: vec![SVector::zeros(); n],
+                nu: vec![SVector::zeros(); n],
+                sigma: 0.0,
+                xb: vec![Bounds::zeros(); n + 1],
+                ub: vec![Bounds::zeros(); n],
+                s_sig: 1.0,
+                l_sig: 1.0,
+                sc: Soc::e(),
+                lc: Soc::e(),
+            },
+            dir: Direction::zeros(n),
+            rhs: Rhs::zeros(n),
+            refine: Rhs::zeros(n),
+            alt: Direction::zeros(n),
+            dd_soc: Soc::zeros(),
+            fac: Factors {
+                g_sig: 0.0,
+                k: vec![SMatrix::zeros(); n],
+                kff: vec![SVector::zeros(); n],
+                huu_l: vec![SMatrix::identity(); n],
+                t_xs: SVector::zeros(),
+                t_ss: 0.0,
+                w: NtScaling {
+                    eta: 1.0,
+                    w0: 1.0,
+                    w1: SVector::zeros(),
+                },
+            },
+            best: Best {
+                x: vec![SVector::zeros(); n + 1],
+                u: vec![SVector::zeros(); n],
+                sigma: 0.0,
+                cost: f64::NAN,
+            },
+            iterations: 0,
+            cost: f64::NAN,
+        })
+    }
+
+    /// Replaces the settings.
+    pub fn set_settings(&mut self, settings: RiccatiSettings) {
+        self.settings = settings;
+    }
+
+    /// Planned states x₀..x_N of the last solve.
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.it.x
+    }
+
+    /// Planned inputs v₀..v_{N−1} of the last solve.
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.it.u
+    }
+
+    /// Terminal slack σ of the last solve (0 without one).
+    pub fn slack(&self) -> f64 {
+        if self.slack { self.it.sigma } else { 0.0 }
+    }
+
+    /// Bytes of the solver's per-stage buffers (iterate, directions, right-hand sides,
+    /// Riccati factors, best iterate): what a solve works through besides the data.
+    pub fn workspace_bytes(&self) -> usize {
+        self.rhs.bytes()
+            + self.refine.bytes()
+            + self.dir.bytes()
+            + self.alt.bytes()
+            + bytes(&self.it.x)
+            + bytes(&self.it.u)
+            + bytes(&self.it.nu)
+            + bytes(&self.it.xb)
+            + bytes(&self.it.ub)
+            + bytes(&self.fac.k)
+            + bytes(&self.fac.kff)
+            + bytes(&self.fac.huu_l)
+            + bytes(&self.best.x)
+            + bytes(&self.best.u)
+    }
+
+    /// Iterations of the last solve.
+    pub fn iterations(&self) -> u32 {
+        self.iterations
+    }
+
+    /// The objective J (the cost above, constants included) at the last iterate.
+    pub fn cost(&self) -> f64 {
+        self.cost
+    }
+
+    /// Dynamics multipliers ν_k of x_{k+1} = A_k x_k + B_k v_k + c_k, k = 0..N−1.
+    pub fn dynamics_multipliers(&self) -> &[SVector<f64, NX>] {
+        &self.it.nu
+    }
+
+    fn objective(&self, d: &Ocp2Data<NX, NU>) -> f64 {
+        let mut j = 0.0;
+        for k in 0..self.n {
+            let e = self.it.x[k] - d.x_ref[k];
+            j +=
+                e.component_mul(&e).dot(&d.q) + self.it.u[k].component_mul(&self.it.u[k]).dot(&d.r);
+        }
+        let e = self.it.x[self.n] - d.x_ref[self.n];
+        j += (e.transpose() * d.terminal_p * e)[(0, 0)];
+        if self.slack {
+            j += d.slack_weight * self.it.sigma;
+        }
+        j
+    }
+
+    /// Solves OCP 2 for `d` from a cold start; the solution is in [`Self::states`],
+    /// [`Self::inputs`], [`Self::slack`].
+    pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> RiccatiStatus {
+        self.iterations = 0;
+        self.cost = f64::NAN;
+        if d.horizon() != self.n
+            || d.x_ref.len() != self.n + 1
+            || d.x_min.len() != self.n + 1
+            || d.u_min.len() != self.n
+            || !self.initialise(d)
+        {
+            return RiccatiStatus::NumericalError;
+        }
+        let (scale, gscale) = self.data_scale(d);
+        let mut best = f64::INFINITY;
+        let mut end = RiccatiStatus::MaxIterations;
+        for it in 0..self.settings.max_iter {
+            self.iterations = it;
+            let (res_p, res_d, total, largest) = self.residuals(d);
+            let gap = match self.settings.gap_measure {
+                GapMeasure::Largest => largest,
+                GapMeasure::Total => total,
+            };
+            let cost = self.objective(d);
+            // Residuals relative to the data (Clarabel's normalisation, in ∞-norms).
+            let feas = (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale));
+            let rel_gap = gap.min(gap / cost.abs().max(1e-300));
+            if !(feas.is_finite() && rel_gap.is_finite()) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            let merit = feas.max(rel_gap.min(gap));
+            if merit < best {
+                best = merit;
+                // Only an iterate within the reduced tolerances is ever returned.
+                if merit <= REDUCED_TOLERANCE {
+                    self.keep_best(cost);
+                }
+            } else if merit > 1e3 * best {
+                // Rounding has taken over (the iterate drifts away): stop.
+                break;
+            }
+            if feas <= self.settings.tol_feas
+                && (gap <= self.settings.tol_gap_abs
+                    || gap <= self.settings.tol_gap_rel * cost.abs())
+            {
+                self.cost = cost;
+                return RiccatiStatus::Solved;
+            }
+            let mu = total / self.m_deg;
+            if !self.scaling() || !self.factor(d) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            // Predictor: the affine direction.
+            self.affine_targets();
+            if !self.direction(d) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            let alpha_aff = self.max_step(1.0);
+            let mu_aff = self.gap_after(alpha_aff) / self.m_deg;
+            let centring = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
+            // Corrector: centring plus the second-order term of the affine direction.
+            self.combined_targets(centring * mu);
+            if !self.direction(d) || !self.refine_direction(d, REFINE_BELOW * (1.0 + gscale)) {
+                end = RiccatiStatus::NumericalError;
+                break;
+            }
+            // Fraction to the boundary: `step_fraction` while the affine step leaves much
+            // of the gap, closer to 1 as it succeeds (τ → 1 as μ → 0, Wright 1997 §11), so
+            // that the last iterations are not held to a 1/(1 − τ) gap reduction.
+            let tau = 1.0 - (1.0 - self.settings.step_fraction) * (mu_aff / mu).clamp(0.01, 1.0);
+            let alpha = tau * self.max_step(1.0 / tau);
+            self.take_step(alpha.min(1.0), d);
+            self.iterations = it + 1;
+        }
+        // The best iterate, if it meets the reduced tolerances (Clarabel's "almost solved").
+        if best <= REDUCED_TOLERANCE {
+            self.restore_best();
+            return RiccatiStatus::AlmostSolved;
+        }
+        self.cost = self.objective(d);
+        end
+    }
+
+    fn keep_best(&mut self, cost: f64) {
+        self.best.x.copy_from_slice(&self.it.x);
+        self.best.u.copy_from_slice(&self.it.u);
+        self.best.sigma = self.it.sigma;
+        self.best.cost = cost;
+    }
+
+    fn restore_best(&mut self) {
+        self.it.x.copy_from_slice(&self.best.x);
+        self.it.u.copy_from_slice(&self.best.u);
+        self.it.sigma = self.best.sigma;
+        self.cost = self.best.cost;
+    }
+
+    /// The magnitudes of the primal data (bounds, references, x̂, c) and of the cost's
+    /// gradient (2Qr, 2Px^T, w), that residuals are measured against.
+    fn data_scale(&self, d: &Ocp2Data<NX, NU>) -> (f64, f64) {
+        let mut g = if self.slack {
+            d.slack_weight.abs()
+        } else {
+            0.0
+        };
+        for k in 0..self.n {
+            g = g.max((d.x_ref[k].component_mul(&d.q) * 2.0).amax());
+        }
+        g = g.max((d.terminal_p * d.x_ref[self.n] * 2.0).amax());
+        let mut s = d.x_hat.amax();
+        for k in 0..=self.n {
+            s = s
+                .max(d.x_ref[k].amax())
+                .max(d.x_min[k].component_mul(&self.xmask).amax())
+                .max(d.x_max[k].component_mul(&self.xmask).amax());
+        }
+        for k in 0..self.n {
+            s = s
+                .max(d.u_min[k].component_mul(&self.umask).amax())
+                .max(d.u_max[k].component_mul(&self.umask).amax())
+                .max(d.c[k].amax());
+        }
+        (s, g)
+    }
+
+    /// The start: the zero-input rollout (dynamics met), slacks moved inside their cones
+    /// by at least 1, multipliers at the cones' identity elements.
+    #[inline(never)]
+    fn initialise(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        let n = self.n;
+        self.it.x[0] = d.x_hat;
+        for k in 0..n {
+            self.it.u[k] = (d.u_min[k] + d.u_max[k]).component_mul(&self.umask) * 0.5;
+            self.it.x[k + 1] = d.a[k] * self.it.x[k] + d.b[k] * self.it.u[k] + d.c[k];
+            self.it.nu[k] = SVector::zeros();
+        }
+        let ones_x = self.xmask;
+        for k in 1..=n {
+            let b = &mut self.it.xb[k];
+            b.su = (d.x_max[k] - self.it.x[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&ones_x);
+            b.sl = (self.it.x[k] - d.x_min[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&ones_x);
+            b.lu = ones_x;
+            b.ll = ones_x;
+        }
+        for k in 0..n {
+            let b = &mut self.it.ub[k];
+            b.su = (d.u_max[k] - self.it.u[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&self.umask);
+            b.sl = (self.it.u[k] - d.u_min[k])
+                .map(|v| v.max(1.0))
+                .component_mul(&self.umask);
+            b.lu = self.umask;
+            b.ll = self.umask;
+        }
+        // The terminal rows start feasible: σ (and its slack) large enough for the cone;
+        // their multipliers share the slack's price w, as they do at a solution with σ = 0.
+        let v = d.terminal_factor * (self.it.x[n] - d.x_ref[n]);
+        let need = v.norm() + 1.0 - d.eps;
+        self.it.sigma = if self.slack { need.max(1.0) } else { 0.0 };
+        self.it.s_sig = self.it.sigma.max(1.0);
+        let price = if self.slack {
+            (0.5 * d.slack_weight).max(1.0)
+        } else {
+            1.0
+        };
+        self.it.l_sig = price;
+        if self.terminal {
+            self.it.sc = Soc {
+                t: (d.eps + self.it.sigma).max(v.norm() + 1.0),
+                v,
+            };
+            self.it.lc = Soc::e().scaled(price);
+        }
+        self.it.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
+    }
+}
+
+/// Heap bytes of a buffer.
+fn bytes<T>(v: &[T]) -> usize {
+    std::mem::size_of_val(v)
+}
