@@ -195,7 +195,7 @@ struct Problems {
 struct Timing {
     solver: String,
     problem: String,
-    /// Solve times [s], REPS passes over the instances.
+    /// Solve times \[s\], REPS passes over the instances.
     times: Vec<f64>,
     /// Objective per instance (first pass).
     objectives: Vec<f64>,

@@ -17,7 +17,7 @@ pub struct Timing {
     pub solver: String,
     /// Problem set: `ocp2_all_bounds`, `ocp2`, `ocp2_qp` or `ocp1`.
     pub problem: String,
-    /// Solve times [s].
+    /// Solve times \[s\].
     pub times: Vec<f64>,
     /// Objective per instance.
     pub objectives: Vec<f64>,
@@ -34,7 +34,7 @@ pub struct Row {
     pub solver: String,
     /// Problem set.
     pub problem: String,
-    /// Median solve time over every solve of every round [s].
+    /// Median solve time over every solve of every round \[s\].
     pub median_s: f64,
     /// Solves timed.
     pub samples: usize,
@@ -287,14 +287,14 @@ pub struct Scaling {
     pub solver: String,
     /// Horizon.
     pub n: usize,
-    /// Median solve time [s].
+    /// Median solve time \[s\].
     pub median_s: f64,
     /// Mean iterations.
     pub mean_iterations: f64,
     /// Worst relative objective gap to the reference solve of the same instances.
     #[serde(default)]
     pub max_objective_gap: f64,
-    /// The solver's workspace plus the stage data a solve reads [bytes] (Riccati rows).
+    /// The solver's workspace plus the stage data a solve reads \[bytes\] (Riccati rows).
     #[serde(default)]
     pub memory_bytes: Option<usize>,
 }

@@ -202,7 +202,7 @@ pub struct CampaignSpec {
     pub horizon: usize,
     /// Where OCP 2 linearises.
     pub linearise: String,
-    /// Run length [s].
+    /// Run length \[s\].
     pub duration_s: f64,
     /// Runs per controller (of the whole campaign).
     pub runs: u64,
@@ -412,7 +412,7 @@ pub struct Shard {
     pub envelope: Vec<Vec<f64>>,
     /// What it ran.
     pub spec: CampaignSpec,
-    /// Sample period of the envelope [s].
+    /// Sample period of the envelope \[s\].
     pub sample_period: f64,
 }
 

@@ -18,7 +18,7 @@ enum Cmd {
     /// List the built-in models with their dims.
     Models,
     /// The paper's two simulations: reach and track × ideal, time-triggered, smooth on
-    /// three_link_planar; a table on stdout and every run's files under DIR/<task>/<controller>.
+    /// three_link_planar; a table on stdout and every run's files under `DIR/<task>/<controller>`.
     Demo {
         /// Output directory.
         #[arg(long, default_value = "out/demo")]

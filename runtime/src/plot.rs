@@ -55,7 +55,7 @@ pub enum PlotError {
 pub struct PlotRun {
     /// Legend label (the controller).
     pub label: String,
-    /// Sample times [s].
+    /// Sample times \[s\].
     pub t: Vec<f64>,
     /// Endpoint in the work plane (x, y) per sample.
     pub pos: Vec<(f64, f64)>,

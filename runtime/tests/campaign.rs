@@ -130,7 +130,11 @@ fn three_shards_merged_equal_the_unsharded_campaign() {
         "--out",
         "/nonexistent",
     ]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--shard `4/3`"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("'--shard") && err.contains("`4/3`: expected i/n"),
+        "{err}"
+    );
 }
 
 /// One smooth campaign of 1000 seeded runs (`--jobs` all cores): its aggregate.

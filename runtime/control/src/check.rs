@@ -7,10 +7,8 @@
 //! and condition (34).
 
 use crate::model::{CertifiedBound, DynamicsModel, ModelInfo};
-use nalgebra::SVector;
 use serde::Serialize;
 
-use crate::dynamics::rk4_with_jacobians;
 use crate::tube::{self, TubeSpec};
 use std::fmt::Write as _;
 
@@ -43,7 +41,7 @@ pub struct CheckReport {
     pub nu: usize,
     /// Endpoint dimension.
     pub npos: usize,
-    /// Sample period δ [s].
+    /// Sample period δ \[s\].
     pub sample_period: f64,
     /// Horizon N.
     pub horizon: usize,
@@ -72,7 +70,7 @@ pub struct RadiusReport {
 /// The tube section of `smpc check`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TubeReport {
-    /// Computation budget m [samples].
+    /// Computation budget m \[samples\].
     pub m: usize,
     /// Feedback gain K (rows per input).
     pub k: Vec<Vec<f64>>,
@@ -237,22 +235,15 @@ pub fn tube_report<
 >(
     m: usize,
 ) -> TubeReport {
-    let dt = M::SAMPLE_PERIOD;
-    let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
-    let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(
-        &x0,
-        &SVector::zeros(),
-        dt,
-        crate::dynamics::RK4_SUBSTEPS,
-    );
     let spec = TubeSpec {
         m,
         n: M::N_HORIZON,
-        dt,
+        dt: M::SAMPLE_PERIOD,
         eta: M::DISTURBANCE_BOUND,
         initial_cone: false,
     };
-    let design = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
+    let design =
+        tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS);
     let l = &design.lqr;
     let t1 = design.theorem1;
     TubeReport {

@@ -70,9 +70,9 @@ pub struct ModelInfo {
     pub np: usize,
     /// Endpoint dimension.
     pub npos: usize,
-    /// Sample period δ [s].
+    /// Sample period δ \[s\].
     pub sample_period: f64,
-    /// Horizon N [samples].
+    /// Horizon N \[samples\].
     pub horizon: usize,
     /// State names.
     pub state_names: &'static [&'static str],
@@ -101,7 +101,7 @@ pub struct ModelInfo {
 pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     /// Model name.
     const NAME: &'static str;
-    /// Sample period δ [s].
+    /// Sample period δ \[s\].
     const SAMPLE_PERIOD: f64;
     /// Horizon N.
     const N_HORIZON: usize;

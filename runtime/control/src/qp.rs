@@ -815,7 +815,7 @@ impl QpSolver {
         &self.solver.solution.z
     }
 
-    /// Clarabel's own solve time of the last solve [s].
+    /// Clarabel's own solve time of the last solve \[s\].
     pub fn solve_time(&self) -> f64 {
         self.solver.solution.solve_time
     }

@@ -12,7 +12,7 @@ use crate::task::Task;
 /// One sample of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
-    /// Time [s].
+    /// Time \[s\].
     pub t: f64,
     /// State at t.
     pub x: SVector<f64, NX>,
@@ -30,7 +30,7 @@ pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
     pub solve_time: Option<f64>,
 }
 
-/// Solve-time statistics [s].
+/// Solve-time statistics \[s\].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SolveTimes {
     /// Median.
@@ -275,15 +275,15 @@ where
 /// Real-time statistics of a run (in `summary.json` under `realtime`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RealtimeStats {
-    /// Wall period [s].
+    /// Wall period \[s\].
     pub period_s: f64,
     /// Model time per wall time.
     pub time_scale: f64,
-    /// Sample → input applied [s].
+    /// Sample → input applied \[s\].
     pub latency_s: SolveTimes,
-    /// Solve wall times [s] (worker, including injected delays).
+    /// Solve wall times \[s\] (worker, including injected delays).
     pub solve_s: SolveTimes,
-    /// Due time − finish time of each solve [s] (negative: late).
+    /// Due time − finish time of each solve \[s\] (negative: late).
     pub solve_slack_s: SolveTimes,
     /// Plan deadlines (due sample, then every m samples) passed without the plan.
     pub deadline_misses: usize,

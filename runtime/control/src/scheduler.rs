@@ -112,6 +112,22 @@ pub struct SchedulerSettings {
     pub solve_delay: Option<SolveDelay>,
 }
 
+impl SchedulerSettings {
+    /// Checks every field's range: a positive finite time scale, at least one miss before
+    /// safe mode, an injected delay of finite length hitting every n ≥ 1 solves.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), crate::settings::SettingsError> {
+        crate::settings::check_positive("time_scale", self.time_scale)?;
+        crate::settings::check_at_least_one("max_misses", self.max_misses)?;
+        if let Some(d) = self.solve_delay {
+            crate::settings::check_at_least_one("inject_every", d.every)?;
+        }
+        Ok(())
+    }
+}
+
 impl Default for SchedulerSettings {
     fn default() -> Self {
         SchedulerSettings {
@@ -127,9 +143,9 @@ pub use crate::record::RealtimeStats;
 /// Per-sample timing of a real-time run (for `latency.csv` and the histogram).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Timing {
-    /// Sample → input applied [s], per sample.
+    /// Sample → input applied \[s\], per sample.
     pub latency: Vec<f64>,
-    /// (due sample, due − finish [s]) per solve.
+    /// (due sample, due − finish \[s\]) per solve.
     pub solve_slack: Vec<(usize, f64)>,
 }
 
@@ -200,6 +216,218 @@ fn wait_until(t: Instant) {
     }
 }
 
+/// The loop side of a real-time run: the plan pipeline (spare job, job in flight, job back
+/// early), the safe-mode counter and what the run records, stepped once per sample.
+struct LoopState<const NX: usize, const NU: usize> {
+    /// The job the loop owns while none is in flight.
+    spare: Option<Job<NX, NU>>,
+    /// A job back early, waiting for its due sample.
+    ready: Option<Done<NX, NU>>,
+    /// The deadline of the job in flight (moves on by m at each miss).
+    in_flight: Option<usize>,
+    /// The first sample at which the next job may be sent.
+    next_request: usize,
+    jobs_sent: usize,
+    /// Consecutive misses or failed plans (safe mode past `max_misses`).
+    consecutive: usize,
+    /// The state safe mode level 1 holds.
+    hold: Option<SVector<f64, NX>>,
+    /// The last state and input, for the model's prediction of a lost state.
+    x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
+    stats: RealtimeStats,
+    timing: Timing,
+    solve_walls: Vec<f64>,
+}
+
+impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
+    /// The state of sample `k`: read, or on a lost state the model's prediction from the
+    /// last state and input (the documented fallback, counted).
+    fn measure<M, P, const NPOS: usize>(
+        &mut self,
+        plant: &mut P,
+        k: usize,
+        x0: &SVector<f64, NX>,
+        dt: f64,
+    ) -> Result<SVector<f64, NX>, PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        let read = if k == 0 { Ok(*x0) } else { plant.read(k) };
+        match read {
+            Ok(x) => Ok(x),
+            Err(PlantIoError::Lost { .. }) => {
+                self.stats.state_losses += 1;
+                Ok(match self.x_prev {
+                    Some((xp, up)) => {
+                        crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+                            &xp,
+                            &up,
+                            dt,
+                            crate::dynamics::RK4_SUBSTEPS,
+                        )
+                        .0
+                    }
+                    None => SVector::from(M::INITIAL_STATE),
+                })
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Takes a finished job from the worker, if one is back; then counts a miss when the
+    /// deadline of the job still in flight is this sample (a plan is expected every m
+    /// samples: each deadline that passes without it is a miss).
+    fn collect(
+        &mut self,
+        from_worker: &Receiver<Done<NX, NU>>,
+        k: usize,
+        m: usize,
+    ) -> Result<(), PlantIoError> {
+        if self.in_flight.is_some() {
+            match from_worker.try_recv() {
+                Ok(d) => {
+                    self.in_flight = None;
+                    self.ready = Some(d);
+                }
+                Err(TryRecvError::Empty) => {}
+                Err(TryRecvError::Disconnected) => {
+                    return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+                }
+            }
+        }
+        if let Some(deadline) = self.in_flight.as_mut()
+            && *deadline == k
+        {
+            self.stats.deadline_misses += 1;
+            self.consecutive += 1;
+            *deadline += m;
+        }
+        Ok(())
+    }
+
+    /// Adopts the job back for a due sample ≤ `k` into the controller, recording its
+    /// solve in `action` and its slack against the due time.
+    fn adopt<M, L, I, const NPOS: usize>(
+        &mut self,
+        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+        k: usize,
+        due_time: impl Fn(usize) -> Instant,
+        action: &mut Action<NU>,
+    ) where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        let Some(d) = self.ready.take_if(|d| d.job.due <= k) else {
+            return;
+        };
+        let Done {
+            mut job,
+            finished,
+            wall,
+        } = d;
+        let due_at = due_time(job.due);
+        let slack = if finished <= due_at {
+            (due_at - finished).as_secs_f64()
+        } else {
+            -(finished - due_at).as_secs_f64()
+        };
+        self.timing.solve_slack.push((job.due, slack));
+        self.solve_walls.push(wall);
+        action.solve_time = Some(job.outcome.time);
+        action.slack_used = job.outcome.slack_used;
+        action.fallback = job.outcome.failed;
+        if smooth.adopt(&mut job) {
+            self.consecutive = 0;
+            self.hold = None;
+        } else {
+            self.consecutive += 1;
+        }
+        self.spare = Some(job);
+    }
+
+    /// Sends the next job (due m samples on) when none is in flight or waiting.
+    #[allow(clippy::too_many_arguments)]
+    fn request<M, L, I, const NPOS: usize>(
+        &mut self,
+        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+        to_worker: &SyncSender<Job<NX, NU>>,
+        k: usize,
+        x: &SVector<f64, NX>,
+        m: usize,
+        samples: usize,
+        delay: Option<SolveDelay>,
+    ) -> Result<(), PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        if self.in_flight.is_some() || self.ready.is_some() || k < self.next_request {
+            return Ok(());
+        }
+        let Some(mut job) = self.spare.take() else {
+            return Ok(());
+        };
+        let due = k + m;
+        smooth.prepare(k, due, x, &mut job);
+        self.jobs_sent += 1;
+        if let Some(d) = delay
+            && d.every > 0
+            && self.jobs_sent.is_multiple_of(d.every)
+            && due < samples
+        {
+            self.stats.injected_delays += 1;
+        }
+        if to_worker.send(job).is_err() {
+            return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+        }
+        self.in_flight = Some(due);
+        self.next_request = due;
+        Ok(())
+    }
+
+    /// The input of sample `k`: the plan with feedback, or safe mode (level 1: tube
+    /// feedback to the held plan state, saturated; level 2: zero), counted.
+    fn input<M, L, I, const NPOS: usize>(
+        &mut self,
+        smooth: &Smooth<M, L, I, NX, NU, NPOS>,
+        k: usize,
+        x: &SVector<f64, NX>,
+        max_misses: usize,
+    ) -> SVector<f64, NU>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        let n = smooth.horizon();
+        let used_up = k >= smooth.plan().start + n;
+        let level = if self.consecutive >= 2 * max_misses || (self.consecutive > 0 && used_up) {
+            2
+        } else if self.consecutive >= max_misses {
+            1
+        } else {
+            0
+        };
+        let u = match level {
+            0 => smooth.control(k, x),
+            1 => {
+                let i = (k - smooth.plan().start).min(n);
+                let target = *self.hold.get_or_insert(smooth.plan().x[i]);
+                let u = smooth.lqr().k * (x - target);
+                SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+            }
+            _ => SVector::zeros(),
+        };
+        if level > 0 {
+            self.stats.safe_mode_samples[level - 1] += 1;
+        }
+        u
+    }
+}
+
 /// Runs the smooth controller on `plant` in real time for `samples` samples of the task.
 ///
 /// # Errors
@@ -230,68 +458,51 @@ where
     let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
     let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
     let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
-    let mut timing = Timing {
-        latency: Vec::with_capacity(samples + 1),
-        solve_slack: Vec::with_capacity(samples / m + 2),
-    };
-    let mut solve_walls = Vec::with_capacity(samples / m + 2);
-    let mut stats_rt = RealtimeStats {
-        period_s: period.as_secs_f64(),
-        time_scale: settings.time_scale,
-        latency_s: stats(Vec::new()),
-        solve_s: stats(Vec::new()),
-        solve_slack_s: stats(Vec::new()),
-        deadline_misses: 0,
-        injected_delays: 0,
-        safe_mode_samples: [0, 0],
-        state_losses: 0,
-        plant_losses: 0,
-        overruns: 0,
+    let mut st = LoopState {
+        spare: Some(Job::new(n)),
+        ready: None,
+        in_flight: None,
+        next_request: 0,
+        jobs_sent: 0,
+        consecutive: 0,
+        hold: None,
+        x_prev: None,
+        stats: RealtimeStats {
+            period_s: period.as_secs_f64(),
+            time_scale: settings.time_scale,
+            latency_s: stats(Vec::new()),
+            solve_s: stats(Vec::new()),
+            solve_slack_s: stats(Vec::new()),
+            deadline_misses: 0,
+            injected_delays: 0,
+            safe_mode_samples: [0, 0],
+            state_losses: 0,
+            plant_losses: 0,
+            overruns: 0,
+        },
+        timing: Timing {
+            latency: Vec::with_capacity(samples + 1),
+            solve_slack: Vec::with_capacity(samples / m + 2),
+        },
+        solve_walls: Vec::with_capacity(samples / m + 2),
     };
     let delay = settings.solve_delay;
     let result = std::thread::scope(|scope| -> Result<(), PlantIoError> {
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
-        let mut spare: Option<Job<NX, NU>> = Some(Job::new(n));
-        // A job back early, waiting for its due sample.
-        let mut ready: Option<Done<NX, NU>> = None;
-        let mut in_flight: Option<usize> = None;
-        let mut next_request = 0usize;
-        let mut jobs_sent = 0usize;
-        let (mut consecutive, mut hold): (usize, Option<SVector<f64, NX>>) = (0, None);
-        let mut x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
         // from the first state.
         let x0 = plant.read(0)?;
         smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);
+        let due_time = |k: usize| t0 + period * k as u32;
         for k in 0..=samples {
             let t = k as f64 * dt;
-            let scheduled = t0 + period * k as u32;
+            let scheduled = due_time(k);
             wait_until(scheduled);
             if Instant::now() > scheduled + period {
-                stats_rt.overruns += 1;
+                st.stats.overruns += 1;
             }
-            let read = if k == 0 { Ok(x0) } else { plant.read(k) };
-            let x = match read {
-                Ok(x) => x,
-                Err(PlantIoError::Lost { .. }) => {
-                    // The model's prediction from the last state and input (documented fallback).
-                    stats_rt.state_losses += 1;
-                    match x_prev {
-                        Some((xp, up)) => {
-                            crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-                                &xp,
-                                &up,
-                                dt,
-                                crate::dynamics::RK4_SUBSTEPS,
-                            )
-                            .0
-                        }
-                        None => SVector::from(M::INITIAL_STATE),
-                    }
-                }
-                Err(e) => return Err(e),
-            };
+            let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt)?;
             if k == samples {
                 rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
                 break;
@@ -302,117 +513,36 @@ where
                 slack_used: false,
                 fallback: false,
             };
-            // Collect a finished job.
-            if in_flight.is_some() {
-                match from_worker.try_recv() {
-                    Ok(d) => {
-                        in_flight = None;
-                        ready = Some(d);
-                    }
-                    Err(TryRecvError::Empty) => {}
-                    Err(TryRecvError::Disconnected) => {
-                        return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
-                    }
-                }
-            }
-            // A plan is expected every m samples: each such deadline that passes without
-            // it is a miss.
-            if let Some(deadline) = in_flight.as_mut()
-                && *deadline == k
-            {
-                stats_rt.deadline_misses += 1;
-                consecutive += 1;
-                *deadline += m;
-            }
-            if let Some(d) = ready.take_if(|d| d.job.due <= k) {
-                let Done {
-                    mut job,
-                    finished,
-                    wall,
-                } = d;
-                let due_at = t0 + period * job.due as u32;
-                let slack = if finished <= due_at {
-                    (due_at - finished).as_secs_f64()
-                } else {
-                    -(finished - due_at).as_secs_f64()
-                };
-                timing.solve_slack.push((job.due, slack));
-                solve_walls.push(wall);
-                action.solve_time = Some(job.outcome.time);
-                action.slack_used = job.outcome.slack_used;
-                action.fallback = job.outcome.failed;
-                if smooth.adopt(&mut job) {
-                    consecutive = 0;
-                    hold = None;
-                } else {
-                    consecutive += 1;
-                }
-                spare = Some(job);
-            }
-            // Request the next plan.
-            if in_flight.is_none()
-                && ready.is_none()
-                && k >= next_request
-                && let Some(mut job) = spare.take()
-            {
-                let due = k + m;
-                smooth.prepare(k, due, &x, &mut job);
-                jobs_sent += 1;
-                if let Some(d) = delay
-                    && d.every > 0
-                    && jobs_sent.is_multiple_of(d.every)
-                    && due < samples
-                {
-                    stats_rt.injected_delays += 1;
-                }
-                if to_worker.send(job).is_err() {
-                    return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
-                }
-                in_flight = Some(due);
-                next_request = due;
-            }
+            st.collect(&from_worker, k, m)?;
+            st.adopt(&mut smooth, k, due_time, &mut action);
+            st.request(&mut smooth, &to_worker, k, &x, m, samples, delay)?;
             rec.predicted(smooth.prediction().map(|p| (p.k, p.x_hat, p.radius)), k);
-            // The input: the plan with feedback, or safe mode.
-            let used_up = k >= smooth.plan().start + n;
-            let level = if consecutive >= 2 * settings.max_misses || (consecutive > 0 && used_up) {
-                2
-            } else if consecutive >= settings.max_misses {
-                1
-            } else {
-                0
-            };
-            action.u = match level {
-                0 => smooth.control(k, &x),
-                1 => {
-                    let i = (k - smooth.plan().start).min(n);
-                    let target = *hold.get_or_insert(smooth.plan().x[i]);
-                    let u = smooth.lqr().k * (x - target);
-                    SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
-                }
-                _ => SVector::zeros(),
-            };
-            if level > 0 {
-                stats_rt.safe_mode_samples[level - 1] += 1;
-            }
+            action.u = st.input(&smooth, k, &x, settings.max_misses);
             plant.apply(k, &action.u)?;
-            timing.latency.push(
+            st.timing.latency.push(
                 Instant::now()
                     .saturating_duration_since(scheduled)
                     .as_secs_f64(),
             );
             rec.record(k, t, &x, &action.u, Some(&action), task.reference(t));
-            x_prev = Some((x, action.u));
+            st.x_prev = Some((x, action.u));
         }
         drop(to_worker);
         Ok(())
     });
     result?;
-    stats_rt.plant_losses = plant.losses();
-    stats_rt.latency_s = stats(timing.latency.clone());
-    stats_rt.solve_s = stats(solve_walls);
-    stats_rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
+    let LoopState {
+        stats: mut rt,
+        timing,
+        solve_walls,
+        ..
+    } = st;
+    rt.plant_losses = plant.losses();
+    rt.latency_s = stats(timing.latency.clone());
+    rt.solve_s = stats(solve_walls);
+    rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
     let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
-    out.summary.deadline_misses = stats_rt.deadline_misses;
-    out.summary.realtime = Some(stats_rt);
+    out.summary.deadline_misses = rt.deadline_misses;
+    out.summary.realtime = Some(rt);
     Ok((out, timing))
 }

@@ -42,7 +42,7 @@ impl<const NPOS: usize> Task<NPOS> {
         }
     }
 
-    /// The paper's run length for the task [s].
+    /// The paper's run length for the task \[s\].
     pub fn default_duration(&self) -> f64 {
         match self {
             Task::Reach { .. } => 6.0,
@@ -59,7 +59,7 @@ impl<const NPOS: usize> Task<NPOS> {
     }
 }
 
-/// A reach target farther than this from every reachable endpoint is rejected [m].
+/// A reach target farther than this from every reachable endpoint is rejected \[m\].
 pub const REACH_TOLERANCE: f64 = 1e-3;
 
 /// Why a task does not suit a model.

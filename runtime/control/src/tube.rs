@@ -296,7 +296,7 @@ pub struct TubeSpec {
     pub m: usize,
     /// Horizon N.
     pub n: usize,
-    /// Sample period δ [s].
+    /// Sample period δ \[s\].
     pub dt: f64,
     /// Disturbance bound η₁ (‖e(t)‖ ≤ η₁).
     pub eta: f64,
@@ -491,6 +491,28 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
         }
         design
     }
+}
+
+/// [`design`] on the RK4 linearisation of `M` at its initial state with zero input (over
+/// `spec.dt`, `substeps` RK4 sub-steps): the one tube design of the smooth controller and
+/// of `smpc check`.
+pub fn design_at_initial_state<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    spec: &TubeSpec,
+    substeps: usize,
+) -> TubeDesign<NX, NU> {
+    let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
+    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+        &x0,
+        &SVector::zeros(),
+        spec.dt,
+        substeps,
+    );
+    design::<M, NX, NU, NPOS>(&a, &b, spec)
 }
 
 /// Designs the tube at (A, B) with the model's Q and R: K by the Riccati equation with R

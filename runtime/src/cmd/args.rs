@@ -146,7 +146,7 @@ pub struct CommonArgs {
     /// Horizon N [default: the model's].
     #[arg(long)]
     pub horizon: Option<usize>,
-    /// Run length [s] [default: 6 for reach, 4 for track].
+    /// Run length in seconds [default: 6 for reach, 4 for track].
     #[arg(long)]
     pub duration: Option<f64>,
     /// Reach target `x,y[,z]` [default for planar models: 2,6].

@@ -68,7 +68,7 @@ impl DisturbanceArgs {
 pub struct Prepared<const NPOS: usize> {
     /// The task.
     pub task: Task<NPOS>,
-    /// Run length [s].
+    /// Run length \[s\].
     pub duration: f64,
     /// The plant's disturbance bound η.
     pub eta: f64,

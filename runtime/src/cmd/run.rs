@@ -17,7 +17,7 @@ use super::{prepare, sim_plant, warn_guarantee};
 pub struct RunArgs {
     #[command(flatten)]
     pub c: CommonArgs,
-    /// Sample period δ [s] in model time [default and only value: the model's, which is
+    /// Sample period δ in seconds of model time [default and only value: the model's, which is
     /// generated into it].
     #[arg(long)]
     pub period: Option<f64>,
@@ -97,9 +97,10 @@ fn run<
     };
     let settings = SchedulerSettings {
         time_scale: a.time_scale,
-        max_misses: a.max_misses.max(1),
+        max_misses: a.max_misses,
         solve_delay,
     };
+    settings.validate().map_err(super::flag_error)?;
     let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task, p.smooth)?;
     warn_guarantee(&smooth, p.eta);
     let (run, timing) = match a.plant {

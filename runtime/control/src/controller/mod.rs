@@ -22,7 +22,7 @@ use crate::task::Task;
 pub struct Action<const NU: usize> {
     /// The input applied over the next sample.
     pub u: SVector<f64, NU>,
-    /// Wall time of the solve that finished at this sample, if one did [s].
+    /// Wall time of the solve that finished at this sample, if one did \[s\].
     pub solve_time: Option<f64>,
     /// Whether the terminal slack of that solve was used (σ > [`SLACK_USED`]).
     pub slack_used: bool,
@@ -78,7 +78,7 @@ pub struct Guarantee {
 
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.
 pub const TERMINAL_WEIGHT_FACTOR: f64 = 10.0;
-/// Radius ε of the terminal ellipsoid on the endpoint [m].
+/// Radius ε of the terminal ellipsoid on the endpoint \[m\].
 pub const TERMINAL_RADIUS: f64 = 0.1;
 /// Weight of the exact-penalty terminal slack σ.
 pub const SLACK_WEIGHT: f64 = 100.0;

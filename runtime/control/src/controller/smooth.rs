@@ -176,7 +176,7 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
 /// How one OCP 2 solve went.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SolveOutcome {
-    /// Wall time of fill + solve [s].
+    /// Wall time of fill + solve \[s\].
     pub time: f64,
     /// The terminal slack was used.
     pub slack_used: bool,
@@ -430,14 +430,6 @@ where
         let n = s.n;
         let mut data = Ocp2Data::new(n);
         base_data::<M, NX, NU, NPOS>(&mut data);
-        // Tube design at the initial state.
-        let x0 = SVector::from(M::INITIAL_STATE);
-        let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(
-            &x0,
-            &SVector::zeros(),
-            settings.ocp1.dt,
-            settings.ocp1.substeps,
-        );
         let spec = TubeSpec {
             m: settings.m,
             n,
@@ -445,7 +437,7 @@ where
             eta: settings.eta,
             initial_cone,
         };
-        let tube = tube::design::<M, NX, NU, NPOS>(&a, &b, &spec);
+        let tube = tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         Ok(Smooth {
             settings,

@@ -18,7 +18,7 @@ use crate::task::Task;
 struct PendingAnswer<const NU: usize> {
     /// The first input of the plan.
     u: SVector<f64, NU>,
-    /// Wall time of the solve [s].
+    /// Wall time of the solve \[s\].
     time: f64,
     /// The terminal slack was used.
     slack_used: bool,

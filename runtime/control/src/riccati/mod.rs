@@ -28,8 +28,8 @@
 //! inexact by the conditioning of an active terminal cone and slack (W⁻² spans ~1/μ) is
 //! refined on the same factors ([`RiccatiSolver::solve`] to the full tolerances there).
 //!
-//! Files by concept: [`boxes`] (the box rows' slacks, multipliers and residuals),
-//! [`cone`] (the terminal second-order cone and its Nesterov–Todd scaling), [`newton`]
+//! Files by concept: `boxes` (the box rows' slacks, multipliers and residuals),
+//! `cone` (the terminal second-order cone and its Nesterov–Todd scaling), `newton`
 //! (residuals, targets, the Riccati factorisation, the direction, its refinement and the
 //! step); this file holds the settings, the solver's state grouped by lifetime
 //! (iterate, factors, best iterate) and the predictor–corrector loop.
