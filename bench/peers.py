@@ -45,7 +45,7 @@ def clarabel_settings(tuned):
     s.verbose = False
     s.presolve_enable = False
     if tuned:
-        # The project's OCP 2 settings (runtime/src/qp.rs, ocp2_settings).
+        # The project's OCP 2 settings (runtime/control/src/qp.rs, ocp2_settings).
         s.equilibrate_enable = False
         s.iterative_refinement_enable = False
         s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-7

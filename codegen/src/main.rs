@@ -421,7 +421,7 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
             let solves = 2 * info.instances;
             let _ = writeln!(
                 profile_md,
-                "\n**{label}**: {total} instructions in {solves} OCP 2 solve calls, {} per solve: the profile of 3 timed passes minus that of 1, so that the untimed first pass and any set-up cancel (`valgrind --tool=callgrind --toggle-collect='{toggle}' target/release/examples/peers time target/peers 99 <passes> \"{only}\"`, `callgrind_annotate --auto=no`):\n\n| function (self cost) | instructions | share |\n|---|---|---|",
+                "\n**{label}**: {total} instructions in {solves} OCP 2 solve calls, {} per solve: the profile of 3 timed passes minus that of 1, so that the untimed first pass and any set-up cancel (`valgrind --tool=callgrind --toggle-collect='{toggle}' target/release/smpc-peers time target/peers 99 <passes> \"{only}\"`, `callgrind_annotate --auto=no`):\n\n| function (self cost) | instructions | share |\n|---|---|---|",
                 total / solves.max(1) as u64
             );
             for (f, c, share) in top {
@@ -477,7 +477,7 @@ fn results_markdown(
         peers::MAX_OBJECTIVE_GAP
     );
     md.push_str(&peers::peer_table(rows));
-    md.push_str("\nFormulations: *every state bounded* is OCP 2 as written (the endpoint's ±8 box too); *the controller's* drops the endpoint rows, which cannot be active (‖p‖ ≤ L1 + L2 + L3 = 7.63 < 8; the objective agrees with the all-bounds one, checked above); the *pure QP* drops the terminal cone so that OSQP can take it. Clarabel's settings steps on OCP 2 are the rows from *defaults* through *tuned* (no equilibration, no iterative refinement, tolerance 1e-7: `runtime/src/qp.rs`, `ocp2_settings`); the controller solves OCP 2 with the Riccati solver (`runtime/src/riccati.rs`) and keeps tuned Clarabel as its backup.\n");
+    md.push_str("\nFormulations: *every state bounded* is OCP 2 as written (the endpoint's ±8 box too); *the controller's* drops the endpoint rows, which cannot be active (‖p‖ ≤ L1 + L2 + L3 = 7.63 < 8; the objective agrees with the all-bounds one, checked above); the *pure QP* drops the terminal cone so that OSQP can take it. Clarabel's settings steps on OCP 2 are the rows from *defaults* through *tuned* (no equilibration, no iterative refinement, tolerance 1e-7: `runtime/control/src/qp.rs`, `ocp2_settings`); the controller solves OCP 2 with the Riccati solver (`runtime/control/src/riccati/`) and keeps tuned Clarabel as its backup.\n");
     let _ = writeln!(
         md,
         "\n## OCP 2 against the horizon\n\nnx = 5, nu = 3, the `qp` bench's data (`bench/scaling.json`; log-log plot `bench/scaling.png`, `bench/scaling.svg`, dashed: linear growth through the Riccati solver's N = 30 point): the arm linearised at a fixed configuration, its endpoint driven from (0, 4) to (1, 5), which it reaches and holds by stage 21, so that from N = 30 on a longer horizon adds stages at rest and N changes the problem's size only. The *paper's target (2, 6)* rows are the same with the farther target: at N = 30 still on the way, from N ≈ 35 with a braking arc, so its problem changes between N = 30 and 100. 8 instances, 20 timed passes after an untimed one; iterations are the mean over the 8. A cell whose objective differs from the default Riccati solve's by more than 1e-6 (relative) says so.\n"

@@ -73,7 +73,7 @@ pub mod __private {
 pub use controller::ideal::{Ideal, IdealController};
 pub use controller::smooth::{Linearise, Smooth, SmoothController, SmoothSettings};
 pub use controller::time_triggered::{TimeTriggered, TimeTriggeredController};
-pub use controller::{Action, Controller, Guarantee};
+pub use controller::{Action, Controller, Guarantee, Prediction};
 pub use model::{DynamicsModel, ModelInfo};
 pub use ocp::Ocp1Settings;
 pub use plant::{Disturbance, Plant, PlantSettings};

@@ -6,7 +6,7 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 use serde::Serialize;
 
-use crate::controller::Guarantee;
+use crate::controller::{Guarantee, Prediction};
 use crate::task::Task;
 
 /// One sample of a run.
@@ -130,7 +130,7 @@ pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     fallbacks: usize,
     violation: (f64, f64),
     containment: (usize, usize, f64),
-    pending: Option<(usize, SVector<f64, NX>, f64)>,
+    pending: Option<Prediction<NX>>,
     weights: (f64, SVector<f64, NU>),
     _model: std::marker::PhantomData<M>,
 }
@@ -167,10 +167,10 @@ where
         action: Option<&crate::controller::Action<NU>>,
         reference: SVector<f64, NPOS>,
     ) {
-        if let Some((due, x_hat, r)) = self.pending
-            && due == k
+        if let Some(p) = self.pending
+            && p.k == k
         {
-            let ratio = (x - x_hat).norm() / r.max(1e-300);
+            let ratio = (x - p.x_hat).norm() / p.radius.max(1e-300);
             let c = &mut self.containment;
             c.0 += 1;
             c.1 += usize::from(ratio <= 1.0);
@@ -215,10 +215,10 @@ where
         });
     }
 
-    /// A prediction (sample, x̂, r_m) to check against the state when that sample comes.
-    pub fn predicted(&mut self, p: Option<(usize, SVector<f64, NX>, f64)>, k: usize) {
+    /// A prediction to check against the state when its sample comes.
+    pub fn predicted(&mut self, p: Option<Prediction<NX>>, k: usize) {
         if let Some(p) = p
-            && p.0 > k
+            && p.k > k
         {
             self.pending = Some(p);
         }

@@ -516,7 +516,7 @@ where
             st.collect(&from_worker, k, m)?;
             st.adopt(&mut smooth, k, due_time, &mut action);
             st.request(&mut smooth, &to_worker, k, &x, m, samples, delay)?;
-            rec.predicted(smooth.prediction().map(|p| (p.k, p.x_hat, p.radius)), k);
+            rec.predicted(smooth.prediction(), k);
             action.u = st.input(&smooth, k, &x, settings.max_misses);
             plant.apply(k, &action.u)?;
             st.timing.latency.push(

@@ -40,9 +40,9 @@ pub trait Controller<const NX: usize, const NU: usize> {
     /// The input for sample `k` at time `t` with measured state `x`.
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU>;
 
-    /// The predicted set made most recently: (sample it is for, centre x̂, radius r_m);
-    /// `None` for controllers that do not predict.
-    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
+    /// The predicted set made most recently (Lemma 3: the sample it is for, centre x̂,
+    /// radius r_m); `None` for controllers that do not predict.
+    fn prediction(&self) -> Option<Prediction<NX>> {
         None
     }
 
@@ -54,6 +54,18 @@ pub trait Controller<const NX: usize, const NU: usize> {
     /// Fault injection: the next solve this controller makes fails, and its documented
     /// fallback runs.
     fn inject_solve_failure(&mut self);
+}
+
+/// A predicted set {x : ‖x − x̂‖ ≤ r_m} for a sample (Lemma 3), checked for containment
+/// when that sample comes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction<const NX: usize> {
+    /// Sample the prediction is for.
+    pub k: usize,
+    /// x̂.
+    pub x_hat: SVector<f64, NX>,
+    /// r_m.
+    pub radius: f64,
 }
 
 /// The robust guarantee of a tube controller, as written to `summary.json`.

@@ -36,7 +36,7 @@ use std::time::Instant;
 use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
-use super::{Action, Controller, Guarantee, SLACK_USED, base_data, set_reference};
+use super::{Action, Controller, Guarantee, Prediction, SLACK_USED, base_data, set_reference};
 use crate::dynamics::rk4_with_jacobians;
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
 use crate::qp::{
@@ -131,17 +131,6 @@ where
             settings,
         )
     }
-}
-
-/// Statistics of the last prediction, for containment checks.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Prediction<const NX: usize> {
-    /// Sample the prediction is for.
-    pub k: usize,
-    /// x̂.
-    pub x_hat: SVector<f64, NX>,
-    /// r_m.
-    pub radius: f64,
 }
 
 /// A plan: x*₀..=N, v*₀..N−1, and the sample its stage 0 is for.
@@ -485,11 +474,6 @@ where
         self.capped
     }
 
-    /// The last prediction made (for containment statistics).
-    pub fn prediction(&self) -> Option<Prediction<NX>> {
-        self.prediction
-    }
-
     /// Samples per plan, m.
     pub fn m(&self) -> usize {
         self.settings.m
@@ -631,8 +615,8 @@ where
         "smooth"
     }
 
-    fn prediction(&self) -> Option<(usize, SVector<f64, NX>, f64)> {
-        self.prediction.map(|p| (p.k, p.x_hat, p.radius))
+    fn prediction(&self) -> Option<Prediction<NX>> {
+        self.prediction
     }
 
     fn guarantee(&self) -> Option<Guarantee> {
