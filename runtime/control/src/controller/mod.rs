@@ -1,5 +1,5 @@
-//! Controllers (Algorithms 1–2): one trait, driven by the simulator (and later by the
-//! real-time scheduler).
+//! Controllers (Algorithms 1–2): one trait, driven by the simulator and by the
+//! real-time scheduler.
 //!
 //! * [`ideal::Ideal`] — OCP 1 solved to convergence at every sample, applied at once.
 //! * [`time_triggered::TimeTriggered`] — the same OCP 1, its answer available m samples

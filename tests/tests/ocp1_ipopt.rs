@@ -72,8 +72,7 @@ fn sqp_matches_ipopt_on_the_reach_task() {
     });
     let script = paths
         .root
-        .join("runtime")
-        .join("control")
+        .join("tests")
         .join("tests")
         .join("python")
         .join("ocp1_ipopt.py");

@@ -1,4 +1,4 @@
-"""Reference solve of one OCP 1 with CasADi + IPOPT, for runtime/control/tests/ocp1_ipopt.rs.
+"""Reference solve of one OCP 1 with CasADi + IPOPT, for tests/tests/ocp1_ipopt.rs.
 
 Reads the problem as JSON on stdin (the keys of bench/ocp1_casadi.py, which builds the
 same multiple-shooting discretisation from the model's own model.py), solves it with
@@ -9,7 +9,7 @@ import json
 import pathlib
 import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[4] / "bench"))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[3] / "bench"))
 
 import ocp1_casadi  # noqa: E402
 
