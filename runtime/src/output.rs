@@ -1,4 +1,4 @@
-//! Run files (DESIGN.md §4): `trajectory.csv` and `summary.json`.
+//! Run files (README.md, "Run files"): `trajectory.csv` and `summary.json`.
 
 use std::fmt::Write as _;
 use std::path::Path;

@@ -1,4 +1,4 @@
-//! Plots of runs (DESIGN.md §4, the paper's Fig. 2–3): `trajectory`, `error`, `cost` and
+//! Plots of runs (README.md, "Run files"; the paper's Fig. 2–3): `trajectory`, `error`, `cost` and
 //! `inputs`, each as PNG and SVG, one curve per run so that the demo compares controllers.
 //!
 //! Labels need a TrueType font: `SMPC_FONT=/path/font.ttf`, else the first of

@@ -212,7 +212,7 @@ fn three_link_bounds_against_closed_forms() {
         "sampled l2 {} vs closed form {l2}",
         b.l2.sampled
     );
-    // Far below the paper's l1 = max Lᵢ = √10 (DESIGN.md §2), and within 2 % of the supremum.
+    // Far below the paper's l1 = max Lᵢ = √10 (which understates sup‖∂f/∂x‖), and within 2 % of the supremum.
     assert!(b.l1.certified < 10f64.sqrt() / 3.0, "l1 {}", b.l1.certified);
     assert!(
         b.l1.certified <= 1.02 * l1,

@@ -9,13 +9,14 @@
 //! The architecture, from model to loop:
 //!
 //! ```text
-//! model (generated DynamicsModel)          model::DynamicsModel
-//!   → discrete stage data (RK4 + exact Jacobians)   linearise, ocp::rk4_step
-//!   → sparse QP / Riccati stage data                qp (layouts, qp_layout!), riccati
-//!   → solvers: Riccati interior point, Clarabel backup
-//!   → tube design (K, P, r_m, tightening)           tube
-//!   → controllers: ideal, time-triggered, smooth    controller::{ideal, time_triggered, smooth}
-//!   → closed loops: simulate, real-time scheduler   sim, scheduler
+//! model (generated or hand-written)         model::DynamicsModel
+//!   → RK4 step + exact Jacobians, ZOH        dynamics (Discrete { a, b, c }, RK4_SUBSTEPS)
+//!   → OCP 2 data and sparse layouts          qp (Ocp2Data, qp_layout!, DynamicLayout)
+//!   → Riccati interior point, Clarabel backup riccati, qp::QpSolver; OCP 1 by SQP: ocp
+//!   → tube design (K, P, r_m, tightening)    tube (Eq. 26–34), check (Theorem 1 report)
+//!   → controllers                            controller::{ideal, time_triggered, smooth}
+//!   → settings (for_model, validate)         settings
+//!   → closed loops                           sim (simulated), scheduler (wall clock), record
 //! ```
 //!
 //! A controller is built for a model from its settings and stepped in the user's own loop:

@@ -1,5 +1,5 @@
 //! The closed-loop simulator: a controller driving the [`Plant`] for one task, with the
-//! metrics of DESIGN.md §4 (position error, stage cost, violations, solve times).
+//! metrics of the README's "Run files" (position error, stage cost, violations, solve times).
 
 use crate::model::DynamicsModel;
 use nalgebra::SVector;

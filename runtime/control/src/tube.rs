@@ -316,7 +316,7 @@ pub const FIT_STATE_FRACTION: f64 = 0.25;
 /// Under u = sat(v + K(x − x*)) held over a sample (ZOH), the gap Δ between the real and the
 /// nominal state obeys Δ̇ ≤ l1 Δ + l2 ‖K‖ Δ(t_k) + η₁ inside the sample, so by Gronwall
 /// Δ(t_{k+1}) ≤ L Δ(t_k) + w̄ with L = e^{l1 δ}(1 + δ l2 ‖K‖₂) and w̄ = η₁ δ e^{l1 δ}
-/// (sat is 1-Lipschitz; e^{l1 δ} ≥ the 1 + δ l1 of DESIGN.md, which is not an upper bound).
+/// (sat is 1-Lipschitz; e^{l1 δ} ≥ 1 + δ l1, which is not an upper bound).
 /// Returns (w̄, L).
 pub fn step_constants(l1: f64, l2: f64, k_norm: f64, dt: f64, eta: f64) -> (f64, f64) {
     let open = (l1 * dt).exp();
