@@ -437,8 +437,9 @@ pub fn generate(
                 let p = paths.out.join(&ir_rel);
                 fs::read_to_string(&p).with_context(|| {
                     format!(
-                        "reading {} (run `cargo xtask codegen {name}` to create it)",
-                        p.display()
+                        "reading {} (run `{} {name}` to create it)",
+                        p.display(),
+                        paths.command()
                     )
                 })?
             }
