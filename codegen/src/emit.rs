@@ -503,6 +503,14 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             }
         }
 
+        /// The smooth controller of this model on run-time layouts:
+        /// `Smooth::for_model(task, SmoothSettings::for_model::<Model, _, _, _>())`.
+        pub type Smooth = ::smooth_mpc_control::SmoothController<Model, NX, NU, NPOS>;
+        /// The ideal controller of this model: `Ideal::for_model(task, IdealSettings::for_model::<Model, _, _, _>())`.
+        pub type Ideal = ::smooth_mpc_control::IdealController<Model, NX, NU, NPOS>;
+        /// The time-triggered controller of this model.
+        pub type TimeTriggered = ::smooth_mpc_control::TimeTriggeredController<Model, NX, NU, NPOS>;
+
         #[doc = #mac_doc]
         #[macro_export]
         macro_rules! #mac {

@@ -448,6 +448,18 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
         endpoint_jac(x, &Params::NOMINAL)
     }
 }
+/// The smooth controller of this model on run-time layouts:
+/// `Smooth::for_model(task, SmoothSettings::for_model::<Model, _, _, _>())`.
+pub type Smooth = ::smooth_mpc_control::SmoothController<Model, NX, NU, NPOS>;
+/// The ideal controller of this model: `Ideal::for_model(task, IdealSettings::for_model::<Model, _, _, _>())`.
+pub type Ideal = ::smooth_mpc_control::IdealController<Model, NX, NU, NPOS>;
+/// The time-triggered controller of this model.
+pub type TimeTriggered = ::smooth_mpc_control::TimeTriggeredController<
+    Model,
+    NX,
+    NU,
+    NPOS,
+>;
 /// `qp_layout!` with this model's dims filled in: `three_link_planar_qp_layout!(name = MyQp, horizon = 30)` (see `macros/README.md`).
 #[macro_export]
 macro_rules! three_link_planar_qp_layout {

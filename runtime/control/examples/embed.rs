@@ -11,12 +11,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // A reachable 3-D target: the endpoint of a joint configuration inside the bounds.
     let goal = SVector::<f64, 6>::from(ur5::INITIAL_STATE)
         + SVector::from([0.0, 0.0, 0.0, 0.3, -0.2, 0.2]);
-    let task = Task::reach_checked::<Ur5, 6, 3>(Ur5::endpoint(&goal))?;
+    let task = Task::reach_checked::<Ur5, _, _>(Ur5::endpoint(&goal))?;
 
     // The model's defaults (its horizon, m = 4, its declared η), then one change.
-    let mut settings = SmoothSettings::for_model::<Ur5, 6, 3, 3>();
+    let mut settings = SmoothSettings::for_model::<Ur5, _, _, _>();
     settings.m = 2;
-    let mut ctrl = SmoothController::<Ur5, 6, 3, 3>::for_model(task, settings)?;
+    let mut ctrl = ur5::Smooth::for_model(task, settings)?;
     let guarantee = ctrl.guarantee().expect("the smooth controller has a tube");
     println!(
         "robust guarantee: holds = {}, r_m = {:.4}",
@@ -24,8 +24,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     // Your robot: here the simulator at the model's initial state.
-    let plant_settings = PlantSettings::for_model::<Ur5, 6, 3, 3>(Disturbance::Uniform, 0.01, 7);
-    let mut robot = Plant::<Ur5, 6, 3, 3>::new(SVector::from(ur5::INITIAL_STATE), plant_settings);
+    let plant_settings = PlantSettings::for_model::<Ur5, _, _, _>(Disturbance::Uniform, 0.01, 7);
+    let mut robot = Plant::<Ur5, _, _, _>::new(SVector::from(ur5::INITIAL_STATE), plant_settings);
 
     let dt = ur5::SAMPLE_PERIOD;
     let mut fallbacks = 0;

@@ -29,15 +29,12 @@ impl RtPlant<5, 3> for MyRobot {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let task = Task::reach_checked::<Arm, 5, 3>(SVector::<f64, 2>::new(2.0, 6.0))?;
-    let ctrl = SmoothController::<Arm, 5, 3, 2>::for_model(
-        task,
-        SmoothSettings::for_model::<Arm, 5, 3, 2>(),
-    )?;
+    let task = Task::reach_checked::<Arm, _, _>(SVector::<f64, 2>::new(2.0, 6.0))?;
+    let ctrl = arm::Smooth::for_model(task, SmoothSettings::for_model::<Arm, _, _, _>())?;
     let mut robot = MyRobot {
         sim: Plant::new(
             SVector::from(arm::INITIAL_STATE),
-            PlantSettings::for_model::<Arm, 5, 3, 2>(Disturbance::None, 0.0, 0),
+            PlantSettings::for_model::<Arm, _, _, _>(Disturbance::None, 0.0, 0),
         ),
     };
     // The 0.1 s loop every 20 ms (five times faster than real time), 30 samples.
