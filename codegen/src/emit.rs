@@ -23,6 +23,8 @@ pub struct ModelOutput<'a> {
     pub initial_state: Vec<f64>,
     /// The command that regenerates the file (without the model name).
     pub command: &'a str,
+    /// Where the IR is, as the header shows it.
+    pub ir_shown: &'a str,
 }
 
 use smooth_mpc_qp_emit::{Csc, float, index as usize_lit};
@@ -208,8 +210,8 @@ fn file_header(o: &ModelOutput<'_>) -> TokenStream {
             o.command
         ),
         format!(
-            "`models/{name}/model.py` via `generated/ir/{name}.json` (CasADi {}); do not edit by hand.",
-            o.ir.casadi
+            "`models/{name}/model.py` via `{}` (CasADi {}); do not edit by hand.",
+            o.ir_shown, o.ir.casadi
         ),
         String::new(),
     ];

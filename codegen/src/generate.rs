@@ -29,6 +29,8 @@ pub enum OutLayout {
         path: Vec<String>,
         /// The command that regenerates it, for the file headers.
         command: String,
+        /// Its IR folder relative to the user's crate (`src/robots/ir`), for the headers.
+        ir_dir: String,
     },
 }
 
@@ -108,6 +110,7 @@ impl Paths {
                     rel(models),
                     rel(out)
                 ),
+                ir_dir: format!("{}/ir", rel(out)),
                 path,
             }
         };
@@ -140,6 +143,14 @@ impl Paths {
         match &self.layout {
             OutLayout::Crate => "cargo xtask codegen",
             OutLayout::Module { command, .. } => command,
+        }
+    }
+
+    /// Where model `name`'s IR is, as the file headers show it.
+    pub fn ir_shown(&self, name: &str) -> String {
+        match &self.layout {
+            OutLayout::Crate => format!("generated/ir/{name}.json"),
+            OutLayout::Module { ir_dir, .. } => format!("{ir_dir}/{name}.json"),
         }
     }
 
@@ -310,7 +321,7 @@ pub fn parse_ir(spec: &ModelSpec, text: &str, shown: &Path) -> Result<Ir> {
 /// # Errors
 /// Bounds that cannot be certified, an IR that lacks a function, or an initial state
 /// whose endpoint states contradict `endpoint(x0)`.
-pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str) -> Result<String> {
+pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str, ir_shown: &str) -> Result<String> {
     let params: Vec<f64> = spec.parameters.iter().map(|(_, v)| *v).collect();
     let dom = Domain {
         x: spec
@@ -365,6 +376,7 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str) -> Result<String> {
         bounds: [l1, l2, eta_r],
         initial_state,
         command,
+        ir_shown,
     };
     Ok(emit::model_file(&o)?)
 }
@@ -445,7 +457,7 @@ pub fn generate(
             }
         };
         let ir = parse_ir(&spec, &ir_text, &ir_rel)?;
-        let rust = emit_model(&spec, &ir, paths.command())?;
+        let rust = emit_model(&spec, &ir, paths.command(), &paths.ir_shown(name))?;
         if stages == Stages::Full {
             files.push(OutFile {
                 rel: ir_rel,

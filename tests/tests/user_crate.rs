@@ -72,6 +72,10 @@ fn a_scratch_crate_generates_its_robot_and_steps_its_controller() {
         &text[..400.min(text.len())]
     );
     assert!(
+        text.contains("via `src/robots/ir/scara2.json`"),
+        "the header names the IR where it is"
+    );
+    assert!(
         !text.contains("crate::"),
         "generated code names its dependencies by absolute paths"
     );
