@@ -275,18 +275,8 @@ impl TimeTriggeredSettings {
     /// # Errors
     /// The first field out of range.
     pub fn validate(&self) -> Result<(), SettingsError> {
-        check_budget(self.horizon, self.delay).map_err(|e| match e {
-            SettingsError::Invalid {
-                field: "m",
-                value,
-                requirement,
-            } => SettingsError::Invalid {
-                field: "delay",
-                value,
-                requirement,
-            },
-            e => e,
-        })?;
+        check_at_least_one("delay", self.delay)?;
+        check_budget(self.horizon, self.delay)?;
         self.ocp1.validate()
     }
 }
