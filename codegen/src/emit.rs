@@ -145,11 +145,30 @@ fn weights(v: &[Option<f64>]) -> TokenStream {
     quote!([#(#items),*])
 }
 
+/// Why a file could not be emitted.
+#[derive(Debug, thiserror::Error)]
+pub enum EmitError {
+    /// The IR lacks a function or is malformed.
+    #[error(transparent)]
+    Ir(#[from] crate::ir::IrError),
+    /// The emitted tokens do not parse as a Rust file (a codegen bug, or a name the spec
+    /// check let through); nothing is written.
+    #[error(
+        "internal: the generated {what} does not parse as Rust: {message}; nothing was written"
+    )]
+    Syntax {
+        /// Which file.
+        what: String,
+        /// syn's message.
+        message: String,
+    },
+}
+
 /// The generated module `generated/src/<model>.rs`.
 ///
 /// # Errors
-/// When the IR lacks one of the six functions.
-pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
+/// When the IR lacks one of the six functions, or the result does not parse.
+pub fn model_file(o: &ModelOutput<'_>) -> Result<String, EmitError> {
     let fns = Functions::of(o)?;
     let npos = fns.endpoint.outputs[0].rows;
     let head = file_header(o);
@@ -166,7 +185,7 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, crate::ir::IrError> {
         #functions
         #model
     };
-    Ok(unparse(file))
+    unparse(file, &format!("module of model `{}`", o.spec.name))
 }
 
 /// The six functions of the IR a model file is made of.
@@ -545,7 +564,22 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
 }
 
 /// The crate root `generated/src/lib.rs`: shared types and the list of models.
-pub fn lib_file(models: &[String], module_path: &[String], command: &str) -> String {
+///
+/// # Errors
+/// When the result does not parse (a model name that is not a module name).
+pub fn lib_file(
+    models: &[String],
+    module_path: &[String],
+    command: &str,
+) -> Result<String, EmitError> {
+    for m in models.iter().chain(module_path) {
+        if let Some(problem) = crate::spec::module_name_problem(m) {
+            return Err(EmitError::Syntax {
+                what: "model list".to_owned(),
+                message: problem,
+            });
+        }
+    }
     let mods: Vec<proc_macro2::Ident> = models.iter().map(|m| format_ident!("{}", m)).collect();
     let prefix: Vec<proc_macro2::Ident> =
         module_path.iter().map(|m| format_ident!("{}", m)).collect();
@@ -588,13 +622,18 @@ pub fn lib_file(models: &[String], module_path: &[String], command: &str) -> Str
             MODELS.iter().copied().find(|m| m.name == name)
         }
     };
-    unparse(file)
+    unparse(file, "model list")
 }
 
-fn unparse(tokens: TokenStream) -> String {
-    match syn::parse2::<syn::File>(tokens) {
-        Ok(file) => prettyplease::unparse(&file),
-        // Our own quote! output always parses; keep the raw tokens so a bug is visible.
-        Err(e) => format!("compile_error!({:?});\n", e.to_string()),
-    }
+/// Formats `tokens` as a file, and parses the text once more, so that nothing that is not
+/// Rust is ever written.
+fn unparse(tokens: TokenStream, what: &str) -> Result<String, EmitError> {
+    let syntax = |e: syn::Error| EmitError::Syntax {
+        what: what.to_owned(),
+        message: e.to_string(),
+    };
+    let file = syn::parse2::<syn::File>(tokens).map_err(syntax)?;
+    let text = prettyplease::unparse(&file);
+    syn::parse_file(&text).map_err(syntax)?;
+    Ok(text)
 }

@@ -478,7 +478,7 @@ pub fn generate(
     all.dedup();
     files.push(OutFile {
         rel: paths.list_rel(),
-        text: emit::lib_file(&all, paths.module_path(), paths.command()),
+        text: emit::lib_file(&all, paths.module_path(), paths.command())?,
     });
     Ok(files)
 }

@@ -389,11 +389,49 @@ impl Ctx<'_> {
     }
 }
 
-/// Whether `s` is a valid Rust/Python identifier in ASCII.
+/// Whether `s` is a valid Rust/Python identifier in ASCII (not checking keywords).
 pub fn is_identifier(s: &str) -> bool {
     let mut c = s.chars();
-    matches!(c.next(), Some(ch) if ch.is_ascii_alphabetic() || ch == '_')
+    s != "_"
+        && matches!(c.next(), Some(ch) if ch.is_ascii_alphabetic() || ch == '_')
         && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
+}
+
+/// Rust's strict and reserved keywords (edition 2024): none of them can name a module or a
+/// field (`self`, `Self`, `super` and `crate` not even as raw identifiers).
+pub const RUST_KEYWORDS: &[&str] = &[
+    "as", "async", "await", "break", "const", "continue", "crate", "dyn", "else", "enum", "extern",
+    "false", "fn", "for", "gen", "if", "impl", "in", "let", "loop", "match", "mod", "move", "mut",
+    "pub", "ref", "return", "self", "Self", "static", "struct", "super", "trait", "true", "type",
+    "unsafe", "use", "where", "while", "abstract", "become", "box", "do", "final", "macro",
+    "override", "priv", "try", "typeof", "unsized", "virtual", "yield",
+];
+
+/// Python's keywords: a parameter is read in `model.py` as `p.<name>`, which they cannot be.
+pub const PYTHON_KEYWORDS: &[&str] = &[
+    "False", "None", "True", "and", "as", "assert", "async", "await", "break", "class", "continue",
+    "def", "del", "elif", "else", "except", "finally", "for", "from", "global", "if", "import",
+    "in", "is", "lambda", "nonlocal", "not", "or", "pass", "raise", "return", "try", "while",
+    "with", "yield",
+];
+
+/// Why `name` cannot be the Rust module of a model (`None`: it can).
+pub fn module_name_problem(name: &str) -> Option<String> {
+    if !is_identifier(name) {
+        let fixed: String = name
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        Some(format!(
+            "`{name}` cannot name the model's Rust module: use ASCII letters, digits and `_`, not starting with a digit (e.g. `{fixed}`); rename the folder and `name`"
+        ))
+    } else if RUST_KEYWORDS.contains(&name) {
+        Some(format!(
+            "`{name}` is a Rust keyword and cannot name the model's Rust module (e.g. `{name}_robot`); rename the folder and `name`"
+        ))
+    } else {
+        None
+    }
 }
 
 /// Loads and validates `path`; `expected_name` is the folder name the file lives in.
@@ -440,14 +478,50 @@ pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, 
             ),
         );
     }
+    if let Some(problem) = module_name_problem(&raw.name.value) {
+        cx.err(&raw.name, "name", problem);
+    }
     let mut vars = BTreeMap::new();
     let mut parameters = Vec::new();
+    // Generated `Params` fields are the lower-cased names: two names that fold together
+    // (acados' `M` and `m`) would be one field.
+    let mut fields: BTreeMap<String, String> = BTreeMap::new();
     for (k, v) in &raw.parameters {
         let field = format!("parameters.{k}");
         if !is_identifier(k) || matches!(k.as_str(), "pi" | "e") {
-            cx.err(v, &field, format!("`{k}` is not a valid parameter name"));
+            cx.err(
+                v,
+                &field,
+                format!("`{k}` is not a valid parameter name (ASCII letters, digits, `_`, not starting with a digit; not `pi` or `e`)"),
+            );
             continue;
         }
+        let lower = k.to_ascii_lowercase();
+        if PYTHON_KEYWORDS.contains(&k.as_str()) {
+            cx.err(
+                v,
+                &field,
+                format!("`{k}` is a Python keyword, so `model.py` cannot read it as `p.{k}`; rename it (e.g. `{lower}_`)"),
+            );
+            continue;
+        }
+        if RUST_KEYWORDS.contains(&lower.as_str()) {
+            cx.err(
+                v,
+                &field,
+                format!("`{k}` becomes the Rust field `Params::{lower}`, and `{lower}` is a Rust keyword; rename it (e.g. `{lower}_`)"),
+            );
+            continue;
+        }
+        if let Some(other) = fields.get(&lower) {
+            cx.err(
+                v,
+                &field,
+                format!("`{k}` and `{other}` both become the Rust field `Params::{lower}` (fields are lower-cased); rename one (e.g. `{lower}_cart`, `{lower}_pole`)"),
+            );
+            continue;
+        }
+        fields.insert(lower, k.clone());
         // Parameters may use constants but not each other, so their order never matters.
         if let Some(x) = cx.scalar(v, &field, &BTreeMap::new()) {
             vars.insert(k.clone(), x);

@@ -49,10 +49,19 @@ fn copy_dir(from: &Path, to: &Path) {
 
 /// A scratch copy of the model and of the generated crate.
 fn case() -> Case {
+    case_named(MODEL)
+}
+
+/// [`case`] with the model copied into folder `folder` and `name: folder` in its YAML.
+fn case_named(folder: &str) -> Case {
     let ws = Paths::workspace();
     let dir = tempfile::tempdir().expect("tempdir");
     let models = dir.path().join("models");
-    copy_dir(&ws.models.join(MODEL), &models.join(MODEL));
+    copy_dir(&ws.models.join(MODEL), &models.join(folder));
+    let yaml = models.join(folder).join("model.yaml");
+    let text = fs::read_to_string(&yaml).expect("readable");
+    let text = text.replacen(&format!("name: {MODEL}"), &format!("name: \"{folder}\""), 1);
+    fs::write(&yaml, text).expect("writable");
     let out = dir.path().join("generated");
     copy_dir(&ws.out, &out);
     Case {
@@ -67,11 +76,15 @@ impl Case {
     /// where the replacement starts.
     fn edit(&self, file: &str, from: &str, to: &str) -> usize {
         let p = self.models.join(MODEL).join(file);
-        let text = fs::read_to_string(&p).expect("readable");
+        Self::edit_at(&p, from, to)
+    }
+
+    fn edit_at(p: &Path, from: &str, to: &str) -> usize {
+        let text = fs::read_to_string(p).expect("readable");
         let at = text
             .find(from)
             .unwrap_or_else(|| panic!("fixture lacks {from:?}"));
-        fs::write(&p, text.replacen(from, to, 1)).expect("writable");
+        fs::write(p, text.replacen(from, to, 1)).expect("writable");
         1 + text[..at].matches('\n').count()
     }
 
@@ -299,4 +312,57 @@ fn unknown_model_name() {
         &e,
         &["unknown model `four_link_planar`", "three_link_planar"],
     );
+}
+
+#[test]
+fn parameters_that_fold_to_one_field() {
+    // acados' cart-pole names: `M` and `m` would both be `Params::m`.
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "  L1: sqrt(5)",
+        "  M: 1.0\n  m: 0.1\n  L1: sqrt(5)",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:", line + 1),
+            "field `parameters.m`",
+            "`m` and `M` both become the Rust field `Params::m`",
+        ],
+    );
+}
+
+#[test]
+fn parameter_named_by_a_keyword() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "  L1: sqrt(5)",
+        "  type: 1.0\n  lambda: 2.0\n  L1: sqrt(5)",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:"),
+            "`type` becomes the Rust field `Params::type`, and `type` is a Rust keyword",
+            &format!("model.yaml:{}:", line + 1),
+            "`lambda` is a Python keyword",
+        ],
+    );
+}
+
+#[test]
+fn model_names_that_cannot_be_modules() {
+    for (folder, says) in [
+        ("fn", "`fn` is a Rust keyword"),
+        ("Self", "`Self` is a Rust keyword"),
+        ("my-model", "(e.g. `my_model`)"),
+    ] {
+        let c = case_named(folder);
+        let e = c.fails(folder);
+        assert_has(&e, &["model.yaml:3:", "field `name`", says]);
+    }
 }
