@@ -220,14 +220,14 @@ fn ocp1_solver() -> Result<Ocp1Solver<Arm, fixtures::Ocp1Qp, 5, 3, 2>> {
     let mut s =
         Ocp1Solver::<Arm, _, 5, 3, 2>::new(fixtures::Ocp1Qp::new(), fixtures::ocp1_settings())?;
     base_data::<Arm, 5, 3, 2>(&mut s.data);
-    set_reference::<Arm, 5, 3, 2>(&mut s.data, &fixtures::REACH, 0.0);
+    set_reference::<Arm, 5, 3, 2>(&mut s.data, &fixtures::reach(), 0.0);
     s.data.x_hat = nalgebra::SVector::from(arm::INITIAL_STATE);
     Ok(s)
 }
 
 /// The OCP 2 data of every solve of a smooth reach run (deterministic: no disturbance).
 fn reach_data() -> Result<Vec<Ocp2Data<5, 3>>> {
-    let data = fixtures::ocp2_data(fixtures::REACH);
+    let data = fixtures::ocp2_data(fixtures::reach());
     if data.is_empty() {
         bail!("the reach run solved no OCP 2");
     }
@@ -683,7 +683,7 @@ fn scaling(dir: &Path, reps: usize) -> Result<()> {
 /// builds the Clarabel solver), and what one more closed-loop run allocates net.
 fn memory() -> Result<()> {
     let before = GLOBAL.live_bytes();
-    let mut c = fixtures::smooth(fixtures::REACH);
+    let mut c = fixtures::smooth(fixtures::reach());
     let setup = GLOBAL.live_bytes() - before;
     let mut plant = fixtures::plant(PlantSettings {
         substeps: smooth_mpc_runtime::dynamics::RK4_SUBSTEPS,

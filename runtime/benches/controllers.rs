@@ -150,15 +150,16 @@ fn per_solve_medians() {
     for (name, task, samples) in [
         (
             "reach",
-            Task::Reach {
-                target: SVector::<f64, 2>::new(2.0, 6.0),
-            },
+            Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable"),
             60,
         ),
-        ("track", Task::Track, 40),
+        ("track", Task::track_checked::<Arm>().expect("planar"), 40),
     ] {
         let ideal = per_solve::<Arm, _, 5, 3, 2>(
-            &|| Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task, ocp1_settings(dt)).expect("ok"),
+            &|| {
+                Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task.clone(), ocp1_settings(dt))
+                    .expect("ok")
+            },
             samples,
             20,
         );
@@ -167,7 +168,7 @@ fn per_solve_medians() {
                 Smooth::<Arm, _, _, 5, 3, 2>::new(
                     ArmOcp2::new(),
                     ArmOcp1::new(),
-                    task,
+                    task.clone(),
                     smooth_settings(dt, arm::DISTURBANCE_BOUND),
                 )
                 .expect("ok")
@@ -213,9 +214,7 @@ fn benches(c: &mut Criterion) {
     });
     g.finish();
 
-    let reach = Task::Reach {
-        target: SVector::<f64, 2>::new(2.0, 6.0),
-    };
+    let reach = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
     let dt = arm::SAMPLE_PERIOD;
     let mut g = c.benchmark_group("ocp1_cold");
     g.bench_function(BenchmarkId::new("sqp", "three_link_planar"), |b| {
@@ -231,23 +230,29 @@ fn benches(c: &mut Criterion) {
     });
     g.finish();
 
-    let ideal = |task: Task<2>| {
-        move || Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task, ocp1_settings(dt)).expect("ok")
+    let ideal = |task: Task<5, 3, 2>| {
+        move || {
+            Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task.clone(), ocp1_settings(dt))
+                .expect("ok")
+        }
     };
-    let smooth = |task: Task<2>| {
+    let smooth = |task: Task<5, 3, 2>| {
         move || {
             Smooth::<Arm, _, _, 5, 3, 2>::new(
                 ArmOcp2::new(),
                 ArmOcp1::new(),
-                task,
+                task.clone(),
                 smooth_settings(dt, arm::DISTURBANCE_BOUND),
             )
             .expect("ok")
         }
     };
     let mut g = c.benchmark_group("closed_loop_solve");
-    for (name, task, samples) in [("reach", reach, 60), ("track", Task::Track, 40)] {
-        let make = ideal(task);
+    for (name, task, samples) in [
+        ("reach", reach.clone(), 60),
+        ("track", Task::track_checked::<Arm>().expect("planar"), 40),
+    ] {
+        let make = ideal(task.clone());
         g.bench_function(BenchmarkId::new("ocp1_ideal", name), |b| {
             b.iter_custom(|iters| solve_time::<Arm, _, 5, 3, 2>(&make, samples, iters))
         });
@@ -260,14 +265,12 @@ fn benches(c: &mut Criterion) {
     let mut x1 = xu;
     x1[3] += 0.3;
     x1[4] += 0.2;
-    let ur5_reach = Task::Reach {
-        target: Ur5::endpoint(&x1),
-    };
+    let ur5_reach = Task::reach_checked::<Ur5>(Ur5::endpoint(&x1)).expect("reachable");
     let make = move || {
         Smooth::<Ur5, _, _, 6, 3, 3>::new(
             Ur5Ocp2::new(),
             Ur5Ocp1::new(),
-            ur5_reach,
+            ur5_reach.clone(),
             smooth_settings(ur5::SAMPLE_PERIOD, ur5::DISTURBANCE_BOUND),
         )
         .expect("ok")
@@ -279,7 +282,7 @@ fn benches(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("closed_loop_run");
     g.sample_size(10);
-    let make = smooth(reach);
+    let make = smooth(reach.clone());
     g.bench_function(BenchmarkId::new("smooth", "reach_6s"), |b| {
         b.iter(|| {
             let mut c = make();

@@ -85,6 +85,59 @@ fn unknown_model_is_a_clear_error() {
     assert!(o.stdout.is_empty());
 }
 
+/// A goal over named states and a reference table, on models with other endpoints: the
+/// run reaches them, and its summary says what the error measured.
+#[test]
+fn goals_and_references_drive_any_model() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // `smpc simulate ARGS --out DIR/name`, its summary.json.
+    let summary = |name: &str, args: &[&str]| -> serde_json::Value {
+        let out = dir.path().join(name);
+        let mut full = vec!["simulate", "--controller", "ideal"];
+        full.extend_from_slice(args);
+        full.extend_from_slice(&["--out", out.to_str().expect("utf-8")]);
+        let r = smpc(&full);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let text = std::fs::read_to_string(out.join("summary.json")).expect("summary");
+        serde_json::from_str(&text).expect("json")
+    };
+    let s = summary(
+        "goal",
+        &[
+            "--model",
+            "ur5_locked",
+            "--goal",
+            "q1=0.5,q3=1.2",
+            "--duration",
+            "4",
+        ],
+    );
+    assert_eq!(s["task"], "goal");
+    assert_eq!(s["error_on"], "q1,q3");
+    let e = s["final_error"].as_f64().expect("number");
+    assert!(e <= 1e-2, "final error {e}");
+    assert_eq!(s["max_state_violation"], 0.0);
+
+    let table = dir.path().join("line.csv");
+    std::fs::write(&table, "t,px,py\n0,0,4\n2,1,5\n").expect("write");
+    let table = table.to_str().expect("utf-8");
+    let s = summary(
+        "reference",
+        &[
+            "--model",
+            "three_link_planar",
+            "--reference",
+            table,
+            "--duration",
+            "3",
+        ],
+    );
+    assert_eq!(s["task"], "reference");
+    assert_eq!(s["error_on"], "px,py");
+    let e = s["final_error"].as_f64().expect("number");
+    assert!(e <= 1e-2, "final error {e}");
+}
+
 #[test]
 fn simulate_writes_the_run_files() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -197,8 +250,9 @@ fn fnv1a64(data: &[u8]) -> String {
 }
 
 /// The demo's figures are bit-identical to the reference run recorded in
-/// `runtime/tests/golden/demo.json` (made by `make_demo_golden.py` from the demo before the
-/// library was split out of the application): every summary field but the wall-clock
+/// `runtime/tests/golden/demo.json` (made by `make_demo_golden.py`; remade when the stage
+/// cost became ‖x − x_ref‖²_Q + ‖u − u_ref‖²_R, which moved `stage_cost` and `total_cost` by
+/// at most 2.4e-16 relative, states and inputs bit-identical): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
@@ -274,7 +328,10 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("run");
     let o = out.to_str().expect("utf-8");
-    let cases: [(&[&str], &str); 9] = [
+    let bad_ref = dir.path().join("bad.csv");
+    std::fs::write(&bad_ref, "t,px,pz\n0,0,4\n").expect("write");
+    let bad_ref = bad_ref.to_str().expect("utf-8").to_owned();
+    let cases: [(&[&str], &str); 16] = [
         (
             &[
                 "--model",
@@ -295,7 +352,86 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
                 "--controller",
                 "smooth",
             ],
-            "invalid value 'wander'",
+            "--task wander: model `three_link_planar` has no such task (tasks: reach, track)",
+        ),
+        (
+            &[
+                "--model",
+                "ur5_locked",
+                "--controller",
+                "ideal",
+                "--goal",
+                "q9=0",
+            ],
+            "--goal: model `ur5_locked` has no state `q9` (states: px, py, pz, q1, q3, q5)",
+        ),
+        (
+            &[
+                "--model",
+                "ur5_locked",
+                "--controller",
+                "ideal",
+                "--goal",
+                "q1=",
+            ],
+            "`q1=`: `` is not a number",
+        ),
+        (
+            &[
+                "--model",
+                "ur5_locked",
+                "--controller",
+                "ideal",
+                "--goal",
+                "q3=3",
+            ],
+            "--goal: q3 = 3 lies outside its bounds [0.35, 2.4] of model `ur5_locked`",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--controller",
+                "ideal",
+                "--goal",
+                "px=7,py=0",
+            ],
+            "--goal: goal px=7,py=0 is not reachable by model `three_link_planar`",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--controller",
+                "ideal",
+                "--goal",
+                "px=1",
+                "--target",
+                "2,6",
+            ],
+            "cannot be used with",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--controller",
+                "ideal",
+                "--reference",
+                "/nonexistent/ref.csv",
+            ],
+            "--reference /nonexistent/ref.csv: No such file",
+        ),
+        (
+            &[
+                "--model",
+                "three_link_planar",
+                "--controller",
+                "ideal",
+                "--reference",
+                &bad_ref,
+            ],
+            "reference line 1: unknown column `pz`",
         ),
         (
             &[

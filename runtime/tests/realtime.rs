@@ -13,12 +13,12 @@ use smooth_mpc_runtime::plant::{Disturbance, PlantSettings};
 use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay};
 use smooth_mpc_runtime::sim::simulate;
 use smooth_mpc_runtime::udp::{ServeSettings, UdpPlant, serve};
-use smooth_mpc_tests::arm::{self as arm_fixtures, REACH};
+use smooth_mpc_tests::arm::{self as arm_fixtures, reach};
 
 static CORES: Mutex<()> = Mutex::new(());
 
 fn smooth() -> Smooth<Arm, arm_fixtures::Ocp2Qp, arm_fixtures::Ocp1Qp, 5, 3, 2> {
-    arm_fixtures::smooth(REACH)
+    arm_fixtures::smooth(reach())
 }
 
 fn plant(seed: u64) -> PlantSettings {
@@ -51,7 +51,7 @@ fn reach_at_ten_times_real_time_has_the_simulated_cost() {
     let simulated = simulate(
         &mut smooth(),
         &mut arm_fixtures::plant(plant(seed)),
-        &REACH,
+        &reach(),
         6.0,
         seed,
     )
@@ -60,7 +60,7 @@ fn reach_at_ten_times_real_time_has_the_simulated_cost() {
     let (run, timing) = scheduler::run(
         smooth(),
         &mut sim_plant(seed),
-        &REACH,
+        &reach(),
         60,
         seed,
         &settings(None),
@@ -129,7 +129,7 @@ fn injected_solve_delays_are_counted_exactly_and_no_bound_is_violated() {
     let (base, _) = scheduler::run(
         smooth(),
         &mut sim_plant(seed),
-        &REACH,
+        &reach(),
         60,
         seed,
         &settings(None),
@@ -147,7 +147,7 @@ fn injected_solve_delays_are_counted_exactly_and_no_bound_is_violated() {
         ..settings(Some(delay))
     };
     let (run, timing) =
-        scheduler::run(smooth(), &mut sim_plant(seed), &REACH, 60, seed, &slow).expect("runs");
+        scheduler::run(smooth(), &mut sim_plant(seed), &reach(), 60, seed, &slow).expect("runs");
     let s = &run.summary;
     let rt = s.realtime.as_ref().expect("real-time stats");
     eprintln!(
@@ -181,7 +181,7 @@ fn injected_solve_delays_are_counted_exactly_and_no_bound_is_violated() {
         ..settings(Some(all))
     };
     let (run, _) =
-        scheduler::run(smooth(), &mut sim_plant(seed), &REACH, 60, seed, &hard).expect("runs");
+        scheduler::run(smooth(), &mut sim_plant(seed), &reach(), 60, seed, &hard).expect("runs");
     let rt = run.summary.realtime.as_ref().expect("stats");
     eprintln!(
         "every solve late: {} misses, safe mode {:?}, J {}",
@@ -221,7 +221,7 @@ fn udp_plant_with_five_percent_loss_completes_and_counts_the_losses() {
         ..settings(None)
     };
     let (run, _) =
-        scheduler::run(smooth(), &mut udp, &REACH, samples, 2, &udp_settings).expect("runs");
+        scheduler::run(smooth(), &mut udp, &reach(), samples, 2, &udp_settings).expect("runs");
     udp.close();
     let stats = server.join().expect("no panic").expect("served");
     let s = &run.summary;

@@ -144,10 +144,19 @@ pub mod arm {
         state_bounds = [2, 3, 4]
     );
 
+    /// The paper's arm's task type.
+    pub type ArmTask = Task<5, 3, 2>;
+
     /// The paper's reach task: (2, 6).
-    pub const REACH: Task<2> = Task::Reach {
-        target: SVector::<f64, 2>::new(2.0, 6.0),
-    };
+    pub fn reach() -> ArmTask {
+        Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0))
+            .unwrap_or_else(|e| panic!("the paper's target is reachable: {e}"))
+    }
+
+    /// The paper's track task (Eq. 45).
+    pub fn track() -> ArmTask {
+        Task::track_checked::<Arm>().unwrap_or_else(|e| panic!("the arm is planar: {e}"))
+    }
 
     /// OCP 1 at δ with 4 RK4 sub-steps.
     pub fn ocp1_settings() -> Ocp1Settings {
@@ -170,7 +179,7 @@ pub mod arm {
     }
 
     /// The smooth controller for `task` on the specialised layouts.
-    pub fn smooth(task: Task<2>) -> Smooth<Arm, Ocp2Qp, Ocp1Qp, 5, 3, 2> {
+    pub fn smooth(task: ArmTask) -> Smooth<Arm, Ocp2Qp, Ocp1Qp, 5, 3, 2> {
         Smooth::new(Ocp2Qp::new(), Ocp1Qp::new(), task, smooth_settings())
             .unwrap_or_else(|e| panic!("the arm's layouts fit: {e}"))
     }
@@ -182,8 +191,9 @@ pub mod arm {
 
     /// The OCP 2 data of every solve of an undisturbed closed-loop smooth run of `task`
     /// (deterministic), in order.
-    pub fn ocp2_data(task: Task<2>) -> Vec<smooth_mpc_control::qp::Ocp2Data<5, 3>> {
+    pub fn ocp2_data(task: ArmTask) -> Vec<smooth_mpc_control::qp::Ocp2Data<5, 3>> {
         use smooth_mpc_control::controller::Controller as _;
+        let duration = task.default_duration();
         let mut c = smooth(task);
         let mut plant = plant(PlantSettings {
             substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
@@ -191,7 +201,7 @@ pub mod arm {
         });
         let dt = arm::SAMPLE_PERIOD;
         let mut out = Vec::new();
-        for k in 0..(task.default_duration() / dt).round() as usize {
+        for k in 0..(duration / dt).round() as usize {
             let x = *plant.state();
             let a = c.step(k, k as f64 * dt, &x);
             if let Some(p) = c.planner()

@@ -298,11 +298,12 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
                 #a_fill
                 for k in 0..#n {
                     let col = k * #stage_l;
+                    let (gx, gv) = d.input_reference_gradient(k, #feedback);
                     for i in 0..#nx {
-                        self.q_values[col + i] = -2.0 * d.q[i] * d.x_ref[k][i];
+                        self.q_values[col + i] = -2.0 * d.q[i] * d.x_ref[k][i] + gx[i];
                     }
                     for j in 0..#nu {
-                        self.q_values[col + #nx + j] = 0.0;
+                        self.q_values[col + #nx + j] = gv[j];
                     }
                 }
                 let px = d.terminal_p * d.x_ref[#n];

@@ -11,12 +11,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // A reachable 3-D target: the endpoint of a joint configuration inside the bounds.
     let goal = SVector::<f64, 6>::from(ur5::INITIAL_STATE)
         + SVector::from([0.0, 0.0, 0.0, 0.3, -0.2, 0.2]);
-    let task = Task::reach_checked::<Ur5, _, _>(Ur5::endpoint(&goal))?;
+    let task = Task::reach_checked::<Ur5>(Ur5::endpoint(&goal))?;
 
     // The model's defaults (its horizon, m = 4, its declared η), then one change.
     let mut settings = SmoothSettings::for_model::<Ur5, _, _, _>();
     settings.m = 2;
-    let mut ctrl = ur5::Smooth::for_model(task, settings)?;
+    let mut ctrl = ur5::Smooth::for_model(task.clone(), settings)?;
     let guarantee = ctrl.guarantee().expect("the smooth controller has a tube");
     println!(
         "robust guarantee: holds = {}, r_m = {:.4}",
@@ -35,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         fallbacks += usize::from(action.fallback);
         robot.step(&action.u, dt)?; // apply u over [t_k, t_k+1)
     }
-    let error = (Ur5::endpoint(robot.state()) - task.reference(0.0)).norm();
+    let error = (Ur5::endpoint(robot.state()) - task.endpoint_reference(0.0)).norm();
     println!("after 40 samples: endpoint error {error:.4} m, {fallbacks} fallbacks");
     Ok(())
 }

@@ -29,8 +29,8 @@ impl RtPlant<5, 3> for MyRobot {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let task = Task::reach_checked::<Arm, _, _>(SVector::<f64, 2>::new(2.0, 6.0))?;
-    let ctrl = arm::Smooth::for_model(task, SmoothSettings::for_model::<Arm, _, _, _>())?;
+    let task = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0))?;
+    let ctrl = arm::Smooth::for_model(task.clone(), SmoothSettings::for_model::<Arm, _, _, _>())?;
     let mut robot = MyRobot {
         sim: Plant::new(
             SVector::from(arm::INITIAL_STATE),

@@ -24,7 +24,7 @@
 //! ```no_run
 //! use smooth_mpc_control::prelude::*;
 //! # fn demo<M: DynamicsModel<5, 3, 2>>() -> Result<(), Box<dyn std::error::Error>> {
-//! let task = Task::Reach { target: SVector::<f64, 2>::new(2.0, 6.0) };
+//! let task = Task::reach_checked::<M>(SVector::<f64, 2>::new(2.0, 6.0))?;
 //! let mut ctrl = SmoothController::<M, 5, 3, 2>::for_model(task, SmoothSettings::for_model::<M, 5, 3, 2>())?;
 //! let mut x = SVector::<f64, 5>::from(M::INITIAL_STATE);
 //! for k in 0..60 {

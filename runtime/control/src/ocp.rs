@@ -238,7 +238,8 @@ where
         let mut j = 0.0;
         for k in 0..n {
             let e = xs[k] - d.x_ref[k];
-            j += e.component_mul(&e).dot(&d.q) + us[k].component_mul(&us[k]).dot(&d.r);
+            let w = us[k] - d.u_ref[k];
+            j += e.component_mul(&e).dot(&d.q) + w.component_mul(&w).dot(&d.r);
         }
         let e = xs[n] - d.x_ref[n];
         j + (e.transpose() * d.terminal_p * e)[(0, 0)]
@@ -385,7 +386,7 @@ where
             let e = self.xs[k] - d.x_ref[k];
             g += 2.0 * e.component_mul(&d.q).dot(&(self.trial_x[k] - self.xs[k]));
             g += 2.0
-                * self.us[k]
+                * (self.us[k] - d.u_ref[k])
                     .component_mul(&d.r)
                     .dot(&(self.trial_u[k] - self.us[k]));
         }

@@ -74,6 +74,9 @@ pub struct Ocp2Data<const NX: usize, const NU: usize> {
     pub r: SVector<f64, NU>,
     /// References r_k, k = 0..N (r_N = x^T).
     pub x_ref: Vec<SVector<f64, NX>>,
+    /// Input references u_ref,k, k = 0..N−1 (the equilibrium input of a goal; R weighs
+    /// u − u_ref).
+    pub u_ref: Vec<SVector<f64, NU>>,
     /// Terminal weight P (symmetric).
     pub terminal_p: SMatrix<f64, NX, NX>,
     /// L with LᵀL = P, for the terminal cone.
@@ -107,6 +110,7 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
             q: SVector::zeros(),
             r: SVector::zeros(),
             x_ref: vec![SVector::zeros(); n + 1],
+            u_ref: vec![SVector::zeros(); n],
             terminal_p: SMatrix::zeros(),
             terminal_factor: SMatrix::zeros(),
             eps: 0.0,
@@ -125,15 +129,34 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
         self.a.len()
     }
 
-    /// Σ_{k<N} r_kᵀQr_k + x^TᵀPx^T: what OCP 2's J adds to the QP's ½zᵀPz + qᵀz (the
-    /// QP leaves out the constant terms of the tracking cost).
+    /// Σ_{k<N} (r_kᵀQr_k + u_ref,kᵀRu_ref,k) + x^TᵀPx^T: what OCP 2's J adds to the QP's
+    /// ½zᵀPz + qᵀz (the QP leaves out the constant terms of the tracking cost).
     pub fn cost_constant(&self) -> f64 {
         let n = self.horizon();
         let mut c = (self.x_ref[n].transpose() * self.terminal_p * self.x_ref[n])[(0, 0)];
         for r in &self.x_ref[..n] {
             c += r.component_mul(r).dot(&self.q);
         }
+        for u in &self.u_ref {
+            c += u.component_mul(u).dot(&self.r);
+        }
         c
+    }
+
+    /// The linear cost of stage k's input variable, −2R u_ref,k, and what it adds to the
+    /// state's, −2K_kᵀR u_ref,k when the input is u = v + K_k x (feedback mode).
+    pub fn input_reference_gradient(
+        &self,
+        k: usize,
+        feedback: bool,
+    ) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let gv = self.u_ref[k].component_mul(&self.r) * -2.0;
+        let gx = if feedback {
+            self.k[k].transpose() * gv
+        } else {
+            SVector::zeros()
+        };
+        (gx, gv)
     }
 }
 
@@ -386,6 +409,7 @@ pub fn assemble<const NX: usize, const NU: usize>(
     }
     if d.horizon() != s.n
         || d.x_ref.len() != s.n + 1
+        || d.u_ref.len() != s.n
         || d.x_min.len() != s.n + 1
         || d.u_min.len() != s.n
     {
@@ -602,6 +626,7 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
     for k in 0..n {
         let rk = SMatrix::<f64, NU, NX>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
         let hxx = d.k[k].transpose() * rk;
+        let (gx, gv) = d.input_reference_gradient(k, s.feedback);
         for c in 0..NX {
             if s.feedback {
                 for r in 0..=c {
@@ -611,7 +636,7 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
             } else {
                 sink.p(x(k) + c, x(k) + c, 2.0 * d.q[c]);
             }
-            sink.q(x(k) + c, -2.0 * d.q[c] * d.x_ref[k][c]);
+            sink.q(x(k) + c, -2.0 * d.q[c] * d.x_ref[k][c] + gx[c]);
         }
         for j in 0..NU {
             if s.feedback {
@@ -620,6 +645,7 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
                 }
             }
             sink.p(v(k) + j, v(k) + j, 2.0 * d.r[j]);
+            sink.q(v(k) + j, gv[j]);
         }
     }
     let px = d.terminal_p * d.x_ref[n];

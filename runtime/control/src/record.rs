@@ -22,9 +22,15 @@ pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
     pub pos: SVector<f64, NPOS>,
     /// Reference endpoint at t.
     pub reference: SVector<f64, NPOS>,
+    /// Reference state x_ref(t).
+    pub x_ref: SVector<f64, NX>,
     /// ‖p(t) − p^T(t)‖.
     pub pos_err: f64,
-    /// 0.1‖p − p^T‖² + 0.01‖u‖² with the model's weights (the paper's J terms).
+    /// The task's error at t ([`Task::error`]: the endpoint's, or the named states').
+    pub error: f64,
+    /// ‖x − x_ref‖²_Q + ‖u − u_ref‖²_R with the model's weights (the controllers' stage
+    /// cost; for the paper's arm 0.1‖p − p^T‖² + 0.01‖u‖², its J terms). The last row has
+    /// no input and counts the state term only.
     pub stage_cost: f64,
     /// Wall time of a solve that ended at this sample.
     pub solve_time: Option<f64>,
@@ -56,7 +62,13 @@ pub struct Summary {
     pub final_pos_err: f64,
     /// RMS of ‖p − p^T‖ over the samples.
     pub rms_pos_err: f64,
-    /// Σ stage costs.
+    /// What the task's error measures: `endpoint`, or the named states.
+    pub error_on: String,
+    /// The task's error at the end.
+    pub final_error: f64,
+    /// RMS of the task's error over the samples.
+    pub rms_error: f64,
+    /// Σ_k ‖x_k − x_ref,k‖²_Q + ‖u_k − u_ref,k‖²_R: the same sum for every controller.
     pub total_cost: f64,
     /// Largest amount by which a state bound was exceeded (0 if none).
     pub max_state_violation: f64,
@@ -131,7 +143,7 @@ pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     violation: (f64, f64),
     containment: (usize, usize, f64),
     pending: Option<Prediction<NX>>,
-    weights: (f64, SVector<f64, NU>),
+    weights: (SVector<f64, NX>, SVector<f64, NU>),
     _model: std::marker::PhantomData<M>,
 }
 
@@ -151,22 +163,25 @@ where
             violation: (0.0, 0.0),
             containment: (0, 0, 0.0),
             pending: None,
-            weights: (M::POSITION_STATES.map_or(0.1, |p| q[p[0]]), r),
+            weights: (q, r),
             _model: std::marker::PhantomData,
         }
     }
 
     /// Records sample `k` at time `t`: state `x`, input `u` applied over the next sample
-    /// (zero on the last row), and what the controller did.
+    /// (`None` on the last row, recorded as zero), what the controller did, and the task's
+    /// reference and error.
     pub fn record(
         &mut self,
         k: usize,
         t: f64,
         x: &SVector<f64, NX>,
-        u: &SVector<f64, NU>,
+        u: Option<&SVector<f64, NU>>,
         action: Option<&crate::controller::Action<NU>>,
-        reference: SVector<f64, NPOS>,
+        task: &Task<NX, NU, NPOS>,
     ) {
+        let r = task.reference(t);
+        let zero = SVector::<f64, NU>::zeros();
         if let Some(p) = self.pending
             && p.k == k
         {
@@ -192,24 +207,31 @@ where
                 .max(M::STATE_MIN[i] - x[i])
                 .max(x[i] - M::STATE_MAX[i]);
         }
-        for j in 0..NU {
-            self.violation.1 = self
-                .violation
-                .1
-                .max(M::INPUT_MIN[j] - u[j])
-                .max(u[j] - M::INPUT_MAX[j]);
+        if let Some(u) = u {
+            for j in 0..NU {
+                self.violation.1 = self
+                    .violation
+                    .1
+                    .max(M::INPUT_MIN[j] - u[j])
+                    .max(u[j] - M::INPUT_MAX[j]);
+            }
         }
         let pos = position::<M, NX, NU, NPOS>(x);
-        let e = pos - reference;
-        let stage_cost =
-            self.weights.0 * e.norm_squared() + u.component_mul(u).dot(&self.weights.1);
+        let ex = x - r.x;
+        let mut stage_cost = ex.component_mul(&ex).dot(&self.weights.0);
+        if let Some(u) = u {
+            let eu = u - r.u;
+            stage_cost += eu.component_mul(&eu).dot(&self.weights.1);
+        }
         self.rows.push(Row {
             t,
             x: *x,
-            u: *u,
+            u: *u.unwrap_or(&zero),
             pos,
-            reference,
-            pos_err: e.norm(),
+            reference: r.endpoint,
+            x_ref: r.x,
+            pos_err: (pos - r.endpoint).norm(),
+            error: task.error(x, &pos, &r),
             stage_cost,
             solve_time,
         });
@@ -227,7 +249,7 @@ where
     /// The run and its summary.
     pub fn finish(
         mut self,
-        task: &Task<NPOS>,
+        task: &Task<NX, NU, NPOS>,
         controller: &str,
         seed: u64,
         guarantee: Option<Guarantee>,
@@ -244,6 +266,16 @@ where
             seed,
             final_pos_err: rows.last().map_or(0.0, |r| r.pos_err),
             rms_pos_err: (rows.iter().map(|r| r.pos_err * r.pos_err).sum::<f64>() / n).sqrt(),
+            error_on: match task.measure() {
+                crate::task::Measure::Endpoint => "endpoint".to_owned(),
+                crate::task::Measure::States(mask) => (0..NX)
+                    .filter(|&i| mask[i])
+                    .map(|i| M::STATE_NAMES[i])
+                    .collect::<Vec<_>>()
+                    .join(","),
+            },
+            final_error: rows.last().map_or(0.0, |r| r.error),
+            rms_error: (rows.iter().map(|r| r.error * r.error).sum::<f64>() / n).sqrt(),
             total_cost: rows.iter().map(|r| r.stage_cost).sum(),
             max_state_violation: self.violation.0.max(0.0),
             max_input_violation: self.violation.1.max(0.0),

@@ -435,7 +435,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
 pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
     mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
     plant: &mut P,
-    task: &Task<NPOS>,
+    task: &Task<NX, NU, NPOS>,
     samples: usize,
     seed: u64,
     settings: &SchedulerSettings,
@@ -504,7 +504,7 @@ where
             }
             let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt)?;
             if k == samples {
-                rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
+                rec.record(k, t, &x, None, None, task);
                 break;
             }
             let mut action = Action {
@@ -524,7 +524,7 @@ where
                     .saturating_duration_since(scheduled)
                     .as_secs_f64(),
             );
-            rec.record(k, t, &x, &action.u, Some(&action), task.reference(t));
+            rec.record(k, t, &x, Some(&action.u), Some(&action), task);
             st.x_prev = Some((x, action.u));
         }
         drop(to_worker);

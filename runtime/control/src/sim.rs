@@ -17,7 +17,7 @@ pub use crate::record::{Faults, Recorder, Row, Run, SolveTimes, Summary, positio
 pub fn simulate<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
     controller: &mut C,
     plant: &mut Plant<M, NX, NU, NPOS>,
-    task: &Task<NPOS>,
+    task: &Task<NX, NU, NPOS>,
     duration: f64,
     seed: u64,
 ) -> Result<Run<NX, NU, NPOS>, PlantError>
@@ -38,7 +38,7 @@ where
 pub fn simulate_with<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
     controller: &mut C,
     plant: &mut Plant<M, NX, NU, NPOS>,
-    task: &Task<NPOS>,
+    task: &Task<NX, NU, NPOS>,
     duration: f64,
     seed: u64,
     faults: &Faults,
@@ -58,7 +58,7 @@ where
         let t = k as f64 * dt;
         let x = *plant.state();
         if k == samples {
-            rec.record(k, t, &x, &SVector::zeros(), None, task.reference(t));
+            rec.record(k, t, &x, None, None, task);
             break;
         }
         let mut seen = x;
@@ -90,7 +90,7 @@ where
         if faults.stuck_input_from.is_some_and(|s| k >= s) {
             a.u = *stuck.get_or_insert(last.map_or(a.u, |l| l.1));
         }
-        rec.record(k, t, &x, &a.u, Some(&a), task.reference(t));
+        rec.record(k, t, &x, Some(&a.u), Some(&a), task);
         rec.predicted(controller.prediction(), k);
         last = Some((seen, a.u));
         plant.step(&a.u, dt)?;

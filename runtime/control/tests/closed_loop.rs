@@ -32,10 +32,9 @@ fn plant() -> Plant<Arm, 5, 3, 2> {
 
 #[test]
 fn ideal_reaches_the_target_and_time_triggered_pays_for_its_delay() {
-    let task = Task::Reach {
-        target: SVector::<f64, 2>::new(2.0, 6.0),
-    };
-    let mut ideal = Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings()).expect("layout");
+    let task = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
+    let mut ideal =
+        Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), settings()).expect("layout");
     let run = simulate(&mut ideal, &mut plant(), &task, 6.0, 0).expect("finite");
     let s = &run.summary;
     eprintln!("ideal: {s:?}");
@@ -44,8 +43,8 @@ fn ideal_reaches_the_target_and_time_triggered_pays_for_its_delay() {
     assert_eq!(s.max_input_violation, 0.0);
     assert_eq!(s.fallbacks, 0);
 
-    let mut tt =
-        TimeTriggered::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings(), 4).expect("layout");
+    let mut tt = TimeTriggered::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), settings(), 4)
+        .expect("layout");
     let run_tt = simulate(&mut tt, &mut plant(), &task, 6.0, 0).expect("finite");
     let t = &run_tt.summary;
     eprintln!("time-triggered: {t:?}");
@@ -68,9 +67,7 @@ smooth_mpc_generated::three_link_planar_qp_layout!(
 #[test]
 fn smooth_reaches_without_violations_close_to_ideal_cost() {
     use smooth_mpc_control::controller::smooth::{Linearise, Smooth, SmoothSettings};
-    let task = Task::Reach {
-        target: SVector::<f64, 2>::new(2.0, 6.0),
-    };
+    let task = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
     let s = SmoothSettings {
         horizon: arm::N_HORIZON,
         m: 4,
@@ -79,7 +76,8 @@ fn smooth_reaches_without_violations_close_to_ideal_cost() {
         ocp1: settings(),
     };
     let mut smooth =
-        Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp1Qp::new(), task, s).expect("layouts");
+        Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp1Qp::new(), task.clone(), s)
+            .expect("layouts");
     eprintln!(
         "r_m = {}, K = {}",
         smooth.predicted_radius(),
@@ -88,7 +86,8 @@ fn smooth_reaches_without_violations_close_to_ideal_cost() {
     let run = simulate(&mut smooth, &mut plant(), &task, 6.0, 0).expect("finite");
     let sm = &run.summary;
     eprintln!("smooth: {sm:?}");
-    let mut ideal = Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings()).expect("layout");
+    let mut ideal =
+        Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), settings()).expect("layout");
     let id = simulate(&mut ideal, &mut plant(), &task, 6.0, 0)
         .expect("finite")
         .summary;
@@ -118,19 +117,24 @@ fn smooth_settings() -> smooth_mpc_control::controller::smooth::SmoothSettings {
 #[test]
 fn track_time_triggered_pays_twenty_percent_and_smooth_is_measured() {
     use smooth_mpc_control::controller::smooth::Smooth;
-    let task: Task<2> = Task::Track;
-    let mut ideal = Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings()).expect("layout");
+    let task = Task::track_checked::<Arm>().expect("planar");
+    let mut ideal =
+        Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), settings()).expect("layout");
     let id = simulate(&mut ideal, &mut plant(), &task, 4.0, 0)
         .expect("finite")
         .summary;
-    let mut tt =
-        TimeTriggered::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task, settings(), 4).expect("layout");
+    let mut tt = TimeTriggered::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), settings(), 4)
+        .expect("layout");
     let t = simulate(&mut tt, &mut plant(), &task, 4.0, 0)
         .expect("finite")
         .summary;
-    let mut smooth =
-        Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp1Qp::new(), task, smooth_settings())
-            .expect("layouts");
+    let mut smooth = Smooth::<Arm, _, _, 5, 3, 2>::new(
+        Ocp2Qp::new(),
+        Ocp1Qp::new(),
+        task.clone(),
+        smooth_settings(),
+    )
+    .expect("layouts");
     let sm = simulate(&mut smooth, &mut plant(), &task, 4.0, 0)
         .expect("finite")
         .summary;
@@ -164,16 +168,14 @@ fn track_time_triggered_pays_twenty_percent_and_smooth_is_measured() {
 fn smooth_under_uniform_disturbance_keeps_bounds_and_prediction() {
     use smooth_mpc_control::controller::smooth::Smooth;
     use smooth_mpc_control::plant::Disturbance;
-    let task = Task::Reach {
-        target: SVector::<f64, 2>::new(2.0, 6.0),
-    };
+    let task = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
     let (mut worst, mut violations, mut contained, mut total) = (0.0f64, 0.0f64, 0usize, 0usize);
     let seeds = 50u64;
     for seed in 0..seeds {
         let mut smooth = Smooth::<Arm, _, _, 5, 3, 2>::new(
             Ocp2Qp::new(),
             Ocp1Qp::new(),
-            task,
+            task.clone(),
             smooth_settings(),
         )
         .expect("layouts");

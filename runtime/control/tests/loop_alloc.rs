@@ -8,7 +8,6 @@ use smooth_mpc_control::controller::Controller;
 use smooth_mpc_control::controller::smooth::Smooth;
 use smooth_mpc_control::plant::{Disturbance, Plant, PlantSettings};
 use smooth_mpc_control::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
-use smooth_mpc_control::task::Task;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_tests::CountingAllocator;
 
@@ -38,7 +37,7 @@ fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(
     ocp1: I,
 ) -> (usize, Vec<usize>, usize, usize) {
     let settings = smooth_mpc_tests::arm::smooth_settings();
-    let task = Task::Track;
+    let task = smooth_mpc_tests::arm::track();
     let mut c = Smooth::<Arm, _, _, 5, 3, 2>::new(ocp2, ocp1, task, settings).expect("layouts");
     let mut plant = Plant::<Arm, 5, 3, 2>::new(
         SVector::from(arm::INITIAL_STATE),

@@ -4,7 +4,6 @@
 
 use smooth_mpc_control::plant::PlantSettings;
 use smooth_mpc_control::scheduler::{self, SchedulerSettings, SimPlant};
-use smooth_mpc_control::task::Task;
 use smooth_mpc_tests::{CountingAllocator, arm};
 
 #[global_allocator]
@@ -12,8 +11,8 @@ static GLOBAL: CountingAllocator = CountingAllocator::new();
 
 /// (allocations inside `scheduler::run`, solves) for a track run of `samples`.
 fn run(samples: usize) -> (usize, usize) {
-    let task: Task<2> = Task::Track;
-    let smooth = arm::smooth(task);
+    let task = arm::track();
+    let smooth = arm::smooth(task.clone());
     let mut plant = SimPlant {
         plant: arm::plant(PlantSettings {
             substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,

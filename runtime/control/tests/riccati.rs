@@ -12,7 +12,6 @@ use smooth_mpc_control::controller::Controller;
 use smooth_mpc_control::plant::PlantSettings;
 use smooth_mpc_control::qp::{self, AssembledQp, Ocp2Data, Ocp2Structure, QpSolver, QpStatus};
 use smooth_mpc_control::riccati::{GapMeasure, RiccatiSettings, RiccatiSolver, RiccatiStatus};
-use smooth_mpc_control::task::Task;
 use smooth_mpc_generated::three_link_planar as arm;
 use smooth_mpc_tests::{Rng, arm as fixtures};
 
@@ -30,7 +29,7 @@ fn structure(terminal: bool, slack: bool) -> Ocp2Structure {
     }
 }
 
-fn closed_loop_data(task: Task<2>) -> Vec<Ocp2Data<5, 3>> {
+fn closed_loop_data(task: fixtures::ArmTask) -> Vec<Ocp2Data<5, 3>> {
     let out = fixtures::ocp2_data(task);
     assert!(out.len() >= 10, "{} solves", out.len());
     out
@@ -113,24 +112,25 @@ fn compare(d: &Ocp2Data<5, 3>, s: &Ocp2Structure) -> (QpStatus, RiccatiStatus, f
 #[test]
 fn riccati_matches_clarabel_on_every_closed_loop_qp() {
     let s = structure(true, true);
-    for task in [fixtures::REACH, Task::Track] {
+    for task in [fixtures::reach(), fixtures::track()] {
+        let name = task.name().to_owned();
         let data = closed_loop_data(task);
         let mut worst = (0.0f64, 0.0f64);
         for (i, d) in data.iter().enumerate() {
             let (cs, rs, gap, diff) = compare(d, &s);
-            assert_eq!(cs, QpStatus::Solved, "{task:?} #{i}");
+            assert_eq!(cs, QpStatus::Solved, "{name} #{i}");
             // To the full tolerances, also the track's QPs whose terminal slack is active
             // (before iterative refinement they ended at the reduced tolerances).
-            assert_eq!(rs, RiccatiStatus::Solved, "{task:?} #{i}");
-            assert!(gap <= 1e-6, "{task:?} #{i}: objective gap {gap:e}");
+            assert_eq!(rs, RiccatiStatus::Solved, "{name} #{i}");
+            assert!(gap <= 1e-6, "{name} #{i}: objective gap {gap:e}");
             assert!(
                 diff <= 1e-7,
-                "{task:?} #{i}: the plan violates a row by {diff:e}"
+                "{name} #{i}: the plan violates a row by {diff:e}"
             );
             worst = (worst.0.max(gap), worst.1.max(diff));
         }
         eprintln!(
-            "{task:?}: {} QPs, worst objective gap {:.1e}, worst violation {:.1e}",
+            "{name}: {} QPs, worst objective gap {:.1e}, worst violation {:.1e}",
             data.len(),
             worst.0,
             worst.1
@@ -140,7 +140,7 @@ fn riccati_matches_clarabel_on_every_closed_loop_qp() {
 
 #[test]
 fn riccati_matches_clarabel_on_perturbed_qps_of_every_terminal_kind() {
-    let base = closed_loop_data(fixtures::REACH);
+    let base = closed_loop_data(fixtures::reach());
     let mut rng = Rng::new(11);
     let mut solved = 0;
     for case in 0..120 {
@@ -184,7 +184,7 @@ fn riccati_matches_clarabel_on_perturbed_qps_of_every_terminal_kind() {
 
 #[test]
 fn infeasible_or_broken_data_is_a_status_not_a_panic() {
-    let base = closed_loop_data(fixtures::REACH);
+    let base = closed_loop_data(fixtures::reach());
     let s = structure(true, true);
     let mut r = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
     let mut d = base[0].clone();
@@ -214,7 +214,7 @@ fn unsupported_structures_are_refused() {
 
 /// J and the largest state/input violation of a closed-loop reach run.
 fn reach_run(riccati_iterations: Option<u32>) -> (f64, f64, usize, usize) {
-    let mut c = fixtures::smooth(fixtures::REACH);
+    let mut c = fixtures::smooth(fixtures::reach());
     if let Some(max_iter) = riccati_iterations {
         c.set_riccati_settings(RiccatiSettings {
             max_iter,
@@ -333,7 +333,7 @@ fn iterations_do_not_grow_with_the_horizon() {
 fn plans_meet_the_dynamics_exactly() {
     let s = structure(true, true);
     let mut r = RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
-    for task in [fixtures::REACH, Task::Track] {
+    for task in [fixtures::reach(), fixtures::track()] {
         for d in closed_loop_data(task) {
             assert!(r.solve(&d).solved());
             let (x, u) = (r.states(), r.inputs());

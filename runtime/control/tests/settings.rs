@@ -70,12 +70,11 @@ fn base_with_m0() -> SettingsError {
 
 #[test]
 fn constructors_refuse_what_they_used_to_repair() {
-    let task =
-        Task::reach_checked::<Arm, 5, 3>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
+    let task = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
     let mut s = SmoothSettings::for_model::<Arm, 5, 3, 2>();
     s.m = 0;
     assert!(matches!(
-        SmoothController::<Arm, 5, 3, 2>::for_model(task, s),
+        SmoothController::<Arm, 5, 3, 2>::for_model(task.clone(), s),
         Err(SetupError::Settings(_))
     ));
     // Layouts for N = 30 with settings for N = 20.
@@ -85,7 +84,7 @@ fn constructors_refuse_what_they_used_to_repair() {
         DynamicLayout::<5, 3>::new(Ocp2Structure::for_model::<Arm, 5, 3, 2>(30)).expect("layout")
     };
     assert!(matches!(
-        Smooth::<Arm, _, _, 5, 3, 2>::new(layout(), layout(), task, s),
+        Smooth::<Arm, _, _, 5, 3, 2>::new(layout(), layout(), task.clone(), s),
         Err(SetupError::Settings(SettingsError::LayoutHorizon {
             layout: 30,
             settings: 20
@@ -101,47 +100,57 @@ fn constructors_refuse_what_they_used_to_repair() {
 #[test]
 fn tasks_are_checked_against_the_model() {
     assert!(matches!(
-        Task::reach_checked::<Arm, 5, 3>(SVector::<f64, 2>::new(40.0, 6.0)),
+        Task::reach_checked::<Arm>(SVector::<f64, 2>::new(40.0, 6.0)),
         Err(TaskError::OutsideBox { state: "px", .. })
     ));
     assert!(matches!(
-        Task::reach_checked::<Arm, 5, 3>(SVector::<f64, 2>::new(3.0, 7.0)),
+        Task::reach_checked::<Arm>(SVector::<f64, 2>::new(3.0, 7.0)),
         Err(TaskError::Unreachable { .. })
     ));
     assert!(matches!(
-        Task::reach_checked::<Ur5, 6, 3>(SVector::<f64, 3>::new(f64::NAN, 0.0, 0.3)),
+        Task::reach_checked::<Ur5>(SVector::<f64, 3>::new(f64::NAN, 0.0, 0.3)),
         Err(TaskError::NotFinite { .. })
     ));
     assert!(matches!(
-        Task::<3>::track_checked::<Ur5, 6, 3>(),
+        Task::track_checked::<Ur5>(),
         Err(TaskError::TrackNotPlanar { npos: 3, .. })
     ));
-    assert_eq!(Task::<2>::track_checked::<Arm, 5, 3>(), Ok(Task::Track));
+    let track = Task::track_checked::<Arm>().expect("planar");
+    assert_eq!(track.name(), "track");
+    // Eq. 45's path ends outside the arm's reach: a warning, not an error.
+    assert!(
+        track
+            .warnings()
+            .iter()
+            .any(|w| w.contains("leaves the reach")),
+        "{:?}",
+        track.warnings()
+    );
 }
 
 #[test]
 fn every_controller_builds_for_a_3d_model_and_steps() {
     let x0 = SVector::<f64, 6>::from(ur5::INITIAL_STATE);
     let goal = x0 + SVector::from([0.0, 0.0, 0.0, 0.2, -0.1, 0.1]);
-    let task = Task::reach_checked::<Ur5, 6, 3>(Ur5::endpoint(&goal)).expect("reachable");
+    let task = Task::reach_checked::<Ur5>(Ur5::endpoint(&goal)).expect("reachable");
     let mut controllers: Vec<Box<dyn Controller<6, 3>>> = vec![
         Box::new(
             IdealController::<Ur5, 6, 3, 3>::for_model(
-                task,
+                task.clone(),
                 IdealSettings::for_model::<Ur5, 6, 3, 3>(),
             )
             .expect("ideal"),
         ),
         Box::new(
             TimeTriggeredController::<Ur5, 6, 3, 3>::for_model(
-                task,
+                task.clone(),
                 TimeTriggeredSettings::for_model::<Ur5, 6, 3, 3>(),
             )
             .expect("time-triggered"),
         ),
         Box::new(
             SmoothController::<Ur5, 6, 3, 3>::for_model(
-                task,
+                task.clone(),
                 SmoothSettings::for_model::<Ur5, 6, 3, 3>(),
             )
             .expect("smooth"),
@@ -152,7 +161,7 @@ fn every_controller_builds_for_a_3d_model_and_steps() {
             x0,
             PlantSettings::for_model::<Ur5, 6, 3, 3>(Disturbance::None, 0.0, 0),
         );
-        let e0 = (Ur5::endpoint(plant.state()) - task.reference(0.0)).norm();
+        let e0 = (Ur5::endpoint(plant.state()) - task.endpoint_reference(0.0)).norm();
         for k in 0..20 {
             let x = *plant.state();
             let a = c.step(k, k as f64 * ur5::SAMPLE_PERIOD, &x);
@@ -162,7 +171,7 @@ fn every_controller_builds_for_a_3d_model_and_steps() {
             }
             plant.step(&a.u, ur5::SAMPLE_PERIOD).expect("finite");
         }
-        let e = (Ur5::endpoint(plant.state()) - task.reference(0.0)).norm();
+        let e = (Ur5::endpoint(plant.state()) - task.endpoint_reference(0.0)).norm();
         assert!(e < 0.8 * e0, "{}: {e0} -> {e}", c.name());
     }
 }

@@ -26,6 +26,35 @@ impl std::str::FromStr for Target {
     }
 }
 
+/// `--goal NAME=VALUE[,NAME=VALUE…]`: values for named states (checked against the model
+/// later).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Goal(pub Vec<(String, f64)>);
+
+impl std::str::FromStr for Goal {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut out = Vec::new();
+        for part in s.split(',') {
+            let Some((name, value)) = part.split_once('=') else {
+                return Err(format!(
+                    "`{part}`: expected NAME=VALUE (e.g. `theta=0,p=1`)"
+                ));
+            };
+            let v: f64 = value
+                .trim()
+                .parse()
+                .map_err(|_| format!("`{part}`: `{}` is not a number", value.trim()))?;
+            if !v.is_finite() {
+                return Err(format!("`{part}`: the value must be finite"));
+            }
+            out.push((name.trim().to_owned(), v));
+        }
+        Ok(Goal(out))
+    }
+}
+
 /// `--shard i/n`: the i-th of n disjoint seed ranges, 1 ≤ i ≤ n.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
@@ -133,9 +162,18 @@ pub struct CommonArgs {
     /// Model name (see `smpc models`).
     #[arg(long)]
     pub model: String,
-    /// Task.
-    #[arg(long, value_enum)]
-    pub task: TaskArg,
+    /// Task: `reach`, `track` (Eq. 45) or one of the model's named tasks (`smpc models`)
+    /// [default: reach, or the goal / reference given].
+    #[arg(long, conflicts_with_all = ["goal", "reference"])]
+    pub task: Option<String>,
+    /// A goal over named states, `NAME=VALUE[,NAME=VALUE…]`; the states not named are set
+    /// by the equilibrium closest to the initial state.
+    #[arg(long, conflicts_with_all = ["target", "reference"])]
+    pub goal: Option<Goal>,
+    /// A reference table (CSV): `t` and state names and/or `endpoint_x`, `endpoint_y`,
+    /// `endpoint_z`, linearly interpolated and held after its end.
+    #[arg(long, conflicts_with = "target")]
+    pub reference: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub d: DisturbanceArgs,
     /// Computation budget m in samples.
@@ -146,7 +184,8 @@ pub struct CommonArgs {
     /// Horizon N [default: the model's].
     #[arg(long)]
     pub horizon: Option<usize>,
-    /// Run length in seconds [default: 6 for reach, 4 for track].
+    /// Run length in seconds [default: the task's: 6 for reach and goals, 4 for track, a
+    /// reference's last time].
     #[arg(long)]
     pub duration: Option<f64>,
     /// Reach target `x,y[,z]` [default for planar models: 2,6].
@@ -177,15 +216,6 @@ impl From<LineariseArg> for Linearise {
             LineariseArg::Point => Linearise::Point,
         }
     }
-}
-
-/// `--task`.
-#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TaskArg {
-    /// Reach a point.
-    Reach,
-    /// Eq. 45's path.
-    Track,
 }
 
 /// `--controller`.

@@ -7,7 +7,7 @@ use smooth_mpc_runtime::output::plot_info;
 use smooth_mpc_runtime::plot::write_plots;
 
 use super::args::{
-    CommonArgs, ControllerArg, DisturbanceArg, DisturbanceArgs, FaultArgs, LineariseArg, TaskArg,
+    CommonArgs, ControllerArg, DisturbanceArg, DisturbanceArgs, FaultArgs, LineariseArg,
 };
 use super::simulate::{SimArgs, simulate};
 
@@ -15,8 +15,7 @@ use super::simulate::{SimArgs, simulate};
 pub fn main(out: &std::path::Path) -> Result<()> {
     let mut rows = Vec::new();
     let mut plots = Vec::new();
-    for task in [TaskArg::Reach, TaskArg::Track] {
-        let task_name = format!("{task:?}").to_lowercase();
+    for task_name in ["reach", "track"] {
         let mut curves = Vec::new();
         for controller in [
             ControllerArg::Ideal,
@@ -27,7 +26,9 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                 controller,
                 c: CommonArgs {
                     model: "three_link_planar".to_owned(),
-                    task,
+                    task: Some(task_name.to_owned()),
+                    goal: None,
+                    reference: None,
                     d: DisturbanceArgs {
                         seed: 0,
                         disturbance: DisturbanceArg::None,
@@ -39,7 +40,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                     duration: None,
                     target: None,
                     linearise: LineariseArg::Plan,
-                    out: out.join(&task_name).join(controller.name()),
+                    out: out.join(task_name).join(controller.name()),
                 },
             };
             let (summary, curve) = simulate::<Arm, 5, 3, 2>(&args)?;
@@ -47,7 +48,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
             curves.push(curve);
         }
         let info = plot_info::<Arm, 5, 3, 2>(&format!("three_link_planar {task_name}"));
-        plots.extend(write_plots(&out.join(&task_name), &info, &curves)?);
+        plots.extend(write_plots(&out.join(task_name), &info, &curves)?);
     }
     println!(
         "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"

@@ -22,7 +22,7 @@ use smooth_mpc_runtime::settings::{IdealSettings, SettingsError, TimeTriggeredSe
 use smooth_mpc_runtime::sim::{Run, simulate_with};
 use smooth_mpc_runtime::task::Task;
 
-use args::{CommonArgs, ControllerArg, DisturbanceArgs, TaskArg};
+use args::{CommonArgs, ControllerArg, DisturbanceArgs};
 
 /// A library settings error in the words of the command line (its flags).
 pub fn flag_error(e: SettingsError) -> anyhow::Error {
@@ -65,9 +65,9 @@ impl DisturbanceArgs {
 /// What `simulate`, `run` and `campaign` share: the checked task and the settings of
 /// every controller, each validated by the library.
 #[derive(Clone)]
-pub struct Prepared<const NPOS: usize> {
+pub struct Prepared<const NX: usize, const NU: usize, const NPOS: usize> {
     /// The task.
-    pub task: Task<NPOS>,
+    pub task: Task<NX, NU, NPOS>,
     /// Run length \[s\].
     pub duration: f64,
     /// The plant's disturbance bound η.
@@ -82,7 +82,7 @@ pub struct Prepared<const NPOS: usize> {
     pub time_triggered: TimeTriggeredSettings,
 }
 
-impl<const NPOS: usize> Prepared<NPOS> {
+impl<const NX: usize, const NU: usize, const NPOS: usize> Prepared<NX, NU, NPOS> {
     /// The computation budget m.
     pub fn m(&self) -> usize {
         self.smooth.m
@@ -102,7 +102,7 @@ pub fn prepare<
     const NPOS: usize,
 >(
     c: &CommonArgs,
-) -> Result<Prepared<NPOS>> {
+) -> Result<Prepared<NX, NU, NPOS>> {
     let mut smooth = SmoothSettings::for_model::<M, NX, NU, NPOS>();
     smooth.m = c.delay_steps;
     smooth.horizon = c.horizon.unwrap_or(M::N_HORIZON);
@@ -120,24 +120,10 @@ pub fn prepare<
         ocp1: smooth.ocp1,
     };
     let plant = c.d.plant::<M, NX, NU, NPOS>()?;
-    let task = match c.task {
-        TaskArg::Track => {
-            Task::track_checked::<M, NX, NU>().map_err(|e| anyhow::anyhow!("--{e}"))?
-        }
-        TaskArg::Reach => {
-            let target: SVector<f64, NPOS> = match &c.target {
-                Some(t) if t.0.len() == NPOS => SVector::from_fn(|i, _| t.0[i]),
-                Some(t) => bail!(
-                    "--target {:?}: expected {NPOS} finite comma-separated numbers for model `{}`",
-                    t.0,
-                    M::NAME
-                ),
-                None if NPOS == 2 => SVector::from_fn(|i, _| [2.0, 6.0][i]),
-                None => bail!("--task reach on model `{}` needs --target x,y,z", M::NAME),
-            };
-            Task::reach_checked::<M, NX, NU>(target).map_err(|e| anyhow::anyhow!("--{e}"))?
-        }
-    };
+    let task = task::<M, NX, NU, NPOS>(c)?;
+    for w in task.warnings() {
+        eprintln!("warning: {w}");
+    }
     let duration = c.duration.unwrap_or(task.default_duration());
     if !duration.is_finite() || duration <= 0.0 {
         bail!("--duration {duration} must be a positive number of seconds");
@@ -151,6 +137,65 @@ pub fn prepare<
         ideal,
         time_triggered,
     })
+}
+
+/// The task of `--task`, `--target`, `--goal` or `--reference`, checked against model `M`.
+pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    c: &CommonArgs,
+) -> Result<Task<NX, NU, NPOS>> {
+    // "--target [2, 9] is not reachable…", "--goal: model `m` has no state…".
+    fn flag(flag: &'static str) -> impl Fn(smooth_mpc_runtime::task::TaskError) -> anyhow::Error {
+        move |e| {
+            let text = e.to_string();
+            let name = flag.trim_start_matches('-');
+            if text.starts_with(name) {
+                anyhow::anyhow!("--{text}")
+            } else {
+                anyhow::anyhow!("{flag}: {text}")
+            }
+        }
+    }
+    if let Some(g) = &c.goal {
+        let goal: Vec<(&str, f64)> = g.0.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        return Task::goal_checked::<M>(&goal).map_err(|e| {
+            let text = e.to_string();
+            anyhow::anyhow!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
+        });
+    }
+    if let Some(path) = &c.reference {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("--reference {}: {e}", path.display()))?;
+        return Task::reference_checked::<M>(&text)
+            .map_err(|e| anyhow::anyhow!("--reference {}: {e}", path.display()));
+    }
+    match c.task.as_deref().unwrap_or("reach") {
+        "track" => {
+            if c.target.is_some() {
+                bail!("--target is the reach task's; --task track follows Eq. 45's path");
+            }
+            Task::track_checked::<M>().map_err(flag("--task"))
+        }
+        "reach" => {
+            let target: SVector<f64, NPOS> = match &c.target {
+                Some(t) if t.0.len() == NPOS => SVector::from_fn(|i, _| t.0[i]),
+                Some(t) => bail!(
+                    "--target {:?}: expected {NPOS} finite comma-separated numbers for model `{}` (its endpoint is {NPOS}-D)",
+                    t.0,
+                    M::NAME
+                ),
+                None if M::NAME == "three_link_planar" => SVector::from_fn(|i, _| [2.0, 6.0][i]),
+                None => bail!(
+                    "--task reach on model `{}` needs --target ({NPOS} numbers), or give --goal NAME=VALUE",
+                    M::NAME
+                ),
+            };
+            Task::reach_checked::<M>(target).map_err(flag("--target"))
+        }
+        other => bail!(
+            "--task {other}: model `{}` has no such task (tasks: reach, track)",
+            M::NAME
+        ),
+    }
 }
 
 /// Warns on stderr when the smooth controller's robust guarantee is void for the run: the
@@ -198,24 +243,26 @@ pub fn run_controller<
 >(
     controller: ControllerArg,
     c: &CommonArgs,
-    p: &Prepared<NPOS>,
+    p: &Prepared<NX, NU, NPOS>,
     plant: &mut Plant<M, NX, NU, NPOS>,
     warn: bool,
 ) -> Result<Run<NX, NU, NPOS>> {
-    let (task, duration, seed) = (p.task, p.duration, c.d.seed);
+    let (task, duration, seed) = (p.task.clone(), p.duration, c.d.seed);
     let faults = c.faults.faults()?;
     let mut run = match controller {
         ControllerArg::Ideal => {
-            let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task, p.ideal)?;
+            let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), p.ideal)?;
             simulate_with(&mut c, plant, &task, duration, seed, &faults)?
         }
         ControllerArg::TimeTriggered => {
-            let mut c =
-                TimeTriggeredController::<M, NX, NU, NPOS>::for_model(task, p.time_triggered)?;
+            let mut c = TimeTriggeredController::<M, NX, NU, NPOS>::for_model(
+                task.clone(),
+                p.time_triggered,
+            )?;
             simulate_with(&mut c, plant, &task, duration, seed, &faults)?
         }
         ControllerArg::Smooth => {
-            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(task, p.smooth)?;
+            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(task.clone(), p.smooth)?;
             if warn {
                 warn_guarantee(&c, p.eta);
             }

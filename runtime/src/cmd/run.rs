@@ -101,7 +101,7 @@ fn run<
         solve_delay,
     };
     settings.validate().map_err(super::flag_error)?;
-    let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task, p.smooth)?;
+    let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
     warn_guarantee(&smooth, p.eta);
     let (run, timing) = match a.plant {
         PlantAddr::Sim => {

@@ -15,7 +15,7 @@ use crate::task::Task;
 /// OCP 1 at every sample, no delay.
 pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     ocp: Ocp1Solver<M, L, NX, NU, NPOS>,
-    task: Task<NPOS>,
+    task: Task<NX, NU, NPOS>,
     started: bool,
     /// Fault injection: the next solve fails.
     fail_next: bool,
@@ -34,7 +34,10 @@ where
     ///
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
-    pub fn for_model(task: Task<NPOS>, settings: IdealSettings) -> Result<Self, SetupError> {
+    pub fn for_model(
+        task: Task<NX, NU, NPOS>,
+        settings: IdealSettings,
+    ) -> Result<Self, SetupError> {
         settings.validate()?;
         let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
         Ideal::new(DynamicLayout::new(structure)?, task, settings.ocp1)
@@ -50,7 +53,11 @@ where
     ///
     /// # Errors
     /// SQP settings out of range, or a layout that does not fit OCP 1.
-    pub fn new(layout: L, task: Task<NPOS>, settings: Ocp1Settings) -> Result<Self, SetupError> {
+    pub fn new(
+        layout: L,
+        task: Task<NX, NU, NPOS>,
+        settings: Ocp1Settings,
+    ) -> Result<Self, SetupError> {
         settings.validate()?;
         let mut ocp = Ocp1Solver::new(layout, settings)?;
         base_data::<M, NX, NU, NPOS>(&mut ocp.data);

@@ -96,7 +96,8 @@ pub const TERMINAL_RADIUS: f64 = 0.1;
 pub const SLACK_WEIGHT: f64 = 100.0;
 
 /// The OCP data shared by all controllers: weights, box bounds, and a terminal cost and
-/// ellipsoid on the endpoint states (the joint angles of the reach target are free).
+/// ellipsoid on the weighted states (the model's free states, e.g. the paper's joint
+/// angles, are left out).
 pub fn base_data<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -118,11 +119,10 @@ pub fn base_data<
     }
     let mut p = SMatrix::<f64, NX, NX>::zeros();
     let mut l = SMatrix::<f64, NX, NX>::zeros();
-    if let Some(pos) = M::POSITION_STATES {
-        for &i in &pos {
-            p[(i, i)] = TERMINAL_WEIGHT_FACTOR * d.q[i];
-            l[(i, i)] = 1.0;
-        }
+    // On the weighted states (for the paper's arm: its endpoint states).
+    for i in (0..NX).filter(|&i| d.q[i] > 0.0) {
+        p[(i, i)] = TERMINAL_WEIGHT_FACTOR * d.q[i];
+        l[(i, i)] = 1.0;
     }
     d.terminal_p = p;
     d.terminal_factor = l;
@@ -130,7 +130,7 @@ pub fn base_data<
     d.slack_weight = SLACK_WEIGHT;
 }
 
-/// Writes the task's reference over the horizon starting at `t` into `d.x_ref`.
+/// Writes the task's reference over the horizon starting at `t` into `d.x_ref`, `d.u_ref`.
 pub fn set_reference<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -138,18 +138,15 @@ pub fn set_reference<
     const NPOS: usize,
 >(
     d: &mut Ocp2Data<NX, NU>,
-    task: &Task<NPOS>,
+    task: &Task<NX, NU, NPOS>,
     t: f64,
 ) {
     let n = d.horizon();
     for k in 0..=n {
-        let p = task.reference(t + k as f64 * M::SAMPLE_PERIOD);
-        let mut r = SVector::<f64, NX>::zeros();
-        if let Some(pos) = M::POSITION_STATES {
-            for (j, &i) in pos.iter().enumerate() {
-                r[i] = p[j];
-            }
+        let r = task.reference(t + k as f64 * M::SAMPLE_PERIOD);
+        d.x_ref[k] = r.x;
+        if k < n {
+            d.u_ref[k] = r.u;
         }
-        d.x_ref[k] = r;
     }
 }

@@ -121,7 +121,10 @@ where
     ///
     /// # Errors
     /// Settings out of range, or a structure the layouts cannot hold.
-    pub fn for_model(task: Task<NPOS>, settings: SmoothSettings) -> Result<Self, SetupError> {
+    pub fn for_model(
+        task: Task<NX, NU, NPOS>,
+        settings: SmoothSettings,
+    ) -> Result<Self, SetupError> {
         settings.validate()?;
         let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
         Smooth::new(
@@ -216,7 +219,7 @@ impl<const NX: usize, const NU: usize> Job<NX, NU> {
 /// allocates nothing.
 pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
-    task: Task<NPOS>,
+    task: Task<NX, NU, NPOS>,
     riccati: Option<RiccatiSolver<NX, NU>>,
     backup_solves: usize,
     layout: L,
@@ -366,7 +369,7 @@ where
 /// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
 pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
-    task: Task<NPOS>,
+    task: Task<NX, NU, NPOS>,
     tube: TubeDesign<NX, NU>,
     /// P^{1/2} and ε of the terminal set (dual mode).
     terminal_factor: nalgebra::SMatrix<f64, NX, NX>,
@@ -400,7 +403,7 @@ where
     pub fn new(
         ocp2: L,
         ocp1: I,
-        task: Task<NPOS>,
+        task: Task<NX, NU, NPOS>,
         settings: SmoothSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
@@ -430,7 +433,7 @@ where
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         Ok(Smooth {
             settings,
-            task,
+            task: task.clone(),
             terminal_factor: data.terminal_factor,
             eps: data.eps,
             planner: Some(Planner {
@@ -596,7 +599,7 @@ where
     }
 
     fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {
-        matches!(self.task, Task::Reach { .. }) && {
+        self.task.is_constant() && {
             let n = self.horizon();
             let e = self.terminal_factor * (x - self.plan.x[n]);
             e.norm() <= self.eps && (self.plan.start > 0)

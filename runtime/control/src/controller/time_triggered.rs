@@ -50,7 +50,7 @@ where
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
     pub fn for_model(
-        task: Task<NPOS>,
+        task: Task<NX, NU, NPOS>,
         settings: TimeTriggeredSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
@@ -75,7 +75,7 @@ where
     /// `delay` = 0 or SQP settings out of range, or a layout that does not fit OCP 1.
     pub fn new(
         layout: L,
-        task: Task<NPOS>,
+        task: Task<NX, NU, NPOS>,
         settings: Ocp1Settings,
         delay: usize,
     ) -> Result<Self, SetupError> {

@@ -363,8 +363,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut j = 0.0;
         for k in 0..self.n {
             let e = self.it.x[k] - d.x_ref[k];
-            j +=
-                e.component_mul(&e).dot(&d.q) + self.it.u[k].component_mul(&self.it.u[k]).dot(&d.r);
+            let w = self.it.u[k] - d.u_ref[k];
+            j += e.component_mul(&e).dot(&d.q) + w.component_mul(&w).dot(&d.r);
         }
         let e = self.it.x[self.n] - d.x_ref[self.n];
         j += (e.transpose() * d.terminal_p * e)[(0, 0)];
@@ -381,6 +381,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.cost = f64::NAN;
         if d.horizon() != self.n
             || d.x_ref.len() != self.n + 1
+            || d.u_ref.len() != self.n
             || d.x_min.len() != self.n + 1
             || d.u_min.len() != self.n
             || !self.initialise(d)
@@ -483,7 +484,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             0.0
         };
         for k in 0..self.n {
-            g = g.max((d.x_ref[k].component_mul(&d.q) * 2.0).amax());
+            g = g
+                .max((d.x_ref[k].component_mul(&d.q) * 2.0).amax())
+                .max((d.u_ref[k].component_mul(&d.r) * 2.0).amax());
         }
         g = g.max((d.terminal_p * d.x_ref[self.n] * 2.0).amax());
         let mut s = d.x_hat.amax();

@@ -161,9 +161,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let (pu, pl) = (b.su.component_mul(&b.lu), b.sl.component_mul(&b.ll));
             gap += pu.sum() + pl.sum();
             largest = largest.max(pu.max()).max(pl.max());
-            self.rhs.rdu[k] =
-                self.it.u[k].component_mul(&d.r) * 2.0 + d.b[k].transpose() * self.it.nu[k] + b.lu
-                    - b.ll;
+            self.rhs.rdu[k] = (self.it.u[k] - d.u_ref[k]).component_mul(&d.r) * 2.0
+                + d.b[k].transpose() * self.it.nu[k]
+                + b.lu
+                - b.ll;
         }
         self.rhs.rd_sig = 0.0;
         if self.slack {
