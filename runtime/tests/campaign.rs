@@ -272,7 +272,18 @@ fn each_fault_flag_is_injected_and_handled() {
             out.to_str().expect("utf-8"),
         ]);
         ok(&o);
-        assert_eq!(json(&out.join("summary.json"))["fallbacks"], 1, "{c}");
+        let s = json(&out.join("summary.json"));
+        assert_eq!(s["fallbacks"], 1, "{c}");
+        // Failures speak: one line per kind on stderr, and the kinds in summary.json.
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        let first = if c == "ideal" { 8 } else { 12 };
+        assert!(
+            stderr.contains(&format!("warning: three_link_planar reach {c}: 1 solve(s) failed with injected failure, the first at sample {first}")),
+            "{c}: {stderr}"
+        );
+        assert_eq!(s["failures"][0]["kind"], "injected failure", "{c}");
+        assert_eq!(s["failures"][0]["count"], 1, "{c}");
+        assert_eq!(s["failures"][0]["injected"], true, "{c}");
     }
     // Measurement noise: the run completes; what it costs is measured.
     let v = simulate(&["--measurement-noise", "0.02"], &d("noise"));

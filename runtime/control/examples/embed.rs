@@ -32,7 +32,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for k in 0..40 {
         let x = *robot.state(); // read the state at t_k
         let action = ctrl.step(k, k as f64 * dt, &x); // never panics; a failed solve is counted
-        fallbacks += usize::from(action.fallback);
+        fallbacks += usize::from(action.fallback());
         robot.step(&action.u, dt)?; // apply u over [t_k, t_k+1)
     }
     let error = (Ur5::endpoint(robot.state()) - task.endpoint_reference(0.0)).norm();

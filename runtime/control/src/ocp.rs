@@ -191,6 +191,31 @@ where
         self.sigma = self.feasible_slack(0.0);
     }
 
+    /// A first guess that does not fall away on an unstable plant: the rollout from x̂ of
+    /// u_k = u_ref,k + K(x_k − x_ref,k), clamped to U (K from
+    /// [`crate::controller::first_guess_gain`]). The retry after a failed cold start.
+    pub fn stabilised_start(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) {
+        let n = self.horizon();
+        self.xs[0] = self.data.x_hat;
+        for k in 0..n {
+            let u = self.data.u_ref[k] + gain * (self.xs[k] - self.data.x_ref[k]);
+            self.us[k] =
+                SVector::from_fn(|j, _| u[j].clamp(self.data.u_min[k][j], self.data.u_max[k][j]));
+            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+                &self.xs[k],
+                &self.us[k],
+                self.settings.dt,
+                self.settings.substeps,
+            );
+            self.xs[k + 1] = if xn.iter().all(|v| v.is_finite()) {
+                xn
+            } else {
+                self.xs[k]
+            };
+        }
+        self.sigma = self.feasible_slack(0.0);
+    }
+
     /// The smallest σ ≥ `at_least` for which the iterate satisfies the terminal cone, so
     /// that the iterate is feasible for every linear constraint (the merit function only
     /// measures the dynamics; the line search keeps convex constraints satisfied).

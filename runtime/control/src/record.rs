@@ -84,6 +84,8 @@ pub struct Summary {
     pub terminal_slack_used: usize,
     /// Solves that failed and fell back.
     pub fallbacks: usize,
+    /// The failed solves by kind (status), each with its count and first sample.
+    pub failures: Vec<FailureCount>,
     /// Predicted sets checked against the real state (smooth controller).
     pub predictions: usize,
     /// Fraction of them that contained the real state (1 when none were made).
@@ -99,6 +101,22 @@ pub struct Summary {
     /// Faults injected into the run.
     pub faults: Faults,
 }
+
+/// Failed solves of one kind in a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailureCount {
+    /// The kind, e.g. `OCP 1 QpFailed(Infeasible)`, `OCP 2 Failed`, `injected failure`.
+    pub kind: String,
+    /// How many solves failed so.
+    pub count: usize,
+    /// The sample of the first.
+    pub first_sample: usize,
+    /// Injected by a fault (not the solver's doing).
+    pub injected: bool,
+}
+
+/// Failure kinds told apart in a run; more are counted under the last one seen.
+const FAILURE_KINDS: usize = 8;
 
 /// A finished run.
 #[derive(Debug, Clone)]
@@ -140,6 +158,7 @@ pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     times: Vec<f64>,
     slack: usize,
     fallbacks: usize,
+    failures: [Option<(crate::controller::Failure, usize, usize)>; FAILURE_KINDS],
     violation: (f64, f64),
     containment: (usize, usize, f64),
     pending: Option<Prediction<NX>>,
@@ -160,6 +179,7 @@ where
             times: Vec::with_capacity(samples + 1),
             slack: 0,
             fallbacks: 0,
+            failures: [None; FAILURE_KINDS],
             violation: (0.0, 0.0),
             containment: (0, 0, 0.0),
             pending: None,
@@ -195,7 +215,10 @@ where
         let solve_time = action.and_then(|a| a.solve_time);
         if let Some(a) = action {
             self.slack += usize::from(a.slack_used);
-            self.fallbacks += usize::from(a.fallback);
+            self.fallbacks += usize::from(a.fallback());
+            if let Some(f) = a.failure {
+                self.count_failure(f, k);
+            }
         }
         if let Some(s) = solve_time {
             self.times.push(s);
@@ -235,6 +258,18 @@ where
             stage_cost,
             solve_time,
         });
+    }
+
+    fn count_failure(&mut self, f: crate::controller::Failure, k: usize) {
+        let slot = self
+            .failures
+            .iter()
+            .position(|s| s.is_none_or(|(g, _, _)| g == f))
+            .unwrap_or(FAILURE_KINDS - 1);
+        match &mut self.failures[slot] {
+            Some((_, count, _)) => *count += 1,
+            empty => *empty = Some((f, 1, k)),
+        }
     }
 
     /// A prediction to check against the state when its sample comes.
@@ -288,6 +323,17 @@ where
             deadline_misses: 0,
             terminal_slack_used: self.slack,
             fallbacks: self.fallbacks,
+            failures: self
+                .failures
+                .iter()
+                .flatten()
+                .map(|&(f, count, first_sample)| FailureCount {
+                    kind: f.to_string(),
+                    count,
+                    first_sample,
+                    injected: f == crate::controller::Failure::Injected,
+                })
+                .collect(),
             predictions,
             containment: if predictions == 0 {
                 1.0

@@ -337,7 +337,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
         self.solve_walls.push(wall);
         action.solve_time = Some(job.outcome.time);
         action.slack_used = job.outcome.slack_used;
-        action.fallback = job.outcome.failed;
+        action.failure = job.outcome.failure;
         if smooth.adopt(&mut job) {
             self.consecutive = 0;
             self.hold = None;
@@ -492,7 +492,8 @@ where
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
         // from the first state.
         let x0 = plant.read(0)?;
-        smooth.initialise(0, 0.0, &x0);
+        // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
+        let mut first = smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);
         let due_time = |k: usize| t0 + period * k as u32;
         for k in 0..=samples {
@@ -511,8 +512,12 @@ where
                 u: SVector::zeros(),
                 solve_time: None,
                 slack_used: false,
-                fallback: false,
+                failure: None,
             };
+            // (Its time is not a solve of the loop's: only a failure is recorded.)
+            if let Some((failure, _)) = first.take() {
+                action.failure = failure;
+            }
             st.collect(&from_worker, k, m)?;
             st.adopt(&mut smooth, k, due_time, &mut action);
             st.request(&mut smooth, &to_worker, k, &x, m, samples, delay)?;

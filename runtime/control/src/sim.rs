@@ -8,7 +8,9 @@ use crate::controller::Controller;
 use crate::plant::{Plant, PlantError};
 use crate::task::Task;
 
-pub use crate::record::{Faults, Recorder, Row, Run, SolveTimes, Summary, position, quantile};
+pub use crate::record::{
+    FailureCount, Faults, Recorder, Row, Run, SolveTimes, Summary, position, quantile,
+};
 
 /// Runs `controller` on `plant` for `task` over `duration` seconds.
 ///

@@ -231,7 +231,7 @@ fn reach_run(riccati_iterations: Option<u32>) -> (f64, f64, usize, usize) {
         let x = *plant.state();
         let a = c.step(k, k as f64 * dt, &x);
         solves += usize::from(a.solve_time.is_some());
-        assert!(!a.fallback, "sample {k}: the solve failed");
+        assert!(!a.fallback(), "sample {k}: the solve failed");
         let e = SVector::<f64, 2>::new(x[0] - 2.0, x[1] - 6.0);
         j += dt * (0.1 * e.norm_squared() + 0.01 * a.u.norm_squared());
         for i in 0..3 {

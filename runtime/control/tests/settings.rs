@@ -165,7 +165,7 @@ fn every_controller_builds_for_a_3d_model_and_steps() {
         for k in 0..20 {
             let x = *plant.state();
             let a = c.step(k, k as f64 * ur5::SAMPLE_PERIOD, &x);
-            assert!(!a.fallback, "{} fell back at sample {k}", c.name());
+            assert!(!a.fallback(), "{} fell back at sample {k}", c.name());
             for j in 0..3 {
                 assert!(a.u[j] >= ur5::INPUT_MIN[j] - 1e-9 && a.u[j] <= ur5::INPUT_MAX[j] + 1e-9);
             }

@@ -195,6 +195,10 @@ pub struct CommonArgs {
     /// once at the predicted point (the paper's Eq. 32b).
     #[arg(long, value_enum, default_value_t = LineariseArg::Plan)]
     pub linearise: LineariseArg,
+    /// Exit 0 even when more than `MAX_FAILED_SHARE` (5 %) of the solves failed (each
+    /// failure kind is still warned about).
+    #[arg(long)]
+    pub allow_failures: bool,
     /// Output directory.
     #[arg(long)]
     pub out: std::path::PathBuf,

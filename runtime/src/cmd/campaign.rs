@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use smooth_mpc_runtime::campaign::{self, Aggregate, CampaignRow, CampaignSpec};
 use smooth_mpc_runtime::controller::smooth::SmoothController;
 use smooth_mpc_runtime::model::DynamicsModel;
+use smooth_mpc_runtime::sim::FailureCount;
 
 use super::args::{CommonArgs, ControllerArg, Shard};
 use super::{prepare, run_controller, sim_plant, warn_guarantee};
@@ -86,7 +87,8 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let started = std::time::Instant::now();
-    let results: Vec<Result<CampaignRow>> = pool.install(|| {
+    type Done = (CampaignRow, (String, usize, Vec<FailureCount>));
+    let results: Vec<Result<Done>> = pool.install(|| {
         jobs.par_iter()
             .map(|&(controller, seed)| {
                 let mut c = a.c.clone();
@@ -97,16 +99,21 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
                 let run = run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false)
                     .with_context(|| format!("{} seed {seed}", controller.name()))?;
                 bar.inc(1);
-                Ok(CampaignRow::new(
-                    &run.summary,
-                    run.rows.iter().map(|r| r.pos_err).collect(),
+                let s = &run.summary;
+                Ok((
+                    CampaignRow::new(s, run.rows.iter().map(|r| r.pos_err).collect()),
+                    (s.controller.clone(), s.solves, s.failures.clone()),
                 ))
             })
             .collect()
     });
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    let mut rows = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let (mut rows, outcomes): (Vec<CampaignRow>, Vec<_>) = results
+        .into_iter()
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
     let env = campaign::envelope(&rows, &order);
     let spec = CampaignSpec {
         model: M::NAME.to_owned(),
@@ -125,6 +132,24 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     };
     let agg = campaign::write(&a.c.out, &mut rows, &env, &order, spec, M::SAMPLE_PERIOD)?;
     print_campaign(&agg);
+    // Failed solves per controller and kind over all runs: warned, and past the share an
+    // error (after the files are written).
+    for c in &controllers {
+        let (mut solves, mut total) = (0, Vec::<FailureCount>::new());
+        for (name, n, failures) in &outcomes {
+            if name == c.name() {
+                solves += n;
+                for f in failures {
+                    match total.iter_mut().find(|g| g.kind == f.kind) {
+                        Some(g) => g.count += f.count,
+                        None => total.push(f.clone()),
+                    }
+                }
+            }
+        }
+        let label = format!("{} {} {} (campaign)", M::NAME, p.task.name(), c.name());
+        super::check_failure_counts(&label, solves, &total, a.c.allow_failures)?;
+    }
     println!(
         "{} runs in {wall:.1} s on {threads} threads ({:.1} runs/s); wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
         rows.len(),

@@ -40,6 +40,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                     duration: None,
                     target: None,
                     linearise: LineariseArg::Plan,
+                    allow_failures: false,
                     out: out.join(task_name).join(controller.name()),
                 },
             };

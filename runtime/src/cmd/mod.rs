@@ -198,6 +198,54 @@ pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     }
 }
 
+/// A run whose failed solves exceed this share of its solves ends with a non-zero exit
+/// (after its files are written), unless `--allow-failures`.
+pub const MAX_FAILED_SHARE: f64 = 0.05;
+
+/// One warning line per failure kind of the run; an error when the share of failed solves
+/// (injected ones left out) exceeds [`MAX_FAILED_SHARE`] and `allow` is not set.
+///
+/// # Errors
+/// Too many failed solves.
+pub fn check_failures(s: &smooth_mpc_runtime::sim::Summary, allow: bool) -> Result<()> {
+    let label = format!("{} {} {}", s.model, s.task, s.controller);
+    check_failure_counts(&label, s.solves, &s.failures, allow)
+}
+
+/// [`check_failures`] for `solves` solves with `failures` (a run, or a campaign's runs of
+/// one controller), `label` naming them.
+///
+/// # Errors
+/// Too many failed solves.
+pub fn check_failure_counts(
+    label: &str,
+    solves: usize,
+    failures: &[smooth_mpc_runtime::sim::FailureCount],
+    allow: bool,
+) -> Result<()> {
+    for f in failures {
+        eprintln!(
+            "warning: {label}: {} solve(s) failed with {}, the first at sample {}; the documented fallback was applied",
+            f.count, f.kind, f.first_sample
+        );
+    }
+    // Injected failures are the user's experiment, not the solver's: warned, not limited.
+    let failed: usize = failures
+        .iter()
+        .filter(|f| !f.injected)
+        .map(|f| f.count)
+        .sum();
+    let share = failed as f64 / solves.max(1) as f64;
+    if failed > 0 && share > MAX_FAILED_SHARE && !allow {
+        bail!(
+            "{label}: {failed} of {solves} solves failed ({:.1} %, more than the {:.0} % allowed); the files are written; pass --allow-failures to accept it",
+            100.0 * share,
+            100.0 * MAX_FAILED_SHARE
+        );
+    }
+    Ok(())
+}
+
 /// Warns on stderr when the smooth controller's robust guarantee is void for the run: the
 /// plant's η above the declared one, or a tube that does not fit / Theorem 1 failing.
 pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -288,4 +336,38 @@ pub fn sim_plant<
     settings: PlantSettings,
 ) -> Plant<M, NX, NU, NPOS> {
     Plant::new(SVector::from(M::INITIAL_STATE), settings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use smooth_mpc_runtime::sim::FailureCount;
+
+    fn kind(kind: &str, count: usize, injected: bool) -> FailureCount {
+        FailureCount {
+            kind: kind.to_owned(),
+            count,
+            first_sample: 3,
+            injected,
+        }
+    }
+
+    #[test]
+    fn more_failed_solves_than_the_share_is_an_error_unless_allowed() {
+        let few = [kind("OCP 1 QpFailed(Infeasible)", 1, false)];
+        assert!(check_failure_counts("m t c", 20, &few, false).is_ok());
+        let many = [
+            kind("OCP 1 QpFailed(Infeasible)", 1, false),
+            kind("OCP 1 LineSearchFailed", 1, false),
+        ];
+        let e = check_failure_counts("m t c", 20, &many, false).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "m t c: 2 of 20 solves failed (10.0 %, more than the 5 % allowed); the files are written; pass --allow-failures to accept it"
+        );
+        assert!(check_failure_counts("m t c", 20, &many, true).is_ok());
+        // Injected failures are warned about, not limited.
+        let injected = [kind("injected failure", 5, true)];
+        assert!(check_failure_counts("m t c", 20, &injected, false).is_ok());
+    }
 }

@@ -124,6 +124,7 @@ fn run<
     };
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     write_timing(&a.c.out, &timing)?;
+    super::check_failures(&run.summary, a.c.allow_failures)?;
     Ok(run.summary)
 }
 

@@ -32,6 +32,7 @@ pub fn simulate<
     let mut plant = sim_plant::<M, NX, NU, NPOS>(p.plant);
     let run = run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true)?;
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
+    super::check_failures(&run.summary, a.c.allow_failures)?;
     let plot = plot_run(&run.summary.controller, &run);
     Ok((run.summary, plot))
 }
@@ -43,12 +44,13 @@ pub fn main(args: &SimArgs) -> Result<()> {
         smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), simulate, args)
             .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
     println!(
-        "{} {} {}: final error {:.3e}, RMS error {:.4}, J {:.4}, max violation state {:.2e} input {:.2e}, {} solves (median {:.2} ms), slack {}, fallbacks {}, containment {:.1} %",
+        "{} {} {}: final error ({}) {:.3e}, RMS error {:.4}, J {:.4}, max violation state {:.2e} input {:.2e}, {} solves (median {:.2} ms), slack {}, fallbacks {}, containment {:.1} %",
         summary.model,
         summary.task,
         summary.controller,
-        summary.final_pos_err,
-        summary.rms_pos_err,
+        summary.error_on,
+        summary.final_error,
+        summary.rms_error,
         summary.total_cost,
         summary.max_state_violation,
         summary.max_input_violation,

@@ -4,10 +4,13 @@
 use std::time::Instant;
 
 use crate::model::DynamicsModel;
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
-use super::{Action, Controller, SLACK_USED, base_data, set_reference};
-use crate::ocp::{Ocp1Settings, Ocp1Solver, Ocp1Status};
+use super::{
+    Action, Controller, Failure, SLACK_USED, base_data, first_guess_gain, ocp1_failure,
+    set_reference,
+};
+use crate::ocp::{Ocp1Settings, Ocp1Solver};
 use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
 use crate::settings::{IdealSettings, SetupError};
 use crate::task::Task;
@@ -17,6 +20,8 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     ocp: Ocp1Solver<M, L, NX, NU, NPOS>,
     task: Task<NX, NU, NPOS>,
     started: bool,
+    /// Gain of the stabilised first guess tried when the cold start fails.
+    retry_gain: SMatrix<f64, NU, NX>,
     /// Fault injection: the next solve fails.
     fail_next: bool,
 }
@@ -63,16 +68,20 @@ where
         base_data::<M, NX, NU, NPOS>(&mut ocp.data);
         Ok(Ideal {
             ocp,
+            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task),
             task,
             started: false,
             fail_next: false,
         })
     }
 
-    /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver.
-    pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Ocp1Status, f64, f64) {
+    /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver. Returns why it
+    /// failed (if it did), the wall time and σ. A cold start that fails is retried once
+    /// from the stabilised first guess ([`Ocp1Solver::stabilised_start`]).
+    pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Option<Failure>, f64, f64) {
         set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
         self.ocp.data.x_hat = *x;
+        let cold = !self.started;
         if self.started {
             self.ocp.shift(1);
         } else {
@@ -82,18 +91,14 @@ where
         let start = Instant::now();
         if std::mem::take(&mut self.fail_next) {
             // Injected failure: no solve; the shifted previous plan stands.
-            return (
-                Ocp1Status::QpFailed(crate::qp::QpStatus::Failed),
-                start.elapsed().as_secs_f64(),
-                0.0,
-            );
+            return (Some(Failure::Injected), start.elapsed().as_secs_f64(), 0.0);
         }
-        let report = self.ocp.solve();
-        (
-            report.status,
-            start.elapsed().as_secs_f64(),
-            self.ocp.slack(),
-        )
+        let mut failure = ocp1_failure(self.ocp.solve().status);
+        if cold && failure.is_some() {
+            self.ocp.stabilised_start(&self.retry_gain);
+            failure = ocp1_failure(self.ocp.solve().status);
+        }
+        (failure, start.elapsed().as_secs_f64(), self.ocp.slack())
     }
 
     /// The current plan's inputs.
@@ -117,14 +122,14 @@ where
     }
 
     fn step(&mut self, _k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
-        let (status, time, sigma) = self.plan(t, x);
-        let ok = matches!(status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
-        // Fallback on a failed solve: the shifted previous plan's first input (zero at start).
+        let (failure, time, sigma) = self.plan(t, x);
+        // Fallback on a failed solve: the shifted previous plan's first input (at the start:
+        // the first input of the last first guess tried).
         Action {
             u: self.plan_inputs()[0],
             solve_time: Some(time),
-            slack_used: ok && sigma > SLACK_USED,
-            fallback: !ok,
+            slack_used: failure.is_none() && sigma > SLACK_USED,
+            failure,
         }
     }
 }

@@ -26,8 +26,37 @@ pub struct Action<const NU: usize> {
     pub solve_time: Option<f64>,
     /// Whether the terminal slack of that solve was used (σ > [`SLACK_USED`]).
     pub slack_used: bool,
-    /// Whether that solve failed and the documented fallback was applied.
-    pub fallback: bool,
+    /// Why that solve failed, when it did and the documented fallback was applied.
+    pub failure: Option<Failure>,
+}
+
+impl<const NU: usize> Action<NU> {
+    /// Whether the solve that finished at this sample failed and the fallback was applied.
+    pub fn fallback(&self) -> bool {
+        self.failure.is_some()
+    }
+}
+
+/// Why a solve failed: its status, counted per kind in `summary.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Failure {
+    /// OCP 1's SQP ended with this status (the ideal and time-triggered controllers' solves,
+    /// the smooth controller's first plan).
+    Ocp1(crate::ocp::Ocp1Status),
+    /// OCP 2 failed in the Riccati solver and in its Clarabel backup, with Clarabel's status.
+    Ocp2(crate::qp::QpStatus),
+    /// Injected by a fault.
+    Injected,
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Failure::Ocp1(s) => write!(f, "OCP 1 {s:?}"),
+            Failure::Ocp2(s) => write!(f, "OCP 2 {s:?}"),
+            Failure::Injected => f.write_str("injected failure"),
+        }
+    }
 }
 
 /// σ above this counts as a use of the terminal slack.
@@ -86,6 +115,49 @@ pub struct Guarantee {
     /// The plant's disturbance bound is above the η the tube was designed for (set by the
     /// caller that knows the plant; `holds` is then false).
     pub disturbance_exceeds_design: bool,
+}
+
+/// The failure an OCP 1 status is (`None` for converged or at the iteration limit, whose
+/// iterate is the best available and is applied).
+pub fn ocp1_failure(status: crate::ocp::Ocp1Status) -> Option<Failure> {
+    use crate::ocp::Ocp1Status;
+    match status {
+        Ocp1Status::Converged | Ocp1Status::MaxIterations => None,
+        s => Some(Failure::Ocp1(s)),
+    }
+}
+
+/// The gain of a stabilised first guess for OCP 1: the LQR of the dynamics linearised at
+/// the task's reference at time 0 (Q: the model's weights, 10⁻³ on free states; R: its
+/// input weights), so that the rollout u_k = u_ref + K(x_k − x_ref) stays near the goal on
+/// an unstable plant where the zero-input rollout falls away. Set-up code.
+pub fn first_guess_gain<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    task: &Task<NX, NU, NPOS>,
+) -> SMatrix<f64, NU, NX> {
+    let r = task.reference(0.0);
+    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+        &r.x,
+        &r.u,
+        M::SAMPLE_PERIOD,
+        crate::dynamics::RK4_SUBSTEPS,
+    );
+    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
+        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0).max(1e-3)),
+    ));
+    let rr = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
+        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0).max(1e-6)),
+    ));
+    let k = crate::tube::lqr(&a, &b, &q, &rr, &crate::tube::LqrSettings::default()).k;
+    if k.iter().all(|v| v.is_finite()) {
+        k
+    } else {
+        SMatrix::zeros()
+    }
 }
 
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.

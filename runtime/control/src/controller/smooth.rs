@@ -36,7 +36,10 @@ use std::time::Instant;
 use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
-use super::{Action, Controller, Guarantee, Prediction, SLACK_USED, base_data, set_reference};
+use super::{
+    Action, Controller, Failure, Guarantee, Prediction, SLACK_USED, base_data, first_guess_gain,
+    ocp1_failure, set_reference,
+};
 use crate::dynamics::rk4_with_jacobians;
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
 use crate::qp::{
@@ -172,8 +175,8 @@ pub struct SolveOutcome {
     pub time: f64,
     /// The terminal slack was used.
     pub slack_used: bool,
-    /// The solve failed (the answer is not valid).
-    pub failed: bool,
+    /// Why the solve failed, if it did (the answer is then not valid).
+    pub failure: Option<Failure>,
     /// Some tightening was capped at [`MAX_TIGHTENING`].
     pub capped: bool,
 }
@@ -309,7 +312,7 @@ where
         job.outcome = SolveOutcome {
             time: 0.0,
             slack_used: false,
-            failed: true,
+            failure: Some(Failure::Ocp2(QpStatus::Failed)),
             capped,
         };
         let riccati_ok = match &mut self.riccati {
@@ -348,6 +351,7 @@ where
                 _ => QpStatus::Failed,
             };
             let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
+                job.outcome.failure = Some(Failure::Ocp2(status));
                 job.outcome.time = start.elapsed().as_secs_f64();
                 return;
             };
@@ -361,7 +365,7 @@ where
             job.outcome.slack_used = z.get(n * n_stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
         }
         job.answer.start = due;
-        job.outcome.failed = false;
+        job.outcome.failure = None;
         job.outcome.time = start.elapsed().as_secs_f64();
     }
 }
@@ -383,6 +387,8 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     next_due: usize,
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
+    /// Gain of the stabilised first guess tried when the first plan's cold start fails.
+    retry_gain: nalgebra::SMatrix<f64, NU, NX>,
     capped: bool,
     /// Fault injection: the next OCP 2 solve fails.
     fail_next: bool,
@@ -433,6 +439,7 @@ where
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         Ok(Smooth {
             settings,
+            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task),
             task: task.clone(),
             terminal_factor: data.terminal_factor,
             eps: data.eps,
@@ -525,18 +532,32 @@ where
 
     /// Computes the first plan by OCP 1 from `x` at sample `k` (Algorithm 2's "Require"
     /// step); the first OCP 2 is due at k + m. Does nothing after the first call.
-    pub fn initialise(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) {
-        if let Some(mut init) = self.initial.take() {
-            base_data::<M, NX, NU, NPOS>(&mut init.data);
-            set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
-            init.data.x_hat = *x;
-            init.cold_start();
-            let _ = init.solve();
-            self.plan.x.copy_from_slice(init.states());
-            self.plan.v.copy_from_slice(init.inputs());
-            self.plan.start = k;
-            self.next_due = k;
+    ///
+    /// Returns, the first time, why that OCP 1 failed (`None` when it did not; a failed
+    /// cold start is retried from the stabilised first guess, and a plan that still failed
+    /// is used as the first plan, counted) and its wall time.
+    pub fn initialise(
+        &mut self,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> Option<(Option<Failure>, f64)> {
+        let mut init = self.initial.take()?;
+        let start = Instant::now();
+        base_data::<M, NX, NU, NPOS>(&mut init.data);
+        set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
+        init.data.x_hat = *x;
+        init.cold_start();
+        let mut failure = ocp1_failure(init.solve().status);
+        if failure.is_some() {
+            init.stabilised_start(&self.retry_gain);
+            failure = ocp1_failure(init.solve().status);
         }
+        self.plan.x.copy_from_slice(init.states());
+        self.plan.v.copy_from_slice(init.inputs());
+        self.plan.start = k;
+        self.next_due = k;
+        Some((failure, start.elapsed().as_secs_f64()))
     }
 
     fn input_at(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
@@ -579,7 +600,7 @@ where
     /// applied shifted, as the tube allows.
     pub fn adopt(&mut self, job: &mut Job<NX, NU>) -> bool {
         self.capped |= job.outcome.capped;
-        if job.outcome.failed {
+        if job.outcome.failure.is_some() {
             return false;
         }
         std::mem::swap(&mut self.plan, &mut job.answer);
@@ -643,9 +664,12 @@ where
             u: SVector::zeros(),
             solve_time: None,
             slack_used: false,
-            fallback: false,
+            failure: None,
         };
-        self.initialise(k, t, x);
+        // The first plan's time is not a solve of the loop's: only a failure is recorded.
+        if let Some((failure, _)) = self.initialise(k, t, x) {
+            action.failure = failure;
+        }
         if k == self.next_due
             && let Some(mut job) = self.job.take()
         {
@@ -653,7 +677,7 @@ where
                 self.pending = false;
                 action.solve_time = Some(job.outcome.time);
                 action.slack_used = job.outcome.slack_used;
-                action.fallback = job.outcome.failed;
+                action.failure = job.outcome.failure;
                 // On failure the current plan goes on (shifted), as the tube allows.
                 self.adopt(&mut job);
             }
@@ -661,7 +685,7 @@ where
                 self.prepare(k, k + self.m(), x, &mut job);
                 planner.solve(&mut job);
                 if std::mem::take(&mut self.fail_next) {
-                    job.outcome.failed = true;
+                    job.outcome.failure = Some(Failure::Injected);
                 }
                 self.planner = Some(planner);
                 self.pending = true;

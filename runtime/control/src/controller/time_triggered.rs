@@ -7,8 +7,8 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
 use super::ideal::Ideal;
-use super::{Action, Controller, SLACK_USED};
-use crate::ocp::{Ocp1Settings, Ocp1Status};
+use super::{Action, Controller, Failure, SLACK_USED};
+use crate::ocp::Ocp1Settings;
 use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
 use crate::settings::{SetupError, TimeTriggeredSettings};
 use crate::task::Task;
@@ -22,8 +22,8 @@ struct PendingAnswer<const NU: usize> {
     time: f64,
     /// The terminal slack was used.
     slack_used: bool,
-    /// The solve failed (the held input stays).
-    failed: bool,
+    /// Why the solve failed, if it did (the held input stays).
+    failure: Option<Failure>,
 }
 
 /// OCP 1 with its answer m samples late.
@@ -108,29 +108,28 @@ where
             u: self.held,
             solve_time: None,
             slack_used: false,
-            fallback: false,
+            failure: None,
         };
         if k.is_multiple_of(self.delay) {
             // The answer of the solve started m samples ago arrives now.
             if let Some(p) = self.pending.take() {
-                if !p.failed {
+                if p.failure.is_none() {
                     self.held = p.u;
                 }
                 action = Action {
                     u: self.held,
                     solve_time: Some(p.time),
                     slack_used: p.slack_used,
-                    fallback: p.failed,
+                    failure: p.failure,
                 };
             }
             // A new solve starts from the state sampled now; its answer is due at k + m.
-            let (status, time, sigma) = self.inner.plan(t, x);
-            let ok = matches!(status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
+            let (failure, time, sigma) = self.inner.plan(t, x);
             self.pending = Some(PendingAnswer {
                 u: self.inner.plan_inputs()[0],
                 time,
-                slack_used: ok && sigma > SLACK_USED,
-                failed: !ok,
+                slack_used: failure.is_none() && sigma > SLACK_USED,
+                failure,
             });
         }
         action
