@@ -3,7 +3,10 @@
 //! One module per model: dims, parameters, `f`, `A = ∂f/∂x`, `B = ∂f/∂u`, Hessians and
 //! endpoint map as straight-line code (no heap allocation), with the certified bounds
 //! l1, l2, η_R over the constraint box. Regenerate with `cargo xtask codegen --all`.
+pub mod cart_pole;
+pub mod planar_quadrotor;
 pub mod three_link_planar;
+pub mod unicycle;
 pub mod ur5_locked;
 /// Calls the generic function `$f::<Model, NX, NU, NPOS>($args…)` of the model named
 /// `$name` (a `&str` at run time), giving `Some(result)`, or `None` for an unknown name:
@@ -11,9 +14,17 @@ pub mod ur5_locked;
 #[macro_export]
 macro_rules! dispatch_model {
     ($name:expr, $f:ident $(, $arg:expr)*) => {
-        match $name { "three_link_planar" => ::core::option::Option::Some($f :: <
-        $crate::three_link_planar::Model, { $crate::three_link_planar::NX }, {
-        $crate::three_link_planar::NU }, { $crate::three_link_planar::NPOS } >
+        match $name { "cart_pole" => ::core::option::Option::Some($f :: <
+        $crate::cart_pole::Model, { $crate::cart_pole::NX }, { $crate::cart_pole::NU }, {
+        $crate::cart_pole::NPOS } > ($($arg),*)), "planar_quadrotor" =>
+        ::core::option::Option::Some($f :: < $crate::planar_quadrotor::Model, {
+        $crate::planar_quadrotor::NX }, { $crate::planar_quadrotor::NU }, {
+        $crate::planar_quadrotor::NPOS } > ($($arg),*)), "three_link_planar" =>
+        ::core::option::Option::Some($f :: < $crate::three_link_planar::Model, {
+        $crate::three_link_planar::NX }, { $crate::three_link_planar::NU }, {
+        $crate::three_link_planar::NPOS } > ($($arg),*)), "unicycle" =>
+        ::core::option::Option::Some($f :: < $crate::unicycle::Model, {
+        $crate::unicycle::NX }, { $crate::unicycle::NU }, { $crate::unicycle::NPOS } >
         ($($arg),*)), "ur5_locked" => ::core::option::Option::Some($f :: <
         $crate::ur5_locked::Model, { $crate::ur5_locked::NX }, { $crate::ur5_locked::NU
         }, { $crate::ur5_locked::NPOS } > ($($arg),*)), _ =>
@@ -21,8 +32,11 @@ macro_rules! dispatch_model {
     };
 }
 /// Every built-in model, sorted by name.
-pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 2] = [
+pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 5] = [
+    &cart_pole::INFO,
+    &planar_quadrotor::INFO,
     &three_link_planar::INFO,
+    &unicycle::INFO,
     &ur5_locked::INFO,
 ];
 /// The built-in model called `name`.

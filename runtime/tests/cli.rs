@@ -79,7 +79,8 @@ fn unknown_model_is_a_clear_error() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("unknown model `four_link`") && err.contains("three_link_planar, ur5_locked"),
+        err.contains("unknown model `four_link`")
+            && err.contains("cart_pole, planar_quadrotor, three_link_planar, unicycle, ur5_locked"),
         "{err}"
     );
     assert!(o.stdout.is_empty());
@@ -252,7 +253,9 @@ fn fnv1a64(data: &[u8]) -> String {
 /// The demo's figures are bit-identical to the reference run recorded in
 /// `runtime/tests/golden/demo.json` (made by `make_demo_golden.py`; remade when the stage
 /// cost became ‖x − x_ref‖²_Q + ‖u − u_ref‖²_R, which moved `stage_cost` and `total_cost` by
-/// at most 2.4e-16 relative, states and inputs bit-identical): every summary field but the wall-clock
+/// at most 2.4e-16 relative, states and inputs bit-identical, and when the smooth
+/// controller's K moved to the task's goal, which moved reach/smooth's J from 8.50822 to
+/// 8.50865, the rest bit-identical): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -216,6 +216,34 @@ where
         self.sigma = self.feasible_slack(0.0);
     }
 
+    /// A solve from no previous plan: from [`Self::cold_start`] and, unless that converges,
+    /// again from [`Self::stabilised_start`] with `gain`; the better of the two stays (a
+    /// converged one, else the lower cost). On an unstable plant the zero-input rollout
+    /// falls away and the SQP follows it to a far worse local plan.
+    pub fn solve_cold(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) -> Ocp1Report {
+        self.cold_start();
+        let first = self.solve();
+        if first.status == Ocp1Status::Converged {
+            return first;
+        }
+        self.stabilised_start(gain);
+        let second = self.solve();
+        let usable =
+            |r: &Ocp1Report| matches!(r.status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
+        let better = match (usable(&first), usable(&second)) {
+            (_, false) => false,
+            (false, true) => true,
+            (true, true) => second.status == Ocp1Status::Converged || second.cost < first.cost,
+        };
+        if better {
+            second
+        } else {
+            // Deterministic: the first solve again.
+            self.cold_start();
+            self.solve()
+        }
+    }
+
     /// The smallest σ ≥ `at_least` for which the iterate satisfies the terminal cone, so
     /// that the iterate is feasible for every linear constraint (the merit function only
     /// measures the dynamics; the line search keeps convex constraints satisfied).

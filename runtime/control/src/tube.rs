@@ -494,8 +494,7 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
 }
 
 /// [`design`] on the RK4 linearisation of `M` at its initial state with zero input (over
-/// `spec.dt`, `substeps` RK4 sub-steps): the one tube design of the smooth controller and
-/// of `smpc check`.
+/// `spec.dt`, `substeps` RK4 sub-steps): the task-free design `smpc check` reports.
 pub fn design_at_initial_state<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -506,12 +505,25 @@ pub fn design_at_initial_state<
     substeps: usize,
 ) -> TubeDesign<NX, NU> {
     let x0 = SVector::<f64, NX>::from(M::INITIAL_STATE);
-    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-        &x0,
-        &SVector::zeros(),
-        spec.dt,
-        substeps,
-    );
+    design_at::<M, NX, NU, NPOS>(spec, substeps, &x0, &SVector::zeros())
+}
+
+/// [`design`] on the RK4 linearisation of `M` at (x, u): the smooth controller's, at its
+/// task's goal (x_ref, u_ref at the start), where the plan is headed and the closed loop
+/// stays — for a plant with drift (a quadrotor hovering on its thrust) the linearisation
+/// at rest with zero input is not the one the error dynamics follow.
+pub fn design_at<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    spec: &TubeSpec,
+    substeps: usize,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+) -> TubeDesign<NX, NU> {
+    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, spec.dt, substeps);
     design::<M, NX, NU, NPOS>(&a, &b, spec)
 }
 

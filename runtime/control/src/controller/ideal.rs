@@ -76,8 +76,8 @@ where
     }
 
     /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver. Returns why it
-    /// failed (if it did), the wall time and σ. A cold start that fails is retried once
-    /// from the stabilised first guess ([`Ocp1Solver::stabilised_start`]).
+    /// failed (if it did), the wall time and σ. The first solve is
+    /// [`Ocp1Solver::solve_cold`].
     pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Option<Failure>, f64, f64) {
         set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
         self.ocp.data.x_hat = *x;
@@ -93,11 +93,12 @@ where
             // Injected failure: no solve; the shifted previous plan stands.
             return (Some(Failure::Injected), start.elapsed().as_secs_f64(), 0.0);
         }
-        let mut failure = ocp1_failure(self.ocp.solve().status);
-        if cold && failure.is_some() {
-            self.ocp.stabilised_start(&self.retry_gain);
-            failure = ocp1_failure(self.ocp.solve().status);
-        }
+        let report = if cold {
+            self.ocp.solve_cold(&self.retry_gain)
+        } else {
+            self.ocp.solve()
+        };
+        let failure = ocp1_failure(report.status);
         (failure, start.elapsed().as_secs_f64(), self.ocp.slack())
     }
 

@@ -435,7 +435,9 @@ where
             eta: settings.eta,
             initial_cone,
         };
-        let tube = tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps);
+        let goal = task.reference(0.0);
+        let tube =
+            tube::design_at::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps, &goal.x, &goal.u);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         Ok(Smooth {
             settings,
@@ -533,9 +535,9 @@ where
     /// Computes the first plan by OCP 1 from `x` at sample `k` (Algorithm 2's "Require"
     /// step); the first OCP 2 is due at k + m. Does nothing after the first call.
     ///
-    /// Returns, the first time, why that OCP 1 failed (`None` when it did not; a failed
-    /// cold start is retried from the stabilised first guess, and a plan that still failed
-    /// is used as the first plan, counted) and its wall time.
+    /// Returns, the first time, why that OCP 1 ([`Ocp1Solver::solve_cold`]) failed (`None`
+    /// when it did not; a plan that failed is still used as the first plan, counted) and
+    /// its wall time.
     pub fn initialise(
         &mut self,
         k: usize,
@@ -547,12 +549,7 @@ where
         base_data::<M, NX, NU, NPOS>(&mut init.data);
         set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
         init.data.x_hat = *x;
-        init.cold_start();
-        let mut failure = ocp1_failure(init.solve().status);
-        if failure.is_some() {
-            init.stabilised_start(&self.retry_gain);
-            failure = ocp1_failure(init.solve().status);
-        }
+        let failure = ocp1_failure(init.solve_cold(&self.retry_gain).status);
         self.plan.x.copy_from_slice(init.states());
         self.plan.v.copy_from_slice(init.inputs());
         self.plan.start = k;
@@ -565,7 +562,9 @@ where
         let (xs, vs) = if i < n {
             (self.plan.x[i], self.plan.v[i])
         } else {
-            (self.plan.x[n], SVector::zeros())
+            // Past the plan: its end held with the reference's input (the equilibrium
+            // input of a goal, which keeps a plant with drift where it is).
+            (self.plan.x[n], self.terminal_input())
         };
         let u = vs + self.tube.lqr.k * (x - xs);
         SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
@@ -612,11 +611,17 @@ where
     pub fn control(&self, k: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
         if self.in_terminal_set(x) {
             let n = self.horizon();
-            let u = self.tube.lqr.k * (x - self.plan.x[n]);
+            let u = self.terminal_input() + self.tube.lqr.k * (x - self.plan.x[n]);
             SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
         } else {
             self.input_at(k.saturating_sub(self.plan.start), x)
         }
+    }
+
+    /// u_ref at the plan's end (zero for the paper's arm).
+    fn terminal_input(&self) -> SVector<f64, NU> {
+        let end = self.plan.start + self.horizon();
+        self.task.reference(end as f64 * self.settings.ocp1.dt).u
     }
 
     fn in_terminal_set(&self, x: &SVector<f64, NX>) -> bool {

@@ -1,0 +1,29 @@
+# A pendulum on a cart (acados' pendulum_on_cart example, its equations and numbers):
+# unstable and underactuated. Schema: models/README.md. Regenerate: cargo xtask codegen cart_pole
+name: cart_pole
+description: >-
+  Pendulum on a cart, pushed by a horizontal force: cart position p, pole angle theta from
+  upright (positive: the tip to the left), their rates v and omega; input the force F.
+sample_period: 0.05         # [s]
+horizon: 40                 # 2 s
+parameters:
+  m_cart: 1.0               # [kg] (acados' M)
+  m_pole: 0.1               # [kg] (acados' m)
+  l: 0.8                    # [m] pole length to its mass
+  g: 9.81                   # [m/s^2]
+states: [p, theta, v, omega]
+inputs: [F]
+bounds:
+  state:
+    # The track is +-2 m; the pole may swing all the way round; rates the cart and pole
+    # reach when balancing and swinging up, so that the certified bounds have a box.
+    min: [-2, -pi, -5, -10]
+    max: [2, pi, 5, 10]
+  input:
+    min: [-20]              # [N]
+    max: [20]
+weights:
+  state: [1, 10, 0.1, 0.1]
+  input: [0.01]
+disturbance_bound: 0.01     # [m/s, rad/s, m/s^2, rad/s^2]
+initial_state: [0, 0.2, 0, 0]   # the pole 0.2 rad from upright, at rest

@@ -1,0 +1,146 @@
+//! Closed loops on robots of other shapes than the paper's arm, each on its own goal with
+//! no disturbance: an unstable underactuated one (cart-pole, upright from 0.2 rad), a
+//! nonholonomic one (unicycle, a pose 2.2 m away) and a second-order one with gravity
+//! (planar quadrotor, a position 1.4 m away, hovering on its thrust).
+//!
+//! Asserted: ideal and smooth keep every bound and no solve fails; the ideal controller
+//! settles within 1e-2 of the goal; smooth's cost is within 5 % of ideal's. The
+//! time-triggered controller is run and reported: on the unstable plants its m-sample-old
+//! answers lose the plant (its failures are counted, not hidden).
+
+use nalgebra::SVector;
+use smooth_mpc_control::prelude::*;
+use smooth_mpc_control::sim::{Summary, simulate};
+use smooth_mpc_generated::cart_pole::Model as CartPole;
+use smooth_mpc_generated::planar_quadrotor::Model as Quadrotor;
+use smooth_mpc_generated::unicycle::Model as Unicycle;
+
+/// (ideal, time-triggered, smooth) summaries of model `M` on `goal` over `seconds`.
+fn three<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    goal: &[(&str, f64)],
+    seconds: f64,
+) -> [Summary; 3]
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let task = Task::<NX, NU, NPOS>::goal_checked::<M>(goal).expect("the goal is an equilibrium");
+    let mut ideal = IdealController::<M, NX, NU, NPOS>::for_model(
+        task.clone(),
+        IdealSettings::for_model::<M, NX, NU, NPOS>(),
+    )
+    .expect("ideal");
+    let mut tt = TimeTriggeredController::<M, NX, NU, NPOS>::for_model(
+        task.clone(),
+        TimeTriggeredSettings::for_model::<M, NX, NU, NPOS>(),
+    )
+    .expect("time-triggered");
+    let mut smooth = SmoothController::<M, NX, NU, NPOS>::for_model(
+        task.clone(),
+        SmoothSettings::for_model::<M, NX, NU, NPOS>(),
+    )
+    .expect("smooth");
+    [
+        run::<M, _, NX, NU, NPOS>(&mut ideal, &task, seconds),
+        run::<M, _, NX, NU, NPOS>(&mut tt, &task, seconds),
+        run::<M, _, NX, NU, NPOS>(&mut smooth, &task, seconds),
+    ]
+}
+
+/// The summary of `c` on `task` for `seconds` from the model's initial state.
+fn run<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    c: &mut C,
+    task: &Task<NX, NU, NPOS>,
+    seconds: f64,
+) -> Summary
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(
+        SVector::from(M::INITIAL_STATE),
+        PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
+    );
+    simulate(c, &mut plant, task, seconds, 0)
+        .map(|r| r.summary)
+        .expect("the plant stays finite")
+}
+
+fn check(runs: &[Summary; 3], smooth_final: f64) {
+    let [ideal, tt, smooth] = runs;
+    for s in [ideal, tt, smooth] {
+        eprintln!(
+            "{} {}: J {:.4}, final error ({}) {:.2e}, violations x {:.1e} u {:.1e}, {} of {} solves failed",
+            s.model,
+            s.controller,
+            s.total_cost,
+            s.error_on,
+            s.final_error,
+            s.max_state_violation,
+            s.max_input_violation,
+            s.fallbacks,
+            s.solves
+        );
+        // Failures are counted per kind, and add up.
+        assert_eq!(
+            s.fallbacks,
+            s.failures.iter().map(|f| f.count).sum::<usize>(),
+            "{}",
+            s.controller
+        );
+    }
+    for s in [ideal, smooth] {
+        assert!(
+            s.max_state_violation <= 1e-9,
+            "{}: {}",
+            s.controller,
+            s.max_state_violation
+        );
+        assert!(
+            s.max_input_violation <= 1e-9,
+            "{}: {}",
+            s.controller,
+            s.max_input_violation
+        );
+        assert_eq!(s.fallbacks, 0, "{}: {:?}", s.controller, s.failures);
+    }
+    assert!(
+        ideal.final_error <= 1e-2,
+        "ideal final error {}",
+        ideal.final_error
+    );
+    assert!(
+        smooth.final_error <= smooth_final,
+        "smooth final error {}",
+        smooth.final_error
+    );
+    let ratio = smooth.total_cost / ideal.total_cost;
+    assert!(ratio <= 1.05, "smooth / ideal J = {ratio}");
+}
+
+#[test]
+fn cart_pole_is_balanced_upright() {
+    let runs = three::<CartPole, 4, 1, 2>(&[("p", 0.0), ("theta", 0.0)], 4.0);
+    // Smooth is still 2.8e-2 from the goal after 4 s (its K, chosen for the tube, is timid).
+    check(&runs, 5e-2);
+}
+
+#[test]
+fn unicycle_parks_at_a_pose() {
+    let runs = three::<Unicycle, 3, 2, 2>(&[("x", 2.0), ("y", 1.0), ("theta", 0.0)], 6.0);
+    check(&runs, 1e-2);
+}
+
+#[test]
+fn planar_quadrotor_flies_to_a_point_and_hovers() {
+    let runs = three::<Quadrotor, 6, 2, 2>(&[("x", 1.0), ("z", 2.0)], 4.0);
+    // The hover input is the equilibrium's: both rotors at mass g / 2.
+    let task =
+        Task::<6, 2, 2>::goal_checked::<Quadrotor>(&[("x", 1.0), ("z", 2.0)]).expect("hover");
+    let u = task.reference(0.0).u;
+    assert!(
+        (u[0] - 0.5 * 9.81 / 2.0).abs() < 1e-9 && (u[1] - u[0]).abs() < 1e-9,
+        "{u}"
+    );
+    // Smooth is still 4.7e-2 from the goal after 4 s (the same timid K).
+    check(&runs, 6e-2);
+}
