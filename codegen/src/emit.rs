@@ -265,6 +265,23 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
     let sw = weights(&s.state_weights);
     let iw = weights(&s.input_weights);
     let x0 = floats(&o.initial_state);
+    let tasks = s.tasks.iter().map(|t| {
+        let (tn, td, dur) = (&t.name, &t.description, float(t.duration));
+        let goal = t.goal.iter().map(|(i, v)| {
+            let (n, v) = (&s.states[*i], float(*v));
+            quote!((#n, #v))
+        });
+        let target = t.target.iter().map(|v| float(*v));
+        quote! {
+            ::smooth_mpc_control::model::NamedTask {
+                name: #tn,
+                description: #td,
+                goal: &[#(#goal),*],
+                target: &[#(#target),*],
+                duration: #dur,
+            }
+        }
+    });
     let pos = if s.position_states.is_empty() {
         quote!(None)
     } else {
@@ -316,6 +333,8 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
         pub const POSITION_STATES: Option<[usize; NPOS]> = #pos;
         /// Initial state (endpoint states computed from `endpoint(x0)`).
         pub const INITIAL_STATE: [f64; NX] = #x0;
+        /// The model's named tasks (`tasks` of model.yaml), sorted by name.
+        pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[#(#tasks),*];
     }
 }
 
@@ -507,6 +526,7 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
             const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
             const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
+            const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
             fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
                 f(x, u, &Params::NOMINAL)
             }
@@ -559,6 +579,7 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             input_max: &INPUT_MAX,
             disturbance_bound: DISTURBANCE_BOUND,
             bounds: BOUNDS,
+            tasks: TASKS,
         };
     }
 }

@@ -391,6 +391,18 @@ fn resolve_initial_state(spec: &ModelSpec, ir: &Ir, params: &[f64]) -> Result<Ve
     let mut out = vec![Vec::new()];
     ep.eval(&[&x0, params], &mut Vec::new(), &mut out);
     let pos = &out[0];
+    for t in spec.tasks.iter().filter(|t| !t.target.is_empty()) {
+        if t.target.len() != pos.len() {
+            bail!(
+                "models/{}/model.yaml:{}: field `tasks.{}.target`: {} values, but the endpoint has {} coordinates",
+                spec.name,
+                t.line,
+                t.name,
+                t.target.len(),
+                pos.len()
+            );
+        }
+    }
     if !spec.position_states.is_empty() && pos.len() != spec.position_states.len() {
         bail!(
             "model `{}`: endpoint(x) has {} rows but endpoint.states lists {}",

@@ -152,6 +152,20 @@ struct RawModel {
     #[serde(default)]
     endpoint: Option<RawEndpoint>,
     initial_state: SVec<Scalar>,
+    #[serde(default)]
+    tasks: BTreeMap<String, Spanned<RawTask>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTask {
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    goal: Option<BTreeMap<String, Spanned<Scalar>>>,
+    #[serde(default)]
+    target: Option<SVec<Scalar>>,
+    duration: Spanned<Scalar>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -216,6 +230,25 @@ pub struct ModelSpec {
     pub position_states: Vec<usize>,
     /// Initial state; `None` entries are endpoint states filled in from `endpoint(x0)`.
     pub initial_state: Vec<Option<f64>>,
+    /// The model's named tasks, sorted by name.
+    pub tasks: Vec<TaskSpec>,
+}
+
+/// A named task of `model.yaml`: a goal over named states or an endpoint target.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskSpec {
+    /// Name (`smpc … --task NAME`).
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Goal values by state index.
+    pub goal: Vec<(usize, f64)>,
+    /// Endpoint target (its length is checked against the endpoint once it is known).
+    pub target: Vec<f64>,
+    /// Run length \[s\].
+    pub duration: f64,
+    /// The line of the task in `model.yaml` (for later errors).
+    pub line: usize,
 }
 
 impl ModelSpec {
@@ -352,6 +385,85 @@ impl Ctx<'_> {
         ok.then_some(out)
     }
 
+    fn tasks(
+        &mut self,
+        raw: &BTreeMap<String, Spanned<RawTask>>,
+        states: &[String],
+        vars: &BTreeMap<String, f64>,
+    ) -> Vec<TaskSpec> {
+        let mut out = Vec::new();
+        for (name, t) in raw {
+            let field = format!("tasks.{name}");
+            if !is_identifier(name) || RESERVED_TASKS.contains(&name.as_str()) {
+                self.err(
+                    t,
+                    &field,
+                    format!(
+                        "`{name}` cannot name a task: use letters, digits and `_`, and none of {}",
+                        RESERVED_TASKS.join(", ")
+                    ),
+                );
+                continue;
+            }
+            let duration = self.scalar(&t.value.duration, &format!("{field}.duration"), vars);
+            if let Some(d) = duration
+                && !(d > 0.0 && d.is_finite())
+            {
+                self.err(
+                    &t.value.duration,
+                    format!("{field}.duration"),
+                    format!("{d} must be a positive number of seconds"),
+                );
+            }
+            let mut goal = Vec::new();
+            if let Some(g) = &t.value.goal {
+                for (state, v) in g {
+                    let f = format!("{field}.goal.{state}");
+                    let Some(i) = states.iter().position(|s| s == state) else {
+                        self.err(
+                            v,
+                            &f,
+                            format!("`{state}` is not a state (states: {})", states.join(", ")),
+                        );
+                        continue;
+                    };
+                    if let Some(x) = self.scalar(v, &f, vars) {
+                        goal.push((i, x));
+                    }
+                }
+                if g.is_empty() {
+                    self.err(t, format!("{field}.goal"), "must name at least one state");
+                }
+            }
+            let mut target = Vec::new();
+            if let Some(tv) = &t.value.target {
+                for (j, v) in tv.value.iter().enumerate() {
+                    if let Some(x) = self.scalar(v, &format!("{field}.target[{j}]"), vars) {
+                        target.push(x);
+                    }
+                }
+            }
+            if t.value.goal.is_some() == t.value.target.is_some() {
+                self.err(
+                    t,
+                    &field,
+                    "give exactly one of `goal` (state values) and `target` (an endpoint)",
+                );
+            }
+            if let Some(duration) = duration {
+                out.push(TaskSpec {
+                    name: name.clone(),
+                    description: t.value.description.clone(),
+                    goal,
+                    target,
+                    duration,
+                    line: t.referenced.line() as usize,
+                });
+            }
+        }
+        out
+    }
+
     fn names(&mut self, v: &SVec<String>, field: &str) -> Vec<String> {
         let mut seen = BTreeMap::new();
         for (i, n) in v.value.iter().enumerate() {
@@ -396,6 +508,9 @@ pub fn is_identifier(s: &str) -> bool {
         && matches!(c.next(), Some(ch) if ch.is_ascii_alphabetic() || ch == '_')
         && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
 }
+
+/// Task names the command line gives a meaning of its own.
+pub const RESERVED_TASKS: &[&str] = &["reach", "track", "goal", "reference"];
 
 /// Rust's strict and reserved keywords (edition 2024): none of them can name a module or a
 /// field (`self`, `Self`, `super` and `crate` not even as raw identifiers).
@@ -677,6 +792,8 @@ pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, 
         }
     }
 
+    let tasks = cx.tasks(&raw.tasks, &states, &vars);
+
     if !cx.diags.is_empty() {
         return Err(SpecError::Invalid(cx.diags));
     }
@@ -709,6 +826,7 @@ pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, 
         disturbance_bound,
         position_states,
         initial_state,
+        tasks,
     })
 }
 

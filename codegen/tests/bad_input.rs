@@ -366,3 +366,24 @@ fn model_names_that_cannot_be_modules() {
         assert_has(&e, &["model.yaml:3:", "field `name`", says]);
     }
 }
+
+#[test]
+fn tasks_that_name_no_state_or_both_kinds() {
+    let c = case();
+    let text = "\ntasks:\n  lift:\n    goal: {theta9: 1}\n    duration: 2\n  both:\n    goal: {px: 1}\n    target: [1, 2]\n    duration: 2\n  track:\n    target: [1, 2]\n    duration: 2\n";
+    let p = c.models.join(MODEL).join("model.yaml");
+    let mut yaml = fs::read_to_string(&p).expect("readable");
+    let base = yaml.lines().count();
+    yaml.push_str(text);
+    fs::write(&p, yaml).expect("writable");
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:", base + 4),
+            "field `tasks.lift.goal.theta9`: `theta9` is not a state",
+            "field `tasks.both`: give exactly one of `goal` (state values) and `target` (an endpoint)",
+            "field `tasks.track`: `track` cannot name a task",
+        ],
+    );
+}

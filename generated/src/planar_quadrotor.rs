@@ -66,6 +66,16 @@ pub const DISTURBANCE_BOUND: f64 = 0.02f64;
 pub const POSITION_STATES: Option<[usize; NPOS]> = None;
 /// Initial state (endpoint states computed from `endpoint(x0)`).
 pub const INITIAL_STATE: [f64; NX] = [0f64, 1f64, 0f64, 0f64, 0f64, 0f64];
+/// The model's named tasks (`tasks` of model.yaml), sorted by name.
+pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
+    ::smooth_mpc_control::model::NamedTask {
+        name: "fly_to",
+        description: "fly to (1, 2) and hover there",
+        goal: &[("x", 1f64), ("z", 2f64)],
+        target: &[],
+        duration: 4f64,
+    },
+];
 /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
 /// [`BOUNDS`] is certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -294,6 +304,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
+    const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
@@ -350,4 +361,5 @@ pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::
     input_max: &INPUT_MAX,
     disturbance_bound: DISTURBANCE_BOUND,
     bounds: BOUNDS,
+    tasks: TASKS,
 };

@@ -88,6 +88,8 @@ pub const INITIAL_STATE: [f64; NX] = [
     2.0344439357957027f64,
     0.3217505543966422f64,
 ];
+/// The model's named tasks (`tasks` of model.yaml), sorted by name.
+pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[];
 /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
 /// [`BOUNDS`] is certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -432,6 +434,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
+    const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
@@ -488,4 +491,5 @@ pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::
     input_max: &INPUT_MAX,
     disturbance_bound: DISTURBANCE_BOUND,
     bounds: BOUNDS,
+    tasks: TASKS,
 };

@@ -52,6 +52,16 @@ pub const DISTURBANCE_BOUND: f64 = 0.01f64;
 pub const POSITION_STATES: Option<[usize; NPOS]> = None;
 /// Initial state (endpoint states computed from `endpoint(x0)`).
 pub const INITIAL_STATE: [f64; NX] = [0f64, 0f64, 0f64];
+/// The model's named tasks (`tasks` of model.yaml), sorted by name.
+pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
+    ::smooth_mpc_control::model::NamedTask {
+        name: "park",
+        description: "park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)",
+        goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],
+        target: &[],
+        duration: 6f64,
+    },
+];
 /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
 /// [`BOUNDS`] is certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -218,6 +228,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
+    const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
@@ -274,4 +285,5 @@ pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::
     input_max: &INPUT_MAX,
     disturbance_bound: DISTURBANCE_BOUND,
     bounds: BOUNDS,
+    tasks: TASKS,
 };

@@ -27,3 +27,8 @@ weights:
   input: [0.01]
 disturbance_bound: 0.01     # [m/s, rad/s, m/s^2, rad/s^2]
 initial_state: [0, 0.2, 0, 0]   # the pole 0.2 rad from upright, at rest
+tasks:
+  upright:
+    description: balance the pole upright over the track's centre
+    goal: {p: 0, theta: 0}
+    duration: 4

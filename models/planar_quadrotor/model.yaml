@@ -25,3 +25,8 @@ weights:
   input: [0.01, 0.01]
 disturbance_bound: 0.02     # [m/s^2, rad/s^2 and velocity units]
 initial_state: [0, 1, 0, 0, 0, 0]
+tasks:
+  fly_to:
+    description: fly to (1, 2) and hover there
+    goal: {x: 1, z: 2}
+    duration: 4

@@ -20,3 +20,8 @@ weights:
   input: [0.01, 0.01]
 disturbance_bound: 0.01     # [m/s, rad/s]
 initial_state: [0, 0, 0]
+tasks:
+  park:
+    description: park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)
+    goal: {x: 2, y: 1, theta: 0}
+    duration: 6

@@ -355,7 +355,7 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
                 "--controller",
                 "smooth",
             ],
-            "--task wander: model `three_link_planar` has no such task (tasks: reach, track)",
+            "--task wander: model `three_link_planar` has no task `wander` (tasks: reach, track)",
         ),
         (
             &[

@@ -53,6 +53,22 @@ pub struct ModelBounds {
     pub eta_r: CertifiedBound,
 }
 
+/// A task a model ships (`tasks` of its model.yaml): a goal over named states or an
+/// endpoint target, with its run length; `smpc models` lists them and `--task NAME` runs one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NamedTask {
+    /// Name.
+    pub name: &'static str,
+    /// Free text.
+    pub description: &'static str,
+    /// Goal values by state name (empty for a target).
+    pub goal: &'static [(&'static str, f64)],
+    /// Endpoint target (empty for a goal).
+    pub target: &'static [f64],
+    /// Run length \[s\].
+    pub duration: f64,
+}
+
 /// Run-time description of a model.
 #[derive(Debug)]
 pub struct ModelInfo {
@@ -94,6 +110,8 @@ pub struct ModelInfo {
     pub disturbance_bound: f64,
     /// Certified l1, l2, η_R.
     pub bounds: ModelBounds,
+    /// Named tasks.
+    pub tasks: &'static [NamedTask],
 }
 
 /// A model as a type: dims as const parameters, functions at the nominal parameters.
@@ -129,6 +147,8 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     const INITIAL_STATE: [f64; NX];
     /// Certified l1, l2, η_R.
     const BOUNDS: ModelBounds;
+    /// Named tasks (none unless the model declares them).
+    const TASKS: &'static [NamedTask] = &[];
     /// ẋ = f(x, u).
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX>;
     /// ∂f/∂x.

@@ -118,6 +118,21 @@ fn check(runs: &[Summary; 3], smooth_final: f64) {
 }
 
 #[test]
+fn each_model_ships_its_task() {
+    let t = Task::<4, 1, 2>::named::<CartPole>("upright").expect("declared");
+    assert_eq!((t.name(), t.default_duration()), ("upright", 4.0));
+    let goal =
+        Task::<4, 1, 2>::goal_checked::<CartPole>(&[("p", 0.0), ("theta", 0.0)]).expect("goal");
+    assert_eq!(t.reference(0.0), goal.reference(0.0));
+    let e = Task::<3, 2, 2>::named::<Unicycle>("dance").unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "model `unicycle` has no task `dance` (tasks: reach, track, park)"
+    );
+    assert!(Task::<6, 2, 2>::named::<Quadrotor>("fly_to").is_ok());
+}
+
+#[test]
 fn cart_pole_is_balanced_upright() {
     let runs = three::<CartPole, 4, 1, 2>(&[("p", 0.0), ("theta", 0.0)], 4.0);
     // Smooth is still 2.8e-2 from the goal after 4 s (its K, chosen for the tube, is timid).

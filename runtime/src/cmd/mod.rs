@@ -191,10 +191,12 @@ pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             };
             Task::reach_checked::<M>(target).map_err(flag("--target"))
         }
-        other => bail!(
-            "--task {other}: model `{}` has no such task (tasks: reach, track)",
-            M::NAME
-        ),
+        other => {
+            if c.target.is_some() {
+                bail!("--target is the reach task's; --task {other} brings its own goal");
+            }
+            Task::named::<M>(other).map_err(|e| anyhow::anyhow!("--task {other}: {e}"))
+        }
     }
 }
 

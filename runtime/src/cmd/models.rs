@@ -1,4 +1,4 @@
-//! `smpc models`: the built-in models with their dims.
+//! `smpc models`: the built-in models with their dims and named tasks.
 
 /// `smpc models`.
 pub fn main() {
@@ -17,5 +17,17 @@ pub fn main() {
             m.sample_period,
             m.description.split(':').next().unwrap_or_default()
         );
+        for t in m.tasks {
+            let what = if t.goal.is_empty() {
+                format!("target {:?}", t.target)
+            } else {
+                let g: Vec<String> = t.goal.iter().map(|(n, v)| format!("{n}={v}")).collect();
+                format!("goal {}", g.join(","))
+            };
+            println!(
+                "{:<20} task {} ({what}, {} s): {}",
+                "", t.name, t.duration, t.description
+            );
+        }
     }
 }

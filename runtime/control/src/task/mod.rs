@@ -242,6 +242,16 @@ pub enum TaskError {
         /// The model's states, comma-separated.
         states: String,
     },
+    /// No task of that name.
+    #[error("model `{model}` has no task `{name}` (tasks: {known})")]
+    UnknownTask {
+        /// The model.
+        model: &'static str,
+        /// The name given.
+        name: String,
+        /// The tasks it has, comma-separated.
+        known: String,
+    },
     /// A goal names a state twice, or not at all.
     #[error("goal: {0}")]
     BadGoal(String),
@@ -574,6 +584,34 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             duration: 4.0,
             warnings,
         })
+    }
+
+    /// The model's task called `name` (`tasks` of its model.yaml), checked as
+    /// [`Self::goal_checked`] or [`Self::reach_checked`], under its name and run length.
+    ///
+    /// # Errors
+    /// [`TaskError::UnknownTask`], or the goal's or target's error.
+    pub fn named<M: DynamicsModel<NX, NU, NPOS>>(name: &str) -> Result<Self, TaskError> {
+        let Some(t) = M::TASKS.iter().find(|t| t.name == name) else {
+            let mut known = vec!["reach", "track"];
+            known.extend(M::TASKS.iter().map(|t| t.name));
+            return Err(TaskError::UnknownTask {
+                model: M::NAME,
+                name: name.to_owned(),
+                known: known.join(", "),
+            });
+        };
+        let task = if t.goal.is_empty() {
+            if t.target.len() != NPOS {
+                return Err(TaskError::NotFinite {
+                    target: t.target.to_vec(),
+                });
+            }
+            Self::reach_checked::<M>(SVector::from_fn(|i, _| t.target[i]))?
+        } else {
+            Self::goal_checked::<M>(t.goal)?
+        };
+        Ok(task.with_name(t.name).with_duration(t.duration))
     }
 
     /// A user's reference table: a header `t,NAME,…` naming states and/or the endpoint's
