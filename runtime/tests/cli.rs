@@ -66,8 +66,8 @@ fn check_text_shows_certified_and_sampled() {
         "l1",
         "l2",
         "eta_R",
-        &format!("{:.6}", b.l1.certified),
-        &format!("{:.6}", b.l1.sampled),
+        &format!("{:.4e}", b.l1.certified),
+        &format!("{:.4e}", b.l1.sampled),
     ] {
         assert!(out.contains(needle), "lacks {needle:?}:\n{out}");
     }
@@ -255,7 +255,9 @@ fn fnv1a64(data: &[u8]) -> String {
 /// cost became ‖x − x_ref‖²_Q + ‖u − u_ref‖²_R, which moved `stage_cost` and `total_cost` by
 /// at most 2.4e-16 relative, states and inputs bit-identical, and when the smooth
 /// controller's K moved to the task's goal, which moved reach/smooth's J from 8.50822 to
-/// 8.50865, the rest bit-identical): every summary field but the wall-clock
+/// 8.50865, and when its predicted-set radius became the closed-loop one, which moved the
+/// smooth runs' J to 8.50826 (reach) and from 1.41734 to 1.41709 (track); ideal and
+/// time-triggered bit-identical throughout): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

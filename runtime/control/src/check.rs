@@ -61,8 +61,13 @@ pub struct CheckReport {
 /// r_m, the predicted-set radius after m samples.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct RadiusReport {
-    /// Discrete Gronwall with the sound growth factor (what the smooth controller uses).
+    /// What the smooth controller's design uses: the smaller of `open_loop` and
+    /// `closed_loop`.
     pub tight: f64,
+    /// Discrete Gronwall with the sound growth factor L = e^{l1 δ}(1 + δ l2 ‖K‖).
+    pub open_loop: f64,
+    /// The closed-loop recursion at the design point (‖A + BK‖, remainder c_R from η_R).
+    pub closed_loop: f64,
     /// The paper's m·η·(1 + l1)^m (Eq. 18).
     pub paper: f64,
 }
@@ -152,10 +157,10 @@ impl CheckReport {
         );
         let _ = writeln!(
             s,
-            "  bound                      certified    sampled max   gap"
+            "  bound                          certified  sampled max   gap"
         );
         for (name, b) in [
-            ("l1    >= sup |df/dx|_2", self.l1),
+            ("l1    >= sup |df/dx|_2 [1/s]", self.l1),
             ("l2    >= sup |df/du|_2", self.l2),
             ("eta_R >= sup |d2f|", self.eta_r),
         ] {
@@ -166,12 +171,16 @@ impl CheckReport {
             };
             let _ = writeln!(
                 s,
-                "  {name:<25} {:>12.6} {:>12.6}   {gap}",
+                "  {name:<29} {:>12.4e} {:>12.4e}   {gap}",
                 b.certified, b.sampled
             );
         }
         if let Some(t) = &self.tube {
-            let _ = writeln!(s, "  tube (m = {}): K by DARE at the initial state", t.m);
+            let _ = writeln!(
+                s,
+                "  tube (m = {}): K by DARE at the initial state (the controller designs it at its task's goal)",
+                t.m
+            );
             let _ = writeln!(
                 s,
                 "    controllable subspace dim {} of {}; A+BK radius on it {:.4} ({}); A on the rest {:.4}",
@@ -183,12 +192,12 @@ impl CheckReport {
             );
             let _ = writeln!(
                 s,
-                "    r_m tight {:.6}   paper m*eta*(1+l1)^m {:.6}",
-                t.r_m.tight, t.r_m.paper
+                "    r_m {:.4e} (state units) = min(closed loop {:.4e}, open loop {:.4e});   paper m*eta*(1+l1)^m {:.4e}",
+                t.r_m.tight, t.r_m.closed_loop, t.r_m.open_loop, t.r_m.paper
             );
             let _ = writeln!(
                 s,
-                "    Theorem 1 (34): m(1+l1)^m = {:.4} <= sum ||(A+BK)^i|| = {:.4}: {}",
+                "    Theorem 1 (34): m(1+l1)^m = {:.4e} <= sum ||(A+BK)^i|| = {:.4e}: {}",
                 t.theorem1_lhs,
                 t.theorem1_rhs,
                 if t.theorem1_holds {
@@ -199,7 +208,7 @@ impl CheckReport {
             );
             let _ = writeln!(
                 s,
-                "    K: R x {} (|K| = {:.4}); w = {:.6}, L = {:.6}; tightening wants {:.3} of the input range, {:.3} of a joint range: {}",
+                "    K: R x {} (|K| = {:.4e}); w = {:.4e}, L = {:.4e}; tightening wants {:.3} of the input range, {:.3} of a state range: {}",
                 t.r_scale,
                 t.k_norm,
                 t.w_bar,
@@ -256,6 +265,8 @@ pub fn tube_report<
         uncontrollable_radius: l.uncontrollable_radius,
         r_m: RadiusReport {
             tight: design.r_m,
+            open_loop: design.r_m_open_loop,
+            closed_loop: design.r_m_closed_loop,
             paper: m as f64 * M::DISTURBANCE_BOUND * (1.0 + M::BOUNDS.l1.certified).powi(m as i32),
         },
         abk_stable: t1.abk_stable,

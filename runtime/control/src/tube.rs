@@ -324,9 +324,39 @@ pub fn step_constants(l1: f64, l2: f64, k_norm: f64, dt: f64, eta: f64) -> (f64,
 }
 
 /// r_m = w̄ Σ_{i<m} Lⁱ: the radius of the set the real state lies in m samples after it was
-/// sampled, around the nominal prediction (Lemma 3, Eq. 26–27, discrete).
+/// sampled, around the nominal prediction (Lemma 3, Eq. 26–27, discrete) — open-loop
+/// Gronwall growth, sound everywhere in the box but vacuous for a plant with a large l1.
 pub fn predicted_radius(w_bar: f64, growth: f64, m: usize) -> f64 {
     (0..m).fold(0.0, |r, _| growth * r + w_bar)
+}
+
+/// c_R: the δ-flow of ż = (f(x, u), 0) (the input held over a sample) has a second
+/// derivative bounded by η_R δ e^{2(l1 + l2)δ} (variational equation: ‖D²φ_t‖ ≤
+/// ∫₀ᵗ e^{l(t−s)} η_R e^{2ls} ds ≤ η_R t e^{2lt} with l = l1 + l2), so its first-order
+/// remainder (Lemma 2, discrete) is at most c_R ‖(Δx, Δu)‖² with c_R half that.
+pub fn remainder_constant(eta_r: f64, l1: f64, l2: f64, dt: f64) -> f64 {
+    0.5 * eta_r * dt * (2.0 * (l1 + l2) * dt).exp()
+}
+
+/// A cheap sound bound of the spectral norm: ‖M‖₂ ≤ (‖M‖₁ ‖M‖_∞)^½. No allocation (the
+/// control loop uses it).
+pub fn norm2_bound<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> f64 {
+    let one = (0..C)
+        .map(|j| m.column(j).iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max);
+    let inf = (0..R)
+        .map(|i| m.row(i).iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max);
+    (one * inf).sqrt()
+}
+
+/// One sample of the closed-loop gap between the real state and the nominal prediction
+/// under the same law u = sat(v + K(x − x*)): r⁺ = ‖Φ‖ r + c_R ((1 + ‖K‖) r)² + w̄, with ‖Φ‖
+/// the (bound of the) norm of the linearised closed-loop step at the nominal point — the
+/// error contracts where the feedback does, instead of growing by e^{l1 δ}.
+pub fn closed_loop_step(r: f64, phi_norm: f64, c_r: f64, k_norm: f64, w_bar: f64) -> f64 {
+    let d = (1.0 + k_norm) * r;
+    phi_norm * r + c_r * d * d + w_bar
 }
 
 /// A tube: K (from the Riccati equation with R scaled by `r_scale`), the predicted-set
@@ -353,10 +383,17 @@ pub struct TubeDesign<const NX: usize, const NU: usize> {
     pub w_bar: f64,
     /// Step Lipschitz constant L of [`step_constants`].
     pub growth: f64,
-    /// r_m for the spec's m.
+    /// Second-order remainder constant c_R of [`remainder_constant`].
+    pub c_r: f64,
+    /// r_m for the spec's m: the smaller of the open-loop bound ([`predicted_radius`]) and
+    /// the closed-loop one at the design point ([`closed_loop_step`] with ‖A + BK‖₂).
     pub r_m: f64,
+    /// The open-loop (Gronwall) r_m, for comparison.
+    pub r_m_open_loop: f64,
     /// Whether OCP 2 starts in the cone (‖e₀‖ ≤ 2 r_m).
     pub initial_cone: bool,
+    /// r_m of the closed-loop recursion at the design point (infinite when it diverges).
+    pub r_m_closed_loop: f64,
     alpha_x: Vec<SVector<f64, NX>>,
     beta_x: Vec<SVector<f64, NX>>,
     alpha_u: Vec<SVector<f64, NU>>,
@@ -431,7 +468,22 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
             spec.dt,
             spec.eta,
         );
-        let r_m = predicted_radius(w_bar, growth, spec.m);
+        let r_m_open_loop = predicted_radius(w_bar, growth, spec.m);
+        let c_r = remainder_constant(
+            M::BOUNDS.eta_r.certified,
+            M::BOUNDS.l1.certified,
+            M::BOUNDS.l2.certified,
+            spec.dt,
+        );
+        let phi_norm = norm2(&phi);
+        let r_closed = (0..spec.m).fold(0.0, |r, _| {
+            closed_loop_step(r, phi_norm, c_r, k_norm, w_bar)
+        });
+        let r_m = if r_closed.is_finite() {
+            r_closed.min(r_m_open_loop)
+        } else {
+            r_m_open_loop
+        };
         let rows = |m: &SMatrix<f64, NX, NX>| SVector::<f64, NX>::from_fn(|i, _| m.row(i).norm());
         let rows_u = |m: &SMatrix<f64, NU, NX>| SVector::<f64, NU>::from_fn(|i, _| m.row(i).norm());
         let mut power = SMatrix::<f64, NX, NX>::identity();
@@ -443,7 +495,14 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
             closed_loop_norm: norm2(&phi),
             w_bar,
             growth,
+            c_r,
             r_m,
+            r_m_open_loop,
+            r_m_closed_loop: if r_closed.is_finite() {
+                r_closed
+            } else {
+                f64::INFINITY
+            },
             initial_cone: spec.initial_cone,
             alpha_x: Vec::with_capacity(spec.n + 1),
             beta_x: Vec::with_capacity(spec.n + 1),

@@ -159,3 +159,47 @@ fn planar_quadrotor_flies_to_a_point_and_hovers() {
     // Smooth is still 4.7e-2 from the goal after 4 s (the same timid K).
     check(&runs, 6e-2);
 }
+
+/// The predicted sets hold under the adversarial disturbance at the declared bound (a
+/// constant push of norm η along one seeded direction, the Gronwall worst case): on the
+/// quadrotor and the unicycle, whose closed-loop radius is not vacuous, for 10 seeds each.
+#[test]
+fn predicted_sets_contain_the_state_under_the_worst_case_disturbance() {
+    fn worst<M, const NX: usize, const NU: usize, const NPOS: usize>(task: &str) -> (f64, f64)
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        let task = Task::<NX, NU, NPOS>::named::<M>(task).expect("declared");
+        let (mut ratio, mut radius) = (0.0f64, 0.0f64);
+        for seed in 0..10 {
+            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(
+                task.clone(),
+                SmoothSettings::for_model::<M, NX, NU, NPOS>(),
+            )
+            .expect("smooth");
+            radius = radius.max(c.tube().r_m);
+            let mut plant = Plant::<M, NX, NU, NPOS>::new(
+                SVector::from(M::INITIAL_STATE),
+                PlantSettings::for_model::<M, NX, NU, NPOS>(
+                    Disturbance::WorstCase,
+                    M::DISTURBANCE_BOUND,
+                    seed,
+                ),
+            );
+            let s = simulate(&mut c, &mut plant, &task, task.default_duration(), seed)
+                .expect("finite")
+                .summary;
+            assert_eq!(s.containment, 1.0, "{} seed {seed}", M::NAME);
+            assert!(s.predictions > 0);
+            ratio = ratio.max(s.worst_deviation_ratio);
+        }
+        eprintln!(
+            "{}: worst |x - x_hat| / r_m = {ratio:.3} (design r_m {radius:.4})",
+            M::NAME
+        );
+        (ratio, radius)
+    }
+    let (q, _) = worst::<Quadrotor, 6, 2, 2>("fly_to");
+    let (u, _) = worst::<Unicycle, 3, 2, 2>("park");
+    assert!(q <= 1.0 && u <= 1.0);
+}

@@ -202,7 +202,33 @@ fn the_arm_tube_for_the_declared_eta_does_not_fit_and_says_so() {
         spec.eta,
     );
     assert_eq!((w, l), (d.w_bar, d.growth));
-    assert!((d.r_m - w * (1.0 + l + l * l + l * l * l)).abs() < 1e-15);
+    assert!((d.r_m_open_loop - w * (1.0 + l + l * l + l * l * l)).abs() < 1e-15);
+    // r_m is the smaller of that and the closed-loop recursion at the design point.
+    let c_r = remainder_constant(
+        arm::BOUNDS.eta_r.certified,
+        arm::BOUNDS.l1.certified,
+        arm::BOUNDS.l2.certified,
+        spec.dt,
+    );
+    assert_eq!(c_r, d.c_r);
+    let phi = norm2(&(a + b * d.lqr.k));
+    let closed = (0..4).fold(0.0, |r, _| closed_loop_step(r, phi, c_r, d.k_norm, w));
+    assert_eq!(d.r_m, closed.min(d.r_m_open_loop));
+    assert!(d.r_m <= d.r_m_open_loop);
+}
+
+#[test]
+fn the_cheap_norm_bound_is_an_upper_bound() {
+    let mut rng = smooth_mpc_control::rng::SplitMix64::new(7);
+    for _ in 0..500 {
+        let m = SMatrix::<f64, 4, 3>::from_fn(|_, _| rng.normal());
+        let (exact, bound) = (norm2(&m), norm2_bound(&m));
+        assert!(bound >= exact * (1.0 - 1e-12), "{bound} < {exact}");
+        assert!(
+            bound <= exact * 2.0,
+            "{bound} vs {exact}: not even within sqrt(nm)"
+        );
+    }
 }
 
 #[test]

@@ -13,13 +13,19 @@
 //!    exact-penalty slack; the answer waits until t_{k+m}.
 //!
 //! Dual mode (Algorithms 1–2): for a fixed target, once x is inside the terminal set of
-//! the current plan, u = K(x − x_N*) — K acts on the joint configuration, x_N* supplies the
-//! joint angles that realise the target endpoint.
+//! the current plan, u = u_ref + K(x − x_N*) — K acts on the joint configuration, x_N*
+//! supplies the joint angles that realise the target endpoint, u_ref is the goal's
+//! equilibrium input (zero for the paper's kinematic arm).
 //!
-//! **Tube radii.** K, r_m and the per-stage tightening come from [`crate::tube::design`]
-//! at the initial state (the same design `smpc check` prints). The predicted-set radius
-//! r_m = w̄ Σ_{i<m} Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖) is sound for the nonlinear plant
-//! under the applied law (Gronwall, [`crate::tube::step_constants`]); the stage
+//! **Tube radii.** K and the per-stage tightening factors come from [`crate::tube::design`]
+//! at the task's goal (x_ref, u_ref at the start). The predicted-set radius is computed at
+//! every request along the prediction itself ([`Smooth::prepare`]): the gap between the
+//! real and the nominal state obeys r⁺ ≤ ‖Φ_j‖ r + c_R((1 + ‖K‖) r)² + w̄ with Φ_j the
+//! closed-loop step linearised at the nominal point (the clipping of the input accounted
+//! for), c_R the second-order remainder from the certified η_R and w̄ the disturbance's
+//! share ([`crate::tube::closed_loop_step`]), capped by the open-loop Gronwall bound
+//! w̄ Σ Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖). The one approximation left: a prediction that
+//! crosses the dual-mode boundary is treated as staying on one side. The stage
 //! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
 //! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, the
 //! tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that
@@ -572,16 +578,35 @@ where
 
     /// Fills `job` for the plan due at `due`, from the state `x` sampled at `k`: the
     /// nominal prediction x̂(t_due) under the law being applied and the radius r_m of the
-    /// set the real state will lie in (Lemma 3: each sample the gap grows by L and gains
-    /// w̄), and the current plan to linearise along.
+    /// set the real state will lie in (Lemma 3 with the closed-loop step of the module
+    /// docs), and the current plan to linearise along.
     pub fn prepare(&mut self, k: usize, due: usize, x: &SVector<f64, NX>, job: &mut Job<NX, NU>) {
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        let t = &self.tube;
+        let k_gain = t.lqr.k;
         let mut xh = *x;
+        // The closed-loop radius along this very prediction: at each nominal point the
+        // linearised step Φ = A + BK while the nominal input keeps a margin of ‖K_c‖ r to
+        // its bounds (then the real input, within ‖K_c‖ r of it, is not clipped either),
+        // else the bound ‖A‖ + ‖B‖‖K‖ that clipping allows; never above the open-loop bound.
+        let mut r = 0.0f64;
         for j in k..due {
             let u = self.control(j, &xh);
-            xh = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub).0;
+            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
+            let inside = (0..NU).all(|c| {
+                let reach = k_gain.row(c).norm() * r;
+                u[c] - M::INPUT_MIN[c] >= reach && M::INPUT_MAX[c] - u[c] >= reach
+            });
+            let phi_norm = if inside {
+                tube::norm2_bound(&(a + b * k_gain))
+            } else {
+                tube::norm2_bound(&a) + tube::norm2_bound(&b) * t.k_norm
+            };
+            let closed = tube::closed_loop_step(r, phi_norm, t.c_r, t.k_norm, t.w_bar);
+            r = closed.min(t.growth * r + t.w_bar);
+            xh = xn;
         }
-        let r_m = tube::predicted_radius(self.tube.w_bar, self.tube.growth, due - k);
+        let r_m = r;
         self.prediction = Some(Prediction {
             k: due,
             x_hat: xh,
