@@ -34,6 +34,8 @@ use crate::ir::{Arith, Function, Op, Sparsity};
 pub const REL_TOL: f64 = 1e-3;
 /// Largest number of sub-boxes per bound.
 pub const MAX_BOXES: usize = 20_000;
+/// Largest number of sub-boxes of the second, greedy pass (each tries every cut).
+pub const GREEDY_BOXES: usize = 3_000;
 /// Uniform random samples per bound.
 pub const SAMPLES: usize = 20_000;
 /// Significant digits kept in the generated file (certificates rounded up, samples down).
@@ -48,6 +50,9 @@ pub struct Bound {
     pub sampled: f64,
     /// Sub-boxes the branch-and-bound used.
     pub boxes: usize,
+    /// Whether the certificate came within [`REL_TOL`] of the sampled maximum (the
+    /// tightness target) before [`MAX_BOXES`].
+    pub tight: bool,
 }
 
 /// Why a bound could not be certified.
@@ -56,11 +61,15 @@ pub enum BoundError {
     /// Interval evaluation diverged (division by an interval containing 0, `log` of a
     /// non-positive number, ...), so no finite certificate exists with this box.
     #[error(
-        "cannot certify a finite bound on `{function}` over the constraint box (interval evaluation is unbounded: a division by or a logarithm of an expression that can reach 0 inside the box?); narrow the bounds in model.yaml"
+        "cannot certify a finite bound on `{function}` over the constraint box: interval evaluation stays unbounded in the sub-box {at:?} (z = x then u) at {op}; an expression divides by, or takes a logarithm or root of, something that reaches 0 there (or its enclosure does: write it so that it stays away from 0, e.g. a determinant as a sum of positive terms), or narrow the bounds in model.yaml"
     )]
     Unbounded {
         /// IR function name.
         function: String,
+        /// The sub-box (lo, hi per element of z = (x, u)) where the bound stayed infinite.
+        at: Vec<(f64, f64)>,
+        /// The first operation that is unbounded there, with its operands.
+        op: String,
     },
 }
 
@@ -341,6 +350,17 @@ pub fn certify(
         })
         .filter(|&k| width0[k] > 0.0)
         .collect();
+    // Where interval evaluation can blow up (denominators): an unbounded leaf is cut there.
+    let singular: Vec<usize> = fun
+        .singular_inputs()
+        .into_iter()
+        .filter_map(|(arg, nz)| match fun.inputs[arg].as_str() {
+            "x" => Some(nz),
+            "u" => Some(nx + nz),
+            _ => None,
+        })
+        .filter(|k| deps.contains(k))
+        .collect();
 
     let nzt = dom.x.len() + dom.u.len();
     let hess_index = slope.map_or_else(Vec::new, |s| {
@@ -390,58 +410,192 @@ pub fn certify(
         sampled = sampled.max(ev.point(&z));
     }
 
-    // Branch and bound on the certificate.
+    // Branch and bound on the certificate: cutting the widest dimension first; when that
+    // misses the tightness target, again cutting where it lowers the bound most (each cut
+    // tries every dimension, so it costs more per box but needs far fewer boxes where one
+    // variable carries the dependency, as a mass matrix's elbow angle does).
     let mut best = sampled.max(ev.point(&mid));
-    let mut heap = BinaryHeap::new();
-    let ub = ev.upper(&zlo, &zhi);
-    heap.push(Leaf { ub, zlo, zhi });
-    let mut boxes = 1;
-    while boxes < MAX_BOXES {
-        let Some(top) = heap.peek() else { break };
-        if !top.ub.is_finite() && deps.is_empty() {
-            break;
+    let mut plain = branch_and_bound(
+        &mut ev,
+        &mut best,
+        Leaf {
+            ub: f64::NAN,
+            zlo: zlo.clone(),
+            zhi: zhi.clone(),
+        },
+        &Cuts {
+            deps: &deps,
+            singular: &singular,
+            width0: &width0,
+            greedy: false,
+            max_boxes: MAX_BOXES,
+        },
+    );
+    let plain_top = plain.0.peek().map_or(0.0, |l| l.ub);
+    if !(plain_top <= best * (1.0 + REL_TOL) || deps.is_empty()) {
+        let greedy = branch_and_bound(
+            &mut ev,
+            &mut best,
+            Leaf {
+                ub: f64::NAN,
+                zlo,
+                zhi,
+            },
+            &Cuts {
+                deps: &deps,
+                singular: &singular,
+                width0: &width0,
+                greedy: true,
+                max_boxes: GREEDY_BOXES,
+            },
+        );
+        if greedy.0.peek().map_or(0.0, |l| l.ub) < plain_top {
+            plain = greedy;
         }
-        if top.ub <= best * (1.0 + REL_TOL) || deps.is_empty() {
-            break;
-        }
-        let Some(leaf) = heap.pop() else { break };
-        let Some(&k) = deps.iter().max_by(|&&a, &&b| {
-            ((leaf.zhi[a] - leaf.zlo[a]) / width0[a])
-                .total_cmp(&((leaf.zhi[b] - leaf.zlo[b]) / width0[b]))
-        }) else {
-            break;
-        };
-        let cut = 0.5 * (leaf.zlo[k] + leaf.zhi[k]);
-        for half in 0..2 {
-            let (mut lo, mut hi) = (leaf.zlo.clone(), leaf.zhi.clone());
-            if half == 0 {
-                hi[k] = cut;
-            } else {
-                lo[k] = cut;
-            }
-            let c: Vec<f64> = lo.iter().zip(&hi).map(|(l, h)| 0.5 * (l + h)).collect();
-            best = best.max(ev.point(&c));
-            let ub = ev.upper(&lo, &hi);
-            heap.push(Leaf {
-                ub,
-                zlo: lo,
-                zhi: hi,
-            });
-        }
-        sampled = sampled.max(best);
-        boxes += 1;
     }
+    let (heap, boxes) = plain;
+    sampled = sampled.max(best);
     let certified = heap.peek().map_or(0.0, |l| l.ub);
     if !certified.is_finite() {
+        let leaf = heap.peek();
+        let at: Vec<(f64, f64)> = leaf.map_or_else(Vec::new, |l| {
+            l.zlo.iter().copied().zip(l.zhi.iter().copied()).collect()
+        });
+        let op = leaf
+            .and_then(|l| {
+                let z: Vec<Interval> = l
+                    .zlo
+                    .iter()
+                    .zip(&l.zhi)
+                    .map(|(&a, &b)| Interval::new(a, b))
+                    .collect();
+                let p: Vec<Interval> = dom.p.iter().map(|&v| Interval::new(v, v)).collect();
+                let args = ev.split_args(fun, &z, &p);
+                fun.first_unbounded(&args)
+            })
+            .map_or_else(
+                || "an unknown operation".to_owned(),
+                |(i, op, [a, b])| {
+                    format!(
+                        "instruction {i}, `{op:?}` of [{:.4e}, {:.4e}] and [{:.4e}, {:.4e}]",
+                        a.lo, a.hi, b.lo, b.hi
+                    )
+                },
+            );
         return Err(BoundError::Unbounded {
             function: fun.name.clone(),
+            at,
+            op,
         });
     }
+    let top = heap.peek().map_or(0.0, |l| l.ub);
     Ok(Bound {
         certified: round_sig(certified, DIGITS, true),
         sampled: round_sig(sampled, DIGITS, false),
         boxes,
+        tight: top <= best * (1.0 + REL_TOL) || deps.is_empty(),
     })
+}
+
+/// Which dimensions a branch-and-bound may cut, and how it picks one.
+struct Cuts<'a> {
+    deps: &'a [usize],
+    singular: &'a [usize],
+    width0: &'a [f64],
+    greedy: bool,
+    max_boxes: usize,
+}
+
+/// Bisects the leaf with the largest bound until it is within [`REL_TOL`] of `best` (which
+/// grows with the box centres seen) or `cuts.max_boxes` are used; the leaves and the count.
+fn branch_and_bound(
+    ev: &mut Evaluator<'_>,
+    best: &mut f64,
+    mut root: Leaf,
+    cuts: &Cuts<'_>,
+) -> (BinaryHeap<Leaf>, usize) {
+    let halves = |leaf: &Leaf, k: usize| {
+        let cut = 0.5 * (leaf.zlo[k] + leaf.zhi[k]);
+        let (lo0, mut hi0) = (leaf.zlo.clone(), leaf.zhi.clone());
+        hi0[k] = cut;
+        let (mut lo1, hi1) = (leaf.zlo.clone(), leaf.zhi.clone());
+        lo1[k] = cut;
+        [(lo0, hi0), (lo1, hi1)]
+    };
+    root.ub = ev.upper(&root.zlo, &root.zhi);
+    let mut heap = BinaryHeap::new();
+    heap.push(root);
+    let mut boxes = 1;
+    let deps = cuts.deps;
+    while boxes < cuts.max_boxes {
+        let Some(top) = heap.peek() else { break };
+        if deps.is_empty() || top.ub <= *best * (1.0 + REL_TOL) {
+            break;
+        }
+        let Some(leaf) = heap.pop() else { break };
+        let dims = if !leaf.ub.is_finite() && !cuts.singular.is_empty() {
+            cuts.singular
+        } else {
+            deps
+        };
+        let widest = dims.iter().copied().max_by(|&a, &b| {
+            ((leaf.zhi[a] - leaf.zlo[a]) / cuts.width0[a])
+                .total_cmp(&((leaf.zhi[b] - leaf.zlo[b]) / cuts.width0[b]))
+        });
+        let Some(mut k) = widest else { break };
+        let mut children: Option<[Leaf; 2]> = None;
+        if cuts.greedy && leaf.ub.is_finite() {
+            // The cut whose worse half has the smallest bound.
+            let mut best_worst = f64::INFINITY;
+            for &d in dims {
+                let [(l0, h0), (l1, h1)] = halves(&leaf, d);
+                let (u0, u1) = (ev.upper(&l0, &h0), ev.upper(&l1, &h1));
+                if u0.max(u1) < best_worst {
+                    best_worst = u0.max(u1);
+                    k = d;
+                    children = Some([
+                        Leaf {
+                            ub: u0,
+                            zlo: l0,
+                            zhi: h0,
+                        },
+                        Leaf {
+                            ub: u1,
+                            zlo: l1,
+                            zhi: h1,
+                        },
+                    ]);
+                }
+            }
+        }
+        let children = children.unwrap_or_else(|| {
+            let [(l0, h0), (l1, h1)] = halves(&leaf, k);
+            [
+                Leaf {
+                    ub: ev.upper(&l0, &h0),
+                    zlo: l0,
+                    zhi: h0,
+                },
+                Leaf {
+                    ub: ev.upper(&l1, &h1),
+                    zlo: l1,
+                    zhi: h1,
+                },
+            ]
+        });
+        for c in children {
+            let mid: Vec<f64> = c
+                .zlo
+                .iter()
+                .zip(&c.zhi)
+                .map(|(l, h)| 0.5 * (l + h))
+                .collect();
+            *best = best.max(ev.point(&mid));
+            heap.push(c);
+        }
+        boxes += 1;
+    }
+    (heap, boxes)
 }
 
 /// Rounds `v ≥ 0` to `digits` significant digits, up or down, as a decimal that prints exactly.

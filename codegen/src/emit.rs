@@ -21,6 +21,9 @@ pub struct ModelOutput<'a> {
     pub bounds: [Bound; 3],
     /// Initial state with endpoint states filled in.
     pub initial_state: Vec<f64>,
+    /// Per state: its bounds are proven inactive over the box (an endpoint state whose
+    /// forward kinematics, enclosed over the other states' box, stays inside its bounds).
+    pub inactive_state_bounds: Vec<bool>,
     /// The command that regenerates the file (without the model name).
     pub command: &'a str,
     /// Where the IR is, as the header shows it.
@@ -265,6 +268,7 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
     let sw = weights(&s.state_weights);
     let iw = weights(&s.input_weights);
     let x0 = floats(&o.initial_state);
+    let inactive = o.inactive_state_bounds.iter();
     let tasks = s.tasks.iter().map(|t| {
         let (tn, td, dur) = (&t.name, &t.description, float(t.duration));
         let goal = t.goal.iter().map(|(i, v)| {
@@ -333,6 +337,10 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
         pub const POSITION_STATES: Option<[usize; NPOS]> = #pos;
         /// Initial state (endpoint states computed from `endpoint(x0)`).
         pub const INITIAL_STATE: [f64; NX] = #x0;
+        /// States whose bounds are proven inactive (an endpoint state whose forward
+        /// kinematics, enclosed by interval arithmetic over the box, stays inside them); the
+        /// OCPs leave out only these rows.
+        pub const INACTIVE_STATE_BOUNDS: [bool; NX] = [#(#inactive),*];
         /// The model's named tasks (`tasks` of model.yaml), sorted by name.
         pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[#(#tasks),*];
     }
@@ -527,6 +535,7 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
             const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
             const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
+            const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
             fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
                 f(x, u, &Params::NOMINAL)
             }

@@ -369,16 +369,53 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str, ir_shown: &str) -> R
         (join(l1), join(l2), eta_r)
     });
     let (l1, l2, eta_r) = (l1?, l2?, eta_r?);
+    for (name, b) in [("l1", &l1), ("l2", &l2), ("eta_R", &eta_r)] {
+        if !b.tight {
+            eprintln!(
+                "notice: model `{}`: {name} certified {:.4e} is {:.2}x the largest sampled value {:.4e}: the {} % tightness target was missed after {} sub-boxes; the bound is sound but loose (a tighter box, or an expression with less dependency, tightens it)",
+                spec.name,
+                b.certified,
+                b.certified / b.sampled.max(f64::MIN_POSITIVE),
+                b.sampled,
+                100.0 * crate::bounds::REL_TOL,
+                b.boxes
+            );
+        }
+    }
     let initial_state = resolve_initial_state(spec, ir, &params)?;
+    let inactive_state_bounds = inactive_state_bounds(spec, ir, &dom)?;
     let o = ModelOutput {
         spec,
         ir,
         bounds: [l1, l2, eta_r],
         initial_state,
+        inactive_state_bounds,
         command,
         ir_shown,
     };
     Ok(emit::model_file(&o)?)
+}
+
+/// Which state bounds are proven inactive: an endpoint state j whose forward kinematics,
+/// enclosed by one interval evaluation over the whole box, lies inside its own bounds (to
+/// 1e-9 relative; it equals that endpoint coordinate along every trajectory). Every other
+/// bound is kept.
+fn inactive_state_bounds(spec: &ModelSpec, ir: &Ir, dom: &Domain<'_>) -> Result<Vec<bool>> {
+    let ep = ir.function("endpoint", 1)?;
+    let p: Vec<Interval> = dom.p.iter().map(|&v| Interval::new(v, v)).collect();
+    let mut out = vec![Vec::new()];
+    ep.eval(&[&dom.x, &p], &mut Vec::new(), &mut out);
+    let mut inactive = vec![false; spec.nx()];
+    for (j, &i) in spec.position_states.iter().enumerate() {
+        if let Some(e) = out[0].get(j) {
+            // To rounding: the enclosure's outward rounding may pass a bound that the
+            // kinematics meet exactly (the planar arm's reach L1 + L2 + L3).
+            let tol = |v: f64| 1e-9 * (1.0 + v.abs());
+            inactive[i] = e.lo >= spec.state_min[i] - tol(spec.state_min[i])
+                && e.hi <= spec.state_max[i] + tol(spec.state_max[i]);
+        }
+    }
+    Ok(inactive)
 }
 
 fn resolve_initial_state(spec: &ModelSpec, ir: &Ir, params: &[f64]) -> Result<Vec<f64>> {

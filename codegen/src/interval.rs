@@ -181,6 +181,12 @@ impl Interval {
     }
 }
 
+impl crate::ir::Finite for Interval {
+    fn finite(&self) -> bool {
+        self.lo.is_finite() && self.hi.is_finite()
+    }
+}
+
 impl Arith for Interval {
     fn from_f64(v: f64) -> Self {
         Interval::new(v, v)

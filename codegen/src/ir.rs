@@ -72,6 +72,12 @@ pub enum Op {
 }
 
 impl Op {
+    /// Whether the operation reads its second operand.
+    pub fn is_binary(self) -> bool {
+        use Op::*;
+        matches!(self, Add | Sub | Mul | Div | Pow | Constpow | Fmin | Fmax)
+    }
+
     /// The operation for CasADi's lower-case `OP_*` name, with its arity.
     pub fn from_name(name: &str) -> Option<(Op, usize)> {
         use Op::*;
@@ -394,6 +400,73 @@ impl Function {
         used
     }
 
+    /// The inputs that the operands of divisions, inverses, logarithms, square roots and
+    /// powers depend on: where interval evaluation can become unbounded, so where a
+    /// branch-and-bound must cut to make it finite (a mass-matrix determinant depends on
+    /// the elbow angle alone).
+    pub fn singular_inputs(&self) -> Vec<(usize, usize)> {
+        let mut deps: Vec<Vec<(usize, usize)>> = vec![Vec::new(); self.work_len];
+        let mut out: Vec<(usize, usize)> = Vec::new();
+        for ins in &self.instructions {
+            match *ins {
+                Instr::Input { w, arg, nz } => deps[w] = vec![(arg, nz)],
+                Instr::Const { w, .. } => deps[w].clear(),
+                Instr::Output { .. } => {}
+                Instr::Op {
+                    op,
+                    w,
+                    args: [a, b],
+                } => {
+                    let singular = match op {
+                        Op::Div => Some(b),
+                        Op::Inv | Op::Log | Op::Sqrt | Op::Pow | Op::Constpow | Op::Tan => Some(a),
+                        _ => None,
+                    };
+                    if let Some(s) = singular {
+                        out.extend_from_slice(&deps[s]);
+                    }
+                    let mut d = deps[a].clone();
+                    if op.is_binary() {
+                        d.extend_from_slice(&deps[b]);
+                    }
+                    d.sort_unstable();
+                    d.dedup();
+                    deps[w] = d;
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// The first operation whose value is not finite when the function is evaluated in
+    /// `T` at `inputs`: (instruction index, operation, its operands).
+    pub fn first_unbounded<T: Arith + Finite>(
+        &self,
+        inputs: &[&[T]],
+    ) -> Option<(usize, Op, [T; 2])> {
+        let mut work = vec![T::from_f64(0.0); self.work_len];
+        for (i, ins) in self.instructions.iter().enumerate() {
+            match *ins {
+                Instr::Input { w, arg, nz } => work[w] = inputs[arg][nz],
+                Instr::Const { w, value } => work[w] = T::from_f64(value),
+                Instr::Output { .. } => {}
+                Instr::Op {
+                    op,
+                    w,
+                    args: [a, b],
+                } => {
+                    work[w] = T::apply(op, work[a], work[b]);
+                    if !work[w].finite() {
+                        return Some((i, op, [work[a], work[b]]));
+                    }
+                }
+            }
+        }
+        None
+    }
+
     /// Evaluates the function in any [`Arith`] type; `outputs[i]` gets the nonzeros of output `i`.
     pub fn eval<T: Arith>(&self, inputs: &[&[T]], work: &mut Vec<T>, outputs: &mut [Vec<T>]) {
         work.clear();
@@ -415,6 +488,12 @@ impl Function {
             }
         }
     }
+}
+
+/// Whether a value is finite (both ends, for an interval).
+pub trait Finite {
+    /// Finite.
+    fn finite(&self) -> bool;
 }
 
 /// Arithmetic the IR can be evaluated in: `f64`, or intervals for certified bounds.

@@ -6,6 +6,7 @@
 pub mod cart_pole;
 pub mod planar_quadrotor;
 pub mod three_link_planar;
+pub mod torque_arm;
 pub mod unicycle;
 pub mod ur5_locked;
 /// Calls the generic function `$f::<Model, NX, NU, NPOS>($args…)` of the model named
@@ -22,20 +23,23 @@ macro_rules! dispatch_model {
         $crate::planar_quadrotor::NPOS } > ($($arg),*)), "three_link_planar" =>
         ::core::option::Option::Some($f :: < $crate::three_link_planar::Model, {
         $crate::three_link_planar::NX }, { $crate::three_link_planar::NU }, {
-        $crate::three_link_planar::NPOS } > ($($arg),*)), "unicycle" =>
-        ::core::option::Option::Some($f :: < $crate::unicycle::Model, {
-        $crate::unicycle::NX }, { $crate::unicycle::NU }, { $crate::unicycle::NPOS } >
-        ($($arg),*)), "ur5_locked" => ::core::option::Option::Some($f :: <
-        $crate::ur5_locked::Model, { $crate::ur5_locked::NX }, { $crate::ur5_locked::NU
-        }, { $crate::ur5_locked::NPOS } > ($($arg),*)), _ =>
-        ::core::option::Option::None, }
+        $crate::three_link_planar::NPOS } > ($($arg),*)), "torque_arm" =>
+        ::core::option::Option::Some($f :: < $crate::torque_arm::Model, {
+        $crate::torque_arm::NX }, { $crate::torque_arm::NU }, { $crate::torque_arm::NPOS
+        } > ($($arg),*)), "unicycle" => ::core::option::Option::Some($f :: <
+        $crate::unicycle::Model, { $crate::unicycle::NX }, { $crate::unicycle::NU }, {
+        $crate::unicycle::NPOS } > ($($arg),*)), "ur5_locked" =>
+        ::core::option::Option::Some($f :: < $crate::ur5_locked::Model, {
+        $crate::ur5_locked::NX }, { $crate::ur5_locked::NU }, { $crate::ur5_locked::NPOS
+        } > ($($arg),*)), _ => ::core::option::Option::None, }
     };
 }
 /// Every built-in model, sorted by name.
-pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 5] = [
+pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 6] = [
     &cart_pole::INFO,
     &planar_quadrotor::INFO,
     &three_link_planar::INFO,
+    &torque_arm::INFO,
     &unicycle::INFO,
     &ur5_locked::INFO,
 ];

@@ -52,6 +52,10 @@ pub const DISTURBANCE_BOUND: f64 = 0.01f64;
 pub const POSITION_STATES: Option<[usize; NPOS]> = None;
 /// Initial state (endpoint states computed from `endpoint(x0)`).
 pub const INITIAL_STATE: [f64; NX] = [0f64, 0f64, 0f64];
+/// States whose bounds are proven inactive (an endpoint state whose forward
+/// kinematics, enclosed by interval arithmetic over the box, stays inside them); the
+/// OCPs leave out only these rows.
+pub const INACTIVE_STATE_BOUNDS: [bool; NX] = [false, false, false];
 /// The model's named tasks (`tasks` of model.yaml), sorted by name.
 pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
     ::smooth_mpc_control::model::NamedTask {
@@ -229,6 +233,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
+    const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }

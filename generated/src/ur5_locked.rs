@@ -102,6 +102,10 @@ pub const INITIAL_STATE: [f64; NX] = [
     1.5707963267948966f64,
     0.7853981633974483f64,
 ];
+/// States whose bounds are proven inactive (an endpoint state whose forward
+/// kinematics, enclosed by interval arithmetic over the box, stays inside them); the
+/// OCPs leave out only these rows.
+pub const INACTIVE_STATE_BOUNDS: [bool; NX] = [false, false, true, false, false, false];
 /// The model's named tasks (`tasks` of model.yaml), sorted by name.
 pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[];
 /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
@@ -150,7 +154,7 @@ impl Default for Params {
 /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
 pub const BOUNDS: ::smooth_mpc_control::model::ModelBounds = ::smooth_mpc_control::model::ModelBounds {
     l1: ::smooth_mpc_control::model::CertifiedBound {
-        certified: 0.784139f64,
+        certified: 0.575348f64,
         sampled: 0.387423f64,
     },
     l2: ::smooth_mpc_control::model::CertifiedBound {
@@ -158,7 +162,7 @@ pub const BOUNDS: ::smooth_mpc_control::model::ModelBounds = ::smooth_mpc_contro
         sampled: 1.23527f64,
     },
     eta_r: ::smooth_mpc_control::model::CertifiedBound {
-        certified: 2.13784f64,
+        certified: 1.6414f64,
         sampled: 1.04135f64,
     },
 };
@@ -2601,6 +2605,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
+    const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }

@@ -194,6 +194,7 @@ model_tests!(ur5_locked);
 model_tests!(cart_pole);
 model_tests!(unicycle);
 model_tests!(planar_quadrotor);
+model_tests!(torque_arm);
 
 /// The paper's arm has closed forms: with all links aligned and |ωᵢ| at the bound,
 /// sup‖A‖₂ = ω̄ (ΣLᵢ²)^½ and sup‖B‖₂ = (1 + ΣLᵢ²)^½ (B = [J; I], J of rank one).

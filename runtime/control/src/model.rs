@@ -147,6 +147,9 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     const INITIAL_STATE: [f64; NX];
     /// Certified l1, l2, η_R.
     const BOUNDS: ModelBounds;
+    /// States whose bounds are proven inactive over the box (the OCPs leave out only these
+    /// rows; none by default).
+    const INACTIVE_STATE_BOUNDS: [bool; NX] = [false; NX];
     /// Named tasks (none unless the model declares them).
     const TASKS: &'static [NamedTask] = &[];
     /// ẋ = f(x, u).

@@ -178,9 +178,9 @@ impl PlantSettings {
 
 impl Ocp2Structure {
     /// The OCP 2 (and OCP 1) structure every controller of model `M` uses: horizon N,
-    /// every input bounded, every state bounded except the endpoint states
-    /// (they are FK(θ), bounded through the joints), the terminal cone with its slack,
-    /// initial equality, nominal inputs.
+    /// every input bounded, every state bounded except those the model proves inactive
+    /// ([`DynamicsModel::INACTIVE_STATE_BOUNDS`]: endpoint states whose kinematics stay in
+    /// their box), the terminal cone with its slack, initial equality, nominal inputs.
     #[must_use]
     pub fn for_model<
         M: DynamicsModel<NX, NU, NPOS>,
@@ -190,15 +190,11 @@ impl Ocp2Structure {
     >(
         horizon: usize,
     ) -> Self {
-        let free: &[usize] = match &M::POSITION_STATES {
-            Some(p) => p,
-            None => &[],
-        };
         Ocp2Structure {
             nx: NX,
             nu: NU,
             n: horizon,
-            state_bounds: (0..NX).filter(|i| !free.contains(i)).collect(),
+            state_bounds: (0..NX).filter(|&i| !M::INACTIVE_STATE_BOUNDS[i]).collect(),
             input_bounds: (0..NU).collect(),
             terminal: true,
             terminal_slack: true,

@@ -13,6 +13,7 @@ use smooth_mpc_control::prelude::*;
 use smooth_mpc_control::sim::{Summary, simulate};
 use smooth_mpc_generated::cart_pole::Model as CartPole;
 use smooth_mpc_generated::planar_quadrotor::Model as Quadrotor;
+use smooth_mpc_generated::torque_arm::Model as TorqueArm;
 use smooth_mpc_generated::unicycle::Model as Unicycle;
 
 /// (ideal, time-triggered, smooth) summaries of model `M` on `goal` over `seconds`.
@@ -202,4 +203,44 @@ fn predicted_sets_contain_the_state_under_the_worst_case_disturbance() {
     let (q, _) = worst::<Quadrotor, 6, 2, 2>("fly_to");
     let (u, _) = worst::<Unicycle, 3, 2, 2>("park");
     assert!(q <= 1.0 && u <= 1.0);
+}
+
+/// The torque-driven arm under gravity: its target's equilibrium input is the gravity
+/// torque, which the ideal controller holds with the tip on the target. (The smooth
+/// controller does not yet: its tube, from the box-wide l1 = 650 1/s, is vacuous and the
+/// capped tightening leaves OCP 2 infeasible; the failures are counted and reported.)
+#[test]
+fn torque_arm_holds_its_tip_against_gravity() {
+    let task = Task::<4, 2, 2>::named::<TorqueArm>("hold_tip").expect("declared");
+    let r = task.reference(0.0);
+    assert!(TorqueArm::f(&r.x, &r.u).norm() < 1e-8);
+    // Gravity torque at the goal: the shoulder carries both links, the elbow one.
+    assert!(r.u[0].abs() > 1.0 && r.u[1].abs() > 0.1, "{}", r.u);
+    let mut ideal = IdealController::<TorqueArm, 4, 2, 2>::for_model(
+        task.clone(),
+        IdealSettings::for_model::<TorqueArm, 4, 2, 2>(),
+    )
+    .expect("ideal");
+    let s = run::<TorqueArm, _, 4, 2, 2>(&mut ideal, &task, task.default_duration());
+    eprintln!(
+        "torque_arm ideal: J {:.4}, final error {:.2e}, {} failed",
+        s.total_cost, s.final_error, s.fallbacks
+    );
+    assert!(s.final_error <= 1e-2, "{}", s.final_error);
+    assert!(s.max_state_violation <= 1e-9 && s.max_input_violation <= 1e-9);
+    assert_eq!(s.fallbacks, 0, "{:?}", s.failures);
+    let mut smooth = SmoothController::<TorqueArm, 4, 2, 2>::for_model(
+        task.clone(),
+        SmoothSettings::for_model::<TorqueArm, 4, 2, 2>(),
+    )
+    .expect("smooth");
+    let s = run::<TorqueArm, _, 4, 2, 2>(&mut smooth, &task, task.default_duration());
+    eprintln!(
+        "torque_arm smooth: J {:.4}, final error {:.2e}, {} of {} solves failed {:?}, max violation x {:.2e}",
+        s.total_cost, s.final_error, s.fallbacks, s.solves, s.failures, s.max_state_violation
+    );
+    assert_eq!(
+        s.fallbacks,
+        s.failures.iter().map(|f| f.count).sum::<usize>()
+    );
 }

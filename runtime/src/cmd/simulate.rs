@@ -62,7 +62,7 @@ pub fn main(args: &SimArgs) -> Result<()> {
     );
     if let Some(g) = summary.guarantee {
         println!(
-            "robust guarantee: {} (eta {}, r_m {:.4})",
+            "robust guarantee: {} (eta {}, r_m {:.4e})",
             if g.holds { "holds" } else { "VOID" },
             g.eta,
             g.r_m
