@@ -33,16 +33,25 @@ pub fn plot_run<const NX: usize, const NU: usize, const NPOS: usize>(
     label: &str,
     run: &Run<NX, NU, NPOS>,
 ) -> PlotRun {
-    let plane = |p: &nalgebra::SVector<f64, NPOS>| (p[0], if NPOS > 1 { p[1] } else { 0.0 });
+    // A 1-D endpoint is drawn over time (its "plane" is t × p), a 2-D or 3-D one in (x, y).
+    let plane = |t: f64, p: &nalgebra::SVector<f64, NPOS>| {
+        if NPOS > 1 { (p[0], p[1]) } else { (t, p[0]) }
+    };
     PlotRun {
         label: label.to_owned(),
         t: run.rows.iter().map(|r| r.t).collect(),
-        pos: run.rows.iter().map(|r| plane(&r.pos)).collect(),
-        reference: run.rows.iter().map(|r| plane(&r.reference)).collect(),
+        pos: run.rows.iter().map(|r| plane(r.t, &r.pos)).collect(),
+        reference: run.rows.iter().map(|r| plane(r.t, &r.reference)).collect(),
         pos_err: run.rows.iter().map(|r| r.pos_err).collect(),
         stage_cost: run.rows.iter().map(|r| r.stage_cost).collect(),
         inputs: (0..NU)
             .map(|j| run.rows.iter().map(|r| r.u[j]).collect())
+            .collect(),
+        states: (0..NX)
+            .map(|i| run.rows.iter().map(|r| r.x[i]).collect())
+            .collect(),
+        state_refs: (0..NX)
+            .map(|i| run.rows.iter().map(|r| r.x_ref[i]).collect())
             .collect(),
     }
 }
@@ -62,7 +71,15 @@ pub fn plot_info<
         input_bounds: (0..NU)
             .map(|j| (M::INPUT_MIN[j], M::INPUT_MAX[j]))
             .collect(),
-        plane: ("x".to_owned(), "y".to_owned()),
+        plane: if NPOS > 1 {
+            ("x [m]".to_owned(), "y [m]".to_owned())
+        } else {
+            ("t [s]".to_owned(), "endpoint [m]".to_owned())
+        },
+        state_names: M::STATE_NAMES.iter().map(|s| (*s).to_owned()).collect(),
+        state_bounds: (0..NX)
+            .map(|i| (M::STATE_MIN[i], M::STATE_MAX[i]))
+            .collect(),
     }
 }
 

@@ -67,6 +67,10 @@ pub struct PlotRun {
     pub stage_cost: Vec<f64>,
     /// Inputs per sample, one vector per input.
     pub inputs: Vec<Vec<f64>>,
+    /// States per sample, one vector per state.
+    pub states: Vec<Vec<f64>>,
+    /// The reference of each state per sample.
+    pub state_refs: Vec<Vec<f64>>,
 }
 
 /// What the plots say about the model.
@@ -78,8 +82,13 @@ pub struct PlotInfo {
     pub input_names: Vec<String>,
     /// Input bounds (min, max), drawn as dashed lines.
     pub input_bounds: Vec<(f64, f64)>,
-    /// Axis names of the work plane.
+    /// Axis labels (with units) of the endpoint plot: the work plane, or time and the
+    /// coordinate for a 1-D endpoint.
     pub plane: (String, String),
+    /// State names.
+    pub state_names: Vec<String>,
+    /// State bounds (min, max), drawn as dashed lines.
+    pub state_bounds: Vec<(f64, f64)>,
 }
 
 /// The series colours (matplotlib's "tab10" order), so up to 8 series stay apart.
@@ -184,13 +193,15 @@ fn time_plot<DB: DrawingBackend>(
     value: &dyn Fn(&PlotRun) -> &[f64],
     bounds: Option<(f64, f64)>,
     steps: bool,
+    reference: Option<&[f64]>,
 ) -> DrawResult<DB> {
     let (t0, t1) = range(runs.iter().flat_map(|r| r.t.iter().copied()));
     let extra = bounds.into_iter().flat_map(|(a, b)| [a, b]);
     let (y0, y1) = range(
         runs.iter()
             .flat_map(|r| value(r).iter().copied())
-            .chain(extra),
+            .chain(extra)
+            .chain(reference.into_iter().flatten().copied()),
     );
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 18))
@@ -224,6 +235,17 @@ fn time_plot<DB: DrawingBackend>(
             .draw_series(LineSeries::new(points, c.stroke_width(2)))?
             .label(r.label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    if let (Some(r), Some(first)) = (reference, runs.first()) {
+        chart
+            .draw_series(DashedLineSeries::new(
+                first.t.iter().copied().zip(r.iter().copied()),
+                8,
+                4,
+                BLACK.stroke_width(2),
+            ))?
+            .label("reference")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
     }
     if let Some((lo, hi)) = bounds {
         for v in [lo, hi] {
@@ -268,8 +290,8 @@ fn trajectory<DB: DrawingBackend>(
         .build_cartesian_2d(x0..x1, y0..y1)?;
     chart
         .configure_mesh()
-        .x_desc(format!("{} [m]", info.plane.0))
-        .y_desc(format!("{} [m]", info.plane.1))
+        .x_desc(info.plane.0.as_str())
+        .y_desc(info.plane.1.as_str())
         .label_style(("sans-serif", 13))
         .draw()?;
     if let Some(r) = runs.first() {
@@ -311,7 +333,9 @@ fn single<DB: DrawingBackend>(
     value: &dyn Fn(&PlotRun) -> &[f64],
 ) -> DrawResult<DB> {
     root.fill(&WHITE)?;
-    time_plot(root, caption, "t [s]", y_desc, runs, value, None, false)?;
+    time_plot(
+        root, caption, "t [s]", y_desc, runs, value, None, false, None,
+    )?;
     root.present()
 }
 
@@ -344,6 +368,43 @@ fn inputs<DB: DrawingBackend>(
             &|r| input(r, j),
             info.input_bounds.get(j).copied(),
             true,
+            None,
+        )?;
+    }
+    root.present()
+}
+
+fn states<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    info: &PlotInfo,
+    runs: &[PlotRun],
+) -> DrawResult<DB> {
+    root.fill(&WHITE)?;
+    let n = info.state_names.len().max(1);
+    let areas = root.split_evenly((n, 1));
+    fn state(r: &PlotRun, i: usize) -> &[f64] {
+        r.states.get(i).map_or(&[], |v| v)
+    }
+    for (i, area) in areas.iter().enumerate().take(info.state_names.len()) {
+        let caption = if i == 0 {
+            format!("{}: states (dashed: bounds; black: reference)", info.title)
+        } else {
+            String::new()
+        };
+        let reference = runs
+            .first()
+            .and_then(|r| r.state_refs.get(i))
+            .map(Vec::as_slice);
+        time_plot(
+            area,
+            &caption,
+            "t [s]",
+            &info.state_names[i],
+            runs,
+            &|r| state(r, i),
+            info.state_bounds.get(i).copied(),
+            false,
+            reference,
         )?;
     }
     root.present()
@@ -363,17 +424,18 @@ pub fn write_plots(
     let mut written = Vec::new();
     let error_caption = format!("{}: position error", info.title);
     let cost_caption = format!("{}: stage cost", info.title);
-    for name in ["trajectory", "error", "cost", "inputs"] {
-        let size = if name == "inputs" {
-            (800, 240 * info.input_names.len().max(1) as u32)
-        } else {
-            SIZE
+    for name in ["trajectory", "error", "cost", "inputs", "states"] {
+        let size = match name {
+            "inputs" => (800, 240 * info.input_names.len().max(1) as u32),
+            "states" => (800, 200 * info.state_names.len().max(1) as u32),
+            _ => SIZE,
         };
         render!(dir, name, size, written, |root| match name {
             "trajectory" => trajectory(&root, info, runs),
             "error" => single(&root, &error_caption, "|p - p_ref| [m]", runs, &|r| &r
                 .pos_err),
             "cost" => single(&root, &cost_caption, "stage cost", runs, &|r| &r.stage_cost),
+            "states" => states(&root, info, runs),
             _ => inputs(&root, info, runs),
         });
     }
@@ -474,6 +536,8 @@ pub fn write_lines(
             pos_err: y.clone(),
             stage_cost: Vec::new(),
             inputs: Vec::new(),
+            states: Vec::new(),
+            state_refs: Vec::new(),
         })
         .collect();
     write_xy(dir, name, title, "t [s]", y_desc, &runs)
@@ -504,6 +568,8 @@ pub fn write_cdf(
                 reference: Vec::new(),
                 stage_cost: Vec::new(),
                 inputs: Vec::new(),
+                states: Vec::new(),
+                state_refs: Vec::new(),
             }
         })
         .collect();
@@ -537,6 +603,7 @@ fn write_xy(
             &|r| &r.pos_err,
             None,
             false,
+            None,
         )?;
         root.present()
     }

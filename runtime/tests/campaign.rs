@@ -284,6 +284,7 @@ fn each_fault_flag_is_injected_and_handled() {
         assert_eq!(s["failures"][0]["kind"], "injected failure", "{c}");
         assert_eq!(s["failures"][0]["count"], 1, "{c}");
         assert_eq!(s["failures"][0]["injected"], true, "{c}");
+        assert_eq!(s["failed_solves"], 0, "{c}");
     }
     // Measurement noise: the run completes; what it costs is measured.
     let v = simulate(&["--measurement-noise", "0.02"], &d("noise"));

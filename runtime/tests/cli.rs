@@ -80,7 +80,9 @@ fn unknown_model_is_a_clear_error() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("unknown model `four_link`")
-            && err.contains("cart_pole, planar_quadrotor, three_link_planar, unicycle, ur5_locked"),
+            && err.contains(
+                "cart_pole, planar_quadrotor, three_link_planar, torque_arm, unicycle, ur5_locked"
+            ),
         "{err}"
     );
     assert!(o.stdout.is_empty());

@@ -82,8 +82,10 @@ pub struct Summary {
     pub deadline_misses: usize,
     /// Solves that used the terminal slack.
     pub terminal_slack_used: usize,
-    /// Solves that failed and fell back.
+    /// Solves that failed and fell back (injected failures included).
     pub fallbacks: usize,
+    /// Solves that failed on their own (the `failures` not injected).
+    pub failed_solves: usize,
     /// The failed solves by kind (status), each with its count and first sample.
     pub failures: Vec<FailureCount>,
     /// Predicted sets checked against the real state (smooth controller).
@@ -323,6 +325,13 @@ where
             deadline_misses: 0,
             terminal_slack_used: self.slack,
             fallbacks: self.fallbacks,
+            failed_solves: self
+                .failures
+                .iter()
+                .flatten()
+                .filter(|(f, _, _)| *f != crate::controller::Failure::Injected)
+                .map(|(_, count, _)| count)
+                .sum(),
             failures: self
                 .failures
                 .iter()

@@ -69,7 +69,7 @@ pub fn main(args: &SimArgs) -> Result<()> {
         );
     }
     println!(
-        "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs .png/.svg)",
+        "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs, states .png/.svg)",
         args.c.out.display()
     );
     Ok(())
