@@ -258,8 +258,10 @@ fn fnv1a64(data: &[u8]) -> String {
 /// at most 2.4e-16 relative, states and inputs bit-identical, and when the smooth
 /// controller's K moved to the task's goal, which moved reach/smooth's J from 8.50822 to
 /// 8.50865, and when its predicted-set radius became the closed-loop one, which moved the
-/// smooth runs' J to 8.50826 (reach) and from 1.41734 to 1.41709 (track); ideal and
-/// time-triggered bit-identical throughout): every summary field but the wall-clock
+/// smooth runs' J to 8.50826 (reach) and from 1.41734 to 1.41709 (track), and when dual
+/// mode took the goal's LQR gain instead of the tube's, which moved reach/smooth's J to
+/// 8.48743 and its final error from 8.5e-2 to 1.2e-8; ideal and time-triggered
+/// bit-identical throughout): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -3,14 +3,15 @@
 //! nonholonomic one (unicycle, a pose 2.2 m away) and a second-order one with gravity
 //! (planar quadrotor, a position 1.4 m away, hovering on its thrust).
 //!
-//! Asserted: ideal and smooth keep every bound and no solve fails; the ideal controller
-//! settles within 1e-2 of the goal; smooth's cost is within 5 % of ideal's. The
+//! Asserted: ideal and smooth keep every bound, no solve fails, both settle within 1e-2 of
+//! the goal (the goal's units), and smooth's cost is within 5 % of ideal's. The
 //! time-triggered controller is run and reported: on the unstable plants its m-sample-old
 //! answers lose the plant (its failures are counted, not hidden).
 
 use nalgebra::SVector;
 use smooth_mpc_control::prelude::*;
 use smooth_mpc_control::sim::{Summary, simulate};
+use smooth_mpc_control::task::TaskError;
 use smooth_mpc_generated::cart_pole::Model as CartPole;
 use smooth_mpc_generated::planar_quadrotor::Model as Quadrotor;
 use smooth_mpc_generated::torque_arm::Model as TorqueArm;
@@ -134,10 +135,33 @@ fn each_model_ships_its_task() {
 }
 
 #[test]
+fn a_goal_no_input_can_hold_is_refused() {
+    // A pole tilted by 0.5 rad falls whatever force pushes the cart.
+    let e = Task::<4, 1, 2>::goal_checked::<CartPole>(&[("theta", 0.5)]).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.starts_with("no input within the bounds holds model `cart_pole` at goal theta=0.5: the smallest |f(x, u)| found is"),
+        "{text}"
+    );
+    assert!(
+        matches!(e, TaskError::NoEquilibrium { residual, .. } if residual > 1.0),
+        "{e:?}"
+    );
+    // A quadrotor tilted by 0.4 rad cannot hover either.
+    let e = Task::<6, 2, 2>::goal_checked::<Quadrotor>(&[("theta", 0.4)]).unwrap_err();
+    assert!(matches!(e, TaskError::NoEquilibrium { .. }), "{e}");
+    // A target the torque arm cannot reach names the closest endpoint.
+    let e = Task::<4, 2, 2>::reach_checked::<TorqueArm>(SVector::from([2.0, 0.0])).unwrap_err();
+    assert!(
+        e.to_string().starts_with("target [2.0, 0.0] is not reachable by model `torque_arm` within its bounds: the closest reachable endpoint is [1.0"),
+        "{e}"
+    );
+}
+
+#[test]
 fn cart_pole_is_balanced_upright() {
     let runs = three::<CartPole, 4, 1, 2>(&[("p", 0.0), ("theta", 0.0)], 4.0);
-    // Smooth is still 2.8e-2 from the goal after 4 s (its K, chosen for the tube, is timid).
-    check(&runs, 5e-2);
+    check(&runs, 1e-2);
 }
 
 #[test]
@@ -157,8 +181,7 @@ fn planar_quadrotor_flies_to_a_point_and_hovers() {
         (u[0] - 0.5 * 9.81 / 2.0).abs() < 1e-9 && (u[1] - u[0]).abs() < 1e-9,
         "{u}"
     );
-    // Smooth is still 4.7e-2 from the goal after 4 s (the same timid K).
-    check(&runs, 6e-2);
+    check(&runs, 1e-2);
 }
 
 /// The predicted sets hold under the adversarial disturbance at the declared bound (a

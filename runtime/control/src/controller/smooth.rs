@@ -13,9 +13,10 @@
 //!    exact-penalty slack; the answer waits until t_{k+m}.
 //!
 //! Dual mode (Algorithms 1–2): for a fixed target, once x is inside the terminal set of
-//! the current plan, u = u_ref + K(x − x_N*) — K acts on the joint configuration, x_N*
-//! supplies the joint angles that realise the target endpoint, u_ref is the goal's
-//! equilibrium input (zero for the paper's kinematic arm).
+//! the current plan, u = u_ref + K_g(x − x_N*) — K_g the LQR of the model's own Q and R at
+//! the goal (not the tube's K, which the tube may have had to make timid), x_N* supplies
+//! the joint angles that realise the target endpoint, u_ref is the goal's equilibrium
+//! input (zero for the paper's kinematic arm).
 //!
 //! **Tube radii.** K and the per-stage tightening factors come from [`crate::tube::design`]
 //! at the task's goal (x_ref, u_ref at the start). The predicted-set radius is computed at
@@ -393,8 +394,11 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     next_due: usize,
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
-    /// Gain of the stabilised first guess tried when the first plan's cold start fails.
-    retry_gain: nalgebra::SMatrix<f64, NU, NX>,
+    /// The LQR of the model's Q and R at the task's goal ([`first_guess_gain`]): the law
+    /// of dual mode, and of the stabilised first guess of the first plan.
+    goal_gain: nalgebra::SMatrix<f64, NU, NX>,
+    /// ‖goal_gain‖₂.
+    goal_gain_norm: f64,
     capped: bool,
     /// Fault injection: the next OCP 2 solve fails.
     fail_next: bool,
@@ -445,9 +449,11 @@ where
         let tube =
             tube::design_at::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps, &goal.x, &goal.u);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
+        let goal_gain = first_guess_gain::<M, NX, NU, NPOS>(&task);
         Ok(Smooth {
             settings,
-            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task),
+            goal_gain,
+            goal_gain_norm: tube::norm2(&goal_gain),
             task: task.clone(),
             terminal_factor: data.terminal_factor,
             eps: data.eps,
@@ -555,7 +561,7 @@ where
         base_data::<M, NX, NU, NPOS>(&mut init.data);
         set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
         init.data.x_hat = *x;
-        let failure = ocp1_failure(init.solve_cold(&self.retry_gain).status);
+        let failure = ocp1_failure(init.solve_cold(&self.goal_gain).status);
         self.plan.x.copy_from_slice(init.states());
         self.plan.v.copy_from_slice(init.inputs());
         self.plan.start = k;
@@ -583,7 +589,6 @@ where
     pub fn prepare(&mut self, k: usize, due: usize, x: &SVector<f64, NX>, job: &mut Job<NX, NU>) {
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         let t = &self.tube;
-        let k_gain = t.lqr.k;
         let mut xh = *x;
         // The closed-loop radius along this very prediction: at each nominal point the
         // linearised step Φ = A + BK while the nominal input keeps a margin of ‖K_c‖ r to
@@ -592,6 +597,12 @@ where
         let mut r = 0.0f64;
         for j in k..due {
             let u = self.control(j, &xh);
+            // The gain of the law applied there: dual mode's, or the tube's.
+            let (k_gain, k_norm) = if self.in_terminal_set(&xh) {
+                (self.goal_gain, self.goal_gain_norm)
+            } else {
+                (t.lqr.k, t.k_norm)
+            };
             let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
             let inside = (0..NU).all(|c| {
                 let reach = k_gain.row(c).norm() * r;
@@ -600,10 +611,18 @@ where
             let phi_norm = if inside {
                 tube::norm2_bound(&(a + b * k_gain))
             } else {
-                tube::norm2_bound(&a) + tube::norm2_bound(&b) * t.k_norm
+                tube::norm2_bound(&a) + tube::norm2_bound(&b) * k_norm
             };
-            let closed = tube::closed_loop_step(r, phi_norm, t.c_r, t.k_norm, t.w_bar);
-            r = closed.min(t.growth * r + t.w_bar);
+            let closed = tube::closed_loop_step(r, phi_norm, t.c_r, k_norm, t.w_bar);
+            // The open-loop bound with this gain (Gronwall, as `step_constants`).
+            let (w_open, growth) = tube::step_constants(
+                M::BOUNDS.l1.certified,
+                M::BOUNDS.l2.certified,
+                k_norm,
+                dt,
+                self.settings.eta,
+            );
+            r = closed.min(growth * r + w_open);
             xh = xn;
         }
         let r_m = r;
@@ -636,7 +655,7 @@ where
     pub fn control(&self, k: usize, x: &SVector<f64, NX>) -> SVector<f64, NU> {
         if self.in_terminal_set(x) {
             let n = self.horizon();
-            let u = self.terminal_input() + self.tube.lqr.k * (x - self.plan.x[n]);
+            let u = self.terminal_input() + self.goal_gain * (x - self.plan.x[n]);
             SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
         } else {
             self.input_at(k.saturating_sub(self.plan.start), x)
