@@ -241,7 +241,23 @@ fn export(dir: &Path) -> Result<()> {
         let s = structure(name);
         let qps = data
             .iter()
-            .map(|d| Qp::of(&qp::assemble(&s, d)?))
+            .map(|d| {
+                if name == "ocp2_all_bounds" {
+                    // The endpoint rows with the model's own box, which the kinematics
+                    // never leave (the controller drops them as proven inactive; the tube's
+                    // tightening is for the rows it keeps).
+                    let mut d = d.clone();
+                    for k in 0..d.x_min.len() {
+                        for i in arm::POSITION_STATES.into_iter().flatten() {
+                            d.x_min[k][i] = arm::STATE_MIN[i];
+                            d.x_max[k][i] = arm::STATE_MAX[i];
+                        }
+                    }
+                    Qp::of(&qp::assemble(&s, &d)?)
+                } else {
+                    Qp::of(&qp::assemble(&s, d)?)
+                }
+            })
             .collect::<Result<Vec<_>>>()?;
         ocp2.push((name.to_owned(), qps));
     }
