@@ -179,14 +179,7 @@ fn a_thousand_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
                 .is_some_and(|w| w <= 1.0),
             "{task}: {s}"
         );
-        // Reach: in dual mode the goal's LQR gain (stiffer than the tube's K) inflates the
-        // predicted radius under eta = 0.2, and some OCP 2 solves made meanwhile are
-        // infeasible; the terminal law acts on, so nothing is violated. They are counted.
-        let fallbacks = s["fallbacks"].as_u64().expect("count");
-        let solves = 1000 * if task == "reach" { 14 } else { 9 };
-        let allowed = if task == "reach" { solves / 50 } else { 0 };
-        assert!(fallbacks <= allowed, "{task}: {fallbacks} fallbacks: {s}");
-        eprintln!("{task}: {fallbacks} of {solves} OCP 2 solves failed");
+        assert_eq!(s["fallbacks"], 0, "{task}: {s}");
     }
 }
 

@@ -260,8 +260,9 @@ fn fnv1a64(data: &[u8]) -> String {
 /// 8.50865, and when its predicted-set radius became the closed-loop one, which moved the
 /// smooth runs' J to 8.50826 (reach) and from 1.41734 to 1.41709 (track), and when dual
 /// mode took the goal's LQR gain instead of the tube's, which moved reach/smooth's J to
-/// 8.48743 and its final error from 8.5e-2 to 1.2e-8; ideal and time-triggered
-/// bit-identical throughout): every summary field but the wall-clock
+/// 8.48743 and its final error from 8.5e-2 to 1.2e-8, and when the tightening stopped
+/// short of x̂ and the reference, which moved track/smooth's J to 1.41785; ideal and
+/// time-triggered bit-identical throughout): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

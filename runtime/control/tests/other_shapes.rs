@@ -229,9 +229,10 @@ fn predicted_sets_contain_the_state_under_the_worst_case_disturbance() {
 }
 
 /// The torque-driven arm under gravity: its target's equilibrium input is the gravity
-/// torque, which the ideal controller holds with the tip on the target. (The smooth
-/// controller does not yet: its tube, from the box-wide l1 = 650 1/s, is vacuous and the
-/// capped tightening leaves OCP 2 infeasible; the failures are counted and reported.)
+/// torque, which the ideal controller holds with the tip on the target. The smooth
+/// controller keeps every bound with no failed solve and within 5 % of ideal's cost; its
+/// tube (from the box-wide l1 = 650 1/s) is vacuous, and it is still 2.4e-2 m from the
+/// target after the task's 3 s.
 #[test]
 fn torque_arm_holds_its_tip_against_gravity() {
     let task = Task::<4, 2, 2>::named::<TorqueArm>("hold_tip").expect("declared");
@@ -252,6 +253,7 @@ fn torque_arm_holds_its_tip_against_gravity() {
     assert!(s.final_error <= 1e-2, "{}", s.final_error);
     assert!(s.max_state_violation <= 1e-9 && s.max_input_violation <= 1e-9);
     assert_eq!(s.fallbacks, 0, "{:?}", s.failures);
+    let ideal_cost = s.total_cost;
     let mut smooth = SmoothController::<TorqueArm, 4, 2, 2>::for_model(
         task.clone(),
         SmoothSettings::for_model::<TorqueArm, 4, 2, 2>(),
@@ -262,8 +264,12 @@ fn torque_arm_holds_its_tip_against_gravity() {
         "torque_arm smooth: J {:.4}, final error {:.2e}, {} of {} solves failed {:?}, max violation x {:.2e}",
         s.total_cost, s.final_error, s.fallbacks, s.solves, s.failures, s.max_state_violation
     );
-    assert_eq!(
-        s.fallbacks,
-        s.failures.iter().map(|f| f.count).sum::<usize>()
+    assert_eq!(s.fallbacks, 0, "{:?}", s.failures);
+    assert!(s.max_state_violation <= 1e-9 && s.max_input_violation <= 1e-9);
+    assert!(
+        s.total_cost <= 1.05 * ideal_cost,
+        "{} vs {ideal_cost}",
+        s.total_cost
     );
+    assert!(s.final_error <= 5e-2, "{}", s.final_error);
 }

@@ -28,9 +28,10 @@
 //! w̄ Σ Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖). The one approximation left: a prediction that
 //! crosses the dual-mode boundary is treated as staying on one side. The stage
 //! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
-//! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, the
-//! tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that
-//! the robust guarantee is void. That the real state stays inside the predicted set is
+//! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, or
+//! would put the start x̂ or the stage's reference outside it, the tightening is capped,
+//! OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that the robust guarantee
+//! is void. That the real state stays inside the predicted set is
 //! measured by the simulator (containment), not assumed.
 //!
 //! **Pieces.** [`Planner`] is the OCP 2 solve (layout, Clarabel, stage data); [`Job`] is one
@@ -302,9 +303,18 @@ where
             for i in 0..NX {
                 let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
                 let rho = rx[i].min(MAX_TIGHTENING * half);
-                capped |= rx[i] > rho;
-                self.data.x_min[j][i] = M::STATE_MIN[i] + rho;
-                self.data.x_max[j][i] = M::STATE_MAX[i] - rho;
+                // Never so far that the start x̂ or the stage's reference falls outside:
+                // such a tightening makes OCP 2 infeasible and protects nothing (the tube
+                // no longer fits there, which `capped` records).
+                let (lo_in, hi_in) = (
+                    xh[i].min(self.data.x_ref[j][i]),
+                    xh[i].max(self.data.x_ref[j][i]),
+                );
+                let rho_lo = rho.min((lo_in - M::STATE_MIN[i]).max(0.0));
+                let rho_hi = rho.min((M::STATE_MAX[i] - hi_in).max(0.0));
+                capped |= rx[i] > rho_lo.min(rho_hi);
+                self.data.x_min[j][i] = M::STATE_MIN[i] + rho_lo;
+                self.data.x_max[j][i] = M::STATE_MAX[i] - rho_hi;
             }
             if j < n {
                 for c in 0..NU {
