@@ -68,7 +68,7 @@ where
         base_data::<M, NX, NU, NPOS>(&mut ocp.data);
         Ok(Ideal {
             ocp,
-            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task),
+            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task, settings.dt, settings.substeps),
             task,
             started: false,
             fail_next: false,

@@ -127,8 +127,9 @@ pub fn ocp1_failure(status: crate::ocp::Ocp1Status) -> Option<Failure> {
     }
 }
 
-/// The gain of a stabilised first guess for OCP 1: the LQR of the dynamics linearised at
-/// the task's reference at time 0 (Q: the model's weights, 10⁻³ on free states; R: its
+/// The gain of a stabilised first guess for OCP 1: the LQR of the dynamics (over `dt` in
+/// `substeps` RK4 steps, as the controller's OCP) linearised at the task's reference at
+/// time 0 (Q: the model's weights, 10⁻³ on free states; R: its
 /// input weights), so that the rollout u_k = u_ref + K(x_k − x_ref) stays near the goal on
 /// an unstable plant where the zero-input rollout falls away. Set-up code.
 pub fn first_guess_gain<
@@ -138,14 +139,12 @@ pub fn first_guess_gain<
     const NPOS: usize,
 >(
     task: &Task<NX, NU, NPOS>,
+    dt: f64,
+    substeps: usize,
 ) -> SMatrix<f64, NU, NX> {
     let r = task.reference(0.0);
-    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-        &r.x,
-        &r.u,
-        M::SAMPLE_PERIOD,
-        crate::dynamics::RK4_SUBSTEPS,
-    );
+    let (_, a, b) =
+        crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(&r.x, &r.u, dt, substeps);
     let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
         M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0).max(1e-3)),
     ));

@@ -459,7 +459,8 @@ where
         let tube =
             tube::design_at::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps, &goal.x, &goal.u);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
-        let goal_gain = first_guess_gain::<M, NX, NU, NPOS>(&task);
+        let goal_gain =
+            first_guess_gain::<M, NX, NU, NPOS>(&task, settings.ocp1.dt, settings.ocp1.substeps);
         Ok(Smooth {
             settings,
             goal_gain,

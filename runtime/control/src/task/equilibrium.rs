@@ -88,16 +88,18 @@ where
     }
     let u0 = SVector::<f64, NU>::from_fn(|j, _| 0.0f64.clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]));
     let mut starts = vec![base];
-    let n = if p.grid { free.len().min(6) } else { 0 };
-    for code in (0..3usize.pow(n as u32)).filter(|_| p.grid) {
-        let mut x = base;
-        let mut c = code;
-        for &i in free.iter().take(n) {
-            let f = [0.15, 0.5, 0.85][c % 3];
-            c /= 3;
-            x[i] = M::STATE_MIN[i] + f * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+    if p.grid {
+        let n = free.len().min(6);
+        for code in 0..3usize.pow(n as u32) {
+            let mut x = base;
+            let mut c = code;
+            for &i in free.iter().take(n) {
+                let f = [0.15, 0.5, 0.85][c % 3];
+                c /= 3;
+                x[i] = M::STATE_MIN[i] + f * (M::STATE_MAX[i] - M::STATE_MIN[i]);
+            }
+            starts.push(x);
         }
-        starts.push(x);
     }
     let width = SVector::<f64, NX>::from_fn(|i, _| {
         if free.contains(&i) {

@@ -603,9 +603,13 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
         };
         let task = if t.goal.is_empty() {
             if t.target.len() != NPOS {
-                return Err(TaskError::NotFinite {
-                    target: t.target.to_vec(),
-                });
+                // Codegen refuses this; a hand-written model may not.
+                return Err(TaskError::BadGoal(format!(
+                    "task `{}` of model `{}` has a target of {} coordinates; the endpoint has {NPOS}",
+                    t.name,
+                    M::NAME,
+                    t.target.len()
+                )));
             }
             Self::reach_checked::<M>(SVector::from_fn(|i, _| t.target[i]))?
         } else {
