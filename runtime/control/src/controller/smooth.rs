@@ -409,6 +409,9 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     goal_gain: nalgebra::SMatrix<f64, NU, NX>,
     /// ‖goal_gain‖₂.
     goal_gain_norm: f64,
+    /// The open-loop step growth L of [`tube::step_constants`] under `goal_gain` (the
+    /// tube's own is `tube.growth`; w̄ does not depend on the gain).
+    goal_gain_growth: f64,
     capped: bool,
     /// Fault injection: the next OCP 2 solve fails.
     fail_next: bool,
@@ -461,10 +464,19 @@ where
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
         let goal_gain =
             first_guess_gain::<M, NX, NU, NPOS>(&task, settings.ocp1.dt, settings.ocp1.substeps);
+        let goal_gain_norm = tube::norm2(&goal_gain);
+        let (_, goal_gain_growth) = tube::step_constants(
+            M::BOUNDS.l1.certified,
+            M::BOUNDS.l2.certified,
+            goal_gain_norm,
+            spec.dt,
+            spec.eta,
+        );
         Ok(Smooth {
             settings,
             goal_gain,
-            goal_gain_norm: tube::norm2(&goal_gain),
+            goal_gain_norm,
+            goal_gain_growth,
             task: task.clone(),
             terminal_factor: data.terminal_factor,
             eps: data.eps,
@@ -609,10 +621,10 @@ where
         for j in k..due {
             let u = self.control(j, &xh);
             // The gain of the law applied there: dual mode's, or the tube's.
-            let (k_gain, k_norm) = if self.in_terminal_set(&xh) {
-                (self.goal_gain, self.goal_gain_norm)
+            let (k_gain, k_norm, growth) = if self.in_terminal_set(&xh) {
+                (self.goal_gain, self.goal_gain_norm, self.goal_gain_growth)
             } else {
-                (t.lqr.k, t.k_norm)
+                (t.lqr.k, t.k_norm, t.growth)
             };
             let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
             let inside = (0..NU).all(|c| {
@@ -625,15 +637,8 @@ where
                 tube::norm2_bound(&a) + tube::norm2_bound(&b) * k_norm
             };
             let closed = tube::closed_loop_step(r, phi_norm, t.c_r, k_norm, t.w_bar);
-            // The open-loop bound with this gain (Gronwall, as `step_constants`).
-            let (w_open, growth) = tube::step_constants(
-                M::BOUNDS.l1.certified,
-                M::BOUNDS.l2.certified,
-                k_norm,
-                dt,
-                self.settings.eta,
-            );
-            r = closed.min(growth * r + w_open);
+            // The open-loop bound with this gain (Gronwall, `step_constants`).
+            r = closed.min(growth * r + t.w_bar);
             xh = xn;
         }
         let r_m = r;
