@@ -82,17 +82,20 @@ where
         set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
         self.ocp.data.x_hat = *x;
         let cold = !self.started;
-        if self.started {
+        self.started = true;
+        if !cold {
             self.ocp.shift(1);
-        } else {
-            self.ocp.cold_start();
-            self.started = true;
         }
         let start = Instant::now();
         if std::mem::take(&mut self.fail_next) {
-            // Injected failure: no solve; the shifted previous plan stands.
+            // Injected failure: no solve; the shifted previous plan (at the start, the
+            // zero-input rollout) stands.
+            if cold {
+                self.ocp.cold_start();
+            }
             return (Some(Failure::Injected), start.elapsed().as_secs_f64(), 0.0);
         }
+        // (`solve_cold` makes its own first guesses.)
         let report = if cold {
             self.ocp.solve_cold(&self.retry_gain)
         } else {
