@@ -6,6 +6,8 @@
 //! - `peers time DIR ROUND REPS [ONLY]`: solves each problem of `DIR/problems.json` REPS
 //!   times with the project's solvers (only the one whose "solver problem" is ONLY, if given) and
 //!   writes the times and objectives to `DIR/rust-ROUND.json`.
+//! - `peers track DIR`: the paper's track task in closed loop (the controllers' total_cost,
+//!   the reference, the OCP 1 data) to `DIR/track.json`, for `bench/peers.py nmpc`.
 //! - `peers memory`: the smooth controller's heap bytes after set-up and its first OCP 2,
 //!   as JSON on stdout.
 //! - `peers scaling DIR REPS`: OCP 2 solve time against the horizon, `DIR/scaling.json` and
@@ -22,12 +24,15 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, SupportedConeT};
 use serde::{Deserialize, Serialize};
 use smooth_mpc_runtime::controller::Controller;
+use smooth_mpc_runtime::controller::ideal::IdealController;
+use smooth_mpc_runtime::controller::smooth::{SmoothController, SmoothSettings};
 use smooth_mpc_runtime::controller::{base_data, set_reference};
 use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_runtime::ocp::Ocp1Solver;
-use smooth_mpc_runtime::plant::PlantSettings;
+use smooth_mpc_runtime::plant::{Disturbance, PlantSettings};
 use smooth_mpc_runtime::qp::{self, AssembledQp, Ocp2Data, Ocp2Structure, QpSolver, QpStatus};
 use smooth_mpc_runtime::riccati::{GapMeasure, RiccatiSettings, RiccatiSolver};
+use smooth_mpc_runtime::settings::IdealSettings;
 use smooth_mpc_tests::{CountingAllocator, arm as fixtures};
 
 #[global_allocator]
@@ -261,7 +266,25 @@ fn export(dir: &Path) -> Result<()> {
             .collect::<Result<Vec<_>>>()?;
         ocp2.push((name.to_owned(), qps));
     }
-    let s = ocp1_solver()?;
+    let ocp1 = ocp1_problem(&ocp1_solver()?)?;
+    let problems = Problems {
+        formulations: FORMULATIONS
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect(),
+        ocp2,
+        ocp1,
+    };
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join("problems.json");
+    std::fs::write(&path, serde_json::to_string(&problems)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("{} OCP 2 instances per formulation", data.len());
+    Ok(())
+}
+
+/// OCP 1 as the data `bench/ocp1_casadi.py` reads, from the solver's current data.
+fn ocp1_problem(s: &Ocp1Solver<Arm, fixtures::Ocp1Qp, 5, 3, 2>) -> Result<Ocp1> {
     let d = &s.data;
     let model_py = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../models/three_link_planar/model.py")
@@ -291,19 +314,73 @@ fn export(dir: &Path) -> Result<()> {
         u_min: vecs(&d.u_min),
         u_max: vecs(&d.u_max),
     };
-    let problems = Problems {
-        formulations: FORMULATIONS
-            .iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect(),
-        ocp2,
-        ocp1,
+    Ok(ocp1)
+}
+
+/// The paper's track task (Eq. 45) in closed loop, for an NMPC peer to run the same loop:
+/// the controller's OCP 1 at t = 0, the reference at every sample it needs, the plant's
+/// sub-steps, and the project's closed-loop total_cost of each controller.
+#[derive(Serialize, Deserialize)]
+struct Track {
+    ocp: Ocp1,
+    /// Samples of the run (its rows are 0..=samples; the last has no input).
+    samples: usize,
+    /// x_ref(k δ), k = 0..=samples + N.
+    reference: Vec<Vec<f64>>,
+    /// RK4 sub-steps of the plant per sample (the CLI's plant).
+    plant_substeps: usize,
+    /// The project's controllers on this loop: name → total_cost (`summary.json`).
+    total_cost: Vec<(String, f64)>,
+}
+
+/// `peers track DIR`: writes `DIR/track.json` ([`Track`]), the closed loop of the ideal
+/// and the smooth controller on the paper's track task without disturbance, as
+/// `smpc simulate --task track` runs them.
+fn track(dir: &Path) -> Result<()> {
+    let task = fixtures::track();
+    let duration = task.default_duration();
+    let samples = (duration / arm::SAMPLE_PERIOD).round() as usize;
+    let mut s = ocp1_solver()?;
+    set_reference::<Arm, 5, 3, 2>(&mut s.data, &task, 0.0);
+    let ocp = ocp1_problem(&s)?;
+    let reference = (0..=samples + arm::N_HORIZON)
+        .map(|k| {
+            task.reference(k as f64 * arm::SAMPLE_PERIOD)
+                .x
+                .as_slice()
+                .to_vec()
+        })
+        .collect();
+    // The controllers and the plant exactly as `smpc simulate --task track` builds them.
+    let plant_settings = PlantSettings::for_model::<Arm, 5, 3, 2>(Disturbance::None, 0.0, 0);
+    let mut ideal = IdealController::<Arm, 5, 3, 2>::for_model(
+        task.clone(),
+        IdealSettings::for_model::<Arm, 5, 3, 2>(),
+    )?;
+    let mut plant = fixtures::plant(plant_settings);
+    let j_ideal = smooth_mpc_runtime::sim::simulate(&mut ideal, &mut plant, &task, duration, 0)?
+        .summary
+        .total_cost;
+    let mut smooth = SmoothController::<Arm, 5, 3, 2>::for_model(
+        task.clone(),
+        SmoothSettings::for_model::<Arm, 5, 3, 2>(),
+    )?;
+    let mut plant = fixtures::plant(plant_settings);
+    let j_smooth = smooth_mpc_runtime::sim::simulate(&mut smooth, &mut plant, &task, duration, 0)?
+        .summary
+        .total_cost;
+    let out = Track {
+        ocp,
+        samples,
+        reference,
+        plant_substeps: plant_settings.substeps,
+        total_cost: vec![("ideal".into(), j_ideal), ("smooth".into(), j_smooth)],
     };
     std::fs::create_dir_all(dir)?;
-    let path = dir.join("problems.json");
-    std::fs::write(&path, serde_json::to_string(&problems)?)
+    let path = dir.join("track.json");
+    std::fs::write(&path, serde_json::to_string(&out)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    println!("{} OCP 2 instances per formulation", data.len());
+    println!("track: ideal J {j_ideal:.6}, smooth J {j_smooth:.6}");
     Ok(())
 }
 
@@ -741,9 +818,10 @@ fn main() -> Result<()> {
             only.first().copied(),
         ),
         ["memory"] => memory(),
+        ["track", dir] => track(Path::new(dir)),
         ["scaling", dir, reps] => scaling(Path::new(dir), reps.parse().context("REPS")?),
         _ => bail!(
-            "usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory | peers scaling DIR REPS"
+            "usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory | peers scaling DIR REPS | peers track DIR"
         ),
     }
 }

@@ -81,3 +81,45 @@ fn every_peer_reaches_the_reference_optimum_on_the_exported_problems() {
         .expect("all-bounds row");
     assert!(all_bounds.gap.is_some_and(|g| g <= 1e-7), "{all_bounds:?}");
 }
+
+/// Issue 14: the track task's ideal total_cost within 3 % of an NMPC with the same stage
+/// cost and no terminal set (CasADi + IPOPT, `bench/nmpc_track.py`), and the NMPC with the
+/// project's own terminal set reproducing the ideal controller's loop (the same plant, cost
+/// and reference: within 1 %, the SQP's and IPOPT's optima apart).
+#[test]
+fn the_ideal_track_cost_is_within_3_percent_of_an_nmpc_without_terminal_set() {
+    let paths = Paths::workspace();
+    let python = venv::ensure(&paths.root).expect("the pinned venv");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path().display().to_string();
+    run(Command::new(peers_example()).args(["track", &d]));
+    let table = run(Command::new(&python)
+        .arg(paths.root.join("bench").join("nmpc_track.py"))
+        .arg(&d));
+    eprintln!("{table}");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join(name)).expect(name))
+            .expect(name)
+    };
+    let (track, nmpc) = (read("track.json"), read("nmpc.json"));
+    let ideal = track["total_cost"]
+        .as_array()
+        .and_then(|a| a.iter().find(|p| p[0] == "ideal"))
+        .and_then(|p| p[1].as_f64())
+        .expect("ideal J");
+    let j = |name: &str| {
+        assert_eq!(nmpc[name]["failures"], 0, "{name}: IPOPT failed");
+        nmpc[name]["total_cost"].as_f64().expect(name)
+    };
+    let best = j("no terminal set, terminal cost P").min(j("no terminal set, stage cost at N"));
+    assert!(
+        ideal <= 1.03 * best,
+        "ideal J {ideal} vs NMPC without terminal set {best}: ratio {}",
+        ideal / best
+    );
+    let same = j("terminal set");
+    assert!(
+        (ideal - same).abs() <= 1e-2 * same,
+        "the same OCP in the same loop: ideal J {ideal} vs IPOPT's {same}"
+    );
+}

@@ -276,12 +276,19 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
             quote!((#n, #v))
         });
         let target = t.target.iter().map(|v| float(*v));
+        let reference = &t.reference;
+        let start = t.start.iter().map(|(i, v)| {
+            let (n, v) = (&s.states[*i], float(*v));
+            quote!((#n, #v))
+        });
         quote! {
             ::smooth_mpc_control::model::NamedTask {
                 name: #tn,
                 description: #td,
                 goal: &[#(#goal),*],
                 target: &[#(#target),*],
+                reference: #reference,
+                start: &[#(#start),*],
                 duration: #dur,
             }
         }

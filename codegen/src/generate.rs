@@ -244,7 +244,8 @@ pub fn load_spec(paths: &Paths, name: &str) -> Result<ModelSpec> {
     }
     let shown = rel_display(paths, &yaml);
     let text = fs::read_to_string(&yaml).with_context(|| format!("reading {}", shown.display()))?;
-    spec::parse(&text, &shown, name).map_err(|e| anyhow!("{e}"))
+    let dir = paths.models.join(name);
+    spec::parse_in(&text, &shown, &dir, name).map_err(|e| anyhow!("{e}"))
 }
 
 /// Stage 1: runs `model.py` through CasADi with `python`, returning the IR text.

@@ -337,6 +337,18 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
         ]),
         "bench/peers.py memory",
     )?)?;
+    eprintln!("==> the track task in closed loop against an IPOPT NMPC");
+    output(Command::new(&peers_bin).args(["track", &d]), "peers track")?;
+    output(
+        Command::new(&py)
+            .arg(root.join("bench").join("nmpc_track.py"))
+            .arg(&d),
+        "bench/nmpc_track.py",
+    )?;
+    let track_md = peers::track_markdown(
+        &read_json(&dir.join("track.json"))?,
+        &read_json(&dir.join("nmpc.json"))?,
+    );
     let versions = output(
         Command::new(&py).arg(&script).arg("versions"),
         "bench/peers.py versions",
@@ -434,7 +446,8 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
             }
         }
     }
-    let md = results_markdown(&info, &rows, &scaling, &footprint, &rss, &profile_md);
+    let mut md = results_markdown(&info, &rows, &scaling, &footprint, &rss, &profile_md);
+    md.push_str(&track_md);
     let path = bench.join("RESULTS.md");
     std::fs::write(&path, &md).with_context(|| format!("writing {}", path.display()))?;
     println!("{md}");

@@ -405,6 +405,40 @@ fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
     (points.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
 }
 
+/// The `## The track task against an NMPC` section of `RESULTS.md`: the project's
+/// closed-loop total_cost on the paper's track task (`smpc-peers track`, `track.json`)
+/// beside CasADi + IPOPT NMPC loops with the same stage cost (`bench/nmpc_track.py`,
+/// `nmpc.json`), each as a ratio to the best NMPC without a terminal set.
+pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> String {
+    use std::fmt::Write as _;
+    let mut md = String::from(
+        "\n## The track task against an NMPC without a terminal set\n\nClosed loop on the paper's track task (Eq. 45, 4 s, no disturbance), the project's controllers as `smpc simulate --task track` runs them, beside CasADi + IPOPT NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, IPOPT's defaults, warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set.\n\n| loop | total_cost | ratio | failed solves |\n|---|---|---|---|\n",
+    );
+    let best = nmpc
+        .as_object()
+        .into_iter()
+        .flatten()
+        .filter(|(k, _)| k.starts_with("no terminal set"))
+        .filter_map(|(_, v)| v["total_cost"].as_f64())
+        .fold(f64::INFINITY, f64::min);
+    for pair in track["total_cost"].as_array().into_iter().flatten() {
+        if let (Some(name), Some(j)) = (pair[0].as_str(), pair[1].as_f64()) {
+            let _ = writeln!(md, "| smooth-mpc {name} | {j:.6} | {:.4} | - |", j / best);
+        }
+    }
+    for (name, v) in nmpc.as_object().into_iter().flatten() {
+        let j = v["total_cost"].as_f64().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            md,
+            "| casadi + ipopt NMPC, {name} | {j:.6} | {:.4} | {} of {} |",
+            j / best,
+            v["failures"],
+            v["solves"]
+        );
+    }
+    md
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -165,6 +165,10 @@ struct RawTask {
     goal: Option<BTreeMap<String, Spanned<Scalar>>>,
     #[serde(default)]
     target: Option<SVec<Scalar>>,
+    #[serde(default)]
+    reference: Option<Spanned<String>>,
+    #[serde(default)]
+    start: Option<BTreeMap<String, Spanned<Scalar>>>,
     duration: Spanned<Scalar>,
 }
 
@@ -234,7 +238,8 @@ pub struct ModelSpec {
     pub tasks: Vec<TaskSpec>,
 }
 
-/// A named task of `model.yaml`: a goal over named states or an endpoint target.
+/// A named task of `model.yaml`: a goal over named states, an endpoint target, or a
+/// reference table (a CSV file beside `model.yaml`, as `smpc --reference` reads it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TaskSpec {
     /// Name (`smpc … --task NAME`).
@@ -245,6 +250,11 @@ pub struct TaskSpec {
     pub goal: Vec<(usize, f64)>,
     /// Endpoint target (its length is checked against the endpoint once it is known).
     pub target: Vec<f64>,
+    /// The reference table's text (empty for a goal or a target); its header was checked
+    /// here, its rows are checked against the model when the task is made.
+    pub reference: String,
+    /// Where the run starts, by state index (empty: the model's initial state).
+    pub start: Vec<(usize, f64)>,
     /// Run length \[s\].
     pub duration: f64,
     /// The line of the task in `model.yaml` (for later errors).
@@ -268,6 +278,8 @@ impl ModelSpec {
 
 struct Ctx<'a> {
     file: &'a Path,
+    /// Where files named in the YAML (reference tables) are read from.
+    dir: &'a Path,
     diags: Vec<Diagnostic>,
 }
 
@@ -415,26 +427,21 @@ impl Ctx<'_> {
                     format!("{d} must be a positive number of seconds"),
                 );
             }
-            let mut goal = Vec::new();
-            if let Some(g) = &t.value.goal {
-                for (state, v) in g {
-                    let f = format!("{field}.goal.{state}");
-                    let Some(i) = states.iter().position(|s| s == state) else {
-                        self.err(
-                            v,
-                            &f,
-                            format!("`{state}` is not a state (states: {})", states.join(", ")),
-                        );
-                        continue;
-                    };
-                    if let Some(x) = self.scalar(v, &f, vars) {
-                        goal.push((i, x));
-                    }
-                }
-                if g.is_empty() {
-                    self.err(t, format!("{field}.goal"), "must name at least one state");
-                }
+            let goal = self.state_values(
+                t.value.goal.as_ref(),
+                &format!("{field}.goal"),
+                states,
+                vars,
+            );
+            if t.value.goal.as_ref().is_some_and(BTreeMap::is_empty) {
+                self.err(t, format!("{field}.goal"), "must name at least one state");
             }
+            let start = self.state_values(
+                t.value.start.as_ref(),
+                &format!("{field}.start"),
+                states,
+                vars,
+            );
             let mut target = Vec::new();
             if let Some(tv) = &t.value.target {
                 for (j, v) in tv.value.iter().enumerate() {
@@ -443,11 +450,20 @@ impl Ctx<'_> {
                     }
                 }
             }
-            if t.value.goal.is_some() == t.value.target.is_some() {
+            let reference = match &t.value.reference {
+                Some(file) => self.reference_table(file, &format!("{field}.reference"), states),
+                None => String::new(),
+            };
+            let given = [
+                t.value.goal.is_some(),
+                t.value.target.is_some(),
+                t.value.reference.is_some(),
+            ];
+            if given.iter().filter(|&&g| g).count() != 1 {
                 self.err(
                     t,
                     &field,
-                    "give exactly one of `goal` (state values) and `target` (an endpoint)",
+                    "give exactly one of `goal` (state values), `target` (an endpoint) and `reference` (a CSV file beside model.yaml)",
                 );
             }
             if let Some(duration) = duration {
@@ -456,12 +472,101 @@ impl Ctx<'_> {
                     description: t.value.description.clone(),
                     goal,
                     target,
+                    reference,
+                    start,
                     duration,
                     line: t.referenced.line() as usize,
                 });
             }
         }
         out
+    }
+
+    /// A map state name → value (a task's `goal` or `start`) as (state index, value); each
+    /// unknown name or bad value is reported under `field.NAME`.
+    fn state_values(
+        &mut self,
+        map: Option<&BTreeMap<String, Spanned<Scalar>>>,
+        field: &str,
+        states: &[String],
+        vars: &BTreeMap<String, f64>,
+    ) -> Vec<(usize, f64)> {
+        let mut out = Vec::new();
+        for (state, v) in map.into_iter().flatten() {
+            let f = format!("{field}.{state}");
+            let Some(i) = states.iter().position(|s| s == state) else {
+                self.err(
+                    v,
+                    &f,
+                    format!("`{state}` is not a state (states: {})", states.join(", ")),
+                );
+                continue;
+            };
+            if let Some(x) = self.scalar(v, &f, vars) {
+                out.push((i, x));
+            }
+        }
+        out
+    }
+
+    /// Reads a task's reference table (relative to `model.yaml`'s folder) and checks its
+    /// header: `t` first, then state names or `endpoint_x`, `endpoint_y`, `endpoint_z`, each
+    /// once. Returns the text (empty after an error).
+    fn reference_table(
+        &mut self,
+        file: &Spanned<String>,
+        field: &str,
+        states: &[String],
+    ) -> String {
+        let path = self.dir.join(&file.value);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) => {
+                self.err(
+                    file,
+                    field,
+                    format!("cannot read `{}` ({}): {e}", file.value, path.display()),
+                );
+                return String::new();
+            }
+        };
+        let header = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
+        let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+        let mut seen = Vec::new();
+        let mut ok = cols.first() == Some(&"t") && cols.len() > 1;
+        if !ok {
+            self.err(
+                file,
+                field,
+                format!(
+                    "`{}`: the header must be `t` then state names or endpoint_x/y/z, found `{header}`",
+                    file.value
+                ),
+            );
+        }
+        for c in cols.iter().skip(1) {
+            let known = states.iter().any(|s| s == c)
+                || ["endpoint_x", "endpoint_y", "endpoint_z"].contains(c);
+            if !known || seen.contains(c) {
+                self.err(
+                    file,
+                    field,
+                    format!(
+                        "`{}`: column `{c}` is {} (states: {})",
+                        file.value,
+                        if known {
+                            "given twice"
+                        } else {
+                            "not a state nor endpoint_x/y/z"
+                        },
+                        states.join(", ")
+                    ),
+                );
+                ok = false;
+            }
+            seen.push(c);
+        }
+        if ok { text } else { String::new() }
     }
 
     fn names(&mut self, v: &SVec<String>, field: &str) -> Vec<String> {
@@ -558,7 +663,12 @@ pub fn load(path: &Path, expected_name: &str) -> Result<ModelSpec, SpecError> {
         path: path.to_owned(),
         source,
     })?;
-    parse(&text, path, expected_name)
+    parse_in(
+        &text,
+        path,
+        path.parent().unwrap_or_else(|| Path::new(".")),
+        expected_name,
+    )
 }
 
 /// Parses and validates YAML text (see [`load`]).
@@ -566,6 +676,25 @@ pub fn load(path: &Path, expected_name: &str) -> Result<ModelSpec, SpecError> {
 /// # Errors
 /// As [`load`].
 pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, SpecError> {
+    parse_in(
+        text,
+        path,
+        path.parent().unwrap_or_else(|| Path::new(".")),
+        expected_name,
+    )
+}
+
+/// [`parse`] with the files the YAML names (reference tables) read from `dir`, while
+/// diagnostics name `path` as given (a path relative to the workspace, say).
+///
+/// # Errors
+/// As [`load`].
+pub fn parse_in(
+    text: &str,
+    path: &Path,
+    dir: &Path,
+    expected_name: &str,
+) -> Result<ModelSpec, SpecError> {
     let raw: RawModel = serde_saphyr::from_str(text).map_err(|e| {
         let (line, column) = e
             .location()
@@ -580,6 +709,7 @@ pub fn parse(text: &str, path: &Path, expected_name: &str) -> Result<ModelSpec, 
     })?;
     let mut cx = Ctx {
         file: path,
+        dir,
         diags: Vec::new(),
     };
 

@@ -382,8 +382,34 @@ fn tasks_that_name_no_state_or_both_kinds() {
         &[
             &format!("model.yaml:{}:", base + 4),
             "field `tasks.lift.goal.theta9`: `theta9` is not a state",
-            "field `tasks.both`: give exactly one of `goal` (state values) and `target` (an endpoint)",
+            "field `tasks.both`: give exactly one of `goal` (state values), `target` (an endpoint) and `reference` (a CSV file beside model.yaml)",
             "field `tasks.track`: `track` cannot name a task",
+        ],
+    );
+}
+
+#[test]
+fn reference_tasks_with_a_missing_file_or_a_bad_header() {
+    let c = case();
+    let dir = c.models.join(MODEL);
+    fs::write(dir.join("typo.csv"), "t,px,pz\n0,0,4\n1,1,4\n").expect("writable");
+    fs::write(dir.join("twice.csv"), "t,px,px\n0,0,0\n").expect("writable");
+    fs::write(dir.join("no_t.csv"), "time,px\n0,0\n").expect("writable");
+    let text = "\ntasks:\n  gone:\n    reference: missing.csv\n    duration: 2\n  typo:\n    reference: typo.csv\n    duration: 2\n  twice:\n    reference: twice.csv\n    duration: 2\n  no_t:\n    reference: no_t.csv\n    duration: 2\n";
+    let p = dir.join("model.yaml");
+    let mut yaml = fs::read_to_string(&p).expect("readable");
+    let base = yaml.lines().count();
+    yaml.push_str(text);
+    fs::write(&p, yaml).expect("writable");
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:", base + 4),
+            "field `tasks.gone.reference`: cannot read `missing.csv`",
+            "field `tasks.typo.reference`: `typo.csv`: column `pz` is not a state nor endpoint_x/y/z (states: px, py, theta1, theta2, theta3)",
+            "field `tasks.twice.reference`: `twice.csv`: column `px` is given twice",
+            "field `tasks.no_t.reference`: `no_t.csv`: the header must be `t` then state names or endpoint_x/y/z, found `time,px`",
         ],
     );
 }

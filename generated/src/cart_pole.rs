@@ -64,10 +64,30 @@ pub const INACTIVE_STATE_BOUNDS: [bool; NX] = [false, false, false, false];
 /// The model's named tasks (`tasks` of model.yaml), sorted by name.
 pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
     ::smooth_mpc_control::model::NamedTask {
+        name: "shuttle",
+        description: "move the cart 1 m along the track and back with the pole kept upright (shuttle.csv)",
+        goal: &[],
+        target: &[],
+        reference: "t,p,theta\n0,0,0\n1.5,0,0\n3,1,0\n4.5,1,0\n6,0,0\n",
+        start: &[],
+        duration: 9f64,
+    },
+    ::smooth_mpc_control::model::NamedTask {
+        name: "swing_up",
+        description: "swing the pole up from hanging and balance it over the track's centre",
+        goal: &[("p", 0f64), ("theta", 0f64)],
+        target: &[],
+        reference: "",
+        start: &[("theta", 3f64)],
+        duration: 8f64,
+    },
+    ::smooth_mpc_control::model::NamedTask {
         name: "upright",
         description: "balance the pole upright over the track's centre",
         goal: &[("p", 0f64), ("theta", 0f64)],
         target: &[],
+        reference: "",
+        start: &[],
         duration: 4f64,
     },
 ];

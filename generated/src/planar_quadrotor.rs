@@ -77,6 +77,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         description: "fly to (1, 2) and hover there",
         goal: &[("x", 1f64), ("z", 2f64)],
         target: &[],
+        reference: "",
+        start: &[],
         duration: 4f64,
     },
 ];

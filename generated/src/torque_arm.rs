@@ -68,6 +68,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         description: "put the tip at (0.6, 0.3) and hold it there against gravity",
         goal: &[],
         target: &[0.6f64, 0.3f64],
+        reference: "",
+        start: &[],
         duration: 3f64,
     },
 ];

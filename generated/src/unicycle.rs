@@ -63,6 +63,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         description: "park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)",
         goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],
         target: &[],
+        reference: "",
+        start: &[],
         duration: 6f64,
     },
 ];

@@ -32,3 +32,14 @@ tasks:
     description: balance the pole upright over the track's centre
     goal: {p: 0, theta: 0}
     duration: 4
+  swing_up:
+    # From hanging, 0.14 rad off: from exactly theta = pi (the symmetric start) the first
+    # plans of every controller stay at that saddle until rounding breaks the symmetry.
+    description: swing the pole up from hanging and balance it over the track's centre
+    goal: {p: 0, theta: 0}
+    start: {theta: 3.0}
+    duration: 8
+  shuttle:
+    description: move the cart 1 m along the track and back with the pole kept upright (shuttle.csv)
+    reference: shuttle.csv
+    duration: 9

@@ -33,6 +33,36 @@ fn models_lists_every_model_with_its_dims() {
         );
     }
     assert!(out.contains("three_link_planar") && out.contains("ur5_locked"));
+    // A model's reference-table task is listed with its header and rows.
+    assert!(
+        out.contains("task shuttle (reference t,p,theta with 5 rows, 9 s)"),
+        "{out}"
+    );
+}
+
+/// `smpc check` designs the tube where the controller does (the first task's goal), names
+/// its kind and says why the guarantee is void, in text and JSON.
+#[test]
+fn check_says_which_tube_and_why_the_guarantee_is_void() {
+    let o = smpc(&["check", "--model", "torque_arm"]);
+    assert!(o.status.success());
+    let out = stdout(&o);
+    for needle in [
+        "tube (m = 4, first-order): K by DARE at the goal of task hold_tip",
+        "Theorem 1 (34), paper's form:",
+        "Theorem 1 (34), closed loop:",
+        "VOID for the declared eta: no tube with the certified box-wide constants fits",
+    ] {
+        assert!(out.contains(needle), "lacks {needle:?}:\n{out}");
+    }
+    let o = smpc(&["check", "--model", "unicycle", "--json"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
+    assert_eq!(v["tube_kind"], "certified");
+    assert_eq!(v["design_point"], "goal of task park");
+    assert_eq!(v["invariant"], serde_json::Value::Null);
+    let why = v["void_reason"].as_str().expect("a reason");
+    assert!(why.contains("controllable in 2 of 3 directions"), "{why}");
 }
 
 #[test]
@@ -261,7 +291,10 @@ fn fnv1a64(data: &[u8]) -> String {
 /// smooth runs' J to 8.50826 (reach) and from 1.41734 to 1.41709 (track), and when dual
 /// mode took the goal's LQR gain instead of the tube's, which moved reach/smooth's J to
 /// 8.48743 and its final error from 8.5e-2 to 1.2e-8, and when the tightening stopped
-/// short of x̂ and the reference, which moved track/smooth's J to 1.41785; ideal and
+/// short of x̂ and the reference, which moved track/smooth's J to 1.41785, and when the
+/// guarantee gained its `tube` field (`"certified"` here; every number unchanged), and when
+/// the tightening stopped short of the plan OCP 2 is linearised along too, which moved
+/// reach/smooth's J to 8.40729 and track/smooth's to 1.31569; ideal and
 /// time-triggered bit-identical throughout): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).

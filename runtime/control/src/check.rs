@@ -1,10 +1,12 @@
 //! `smpc check`: the numbers the theory depends on, as computed from the model.
 //!
 //! Dims, the certified constants l1, l2, η_R of Assumptions 1–2 (with the sampled maxima),
-//! and the tube: K by the Riccati equation at the initial state ([`crate::tube::design`],
-//! the design the smooth controller uses, R scale included), its controllable subspace,
-//! A + BK stability on it (Theorem 1 (i), Eq. 33), the predicted-set radius r_m both ways,
-//! and condition (34).
+//! and the tube: K by the Riccati equation ([`crate::tube::design_at`], the design the
+//! smooth controller makes, R scale and first-order fallback included) at the goal of the
+//! model's first named task (at the initial state with zero input when it has none), its
+//! controllable subspace, A + BK stability on it (Theorem 1 (i), Eq. 33), the
+//! predicted-set radius r_m both ways, condition (34) in the paper's and the closed-loop
+//! form, and why the guarantee is void where it is.
 
 use crate::model::{CertifiedBound, DynamicsModel, ModelInfo};
 use serde::Serialize;
@@ -77,6 +79,16 @@ pub struct RadiusReport {
 pub struct TubeReport {
     /// Computation budget m \[samples\].
     pub m: usize,
+    /// Where K was designed: `"goal of task NAME"` or `"initial state"`.
+    pub design_point: String,
+    /// `"certified"` or `"first-order"` ([`crate::tube::TubeKind`]).
+    pub tube_kind: &'static str,
+    /// r*, the closed-loop invariant radius (`null` when none exists).
+    pub invariant: Option<f64>,
+    /// (34) in the paper's form, m(1 + l1)^m ≤ Σᵢ‖(A + BK)ⁱ‖.
+    pub paper_34_holds: bool,
+    /// Why the guarantee is void (`null` when it holds).
+    pub void_reason: Option<String>,
     /// Feedback gain K (rows per input).
     pub k: Vec<Vec<f64>>,
     /// dim of the controllable subspace.
@@ -93,7 +105,7 @@ pub struct TubeReport {
     pub theorem1_lhs: f64,
     /// Σᵢ‖(A + BK)ⁱ‖ on the controllable subspace, the right side of (34) divided by η.
     pub theorem1_rhs: f64,
-    /// (33) and (34) both hold.
+    /// (33) and (34), in the paper's or the closed-loop form (r_m ≤ r*).
     pub theorem1_holds: bool,
     /// Factor on the model's R that the tube design chose for K.
     pub r_scale: f64,
@@ -178,8 +190,8 @@ impl CheckReport {
         if let Some(t) = &self.tube {
             let _ = writeln!(
                 s,
-                "  tube (m = {}): K by DARE at the initial state (the controller designs it at its task's goal)",
-                t.m
+                "  tube (m = {}, {}): K by DARE at the {}",
+                t.m, t.tube_kind, t.design_point
             );
             let _ = writeln!(
                 s,
@@ -197,13 +209,25 @@ impl CheckReport {
             );
             let _ = writeln!(
                 s,
-                "    Theorem 1 (34): m(1+l1)^m = {:.4e} <= sum ||(A+BK)^i|| = {:.4e}: {}",
+                "    Theorem 1 (34), paper's form: m(1+l1)^m = {:.4e} <= sum ||(A+BK)^i|| = {:.4e}: {}",
                 t.theorem1_lhs,
                 t.theorem1_rhs,
-                if t.theorem1_holds {
+                if t.paper_34_holds {
                     "holds"
                 } else {
-                    "does NOT hold: no guarantee for this m, delta, eta"
+                    "does not hold"
+                }
+            );
+            let _ = writeln!(
+                s,
+                "    Theorem 1 (34), closed loop: r_m {:.4e} <= invariant radius {}: {}",
+                t.r_m.tight,
+                t.invariant
+                    .map_or_else(|| "none".to_owned(), |v| format!("{v:.4e}")),
+                if t.invariant.is_some_and(|v| t.r_m.tight <= v) {
+                    "holds"
+                } else {
+                    "does not hold"
                 }
             );
             let _ = writeln!(
@@ -225,9 +249,12 @@ impl CheckReport {
                 s,
                 "    robust guarantee: {}",
                 if t.guarantee_holds {
-                    "holds"
+                    "holds".to_owned()
                 } else {
-                    "VOID for the declared eta (runs still work; containment is measured)"
+                    format!(
+                        "VOID for the declared eta: {} (runs still work; containment is measured)",
+                        t.void_reason.as_deref().unwrap_or("-")
+                    )
                 }
             );
         }
@@ -251,12 +278,31 @@ pub fn tube_report<
         eta: M::DISTURBANCE_BOUND,
         initial_cone: false,
     };
-    let design =
-        tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS);
+    // At the first named task's goal, as the smooth controller designs it for that task.
+    let goal = M::TASKS.first().and_then(|t| {
+        crate::task::Task::<NX, NU, NPOS>::named::<M>(t.name)
+            .ok()
+            .map(|task| (t.name, task.reference(0.0)))
+    });
+    let (design_point, design) = match goal {
+        Some((name, r)) => (
+            format!("goal of task {name}"),
+            tube::design_at::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS, &r.x, &r.u),
+        ),
+        None => (
+            "initial state with zero input (the model has no named task; the controller designs it at its task's goal)".to_owned(),
+            tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS),
+        ),
+    };
     let l = &design.lqr;
     let t1 = design.theorem1;
     TubeReport {
         m,
+        design_point,
+        tube_kind: design.bounds.kind.as_str(),
+        invariant: t1.invariant.is_finite().then_some(t1.invariant),
+        paper_34_holds: t1.paper_holds(),
+        void_reason: design.void_reason(),
         k: (0..NU)
             .map(|i| (0..NX).map(|j| l.k[(i, j)]).collect())
             .collect(),

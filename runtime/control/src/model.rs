@@ -63,8 +63,13 @@ pub struct NamedTask {
     pub description: &'static str,
     /// Goal values by state name (empty for a target).
     pub goal: &'static [(&'static str, f64)],
-    /// Endpoint target (empty for a goal).
+    /// Endpoint target (empty for a goal or a reference).
     pub target: &'static [f64],
+    /// A reference table's CSV text, as `--reference` reads it (empty for a goal or a
+    /// target).
+    pub reference: &'static str,
+    /// Where the run starts, by state name (empty: the model's initial state).
+    pub start: &'static [(&'static str, f64)],
     /// Run length \[s\].
     pub duration: f64,
 }

@@ -82,7 +82,7 @@ where
                     )
                     .0
                 }
-                None => SVector::from(M::INITIAL_STATE),
+                None => task.initial_state(),
             };
         }
         if faults.solve_failure_at == Some(k) {

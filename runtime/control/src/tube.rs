@@ -323,6 +323,168 @@ pub fn step_constants(l1: f64, l2: f64, k_norm: f64, dt: f64, eta: f64) -> (f64,
     (eta * dt * open, open * (1.0 + dt * l2 * k_norm))
 }
 
+/// Where a tube's step constants come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TubeKind {
+    /// The certified box-wide l1, l2 and η_R: the radius is sound everywhere in the box
+    /// (Lemma 2–3) and the guarantee can hold.
+    Certified,
+    /// The linearisation at the design point: ‖∂f/∂x‖ and ‖∂f/∂u‖ there and the Lemma 2
+    /// remainder neglected (c_R = 0). Kept only when no certified tube fits: a margin
+    /// against the declared disturbance, never a guarantee.
+    FirstOrder,
+}
+
+impl TubeKind {
+    /// `"certified"` or `"first-order"` (as in `summary.json` and `smpc check`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TubeKind::Certified => "certified",
+            TubeKind::FirstOrder => "first-order",
+        }
+    }
+}
+
+/// The constants one sample of the error recursion is bounded with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepBounds {
+    /// Which kind of tube these constants make.
+    pub kind: TubeKind,
+    /// Lipschitz constant of f in x.
+    pub l1: f64,
+    /// Lipschitz constant of f in u.
+    pub l2: f64,
+    /// Bound of the second derivative of f (0 for a first-order tube).
+    pub eta_r: f64,
+    /// w̄ / η₁: how far a disturbance of norm 1 moves the state over one sample.
+    pub disturbance_gain: f64,
+}
+
+/// Sub-intervals of [`StepBounds::first_order`]'s bound of ∫₀^δ ‖e^{As}‖ ds.
+pub const DISTURBANCE_QUADRATURE: usize = 32;
+
+impl StepBounds {
+    /// The certified constants of `M` (codegen's interval bounds over the whole box):
+    /// w̄ / η₁ = δ e^{l1 δ} ([`step_constants`]).
+    pub fn certified<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        dt: f64,
+    ) -> Self {
+        let l1 = M::BOUNDS.l1.certified;
+        StepBounds {
+            kind: TubeKind::Certified,
+            l1,
+            l2: M::BOUNDS.l2.certified,
+            eta_r: M::BOUNDS.eta_r.certified,
+            disturbance_gain: dt * (l1 * dt).exp(),
+        }
+    }
+
+    /// The linearisation of `M` at (x, u): l1 = ‖A‖₂, l2 = ‖B‖₂ with A = ∂f/∂x, B = ∂f/∂u
+    /// there, η_R = 0, and w̄ / η₁ = ∫₀^δ ‖e^{As}‖ ds, bounded above by
+    /// Σᵢ h ‖e^{A i h}‖ e^{‖A‖ h} over [`DISTURBANCE_QUADRATURE`] sub-intervals (exact for
+    /// the linearised error ė = A e + d, ‖d‖ ≤ η₁, whatever d does inside the sample).
+    pub fn first_order<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        dt: f64,
+    ) -> Self {
+        let a = M::jac_x(x, u);
+        let l1 = norm2(&a);
+        let h = dt / DISTURBANCE_QUADRATURE as f64;
+        // Design time: the exponential through a dynamic matrix.
+        let step = DMatrix::from_fn(NX, NX, |i, j| a[(i, j)] * h).exp();
+        let mut power = DMatrix::<f64>::identity(NX, NX);
+        let mut sum = 0.0;
+        for _ in 0..DISTURBANCE_QUADRATURE {
+            sum += power.clone().singular_values().max();
+            power = &step * power;
+        }
+        StepBounds {
+            kind: TubeKind::FirstOrder,
+            l1,
+            l2: norm2(&M::jac_u(x, u)),
+            eta_r: 0.0,
+            disturbance_gain: h * (l1 * h).exp() * sum,
+        }
+    }
+
+    /// (w̄, L) for a feedback of norm `k_norm`: w̄ = η₁ · gain, L = e^{l1 δ}(1 + δ l2 ‖K‖)
+    /// (the certified ones are [`step_constants`]'s).
+    pub fn step(&self, k_norm: f64, dt: f64, eta: f64) -> (f64, f64) {
+        (
+            eta * self.disturbance_gain,
+            (self.l1 * dt).exp() * (1.0 + dt * self.l2 * k_norm),
+        )
+    }
+
+    /// c_R of [`remainder_constant`] (0 for a first-order tube).
+    pub fn remainder(&self, dt: f64) -> f64 {
+        if self.eta_r == 0.0 {
+            0.0
+        } else {
+            remainder_constant(self.eta_r, self.l1, self.l2, dt)
+        }
+    }
+}
+
+/// The smallest r ≥ 0 with r = φ r + c r² + w̄ — the radius of a ball the closed-loop
+/// recursion ([`closed_loop_step`], c = c_R (1 + ‖K‖)²) never leaves once inside (a
+/// disturbance-invariant tube, the closed-loop form of Eq. 35). Infinite when none exists
+/// (φ ≥ 1, or (1 − φ)² < 4 c w̄).
+pub fn closed_loop_invariant(phi_norm: f64, c: f64, w_bar: f64) -> f64 {
+    let gap = 1.0 - phi_norm;
+    if gap.is_nan() || gap <= 0.0 || !c.is_finite() || !w_bar.is_finite() {
+        return f64::INFINITY;
+    }
+    if c == 0.0 {
+        return w_bar / gap;
+    }
+    let disc = gap * gap - 4.0 * c * w_bar;
+    if disc < 0.0 {
+        return f64::INFINITY;
+    }
+    // The smaller root, in the cancellation-free form 2w / (gap + √disc).
+    2.0 * w_bar / (gap + disc.sqrt())
+}
+
+/// The closed-loop invariant of [`closed_loop_invariant`] in the P-norm ‖e‖_P = (eᵀPe)^½,
+/// where the LQR's Φ contracts (ΦᵀPΦ = P − Q − KᵀRK ≺ P), as the 2-norm radius of the
+/// largest ball inside it: with λ₋ ≤ λ(P) ≤ λ₊, ‖Φ e‖_P ≤ φ_P ‖e‖_P, ‖w‖_P ≤ √λ₊ w̄ and
+/// ‖c ‖e‖²‖_P ≤ √λ₊ c ‖e‖_P² / λ₋, so s* = invariant(φ_P, c √λ₊ / λ₋, √λ₊ w̄) bounds the
+/// P-norm and the ball of radius s* / √λ₊ lies inside it. `None` when P is not positive
+/// definite (an uncontrollable direction, as the arm's consistency defect or a unicycle's
+/// lateral slip at rest: no invariant ball exists around it).
+pub fn invariant_in_p_norm<const N: usize>(
+    phi: &SMatrix<f64, N, N>,
+    p: &SMatrix<f64, N, N>,
+    c: f64,
+    w_bar: f64,
+) -> Option<f64> {
+    let pd = DMatrix::from_fn(N, N, |i, j| 0.5 * (p[(i, j)] + p[(j, i)]));
+    let eig = pd.clone().symmetric_eigenvalues();
+    let (lo, hi) = (eig.min(), eig.max());
+    if lo.is_nan() || lo <= 1e-12 * hi.max(1e-300) {
+        return None;
+    }
+    let l = pd.cholesky()?.l();
+    let lt = l.transpose();
+    let lt_inv = lt.clone().try_inverse()?;
+    let phid = DMatrix::from_fn(N, N, |i, j| phi[(i, j)]);
+    let phi_p = (&lt * phid * lt_inv).singular_values().max();
+    let s = closed_loop_invariant(phi_p, c * hi.sqrt() / lo, hi.sqrt() * w_bar);
+    Some(s / hi.sqrt())
+}
+
 /// r_m = w̄ Σ_{i<m} Lⁱ: the radius of the set the real state lies in m samples after it was
 /// sampled, around the nominal prediction (Lemma 3, Eq. 26–27, discrete) — open-loop
 /// Gronwall growth, sound everywhere in the box but vacuous for a plant with a large l1.
@@ -392,6 +554,12 @@ pub struct TubeDesign<const NX: usize, const NU: usize> {
     pub r_m_open_loop: f64,
     /// Whether OCP 2 starts in the cone (‖e₀‖ ≤ 2 r_m).
     pub initial_cone: bool,
+    /// The constants of the error recursion (certified, or the first-order fallback).
+    pub bounds: StepBounds,
+    /// The certified constants (what a first-order tube replaced).
+    pub certified: StepBounds,
+    /// Sample period δ the tube is designed for \[s\].
+    pub dt: f64,
     /// r_m of the closed-loop recursion at the design point (infinite when it diverges).
     pub r_m_closed_loop: f64,
     alpha_x: Vec<SVector<f64, NX>>,
@@ -406,8 +574,16 @@ pub struct TubeDesign<const NX: usize, const NU: usize> {
     pub theorem1: Theorem1,
 }
 
-/// Theorem 1: (33) A + BK Schur-stable on the controllable subspace, and (34)
-/// m (1 + l1)^m ≤ Σᵢ ‖Φ_zⁱ‖ (both sides divided by η).
+/// Theorem 1: (33) A + BK Schur-stable on the controllable subspace, and (34) the predicted
+/// set inside the disturbance-invariant one.
+///
+/// The paper's (34), m (1 + l1)^m ≤ Σᵢ ‖Φ_zⁱ‖ (both sides divided by η), compares an
+/// open-loop growth with a closed-loop sum and cannot hold once l1 ≫ 1 (the cart-pole's
+/// 33 /s, the torque arm's 650 /s). Its closed-loop form, r_m ≤ r* with r* the invariant
+/// radius of the closed-loop recursion under the certified remainder
+/// ([`closed_loop_invariant`], ‖Φ‖₂ over the whole space), is checked beside it; (34)
+/// holds when either does (the paper's arm meets the paper's form; its uncorrectable
+/// consistency defect has |λ| = 1, so no invariant ball exists in the whole space).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Theorem1 {
     /// (33).
@@ -416,11 +592,25 @@ pub struct Theorem1 {
     pub lhs: f64,
     /// Σᵢ ‖Φ_zⁱ‖ on the controllable subspace.
     pub rhs: f64,
+    /// r*: the closed-loop invariant radius (infinite when none exists).
+    pub invariant: f64,
+    /// r_m, the predicted set's radius.
+    pub r_m: f64,
 }
 
 impl Theorem1 {
-    /// (33) and (34) both hold.
+    /// (33), and (34) in the paper's form or the closed-loop one (r_m ≤ r* < ∞).
     pub fn holds(&self) -> bool {
+        self.abk_stable && (self.lhs <= self.rhs || self.closed_loop_holds())
+    }
+
+    /// The closed-loop (34): r_m ≤ r* < ∞.
+    pub fn closed_loop_holds(&self) -> bool {
+        self.invariant.is_finite() && self.r_m <= self.invariant
+    }
+
+    /// (33) and the paper's (34) as printed.
+    pub fn paper_holds(&self) -> bool {
         self.abk_stable && self.lhs <= self.rhs
     }
 }
@@ -436,6 +626,11 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
         )
     }
 
+    /// The horizon N the tightening factors were computed for.
+    pub fn horizon(&self) -> usize {
+        self.alpha_x.len() - 1
+    }
+
     /// ‖e₀‖ bound for the nominal r_m.
     pub fn initial_error(&self, r_m: f64) -> f64 {
         if self.initial_cone { 2.0 * r_m } else { r_m }
@@ -446,12 +641,62 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
         self.input_fraction <= FIT_INPUT_FRACTION && self.state_fraction <= FIT_STATE_FRACTION
     }
 
-    /// The robust guarantee holds: Theorem 1 and a tube that fits.
+    /// The robust guarantee holds: a certified tube, Theorem 1 (closed-loop form) and a
+    /// tube that fits.
     pub fn guarantee_holds(&self) -> bool {
-        self.theorem1.holds() && self.fits()
+        self.bounds.kind == TubeKind::Certified && self.theorem1.holds() && self.fits()
     }
 
-    /// The tube for one K.
+    /// Why the robust guarantee does not hold for this design (`None` when it does), in
+    /// words a user can act on.
+    pub fn void_reason(&self) -> Option<String> {
+        let t = &self.theorem1;
+        if self.guarantee_holds() {
+            return None;
+        }
+        let or_none = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.3e}")
+            } else {
+                "none".to_owned()
+            }
+        };
+        Some(if self.bounds.kind == TubeKind::FirstOrder {
+            format!(
+                "no tube with the certified box-wide constants fits the bounds (their step: w = eta*{:.3e} per sample, second-order remainder c_R = {:.3e}): the first-order tube at the design point is used as a margin, not a guarantee",
+                self.certified.disturbance_gain,
+                self.certified.remainder(self.dt)
+            )
+        } else if !t.abk_stable {
+            "A+BK is not stable on the controllable subspace (Theorem 1 (33))".to_owned()
+        } else if !t.holds() {
+            if self.lqr.rank < self.lqr.p.nrows() {
+                format!(
+                    "the linearisation at the design point is controllable in {} of {} directions, so no invariant tube exists around it (Theorem 1 (34): paper's form {:.3e} > {:.3e})",
+                    self.lqr.rank,
+                    self.lqr.p.nrows(),
+                    t.lhs,
+                    t.rhs
+                )
+            } else {
+                format!(
+                    "the certified second-order remainder c_R = {:.3e} is too large for an invariant tube at this eta (Theorem 1 (34): r_m {:.3e} vs invariant radius {}; paper's form {:.3e} > {:.3e})",
+                    self.c_r,
+                    t.r_m,
+                    or_none(t.invariant),
+                    t.lhs,
+                    t.rhs
+                )
+            }
+        } else {
+            format!(
+                "the tube does not fit the bounds (it wants {:.3} of an input range and {:.3} of a state range; tightening is capped)",
+                self.input_fraction, self.state_fraction
+            )
+        })
+    }
+
+    /// The tube for one K with the certified constants of `M`.
     pub fn new<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
         lqr: Lqr<NX, NU>,
         r_scale: f64,
@@ -459,22 +704,24 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
         b: &SMatrix<f64, NX, NU>,
         spec: &TubeSpec,
     ) -> Self {
+        let bounds = StepBounds::certified::<M, NX, NU, NPOS>(spec.dt);
+        Self::with_bounds::<M, NPOS>(lqr, r_scale, a, b, spec, &bounds)
+    }
+
+    /// The tube for one K with the given step constants.
+    pub fn with_bounds<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
+        lqr: Lqr<NX, NU>,
+        r_scale: f64,
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        spec: &TubeSpec,
+        bounds: &StepBounds,
+    ) -> Self {
         let phi = a + b * lqr.k;
         let k_norm = norm2(&lqr.k);
-        let (w_bar, growth) = step_constants(
-            M::BOUNDS.l1.certified,
-            M::BOUNDS.l2.certified,
-            k_norm,
-            spec.dt,
-            spec.eta,
-        );
+        let (w_bar, growth) = bounds.step(k_norm, spec.dt, spec.eta);
         let r_m_open_loop = predicted_radius(w_bar, growth, spec.m);
-        let c_r = remainder_constant(
-            M::BOUNDS.eta_r.certified,
-            M::BOUNDS.l1.certified,
-            M::BOUNDS.l2.certified,
-            spec.dt,
-        );
+        let c_r = bounds.remainder(spec.dt);
         let phi_norm = norm2(&phi);
         let r_closed = (0..spec.m).fold(0.0, |r, _| {
             closed_loop_step(r, phi_norm, c_r, k_norm, w_bar)
@@ -504,6 +751,9 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
                 f64::INFINITY
             },
             initial_cone: spec.initial_cone,
+            bounds: *bounds,
+            certified: StepBounds::certified::<M, NX, NU, NPOS>(spec.dt),
+            dt: spec.dt,
             alpha_x: Vec::with_capacity(spec.n + 1),
             beta_x: Vec::with_capacity(spec.n + 1),
             alpha_u: Vec::with_capacity(spec.n),
@@ -515,6 +765,16 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
                 abk_stable: lqr.closed_loop_radius < 1.0,
                 lhs: spec.m as f64 * (1.0 + M::BOUNDS.l1.certified).powi(spec.m as i32),
                 rhs: f64::NAN,
+                invariant: invariant_in_p_norm(
+                    &phi,
+                    &lqr.p,
+                    c_r * (1.0 + k_norm) * (1.0 + k_norm),
+                    w_bar,
+                )
+                .unwrap_or_else(|| {
+                    closed_loop_invariant(phi_norm, c_r * (1.0 + k_norm) * (1.0 + k_norm), w_bar)
+                }),
+                r_m,
             },
         };
         for j in 0..=spec.n {
@@ -570,7 +830,9 @@ pub fn design_at_initial_state<
 /// [`design`] on the RK4 linearisation of `M` at (x, u): the smooth controller's, at its
 /// task's goal (x_ref, u_ref at the start), where the plan is headed and the closed loop
 /// stays — for a plant with drift (a quadrotor hovering on its thrust) the linearisation
-/// at rest with zero input is not the one the error dynamics follow.
+/// at rest with zero input is not the one the error dynamics follow. When no certified tube
+/// fits, the first-order tube at (x, u) ([`StepBounds::first_order`]) is tried the same way
+/// and kept if one fits ([`TubeKind::FirstOrder`]: a margin, no guarantee).
 pub fn design_at<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -583,15 +845,16 @@ pub fn design_at<
     u: &SVector<f64, NU>,
 ) -> TubeDesign<NX, NU> {
     let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, spec.dt, substeps);
-    design::<M, NX, NU, NPOS>(&a, &b, spec)
+    let first_order = StepBounds::first_order::<M, NX, NU, NPOS>(x, u, spec.dt);
+    design_with::<M, NX, NU, NPOS>(&a, &b, spec, Some(&first_order))
 }
 
 /// Designs the tube at (A, B) with the model's Q and R: K by the Riccati equation with R
-/// scaled by each of [`R_SCALES`] in turn, keeping the first whose tube fits (an aggressive
-/// K spends the input authority on rejecting the declared disturbance). When none fits, the
-/// timidest K (the last scale) is kept: it leaves the nominal plan its input authority and
-/// OCP 2 caps the state tightening; [`TubeDesign::fits`] is then false and no robust
-/// guarantee exists for this η, m, δ.
+/// scaled by each of [`R_SCALES`] in turn, keeping the first whose certified tube fits (an
+/// aggressive K spends the input authority on rejecting the declared disturbance). When
+/// none fits, the timidest K (the last scale) is kept: it leaves the nominal plan its input
+/// authority and OCP 2 caps the state tightening; [`TubeDesign::fits`] is then false and
+/// no robust guarantee exists for this η, m, δ.
 pub fn design<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -601,6 +864,22 @@ pub fn design<
     a: &SMatrix<f64, NX, NX>,
     b: &SMatrix<f64, NX, NU>,
     spec: &TubeSpec,
+) -> TubeDesign<NX, NU> {
+    design_with::<M, NX, NU, NPOS>(a, b, spec, None)
+}
+
+/// [`design`], then, when no certified tube fits, the same search with `fallback`'s
+/// constants; the first that fits is kept, else the timidest certified K.
+pub fn design_with<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    spec: &TubeSpec,
+    fallback: Option<&StepBounds>,
 ) -> TubeDesign<NX, NU> {
     let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
         M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)),
@@ -612,20 +891,24 @@ pub fn design<
         complement_first: M::POSITION_STATES.map(|p| p.to_vec()).unwrap_or_default(),
         ..LqrSettings::default()
     };
-    let mut last = None;
-    for scale in R_SCALES {
-        let lqr = lqr(a, b, &q, &(r * scale), &settings);
-        let d = TubeDesign::new::<M, NPOS>(lqr, scale, a, b, spec);
-        let fits = d.fits();
-        last = Some(d);
-        if fits {
-            break;
-        }
-    }
-    // R_SCALES is not empty, so `last` is set: the first fit or the timidest K.
-    let mut d = last.unwrap_or_else(|| {
-        TubeDesign::new::<M, NPOS>(lqr(a, b, &q, &r, &settings), 1.0, a, b, spec)
-    });
+    let certified = StepBounds::certified::<M, NX, NU, NPOS>(spec.dt);
+    let gains: Vec<(f64, Lqr<NX, NU>)> = R_SCALES
+        .iter()
+        .map(|&scale| (scale, lqr(a, b, &q, &(r * scale), &settings)))
+        .collect();
+    let search = |bounds: &StepBounds| {
+        gains.iter().find_map(|(scale, l)| {
+            let d = TubeDesign::with_bounds::<M, NPOS>(*l, *scale, a, b, spec, bounds);
+            d.fits().then_some(d)
+        })
+    };
+    let mut d = search(&certified)
+        .or_else(|| fallback.and_then(search))
+        .unwrap_or_else(|| {
+            // R_SCALES is not empty: the timidest K.
+            let (scale, l) = gains[gains.len() - 1];
+            TubeDesign::with_bounds::<M, NPOS>(l, scale, a, b, spec, &certified)
+        });
     let l = &d.lqr;
     let restrict =
         SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j && i < l.rank { 1.0 } else { 0.0 });

@@ -244,3 +244,154 @@ fn power_sum_matches_singular_values() {
     assert!((ours - sum).abs() <= 1e-9 * sum, "{ours} vs {sum}");
     assert_eq!(power_sum(&(phi * 2.0), 1e-12), f64::INFINITY);
 }
+
+#[test]
+fn the_closed_loop_invariant_is_the_smallest_fixed_point() {
+    // r = φ r + c r² + w̄ at the returned radius, and the recursion from 0 climbs to it.
+    for (phi, c, w) in [(0.5, 2.0, 0.01), (0.9, 0.0, 0.02), (0.2, 10.0, 1e-3)] {
+        let r = closed_loop_invariant(phi, c, w);
+        assert!(r.is_finite() && r > 0.0);
+        assert!(
+            (phi * r + c * r * r + w - r).abs() <= 1e-12 * r,
+            "({phi}, {c}, {w}): {r}"
+        );
+        let mut x = 0.0;
+        for _ in 0..10_000 {
+            x = phi * x + c * x * x + w;
+            assert!(x <= r * (1.0 + 1e-12), "{x} above {r}");
+        }
+        assert!((x - r).abs() <= 1e-9 * r, "{x} does not approach {r}");
+    }
+    // None when the linear part does not contract, or the remainder outgrows it.
+    assert!(closed_loop_invariant(1.0, 0.0, 0.1).is_infinite());
+    assert!(closed_loop_invariant(0.5, 1.0, 0.1).is_infinite()); // 0.25 < 4·0.1
+    assert!(closed_loop_invariant(f64::NAN, 0.0, 0.1).is_infinite());
+}
+
+#[test]
+fn the_p_norm_invariant_holds_against_an_adversary() {
+    // A double integrator under its LQR gain: non-normal (‖Φ‖₂ > 1) but contracting in
+    // the P-norm; the 2-norm radius returned is the largest ball inside the P-invariant set,
+    // and errors started on that set's boundary, pushed by the disturbance and the
+    // remainder along the worst direction found, never leave the set.
+    let dt = 0.1;
+    let a = SMatrix::<f64, 2, 2>::new(1.0, dt, 0.0, 1.0);
+    let b = SMatrix::<f64, 2, 1>::new(0.5 * dt * dt, dt);
+    let l = lqr(
+        &a,
+        &b,
+        &SMatrix::identity(),
+        &SMatrix::<f64, 1, 1>::new(0.1),
+        &LqrSettings {
+            redundancy_weight: 0.0,
+            ..LqrSettings::default()
+        },
+    );
+    let phi = a + b * l.k;
+    assert!(norm2(&phi) > 1.0, "the test needs a non-normal Φ");
+    let (c, w) = (0.01, 1e-4);
+    assert!(closed_loop_invariant(norm2(&phi), c, w).is_infinite());
+    let r = invariant_in_p_norm(&phi, &l.p, c, w).expect("P ≻ 0");
+    assert!(r.is_finite() && r > 0.0);
+    let pn = |e: &SVector<f64, 2>| (e.transpose() * l.p * e)[(0, 0)].sqrt();
+    let lmax = l.p.symmetric_eigenvalues().max();
+    let s = r * lmax.sqrt();
+    let mut rng = smooth_mpc_control::rng::SplitMix64::new(3);
+    let mut after_ten = 0.0f64;
+    for _ in 0..200 {
+        let th = rng.next_f64() * std::f64::consts::TAU;
+        let dir = SVector::<f64, 2>::new(th.cos(), th.sin());
+        let mut e = dir * (s / pn(&dir));
+        for step in 0..50 {
+            if step == 10 {
+                after_ten = after_ten.max(pn(&e) / s);
+            }
+            let next = phi * e;
+            // Push along the P-gradient of the next point, the worst direction.
+            let g = l.p * next;
+            let g = g / g.norm().max(1e-300);
+            e = next + g * (w + c * e.norm_squared());
+            assert!(
+                pn(&e) <= s * (1.0 + 1e-9),
+                "left the invariant set: {}",
+                pn(&e) / s
+            );
+        }
+    }
+    // The adversary keeps the error near the boundary (the bound is not slack).
+    assert!(after_ten > 0.5, "{after_ten}");
+    // A singular P (an uncontrollable direction) has no invariant ball.
+    assert!(
+        invariant_in_p_norm(&phi, &SMatrix::<f64, 2, 2>::new(1.0, 0.0, 0.0, 0.0), c, w).is_none()
+    );
+}
+
+#[test]
+fn the_first_order_disturbance_gain_bounds_the_integral_of_the_flow() {
+    use smooth_mpc_generated::torque_arm::Model as TorqueArm;
+    let task = smooth_mpc_control::task::Task::<4, 2, 2>::named::<TorqueArm>("hold_tip")
+        .expect("declared");
+    let goal = task.reference(0.0);
+    let dt = 0.05;
+    let b = StepBounds::first_order::<TorqueArm, 4, 2, 2>(&goal.x, &goal.u, dt);
+    assert_eq!(b.kind, TubeKind::FirstOrder);
+    assert_eq!(b.eta_r, 0.0);
+    assert_eq!(b.remainder(dt), 0.0);
+    // ∫₀^δ ‖e^{As}‖ ds by a fine midpoint rule lies below the bound, which lies below the
+    // crude δ e^{‖A‖δ}.
+    use smooth_mpc_control::model::DynamicsModel as _;
+    let a = TorqueArm::jac_x(&goal.x, &goal.u);
+    let ad = nalgebra::DMatrix::from_fn(4, 4, |i, j| a[(i, j)]);
+    let n = 4000;
+    let h = dt / n as f64;
+    let fine: f64 = (0..n)
+        .map(|i| (&ad * ((i as f64 + 0.5) * h)).exp().singular_values().max() * h)
+        .sum();
+    assert!(
+        b.disturbance_gain >= fine,
+        "{} < {fine}",
+        b.disturbance_gain
+    );
+    assert!(
+        b.disturbance_gain <= dt * (b.l1 * dt).exp(),
+        "{}",
+        b.disturbance_gain
+    );
+    assert!(
+        b.disturbance_gain <= 1.2 * fine,
+        "{} vs {fine}: loose",
+        b.disturbance_gain
+    );
+    // The certified constants of the same model are the box-wide ones.
+    let c = StepBounds::certified::<TorqueArm, 4, 2, 2>(dt);
+    assert_eq!(c.kind, TubeKind::Certified);
+    assert!(c.l1 > 10.0 * b.l1, "box-wide {} vs local {}", c.l1, b.l1);
+}
+
+#[test]
+fn no_certified_tube_fits_the_cart_pole_and_the_first_order_one_is_named() {
+    use smooth_mpc_generated::cart_pole::Model as CartPole;
+    let task =
+        smooth_mpc_control::task::Task::<4, 1, 2>::named::<CartPole>("upright").expect("declared");
+    let goal = task.reference(0.0);
+    let spec = TubeSpec {
+        m: 4,
+        n: 40,
+        dt: 0.05,
+        eta: 0.01,
+        initial_cone: false,
+    };
+    let (_, a, b) = smooth_mpc_control::dynamics::rk4_with_jacobians::<CartPole, 4, 1, 2>(
+        &goal.x, &goal.u, spec.dt, 4,
+    );
+    let certified = design::<CartPole, 4, 1, 2>(&a, &b, &spec);
+    assert!(!certified.fits());
+    assert_eq!(certified.bounds.kind, TubeKind::Certified);
+    let d = design_at::<CartPole, 4, 1, 2>(&spec, 4, &goal.x, &goal.u);
+    assert_eq!(d.bounds.kind, TubeKind::FirstOrder);
+    assert!(d.fits());
+    assert!(!d.guarantee_holds());
+    assert!(d.r_m < certified.r_m, "{} vs {}", d.r_m, certified.r_m);
+    let why = d.void_reason().expect("void");
+    assert!(why.contains("first-order tube"), "{why}");
+}

@@ -170,6 +170,11 @@ pub struct CommonArgs {
     /// by the equilibrium closest to the initial state.
     #[arg(long, conflicts_with_all = ["target", "reference"])]
     pub goal: Option<Goal>,
+    /// Start the run from this state instead of the model's initial state (or the task's
+    /// own `start`): `NAME=VALUE[,NAME=VALUE…]`, the states not named from the model's
+    /// initial state.
+    #[arg(long)]
+    pub start: Option<Goal>,
     /// A reference table (CSV): `t` and state names and/or `endpoint_x`, `endpoint_y`,
     /// `endpoint_z`, linearly interpolated and held after its end.
     #[arg(long, conflicts_with = "target")]

@@ -95,7 +95,7 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
                 c.d.seed = seed;
                 let mut p = p.clone();
                 p.plant.seed = seed;
-                let mut plant = sim_plant::<M, NX, NU, NPOS>(p.plant);
+                let mut plant = sim_plant::<M, NX, NU, NPOS>(&p);
                 let run = run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false)
                     .with_context(|| format!("{} seed {seed}", controller.name()))?;
                 bar.inc(1);

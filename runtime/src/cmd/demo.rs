@@ -28,6 +28,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                     model: "three_link_planar".to_owned(),
                     task: Some(task_name.to_owned()),
                     goal: None,
+                    start: None,
                     reference: None,
                     d: DisturbanceArgs {
                         seed: 0,

@@ -120,7 +120,14 @@ pub fn prepare<
         ocp1: smooth.ocp1,
     };
     let plant = c.d.plant::<M, NX, NU, NPOS>()?;
-    let task = task::<M, NX, NU, NPOS>(c)?;
+    let mut task = task::<M, NX, NU, NPOS>(c)?;
+    if let Some(start) = &c.start {
+        let values: Vec<(&str, f64)> = start.0.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        task = task.with_start_checked::<M>(&values).map_err(|e| {
+            let text = e.to_string();
+            anyhow::anyhow!("--start: {}", text.strip_prefix("start: ").unwrap_or(&text))
+        })?;
+    }
     for w in task.warnings() {
         eprintln!("warning: {w}");
     }
@@ -270,14 +277,9 @@ pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
             "warning: {} smooth, eta = {}: the robust guarantee is VOID ({}); the run goes on and summary.json records it (see `smpc check --model {}`)",
             M::NAME,
             g.eta,
-            if !g.theorem1_holds {
-                "Theorem 1's condition (34) or A+BK stability fails".to_owned()
-            } else {
-                format!(
-                    "the tube wants {:.2} of an input range and {:.2} of a joint range; tightening is capped at {}",
-                    t.input_fraction, t.state_fraction, MAX_TIGHTENING
-                )
-            },
+            t.void_reason().unwrap_or_else(|| format!(
+                "a tightening was capped during the run (at {MAX_TIGHTENING} of a range, or short of the start or the reference)"
+            )),
             M::NAME
         );
     }
@@ -328,16 +330,16 @@ pub fn run_controller<
     Ok(run)
 }
 
-/// The simulated plant of model `M` at its initial state.
+/// The simulated plant of model `M` at the task's initial state.
 pub fn sim_plant<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
     const NU: usize,
     const NPOS: usize,
 >(
-    settings: PlantSettings,
+    p: &Prepared<NX, NU, NPOS>,
 ) -> Plant<M, NX, NU, NPOS> {
-    Plant::new(SVector::from(M::INITIAL_STATE), settings)
+    Plant::new(p.task.initial_state(), p.plant)
 }
 
 #[cfg(test)]

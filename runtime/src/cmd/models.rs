@@ -18,7 +18,15 @@ pub fn main() {
             m.description.split(':').next().unwrap_or_default()
         );
         for t in m.tasks {
-            let what = if t.goal.is_empty() {
+            let what = if !t.reference.is_empty() {
+                let rows = t.reference.lines().filter(|l| !l.trim().is_empty()).count();
+                let header = t.reference.lines().find(|l| !l.trim().is_empty());
+                format!(
+                    "reference {} with {} rows",
+                    header.unwrap_or_default(),
+                    rows.saturating_sub(1)
+                )
+            } else if t.goal.is_empty() {
                 format!("target {:?}", t.target)
             } else {
                 let g: Vec<String> = t.goal.iter().map(|(n, v)| format!("{n}={v}")).collect();

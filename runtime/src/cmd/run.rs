@@ -106,7 +106,7 @@ fn run<
     let (run, timing) = match a.plant {
         PlantAddr::Sim => {
             let mut plant = SimPlant {
-                plant: sim_plant::<M, NX, NU, NPOS>(p.plant),
+                plant: sim_plant::<M, NX, NU, NPOS>(&p),
             };
             scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)?
         }

@@ -29,7 +29,7 @@ pub fn simulate<
     a: &SimArgs,
 ) -> Result<(Summary, PlotRun)> {
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
-    let mut plant = sim_plant::<M, NX, NU, NPOS>(p.plant);
+    let mut plant = sim_plant::<M, NX, NU, NPOS>(&p);
     let run = run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true)?;
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     super::check_failures(&run.summary, a.c.allow_failures)?;

@@ -102,8 +102,11 @@ pub struct Prediction<const NX: usize> {
 pub struct Guarantee {
     /// Theorem 1 holds, the tube fits and no tightening was capped.
     pub holds: bool,
-    /// Theorem 1 (33) and (34).
+    /// Theorem 1 (33) and (34), (34) in the paper's or the closed-loop form.
     pub theorem1_holds: bool,
+    /// `"certified"` or `"first-order"` ([`crate::tube::TubeKind`]): a first-order tube
+    /// (no certified one fits) is a margin, never a guarantee.
+    pub tube: &'static str,
     /// The tube's tightening fits the bounds.
     pub tube_fits: bool,
     /// Some tightening was capped during the run.

@@ -42,7 +42,7 @@
 use std::time::Instant;
 
 use crate::model::DynamicsModel;
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use super::{
     Action, Controller, Failure, Guarantee, Prediction, SLACK_USED, base_data, first_guess_gain,
@@ -154,6 +154,9 @@ pub struct Plan<const NX: usize, const NU: usize> {
     pub x: Vec<SVector<f64, NX>>,
     /// Nominal inputs.
     pub v: Vec<SVector<f64, NU>>,
+    /// The tube feedback per stage, u = v*ᵢ + Kᵢ(x − x*ᵢ) (Eq. 30): the time-varying LQR
+    /// along the plan ([`along_plan`]), or the tube's one K everywhere.
+    pub k: Vec<SMatrix<f64, NU, NX>>,
     /// Sample of stage 0.
     pub start: usize,
 }
@@ -164,6 +167,7 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
         Plan {
             x: vec![SVector::zeros(); n + 1],
             v: vec![SVector::zeros(); n],
+            k: vec![SMatrix::zeros(); n],
             start: 0,
         }
     }
@@ -172,7 +176,49 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
     pub fn copy_from(&mut self, other: &Plan<NX, NU>) {
         self.x.copy_from_slice(&other.x);
         self.v.copy_from_slice(&other.v);
+        self.k.copy_from_slice(&other.k);
         self.start = other.start;
+    }
+}
+
+/// The tube feedback along a plan (Eq. 30 with a gain per stage): the finite-horizon LQR of
+/// the error dynamics e⁺ = Aⱼ e + Bⱼ Δu linearised along the plan, with the tube's Q and
+/// scaled R and its goal P as the terminal weight, by the backward Riccati recursion
+/// Kⱼ = −(R + BⱼᵀPⱼ₊₁Bⱼ)⁻¹BⱼᵀPⱼ₊₁Aⱼ, Pⱼ = Q + AⱼᵀPⱼ₊₁(Aⱼ + BⱼKⱼ). The error dynamics of a
+/// swing-up vary from hanging to upright, which one gain designed at the goal does not
+/// follow. Only where the tube's linearisation is controllable in every direction (else
+/// the one K of [`crate::tube`]'s subspace split stays: `k` is left as it is); a stage
+/// whose (R + BᵀPB) is not invertible keeps the tube's K. No allocation.
+pub fn along_plan<const NX: usize, const NU: usize>(
+    tube: &TubeDesign<NX, NU>,
+    q: &SVector<f64, NX>,
+    r: &SVector<f64, NU>,
+    a: &[SMatrix<f64, NX, NX>],
+    b: &[SMatrix<f64, NX, NU>],
+    k: &mut [SMatrix<f64, NU, NX>],
+) {
+    if tube.lqr.rank < NX {
+        k.fill(tube.lqr.k);
+        return;
+    }
+    let qmax = q.amax().max(1e-300);
+    let qm = SMatrix::<f64, NX, NX>::from_diagonal(
+        &q.map(|w| w + tube::LqrSettings::default().redundancy_weight * qmax),
+    );
+    let rm = SMatrix::<f64, NU, NU>::from_diagonal(&(r * tube.r_scale));
+    let mut p = tube.lqr.p;
+    for j in (0..k.len().min(a.len()).min(b.len())).rev() {
+        let (aj, bj) = (&a[j], &b[j]);
+        let pb = p * bj;
+        let gain = (rm + bj.transpose() * pb)
+            .try_inverse()
+            .map(|s| -(s * pb.transpose() * aj));
+        k[j] = match gain {
+            Some(g) if g.iter().all(|v| v.is_finite()) => g,
+            _ => tube.lqr.k,
+        };
+        let next = qm + aj.transpose() * p * (aj + bj * k[j]);
+        p = 0.5 * (next + next.transpose());
     }
 }
 
@@ -187,6 +233,66 @@ pub struct SolveOutcome {
     pub failure: Option<Failure>,
     /// Some tightening was capped at [`MAX_TIGHTENING`].
     pub capped: bool,
+}
+
+/// Tightens `data`'s state and input bounds per stage by the tube's radii (Eq. 32d) for a
+/// plan that starts within `e0` of the real state at `xh`; returns whether some tightening
+/// was capped: at [`MAX_TIGHTENING`] of a bound's half-range, and never so far that the
+/// start x̂, the stage's reference (x_ref, u_ref) or the stage of `keep` (the shifted plan
+/// OCP 2 is linearised along: the candidate of recursive feasibility) falls outside — such
+/// a tightening makes the OCP infeasible and protects nothing (the tube no longer fits
+/// there). A pendulum starting on its angle bound (hanging at θ = π) needs the last one.
+pub fn tighten<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    data: &mut Ocp2Data<NX, NU>,
+    tube: &TubeDesign<NX, NU>,
+    e0: f64,
+    xh: &SVector<f64, NX>,
+    keep: Option<&Plan<NX, NU>>,
+) -> bool
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let n = data.x_min.len() - 1;
+    let mut capped = false;
+    // The interval [lo, hi] shrunk by up to `rho` from each side, keeping `keep_lo..keep_hi`.
+    let shrink = |lo: f64, hi: f64, rho: f64, keep_lo: f64, keep_hi: f64| {
+        let half = 0.5 * (hi - lo);
+        let cap = rho.min(MAX_TIGHTENING * half);
+        let rho_lo = cap.min((keep_lo - lo).max(0.0));
+        let rho_hi = cap.min((hi - keep_hi).max(0.0));
+        (lo + rho_lo, hi - rho_hi, rho > rho_lo.min(rho_hi))
+    };
+    for j in 0..=n {
+        // (Stages past the tube's horizon, if any, keep its last factors.)
+        let (rx, ru) = tube.radii(j.min(tube.horizon()), e0);
+        for i in 0..NX {
+            let r = data.x_ref[j][i];
+            let (mut keep_lo, mut keep_hi) = (xh[i].min(r), xh[i].max(r));
+            if let Some(p) = keep {
+                keep_lo = keep_lo.min(p.x[j][i]);
+                keep_hi = keep_hi.max(p.x[j][i]);
+            }
+            let (lo, hi, c) = shrink(M::STATE_MIN[i], M::STATE_MAX[i], rx[i], keep_lo, keep_hi);
+            capped |= c;
+            data.x_min[j][i] = lo;
+            data.x_max[j][i] = hi;
+        }
+        if j < n {
+            for c in 0..NU {
+                let r = data.u_ref[j][c];
+                let (keep_lo, keep_hi) = match keep {
+                    Some(p) => (r.min(p.v[j][c]), r.max(p.v[j][c])),
+                    None => (r, r),
+                };
+                let (lo, hi, cut) =
+                    shrink(M::INPUT_MIN[c], M::INPUT_MAX[c], ru[c], keep_lo, keep_hi);
+                capped |= cut;
+                data.u_min[j][c] = lo;
+                data.u_max[j][c] = hi;
+            }
+        }
+    }
+    capped
 }
 
 /// One OCP 2 job: the request (due sample, x̂, r_m, the plan to linearise along) and the
@@ -237,6 +343,8 @@ pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     solver: Option<QpSolver>,
     data: Ocp2Data<NX, NU>,
     tube: TubeDesign<NX, NU>,
+    /// The trajectory of the last linearisation (the shifted plan, its tail rolled out).
+    lin: Plan<NX, NU>,
     _model: std::marker::PhantomData<M>,
 }
 
@@ -290,42 +398,18 @@ where
             self.data.a[j] = a;
             self.data.b[j] = b;
             self.data.c[j] = xn - a * xa - b * ua;
+            self.lin.x[j] = xa;
+            self.lin.v[j] = ua;
             xl = xn;
         }
+        self.lin.x[n] = if shift == 0 { plan_x[n] } else { xl };
         set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
         self.data.x_hat = xh;
         self.data.r_init = r_m;
         // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
         let e0 = self.tube.initial_error(r_m);
-        let mut capped = false;
-        for j in 0..=n {
-            let (rx, ru) = self.tube.radii(j, e0);
-            for i in 0..NX {
-                let half = 0.5 * (M::STATE_MAX[i] - M::STATE_MIN[i]);
-                let rho = rx[i].min(MAX_TIGHTENING * half);
-                // Never so far that the start x̂ or the stage's reference falls outside:
-                // such a tightening makes OCP 2 infeasible and protects nothing (the tube
-                // no longer fits there, which `capped` records).
-                let (lo_in, hi_in) = (
-                    xh[i].min(self.data.x_ref[j][i]),
-                    xh[i].max(self.data.x_ref[j][i]),
-                );
-                let rho_lo = rho.min((lo_in - M::STATE_MIN[i]).max(0.0));
-                let rho_hi = rho.min((M::STATE_MAX[i] - hi_in).max(0.0));
-                capped |= rx[i] > rho_lo.min(rho_hi);
-                self.data.x_min[j][i] = M::STATE_MIN[i] + rho_lo;
-                self.data.x_max[j][i] = M::STATE_MAX[i] - rho_hi;
-            }
-            if j < n {
-                for c in 0..NU {
-                    let half = 0.5 * (M::INPUT_MAX[c] - M::INPUT_MIN[c]);
-                    let rho = ru[c].min(MAX_TIGHTENING * half);
-                    capped |= ru[c] > rho;
-                    self.data.u_min[j][c] = M::INPUT_MIN[c] + rho;
-                    self.data.u_max[j][c] = M::INPUT_MAX[c] - rho;
-                }
-            }
-        }
+        let capped =
+            tighten::<M, NX, NU, NPOS>(&mut self.data, &self.tube, e0, &xh, Some(&self.lin));
         job.outcome = SolveOutcome {
             time: 0.0,
             slack_used: false,
@@ -381,6 +465,14 @@ where
             }
             job.outcome.slack_used = z.get(n * n_stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
         }
+        along_plan(
+            &self.tube,
+            &self.data.q,
+            &self.data.r,
+            &self.data.a,
+            &self.data.b,
+            &mut job.answer.k,
+        );
         job.answer.start = due;
         job.outcome.failure = None;
         job.outcome.time = start.elapsed().as_secs_f64();
@@ -465,13 +557,7 @@ where
         let goal_gain =
             first_guess_gain::<M, NX, NU, NPOS>(&task, settings.ocp1.dt, settings.ocp1.substeps);
         let goal_gain_norm = tube::norm2(&goal_gain);
-        let (_, goal_gain_growth) = tube::step_constants(
-            M::BOUNDS.l1.certified,
-            M::BOUNDS.l2.certified,
-            goal_gain_norm,
-            spec.dt,
-            spec.eta,
-        );
+        let (_, goal_gain_growth) = tube.bounds.step(goal_gain_norm, spec.dt, spec.eta);
         Ok(Smooth {
             settings,
             goal_gain,
@@ -491,6 +577,7 @@ where
                 solver: None,
                 data,
                 tube: tube.clone(),
+                lin: Plan::zeros(n),
                 _model: std::marker::PhantomData,
             }),
             tube,
@@ -584,9 +671,49 @@ where
         base_data::<M, NX, NU, NPOS>(&mut init.data);
         set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
         init.data.x_hat = *x;
-        let failure = ocp1_failure(init.solve_cold(&self.goal_gain).status);
+        let first = init.solve_cold(&self.goal_gain);
+        let failure = ocp1_failure(first.status);
         self.plan.x.copy_from_slice(init.states());
         self.plan.v.copy_from_slice(init.inputs());
+        // The first plan is followed for m samples under the same disturbance: it gets the
+        // tube's tightening too (from a start measured exactly, e₀ = 0). The tightened OCP 1
+        // is solved from the untightened plan and from a cold start, and the converged
+        // solve of lower cost kept: from a cold start alone the cart-pole's shuttle ends in
+        // a far worse local plan (cost 1984 with the terminal slack at 2.0, against 10.9),
+        // while from the untightened plan the torque arm's line search fails (that plan
+        // leaves the tightened bounds). When neither converges without more terminal
+        // slack, the untightened plan stays and the guarantee is void (`capped`).
+        if failure.is_none() {
+            let slack = init.slack();
+            let capped = tighten::<M, NX, NU, NPOS>(&mut init.data, &self.tube, 0.0, x, None);
+            let good = |r: &crate::ocp::Ocp1Report, s: f64| {
+                r.status == crate::ocp::Ocp1Status::Converged && s <= slack + SLACK_USED
+            };
+            let warm = init.solve();
+            let warm_ok = good(&warm, init.slack());
+            let mut kept = None;
+            if warm_ok {
+                self.plan.x.copy_from_slice(init.states());
+                self.plan.v.copy_from_slice(init.inputs());
+                kept = Some(warm.cost);
+            }
+            let cold = init.solve_cold(&self.goal_gain);
+            if good(&cold, init.slack()) && kept.is_none_or(|c| cold.cost < c) {
+                self.plan.x.copy_from_slice(init.states());
+                self.plan.v.copy_from_slice(init.inputs());
+                kept = Some(cold.cost);
+            }
+            self.capped |= capped || kept.is_none();
+        }
+        // The tube feedback along the first plan, from OCP 1's last linearisation.
+        along_plan(
+            &self.tube,
+            &init.data.q,
+            &init.data.r,
+            &init.data.a,
+            &init.data.b,
+            &mut self.plan.k,
+        );
         self.plan.start = k;
         self.next_due = k;
         Some((failure, start.elapsed().as_secs_f64()))
@@ -601,8 +728,13 @@ where
             // input of a goal, which keeps a plant with drift where it is).
             (self.plan.x[n], self.terminal_input())
         };
-        let u = vs + self.tube.lqr.k * (x - xs);
+        let u = vs + self.gain_at(i) * (x - xs);
         SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+    }
+
+    /// The tube feedback at stage `i` of the current plan (the tube's K past its end).
+    fn gain_at(&self, i: usize) -> SMatrix<f64, NU, NX> {
+        self.plan.k.get(i).copied().unwrap_or(self.tube.lqr.k)
     }
 
     /// Fills `job` for the plan due at `due`, from the state `x` sampled at `k`: the
@@ -623,8 +755,12 @@ where
             // The gain of the law applied there: dual mode's, or the tube's.
             let (k_gain, k_norm, growth) = if self.in_terminal_set(&xh) {
                 (self.goal_gain, self.goal_gain_norm, self.goal_gain_growth)
-            } else {
+            } else if t.lqr.rank < NX {
                 (t.lqr.k, t.k_norm, t.growth)
+            } else {
+                let kj = self.gain_at(j.saturating_sub(self.plan.start));
+                let kn = tube::norm2_bound(&kj);
+                (kj, kn, t.bounds.step(kn, dt, 0.0).1)
             };
             let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
             let inside = (0..NU).all(|c| {
@@ -712,6 +848,7 @@ where
         Some(Guarantee {
             holds: self.tube.guarantee_holds() && !self.capped,
             theorem1_holds: self.tube.theorem1.holds(),
+            tube: self.tube.bounds.kind.as_str(),
             tube_fits: self.tube.fits(),
             tightening_capped: self.capped,
             eta: self.settings.eta,

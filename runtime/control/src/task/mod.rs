@@ -70,6 +70,7 @@ pub struct Task<const NX: usize, const NU: usize, const NPOS: usize> {
     measure: Measure<NX>,
     duration: f64,
     warnings: Vec<String>,
+    start: SVector<f64, NX>,
 }
 
 /// The paper's Eq. 45: a quarter circle of radius 2 about (2, 4) for 2.4 s, then a line
@@ -160,6 +161,62 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
     pub fn with_duration(mut self, seconds: f64) -> Self {
         self.duration = seconds;
         self
+    }
+
+    /// The state the run starts from: the model's initial state unless the task sets one
+    /// ([`Task::with_start_checked`]).
+    pub fn initial_state(&self) -> SVector<f64, NX> {
+        self.start
+    }
+
+    /// The same task started from another state: `values` over state names, the states
+    /// not named from the model's initial state, the endpoint states (where the endpoint
+    /// is a state) recomputed from the kinematics. A cart-pole's swing-up starts hanging.
+    ///
+    /// # Errors
+    /// [`TaskError::BadStart`] for an unknown state, a state named twice, a value that is
+    /// not finite or lies outside its bounds, or an endpoint state.
+    pub fn with_start_checked<M: DynamicsModel<NX, NU, NPOS>>(
+        mut self,
+        values: &[(&str, f64)],
+    ) -> Result<Self, TaskError> {
+        let mut x = initial::<M, NX, NU, NPOS>();
+        let mut named = [false; NX];
+        for &(name, value) in values {
+            let Some(i) = M::STATE_NAMES.iter().position(|s| *s == name) else {
+                return Err(TaskError::BadStart(format!(
+                    "model `{}` has no state `{name}` (states: {})",
+                    M::NAME,
+                    M::STATE_NAMES.join(", ")
+                )));
+            };
+            if std::mem::replace(&mut named[i], true) {
+                return Err(TaskError::BadStart(format!("`{name}` is named twice")));
+            }
+            if !value.is_finite() || value < M::STATE_MIN[i] || value > M::STATE_MAX[i] {
+                return Err(TaskError::BadStart(format!(
+                    "{name} = {value} lies outside its bounds [{}, {}] of model `{}`",
+                    M::STATE_MIN[i],
+                    M::STATE_MAX[i],
+                    M::NAME
+                )));
+            }
+            x[i] = value;
+        }
+        if let Some(pos) = M::POSITION_STATES {
+            let p = M::endpoint(&x);
+            for (j, &i) in pos.iter().enumerate() {
+                if named[i] {
+                    return Err(TaskError::BadStart(format!(
+                        "`{}` is an endpoint state, set by the kinematics: name the joints instead",
+                        M::STATE_NAMES[i]
+                    )));
+                }
+                x[i] = p[j];
+            }
+        }
+        self.start = x;
+        Ok(self)
     }
 
     /// The same task under another name (a model's named task).
@@ -255,6 +312,9 @@ pub enum TaskError {
     /// A goal names a state twice, or not at all.
     #[error("goal: {0}")]
     BadGoal(String),
+    /// A start state that is not one of the model's.
+    #[error("start: {0}")]
+    BadStart(String),
     /// A goal value outside its state's bounds.
     #[error("goal: {state} = {value} lies outside its bounds [{min}, {max}] of model `{model}`")]
     GoalOutsideBox {
@@ -417,6 +477,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             measure: Measure::Endpoint,
             duration: 6.0,
             warnings: Vec::new(),
+            start: initial::<M, NX, NU, NPOS>(),
         })
     }
 
@@ -498,6 +559,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             measure: Measure::States(mask),
             duration: 6.0,
             warnings: Vec::new(),
+            start: initial::<M, NX, NU, NPOS>(),
         })
     }
 
@@ -583,6 +645,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             measure: Measure::Endpoint,
             duration: 4.0,
             warnings,
+            start: initial::<M, NX, NU, NPOS>(),
         })
     }
 
@@ -601,7 +664,9 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
                 known: known.join(", "),
             });
         };
-        let task = if t.goal.is_empty() {
+        let task = if !t.reference.is_empty() {
+            Self::reference_checked::<M>(t.reference)?
+        } else if t.goal.is_empty() {
             if t.target.len() != NPOS {
                 // Codegen refuses this; a hand-written model may not.
                 return Err(TaskError::BadGoal(format!(
@@ -614,6 +679,11 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             Self::reach_checked::<M>(SVector::from_fn(|i, _| t.target[i]))?
         } else {
             Self::goal_checked::<M>(t.goal)?
+        };
+        let task = if t.start.is_empty() {
+            task
+        } else {
+            task.with_start_checked::<M>(t.start)?
         };
         Ok(task.with_name(t.name).with_duration(t.duration))
     }
@@ -802,6 +872,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             measure,
             duration: end.max(M::SAMPLE_PERIOD),
             warnings,
+            start: initial::<M, NX, NU, NPOS>(),
         })
     }
 }

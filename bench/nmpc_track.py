@@ -1,0 +1,163 @@
+"""Closed-loop NMPC on the paper's track task with CasADi + IPOPT, the peer of issue 14's
+"the terminal set costs on a moving reference" question.
+
+Reads DIR/track.json (written by `smpc-peers track DIR`: the controller's OCP 1 data, the
+reference x_ref(k delta) for every sample the loop needs, the plant's RK4 sub-steps and the
+project's closed-loop total_cost per controller) and runs, on the same plant (RK4 of the
+model's own `model.py`, no disturbance), three NMPC formulations with the controller's
+stage cost sum_k |x_k - x_ref,k|^2_Q + |u_k|^2_R over the same horizon:
+
+- "terminal set" : the project's OCP 1 as written (terminal cost P, terminal ellipsoid with
+  its exact-penalty slack) - a cross-check: its J must be the project's ideal J;
+- "no terminal set, terminal cost P" : the same without the ellipsoid and slack;
+- "no terminal set, stage cost at N" : no terminal ingredient at all (Q at stage N).
+
+Each is solved to IPOPT's defaults (MUMPS, exact Hessian), warm-started from the previous
+sample's solution shifted by one. The closed-loop J is summed exactly as `summary.json`'s
+total_cost (rows k = 0..K, the last without an input). Writes DIR/nmpc.json:
+{formulation: {"total_cost": J, "failures": n, "solves": K}} and prints a table.
+"""
+
+import importlib.util
+import json
+import sys
+import types
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+
+def load_model(path):
+    spec = importlib.util.spec_from_file_location("model", path)
+    model = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model)
+    return model
+
+
+def rk4(f, x, u, h, steps):
+    for _ in range(steps):
+        k1 = f(x, u)
+        k2 = f(x + 0.5 * h * k1, u)
+        k3 = f(x + 0.5 * h * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def build(req, f, formulation):
+    """An NLP with parameters (x0, reference window); returns (solver, bounds, unpack)."""
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    h = req["dt"] / req["substeps"]
+    X = ca.SX.sym("X", nx, n + 1)
+    U = ca.SX.sym("U", nu, n)
+    sig = ca.SX.sym("sigma")
+    x0 = ca.SX.sym("x0", nx)
+    ref = ca.SX.sym("ref", nx, n + 1)
+    Q, R = ca.diag(req["q"]), ca.diag(req["r"])
+    P, L = ca.DM(req["P"]), ca.DM(req["L"])
+    cost = 0
+    for k in range(n):
+        e = X[:, k] - ref[:, k]
+        cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[:, k].T, R, U[:, k]])
+    e = X[:, n] - ref[:, n]
+    g = [X[:, 0] - x0] + [X[:, k + 1] - rk4(f, X[:, k], U[:, k], h, req["substeps"]) for k in range(n)]
+    lbg = [0.0] * (nx * (n + 1))
+    ubg = [0.0] * (nx * (n + 1))
+    if formulation == "terminal set":
+        cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
+        le = ca.mtimes(L, e)
+        g.append(ca.dot(le, le) - (req["eps"] + sig) ** 2)
+        lbg.append(-float("inf"))
+        ubg.append(0.0)
+    elif formulation == "no terminal set, terminal cost P":
+        cost += ca.mtimes([e.T, P, e])
+    else:
+        cost += ca.mtimes([e.T, Q, e])
+    w = ca.vertcat(ca.vec(X), ca.vec(U), sig)
+    bounded = req.get("state_bounds", list(range(nx)))
+    inf = float("inf")
+    lbx, ubx = [], []
+    for k in range(n + 1):
+        for i in range(nx):
+            if i in bounded:
+                lbx.append(req["x_min"][k][i])
+                ubx.append(req["x_max"][k][i])
+            else:
+                lbx.append(-inf)
+                ubx.append(inf)
+    for k in range(n):
+        lbx += list(req["u_min"][k])
+        ubx += list(req["u_max"][k])
+    lbx.append(0.0)
+    ubx.append(inf if formulation == "terminal set" else 0.0)
+    nlp = {"x": w, "f": cost, "g": ca.vertcat(*g), "p": ca.vertcat(x0, ca.vec(ref))}
+    solver = ca.nlpsol("nmpc", "ipopt", nlp, {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}})
+
+    def unpack(wv):
+        xv = wv[: nx * (n + 1)].reshape((n + 1, nx))
+        uv = wv[nx * (n + 1) : nx * (n + 1) + nu * n].reshape((n, nu))
+        return xv, uv
+
+    return solver, (lbx, ubx, lbg, ubg), unpack
+
+
+def closed_loop(track, formulation):
+    req = track["ocp"]
+    model = load_model(req["model_py"])
+    p = types.SimpleNamespace(**req["params"])
+    xs, us = ca.SX.sym("x", len(req["x0"])), ca.SX.sym("u", len(req["u_min"][0]))
+    f = ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+    solver, (lbx, ubx, lbg, ubg), unpack = build(req, f, formulation)
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    refs = np.array(track["reference"])
+    q, r = np.array(req["q"]), np.array(req["r"])
+    hp = req["dt"] / track["plant_substeps"]
+    x = np.array(req["x0"], dtype=float)
+    # Cold start: the zero-input rollout (the project's SQP starts there too).
+    guess = [x]
+    for _ in range(n):
+        guess.append(np.array(rk4(f, ca.DM(guess[-1]), ca.DM.zeros(nu), req["dt"] / req["substeps"], req["substeps"])).ravel())
+    w0 = np.concatenate([np.array(guess).ravel(), np.zeros(nu * n), [0.0]])
+    total, failures = 0.0, 0
+    for k in range(track["samples"]):
+        window = refs[k : k + n + 1].T
+        res = solver(x0=w0, p=np.concatenate([x, window.ravel(order="F")]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        if not solver.stats()["success"]:
+            failures += 1
+        wv = res["x"].full().ravel()
+        xv, uv = unpack(wv)
+        u = uv[0]
+        e = x - refs[k]
+        total += float(e @ (q * e) + u @ (r * u))
+        x = np.array(rk4(f, ca.DM(x), ca.DM(u), hp, track["plant_substeps"])).ravel()
+        # Warm start: the solution shifted by one stage, its last stage repeated.
+        xs_next = np.vstack([xv[1:], xv[-1:]])
+        us_next = np.vstack([uv[1:], uv[-1:]])
+        w0 = np.concatenate([xs_next.ravel(), us_next.ravel(), [wv[-1]]])
+    e = x - refs[track["samples"]]
+    total += float(e @ (q * e))
+    return {"total_cost": total, "failures": failures, "solves": track["samples"]}
+
+
+FORMULATIONS = ["terminal set", "no terminal set, terminal cost P", "no terminal set, stage cost at N"]
+
+
+def main():
+    if len(sys.argv) != 2:
+        sys.exit("usage: nmpc_track.py DIR  (DIR/track.json from `smpc-peers track DIR`)")
+    d = Path(sys.argv[1])
+    track = json.loads((d / "track.json").read_text())
+    out = {name: closed_loop(track, name) for name in FORMULATIONS}
+    (d / "nmpc.json").write_text(json.dumps(out, indent=1))
+    project = dict(track["total_cost"])
+    print("| loop | total_cost | failed solves |")
+    print("|---|---|---|")
+    for name, j in project.items():
+        print(f"| smooth-mpc {name} | {j:.6f} | - |")
+    for name, res in out.items():
+        print(f"| casadi + ipopt NMPC, {name} | {res['total_cost']:.6f} | {res['failures']} of {res['solves']} |")
+
+
+if __name__ == "__main__":
+    main()
