@@ -35,9 +35,9 @@ pub const INPUT_NAMES: [&str; NU] = ["F"];
 /// Parameter names, in the order of [`Params`]' fields.
 pub const PARAM_NAMES: [&str; NP] = ["g", "l", "m_cart", "m_pole"];
 /// Lower state bounds (the constraint box X).
-pub const STATE_MIN: [f64; NX] = [-2f64, -3.141592653589793f64, -5f64, -10f64];
+pub const STATE_MIN: [f64; NX] = [-2f64, -6.283185307179586f64, -5f64, -10f64];
 /// Upper state bounds.
-pub const STATE_MAX: [f64; NX] = [2f64, 3.141592653589793f64, 5f64, 10f64];
+pub const STATE_MAX: [f64; NX] = [2f64, 6.283185307179586f64, 5f64, 10f64];
 /// Lower input bounds (the constraint box U).
 pub const INPUT_MIN: [f64; NU] = [-20f64];
 /// Upper input bounds.
@@ -122,16 +122,16 @@ impl Default for Params {
 /// l1 ≥ sup‖∂f/∂x‖₂, l2 ≥ sup‖∂f/∂u‖₂, η_R ≥ sup (Σᵢ‖∇²fᵢ‖₂²)^½, with sampled maxima.
 pub const BOUNDS: ::smooth_mpc_control::model::ModelBounds = ::smooth_mpc_control::model::ModelBounds {
     l1: ::smooth_mpc_control::model::CertifiedBound {
-        certified: 33.0772f64,
-        sampled: 33.0467f64,
+        certified: 33.081f64,
+        sampled: 33.0543f64,
     },
     l2: ::smooth_mpc_control::model::CertifiedBound {
         certified: 1.60079f64,
         sampled: 1.60078f64,
     },
     eta_r: ::smooth_mpc_control::model::CertifiedBound {
-        certified: 48.9006f64,
-        sampled: 48.8516f64,
+        certified: 49.1224f64,
+        sampled: 48.8019f64,
     },
 };
 /// Structural nonzeros of A = ∂f/∂x.

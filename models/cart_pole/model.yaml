@@ -15,10 +15,12 @@ states: [p, theta, v, omega]
 inputs: [F]
 bounds:
   state:
-    # The track is +-2 m; the pole may swing all the way round; rates the cart and pole
-    # reach when balancing and swinging up, so that the certified bounds have a box.
-    min: [-2, -pi, -5, -10]
-    max: [2, pi, 5, 10]
+    # The track is +-2 m; the pole may swing all the way round once either way (hanging,
+    # theta = pi, is inside the box: a bound there would cut every swing-up in half); rates
+    # the cart and pole reach when balancing and swinging up, so that the certified bounds
+    # have a box.
+    min: [-2, -2*pi, -5, -10]
+    max: [2, 2*pi, 5, 10]
   input:
     min: [-20]              # [N]
     max: [20]

@@ -294,8 +294,9 @@ fn fnv1a64(data: &[u8]) -> String {
 /// short of x̂ and the reference, which moved track/smooth's J to 1.41785, and when the
 /// guarantee gained its `tube` field (`"certified"` here; every number unchanged), and when
 /// the tightening stopped short of the plan OCP 2 is linearised along too, which moved
-/// reach/smooth's J to 8.40729 and track/smooth's to 1.31569; ideal and
-/// time-triggered bit-identical throughout): every summary field but the wall-clock
+/// reach/smooth's J to 8.40729 and track/smooth's to 1.31569 (ideal and time-triggered
+/// bit-identical until here), and when a cold OCP 1 always tried both of its first guesses,
+/// which moved track/ideal's J from 1.31831 to 1.31822 (the other figures below 1e-9)): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -216,24 +216,28 @@ where
         self.sigma = self.feasible_slack(0.0);
     }
 
-    /// A solve from no previous plan: from [`Self::cold_start`] and, unless that converges,
-    /// again from [`Self::stabilised_start`] with `gain`; the better of the two stays (a
-    /// converged one, else the lower cost). On an unstable plant the zero-input rollout
-    /// falls away and the SQP follows it to a far worse local plan.
+    /// A solve from no previous plan: from [`Self::cold_start`] and again from
+    /// [`Self::stabilised_start`] with `gain`; the better of the two stays (a converged one
+    /// over one that is not, else the lower cost). On an unstable plant the zero-input
+    /// rollout falls away and the SQP follows it to a far worse local plan, converged or
+    /// not (a cart-pole 0.2 rad from upright, whose pole may swing round: the zero-input
+    /// plan drops the pole and swings it back up, J 1661 against 7.87).
     pub fn solve_cold(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) -> Ocp1Report {
         self.cold_start();
         let first = self.solve();
-        if first.status == Ocp1Status::Converged {
-            return first;
-        }
         self.stabilised_start(gain);
         let second = self.solve();
         let usable =
             |r: &Ocp1Report| matches!(r.status, Ocp1Status::Converged | Ocp1Status::MaxIterations);
+        let converged = |r: &Ocp1Report| r.status == Ocp1Status::Converged;
         let better = match (usable(&first), usable(&second)) {
             (_, false) => false,
             (false, true) => true,
-            (true, true) => second.status == Ocp1Status::Converged || second.cost < first.cost,
+            (true, true) => match (converged(&first), converged(&second)) {
+                (false, true) => true,
+                (true, false) => false,
+                _ => second.cost < first.cost,
+            },
         };
         if better {
             second

@@ -373,9 +373,9 @@ fn cart_pole_follows_its_shuttle_reference() {
 
 /// The cart-pole's swing-up (`swing_up`: from hanging, 0.14 rad off the symmetric saddle,
 /// to upright over the centre in 8 s): ideal and smooth keep every bound, no solve fails,
-/// both end within 1e-2 of upright. The smooth controller's cost is 11.9 % above ideal's
-/// here (its plans are one QP each, m = 4 samples = 0.2 s ahead, on the fastest maneuver of
-/// the four robots): above issue 14's 5 %, asserted at 15 % so that a regression shows.
+/// both end within 1e-2 of upright, and smooth's cost is within 5 % of ideal's (0.25 %
+/// here; with the angle bounded at ±π, hanging sat on the bound and smooth was 11.9 %
+/// above ideal, its plans cut in half).
 #[test]
 fn cart_pole_swings_up_from_hanging() {
     let task = Task::<4, 1, 2>::named::<CartPole>("swing_up").expect("declared");
@@ -420,5 +420,5 @@ fn cart_pole_swings_up_from_hanging() {
         assert!(s.final_error <= 1e-2, "{}: {}", s.controller, s.final_error);
     }
     let ratio = runs[1].total_cost / runs[0].total_cost;
-    assert!(ratio <= 1.15, "smooth / ideal J = {ratio}");
+    assert!(ratio <= 1.05, "smooth / ideal J = {ratio}");
 }
