@@ -677,12 +677,12 @@ where
         self.plan.v.copy_from_slice(init.inputs());
         // The first plan is followed for m samples under the same disturbance: it gets the
         // tube's tightening too (from a start measured exactly, e₀ = 0). The tightened OCP 1
-        // is solved from the untightened plan and from a cold start, and the converged
-        // solve of lower cost kept: from a cold start alone the cart-pole's shuttle ends in
-        // a far worse local plan (cost 1984 with the terminal slack at 2.0, against 10.9),
-        // while from the untightened plan the torque arm's line search fails (that plan
-        // leaves the tightened bounds). When neither converges without more terminal
-        // slack, the untightened plan stays and the guarantee is void (`capped`).
+        // is solved from the untightened plan and, when that does not converge, from a cold
+        // start: from a cold start alone the cart-pole's shuttle ends in a far worse local
+        // plan (cost 1984 with the terminal slack at 2.0, against 10.9), while from the
+        // untightened plan the torque arm's line search fails (that plan leaves the
+        // tightened bounds). When neither converges without more terminal slack, the
+        // untightened plan stays and the guarantee is void (`capped`).
         if failure.is_none() {
             let slack = init.slack();
             let capped = tighten::<M, NX, NU, NPOS>(&mut init.data, &self.tube, 0.0, x, None);
@@ -690,20 +690,17 @@ where
                 r.status == crate::ocp::Ocp1Status::Converged && s <= slack + SLACK_USED
             };
             let warm = init.solve();
-            let warm_ok = good(&warm, init.slack());
-            let mut kept = None;
-            if warm_ok {
+            let mut kept = good(&warm, init.slack());
+            if !kept {
+                // The cold solves (two SQP runs) only when the warm one did not do.
+                let cold = init.solve_cold(&self.goal_gain);
+                kept = good(&cold, init.slack());
+            }
+            if kept {
                 self.plan.x.copy_from_slice(init.states());
                 self.plan.v.copy_from_slice(init.inputs());
-                kept = Some(warm.cost);
             }
-            let cold = init.solve_cold(&self.goal_gain);
-            if good(&cold, init.slack()) && kept.is_none_or(|c| cold.cost < c) {
-                self.plan.x.copy_from_slice(init.states());
-                self.plan.v.copy_from_slice(init.inputs());
-                kept = Some(cold.cost);
-            }
-            self.capped |= capped || kept.is_none();
+            self.capped |= capped || !kept;
         }
         // The tube feedback along the first plan, from OCP 1's last linearisation.
         along_plan(
