@@ -187,7 +187,7 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
 /// Kⱼ = −(R + BⱼᵀPⱼ₊₁Bⱼ)⁻¹BⱼᵀPⱼ₊₁Aⱼ, Pⱼ = Q + AⱼᵀPⱼ₊₁(Aⱼ + BⱼKⱼ). The error dynamics of a
 /// swing-up vary from hanging to upright, which one gain designed at the goal does not
 /// follow. Only where the tube's linearisation is controllable in every direction (else
-/// the one K of [`crate::tube`]'s subspace split stays: `k` is left as it is); a stage
+/// every stage gets the tube's one K, from [`crate::tube`]'s subspace split); a stage
 /// whose (R + BᵀPB) is not invertible keeps the tube's K. No allocation.
 pub fn along_plan<const NX: usize, const NU: usize>(
     tube: &TubeDesign<NX, NU>,
@@ -241,7 +241,8 @@ pub struct SolveOutcome {
 /// start x̂, the stage's reference (x_ref, u_ref) or the stage of `keep` (the shifted plan
 /// OCP 2 is linearised along: the candidate of recursive feasibility) falls outside — such
 /// a tightening makes the OCP infeasible and protects nothing (the tube no longer fits
-/// there). A pendulum starting on its angle bound (hanging at θ = π) needs the last one.
+/// there). The cart-pole's swing-up, whose plans ride the cart's speed and force bounds,
+/// has OCP 2 infeasible from its first solve without the last one.
 pub fn tighten<M, const NX: usize, const NU: usize, const NPOS: usize>(
     data: &mut Ocp2Data<NX, NU>,
     tube: &TubeDesign<NX, NU>,
