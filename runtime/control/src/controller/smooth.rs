@@ -28,10 +28,13 @@
 //! w̄ Σ Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖). The one approximation left: a prediction that
 //! crosses the dual-mode boundary is treated as staying on one side. The stage
 //! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
-//! design-time A + BK. Where the tube asks for more than [`MAX_TIGHTENING`] of a bound, or
-//! would put the start x̂ or the stage's reference outside it, the tightening is capped,
-//! OCP 2 stays feasible, and [`Smooth::tightening_capped`] says that the robust guarantee
-//! is void. That the real state stays inside the predicted set is
+//! design-time A + BK ([`tighten`]). Where the tube asks for more than [`MAX_TIGHTENING`]
+//! of a bound, or would put the start x̂, the stage's reference or the shifted plan outside
+//! it, the tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`]
+//! says that the robust guarantee is void. When no tube with the certified constants fits,
+//! the first-order tube at the goal is used ([`crate::tube::TubeKind::FirstOrder`]: a
+//! margin, no guarantee). The feedback K is per stage along each plan where the goal's
+//! linearisation is controllable in every direction ([`along_plan`]). That the real state stays inside the predicted set is
 //! measured by the simulator (containment), not assumed.
 //!
 //! **Pieces.** [`Planner`] is the OCP 2 solve (layout, Clarabel, stage data); [`Job`] is one
