@@ -288,8 +288,10 @@ pub fn aggregate(rows: &mut [CampaignRow], order: &[String], spec: CampaignSpec)
 /// The seeds of shard `i` of `n` (1-based) of a campaign of `runs` runs from `first`:
 /// contiguous, disjoint, together exactly first..first + runs.
 pub fn shard_seeds(first: u64, runs: u64, i: u64, n: u64) -> std::ops::Range<u64> {
-    let (i, n) = (i.clamp(1, n.max(1)) - 1, n.max(1));
-    first + runs * i / n..first + runs * (i + 1) / n
+    let (i, n) = (u128::from(i.clamp(1, n.max(1)) - 1), u128::from(n.max(1)));
+    // In 128 bits: runs · i cannot overflow (and the quotients are at most `runs`).
+    let at = |k: u128| first.saturating_add((u128::from(runs) * k / n) as u64);
+    at(i)..at(i + 1)
 }
 
 /// The per-sample worst error of each controller: `order` columns of max ‖p − p^T‖.

@@ -735,3 +735,141 @@ fn run_and_plant_sim_reject_bad_input() {
     assert!(!r.status.success());
     assert!(err.contains("no answer to HELLO"), "{err}");
 }
+
+/// Issue 15's CLI values that panicked, aborted, hung or silently succeeded: each is now a
+/// clean error (exit 2, a message naming the flag, no panic) and writes nothing.
+#[test]
+fn every_cli_value_out_of_range_is_a_clean_error() {
+    let big = u64::MAX.to_string();
+    let m = ["--model", "three_link_planar"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["simulate", "--controller", "smooth", "--horizon", &big],
+            "--horizon",
+        ),
+        (
+            vec!["simulate", "--controller", "smooth", "--duration", "1e9"],
+            "--duration",
+        ),
+        (
+            vec!["simulate", "--controller", "smooth", "--duration", "1e300"],
+            "--duration",
+        ),
+        (
+            vec![
+                "campaign",
+                "--task",
+                "reach",
+                "--controllers",
+                "smooth",
+                "--runs",
+                &big,
+            ],
+            "--runs",
+        ),
+        (
+            vec![
+                "campaign",
+                "--task",
+                "reach",
+                "--controllers",
+                "smooth",
+                "--runs",
+                "2",
+                "--jobs",
+                "100000",
+            ],
+            "--jobs",
+        ),
+        (
+            vec![
+                "campaign",
+                "--task",
+                "reach",
+                "--controllers",
+                "smooth",
+                "--runs",
+                "2",
+                "--seed",
+                &big,
+            ],
+            "--seed",
+        ),
+        (
+            vec![
+                "campaign",
+                "--task",
+                "reach",
+                "--controllers",
+                "smooth",
+                "--runs",
+                "3",
+                "--shard",
+                "5/5",
+            ],
+            "--shard",
+        ),
+        (
+            vec!["run", "--task", "reach", "--time-scale", "1e-30"],
+            "--time-scale",
+        ),
+        (
+            vec!["run", "--task", "reach", "--period", "NaN"],
+            "--period",
+        ),
+        (
+            vec!["run", "--task", "reach", "--samples", &big],
+            "--samples",
+        ),
+        (
+            vec!["run", "--task", "reach", "--inject-solve-delay", "1e30"],
+            "--inject-solve-delay",
+        ),
+        (
+            vec![
+                "run",
+                "--task",
+                "reach",
+                "--udp-timeout-ms",
+                "1e30",
+                "--plant",
+                "udp://127.0.0.1:9",
+            ],
+            "--udp-timeout-ms",
+        ),
+        (
+            vec!["run", "--task", "reach", "--max-misses", "0"],
+            "--max-misses",
+        ),
+    ];
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (i, (args, flag)) in cases.iter().enumerate() {
+        let out = dir.path().join(format!("case{i}"));
+        let mut full: Vec<&str> = vec![args[0]];
+        full.extend_from_slice(&m);
+        full.extend_from_slice(&args[1..]);
+        full.extend_from_slice(&["--out", out.to_str().expect("utf-8")]);
+        let o = smpc(&full);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{full:?}: {err}");
+        assert!(
+            err.contains("error") && err.contains(flag),
+            "{full:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{full:?}: {err}");
+        assert!(!out.exists(), "{full:?} wrote {}", out.display());
+    }
+    // plant-sim's --idle (it has no --out).
+    let o = smpc(&[
+        "plant-sim",
+        "--model",
+        "three_link_planar",
+        "--listen",
+        "127.0.0.1:0",
+        "--idle",
+        "1e30",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--idle") && !err.contains("panicked"), "{err}");
+}

@@ -6,6 +6,30 @@ use smooth_mpc_runtime::controller::smooth::Linearise;
 use smooth_mpc_runtime::plant::Disturbance;
 use smooth_mpc_runtime::sim::Faults;
 
+/// Largest `--horizon` (stages of one OCP).
+pub const MAX_HORIZON: usize = 10_000;
+/// Largest number of samples of one run (`--duration` / δ, `--samples`).
+pub const MAX_SAMPLES: usize = 1_000_000;
+/// Largest `--runs` of a campaign (per controller).
+pub const MAX_RUNS: u64 = 1_000_000;
+/// Largest `--jobs` of a campaign.
+pub const MAX_JOBS: usize = 512;
+/// Largest wall-clock period, timeout or idle time the CLI accepts \[s\].
+pub const MAX_WAIT_S: f64 = 3600.0;
+
+/// `value` seconds as a [`std::time::Duration`], or an error naming `flag` when it is not a
+/// finite number in (0, [`MAX_WAIT_S`]].
+///
+/// # Errors
+/// When `value` is out of that range.
+pub fn wait_duration(flag: &str, value: f64) -> Result<std::time::Duration> {
+    if !(value.is_finite() && value > 0.0 && value <= MAX_WAIT_S) {
+        bail!("{flag} {value}: expected a positive number of seconds up to {MAX_WAIT_S}");
+    }
+    std::time::Duration::try_from_secs_f64(value)
+        .map_err(|e| anyhow::anyhow!("{flag} {value}: {e}"))
+}
+
 /// `--target x,y[,z]`: finite comma-separated numbers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Target(pub Vec<f64>);

@@ -40,10 +40,29 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     use rayon::prelude::*;
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
     let faults = a.c.faults.faults()?;
-    if a.runs == 0 {
-        bail!("--runs must be at least 1");
+    if a.runs == 0 || a.runs > super::args::MAX_RUNS {
+        bail!(
+            "--runs {} must be between 1 and {}",
+            a.runs,
+            super::args::MAX_RUNS
+        );
     }
     let shard = a.shard.unwrap_or(Shard { index: 1, count: 1 });
+    if shard.count > a.runs {
+        bail!(
+            "--shard {}/{} with --runs {}: more shards than runs, so some would hold none",
+            shard.index,
+            shard.count,
+            a.runs
+        );
+    }
+    if a.c.d.seed.checked_add(a.runs - 1).is_none() {
+        bail!(
+            "--seed {} with --runs {}: the last seed would overflow a 64-bit integer",
+            a.c.d.seed,
+            a.runs
+        );
+    }
     let mut controllers: Vec<ControllerArg> = Vec::new();
     for c in &a.controllers {
         if !controllers.contains(c) {
@@ -66,6 +85,9 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     let threads = a
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads > super::args::MAX_JOBS {
+        bail!("--jobs {threads}: at most {}", super::args::MAX_JOBS);
+    }
     if threads == 0 {
         bail!("--jobs must be at least 1");
     }

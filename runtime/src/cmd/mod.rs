@@ -106,6 +106,13 @@ pub fn prepare<
     let mut smooth = SmoothSettings::for_model::<M, NX, NU, NPOS>();
     smooth.m = c.delay_steps;
     smooth.horizon = c.horizon.unwrap_or(M::N_HORIZON);
+    if smooth.horizon > args::MAX_HORIZON {
+        bail!(
+            "--horizon {}: at most {} stages",
+            smooth.horizon,
+            args::MAX_HORIZON
+        );
+    }
     // The tube is designed for the model's declared bound; a plant disturbed beyond it
     // voids the guarantee (the run says so).
     smooth.linearise = c.linearise.into();
@@ -134,6 +141,14 @@ pub fn prepare<
     let duration = c.duration.unwrap_or(task.default_duration());
     if !duration.is_finite() || duration <= 0.0 {
         bail!("--duration {duration} must be a positive number of seconds");
+    }
+    if duration / M::SAMPLE_PERIOD > args::MAX_SAMPLES as f64 {
+        bail!(
+            "--duration {duration}: {:.3e} samples of {} s, more than the {} one run may have",
+            duration / M::SAMPLE_PERIOD,
+            M::SAMPLE_PERIOD,
+            args::MAX_SAMPLES
+        );
     }
     Ok(Prepared {
         task,

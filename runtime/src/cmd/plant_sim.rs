@@ -33,8 +33,12 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
         bail!("--loss {} must be a probability in [0, 1)", a.loss);
     }
     let plant = a.d.plant::<M, NX, NU, NPOS>()?;
-    if !a.idle.is_finite() || a.idle <= 0.0 {
-        bail!("--idle {} must be a positive number of seconds", a.idle);
+    if !a.idle.is_finite() || a.idle <= 0.0 || a.idle > super::args::MAX_WAIT_S {
+        bail!(
+            "--idle {} must be a positive number of seconds up to {}",
+            a.idle,
+            super::args::MAX_WAIT_S
+        );
     }
     let socket = std::net::UdpSocket::bind(&a.listen)
         .with_context(|| format!("--listen {}: cannot bind", a.listen))?;
@@ -44,7 +48,7 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
         plant,
         loss: a.loss,
         loss_seed: a.d.seed ^ 0x5eed,
-        idle: std::time::Duration::from_secs_f64(a.idle),
+        idle: super::args::wait_duration("--idle", a.idle)?,
     };
     let stats = smooth_mpc_runtime::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
     println!(

@@ -61,7 +61,7 @@ fn run<
         );
     }
     if let Some(period) = a.period
-        && (period - M::SAMPLE_PERIOD).abs() > 1e-12
+        && !(period.is_finite() && (period - M::SAMPLE_PERIOD).abs() <= 1e-12)
     {
         bail!(
             "--period {period}: model `{}` is generated for delta = {} s (change `sample_period` in its model.yaml and run `cargo xtask codegen {}`); use --time-scale to run faster than real time",
@@ -74,6 +74,13 @@ fn run<
         bail!("--time-scale {} must be a positive number", a.time_scale);
     }
     let wall = M::SAMPLE_PERIOD / a.time_scale;
+    if wall > super::args::MAX_WAIT_S {
+        bail!(
+            "--time-scale {} asks for a {wall:e} s period; at most {} s",
+            a.time_scale,
+            super::args::MAX_WAIT_S
+        );
+    }
     if wall < 1e-5 {
         bail!(
             "--time-scale {} asks for a {wall:e} s period; the loop needs at least 10 µs",
@@ -82,13 +89,20 @@ fn run<
     }
     let samples = match a.samples {
         Some(0) => bail!("--samples must be at least 1"),
+        Some(n) if n > super::args::MAX_SAMPLES => {
+            bail!("--samples {n}: at most {}", super::args::MAX_SAMPLES)
+        }
         Some(n) => n,
         None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
     };
     let solve_delay = match a.inject_solve_delay {
         None => None,
-        Some(ms) if ms.is_finite() && ms >= 0.0 && a.inject_every > 0 => Some(SolveDelay {
-            delay: std::time::Duration::from_secs_f64(ms * 1e-3),
+        Some(0.0) if a.inject_every > 0 => Some(SolveDelay {
+            delay: std::time::Duration::ZERO,
+            every: a.inject_every,
+        }),
+        Some(ms) if ms.is_finite() && ms > 0.0 && a.inject_every > 0 => Some(SolveDelay {
+            delay: super::args::wait_duration("--inject-solve-delay (s)", ms * 1e-3)?,
             every: a.inject_every,
         }),
         Some(ms) => bail!(
@@ -112,11 +126,8 @@ fn run<
         }
         PlantAddr::Udp(addr) => {
             let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
-            if !timeout.is_finite() || timeout <= 0.0 {
-                bail!("--udp-timeout-ms must be a positive number");
-            }
-            let mut plant =
-                UdpPlant::<NX, NU>::connect(addr, std::time::Duration::from_secs_f64(timeout))?;
+            let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
+            let mut plant = UdpPlant::<NX, NU>::connect(addr, timeout)?;
             let out = scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings);
             plant.close();
             out?
