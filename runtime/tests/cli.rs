@@ -38,6 +38,11 @@ fn models_lists_every_model_with_its_dims() {
         out.contains("task shuttle (reference t,p,theta with 5 rows, 9 s)"),
         "{out}"
     );
+    // … and a task's own start state.
+    assert!(
+        out.contains("task swing_up (goal p=0,theta=0, from theta=3, 8 s)"),
+        "{out}"
+    );
 }
 
 /// `smpc check` designs the tube where the controller does (the first task's goal), names

@@ -32,8 +32,14 @@ pub fn main() {
                 let g: Vec<String> = t.goal.iter().map(|(n, v)| format!("{n}={v}")).collect();
                 format!("goal {}", g.join(","))
             };
+            let from = if t.start.is_empty() {
+                String::new()
+            } else {
+                let s: Vec<String> = t.start.iter().map(|(n, v)| format!("{n}={v}")).collect();
+                format!(", from {}", s.join(","))
+            };
             println!(
-                "{:<20} task {} ({what}, {} s): {}",
+                "{:<20} task {} ({what}{from}, {} s): {}",
                 "", t.name, t.duration, t.description
             );
         }
