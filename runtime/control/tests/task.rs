@@ -161,3 +161,42 @@ fn bad_reference_tables_name_the_first_bad_line() {
         "reference line 2: the table has a header but no rows"
     );
 }
+
+#[test]
+fn a_start_state_is_checked_and_keeps_the_kinematics() {
+    let t =
+        Task::<5, 3, 2>::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
+    // The joints named move, the endpoint states follow FK.
+    let s = t
+        .clone()
+        .with_start_checked::<Arm>(&[("theta1", 2.0)])
+        .expect("inside the box");
+    let x = s.initial_state();
+    assert_eq!(x[2], 2.0);
+    let p = Arm::endpoint(&x);
+    assert!((x[0] - p[0]).abs() < 1e-12 && (x[1] - p[1]).abs() < 1e-12);
+    assert_ne!(x, t.initial_state());
+    for (values, says) in [
+        (vec![("theta9", 1.0)], "has no state `theta9`"),
+        (
+            vec![("theta1", 2.0), ("theta1", 2.1)],
+            "`theta1` is named twice",
+        ),
+        (
+            vec![("theta1", 10.0)],
+            "theta1 = 10 lies outside its bounds",
+        ),
+        (vec![("theta1", f64::NAN)], "lies outside its bounds"),
+        (vec![("px", 1.0)], "`px` is an endpoint state"),
+    ] {
+        let e = t
+            .clone()
+            .with_start_checked::<Arm>(&values)
+            .expect_err("refused");
+        assert!(matches!(e, TaskError::BadStart(_)), "{e}");
+        assert!(
+            e.to_string().starts_with("start: ") && e.to_string().contains(says),
+            "{e}"
+        );
+    }
+}
