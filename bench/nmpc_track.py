@@ -27,22 +27,15 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ocp1_casadi import rk4  # noqa: E402
+
 
 def load_model(path):
     spec = importlib.util.spec_from_file_location("model", path)
     model = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(model)
     return model
-
-
-def rk4(f, x, u, h, steps):
-    for _ in range(steps):
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * h * k1, u)
-        k3 = f(x + 0.5 * h * k2, u)
-        k4 = f(x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 def build(req, f, formulation):

@@ -13,6 +13,17 @@ import types
 import casadi as ca
 
 
+def rk4(f, x, u, h, steps):
+    """`steps` RK4 steps of length h of x' = f(x, u), the input held (CasADi or numbers)."""
+    for _ in range(steps):
+        k1 = f(x, u)
+        k2 = f(x + 0.5 * h * k1, u)
+        k3 = f(x + 0.5 * h * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
 def build(req, ipopt_options=None):
     """Returns (solve, unpack): solve() runs IPOPT from the zero-input rollout and returns
     the raw result and the solver's stats; unpack(result) gives (cost, X, U, sigma)."""
@@ -26,13 +37,7 @@ def build(req, ipopt_options=None):
     h = req["dt"] / req["substeps"]
 
     def step(x, u):
-        for _ in range(req["substeps"]):
-            k1 = f(x, u)
-            k2 = f(x + 0.5 * h * k1, u)
-            k3 = f(x + 0.5 * h * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+        return rk4(f, x, u, h, req["substeps"])
 
     X = ca.SX.sym("X", nx, n + 1)
     U = ca.SX.sym("U", nu, n)
