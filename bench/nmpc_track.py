@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ocp1_casadi import rk4  # noqa: E402
+from ocp1_casadi import rk4, variable_bounds  # noqa: E402
 
 
 def load_model(path):
@@ -68,20 +68,9 @@ def build(req, f, formulation):
     else:
         cost += ca.mtimes([e.T, Q, e])
     w = ca.vertcat(ca.vec(X), ca.vec(U), sig)
-    bounded = req.get("state_bounds", list(range(nx)))
     inf = float("inf")
-    lbx, ubx = [], []
-    for k in range(n + 1):
-        for i in range(nx):
-            if i in bounded:
-                lbx.append(req["x_min"][k][i])
-                ubx.append(req["x_max"][k][i])
-            else:
-                lbx.append(-inf)
-                ubx.append(inf)
-    for k in range(n):
-        lbx += list(req["u_min"][k])
-        ubx += list(req["u_max"][k])
+    # x_0 is an equality constraint here (a parameter), not a bound.
+    lbx, ubx = variable_bounds(req, fix_x0=False)
     lbx.append(0.0)
     ubx.append(inf if formulation == "terminal set" else 0.0)
     nlp = {"x": w, "f": cost, "g": ca.vertcat(*g), "p": ca.vertcat(x0, ca.vec(ref))}

@@ -24,6 +24,29 @@ def rk4(f, x, u, h, steps):
     return x
 
 
+def variable_bounds(req, fix_x0):
+    """Bounds of the stacked (X, U) of the multiple-shooting NLP: the bounded states'
+    boxes per stage (x_0 fixed to req["x0"] when `fix_x0`), every input's box."""
+    nx, n = len(req["x0"]), req["N"]
+    bounded = req.get("state_bounds", list(range(nx)))
+    inf = float("inf")
+    lbx, ubx = [], []
+    for k in range(n + 1):
+        for i in range(nx):
+            if fix_x0 and k == 0:
+                lo = hi = req["x0"][i]
+            elif i in bounded:
+                lo, hi = req["x_min"][k][i], req["x_max"][k][i]
+            else:
+                lo, hi = -inf, inf
+            lbx.append(lo)
+            ubx.append(hi)
+    for k in range(n):
+        lbx += list(req["u_min"][k])
+        ubx += list(req["u_max"][k])
+    return lbx, ubx
+
+
 def build(req, ipopt_options=None):
     """Returns (solve, unpack): solve() runs IPOPT from the zero-input rollout and returns
     the raw result and the solver's stats; unpack(result) gives (cost, X, U, sigma)."""
@@ -55,22 +78,8 @@ def build(req, ipopt_options=None):
     le = ca.mtimes(L, X[:, n] - ref[n])
     g.append(ca.dot(le, le) - (req["eps"] + sig) ** 2)
     w = ca.vertcat(ca.vec(X), ca.vec(U), sig)
-    bounded = req.get("state_bounds", list(range(nx)))
     inf = float("inf")
-    lbx, ubx = [], []
-    for k in range(n + 1):
-        for i in range(nx):
-            if k == 0:
-                lo = hi = req["x0"][i]
-            elif i in bounded:
-                lo, hi = req["x_min"][k][i], req["x_max"][k][i]
-            else:
-                lo, hi = -inf, inf
-            lbx.append(lo)
-            ubx.append(hi)
-    for k in range(n):
-        lbx += list(req["u_min"][k])
-        ubx += list(req["u_max"][k])
+    lbx, ubx = variable_bounds(req, fix_x0=True)
     lbx.append(0.0)
     ubx.append(inf)
     lbg = [0.0] * (nx * n) + [-inf]

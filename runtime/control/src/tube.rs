@@ -386,8 +386,8 @@ impl StepBounds {
 
     /// The linearisation of `M` at (x, u): l1 = ‖A‖₂, l2 = ‖B‖₂ with A = ∂f/∂x, B = ∂f/∂u
     /// there, η_R = 0, and w̄ / η₁ = ∫₀^δ ‖e^{As}‖ ds, bounded above by
-    /// Σᵢ h ‖e^{A i h}‖ e^{‖A‖ h} over [`DISTURBANCE_QUADRATURE`] sub-intervals (exact for
-    /// the linearised error ė = A e + d, ‖d‖ ≤ η₁, whatever d does inside the sample).
+    /// Σᵢ h ‖e^{A i h}‖ e^{‖A‖ h} over [`DISTURBANCE_QUADRATURE`] sub-intervals (a sound
+    /// bound for the linearised error ė = A e + d, ‖d‖ ≤ η₁, whatever d does in the sample).
     pub fn first_order<
         M: DynamicsModel<NX, NU, NPOS>,
         const NX: usize,
