@@ -88,6 +88,16 @@ impl Case {
         1 + text[..at].matches('\n').count()
     }
 
+    /// Appends `text` to the model's model.yaml; returns its line count before.
+    fn append_yaml(&self, text: &str) -> usize {
+        let p = self.models.join(MODEL).join("model.yaml");
+        let mut yaml = fs::read_to_string(&p).expect("readable");
+        let base = yaml.lines().count();
+        yaml.push_str(text);
+        fs::write(&p, yaml).expect("writable");
+        base
+    }
+
     /// Runs codegen for `name`; asserts failure, no change under `out`, and returns stderr.
     fn fails(&self, name: &str) -> String {
         let before = snapshot(&self.out);
@@ -371,11 +381,7 @@ fn model_names_that_cannot_be_modules() {
 fn tasks_that_name_no_state_or_both_kinds() {
     let c = case();
     let text = "\ntasks:\n  lift:\n    goal: {theta9: 1}\n    duration: 2\n  both:\n    goal: {px: 1}\n    target: [1, 2]\n    duration: 2\n  track:\n    target: [1, 2]\n    duration: 2\n";
-    let p = c.models.join(MODEL).join("model.yaml");
-    let mut yaml = fs::read_to_string(&p).expect("readable");
-    let base = yaml.lines().count();
-    yaml.push_str(text);
-    fs::write(&p, yaml).expect("writable");
+    let base = c.append_yaml(text);
     let e = c.fails(MODEL);
     assert_has(
         &e,
@@ -396,11 +402,7 @@ fn reference_tasks_with_a_missing_file_or_a_bad_header() {
     fs::write(dir.join("twice.csv"), "t,px,px\n0,0,0\n").expect("writable");
     fs::write(dir.join("no_t.csv"), "time,px\n0,0\n").expect("writable");
     let text = "\ntasks:\n  gone:\n    reference: missing.csv\n    duration: 2\n  typo:\n    reference: typo.csv\n    duration: 2\n  twice:\n    reference: twice.csv\n    duration: 2\n  no_t:\n    reference: no_t.csv\n    duration: 2\n";
-    let p = dir.join("model.yaml");
-    let mut yaml = fs::read_to_string(&p).expect("readable");
-    let base = yaml.lines().count();
-    yaml.push_str(text);
-    fs::write(&p, yaml).expect("writable");
+    let base = c.append_yaml(text);
     let e = c.fails(MODEL);
     assert_has(
         &e,
