@@ -48,6 +48,32 @@ where
     ]
 }
 
+/// One smooth run of `task` from the model's initial state with the plant disturbed by
+/// `d` at the model's declared η (seed `seed`): its summary and the design's r_m.
+fn disturbed<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    task: &Task<NX, NU, NPOS>,
+    d: Disturbance,
+    seed: u64,
+) -> (Summary, f64)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(
+        task.clone(),
+        SmoothSettings::for_model::<M, NX, NU, NPOS>(),
+    )
+    .expect("smooth");
+    let r_m = c.tube().r_m;
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(
+        SVector::from(M::INITIAL_STATE),
+        PlantSettings::for_model::<M, NX, NU, NPOS>(d, M::DISTURBANCE_BOUND, seed),
+    );
+    let s = simulate(&mut c, &mut plant, task, task.default_duration(), seed)
+        .expect("finite")
+        .summary;
+    (s, r_m)
+}
+
 /// The summary of `c` on `task` for `seconds` from the model's initial state.
 fn run<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
     c: &mut C,
@@ -196,23 +222,8 @@ fn predicted_sets_contain_the_state_under_the_worst_case_disturbance() {
         let task = Task::<NX, NU, NPOS>::named::<M>(task).expect("declared");
         let (mut ratio, mut radius) = (0.0f64, 0.0f64);
         for seed in 0..10 {
-            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(
-                task.clone(),
-                SmoothSettings::for_model::<M, NX, NU, NPOS>(),
-            )
-            .expect("smooth");
-            radius = radius.max(c.tube().r_m);
-            let mut plant = Plant::<M, NX, NU, NPOS>::new(
-                SVector::from(M::INITIAL_STATE),
-                PlantSettings::for_model::<M, NX, NU, NPOS>(
-                    Disturbance::WorstCase,
-                    M::DISTURBANCE_BOUND,
-                    seed,
-                ),
-            );
-            let s = simulate(&mut c, &mut plant, &task, task.default_duration(), seed)
-                .expect("finite")
-                .summary;
+            let (s, r_m) = disturbed::<M, NX, NU, NPOS>(&task, Disturbance::WorstCase, seed);
+            radius = radius.max(r_m);
             assert_eq!(s.containment, 1.0, "{} seed {seed}", M::NAME);
             assert!(s.predictions > 0);
             ratio = ratio.max(s.worst_deviation_ratio);
@@ -298,23 +309,8 @@ fn smooth_keeps_every_bound_under_the_declared_uniform_disturbance() {
         let task = Task::<NX, NU, NPOS>::named::<M>(task).expect("declared");
         let (mut worst, mut ratio, mut r_m) = (0.0f64, 0.0f64, 0.0f64);
         for seed in 0..50 {
-            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(
-                task.clone(),
-                SmoothSettings::for_model::<M, NX, NU, NPOS>(),
-            )
-            .expect("smooth");
-            r_m = c.tube().r_m;
-            let mut plant = Plant::<M, NX, NU, NPOS>::new(
-                SVector::from(M::INITIAL_STATE),
-                PlantSettings::for_model::<M, NX, NU, NPOS>(
-                    Disturbance::Uniform,
-                    M::DISTURBANCE_BOUND,
-                    seed,
-                ),
-            );
-            let s = simulate(&mut c, &mut plant, &task, task.default_duration(), seed)
-                .expect("finite")
-                .summary;
+            let (s, radius) = disturbed::<M, NX, NU, NPOS>(&task, Disturbance::Uniform, seed);
+            r_m = radius;
             assert_eq!(s.fallbacks, 0, "{} seed {seed}: {:?}", M::NAME, s.failures);
             assert_eq!(s.containment, 1.0, "{} seed {seed}", M::NAME);
             worst = worst.max(s.max_state_violation).max(s.max_input_violation);
