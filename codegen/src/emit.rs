@@ -268,6 +268,7 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
     let sw = weights(&s.state_weights);
     let iw = weights(&s.input_weights);
     let x0 = floats(&o.initial_state);
+    let safe = floats(&s.safe_input);
     let inactive = o.inactive_state_bounds.iter();
     let tasks = s.tasks.iter().map(|t| {
         let (tn, td, dur) = (&t.name, &t.description, float(t.duration));
@@ -344,6 +345,8 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
         pub const POSITION_STATES: Option<[usize; NPOS]> = #pos;
         /// Initial state (endpoint states computed from `endpoint(x0)`).
         pub const INITIAL_STATE: [f64; NX] = #x0;
+        /// The input a fail-safe applies (`safe_input` of model.yaml; zero by default).
+        pub const SAFE_INPUT: [f64; NU] = #safe;
         /// States whose bounds are proven inactive (an endpoint state whose forward
         /// kinematics, enclosed by interval arithmetic over the box, stays inside them); the
         /// OCPs leave out only these rows.
@@ -540,6 +543,7 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             const DISTURBANCE_BOUND: f64 = DISTURBANCE_BOUND;
             const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
             const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
+            const SAFE_INPUT: [f64; NU] = SAFE_INPUT;
             const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
             const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
             const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;

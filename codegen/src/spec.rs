@@ -153,6 +153,8 @@ struct RawModel {
     endpoint: Option<RawEndpoint>,
     initial_state: SVec<Scalar>,
     #[serde(default)]
+    safe_input: Option<SVec<Scalar>>,
+    #[serde(default)]
     tasks: BTreeMap<String, Spanned<RawTask>>,
 }
 
@@ -234,6 +236,10 @@ pub struct ModelSpec {
     pub position_states: Vec<usize>,
     /// Initial state; `None` entries are endpoint states filled in from `endpoint(x0)`.
     pub initial_state: Vec<Option<f64>>,
+    /// The input a fail-safe applies when the controller cannot be trusted (the link is lost,
+    /// the solver keeps missing): `safe_input` of model.yaml, zero by default (zero velocity
+    /// for a velocity-driven robot), inside the input box.
+    pub safe_input: Vec<f64>,
     /// The model's named tasks, sorted by name.
     pub tasks: Vec<TaskSpec>,
 }
@@ -395,6 +401,46 @@ impl Ctx<'_> {
             }
         }
         ok.then_some(out)
+    }
+
+    /// `safe_input`: one value per input inside the input box; absent, zero (which must then
+    /// lie in the box: a model whose inputs cannot be zero declares its own).
+    fn safe_input(
+        &mut self,
+        raw: Option<&SVec<Scalar>>,
+        inputs_at: &SVec<String>,
+        inputs: &[String],
+        bounds: Option<(&[f64], &[f64])>,
+        vars: &BTreeMap<String, f64>,
+    ) -> Vec<f64> {
+        let values = match raw {
+            Some(v) => match self.vector(v, "safe_input", inputs, "input", vars) {
+                Some(u) => u,
+                None => return vec![0.0; inputs.len()],
+            },
+            None => vec![0.0; inputs.len()],
+        };
+        if let Some((lo, hi)) = bounds {
+            for (i, u) in values.iter().enumerate() {
+                if lo.len() == values.len() && !(lo[i]..=hi[i]).contains(u) {
+                    let what = format!(
+                        "{u} for `{}` lies outside its bounds [{}, {}]",
+                        inputs[i], lo[i], hi[i]
+                    );
+                    match raw {
+                        Some(v) => self.err(&v.value[i], format!("safe_input[{i}]"), what),
+                        None => self.err(
+                            inputs_at,
+                            "safe_input",
+                            format!(
+                                "absent, so zero, but {what}: declare the input that is safe for this robot"
+                            ),
+                        ),
+                    }
+                }
+            }
+        }
+        values
     }
 
     fn tasks(
@@ -922,6 +968,14 @@ pub fn parse_in(
         }
     }
 
+    let safe_input = cx.safe_input(
+        raw.safe_input.as_ref(),
+        &raw.inputs,
+        &inputs,
+        input_min.as_deref().zip(input_max.as_deref()),
+        &vars,
+    );
+
     let tasks = cx.tasks(&raw.tasks, &states, &vars);
 
     if !cx.diags.is_empty() {
@@ -956,6 +1010,7 @@ pub fn parse_in(
         disturbance_bound,
         position_states,
         initial_state,
+        safe_input,
         tasks,
     })
 }

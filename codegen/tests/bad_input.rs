@@ -415,3 +415,35 @@ fn reference_tasks_with_a_missing_file_or_a_bad_header() {
         ],
     );
 }
+
+#[test]
+fn safe_input_outside_the_input_box_declared_or_by_default() {
+    let c = case();
+    let base = c.append_yaml("safe_input: [0, 0.5, 0]\n");
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}", base + 1),
+            "field `safe_input[1]`",
+            "0.5 for `omega2` lies outside its bounds",
+        ],
+    );
+    // Without `safe_input` zero is the safe input, and must then be inside the box.
+    let c = case();
+    c.edit(
+        "model.yaml",
+        "min: [-pi/16, -pi/16, -pi/16]",
+        "min: [0.1, -pi/16, -pi/16]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "field `safe_input`",
+            "absent, so zero",
+            "0 for `omega1` lies outside its bounds [0.1",
+            "declare the input that is safe",
+        ],
+    );
+}

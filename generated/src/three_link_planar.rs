@@ -88,6 +88,8 @@ pub const INITIAL_STATE: [f64; NX] = [
     2.0344439357957027f64,
     0.3217505543966422f64,
 ];
+/// The input a fail-safe applies (`safe_input` of model.yaml; zero by default).
+pub const SAFE_INPUT: [f64; NU] = [0f64, 0f64, 0f64];
 /// States whose bounds are proven inactive (an endpoint state whose forward
 /// kinematics, enclosed by interval arithmetic over the box, stays inside them); the
 /// OCPs leave out only these rows.
@@ -437,6 +439,7 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const DISTURBANCE_BOUND: f64 = DISTURBANCE_BOUND;
     const POSITION_STATES: Option<[usize; NPOS]> = POSITION_STATES;
     const INITIAL_STATE: [f64; NX] = INITIAL_STATE;
+    const SAFE_INPUT: [f64; NU] = SAFE_INPUT;
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;

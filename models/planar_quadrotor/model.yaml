@@ -25,6 +25,7 @@ weights:
   input: [0.01, 0.01]
 disturbance_bound: 0.02     # [m/s^2, rad/s^2 and velocity units]
 initial_state: [0, 1, 0, 0, 0, 0]
+safe_input: [mass*g/2, mass*g/2]   # hover: zero thrust is outside the box and drops it
 tasks:
   fly_to:
     description: fly to (1, 2) and hover there

@@ -28,6 +28,8 @@ weights:
   input: [0.01, 0.01]
 disturbance_bound: 0.05     # [rad/s^2 and rad/s]
 initial_state: [-pi/4, 0.5, 0, 0]
+# safe_input: zero torque (the default): a real arm's fail-safe is its brakes, which this
+# model does not have; the controller's safe mode and plant-sim's watchdog apply it.
 tasks:
   hold_tip:
     description: put the tip at (0.6, 0.3) and hold it there against gravity

@@ -150,6 +150,10 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     const POSITION_STATES: Option<[usize; NPOS]>;
     /// Initial state.
     const INITIAL_STATE: [f64; NX];
+    /// The input a fail-safe applies when the controller cannot be trusted (link lost,
+    /// measurements refused, solver missing): `safe_input` of model.yaml, inside the input
+    /// box; zero unless declared (zero velocity for a velocity-driven robot).
+    const SAFE_INPUT: [f64; NU] = [0.0; NU];
     /// Certified l1, l2, η_R.
     const BOUNDS: ModelBounds;
     /// States whose bounds are proven inactive over the box (the OCPs leave out only these
