@@ -39,8 +39,8 @@ fn sim_plant(seed: u64) -> SimPlant<Arm, 5, 3, 2> {
 fn settings(delay: Option<SolveDelay>) -> SchedulerSettings {
     SchedulerSettings {
         time_scale: 10.0,
-        max_misses: 3,
         solve_delay: delay,
+        ..SchedulerSettings::default()
     }
 }
 
@@ -211,10 +211,14 @@ fn udp_plant_with_five_percent_loss_completes_and_counts_the_losses() {
         loss: 0.05,
         loss_seed: 11,
         idle: Duration::from_secs(5),
+        watchdog: Duration::from_millis(100),
+        start: None,
+        key: None,
     };
     let server = std::thread::spawn(move || serve::<Arm, 5, 3, 2>(&socket, &serve_settings));
     // A 20 ms loop and a 15 ms timeout: loopback answers in microseconds.
-    let mut udp = UdpPlant::<5, 3>::connect(addr, Duration::from_millis(15)).expect("connect");
+    let mut udp =
+        UdpPlant::<5, 3>::connect(addr, Duration::from_millis(15), None).expect("connect");
     let samples = 200;
     let udp_settings = SchedulerSettings {
         time_scale: 5.0,

@@ -50,6 +50,11 @@ pub struct SolveTimes {
 /// `summary.json` of a run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
+    /// `ok`, or `error` for a run that ended early with an error: its figures cover the
+    /// samples it recorded.
+    pub status: String,
+    /// The error that ended the run (`null` when `status` is `ok`).
+    pub error: Option<String>,
     /// Model.
     pub model: String,
     /// Task.
@@ -297,6 +302,8 @@ where
         let n = rows.len().max(1) as f64;
         let (predictions, contained, worst) = self.containment;
         let summary = Summary {
+            status: "ok".to_owned(),
+            error: None,
             model: M::NAME.to_owned(),
             task: task.name().to_owned(),
             controller: controller.to_owned(),
@@ -384,6 +391,33 @@ pub struct RealtimeStats {
     pub plant_losses: usize,
     /// Samples whose wall start was later than scheduled by more than a period.
     pub overruns: usize,
+    /// Measured states refused (not finite, or outside the state box by more than the
+    /// tolerance): the model's prediction was used, as for a lost one.
+    pub bad_states: usize,
+    /// Samples in safe mode because `max_lost` states in a row were lost or refused (the
+    /// model's safe input).
+    pub link_safe_samples: usize,
+    /// Inputs clamped to the input box before they were sent.
+    pub inputs_clamped: usize,
+    /// Inputs not finite, replaced by the safe input before they were sent.
+    pub inputs_refused: usize,
+    /// What the link counted (UDP; zeros for the simulator).
+    pub link: LinkStats,
+}
+
+/// What a plant link counted on the controller's side (in `summary.json` under
+/// `realtime.link`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct LinkStats {
+    /// States that did not arrive within the timeout.
+    pub lost: usize,
+    /// States that came after their sample had been given up.
+    pub late: usize,
+    /// States of a sample already taken again (duplicates, replays): dropped.
+    pub duplicates: usize,
+    /// Datagrams dropped unread: not a packet, not made with the key, not of this session,
+    /// or of a sample not asked for.
+    pub refused: usize,
 }
 
 /// Faults injected into a simulated run, each off by default.

@@ -14,8 +14,18 @@
 //! [`SchedulerSettings::max_misses`] consecutive misses the loop enters **safe mode**:
 //! level 1, tube feedback to hold the plan state where safe mode began,
 //! u = sat(K(x − x_hold)); level 2, from 2 × `max_misses` consecutive misses or when the
-//! plan is used up, zero input (zero joint velocity for the velocity-driven arms). A fresh
-//! plan ends safe mode. Nothing in the loop panics: plant errors end the run with an error.
+//! plan is used up, the model's safe input (`safe_input` of model.yaml; zero joint velocity
+//! for the velocity-driven arms). A fresh plan ends safe mode.
+//!
+//! **The link.** A measured state that is not finite or lies outside the state box by more
+//! than [`SchedulerSettings::state_tolerance`] of the box's width is refused (counted in
+//! `bad_states`) and, like a lost one, replaced by the model's prediction. After
+//! [`SchedulerSettings::max_lost`] lost or refused states in a row the loop applies the safe
+//! input (counted in `link_safe_samples`) until a good state comes; after
+//! [`SchedulerSettings::max_silence`] in a row it stops with [`PlantIoError::Silent`]. Every
+//! input is checked before it is sent: clamped to the box, the safe input in place of a
+//! non-finite one (both counted). Nothing in the loop panics: plant errors end the run with
+//! an error ([`Aborted`], which carries what the run recorded).
 
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::time::{Duration, Instant};
@@ -50,6 +60,32 @@ pub enum PlantIoError {
     /// The peer answered with something else than the protocol allows.
     #[error("plant protocol: {0}")]
     Protocol(String),
+    /// No valid state for `samples` samples in a row: the plant is gone.
+    #[error(
+        "no valid state from the plant for {samples} samples in a row (samples {since}..={k}): the link is lost; the safe input was applied from sample {safe_from}"
+    )]
+    Silent {
+        /// Consecutive lost or refused states.
+        samples: usize,
+        /// The first of them.
+        since: usize,
+        /// The last.
+        k: usize,
+        /// Where the safe input began.
+        safe_from: usize,
+    },
+}
+
+/// A real-time run that ended with an error, with what it recorded up to then.
+#[derive(Debug, thiserror::Error)]
+#[error("{error}")]
+pub struct Aborted<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// What ended it.
+    pub error: PlantIoError,
+    /// The samples recorded, its summary with `status` `error` and the message.
+    pub run: Box<Run<NX, NU, NPOS>>,
+    /// Their timing.
+    pub timing: Timing,
 }
 
 /// A plant the real-time loop drives: the simulator stepped in real time, a UDP peer, or a
@@ -65,11 +101,13 @@ pub trait RtPlant<const NX: usize, const NU: usize> {
     /// # Errors
     /// [`PlantIoError`] when the plant cannot take it.
     fn apply(&mut self, k: usize, u: &SVector<f64, NU>) -> Result<(), PlantIoError>;
-    /// Packets (or reads) lost so far, as the plant counts them.
-    fn losses(&self) -> usize {
-        0
+    /// What the link counted so far (lost, late, duplicate and refused states).
+    fn link(&self) -> LinkStats {
+        LinkStats::default()
     }
 }
+
+pub use crate::record::LinkStats;
 
 /// The simulator of [`crate::plant`] as a real-time plant: each `apply` integrates one
 /// sample period of model time.
@@ -108,6 +146,14 @@ pub struct SchedulerSettings {
     pub time_scale: f64,
     /// Consecutive misses that enter safe mode.
     pub max_misses: usize,
+    /// Consecutive lost or refused states that apply the safe input.
+    pub max_lost: usize,
+    /// Consecutive lost or refused states that end the run with [`PlantIoError::Silent`]
+    /// (more than `max_lost`).
+    pub max_silence: usize,
+    /// A measured state outside the state box by more than this fraction of the box's width
+    /// (per state; only finiteness where the box is unbounded) is refused.
+    pub state_tolerance: f64,
     /// Fault injection.
     pub solve_delay: Option<SolveDelay>,
 }
@@ -121,6 +167,15 @@ impl SchedulerSettings {
     pub fn validate(&self) -> Result<(), crate::settings::SettingsError> {
         crate::settings::check_positive("time_scale", self.time_scale)?;
         crate::settings::check_at_least_one("max_misses", self.max_misses)?;
+        crate::settings::check_at_least_one("max_lost", self.max_lost)?;
+        if self.max_silence <= self.max_lost {
+            return Err(crate::settings::invalid(
+                "max_silence",
+                self.max_silence,
+                "must be more than max_lost",
+            ));
+        }
+        crate::settings::check_positive("state_tolerance", self.state_tolerance)?;
         if let Some(d) = self.solve_delay {
             crate::settings::check_at_least_one("inject_every", d.every)?;
         }
@@ -133,6 +188,9 @@ impl Default for SchedulerSettings {
         SchedulerSettings {
             time_scale: 1.0,
             max_misses: 3,
+            max_lost: 3,
+            max_silence: 10,
+            state_tolerance: 0.05,
             solve_delay: None,
         }
     }
@@ -234,20 +292,27 @@ struct LoopState<const NX: usize, const NU: usize> {
     hold: Option<SVector<f64, NX>>,
     /// The last state and input, for the model's prediction of a lost state.
     x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
+    /// Consecutive lost or refused states, and the first of them.
+    lost_run: usize,
+    lost_since: usize,
+    /// Where the safe input for a lost link began (this run of losses).
+    safe_from: Option<usize>,
     stats: RealtimeStats,
     timing: Timing,
     solve_walls: Vec<f64>,
 }
 
 impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
-    /// The state of sample `k`: read, or on a lost state the model's prediction from the
-    /// last state and input (the documented fallback, counted).
+    /// The state of sample `k`: read and checked, or on a lost or refused state the
+    /// model's prediction from the last state and input (the documented fallback, counted);
+    /// [`PlantIoError::Silent`] after `max_silence` of them in a row.
     fn measure<M, P, const NPOS: usize>(
         &mut self,
         plant: &mut P,
         k: usize,
         x0: &SVector<f64, NX>,
         dt: f64,
+        settings: &SchedulerSettings,
     ) -> Result<SVector<f64, NX>, PlantIoError>
     where
         M: DynamicsModel<NX, NU, NPOS>,
@@ -255,24 +320,57 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     {
         let read = if k == 0 { Ok(*x0) } else { plant.read(k) };
         match read {
-            Ok(x) => Ok(x),
-            Err(PlantIoError::Lost { .. }) => {
-                self.stats.state_losses += 1;
-                Ok(match self.x_prev {
-                    Some((xp, up)) => {
-                        crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-                            &xp,
-                            &up,
-                            dt,
-                            crate::dynamics::RK4_SUBSTEPS,
-                        )
-                        .0
-                    }
-                    None => SVector::from(M::INITIAL_STATE),
-                })
+            Ok(x) if plausible::<M, NX, NU, NPOS>(&x, settings.state_tolerance) => {
+                self.lost_run = 0;
+                self.safe_from = None;
+                return Ok(x);
             }
-            Err(e) => Err(e),
+            Ok(_) => self.stats.bad_states += 1,
+            Err(PlantIoError::Lost { .. }) => self.stats.state_losses += 1,
+            Err(e) => return Err(e),
         }
+        if self.lost_run == 0 {
+            self.lost_since = k;
+        }
+        self.lost_run += 1;
+        if self.lost_run >= settings.max_silence {
+            return Err(PlantIoError::Silent {
+                samples: self.lost_run,
+                since: self.lost_since,
+                k,
+                safe_from: self.safe_from.unwrap_or(k),
+            });
+        }
+        Ok(match self.x_prev {
+            Some((xp, up)) => {
+                crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
+                    &xp,
+                    &up,
+                    dt,
+                    crate::dynamics::RK4_SUBSTEPS,
+                )
+                .0
+            }
+            // Sample 0's state is checked before the loop starts: never reached.
+            None => *x0,
+        })
+    }
+
+    /// The input to send: the safe input in place of a non-finite one, then clamped to
+    /// the box (both counted).
+    fn checked<M, const NPOS: usize>(&mut self, u: SVector<f64, NU>) -> SVector<f64, NU>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        let u = if u.iter().all(|v| v.is_finite()) {
+            u
+        } else {
+            self.stats.inputs_refused += 1;
+            SVector::from(M::SAFE_INPUT)
+        };
+        let c = SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]));
+        self.stats.inputs_clamped += usize::from(c != u);
+        c
     }
 
     /// Takes a finished job from the worker, if one is back; then counts a miss when the
@@ -389,19 +487,27 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     }
 
     /// The input of sample `k`: the plan with feedback, or safe mode (level 1: tube
-    /// feedback to the held plan state, saturated; level 2: zero), counted.
+    /// feedback to the held plan state, saturated; level 2, or a lost link: the model's
+    /// safe input), counted.
     fn input<M, L, I, const NPOS: usize>(
         &mut self,
         smooth: &Smooth<M, L, I, NX, NU, NPOS>,
         k: usize,
         x: &SVector<f64, NX>,
-        max_misses: usize,
+        settings: &SchedulerSettings,
     ) -> SVector<f64, NU>
     where
         M: DynamicsModel<NX, NU, NPOS>,
         L: Ocp2Layout<NX, NU>,
         I: Ocp2Layout<NX, NU>,
     {
+        let max_misses = settings.max_misses;
+        if self.lost_run >= settings.max_lost {
+            // The link is lost: nothing the plan says can be trusted to fit the robot.
+            self.stats.link_safe_samples += 1;
+            self.safe_from.get_or_insert(k);
+            return SVector::from(M::SAFE_INPUT);
+        }
         let n = smooth.horizon();
         let used_up = k >= smooth.plan().start + n;
         let level = if self.consecutive >= 2 * max_misses || (self.consecutive > 0 && used_up) {
@@ -419,7 +525,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
                 let u = smooth.lqr().k * (x - target);
                 SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
             }
-            _ => SVector::zeros(),
+            _ => SVector::from(M::SAFE_INPUT),
         };
         if level > 0 {
             self.stats.safe_mode_samples[level - 1] += 1;
@@ -428,10 +534,32 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     }
 }
 
+/// Whether a measured state can be taken: finite, and inside the state box up to
+/// `tolerance` of each bounded state's box width.
+pub fn plausible<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    x: &SVector<f64, NX>,
+    tolerance: f64,
+) -> bool
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    (0..NX).all(|i| {
+        let (lo, hi) = (M::STATE_MIN[i], M::STATE_MAX[i]);
+        let slack = if (hi - lo).is_finite() {
+            tolerance * (hi - lo)
+        } else {
+            f64::INFINITY
+        };
+        x[i].is_finite() && x[i] >= lo - slack && x[i] <= hi + slack
+    })
+}
+
 /// Runs the smooth controller on `plant` in real time for `samples` samples of the task.
 ///
 /// # Errors
-/// [`PlantIoError`] other than lost states ends the run.
+/// [`Aborted`] (a plant error other than a lost state, or [`PlantIoError::Silent`]), with
+/// what the run recorded until then.
+#[allow(clippy::too_many_lines)]
 pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
     mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
     plant: &mut P,
@@ -439,7 +567,7 @@ pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
     samples: usize,
     seed: u64,
     settings: &SchedulerSettings,
-) -> Result<(Run<NX, NU, NPOS>, Timing), PlantIoError>
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
 where
     M: DynamicsModel<NX, NU, NPOS> + Send,
     L: Ocp2Layout<NX, NU> + Send,
@@ -448,15 +576,8 @@ where
 {
     let dt = M::SAMPLE_PERIOD;
     let period = Duration::from_secs_f64(dt / settings.time_scale.max(1e-9));
-    let Some(planner) = smooth.take_planner() else {
-        return Err(PlantIoError::Protocol(
-            "the controller's planner is already taken".to_owned(),
-        ));
-    };
     let n = smooth.horizon();
     let m = smooth.m();
-    let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
-    let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
     let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
     let mut st = LoopState {
         spare: Some(Job::new(n)),
@@ -467,6 +588,9 @@ where
         consecutive: 0,
         hold: None,
         x_prev: None,
+        lost_run: 0,
+        lost_since: 0,
+        safe_from: None,
         stats: RealtimeStats {
             period_s: period.as_secs_f64(),
             time_scale: settings.time_scale,
@@ -479,6 +603,11 @@ where
             state_losses: 0,
             plant_losses: 0,
             overruns: 0,
+            bad_states: 0,
+            link_safe_samples: 0,
+            inputs_clamped: 0,
+            inputs_refused: 0,
+            link: LinkStats::default(),
         },
         timing: Timing {
             latency: Vec::with_capacity(samples + 1),
@@ -486,12 +615,85 @@ where
         },
         solve_walls: Vec::with_capacity(samples / m + 2),
     };
+    let result = match smooth.take_planner() {
+        None => Err(PlantIoError::Protocol(
+            "the controller's planner is already taken".to_owned(),
+        )),
+        Some(planner) => loop_on(
+            &mut smooth,
+            planner,
+            plant,
+            task,
+            samples,
+            settings,
+            &mut st,
+            &mut rec,
+        ),
+    };
+    let LoopState {
+        stats: mut rt,
+        timing,
+        solve_walls,
+        ..
+    } = st;
+    rt.link = plant.link();
+    rt.plant_losses = rt.link.lost;
+    rt.latency_s = stats(timing.latency.clone());
+    rt.solve_s = stats(solve_walls);
+    rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
+    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    out.summary.deadline_misses = rt.deadline_misses;
+    out.summary.realtime = Some(rt);
+    match result {
+        Ok(()) => Ok((out, timing)),
+        Err(error) => {
+            out.summary.status = "error".to_owned();
+            out.summary.error = Some(error.to_string());
+            Err(Box::new(Aborted {
+                error,
+                run: Box::new(out),
+                timing,
+            }))
+        }
+    }
+}
+
+/// The wall-clock loop of [`run`]: the worker thread, the first plan, the samples.
+#[allow(clippy::too_many_arguments)]
+fn loop_on<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+    planner: Planner<M, L, NX, NU, NPOS>,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    samples: usize,
+    settings: &SchedulerSettings,
+    st: &mut LoopState<NX, NU>,
+    rec: &mut Recorder<M, NX, NU, NPOS>,
+) -> Result<(), PlantIoError>
+where
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    L: Ocp2Layout<NX, NU> + Send,
+    I: Ocp2Layout<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let dt = M::SAMPLE_PERIOD;
+    let period = Duration::from_secs_f64(dt / settings.time_scale.max(1e-9));
+    let m = smooth.m();
+    let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
+    let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
     let delay = settings.solve_delay;
-    let result = std::thread::scope(|scope| -> Result<(), PlantIoError> {
+    std::thread::scope(|scope| -> Result<(), PlantIoError> {
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
-        // from the first state.
+        // from the first state, which must be one the model can take.
         let x0 = plant.read(0)?;
+        if !plausible::<M, NX, NU, NPOS>(&x0, settings.state_tolerance) {
+            st.stats.bad_states += 1;
+            return Err(PlantIoError::Protocol(format!(
+                "the plant's first state {:?} is not finite or lies outside the state box: not starting",
+                x0.as_slice()
+            )));
+        }
         // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
         let mut first = smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);
@@ -503,7 +705,7 @@ where
             if Instant::now() > scheduled + period {
                 st.stats.overruns += 1;
             }
-            let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt)?;
+            let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt, settings)?;
             if k == samples {
                 rec.record(k, t, &x, None, None, task);
                 break;
@@ -519,10 +721,11 @@ where
                 action.failure = failure;
             }
             st.collect(&from_worker, k, m)?;
-            st.adopt(&mut smooth, k, due_time, &mut action);
-            st.request(&mut smooth, &to_worker, k, &x, m, samples, delay)?;
+            st.adopt(smooth, k, due_time, &mut action);
+            st.request(smooth, &to_worker, k, &x, m, samples, delay)?;
             rec.predicted(smooth.prediction(), k);
-            action.u = st.input(&smooth, k, &x, settings.max_misses);
+            let u = st.input(smooth, k, &x, settings);
+            action.u = st.checked::<M, NPOS>(u);
             plant.apply(k, &action.u)?;
             st.timing.latency.push(
                 Instant::now()
@@ -534,20 +737,5 @@ where
         }
         drop(to_worker);
         Ok(())
-    });
-    result?;
-    let LoopState {
-        stats: mut rt,
-        timing,
-        solve_walls,
-        ..
-    } = st;
-    rt.plant_losses = plant.losses();
-    rt.latency_s = stats(timing.latency.clone());
-    rt.solve_s = stats(solve_walls);
-    rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
-    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
-    out.summary.deadline_misses = rt.deadline_misses;
-    out.summary.realtime = Some(rt);
-    Ok((out, timing))
+    })
 }

@@ -58,7 +58,7 @@ pub enum SetupError {
     Ocp1(#[from] Ocp1Error),
 }
 
-fn invalid(
+pub(crate) fn invalid(
     field: &'static str,
     value: impl std::fmt::Display,
     requirement: &'static str,

@@ -24,6 +24,38 @@ use smooth_mpc_runtime::task::Task;
 
 use args::{CommonArgs, ControllerArg, DisturbanceArgs};
 
+/// The link key of `--key-file`, or `None` with the warning that the link is
+/// unauthenticated (either end).
+///
+/// # Errors
+/// The file cannot be read or is shorter than 16 bytes.
+pub fn link_key(
+    path: Option<&std::path::Path>,
+) -> Result<Option<smooth_mpc_runtime::udp::LinkKey>> {
+    let Some(path) = path else {
+        eprintln!(
+            "warning: the UDP link is unauthenticated (no --key-file): whoever sees its traffic can forge states and inputs; give both ends the same key file (threat model: runtime/src/udp.rs)"
+        );
+        return Ok(None);
+    };
+    let key = smooth_mpc_runtime::udp::LinkKey::from_file(path)
+        .map_err(|e| anyhow::anyhow!("--key-file {e}"))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        if let Ok(meta) = std::fs::metadata(path)
+            && meta.permissions().mode() & 0o077 != 0
+        {
+            eprintln!(
+                "warning: --key-file {}: readable by other users (mode {:o}); `chmod 600` it",
+                path.display(),
+                meta.permissions().mode() & 0o777
+            );
+        }
+    }
+    Ok(Some(key))
+}
+
 /// A library settings error in the words of the command line (its flags).
 pub fn flag_error(e: SettingsError) -> anyhow::Error {
     let flag = |field: &str| match field {

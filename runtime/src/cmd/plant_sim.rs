@@ -24,6 +24,13 @@ pub struct PlantSimArgs {
     /// Exit after this many seconds without a packet.
     #[arg(long, default_value_t = 30.0)]
     pub idle: f64,
+    /// No valid INPUT for this many milliseconds → the model's safe input is held
+    /// [default: two sample periods].
+    #[arg(long)]
+    pub watchdog_ms: Option<f64>,
+    /// The pre-shared key (the same file as `smpc run --key-file`).
+    #[arg(long)]
+    pub key_file: Option<std::path::PathBuf>,
 }
 
 fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -44,17 +51,45 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
         .with_context(|| format!("--listen {}: cannot bind", a.listen))?;
     println!("listening on {}", socket.local_addr()?);
     std::io::Write::flush(&mut std::io::stdout())?;
+    let watchdog_ms = a.watchdog_ms.unwrap_or(2e3 * M::SAMPLE_PERIOD);
+    if !watchdog_ms.is_finite() || watchdog_ms <= 0.0 {
+        bail!("--watchdog-ms {watchdog_ms} must be a positive number of milliseconds");
+    }
+    let key = super::link_key(a.key_file.as_deref())?;
     let settings = ServeSettings {
         plant,
+        start: None,
         loss: a.loss,
         loss_seed: a.d.seed ^ 0x5eed,
         idle: super::args::wait_duration("--idle", a.idle)?,
+        watchdog: super::args::wait_duration("--watchdog-ms (s)", watchdog_ms * 1e-3)?,
+        key,
     };
     let stats = smooth_mpc_runtime::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
+    if stats.watchdog_trips > 0 {
+        eprintln!(
+            "warning: plant-sim: the watchdog fired {} time(s) (longest silence {:.1} ms, limit {watchdog_ms} ms): the safe input {:?} was held",
+            stats.watchdog_trips,
+            1e3 * stats.watchdog_latency_s,
+            M::SAFE_INPUT
+        );
+    }
     println!(
-        "plant-sim: {} datagrams received, {} dropped (loss injection), {} malformed, {} samples simulated",
-        stats.received, stats.dropped, stats.malformed, stats.samples
+        "plant-sim: {} datagrams received, {} dropped (loss injection), {} malformed, {} foreign, {} stale, {} ahead, {} non-finite inputs, {} clamped, {} samples simulated, {} watchdog trips ({:.1} ms), {} safe samples",
+        stats.received,
+        stats.dropped,
+        stats.malformed,
+        stats.foreign,
+        stats.stale,
+        stats.ahead,
+        stats.non_finite,
+        stats.clamped,
+        stats.samples,
+        stats.watchdog_trips,
+        1e3 * stats.watchdog_latency_s,
+        stats.safe_samples
     );
+    println!("plant-sim stats: {}", serde_json::to_string(&stats)?);
     Ok(())
 }
 

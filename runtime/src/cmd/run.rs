@@ -44,7 +44,31 @@ pub struct RunArgs {
     /// wall period].
     #[arg(long)]
     pub udp_timeout_ms: Option<f64>,
+    /// UDP: the pre-shared key (at least 16 bytes; the same file as `plant-sim --key-file`):
+    /// every packet is tagged with HMAC-SHA256 and checked. Without it the link is
+    /// unauthenticated (warned).
+    #[arg(long)]
+    pub key_file: Option<std::path::PathBuf>,
+    /// Lost or refused states in a row that apply the model's safe input.
+    #[arg(long, default_value_t = 3)]
+    pub max_lost: usize,
+    /// Lost or refused states in a row that end the run with an error (exit 1).
+    #[arg(long, default_value_t = 10)]
+    pub max_silence: usize,
+    /// A measured state outside the state box by more than this fraction of the box's width
+    /// is refused (non-finite ones always are).
+    #[arg(long, default_value_t = 0.05)]
+    pub state_tolerance: f64,
+    /// Keep exit 0 when the run was overloaded (more than 5 % of its samples over their
+    /// period, or in safe mode).
+    #[arg(long)]
+    pub allow_overload: bool,
 }
+
+/// A run is overloaded when more than this share of its samples started over their period
+/// or were in safe mode (either level, or for a lost link): a warning, and exit 1 unless
+/// `--allow-overload`.
+pub const OVERLOAD_SHARE: f64 = 0.05;
 
 fn run<
     M: DynamicsModel<NX, NU, NPOS> + Send,
@@ -112,31 +136,88 @@ fn run<
     let settings = SchedulerSettings {
         time_scale: a.time_scale,
         max_misses: a.max_misses,
+        max_lost: a.max_lost,
+        max_silence: a.max_silence,
+        state_tolerance: a.state_tolerance,
         solve_delay,
     };
     settings.validate().map_err(super::flag_error)?;
     let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
     warn_guarantee(&smooth, p.eta);
-    let (run, timing) = match a.plant {
+    let outcome = match a.plant {
         PlantAddr::Sim => {
+            if a.key_file.is_some() {
+                bail!("--key-file keys the UDP link: it needs --plant udp://HOST:PORT");
+            }
             let mut plant = SimPlant {
                 plant: sim_plant::<M, NX, NU, NPOS>(&p),
             };
-            scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)?
+            scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)
         }
         PlantAddr::Udp(addr) => {
             let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
             let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
-            let mut plant = UdpPlant::<NX, NU>::connect(addr, timeout)?;
+            let key = super::link_key(a.key_file.as_deref())?;
+            let mut plant = UdpPlant::<NX, NU>::connect(addr, timeout, key)?;
             let out = scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings);
             plant.close();
-            out?
+            out
+        }
+    };
+    let (run, timing) = match outcome {
+        Ok(done) => done,
+        Err(aborted) => {
+            // What the run recorded is kept, marked as an error, before the error is raised.
+            let rows = aborted.run.rows.len();
+            let kept = write_run::<M, NX, NU, NPOS>(&a.c.out, &aborted.run)
+                .map_err(anyhow::Error::from)
+                .and_then(|()| write_timing(&a.c.out, &aborted.timing));
+            return Err(match kept {
+                Ok(()) => anyhow::anyhow!(
+                    "{}; the {rows} samples recorded are in {}/trajectory.csv and summary.json (status \"error\")",
+                    aborted.error,
+                    a.c.out.display()
+                ),
+                Err(e) => anyhow::anyhow!(
+                    "{}; writing the samples recorded failed too: {e:#}",
+                    aborted.error
+                ),
+            });
         }
     };
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     write_timing(&a.c.out, &timing)?;
     super::check_failures(&run.summary, a.c.allow_failures)?;
+    check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
+}
+
+/// [`OVERLOAD_SHARE`]: warns, and fails unless `allow`.
+fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
+    let Some(rt) = &s.realtime else {
+        return Ok(());
+    };
+    let safe = rt.safe_mode_samples[0] + rt.safe_mode_samples[1] + rt.link_safe_samples;
+    let limit = OVERLOAD_SHARE * samples as f64;
+    let (over, safe_over) = (rt.overruns as f64 > limit, safe as f64 > limit);
+    if !(over || safe_over) {
+        return Ok(());
+    }
+    let what = format!(
+        "{} {}: overloaded: {} of {samples} samples started over their period and {safe} were in safe mode ({} deadline misses, {} states lost, {} refused); more than {:.0} % is an overload",
+        s.model,
+        s.task,
+        rt.overruns,
+        rt.deadline_misses,
+        rt.state_losses,
+        rt.bad_states,
+        100.0 * OVERLOAD_SHARE
+    );
+    eprintln!("warning: {what}");
+    if !allow {
+        bail!("{what} (--allow-overload keeps exit 0)");
+    }
+    Ok(())
 }
 
 /// `latency.csv` (one row per sample; the solve slack where a plan was taken over) and the
