@@ -333,16 +333,13 @@ fn fake_plant(
     })
 }
 
-fn cart_pole_run(
-    tricks: Vec<(u32, Trick)>,
-    samples: usize,
-) -> (
-    Result<
-        (smooth_mpc_runtime::sim::Run<4, 1, 2>, scheduler::Timing),
-        Box<scheduler::Aborted<4, 1, 2>>,
-    >,
-    (f64, usize, usize),
-) {
+/// A real-time run's outcome.
+type Outcome = Result<
+    (smooth_mpc_runtime::sim::Run<4, 1, 2>, scheduler::Timing),
+    Box<scheduler::Aborted<4, 1, 2>>,
+>;
+
+fn cart_pole_run(tricks: Vec<(u32, Trick)>, samples: usize) -> (Outcome, (f64, usize, usize)) {
     let socket = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let addr = socket.local_addr().expect("addr");
     let server = fake_plant(socket, tricks);

@@ -60,13 +60,18 @@ pub enum PlantIoError {
     /// The peer answered with something else than the protocol allows.
     #[error("plant protocol: {0}")]
     Protocol(String),
-    /// No valid state for `samples` samples in a row: the plant is gone.
+    /// No valid state for `samples` samples in a row: the plant is gone, or what it sends
+    /// cannot be the robot's state.
     #[error(
-        "no valid state from the plant for {samples} samples in a row (samples {since}..={k}): the link is lost; the safe input was applied from sample {safe_from}"
+        "no valid state from the plant for {samples} samples in a row (samples {since}..={k}; {lost} lost, {refused} refused as not finite or outside the state box): the link is lost; the safe input was applied from sample {safe_from}"
     )]
     Silent {
         /// Consecutive lost or refused states.
         samples: usize,
+        /// Of them, lost (not there in time).
+        lost: usize,
+        /// Of them, refused (not finite, or outside the box by more than the tolerance).
+        refused: usize,
         /// The first of them.
         since: usize,
         /// The last.
@@ -292,8 +297,9 @@ struct LoopState<const NX: usize, const NU: usize> {
     hold: Option<SVector<f64, NX>>,
     /// The last state and input, for the model's prediction of a lost state.
     x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
-    /// Consecutive lost or refused states, and the first of them.
+    /// Consecutive lost or refused states, of them refused, and the first of them.
     lost_run: usize,
+    refused_run: usize,
     lost_since: usize,
     /// Where the safe input for a lost link began (this run of losses).
     safe_from: Option<usize>,
@@ -322,10 +328,14 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
         match read {
             Ok(x) if plausible::<M, NX, NU, NPOS>(&x, settings.state_tolerance) => {
                 self.lost_run = 0;
+                self.refused_run = 0;
                 self.safe_from = None;
                 return Ok(x);
             }
-            Ok(_) => self.stats.bad_states += 1,
+            Ok(_) => {
+                self.stats.bad_states += 1;
+                self.refused_run += 1;
+            }
             Err(PlantIoError::Lost { .. }) => self.stats.state_losses += 1,
             Err(e) => return Err(e),
         }
@@ -336,6 +346,8 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
         if self.lost_run >= settings.max_silence {
             return Err(PlantIoError::Silent {
                 samples: self.lost_run,
+                lost: self.lost_run - self.refused_run,
+                refused: self.refused_run,
                 since: self.lost_since,
                 k,
                 safe_from: self.safe_from.unwrap_or(k),
@@ -589,6 +601,7 @@ where
         hold: None,
         x_prev: None,
         lost_run: 0,
+        refused_run: 0,
         lost_since: 0,
         safe_from: None,
         stats: RealtimeStats {
