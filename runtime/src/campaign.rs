@@ -5,6 +5,14 @@
 //! The aggregate is computed from the rows sorted by (controller, seed), the same way for
 //! a run and for a merge, and every number is written in Rust's shortest round-trip form,
 //! so that `campaign-merge` of shards reproduces an unsharded `campaign.json` byte for byte.
+//!
+//! **Trust.** Every output records its [`CampaignSpec`] (all settings that change results)
+//! and its hash; a merge refuses shards whose specs differ, a missing or duplicated shard and
+//! a shard whose rows are not exactly its seeds (a truncated file), naming each. Outputs are
+//! written into a sibling `<out>.partial/` and renamed into place as one set, so a failure
+//! leaves the previous set whole. A campaign journals each finished run in
+//! `<out>.partial/journal.jsonl`; `--resume` continues a killed campaign from it, and the
+//! result is byte-identical to an uninterrupted one.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -38,7 +46,7 @@ pub const COLUMNS: [&str; 19] = [
 ];
 
 /// One run of a campaign.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct CampaignRow {
     /// Seed.
     pub seed: u64,
@@ -183,10 +191,19 @@ pub struct ControllerAggregate {
 /// agree on all of it but `shard`).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
 pub struct CampaignSpec {
+    /// The smpc version that ran it.
+    pub smpc_version: String,
     /// Model name.
     pub model: String,
     /// Task name.
     pub task: String,
+    /// The task as asked for (`--goal`, `--reference` with its contents' hash, `--start`),
+    /// empty for a named task.
+    pub task_args: String,
+    /// The controllers, in campaign order.
+    pub controllers: Vec<String>,
+    /// The first seed (`--seed`).
+    pub first_seed: u64,
     /// Reach target, if given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<Vec<f64>>,
@@ -213,11 +230,44 @@ pub struct CampaignSpec {
     pub shard: Option<String>,
 }
 
+impl CampaignSpec {
+    /// FNV-1a 64 of the spec's JSON without `shard` (hex): equal for the shards of one
+    /// campaign and for the campaign they merge into.
+    pub fn hash(&self) -> String {
+        let mut whole = self.clone();
+        whole.shard = None;
+        let text = serde_json::to_string(&whole).unwrap_or_default();
+        let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+        format!("{h:016x}")
+    }
+
+    /// The shard `(i, n)` (1/1 when unsharded).
+    ///
+    /// # Errors
+    /// A `shard` that is not `i/n`.
+    pub fn shard_index(&self) -> Result<(u64, u64), String> {
+        let Some(s) = &self.shard else {
+            return Ok((1, 1));
+        };
+        let bad = || format!("shard `{s}` is not i/n");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (i, n): (u64, u64) = (i.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
+        if i == 0 || i > n {
+            return Err(bad());
+        }
+        Ok((i, n))
+    }
+}
+
 /// `campaign.json`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Aggregate {
     /// What was run.
     pub spec: CampaignSpec,
+    /// [`CampaignSpec::hash`] of it.
+    pub spec_hash: String,
     /// Seeds covered, as ranges.
     pub seeds: Vec<(u64, u64)>,
     /// Per controller.
@@ -228,6 +278,7 @@ pub struct Aggregate {
 pub fn aggregate(rows: &mut [CampaignRow], order: &[String], spec: CampaignSpec) -> Aggregate {
     let rank = |c: &str| order.iter().position(|o| o == c).unwrap_or(usize::MAX);
     rows.sort_by_key(|r| (rank(&r.controller), r.seed));
+    let spec_hash = spec.hash();
     let mut controllers = BTreeMap::new();
     for name in order {
         let rs: Vec<&CampaignRow> = rows.iter().filter(|r| &r.controller == name).collect();
@@ -280,6 +331,7 @@ pub fn aggregate(rows: &mut [CampaignRow], order: &[String], spec: CampaignSpec)
     }
     Aggregate {
         spec,
+        spec_hash,
         seeds: ranges,
         controllers,
     }
@@ -324,10 +376,76 @@ fn write_aside(path: &Path, text: &str) -> Result<(), CampaignError> {
     crate::output::write_aside(path, text).map_err(io(path))
 }
 
-/// Writes `campaign.csv`, `envelope.csv`, `campaign.json` and the plots into `dir`.
+/// The files of a campaign's output directory.
+pub const FILES: [&str; 7] = [
+    "campaign.csv",
+    "campaign.json",
+    "envelope.csv",
+    "j_distribution.png",
+    "j_distribution.svg",
+    "error_envelope.png",
+    "error_envelope.svg",
+];
+
+/// The journal of a campaign in progress, in its staging directory.
+pub const JOURNAL: &str = "journal.jsonl";
+
+/// Where the outputs for `out` are staged: the sibling `<out>.partial/`.
+pub fn staging_dir(out: &Path) -> std::path::PathBuf {
+    let mut name = out
+        .file_name()
+        .map(std::ffi::OsStr::to_os_string)
+        .unwrap_or_else(|| "campaign".into());
+    name.push(".partial");
+    out.with_file_name(name)
+}
+
+/// Refuses an `out` that holds anything but a campaign's files (replacing it would lose
+/// them).
 ///
 /// # Errors
-/// [`CampaignError`] naming the file.
+/// [`CampaignError::Mismatch`] naming the first foreign entry.
+pub fn check_out(out: &Path) -> Result<(), CampaignError> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        if !FILES.iter().any(|f| name == *f) {
+            return Err(CampaignError::Mismatch(format!(
+                "--out {} holds `{}`, which is not a campaign's file: give an empty directory or one a campaign wrote (it is replaced as a whole)",
+                out.display(),
+                name.to_string_lossy()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Moves the staged set into `out` as one: the old set aside, the new one in, the old one
+/// removed (a reader sees the old set or the new one, never a mix).
+fn commit(staging: &Path, out: &Path) -> Result<(), CampaignError> {
+    check_out(out)?;
+    let mut old = staging.as_os_str().to_os_string();
+    old.push(".old");
+    let old = std::path::PathBuf::from(old);
+    if out.exists() {
+        let _ = std::fs::remove_dir_all(&old);
+        std::fs::rename(out, &old).map_err(io(out))?;
+    }
+    std::fs::rename(staging, out).map_err(io(out))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+    Ok(())
+}
+
+/// Writes `campaign.csv`, `envelope.csv`, `campaign.json` and the plots into `dir`: into
+/// its staging directory first ([`staging_dir`]; a journal there is removed), then moved
+/// into place as one set.
+///
+/// # Errors
+/// [`CampaignError`] naming the file; `dir` is then as it was.
 pub fn write(
     dir: &Path,
     rows: &mut [CampaignRow],
@@ -337,7 +455,11 @@ pub fn write(
     dt: f64,
 ) -> Result<Aggregate, CampaignError> {
     crate::plot::check_font()?;
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    check_out(dir)?;
+    let out = dir;
+    let staging = staging_dir(out);
+    std::fs::create_dir_all(&staging).map_err(io(&staging))?;
+    let dir = staging.as_path();
     let agg = aggregate(rows, order, spec);
     let mut csv = COLUMNS.join(",");
     csv.push('\n');
@@ -400,7 +522,117 @@ pub fn write(
         &t,
         &series,
     )?;
+    let journal = dir.join(JOURNAL);
+    if journal.exists() {
+        std::fs::remove_file(&journal).map_err(io(&journal))?;
+    }
+    commit(dir, out)?;
     Ok(agg)
+}
+
+/// One finished run in the journal.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct JournalEntry {
+    /// Its row.
+    pub row: CampaignRow,
+    /// Its solves.
+    pub solves: usize,
+    /// Its failed solves by kind.
+    pub failures: Vec<crate::sim::FailureCount>,
+}
+
+/// A campaign's journal: one JSON line per finished run after a first line with the spec
+/// hash, appended and flushed as runs finish.
+pub struct Journal {
+    file: std::sync::Mutex<std::fs::File>,
+    path: std::path::PathBuf,
+}
+
+impl Journal {
+    /// Opens the journal of the campaign `spec` for `out`. With `resume`, the runs an
+    /// earlier, killed campaign of the same spec journalled are returned (a last line cut
+    /// by the kill is dropped); without, a journal left by a killed campaign is an error
+    /// (it would be lost).
+    ///
+    /// # Errors
+    /// [`CampaignError`]: the journal is of another campaign, damaged, or unwritable.
+    pub fn open(
+        out: &Path,
+        spec: &CampaignSpec,
+        resume: bool,
+    ) -> Result<(Journal, Vec<JournalEntry>), CampaignError> {
+        use std::io::Write as _;
+        let staging = staging_dir(out);
+        let path = staging.join(JOURNAL);
+        let head = format!("{{\"spec_hash\":\"{}\"}}", spec.hash());
+        let mut done = Vec::new();
+        match std::fs::read_to_string(&path) {
+            Ok(text) if resume => {
+                let mut lines = text.split_inclusive('\n');
+                if lines.next().map(str::trim_end) != Some(head.as_str()) {
+                    return Err(CampaignError::Mismatch(format!(
+                        "--resume: the journal {} is of another campaign (its first line is not {head}): delete it or run that campaign's settings",
+                        path.display()
+                    )));
+                }
+                let lines: Vec<&str> = lines.collect();
+                for (i, line) in lines.iter().enumerate() {
+                    match serde_json::from_str::<JournalEntry>(line) {
+                        Ok(e) if line.ends_with('\n') => done.push(e),
+                        // The kill cut the last line: that run is done again.
+                        _ if i + 1 == lines.len() => {}
+                        Ok(_) | Err(_) => {
+                            return Err(CampaignError::Format {
+                                path: path.display().to_string(),
+                                line: i + 2,
+                                message: "not a journal entry".to_owned(),
+                            });
+                        }
+                    }
+                }
+            }
+            Ok(_) => {
+                return Err(CampaignError::Mismatch(format!(
+                    "{} holds the journal of a campaign that did not finish: --resume continues it (or delete {})",
+                    path.display(),
+                    staging.display()
+                )));
+            }
+            Err(_) => {}
+        }
+        std::fs::create_dir_all(&staging).map_err(io(&staging))?;
+        // The journal again from what is kept (a cut last line dropped).
+        let mut text = head + "\n";
+        for e in &done {
+            text.push_str(&serde_json::to_string(e)?);
+            text.push('\n');
+        }
+        let mut file = std::fs::File::create(&path).map_err(io(&path))?;
+        file.write_all(text.as_bytes()).map_err(io(&path))?;
+        file.sync_data().map_err(io(&path))?;
+        Ok((
+            Journal {
+                file: std::sync::Mutex::new(file),
+                path,
+            },
+            done,
+        ))
+    }
+
+    /// Appends one finished run (one write of one line).
+    ///
+    /// # Errors
+    /// [`CampaignError::Io`].
+    pub fn append(&self, entry: &JournalEntry) -> Result<(), CampaignError> {
+        use std::io::Write as _;
+        let mut line = serde_json::to_string(entry)?;
+        line.push('\n');
+        let mut f = self
+            .file
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f.write_all(line.as_bytes()).map_err(io(&self.path))
+    }
 }
 
 /// A shard as read back.
@@ -430,6 +662,12 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
         line,
         message,
     };
+    if !text.ends_with('\n') {
+        return Err(bad(
+            text.lines().count(),
+            "the last line does not end: the file is truncated".to_owned(),
+        ));
+    }
     let mut lines = text.lines();
     let header = lines.next().unwrap_or_default();
     if header != COLUMNS.join(",") {
@@ -515,6 +753,17 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
             line: 0,
             message: format!("`spec`: {e}"),
         })?;
+    if v["spec_hash"].as_str() != Some(spec.hash().as_str()) {
+        return Err(CampaignError::Format {
+            path: path.display().to_string(),
+            line: 0,
+            message: format!(
+                "`spec_hash` {} is not the hash of its `spec` ({}): edited, or written by another smpc",
+                v["spec_hash"],
+                spec.hash()
+            ),
+        });
+    }
     Ok(Shard {
         rows,
         order: header,
@@ -527,10 +776,12 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
 /// Merges shard directories into `out` (the same files as an unsharded campaign).
 ///
 /// # Errors
-/// [`CampaignError`] when a shard is unreadable, shards differ in what they ran, or a seed
-/// appears twice.
+/// [`CampaignError`] when a shard is unreadable or truncated, shards differ in what they
+/// ran, a shard is missing or given twice, or a shard's rows are not exactly its seeds.
 pub fn merge(dirs: &[&Path], out: &Path) -> Result<Aggregate, CampaignError> {
     let mut all = Vec::new();
+    let mut indices: BTreeMap<u64, &Path> = BTreeMap::new();
+    let mut count: Option<u64> = None;
     let mut order: Option<Vec<String>> = None;
     let mut spec: Option<CampaignSpec> = None;
     let mut envelope: Vec<Vec<f64>> = Vec::new();
@@ -543,6 +794,55 @@ pub fn merge(dirs: &[&Path], out: &Path) -> Result<Aggregate, CampaignError> {
             spec: mut s,
             sample_period: step,
         } = read_shard(d)?;
+        let (i, n) = s
+            .shard_index()
+            .map_err(|e| CampaignError::Mismatch(format!("{}: campaign.json: {e}", d.display())))?;
+        if count.is_some_and(|c| c != n) {
+            return Err(CampaignError::Mismatch(format!(
+                "{} is shard {i}/{n}, the first shard given is of {} shards",
+                d.display(),
+                count.unwrap_or(0)
+            )));
+        }
+        count = Some(n);
+        if let Some(first) = indices.insert(i, d) {
+            return Err(CampaignError::Mismatch(format!(
+                "shard {i}/{n} is given twice: {} and {}",
+                first.display(),
+                d.display()
+            )));
+        }
+        // Exactly its seeds for each controller: a truncated or hand-cut file is refused.
+        let seeds = shard_seeds(s.first_seed, s.runs, i, n);
+        for c in &s.controllers {
+            let got: Vec<u64> = rows
+                .iter()
+                .filter(|r| &r.controller == c)
+                .map(|r| r.seed)
+                .collect();
+            let want: Vec<u64> = seeds.clone().collect();
+            if got != want {
+                let missing: Vec<u64> = want.iter().filter(|w| !got.contains(w)).copied().collect();
+                return Err(CampaignError::Mismatch(format!(
+                    "{}: shard {i}/{n} has {} runs of {c}, expected {} (seeds {}..{}){}",
+                    d.display(),
+                    got.len(),
+                    want.len(),
+                    seeds.start,
+                    seeds.end,
+                    match missing.first() {
+                        Some(m) => format!("; seed {m} is missing ({} in all)", missing.len()),
+                        None => String::from("; seeds out of order or outside the shard"),
+                    }
+                )));
+            }
+        }
+        if rows.iter().any(|r| !s.controllers.contains(&r.controller)) {
+            return Err(CampaignError::Mismatch(format!(
+                "{}: campaign.csv has rows of a controller its spec does not name",
+                d.display()
+            )));
+        }
         s.shard = None;
         match (&order, &spec) {
             (Some(o0), Some(s0)) => {
@@ -571,6 +871,17 @@ pub fn merge(dirs: &[&Path], out: &Path) -> Result<Aggregate, CampaignError> {
             }
         }
         all.extend(rows);
+    }
+    let n = count.unwrap_or(0);
+    let missing: Vec<String> = (1..=n)
+        .filter(|i| !indices.contains_key(i))
+        .map(|i| format!("{i}/{n}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(CampaignError::Mismatch(format!(
+            "shard(s) {} missing: a merge needs all {n} shards",
+            missing.join(", ")
+        )));
     }
     let order = order.unwrap_or_default();
     let mut seen = std::collections::BTreeSet::new();

@@ -116,7 +116,8 @@ fn three_shards_merged_equal_the_unsharded_campaign() {
         twice.to_str().expect("utf-8"),
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("is in more than one shard"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("shard 1/3 is given twice"));
+    merge_refusals(dir.path(), &common, &shards);
     let o = smpc(&[
         "campaign",
         "--model",
@@ -326,4 +327,202 @@ fn each_fault_flag_is_injected_and_handled() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--measurement-noise -1"));
     assert!(!d("bad").exists());
+}
+
+/// `campaign-merge` refuses, naming each: a missing shard, a truncated or cut shard, a
+/// shard of another `--target`, `--linearise` or first seed, and an edited spec; and
+/// nothing is written.
+fn merge_refusals(dir: &Path, common: &[&str], shards: &[std::path::PathBuf]) {
+    let out = dir.join("refused");
+    let o = out.to_str().expect("utf-8");
+    let s: Vec<&str> = shards.iter().map(|p| p.to_str().expect("utf-8")).collect();
+    let refuse = |args: &[&str], want: &str| {
+        let mut all = vec!["campaign-merge"];
+        all.extend_from_slice(args);
+        all.extend(["--out", o]);
+        let r = smpc(&all);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: want {want:?} in {err}");
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    };
+    refuse(&[s[0], s[1]], "shard(s) 3/3 missing");
+    // Truncated: the last line cut in the middle; cut: the last row removed.
+    let copy = |name: &str| {
+        let to = dir.join(name);
+        std::fs::create_dir_all(&to).expect("mkdir");
+        for f in ["campaign.csv", "campaign.json", "envelope.csv"] {
+            std::fs::copy(shards[2].join(f), to.join(f)).expect("copy");
+        }
+        to
+    };
+    let truncated = copy("truncated");
+    let csv = std::fs::read_to_string(truncated.join("campaign.csv")).expect("csv");
+    std::fs::write(truncated.join("campaign.csv"), &csv[..csv.len() - 7]).expect("write");
+    refuse(
+        &[s[0], s[1], truncated.to_str().expect("utf-8")],
+        "the file is truncated",
+    );
+    let cut = copy("cut");
+    let keep = csv.trim_end().rfind('\n').expect("rows") + 1;
+    std::fs::write(cut.join("campaign.csv"), &csv[..keep]).expect("write");
+    refuse(
+        &[s[0], s[1], cut.to_str().expect("utf-8")],
+        "has 2 runs of time-triggered, expected 3 (seeds 104..107); seed 106 is missing",
+    );
+    let edited = copy("edited");
+    let j = std::fs::read_to_string(edited.join("campaign.json")).expect("json");
+    std::fs::write(
+        edited.join("campaign.json"),
+        j.replacen("\"eta\": 0.2", "\"eta\": 0.1", 1),
+    )
+    .expect("write");
+    refuse(
+        &[s[0], s[1], edited.to_str().expect("utf-8")],
+        "is not the hash of its `spec`",
+    );
+    // Shard 3 of other settings.
+    for (flag, value) in [
+        ("--target", "2,5.9"),
+        ("--linearise", "point"),
+        ("--seed", "101"),
+    ] {
+        let other = dir.join(format!("other{}", flag.trim_start_matches('-')));
+        let mut args: Vec<&str> = common.to_vec();
+        if flag == "--seed" {
+            let at = args.iter().position(|a| *a == "--seed").expect("seed");
+            args[at + 1] = value;
+        } else {
+            args.extend([flag, value]);
+        }
+        args.extend([
+            "--shard",
+            "3/3",
+            "--jobs",
+            "1",
+            "--out",
+            other.to_str().expect("utf-8"),
+        ]);
+        ok(&smpc(&args));
+        refuse(
+            &[s[0], s[1], other.to_str().expect("utf-8")],
+            "ran another campaign",
+        );
+    }
+}
+
+fn journal_lines(out: &Path) -> usize {
+    let staging = out.with_file_name(format!(
+        "{}.partial",
+        out.file_name().expect("name").to_string_lossy()
+    ));
+    std::fs::read_to_string(staging.join("journal.jsonl")).map_or(0, |t| t.lines().count())
+}
+
+/// A campaign killed by PID halfway resumes from its journal to the result of an
+/// uninterrupted one: campaign.json and envelope.csv byte for byte, campaign.csv but for
+/// its three wall-time columns (which differ between any two executions). A journal left
+/// behind is refused without `--resume`; `--out` with foreign files is refused.
+#[test]
+fn a_killed_campaign_resumes_to_the_uninterrupted_result() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let common = [
+        "campaign",
+        "--model",
+        "cart_pole",
+        "--task",
+        "upright",
+        "--controllers",
+        "smooth,ideal",
+        "--runs",
+        "30",
+        "--duration",
+        "2",
+        "--disturbance",
+        "uniform",
+        "--jobs",
+        "1",
+    ];
+    let whole = dir.path().join("whole");
+    let mut args = common.to_vec();
+    args.extend(["--out", whole.to_str().expect("utf-8")]);
+    ok(&smpc(&args));
+    let killed = dir.path().join("killed");
+    let mut args = common.to_vec();
+    args.extend(["--out", killed.to_str().expect("utf-8")]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .args(&args)
+        .env("CI", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("starts");
+    // Kill it once a third of its 60 runs are journalled (the head line is the first).
+    let started = std::time::Instant::now();
+    while journal_lines(&killed) < 21 {
+        assert!(started.elapsed().as_secs() < 300, "no progress");
+        assert!(
+            child.try_wait().expect("wait").is_none(),
+            "finished before the kill"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().expect("kill");
+    child.wait().expect("reaped");
+    let journalled = journal_lines(&killed) - 1;
+    assert!(journalled < 60, "{journalled}");
+    assert!(!killed.exists(), "a killed campaign left outputs");
+    // Without --resume the journal is not overwritten.
+    let r = smpc(&args);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("did not finish: --resume continues it"),
+        "{err}"
+    );
+    // A resume with other settings is refused.
+    let mut other = args.clone();
+    other.extend(["--eta", "0.005", "--resume"]);
+    let r = smpc(&other);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("is of another campaign"), "{err}");
+    let mut resume = args.clone();
+    resume.push("--resume");
+    let r = smpc(&resume);
+    let out = ok(&r);
+    assert!(out.contains("from the journal"), "{out}");
+    eprintln!(
+        "killed after {journalled} of 60 runs; resumed: {}",
+        out.lines().last().unwrap_or("")
+    );
+    for f in ["campaign.json", "envelope.csv"] {
+        assert_eq!(
+            std::fs::read(killed.join(f)).expect("resumed"),
+            std::fs::read(whole.join(f)).expect("whole"),
+            "{f} of the resumed campaign differs"
+        );
+    }
+    assert_eq!(
+        rows_without_timing(&killed.join("campaign.csv")),
+        rows_without_timing(&whole.join("campaign.csv"))
+    );
+    assert_eq!(
+        journal_lines(&killed),
+        0,
+        "the journal outlived the campaign"
+    );
+    // An --out with other files is not replaced.
+    std::fs::write(whole.join("notes.txt"), "mine").expect("write");
+    let mut args = common.to_vec();
+    args.extend(["--out", whole.to_str().expect("utf-8")]);
+    let r = smpc(&args);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("holds `notes.txt`, which is not a campaign's file"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(whole.join("notes.txt")).expect("kept"),
+        "mine"
+    );
 }

@@ -301,7 +301,8 @@ fn fnv1a64(data: &[u8]) -> String {
 /// the tightening stopped short of the plan OCP 2 is linearised along too, which moved
 /// reach/smooth's J to 8.40729 and track/smooth's to 1.31569 (ideal and time-triggered
 /// bit-identical until here), and when a cold OCP 1 always tried both of its first guesses,
-/// which moved track/ideal's J from 1.31831 to 1.31822 (the other figures below 1e-9)): every summary field but the wall-clock
+/// which moved track/ideal's J from 1.31831 to 1.31822 (the other figures below 1e-9), and when
+/// summaries gained `status` and `error` (every number unchanged)): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -110,7 +110,7 @@ pub struct Summary {
 }
 
 /// Failed solves of one kind in a run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct FailureCount {
     /// The kind, e.g. `OCP 1 QpFailed(Infeasible)`, `OCP 2 Failed`, `injected failure`.
     pub kind: String,

@@ -32,6 +32,31 @@ pub struct CampaignArgs {
     /// Run only the i-th of n disjoint seed ranges, `i/n` (1-based).
     #[arg(long)]
     pub shard: Option<Shard>,
+    /// Continue a killed campaign of the same settings from its journal
+    /// (`<out>.partial/journal.jsonl`): the runs it finished are not run again, and the
+    /// result is byte-identical to an uninterrupted campaign's.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// What `--goal`, `--start` and `--reference` (its contents' FNV-1a hash) asked for, for the
+/// campaign's spec.
+fn task_args(c: &CommonArgs) -> Result<String> {
+    let mut parts = Vec::new();
+    if let Some(g) = &c.goal {
+        parts.push(format!("goal {:?}", g.0));
+    }
+    if let Some(g) = &c.start {
+        parts.push(format!("start {:?}", g.0));
+    }
+    if let Some(r) = &c.reference {
+        let bytes = std::fs::read(r).with_context(|| format!("--reference {}", r.display()))?;
+        let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+        });
+        parts.push(format!("reference {} fnv1a64 {h:016x}", r.display()));
+    }
+    Ok(parts.join("; "))
 }
 
 fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -77,10 +102,43 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             p.eta,
         );
     }
+    let spec = CampaignSpec {
+        smpc_version: env!("CARGO_PKG_VERSION").to_owned(),
+        model: M::NAME.to_owned(),
+        task: p.task.name().to_owned(),
+        task_args: task_args(&a.c)?,
+        controllers: order.clone(),
+        first_seed: a.c.d.seed,
+        target: a.c.target.as_ref().map(|t| t.0.clone()),
+        disturbance: format!("{:?}", a.c.d.disturbance).to_lowercase(),
+        eta: p.eta,
+        declared_eta: M::DISTURBANCE_BOUND,
+        delay_steps: p.m(),
+        horizon: p.horizon(),
+        linearise: format!("{:?}", a.c.linearise).to_lowercase(),
+        duration_s: p.duration,
+        runs: a.runs,
+        faults,
+        shard: (shard.count > 1).then(|| format!("{}/{}", shard.index, shard.count)),
+    };
+    campaign::check_out(&a.c.out)?;
+    let (journal, done) = campaign::Journal::open(&a.c.out, &spec, a.resume)?;
+    if a.resume {
+        eprintln!(
+            "resuming: {} runs journalled in {}",
+            done.len(),
+            campaign::staging_dir(&a.c.out).display()
+        );
+    }
     let seeds = campaign::shard_seeds(a.c.d.seed, a.runs, shard.index, shard.count);
+    let finished: std::collections::BTreeSet<(String, u64)> = done
+        .iter()
+        .map(|e| (e.row.controller.clone(), e.row.seed))
+        .collect();
     let jobs: Vec<(ControllerArg, u64)> = controllers
         .iter()
         .flat_map(|&c| seeds.clone().map(move |s| (c, s)))
+        .filter(|(c, s)| !finished.contains(&(c.name().to_owned(), *s)))
         .collect();
     let threads = a
         .jobs
@@ -122,36 +180,31 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
                     .with_context(|| format!("{} seed {seed}", controller.name()))?;
                 bar.inc(1);
                 let s = &run.summary;
-                Ok((
-                    CampaignRow::new(s, run.rows.iter().map(|r| r.pos_err).collect()),
-                    (s.controller.clone(), s.solves, s.failures.clone()),
-                ))
+                let row = CampaignRow::new(s, run.rows.iter().map(|r| r.pos_err).collect());
+                journal.append(&campaign::JournalEntry {
+                    row: row.clone(),
+                    solves: s.solves,
+                    failures: s.failures.clone(),
+                })?;
+                Ok((row, (s.controller.clone(), s.solves, s.failures.clone())))
             })
             .collect()
     });
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
+    let ran = results.len();
+    let resumed = done.into_iter().map(|e| {
+        let name = e.row.controller.clone();
+        (e.row, (name, e.solves, e.failures))
+    });
     let (mut rows, outcomes): (Vec<CampaignRow>, Vec<_>) = results
         .into_iter()
         .collect::<Result<Vec<_>>>()?
         .into_iter()
+        .chain(resumed)
         .unzip();
+    drop(journal);
     let env = campaign::envelope(&rows, &order);
-    let spec = CampaignSpec {
-        model: M::NAME.to_owned(),
-        task: p.task.name().to_owned(),
-        target: a.c.target.as_ref().map(|t| t.0.clone()),
-        disturbance: format!("{:?}", a.c.d.disturbance).to_lowercase(),
-        eta: p.eta,
-        declared_eta: M::DISTURBANCE_BOUND,
-        delay_steps: p.m(),
-        horizon: p.horizon(),
-        linearise: format!("{:?}", a.c.linearise).to_lowercase(),
-        duration_s: p.duration,
-        runs: a.runs,
-        faults,
-        shard: (shard.count > 1).then(|| format!("{}/{}", shard.index, shard.count)),
-    };
     let agg = campaign::write(&a.c.out, &mut rows, &env, &order, spec, M::SAMPLE_PERIOD)?;
     print_campaign(&agg);
     // Failed solves per controller and kind over all runs: warned, and past the share an
@@ -173,9 +226,13 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
         super::check_failure_counts(&label, solves, &total, a.c.allow_failures)?;
     }
     println!(
-        "{} runs in {wall:.1} s on {threads} threads ({:.1} runs/s); wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
-        rows.len(),
-        rows.len() as f64 / wall,
+        "{ran} runs in {wall:.1} s on {threads} threads ({:.1} runs/s){}; wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
+        ran as f64 / wall,
+        if ran < rows.len() {
+            format!(", {} from the journal", rows.len() - ran)
+        } else {
+            String::new()
+        },
         a.c.out.display()
     );
     Ok(())

@@ -74,7 +74,6 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
             M::SAFE_INPUT
         );
     }
-    println!("plant-sim stats: {}", serde_json::to_string(&stats)?);
     println!(
         "plant-sim: {} datagrams received, {} dropped (loss injection), {} malformed, {} foreign, {} stale, {} ahead, {} non-finite inputs, {} clamped, {} samples simulated, {} watchdog trips ({:.1} ms), {} safe samples",
         stats.received,
@@ -90,6 +89,7 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
         1e3 * stats.watchdog_latency_s,
         stats.safe_samples
     );
+    println!("plant-sim stats: {}", serde_json::to_string(&stats)?);
     Ok(())
 }
 
