@@ -230,17 +230,21 @@ pub struct CampaignSpec {
     pub shard: Option<String>,
 }
 
+/// FNV-1a 64 of `bytes`, as 16 hex digits (a fingerprint against accidents, not attacks).
+pub fn fnv1a64(bytes: &[u8]) -> String {
+    let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+    });
+    format!("{h:016x}")
+}
+
 impl CampaignSpec {
     /// FNV-1a 64 of the spec's JSON without `shard` (hex): equal for the shards of one
     /// campaign and for the campaign they merge into.
     pub fn hash(&self) -> String {
         let mut whole = self.clone();
         whole.shard = None;
-        let text = serde_json::to_string(&whole).unwrap_or_default();
-        let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-        });
-        format!("{h:016x}")
+        fnv1a64(serde_json::to_string(&whole).unwrap_or_default().as_bytes())
     }
 
     /// The shard `(i, n)` (1/1 when unsharded).

@@ -277,16 +277,6 @@ fn the_ideal_controller_has_no_guarantee_entry() {
     assert!(!String::from_utf8_lossy(&o.stderr).contains("VOID"));
 }
 
-/// FNV-1a 64 of `data`, as `runtime/tests/golden/make_demo_golden.py` computes it.
-fn fnv1a64(data: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in data {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
 /// The demo's figures are bit-identical to the reference run recorded in
 /// `runtime/tests/golden/demo.json` (made by `make_demo_golden.py`; remade when the stage
 /// cost became ‖x − x_ref‖²_Q + ‖u − u_ref‖²_R, which moved `stage_cost` and `total_cost` by
@@ -335,7 +325,8 @@ fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
         stripped.push('\n');
     }
     assert_eq!(
-        fnv1a64(stripped.as_bytes()),
+        // (`make_demo_golden.py` computes the same FNV-1a 64.)
+        smooth_mpc_runtime::campaign::fnv1a64(stripped.as_bytes()),
         want["trajectory_fnv1a64"].as_str().expect("hash"),
         "{key}: trajectory.csv differs from the reference"
     );

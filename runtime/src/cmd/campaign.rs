@@ -51,10 +51,11 @@ fn task_args(c: &CommonArgs) -> Result<String> {
     }
     if let Some(r) = &c.reference {
         let bytes = std::fs::read(r).with_context(|| format!("--reference {}", r.display()))?;
-        let h = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-        });
-        parts.push(format!("reference {} fnv1a64 {h:016x}", r.display()));
+        parts.push(format!(
+            "reference {} fnv1a64 {}",
+            r.display(),
+            campaign::fnv1a64(&bytes)
+        ));
     }
     Ok(parts.join("; "))
 }
