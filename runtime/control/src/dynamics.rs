@@ -3,6 +3,7 @@
 //! * [`rk4_with_jacobians`] / [`rk4_discrete`]: the plant's RK4 step over δ (sub-steps
 //!   inside, input held) and its exact Jacobians, by forward differentiation through the
 //!   RK4 stages — what OCP 1, OCP 2, the tube and the predictors linearise with.
+//! * [`rk4`]: the same step's state alone (bit-identical), for what needs no Jacobians.
 //! * [`discretise`]: the zero-order-hold discretisation of the continuous linearisation.
 //!
 //! Zero-order hold: at (x̄, ū), A = ∂f/∂x, B = ∂f/∂u and the affine
@@ -130,6 +131,31 @@ pub fn rk4_with_jacobians<
         bu += (ku[0] + ku[1] * 2.0 + ku[2] * 2.0 + ku[3]) * w;
     }
     (xs, ax, bu)
+}
+
+/// The plant's RK4 step over δ without Jacobians: the state of [`rk4_with_jacobians`]
+/// bit for bit (the same stages in the same order), at the cost of the `f` evaluations
+/// alone — for what only needs the successor (OCP 1's merit and shift, predictors).
+pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    dt: f64,
+    substeps: usize,
+) -> SVector<f64, NX> {
+    let n = substeps.max(1);
+    let h = dt / n as f64;
+    let mut xs = *x;
+    for _ in 0..n {
+        let mut k = [SVector::<f64, NX>::zeros(); 4];
+        for i in 0..4 {
+            let c = [0.0, 0.5 * h, 0.5 * h, h][i];
+            let pt = if i == 0 { xs } else { xs + k[i - 1] * c };
+            k[i] = M::f(&pt, u);
+        }
+        let w = h / 6.0;
+        xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;
+    }
+    xs
 }
 
 /// The RK4 step of `M` at (x̄, ū) as an affine model: x⁺ ≈ A x + B u + c with the exact

@@ -180,7 +180,7 @@ where
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             self.us[k] = SVector::zeros();
-            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
                 &self.xs[k],
                 &self.us[k],
                 self.settings.dt,
@@ -201,7 +201,7 @@ where
             let u = self.data.u_ref[k] + gain * (self.xs[k] - self.data.x_ref[k]);
             self.us[k] =
                 SVector::from_fn(|j, _| u[j].clamp(self.data.u_min[k][j], self.data.u_max[k][j]));
-            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
                 &self.xs[k],
                 &self.us[k],
                 self.settings.dt,
@@ -277,7 +277,7 @@ where
             self.us[k] = last;
         }
         for k in n + 1 - s..=n {
-            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
                 &self.xs[k - 1],
                 &self.us[k - 1],
                 self.settings.dt,
@@ -311,7 +311,7 @@ where
         let mut l1 = 0.0;
         let mut inf: f64 = 0.0;
         for k in 0..us.len() {
-            let (xn, _, _) = rk4_with_jacobians::<M, NX, NU, NPOS>(
+            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
                 &xs[k],
                 &us[k],
                 self.settings.dt,

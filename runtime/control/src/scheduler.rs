@@ -355,13 +355,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
         }
         Ok(match self.x_prev {
             Some((xp, up)) => {
-                crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-                    &xp,
-                    &up,
-                    dt,
-                    crate::dynamics::RK4_SUBSTEPS,
-                )
-                .0
+                crate::dynamics::rk4::<M, NX, NU, NPOS>(&xp, &up, dt, crate::dynamics::RK4_SUBSTEPS)
             }
             // Sample 0's state is checked before the loop starts: never reached.
             None => *x0,

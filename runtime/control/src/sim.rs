@@ -73,15 +73,12 @@ where
         if !seen.iter().all(|v| v.is_finite()) {
             bad += 1;
             seen = match last {
-                Some((xs, us)) => {
-                    crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(
-                        &xs,
-                        &us,
-                        dt,
-                        crate::dynamics::RK4_SUBSTEPS,
-                    )
-                    .0
-                }
+                Some((xs, us)) => crate::dynamics::rk4::<M, NX, NU, NPOS>(
+                    &xs,
+                    &us,
+                    dt,
+                    crate::dynamics::RK4_SUBSTEPS,
+                ),
                 None => task.initial_state(),
             };
         }
