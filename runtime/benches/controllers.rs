@@ -217,17 +217,23 @@ fn benches(c: &mut Criterion) {
     let reach = Task::reach_checked::<Arm>(SVector::<f64, 2>::new(2.0, 6.0)).expect("reachable");
     let dt = arm::SAMPLE_PERIOD;
     let mut g = c.benchmark_group("ocp1_cold");
-    g.bench_function(BenchmarkId::new("sqp", "three_link_planar"), |b| {
-        let mut s =
-            Ocp1Solver::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), ocp1_settings(dt)).expect("layout");
-        smooth_mpc_runtime::controller::base_data::<Arm, 5, 3, 2>(&mut s.data);
-        smooth_mpc_runtime::controller::set_reference::<Arm, 5, 3, 2>(&mut s.data, &reach, 0.0);
-        s.data.x_hat = x;
-        b.iter(|| {
-            s.cold_start();
-            black_box(s.solve())
-        })
-    });
+    // The SQP with its QPs by the Riccati solver, and by Clarabel alone, side by side.
+    for (name, clarabel) in [("sqp", false), ("sqp_clarabel", true)] {
+        g.bench_function(BenchmarkId::new(name, "three_link_planar"), |b| {
+            let mut s = Ocp1Solver::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), ocp1_settings(dt))
+                .expect("layout");
+            if clarabel {
+                s.clarabel_only();
+            }
+            smooth_mpc_runtime::controller::base_data::<Arm, 5, 3, 2>(&mut s.data);
+            smooth_mpc_runtime::controller::set_reference::<Arm, 5, 3, 2>(&mut s.data, &reach, 0.0);
+            s.data.x_hat = x;
+            b.iter(|| {
+                s.cold_start();
+                black_box(s.solve())
+            })
+        });
+    }
     g.finish();
 
     let ideal = |task: Task<5, 3, 2>| {

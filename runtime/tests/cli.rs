@@ -292,7 +292,10 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// reach/smooth's J to 8.40729 and track/smooth's to 1.31569 (ideal and time-triggered
 /// bit-identical until here), and when a cold OCP 1 always tried both of its first guesses,
 /// which moved track/ideal's J from 1.31831 to 1.31822 (the other figures below 1e-9), and when
-/// summaries gained `status` and `error` (every number unchanged)): every summary field but the wall-clock
+/// summaries gained `status` and `error` (every number unchanged), and when OCP 1's QPs moved
+/// to the Riccati solver (Clarabel the backup), which moved track/ideal's J from 1.31819 to
+/// 1.32031 and reach/time-triggered's and track/time-triggered's by 2e-7 and 4e-8 relative
+/// (ideal reach and the smooth runs below 1e-10)): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -1,6 +1,7 @@
-//! OCP 1 of the paper's reach task, solved by our SQP on Clarabel and by CasADi + IPOPT
-//! (through the project's venv): the same optimal cost to 1e-4 relative and the same first
-//! input to 1e-3.
+//! OCP 1 of the paper's reach task, solved by our SQP (its QPs by the Riccati solver, and by
+//! Clarabel alone) and by CasADi + IPOPT (through the project's venv): the same optimal cost
+//! to 1e-4 relative and the same first input to 1e-3; the two QP solvers' SQPs agree to
+//! 1e-8 with no QP left to the backup.
 
 use std::io::Write as _;
 use std::process::{Command, Stdio};
@@ -54,6 +55,21 @@ fn sqp_matches_ipopt_on_the_reach_task() {
     let report = s.solve();
     eprintln!("SQP: {report:?}");
     assert_eq!(report.status, Ocp1Status::Converged, "{report:?}");
+    assert_eq!(s.backup_solves(), 0, "a QP was left to Clarabel");
+    let mut c = Ocp1Solver::<Arm, _, 5, 3, 2>::new(ReachOcp1::new(), settings).expect("layout");
+    problem(&mut c);
+    c.clarabel_only();
+    c.cold_start();
+    let on_clarabel = c.solve();
+    eprintln!("SQP on Clarabel: {on_clarabel:?}");
+    assert_eq!(on_clarabel.status, Ocp1Status::Converged);
+    let rel = (report.cost - on_clarabel.cost).abs() / on_clarabel.cost;
+    assert!(
+        rel <= 1e-8,
+        "Riccati {} vs Clarabel {} ({rel:e})",
+        report.cost,
+        on_clarabel.cost
+    );
 
     let paths = Paths::workspace();
     let python = venv::ensure(&paths.root).expect("the pinned venv");

@@ -1,6 +1,9 @@
 //! OCP 1 (Eq. 9–10): the nonlinear OCP, discretised by multiple shooting with the plant's
-//! RK4 map F (sub-steps within each sample), solved by SQP on Clarabel QPs that use the
-//! OCP 2 layout of [`crate::qp`] (initial equality, nominal inputs).
+//! RK4 map F (sub-steps within each sample), solved by SQP whose QPs have OCP 2's structure
+//! (initial equality, boxes, terminal cone with slack; the Gauss–Newton Hessian, PSD by
+//! construction): each is solved by the Riccati interior-point solver of [`crate::riccati`],
+//! and by Clarabel on the OCP 2 layout of [`crate::qp`] when that does not converge
+//! (counted in [`Ocp1Solver::backup_solves`]).
 //!
 //! Each SQP iteration linearises F at the current iterate with its exact Jacobians
 //! (forward differentiation through the RK4 stages with the generated ∂f/∂x, ∂f/∂u), solves
@@ -15,6 +18,7 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
 use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, default_settings};
+use crate::riccati::{RiccatiSettings, RiccatiSolver};
 
 /// Predicted merit decrease, relative to 1 + |merit|, below which a point whose line search
 /// fails counts as stationary: a hundred times the QPs' duality-gap tolerance
@@ -24,6 +28,16 @@ pub const STATIONARY_DECREASE: f64 = 1e-8;
 /// Gap and feasibility tolerance of OCP 1's QPs (Clarabel's default is 1e-8); tighter, so
 /// that SQP steps are not dominated by interior-point inaccuracy near convergence.
 pub const QP_TOLERANCE: f64 = 1e-10;
+
+/// The Riccati solver's settings for OCP 1's QPs: [`QP_TOLERANCE`] on every residual.
+fn riccati_settings() -> RiccatiSettings {
+    RiccatiSettings {
+        tol_feas: QP_TOLERANCE,
+        tol_gap_abs: QP_TOLERANCE,
+        tol_gap_rel: QP_TOLERANCE,
+        ..RiccatiSettings::default()
+    }
+}
 
 fn qp_settings() -> clarabel::solver::DefaultSettings<f64> {
     let mut s = default_settings();
@@ -110,6 +124,10 @@ pub enum Ocp1Error {
 /// The OCP 1 solver: preallocated iterate, data and warm Clarabel solver.
 pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     layout: L,
+    /// The QPs' solver (`None` where the structure is not one it solves).
+    riccati: Option<RiccatiSolver<NX, NU>>,
+    /// QPs the Riccati solver did not converge on, answered by Clarabel instead.
+    backup_solves: usize,
     solver: Option<QpSolver>,
     /// The problem: weights, references, bounds, terminal set, `x_hat` = x₀. The
     /// dynamics fields are overwritten by the SQP.
@@ -140,6 +158,8 @@ where
         }
         let n = s.n;
         Ok(Ocp1Solver {
+            riccati: RiccatiSolver::new(&s, riccati_settings()).ok(),
+            backup_solves: 0,
             layout,
             solver: None,
             data: Ocp2Data::new(n),
@@ -157,6 +177,16 @@ where
     /// Horizon N.
     pub fn horizon(&self) -> usize {
         self.us.len()
+    }
+
+    /// QPs that the Riccati solver did not converge on and Clarabel answered.
+    pub fn backup_solves(&self) -> usize {
+        self.backup_solves
+    }
+
+    /// Solves every QP with Clarabel (the backup alone): for comparisons and benchmarks.
+    pub fn clarabel_only(&mut self) {
+        self.riccati = None;
     }
 
     /// Planned states x₀..x_N of the last solve.
@@ -339,37 +369,19 @@ where
                 self.data.b[k] = b;
                 self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
             }
-            self.layout.fill_from(&self.data);
-            let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
-            else {
-                return self.report(
-                    Ocp1Status::QpFailed(QpStatus::Failed),
-                    it,
-                    qp_iterations,
-                    last_step,
-                );
+            let (sigma_qp, lam) = match self.solve_qp(&mut qp_iterations) {
+                Ok(answer) => answer,
+                Err(status) => {
+                    return self.report(Ocp1Status::QpFailed(status), it, qp_iterations, last_step);
+                }
             };
-            let status = solver.solve();
-            qp_iterations += solver.iterations();
-            if status != QpStatus::Solved {
-                return self.report(Ocp1Status::QpFailed(status), it, qp_iterations, last_step);
-            }
-            let z = solver.x();
-            let stage = NX + NU;
             let mut step: f64 = 0.0;
             for k in 0..=n {
-                self.trial_x[k] = SVector::from_fn(|i, _| z[k * stage + i]);
                 step = step.max((self.trial_x[k] - self.xs[k]).amax());
                 if k < n {
-                    self.trial_u[k] = SVector::from_fn(|j, _| z[k * stage + NX + j]);
                     step = step.max((self.trial_u[k] - self.us[k]).amax());
                 }
             }
-            let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
-            // Dynamics multipliers: the zero-cone rows after the initial equality.
-            let lam = solver.duals()[NX..NX + n * NX]
-                .iter()
-                .fold(0.0f64, |m, v| m.max(v.abs()));
             mu = f64::max(mu, 2.0 * lam + 1e-3);
             last_step = step;
 
@@ -432,6 +444,51 @@ where
             qp_iterations,
             last_step,
         )
+    }
+
+    /// The QP at the current linearisation: its solution into the trial buffers, its slack
+    /// and the largest dynamics multiplier; the Riccati solver first, Clarabel when that
+    /// does not converge.
+    fn solve_qp(&mut self, qp_iterations: &mut u32) -> Result<(f64, f64), QpStatus> {
+        let n = self.horizon();
+        if let Some(r) = &mut self.riccati {
+            let status = r.solve(&self.data);
+            *qp_iterations += r.iterations();
+            if status.solved() {
+                self.trial_x.copy_from_slice(r.states());
+                self.trial_u.copy_from_slice(r.inputs());
+                let lam = r
+                    .dynamics_multipliers()
+                    .iter()
+                    .fold(0.0f64, |m, v| m.max(v.amax()));
+                return Ok((r.slack(), lam));
+            }
+            self.backup_solves += 1;
+        }
+        self.layout.fill_from(&self.data);
+        let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
+        else {
+            return Err(QpStatus::Failed);
+        };
+        let status = solver.solve();
+        *qp_iterations += solver.iterations();
+        if status != QpStatus::Solved {
+            return Err(status);
+        }
+        let z = solver.x();
+        let stage = NX + NU;
+        for k in 0..=n {
+            self.trial_x[k] = SVector::from_fn(|i, _| z[k * stage + i]);
+            if k < n {
+                self.trial_u[k] = SVector::from_fn(|j, _| z[k * stage + NX + j]);
+            }
+        }
+        let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
+        // Dynamics multipliers: the zero-cone rows after the initial equality.
+        let lam = solver.duals()[NX..NX + n * NX]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        Ok((sigma_qp, lam))
     }
 
     /// ∇J(z)·d with d = (trial − current).
