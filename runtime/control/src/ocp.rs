@@ -451,6 +451,12 @@ where
     /// does not converge.
     fn solve_qp(&mut self, qp_iterations: &mut u32) -> Result<(f64, f64), QpStatus> {
         let n = self.horizon();
+        if self.solver.is_none() && self.riccati.is_some() {
+            // The backup is built at the first QP, so that a later backup solve allocates
+            // nothing (as OCP 2's); updated only when it is used.
+            self.layout.fill_from(&self.data);
+            self.solver = QpSolver::new(&self.layout, qp_settings()).ok();
+        }
         if let Some(r) = &mut self.riccati {
             let status = r.solve(&self.data);
             *qp_iterations += r.iterations();

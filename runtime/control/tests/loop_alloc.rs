@@ -1,7 +1,9 @@
 //! The smooth controller's control loop allocates nothing per sample, solves included (the
 //! Riccati solver is preallocated; Clarabel, the backup, would allocate once inside each
 //! warm `solve`, `qp_alloc.rs`), with the specialised `qp_layout!` type and with the
-//! run-time `DynamicLayout` that `smpc` uses for any horizon.
+//! run-time `DynamicLayout` that `smpc` uses for any horizon; and since OCP 1's QPs are the
+//! Riccati solver's too, neither does the ideal controller's (an SQP at every sample), on
+//! the cart-pole.
 
 use nalgebra::SVector;
 use smooth_mpc_control::controller::Controller;
@@ -94,4 +96,46 @@ fn the_smooth_loop_allocates_nothing_per_sample() {
             "{name}: a solve sample allocated: {on_solve:?}"
         );
     }
+}
+
+#[test]
+fn the_ideal_loop_allocates_nothing_per_sample() {
+    use smooth_mpc_control::controller::ideal::IdealController;
+    use smooth_mpc_control::settings::IdealSettings;
+    use smooth_mpc_control::task::Task;
+    use smooth_mpc_generated::cart_pole::{self as cp, Model as CartPole};
+    let task = Task::named::<CartPole>("upright").expect("the model's task");
+    let mut c = IdealController::<CartPole, 4, 1, 2>::for_model(
+        task,
+        IdealSettings::for_model::<CartPole, 4, 1, 2>(),
+    )
+    .expect("controller");
+    let mut plant = Plant::<CartPole, 4, 1, 2>::new(
+        SVector::from(cp::INITIAL_STATE),
+        PlantSettings {
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+            disturbance: Disturbance::Uniform,
+            eta: cp::DISTURBANCE_BOUND,
+            seed: 3,
+        },
+    );
+    let dt = cp::SAMPLE_PERIOD;
+    let mut per_sample = Vec::new();
+    for k in 0..40 {
+        let x = *plant.state();
+        let before = GLOBAL.count_this_thread();
+        let a = c.step(k, k as f64 * dt, &x);
+        plant.step(&a.u, dt).expect("finite");
+        // The first sample makes the first plan cold and builds the solvers: set-up.
+        if k > 0 {
+            per_sample.push(GLOBAL.count_this_thread() - before);
+        }
+        assert!(a.failure.is_none(), "sample {k}: {:?}", a.failure);
+    }
+    eprintln!(
+        "ideal cart-pole: allocations per sample {per_sample:?}, backups {}",
+        c.backup_solves()
+    );
+    assert_eq!(c.backup_solves(), 0, "the Riccati solver needed Clarabel");
+    assert!(per_sample.iter().all(|&n| n == 0), "{per_sample:?}");
 }

@@ -109,6 +109,11 @@ where
     pub(crate) fn plan_inputs(&self) -> &[SVector<f64, NU>] {
         self.ocp.inputs()
     }
+
+    /// OCP 1's QPs that the Riccati solver did not converge on and Clarabel answered.
+    pub fn backup_solves(&self) -> usize {
+        self.ocp.backup_solves()
+    }
 }
 
 impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
