@@ -873,3 +873,32 @@ fn every_cli_value_out_of_range_is_a_clean_error() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--idle") && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn simulate_runs_the_rti_controller() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("rti");
+    let o = smpc(&[
+        "simulate",
+        "--model",
+        "unicycle",
+        "--task",
+        "park",
+        "--controller",
+        "rti",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        stdout(&o).starts_with("unicycle park rti: "),
+        "{}",
+        stdout(&o)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+            .expect("valid");
+    assert_eq!(v["controller"], "rti");
+    assert_eq!(v["failed_solves"], 0);
+    assert!(v["final_error"].as_f64().is_some_and(|e| e <= 1e-2), "{v}");
+}

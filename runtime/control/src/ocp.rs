@@ -357,18 +357,12 @@ where
 
     /// Solves from the current iterate (call [`Self::cold_start`] or [`Self::shift`] first).
     pub fn solve(&mut self) -> Ocp1Report {
-        let (n, dt, sub) = (self.horizon(), self.settings.dt, self.settings.substeps);
+        let n = self.horizon();
         let mut mu = 1.0;
         let mut qp_iterations = 0;
         let mut last_step = f64::INFINITY;
         for it in 1..=self.settings.max_iterations {
-            for k in 0..n {
-                let (xn, a, b) =
-                    rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
-                self.data.a[k] = a;
-                self.data.b[k] = b;
-                self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
-            }
+            self.linearise();
             let (sigma_qp, lam) = match self.solve_qp(&mut qp_iterations) {
                 Ok(answer) => answer,
                 Err(status) => {
@@ -444,6 +438,48 @@ where
             qp_iterations,
             last_step,
         )
+    }
+
+    /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
+    fn linearise(&mut self) {
+        let (dt, sub) = (self.settings.dt, self.settings.substeps);
+        for k in 0..self.horizon() {
+            let (xn, a, b) =
+                rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
+            self.data.a[k] = a;
+            self.data.b[k] = b;
+            self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
+        }
+    }
+
+    /// Real-time iteration, preparation phase (acados' RTI): the dynamics linearised along
+    /// the current iterate (after [`Self::shift`]) — all that does not need the new state.
+    pub fn rti_prepare(&mut self) {
+        self.linearise();
+    }
+
+    /// Real-time iteration, feedback phase: with `data.x_hat` the measured state, one QP
+    /// from it on the prepared linearisation and its full step (no line search: the next
+    /// sample's iteration goes on from it). Status [`Ocp1Status::MaxIterations`] (one
+    /// iteration, by design) or the QP's failure, when the iterate is kept.
+    pub fn rti_feedback(&mut self) -> Ocp1Report {
+        let mut qp_iterations = 0;
+        match self.solve_qp(&mut qp_iterations) {
+            Ok((sigma_qp, _)) => {
+                let mut step: f64 = 0.0;
+                for (t, x) in self.trial_x.iter().zip(&self.xs) {
+                    step = step.max((t - x).amax());
+                }
+                for (t, u) in self.trial_u.iter().zip(&self.us) {
+                    step = step.max((t - u).amax());
+                }
+                std::mem::swap(&mut self.xs, &mut self.trial_x);
+                std::mem::swap(&mut self.us, &mut self.trial_u);
+                self.sigma = sigma_qp;
+                self.report(Ocp1Status::MaxIterations, 1, qp_iterations, step)
+            }
+            Err(status) => self.report(Ocp1Status::QpFailed(status), 1, qp_iterations, 0.0),
+        }
     }
 
     /// The QP at the current linearisation: its solution into the trial buffers, its slack

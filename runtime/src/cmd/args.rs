@@ -256,6 +256,9 @@ impl From<LineariseArg> for Linearise {
 pub enum ControllerArg {
     /// OCP 1 to convergence, no delay.
     Ideal,
+    /// One SQP iteration (one QP) of OCP 1 per sample along the shifted plan (acados'
+    /// real-time iteration), no delay.
+    Rti,
     /// OCP 1, its answer m samples late.
     TimeTriggered,
     /// Algorithm 2.
@@ -267,6 +270,7 @@ impl ControllerArg {
     pub fn name(self) -> &'static str {
         match self {
             ControllerArg::Ideal => "ideal",
+            ControllerArg::Rti => "rti",
             ControllerArg::TimeTriggered => "time-triggered",
             ControllerArg::Smooth => "smooth",
         }

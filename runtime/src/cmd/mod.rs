@@ -14,6 +14,7 @@ pub mod simulate;
 use anyhow::{Result, bail};
 use nalgebra::SVector;
 use smooth_mpc_runtime::controller::ideal::IdealController;
+use smooth_mpc_runtime::controller::rti;
 use smooth_mpc_runtime::controller::smooth::{MAX_TIGHTENING, SmoothController, SmoothSettings};
 use smooth_mpc_runtime::controller::time_triggered::TimeTriggeredController;
 use smooth_mpc_runtime::model::DynamicsModel;
@@ -351,6 +352,10 @@ pub fn run_controller<
     let mut run = match controller {
         ControllerArg::Ideal => {
             let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), p.ideal)?;
+            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+        }
+        ControllerArg::Rti => {
+            let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), p.ideal)?;
             simulate_with(&mut c, plant, &task, duration, seed, &faults)?
         }
         ControllerArg::TimeTriggered => {

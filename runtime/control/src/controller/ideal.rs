@@ -24,6 +24,8 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     retry_gain: SMatrix<f64, NU, NX>,
     /// Fault injection: the next solve fails.
     fail_next: bool,
+    /// One QP per sample after the first ([`super::rti`]) instead of an SQP to convergence.
+    one_step: bool,
 }
 
 /// The ideal controller on a run-time layout: the type [`Ideal::for_model`] builds.
@@ -72,7 +74,21 @@ where
             task,
             started: false,
             fail_next: false,
+            one_step: false,
         })
+    }
+
+    /// The real-time-iteration variant ([`super::rti`]): after the first sample, one QP per
+    /// sample along the shifted plan; named `rti`.
+    #[must_use]
+    pub fn real_time_iteration(mut self) -> Self {
+        self.one_step = true;
+        self
+    }
+
+    /// OCP 1's QPs that the Riccati solver did not converge on and Clarabel answered.
+    pub fn backup_solves(&self) -> usize {
+        self.ocp.backup_solves()
     }
 
     /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver. Returns why it
@@ -85,6 +101,10 @@ where
         self.started = true;
         if !cold {
             self.ocp.shift(1);
+            if self.one_step {
+                // RTI's preparation phase, before the clock of the feedback phase starts.
+                self.ocp.rti_prepare();
+            }
         }
         let start = Instant::now();
         if std::mem::take(&mut self.fail_next) {
@@ -98,6 +118,8 @@ where
         // (`solve_cold` makes its own first guesses.)
         let report = if cold {
             self.ocp.solve_cold(&self.retry_gain)
+        } else if self.one_step {
+            self.ocp.rti_feedback()
         } else {
             self.ocp.solve()
         };
@@ -109,11 +131,6 @@ where
     pub(crate) fn plan_inputs(&self) -> &[SVector<f64, NU>] {
         self.ocp.inputs()
     }
-
-    /// OCP 1's QPs that the Riccati solver did not converge on and Clarabel answered.
-    pub fn backup_solves(&self) -> usize {
-        self.ocp.backup_solves()
-    }
 }
 
 impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Controller<NX, NU>
@@ -123,7 +140,7 @@ where
     L: Ocp2Layout<NX, NU>,
 {
     fn name(&self) -> &'static str {
-        "ideal"
+        if self.one_step { "rti" } else { "ideal" }
     }
 
     fn inject_solve_failure(&mut self) {

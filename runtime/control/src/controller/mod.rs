@@ -8,6 +8,7 @@
 //!   ahead from the predicted set.
 
 pub mod ideal;
+pub mod rti;
 pub mod smooth;
 pub mod time_triggered;
 
@@ -64,7 +65,7 @@ pub const SLACK_USED: f64 = 1e-6;
 
 /// A controller of a model with NX states and NU inputs.
 pub trait Controller<const NX: usize, const NU: usize> {
-    /// Name (`ideal`, `time-triggered`, `smooth`).
+    /// Name (`ideal`, `rti`, `time-triggered`, `smooth`).
     fn name(&self) -> &'static str;
     /// The input for sample `k` at time `t` with measured state `x`.
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU>;

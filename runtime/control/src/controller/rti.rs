@@ -1,0 +1,37 @@
+//! The real-time-iteration controller (acados' RTI scheme on OCP 1, Eq. 9–10): one SQP
+//! iteration per sample instead of an SQP to convergence — the ideal controller in
+//! [`Ideal::real_time_iteration`] mode. The preparation phase shifts the plan and
+//! linearises the dynamics along it ([`crate::ocp::Ocp1Solver::rti_prepare`]: everything
+//! that does not need the new state); the feedback phase, once the state is measured,
+//! solves one QP from it (the Riccati solver, Clarabel the backup) and takes its full step
+//! ([`crate::ocp::Ocp1Solver::rti_feedback`]). The first sample solves OCP 1 to convergence
+//! from the ideal controller's cold starts. The solve time recorded is the feedback phase's,
+//! the latency from state to input; a failed QP keeps the shifted plan (counted).
+
+use crate::model::DynamicsModel;
+use crate::settings::{IdealSettings, SetupError};
+use crate::task::Task;
+
+use super::ideal::{Ideal, IdealController};
+
+/// The RTI controller on a layout `L`.
+pub type Rti<M, L, const NX: usize, const NU: usize, const NPOS: usize> = Ideal<M, L, NX, NU, NPOS>;
+
+/// The RTI controller on a run-time layout: what [`for_model`] builds.
+pub type RtiController<M, const NX: usize, const NU: usize, const NPOS: usize> =
+    IdealController<M, NX, NU, NPOS>;
+
+/// The RTI controller of model `M` for `task`, with the ideal controller's settings
+/// (horizon and OCP 1).
+///
+/// # Errors
+/// Settings out of range, or a structure the layout cannot hold.
+pub fn for_model<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    task: Task<NX, NU, NPOS>,
+    settings: IdealSettings,
+) -> Result<RtiController<M, NX, NU, NPOS>, SetupError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    Ok(IdealController::<M, NX, NU, NPOS>::for_model(task, settings)?.real_time_iteration())
+}

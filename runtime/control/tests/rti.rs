@@ -1,0 +1,97 @@
+//! The real-time-iteration controller (one QP per sample along the shifted plan) against
+//! the ideal one (an SQP to convergence per sample), undisturbed, on robots of four shapes:
+//! the same closed loop to within 1 % of J, 0 violations, 0 failed solves, the goal reached.
+
+use nalgebra::SVector;
+use smooth_mpc_control::controller::Controller;
+use smooth_mpc_control::controller::ideal::IdealController;
+use smooth_mpc_control::controller::rti;
+use smooth_mpc_control::model::DynamicsModel;
+use smooth_mpc_control::plant::{Disturbance, Plant, PlantSettings};
+use smooth_mpc_control::settings::IdealSettings;
+use smooth_mpc_control::sim::{Summary, simulate};
+use smooth_mpc_control::task::Task;
+use smooth_mpc_generated::cart_pole::Model as CartPole;
+use smooth_mpc_generated::planar_quadrotor::Model as Quadrotor;
+use smooth_mpc_generated::torque_arm::Model as TorqueArm;
+use smooth_mpc_generated::unicycle::Model as Unicycle;
+
+fn run<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    c: &mut C,
+    task: &Task<NX, NU, NPOS>,
+) -> Summary
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(
+        task.initial_state(),
+        PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
+    );
+    simulate(c, &mut plant, task, task.default_duration(), 0)
+        .map(|r| r.summary)
+        .expect("the plant stays finite")
+}
+
+fn rti_follows_ideal<M, const NX: usize, const NU: usize, const NPOS: usize>(name: &str)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
+    let settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    let mut ideal =
+        IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), settings).expect("ideal");
+    let mut rti = rti::for_model::<M, NX, NU, NPOS>(task.clone(), settings).expect("rti");
+    let i = run::<M, _, NX, NU, NPOS>(&mut ideal, &task);
+    let r = run::<M, _, NX, NU, NPOS>(&mut rti, &task);
+    eprintln!(
+        "{} {name}: J ideal {:.4} rti {:.4} ({:+.3} %), final error {:.2e} / {:.2e}, solve median {:.3} / {:.3} ms, Clarabel backups {}",
+        M::NAME,
+        i.total_cost,
+        r.total_cost,
+        100.0 * (r.total_cost / i.total_cost - 1.0),
+        i.final_error,
+        r.final_error,
+        1e3 * i.solve_time_s.median,
+        1e3 * r.solve_time_s.median,
+        rti.backup_solves()
+    );
+    assert_eq!(r.controller, "rti");
+    assert_eq!((r.max_state_violation, r.max_input_violation), (0.0, 0.0));
+    assert_eq!(r.failed_solves, 0, "{:?}", r.failures);
+    assert!(r.final_error <= 1e-2, "final error {}", r.final_error);
+    let ratio = r.total_cost / i.total_cost;
+    assert!((ratio - 1.0).abs() <= 0.01, "J rti / ideal = {ratio}");
+}
+
+#[test]
+fn rti_matches_the_ideal_controller_on_four_shapes() {
+    rti_follows_ideal::<CartPole, 4, 1, 2>("upright");
+    rti_follows_ideal::<CartPole, 4, 1, 2>("swing_up");
+    rti_follows_ideal::<Unicycle, 3, 2, 2>("park");
+    rti_follows_ideal::<TorqueArm, 4, 2, 2>("hold_tip");
+    rti_follows_ideal::<Quadrotor, 6, 2, 2>("fly_to");
+}
+
+#[test]
+fn an_injected_failure_falls_back_to_the_shifted_plan_and_is_counted() {
+    let task = Task::<4, 1, 2>::named::<CartPole>("upright").expect("task");
+    let mut rti = rti::for_model::<CartPole, 4, 1, 2>(
+        task.clone(),
+        IdealSettings::for_model::<CartPole, 4, 1, 2>(),
+    )
+    .expect("rti");
+    let x0 = task.initial_state();
+    let first = rti.step(0, 0.0, &x0);
+    assert!(first.failure.is_none());
+    rti.inject_solve_failure();
+    let x1 = x0 + SVector::<f64, 4>::new(0.0, 1e-3, 0.0, 0.0);
+    let a = rti.step(1, 0.05, &x1);
+    assert_eq!(
+        a.failure,
+        Some(smooth_mpc_control::controller::Failure::Injected)
+    );
+    assert!(a.u.iter().all(|v| v.is_finite()));
+    // The next sample solves again.
+    assert!(rti.step(2, 0.1, &x1).failure.is_none());
+}
