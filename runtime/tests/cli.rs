@@ -295,7 +295,8 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// summaries gained `status` and `error` (every number unchanged), and when OCP 1's QPs moved
 /// to the Riccati solver (Clarabel the backup), which moved track/ideal's J from 1.31819 to
 /// 1.32031 and reach/time-triggered's and track/time-triggered's by 2e-7 and 4e-8 relative
-/// (ideal reach and the smooth runs below 1e-10)): every summary field but the wall-clock
+/// (ideal reach and the smooth runs below 1e-10), and when the RTI controller joined the demo
+/// (its two runs added, the others unchanged)): every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
@@ -343,7 +344,7 @@ fn demo_prints_the_table_and_writes_comparison_plots() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = stdout(&o);
     for task in ["reach", "track"] {
-        for c in ["ideal", "time-triggered", "smooth"] {
+        for c in ["ideal", "time-triggered", "smooth", "rti"] {
             assert!(
                 text.lines()
                     .any(|l| l.starts_with(&format!("| {task} | {c} |"))),

@@ -1,5 +1,6 @@
 //! `smpc demo`: the paper's two simulations (reach and track × ideal, time-triggered and
-//! smooth on three_link_planar), a table on stdout, every run's files and comparison plots.
+//! smooth on three_link_planar, and the real-time-iteration controller beside them), a table
+//! on stdout, every run's files and comparison plots.
 
 use anyhow::Result;
 use smooth_mpc_runtime::models::three_link_planar::Model as Arm;
@@ -21,6 +22,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
             ControllerArg::Ideal,
             ControllerArg::TimeTriggered,
             ControllerArg::Smooth,
+            ControllerArg::Rti,
         ] {
             let args = SimArgs {
                 controller,

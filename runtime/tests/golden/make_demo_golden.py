@@ -27,7 +27,7 @@ def stripped_csv(text: str) -> str:
 
 out = {}
 for task in ["reach", "track"]:
-    for ctrl in ["ideal", "time-triggered", "smooth"]:
+    for ctrl in ["ideal", "time-triggered", "smooth", "rti"]:
         d = f"{sys.argv[1]}/{task}/{ctrl}"
         s = json.load(open(f"{d}/summary.json"))
         for k in WALL_CLOCK:
