@@ -341,3 +341,53 @@ fn bad_link_flags_are_clean_errors_that_write_nothing() {
         assert!(err.contains(want), "{watchdog}: want {want:?} in {err}");
     }
 }
+
+#[test]
+fn plant_sim_starts_where_the_named_task_starts() {
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("rt");
+    let (mut sim, addr, _lines) = plant_sim(&["--task", "swing_up", "--idle", "5"]);
+    let plant = format!("udp://{addr}");
+    let o = Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .args([
+            "run",
+            "--model",
+            MODEL,
+            "--task",
+            "swing_up",
+            "--time-scale",
+            "2",
+            "--samples",
+            "20",
+            "--allow-overload",
+            "--plant",
+            &plant,
+            "--out",
+            out.to_str().expect("utf-8"),
+        ])
+        .output()
+        .expect("run");
+    sim.kill().expect("kill");
+    sim.wait().expect("reaped");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = trajectory_rows(&out);
+    let theta = rows[0]
+        .iter()
+        .position(|c| c == "theta")
+        .expect("theta column");
+    assert_eq!(rows[1][theta].parse::<f64>(), Ok(3.0), "{:?}", rows[1]);
+    // An unknown task is a clean error.
+    let r = smpc(&[
+        "plant-sim",
+        "--model",
+        MODEL,
+        "--listen",
+        "127.0.0.1:0",
+        "--task",
+        "nope",
+    ]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(err.contains("--task nope"), "{err}");
+}

@@ -31,6 +31,11 @@ pub struct PlantSimArgs {
     /// The pre-shared key (the same file as `smpc run --key-file`).
     #[arg(long)]
     pub key_file: Option<std::path::PathBuf>,
+    /// Start (and restart at each HELLO) where this named task of the model starts (its
+    /// `start` in model.yaml, e.g. the cart-pole's `swing_up` hanging) [default: the
+    /// model's initial state].
+    #[arg(long)]
+    pub task: Option<String>,
 }
 
 fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -55,10 +60,20 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
     if !watchdog_ms.is_finite() || watchdog_ms <= 0.0 {
         bail!("--watchdog-ms {watchdog_ms} must be a positive number of milliseconds");
     }
+    let start = match &a.task {
+        Some(name) => Some(
+            smooth_mpc_runtime::task::Task::<NX, NU, NPOS>::named::<M>(name)
+                .map_err(|e| anyhow::anyhow!("--task {name}: {e}"))?
+                .initial_state()
+                .as_slice()
+                .to_vec(),
+        ),
+        None => None,
+    };
     let key = super::link_key(a.key_file.as_deref())?;
     let settings = ServeSettings {
         plant,
-        start: None,
+        start,
         loss: a.loss,
         loss_seed: a.d.seed ^ 0x5eed,
         idle: super::args::wait_duration("--idle", a.idle)?,
