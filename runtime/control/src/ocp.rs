@@ -121,7 +121,8 @@ pub enum Ocp1Error {
     Solver(#[from] SolverSetupError),
 }
 
-/// The OCP 1 solver: preallocated iterate, data and warm Clarabel solver.
+/// The OCP 1 solver: preallocated iterate and data, the Riccati QP solver and its warm
+/// Clarabel backup.
 pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     layout: L,
     /// The QPs' solver (`None` where the structure is not one it solves).
