@@ -71,10 +71,10 @@ impl Peer {
     }
 }
 
-fn plant_side(key: Option<LinkKey>) -> (SocketAddr, std::thread::JoinHandle<ServeStats>) {
-    let socket = UdpSocket::bind("127.0.0.1:0").expect("bind");
-    let addr = socket.local_addr().expect("addr");
-    let settings = ServeSettings {
+/// A lossless, exact plant side keyed with `key`; 5 s of idle and watchdog (longer than any
+/// test's pauses).
+fn serve_settings(key: Option<LinkKey>) -> ServeSettings {
+    ServeSettings {
         plant: exact(),
         start: None,
         loss: 0.0,
@@ -82,7 +82,13 @@ fn plant_side(key: Option<LinkKey>) -> (SocketAddr, std::thread::JoinHandle<Serv
         idle: Duration::from_secs(5),
         watchdog: Duration::from_secs(5),
         key,
-    };
+    }
+}
+
+fn plant_side(key: Option<LinkKey>) -> (SocketAddr, std::thread::JoinHandle<ServeStats>) {
+    let socket = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let addr = socket.local_addr().expect("addr");
+    let settings = serve_settings(key);
     let server =
         std::thread::spawn(move || serve::<Unicycle, 3, 2, 2>(&socket, &settings).expect("serves"));
     (addr, server)
@@ -445,15 +451,7 @@ fn a_bounded_flood_applies_nothing_and_costs_at_most_the_documented_budget() {
     let key = LinkKey::new(b"flood test key of thirty-two b..").expect("key");
     let socket = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let addr = socket.local_addr().expect("addr");
-    let settings = ServeSettings {
-        plant: exact(),
-        start: None,
-        loss: 0.0,
-        loss_seed: 0,
-        idle: Duration::from_secs(5),
-        watchdog: Duration::from_secs(5),
-        key: Some(key.clone()),
-    };
+    let settings = serve_settings(Some(key.clone()));
     let server =
         std::thread::spawn(move || serve::<CartPole, 4, 1, 2>(&socket, &settings).expect("serves"));
     let task = Task::named::<CartPole>("upright").expect("task");

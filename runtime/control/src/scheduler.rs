@@ -164,6 +164,11 @@ pub struct SchedulerSettings {
 }
 
 impl SchedulerSettings {
+    /// The wall time of a sample of `dt` seconds of model time.
+    pub fn wall_period(&self, dt: f64) -> Duration {
+        Duration::from_secs_f64(dt / self.time_scale.max(1e-9))
+    }
+
     /// Checks every field's range: a positive finite time scale, at least one miss before
     /// safe mode, an injected delay of finite length hitting every n ≥ 1 solves.
     ///
@@ -581,7 +586,7 @@ where
     P: RtPlant<NX, NU>,
 {
     let dt = M::SAMPLE_PERIOD;
-    let period = Duration::from_secs_f64(dt / settings.time_scale.max(1e-9));
+    let period = settings.wall_period(dt);
     let n = smooth.horizon();
     let m = smooth.m();
     let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
@@ -684,7 +689,7 @@ where
     P: RtPlant<NX, NU>,
 {
     let dt = M::SAMPLE_PERIOD;
-    let period = Duration::from_secs_f64(dt / settings.time_scale.max(1e-9));
+    let period = settings.wall_period(dt);
     let m = smooth.m();
     let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
     let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
