@@ -427,9 +427,9 @@ pub fn check_out(out: &Path) -> Result<(), CampaignError> {
 }
 
 /// Moves the staged set into `out` as one: the old set aside, the new one in, the old one
-/// removed (a reader sees the old set or the new one, never a mix).
+/// removed (a reader sees the old set or the new one, never a mix). `out` has passed
+/// [`check_out`] ([`write`] checks it before staging anything).
 fn commit(staging: &Path, out: &Path) -> Result<(), CampaignError> {
-    check_out(out)?;
     let mut old = staging.as_os_str().to_os_string();
     old.push(".old");
     let old = std::path::PathBuf::from(old);

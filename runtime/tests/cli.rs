@@ -618,30 +618,19 @@ fn a_bad_plot_font_is_a_clear_error_before_anything_is_written() {
 
 #[test]
 fn run_against_plant_sim_over_udp_writes_the_run_files_and_latency() {
-    use std::io::BufRead;
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("rt");
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_smpc"))
-        .args([
-            "plant-sim",
+    let (mut sim, addr, mut lines) = smooth_mpc_tests::plant_sim(
+        env!("CARGO_BIN_EXE_smpc"),
+        &[
             "--model",
             "three_link_planar",
-            "--listen",
-            "127.0.0.1:0",
             "--loss",
             "0.05",
             "--idle",
             "20",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("plant-sim starts");
-    let mut lines = std::io::BufReader::new(sim.stdout.take().expect("stdout")).lines();
-    let first = lines.next().expect("a line").expect("utf-8");
-    let addr = first
-        .strip_prefix("listening on ")
-        .expect(&first)
-        .to_owned();
+        ],
+    );
     let o = smpc(&[
         "run",
         "--model",

@@ -5,7 +5,6 @@
 //! flags are clean errors. The cart-pole (unstable) is the robot. The tests share a lock:
 //! they do not compete for the two cores.
 
-use std::io::BufRead;
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -21,37 +20,21 @@ fn smpc(args: &[&str]) -> Output {
         .expect("smpc runs")
 }
 
-/// `plant-sim` on a free port; returns it and its address, its stdout's other lines after.
-fn plant_sim(
-    extra: &[&str],
-) -> (
-    Child,
-    String,
-    std::io::Lines<std::io::BufReader<std::process::ChildStdout>>,
-) {
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_smpc"))
-        .args(["plant-sim", "--model", MODEL, "--listen", "127.0.0.1:0"])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("plant-sim starts");
-    let mut lines = std::io::BufReader::new(sim.stdout.take().expect("stdout")).lines();
-    let first = lines.next().expect("a line").expect("utf-8");
-    let addr = first
-        .strip_prefix("listening on ")
-        .expect(&first)
-        .to_owned();
-    (sim, addr, lines)
+/// `plant-sim` of the model on a free port: it, its address, its stdout's further lines.
+fn plant_sim(extra: &[&str]) -> (Child, String, smooth_mpc_tests::PlantSimLines) {
+    let mut args = vec!["--model", MODEL];
+    args.extend_from_slice(extra);
+    smooth_mpc_tests::plant_sim(env!("CARGO_BIN_EXE_smpc"), &args)
 }
 
-fn run_args<'a>(addr: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<String> {
+/// `smpc run` of the model's `task` at twice real time against `addr`, into `out`.
+fn run_args<'a>(task: &'a str, addr: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<String> {
     let mut v: Vec<String> = [
         "run",
         "--model",
         MODEL,
         "--task",
-        "upright",
+        task,
         "--time-scale",
         "2",
         "--plant",
@@ -77,6 +60,20 @@ fn key_file(dir: &std::path::Path) -> String {
     path.to_str().expect("utf-8").to_owned()
 }
 
+/// A clean failure: exit 2 (every error's), no panic; its stderr. `context` names the case.
+fn failed(o: &Output, context: &str) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "{context}: {err}");
+    assert!(!err.contains("panicked"), "{context}: {err}");
+    err
+}
+
+/// `summary.json` of a run directory.
+fn summary(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json"))
+        .expect("json")
+}
+
 fn trajectory_rows(dir: &std::path::Path) -> Vec<Vec<String>> {
     let csv = std::fs::read_to_string(dir.join("trajectory.csv")).expect("trajectory.csv");
     csv.lines()
@@ -95,6 +92,7 @@ fn a_killed_plant_puts_the_controller_in_safe_mode_and_ends_the_run_with_its_rec
     // 25 ms periods, 400 samples (10 s): the plant is killed long before the end.
     let run = Command::new(env!("CARGO_BIN_EXE_smpc"))
         .args(run_args(
+            "upright",
             &plant,
             out.to_str().expect("utf-8"),
             &["--samples", "400", "--key-file", &key],
@@ -109,9 +107,7 @@ fn a_killed_plant_puts_the_controller_in_safe_mode_and_ends_the_run_with_its_rec
     sim.wait().expect("reaped");
     let o = run.wait_with_output().expect("run ends");
     let ended = killed.elapsed();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
+    let err = failed(&o, "plant killed");
     assert!(!err.contains("unauthenticated"), "keyed, yet warned: {err}");
     assert!(
         err.contains("no valid state from the plant for 10 samples in a row")
@@ -126,10 +122,7 @@ fn a_killed_plant_puts_the_controller_in_safe_mode_and_ends_the_run_with_its_rec
     assert_eq!(safe_from - since, 2, "{err}");
     // The record: every sample up to the error, marked as an error, the safe input (0 N)
     // from `safe_from` on.
-    let v: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
-    )
-    .expect("json");
+    let v = summary(&out);
     assert_eq!(v["status"], "error");
     assert!(
         v["error"]
@@ -173,6 +166,7 @@ fn a_killed_controller_makes_the_plant_hold_the_safe_input_within_its_watchdog()
     let plant = format!("udp://{addr}");
     let mut run = Command::new(env!("CARGO_BIN_EXE_smpc"))
         .args(run_args(
+            "upright",
             &plant,
             out.to_str().expect("utf-8"),
             &["--samples", "400"],
@@ -216,24 +210,24 @@ fn a_key_mismatch_is_a_clean_error_with_a_record() {
     let (mut sim, addr, _lines) = plant_sim(&["--key-file", &key, "--idle", "5"]);
     let plant = format!("udp://{addr}");
     let o = smpc(
-        &run_args(&plant, out.to_str().expect("utf-8"), &["--samples", "20"])
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
+        &run_args(
+            "upright",
+            &plant,
+            out.to_str().expect("utf-8"),
+            &["--samples", "20"],
+        )
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>(),
     );
     sim.kill().expect("kill");
     sim.wait().expect("reaped");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
+    let err = failed(&o, "key mismatch");
     assert!(
         err.contains("no answer to HELLO within 2 s") && err.contains("--key-file"),
         "{err}"
     );
-    assert!(!err.contains("panicked"), "{err}");
-    let v: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
-    )
-    .expect("json");
+    let v = summary(&out);
     assert_eq!(v["status"], "error");
 }
 
@@ -258,14 +252,11 @@ fn an_overloaded_run_fails_unless_allowed() {
         "--out",
         o,
     ];
-    let r = smpc(&args);
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert_eq!(r.status.code(), Some(2), "{err}");
+    let err = failed(&smpc(&args), "overload");
     assert!(
         err.contains("overloaded") && err.contains("--allow-overload"),
         "{err}"
     );
-    assert!(!err.contains("panicked"), "{err}");
     // The files are written before the verdict.
     assert!(out.join("summary.json").is_file());
     let mut allowed = args.to_vec();
@@ -315,11 +306,8 @@ fn bad_link_flags_are_clean_errors_that_write_nothing() {
     for (extra, want) in cases {
         let mut args = base.to_vec();
         args.extend_from_slice(extra);
-        let r = smpc(&args);
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert_eq!(r.status.code(), Some(2), "{extra:?}: {err}");
+        let err = failed(&smpc(&args), &format!("{extra:?}"));
         assert!(err.contains(want), "{extra:?}: want {want:?} in {err}");
-        assert!(!err.contains("panicked"), "{err}");
         assert!(!out.exists(), "{extra:?} wrote output");
     }
     for (watchdog, want) in [
@@ -336,8 +324,7 @@ fn bad_link_flags_are_clean_errors_that_write_nothing() {
             "--watchdog-ms",
             watchdog,
         ]);
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert_eq!(r.status.code(), Some(2), "{watchdog}: {err}");
+        let err = failed(&r, watchdog);
         assert!(err.contains(want), "{watchdog}: want {want:?} in {err}");
     }
 }
@@ -350,22 +337,12 @@ fn plant_sim_starts_where_the_named_task_starts() {
     let (mut sim, addr, _lines) = plant_sim(&["--task", "swing_up", "--idle", "5"]);
     let plant = format!("udp://{addr}");
     let o = Command::new(env!("CARGO_BIN_EXE_smpc"))
-        .args([
-            "run",
-            "--model",
-            MODEL,
-            "--task",
+        .args(run_args(
             "swing_up",
-            "--time-scale",
-            "2",
-            "--samples",
-            "20",
-            "--allow-overload",
-            "--plant",
             &plant,
-            "--out",
             out.to_str().expect("utf-8"),
-        ])
+            &["--samples", "20", "--allow-overload"],
+        ))
         .output()
         .expect("run");
     sim.kill().expect("kill");
@@ -387,7 +364,6 @@ fn plant_sim_starts_where_the_named_task_starts() {
         "--task",
         "nope",
     ]);
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert_eq!(r.status.code(), Some(2), "{err}");
+    let err = failed(&r, "--task nope");
     assert!(err.contains("--task nope"), "{err}");
 }

@@ -272,3 +272,30 @@ pub mod arm {
         d
     }
 }
+
+/// `plant-sim`'s stdout after its first line.
+pub type PlantSimLines = std::io::Lines<std::io::BufReader<std::process::ChildStdout>>;
+
+/// `smpc plant-sim --listen 127.0.0.1:0` with `args` (the `smpc` binary at `smpc`, stdout and
+/// stderr piped): the process, the address it printed, and its further stdout lines.
+pub fn plant_sim(smpc: &str, args: &[&str]) -> (std::process::Child, String, PlantSimLines) {
+    use std::io::BufRead as _;
+    let mut sim = std::process::Command::new(smpc)
+        .args(["plant-sim", "--listen", "127.0.0.1:0"])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("plant-sim starts: {e}"));
+    let stdout = sim.stdout.take().unwrap_or_else(|| panic!("piped stdout"));
+    let mut lines = std::io::BufReader::new(stdout).lines();
+    let first = lines
+        .next()
+        .and_then(Result::ok)
+        .unwrap_or_else(|| panic!("plant-sim printed no line"));
+    let addr = first
+        .strip_prefix("listening on ")
+        .unwrap_or_else(|| panic!("not an address line: {first}"))
+        .to_owned();
+    (sim, addr, lines)
+}
