@@ -296,7 +296,10 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// to the Riccati solver (Clarabel the backup), which moved track/ideal's J from 1.31819 to
 /// 1.32031 and reach/time-triggered's and track/time-triggered's by 2e-7 and 4e-8 relative
 /// (ideal reach and the smooth runs below 1e-10), and when the RTI controller joined the demo
-/// (its two runs added, the others unchanged)): every summary field but the wall-clock
+/// (its two runs added, the others unchanged), and when OCP 2's tightening kept room for the
+/// candidate from x̂ rather than for the shifted plan itself, which moved the smooth runs' J
+/// by 1e-16 and 3e-12 relative (reach/smooth's final error 1.1173455e-8 → 1.1173474e-8)):
+/// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {

@@ -48,7 +48,7 @@ where
     ]
 }
 
-/// One smooth run of `task` from the model's initial state with the plant disturbed by
+/// One smooth run of `task` from its initial state with the plant disturbed by
 /// `d` at the model's declared η (seed `seed`): its summary and the design's r_m.
 fn disturbed<M, const NX: usize, const NU: usize, const NPOS: usize>(
     task: &Task<NX, NU, NPOS>,
@@ -65,7 +65,7 @@ where
     .expect("smooth");
     let r_m = c.tube().r_m;
     let mut plant = Plant::<M, NX, NU, NPOS>::new(
-        SVector::from(M::INITIAL_STATE),
+        task.initial_state(),
         PlantSettings::for_model::<M, NX, NU, NPOS>(d, M::DISTURBANCE_BOUND, seed),
     );
     let s = simulate(&mut c, &mut plant, task, task.default_duration(), seed)
@@ -324,6 +324,7 @@ fn smooth_keeps_every_bound_under_the_declared_uniform_disturbance() {
         assert!(r_m.is_finite() && r_m > 0.0, "{}: r_m {r_m}", M::NAME);
     }
     seeds::<CartPole, 4, 1, 2>("upright");
+    seeds::<CartPole, 4, 1, 2>("swing_up");
     seeds::<Unicycle, 3, 2, 2>("park");
     seeds::<Quadrotor, 6, 2, 2>("fly_to");
     seeds::<TorqueArm, 4, 2, 2>("hold_tip");

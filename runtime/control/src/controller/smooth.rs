@@ -67,6 +67,11 @@ use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
 /// [`Smooth::tightening_capped`] reports that the guarantee is void.
 pub const MAX_TIGHTENING: f64 = 0.5;
 
+/// How much costlier (relative) a tightened first plan may be than the untightened one when
+/// it needs more terminal slack: within it, the tightened plan is the same local solution
+/// moved off the bounds; beyond it, another (worse) local plan.
+pub const TIGHTENED_COST_MARGIN: f64 = 0.05;
+
 /// Where OCP 2 linearises the dynamics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Linearise {
@@ -241,8 +246,8 @@ pub struct SolveOutcome {
 /// Tightens `data`'s state and input bounds per stage by the tube's radii (Eq. 32d) for a
 /// plan that starts within `e0` of the real state at `xh`; returns whether some tightening
 /// was capped: at [`MAX_TIGHTENING`] of a bound's half-range, and never so far that the
-/// start x̂, the stage's reference (x_ref, u_ref) or the stage of `keep` (the shifted plan
-/// OCP 2 is linearised along: the candidate of recursive feasibility) falls outside — such
+/// start x̂, the stage's reference (x_ref, u_ref) or the stage of `keep` (the candidate of
+/// recursive feasibility: from x̂, the shifted plan under its tube feedback) falls outside — such
 /// a tightening makes the OCP infeasible and protects nothing (the tube no longer fits
 /// there). The cart-pole's swing-up, whose plans ride the cart's speed and force bounds,
 /// has OCP 2 infeasible from its first solve without the last one.
@@ -349,6 +354,9 @@ pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     tube: TubeDesign<NX, NU>,
     /// The trajectory of the last linearisation (the shifted plan, its tail rolled out).
     lin: Plan<NX, NU>,
+    /// The candidate of recursive feasibility: from x̂, the shifted plan under its tube
+    /// feedback on the linearised dynamics (inputs clamped to U).
+    candidate: Plan<NX, NU>,
     _model: std::marker::PhantomData<M>,
 }
 
@@ -407,13 +415,31 @@ where
             xl = xn;
         }
         self.lin.x[n] = if shift == 0 { plan_x[n] } else { xl };
+        // The candidate: the real state will start at x̂, not at the plan's point, and the
+        // plan's own feedback steers it back (Eq. 30); the tightening keeps room for it.
+        let mut xc = xh;
+        for j in 0..n {
+            let kj = job
+                .basis
+                .k
+                .get(shift + j)
+                .copied()
+                .unwrap_or(self.tube.lqr.k);
+            let u = self.lin.v[j] + kj * (xc - self.lin.x[j]);
+            let u =
+                SVector::<f64, NU>::from_fn(|c, _| u[c].clamp(M::INPUT_MIN[c], M::INPUT_MAX[c]));
+            self.candidate.x[j] = xc;
+            self.candidate.v[j] = u;
+            xc = self.data.a[j] * xc + self.data.b[j] * u + self.data.c[j];
+        }
+        self.candidate.x[n] = xc;
         set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
         self.data.x_hat = xh;
         self.data.r_init = r_m;
         // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
         let e0 = self.tube.initial_error(r_m);
         let capped =
-            tighten::<M, NX, NU, NPOS>(&mut self.data, &self.tube, e0, &xh, Some(&self.lin));
+            tighten::<M, NX, NU, NPOS>(&mut self.data, &self.tube, e0, &xh, Some(&self.candidate));
         job.outcome = SolveOutcome {
             time: 0.0,
             slack_used: false,
@@ -582,6 +608,7 @@ where
                 data,
                 tube: tube.clone(),
                 lin: Plan::zeros(n),
+                candidate: Plan::zeros(n),
                 _model: std::marker::PhantomData,
             }),
             tube,
@@ -685,13 +712,18 @@ where
         // start: from a cold start alone the cart-pole's shuttle ends in a far worse local
         // plan (cost 1984 with the terminal slack at 2.0, against 10.9), while from the
         // untightened plan the torque arm's line search fails (that plan leaves the
-        // tightened bounds). When neither converges without more terminal slack, the
-        // untightened plan stays and the guarantee is void (`capped`).
+        // tightened bounds). A tightened plan is kept when it converged without more
+        // terminal slack, or with a cost within `TIGHTENED_COST_MARGIN` of the untightened
+        // one (the swing-up: slack 0.0011 → 0.0063 at +0.7 % cost; without it, the first
+        // plan rode v = 5 m/s and the disturbance pushed the cart over it in 36 of 50
+        // seeds). Else the untightened plan stays and the guarantee is void (`capped`).
         if failure.is_none() {
             let slack = init.slack();
             let capped = tighten::<M, NX, NU, NPOS>(&mut init.data, &self.tube, 0.0, x, None);
             let good = |r: &crate::ocp::Ocp1Report, s: f64| {
-                r.status == crate::ocp::Ocp1Status::Converged && s <= slack + SLACK_USED
+                r.status == crate::ocp::Ocp1Status::Converged
+                    && (s <= slack + SLACK_USED
+                        || r.cost <= first.cost * (1.0 + TIGHTENED_COST_MARGIN))
             };
             let warm = init.solve();
             let mut kept = good(&warm, init.slack());
