@@ -11,6 +11,12 @@ fn smpc(args: &[&str]) -> Output {
         .expect("smpc runs")
 }
 
+/// `summary.json` of the run written to `out`.
+fn summary_json(out: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+        .expect("valid")
+}
+
 fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
@@ -201,9 +207,7 @@ fn simulate_writes_the_run_files() {
         "t,px,py,theta1,theta2,theta3,omega1,omega2,omega3,ref_x,ref_y,pos_err,stage_cost,solve_time_s"
     );
     assert_eq!(csv.lines().count(), 1 + 11, "header + samples 0..=10");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
-            .expect("valid");
+    let v = summary_json(&out);
     for k in [
         "model",
         "task",
@@ -270,9 +274,7 @@ fn the_ideal_controller_has_no_guarantee_entry() {
         out.to_str().expect("utf-8"),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
-            .expect("valid");
+    let v = summary_json(&out);
     assert!(v["guarantee"].is_null());
     assert!(!String::from_utf8_lossy(&o.stderr).contains("VOID"));
 }
@@ -661,14 +663,59 @@ fn run_against_plant_sim_over_udp_writes_the_run_files_and_latency() {
     for ext in ["png", "svg"] {
         assert!(out.join(format!("latency.{ext}")).is_file());
     }
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
-            .expect("valid");
+    let v = summary_json(&out);
     let rt = &v["realtime"];
     assert_eq!(rt["period_s"], 0.01);
     assert_eq!(v["deadline_misses"], rt["deadline_misses"]);
     assert!(rt["state_losses"].as_u64().is_some());
     assert!(rt["latency_s"]["p99"].as_f64().is_some_and(|l| l > 0.0));
+}
+
+/// `smpc run --controller rti` against `plant-sim` over UDP, on the cart-pole (unstable):
+/// the in-loop scheduler's files, its latency (state → input: the feedback phase) per
+/// sample, the first plan made before the clock (not one of the loop's solves).
+#[test]
+fn run_rti_against_plant_sim_over_udp() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("rti");
+    let (mut sim, addr, _lines) = smooth_mpc_tests::plant_sim(
+        env!("CARGO_BIN_EXE_smpc"),
+        &["--model", "cart_pole", "--task", "upright", "--idle", "20"],
+    );
+    let o = smpc(&[
+        "run",
+        "--model",
+        "cart_pole",
+        "--task",
+        "upright",
+        "--controller",
+        "rti",
+        "--time-scale",
+        "5",
+        "--samples",
+        "40",
+        "--plant",
+        &format!("udp://{addr}"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(sim.wait().expect("plant-sim ends after BYE").success());
+    assert!(
+        stdout(&o).contains("cart_pole upright rti in real time"),
+        "{}",
+        stdout(&o)
+    );
+    let v = summary_json(&out);
+    assert_eq!(v["controller"], "rti");
+    assert_eq!(v["status"], "ok");
+    assert_eq!(v["solves"], 39);
+    assert_eq!(v["max_state_violation"], 0.0);
+    let rt = &v["realtime"];
+    assert_eq!(rt["period_s"], 0.01);
+    assert!(rt["latency_s"]["median"].as_f64().is_some_and(|l| l > 0.0));
+    let csv = std::fs::read_to_string(out.join("latency.csv")).expect("latency.csv");
+    assert_eq!(csv.lines().count(), 1 + 40);
 }
 
 #[test]
@@ -677,8 +724,12 @@ fn run_and_plant_sim_reject_bad_input() {
     let out = dir.path().join("rt");
     let o = out.to_str().expect("utf-8");
     let base = ["run", "--model", "three_link_planar", "--task", "reach"];
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 7] = [
         (&["--period", "0.05"], "is generated for delta = 0.1 s"),
+        (
+            &["--controller", "time-triggered"],
+            "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`",
+        ),
         // Validated by the library (it was silently raised to 1).
         (&["--max-misses", "0"], "--max-misses 0 must be at least 1"),
         (
@@ -888,9 +939,7 @@ fn simulate_runs_the_rti_controller() {
         "{}",
         stdout(&o)
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
-            .expect("valid");
+    let v = summary_json(&out);
     assert_eq!(v["controller"], "rti");
     assert_eq!(v["failed_solves"], 0);
     assert!(v["final_error"].as_f64().is_some_and(|e| e <= 1e-2), "{v}");

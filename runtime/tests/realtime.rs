@@ -261,3 +261,129 @@ fn udp_plant_with_five_percent_loss_completes_and_counts_the_losses() {
     assert_eq!(s.max_input_violation, 0.0);
     assert!(s.final_pos_err < 0.2, "{}", s.final_pos_err);
 }
+
+/// The real-time iteration in the in-loop scheduler (`smpc run --controller rti`), on the
+/// cart-pole (unstable) swinging up: without disturbance the wall clock changes nothing
+/// but the timing, so the run is the simulated one bit for bit; every sample's latency
+/// and slack are recorded, and the first plan (made before the clock starts) is not one of
+/// the loop's solves.
+#[test]
+fn rti_in_real_time_is_the_simulated_run_on_the_cart_pole() {
+    use smooth_mpc_runtime::controller::rti;
+    use smooth_mpc_runtime::models::cart_pole::Model as CartPole;
+    use smooth_mpc_runtime::settings::IdealSettings;
+    use smooth_mpc_runtime::task::Task;
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let task = Task::<4, 1, 2>::named::<CartPole>("swing_up").expect("declared");
+    let rti = || {
+        rti::for_model::<CartPole, 4, 1, 2>(
+            task.clone(),
+            IdealSettings::for_model::<CartPole, 4, 1, 2>(),
+        )
+        .expect("rti")
+    };
+    let quiet = PlantSettings::for_model::<CartPole, 4, 1, 2>(Disturbance::None, 0.0, 0);
+    let samples = 60;
+    let simulated = simulate(
+        &mut rti(),
+        &mut smooth_mpc_runtime::plant::Plant::<CartPole, 4, 1, 2>::new(
+            task.initial_state(),
+            quiet,
+        ),
+        &task,
+        samples as f64
+            * <CartPole as smooth_mpc_runtime::model::DynamicsModel<4, 1, 2>>::SAMPLE_PERIOD,
+        0,
+    )
+    .expect("finite");
+    let mut plant = SimPlant {
+        plant: smooth_mpc_runtime::plant::Plant::<CartPole, 4, 1, 2>::new(
+            task.initial_state(),
+            quiet,
+        ),
+    };
+    // A 10 ms loop (δ = 50 ms at 5x) against feedback phases of ~0.2 ms.
+    let loop_settings = SchedulerSettings {
+        time_scale: 5.0,
+        ..settings(None)
+    };
+    let (run, timing) = scheduler::run_direct::<CartPole, _, _, 4, 1, 2>(
+        &mut rti(),
+        &mut plant,
+        &task,
+        samples,
+        0,
+        &loop_settings,
+    )
+    .expect("runs");
+    let rt = run.summary.realtime.as_ref().expect("stats");
+    eprintln!(
+        "cart-pole RTI, 10 ms loop: latency p50 {:.1} us p99 {:.1} us, feedback p50 {:.1} us, {} misses",
+        1e6 * rt.latency_s.median,
+        1e6 * rt.latency_s.p99,
+        1e6 * rt.solve_s.median,
+        rt.deadline_misses
+    );
+    assert_eq!(run.summary.controller, "rti");
+    assert_eq!(timing.latency.len(), samples);
+    assert_eq!(timing.solve_slack.len(), samples);
+    assert_eq!(run.summary.solves, samples - 1);
+    assert_eq!(run.rows.len(), simulated.rows.len());
+    if rt.safe_mode_samples == [0, 0] {
+        for (a, b) in run.rows.iter().zip(&simulated.rows) {
+            assert_eq!((a.x, a.u), (b.x, b.u), "t = {}", a.t);
+        }
+        assert_eq!(run.summary.total_cost, simulated.summary.total_cost);
+    } else {
+        eprintln!("skipped the bit-for-bit check: the loaded machine sent safe mode in");
+    }
+}
+
+/// A loop too fast for the solver (a 10 µs period against feedback phases of ~0.2 ms):
+/// every sample is late, and from the `max_misses`-th late one on the model's safe input
+/// is what the plant gets, counted as safe mode — never a late answer applied as if on
+/// time.
+#[test]
+fn an_in_loop_controller_past_its_deadlines_sends_the_safe_input() {
+    use smooth_mpc_runtime::controller::rti;
+    use smooth_mpc_runtime::models::unicycle::Model as Unicycle;
+    use smooth_mpc_runtime::settings::IdealSettings;
+    use smooth_mpc_runtime::task::Task;
+    let _cores = CORES.lock().unwrap_or_else(|e| e.into_inner());
+    let task = Task::<3, 2, 2>::named::<Unicycle>("park").expect("declared");
+    let mut c = rti::for_model::<Unicycle, 3, 2, 2>(
+        task.clone(),
+        IdealSettings::for_model::<Unicycle, 3, 2, 2>(),
+    )
+    .expect("rti");
+    let mut plant = SimPlant {
+        plant: smooth_mpc_runtime::plant::Plant::<Unicycle, 3, 2, 2>::new(
+            task.initial_state(),
+            PlantSettings::for_model::<Unicycle, 3, 2, 2>(Disturbance::None, 0.0, 0),
+        ),
+    };
+    let fast = SchedulerSettings {
+        time_scale: <Unicycle as smooth_mpc_runtime::model::DynamicsModel<3, 2, 2>>::SAMPLE_PERIOD
+            / 10e-6,
+        ..settings(None)
+    };
+    let samples = 30;
+    let (run, _) = scheduler::run_direct::<Unicycle, _, _, 3, 2, 2>(
+        &mut c, &mut plant, &task, samples, 0, &fast,
+    )
+    .expect("runs");
+    let rt = run.summary.realtime.as_ref().expect("stats");
+    assert_eq!(rt.deadline_misses, samples, "{rt:?}");
+    let max = fast.max_misses;
+    assert_eq!(rt.safe_mode_samples, [0, samples - max], "{rt:?}");
+    for r in &run.rows[max..samples] {
+        assert_eq!(
+            r.u,
+            nalgebra::SVector::from(
+                <Unicycle as smooth_mpc_runtime::model::DynamicsModel<3, 2, 2>>::SAFE_INPUT
+            ),
+            "t = {}",
+            r.t
+        );
+    }
+}

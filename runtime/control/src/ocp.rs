@@ -295,6 +295,13 @@ where
     /// Shifts the last plan by `steps` samples (warm start for the next solve), keeping
     /// the last input, and re-anchors it at `data.x_hat`.
     pub fn shift(&mut self, steps: usize) {
+        self.shift_plan(steps);
+        self.anchor();
+    }
+
+    /// The plan moved on by `steps` samples, its tail extended by holding the last input
+    /// (its stage 0 is then the old plan's stage `steps`, not yet the measured state).
+    fn shift_plan(&mut self, steps: usize) {
         let n = self.horizon();
         let s = steps.min(n);
         self.xs.rotate_left(s);
@@ -316,6 +323,10 @@ where
             );
             self.xs[k] = xn;
         }
+    }
+
+    /// Stage 0 at `data.x_hat`, and the slack the plan's end needs under `data`'s reference.
+    fn anchor(&mut self) {
         self.xs[0] = self.data.x_hat;
         self.sigma = self.feasible_slack(self.sigma);
     }
@@ -443,27 +454,41 @@ where
 
     /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
     fn linearise(&mut self) {
-        let (dt, sub) = (self.settings.dt, self.settings.substeps);
         for k in 0..self.horizon() {
-            let (xn, a, b) =
-                rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
-            self.data.a[k] = a;
-            self.data.b[k] = b;
-            self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
+            self.linearise_stage(k);
         }
     }
 
-    /// Real-time iteration, preparation phase (acados' RTI): the dynamics linearised along
-    /// the current iterate (after [`Self::shift`]) — all that does not need the new state.
-    pub fn rti_prepare(&mut self) {
-        self.linearise();
+    /// Stage `k`'s dynamics linearised at the current iterate.
+    fn linearise_stage(&mut self, k: usize) {
+        let (dt, sub) = (self.settings.dt, self.settings.substeps);
+        let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
+        self.data.a[k] = a;
+        self.data.b[k] = b;
+        self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
     }
 
-    /// Real-time iteration, feedback phase: with `data.x_hat` the measured state, one QP
-    /// from it on the prepared linearisation and its full step (no line search: the next
-    /// sample's iteration goes on from it). Status [`Ocp1Status::MaxIterations`] (one
-    /// iteration, by design) or the QP's failure, when the iterate is kept.
+    /// Real-time iteration, preparation phase (acados' RTI), run before the next state is
+    /// measured: the plan shifted by one sample ([`Self::shift`] without its re-anchoring)
+    /// and the dynamics linearised along it at stages 1..N — everything that does not need
+    /// the new state. [`Self::rti_feedback`] then needs only stage 0 and the QP.
+    pub fn rti_prepare(&mut self) {
+        self.shift_plan(1);
+        for k in 1..self.horizon() {
+            self.linearise_stage(k);
+        }
+    }
+
+    /// Real-time iteration, feedback phase: with `data.x_hat` the measured state and
+    /// `data`'s reference set for the new sample, the prepared plan anchored there
+    /// (stage 0 at x̂ and linearised, the terminal slack the plan's end needs), one QP on
+    /// the prepared linearisation and its full step (no line search: the next sample's
+    /// iteration goes on from it). Status [`Ocp1Status::MaxIterations`] (one iteration, by
+    /// design) or the QP's failure, when the iterate is kept. The same iterate as
+    /// [`Self::shift`] then one QP at [`Self::linearise`]'s point, bit for bit.
     pub fn rti_feedback(&mut self) -> Ocp1Report {
+        self.anchor();
+        self.linearise_stage(0);
         let mut qp_iterations = 0;
         match self.solve_qp(&mut qp_iterations) {
             Ok((sigma_qp, _)) => {

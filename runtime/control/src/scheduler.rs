@@ -26,6 +26,12 @@
 //! input is checked before it is sent: clamped to the box, the safe input in place of a
 //! non-finite one (both counted). Nothing in the loop panics: plant errors end the run with
 //! an error ([`Aborted`], which carries what the run recorded).
+//!
+//! **In-loop controllers.** [`run_direct`] runs a controller that solves between state and
+//! input (the real-time iteration, the ideal controller) on the same clock, link checks and
+//! records: the feedback phase before the input is sent, [`Controller::prepare`] (RTI's
+//! preparation phase) after it; a sample whose work runs past the next sample's start is a
+//! deadline miss, and `max_misses` of them (or failed solves) in a row send the safe input.
 
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::time::{Duration, Instant};
@@ -314,6 +320,112 @@ struct LoopState<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
+    /// A loop of `samples` samples at `period` that solves every `m` samples (`n`: the
+    /// plan's horizon, for the spare job; 0 for a loop without jobs).
+    fn new(
+        n: usize,
+        m: usize,
+        samples: usize,
+        period: Duration,
+        settings: &SchedulerSettings,
+    ) -> Self {
+        LoopState {
+            spare: (n > 0).then(|| Job::new(n)),
+            ready: None,
+            in_flight: None,
+            next_request: 0,
+            jobs_sent: 0,
+            consecutive: 0,
+            hold: None,
+            x_prev: None,
+            lost_run: 0,
+            refused_run: 0,
+            lost_since: 0,
+            safe_from: None,
+            stats: RealtimeStats {
+                period_s: period.as_secs_f64(),
+                time_scale: settings.time_scale,
+                latency_s: stats(Vec::new()),
+                solve_s: stats(Vec::new()),
+                solve_slack_s: stats(Vec::new()),
+                deadline_misses: 0,
+                injected_delays: 0,
+                safe_mode_samples: [0, 0],
+                state_losses: 0,
+                plant_losses: 0,
+                overruns: 0,
+                bad_states: 0,
+                link_safe_samples: 0,
+                inputs_clamped: 0,
+                inputs_refused: 0,
+                link: LinkStats::default(),
+            },
+            timing: Timing {
+                latency: Vec::with_capacity(samples + 1),
+                solve_slack: Vec::with_capacity(samples / m + 2),
+            },
+            solve_walls: Vec::with_capacity(samples / m + 2),
+        }
+    }
+
+    /// The stats and timing of the run, with its record: the summary gains them.
+    fn finish<P, const NPOS: usize>(
+        self,
+        plant: &P,
+        mut out: Run<NX, NU, NPOS>,
+        result: Result<(), PlantIoError>,
+    ) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+    where
+        P: RtPlant<NX, NU>,
+    {
+        let LoopState {
+            stats: mut rt,
+            timing,
+            solve_walls,
+            ..
+        } = self;
+        rt.link = plant.link();
+        rt.plant_losses = rt.link.lost;
+        rt.latency_s = stats(timing.latency.clone());
+        rt.solve_s = stats(solve_walls);
+        rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
+        out.summary.deadline_misses = rt.deadline_misses;
+        out.summary.realtime = Some(rt);
+        match result {
+            Ok(()) => Ok((out, timing)),
+            Err(error) => {
+                out.summary.status = "error".to_owned();
+                out.summary.error = Some(error.to_string());
+                Err(Box::new(Aborted {
+                    error,
+                    run: Box::new(out),
+                    timing,
+                }))
+            }
+        }
+    }
+
+    /// The first state, which must be one the model can take (else the run does not start).
+    fn first_state<M, P, const NPOS: usize>(
+        &mut self,
+        plant: &mut P,
+        settings: &SchedulerSettings,
+    ) -> Result<SVector<f64, NX>, PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        let x0 = plant.read(0)?;
+        if !plausible::<M, NX, NU, NPOS>(&x0, settings.state_tolerance) {
+            self.stats.bad_states += 1;
+            return Err(PlantIoError::Protocol(format!(
+                "the plant's first state {:?} is not finite or lies outside the state box: not starting",
+                x0.as_slice()
+            )));
+        }
+        Ok(x0)
+    }
+
     /// The state of sample `k`: read and checked, or on a lost or refused state the
     /// model's prediction from the last state and input (the documented fallback, counted);
     /// [`PlantIoError::Silent`] after `max_silence` of them in a row.
@@ -590,43 +702,7 @@ where
     let n = smooth.horizon();
     let m = smooth.m();
     let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
-    let mut st = LoopState {
-        spare: Some(Job::new(n)),
-        ready: None,
-        in_flight: None,
-        next_request: 0,
-        jobs_sent: 0,
-        consecutive: 0,
-        hold: None,
-        x_prev: None,
-        lost_run: 0,
-        refused_run: 0,
-        lost_since: 0,
-        safe_from: None,
-        stats: RealtimeStats {
-            period_s: period.as_secs_f64(),
-            time_scale: settings.time_scale,
-            latency_s: stats(Vec::new()),
-            solve_s: stats(Vec::new()),
-            solve_slack_s: stats(Vec::new()),
-            deadline_misses: 0,
-            injected_delays: 0,
-            safe_mode_samples: [0, 0],
-            state_losses: 0,
-            plant_losses: 0,
-            overruns: 0,
-            bad_states: 0,
-            link_safe_samples: 0,
-            inputs_clamped: 0,
-            inputs_refused: 0,
-            link: LinkStats::default(),
-        },
-        timing: Timing {
-            latency: Vec::with_capacity(samples + 1),
-            solve_slack: Vec::with_capacity(samples / m + 2),
-        },
-        solve_walls: Vec::with_capacity(samples / m + 2),
-    };
+    let mut st = LoopState::new(n, m, samples, period, settings);
     let result = match smooth.take_planner() {
         None => Err(PlantIoError::Protocol(
             "the controller's planner is already taken".to_owned(),
@@ -642,32 +718,130 @@ where
             &mut rec,
         ),
     };
-    let LoopState {
-        stats: mut rt,
-        timing,
-        solve_walls,
-        ..
-    } = st;
-    rt.link = plant.link();
-    rt.plant_losses = rt.link.lost;
-    rt.latency_s = stats(timing.latency.clone());
-    rt.solve_s = stats(solve_walls);
-    rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
-    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
-    out.summary.deadline_misses = rt.deadline_misses;
-    out.summary.realtime = Some(rt);
-    match result {
-        Ok(()) => Ok((out, timing)),
-        Err(error) => {
-            out.summary.status = "error".to_owned();
-            out.summary.error = Some(error.to_string());
-            Err(Box::new(Aborted {
-                error,
-                run: Box::new(out),
-                timing,
-            }))
+    let out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    st.finish(plant, out, result)
+}
+
+/// Runs a controller that solves inside the loop — the real-time iteration (`rti`: one QP
+/// per sample) or the ideal controller — on `plant` in real time for `samples` samples.
+///
+/// Before the clock starts, [`Controller::first_plan`] makes the first plan from the first
+/// state. At each sample the state is read and checked (as in [`run`]),
+/// [`Controller::step`] computes the input (RTI: the feedback phase alone), the input is
+/// checked and sent, and then [`Controller::prepare`] runs the next sample's preparation
+/// phase. The latency recorded is state → input sent; the slack of a sample is the time
+/// left of its period after its step and preparation, and a sample with none left is a
+/// deadline miss (the next state is read late). A failed solve applies the controller's
+/// own fallback (counted); after [`SchedulerSettings::max_misses`] failed or late samples
+/// in a row the model's safe input is sent (safe mode level 2) until a sample is on time
+/// with a good solve; a lost link sends it as in [`run`].
+///
+/// # Errors
+/// [`Aborted`] (a plant error other than a lost state, or [`PlantIoError::Silent`]), with
+/// what the run recorded until then.
+pub fn run_direct<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    samples: usize,
+    seed: u64,
+    settings: &SchedulerSettings,
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let period = settings.wall_period(M::SAMPLE_PERIOD);
+    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut st = LoopState::new(0, 1, samples, period, settings);
+    let result = direct_loop(
+        controller, plant, task, samples, settings, &mut st, &mut rec,
+    );
+    let out = rec.finish(task, controller.name(), seed, controller.guarantee());
+    st.finish(plant, out, result)
+}
+
+/// The wall-clock loop of [`run_direct`].
+fn direct_loop<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    samples: usize,
+    settings: &SchedulerSettings,
+    st: &mut LoopState<NX, NU>,
+    rec: &mut Recorder<M, NX, NU, NPOS>,
+) -> Result<(), PlantIoError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let dt = M::SAMPLE_PERIOD;
+    let period = settings.wall_period(dt);
+    let x0 = st.first_state::<M, P, NPOS>(plant, settings)?;
+    let mut first = controller.first_plan(0.0, &x0);
+    let t0 = Instant::now() + Duration::from_millis(1);
+    for k in 0..=samples {
+        let t = k as f64 * dt;
+        let scheduled = t0 + period * k as u32;
+        wait_until(scheduled);
+        if Instant::now() > scheduled + period {
+            st.stats.overruns += 1;
+        }
+        let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt, settings)?;
+        if k == samples {
+            rec.record(k, t, &x, None, None, task);
+            break;
+        }
+        // The controller steps on every sample (on the prediction when the state was
+        // lost), so that its plan stays in step with the clock.
+        let mut action = controller.step(k, t, &x);
+        if k == 0 {
+            action.failure = action.failure.or(first.take());
+        }
+        if action.failure.is_some() {
+            st.consecutive += 1;
+        }
+        if st.lost_run >= settings.max_lost {
+            st.stats.link_safe_samples += 1;
+            st.safe_from.get_or_insert(k);
+            action.u = SVector::from(M::SAFE_INPUT);
+        } else if st.consecutive >= settings.max_misses {
+            st.stats.safe_mode_samples[1] += 1;
+            action.u = SVector::from(M::SAFE_INPUT);
+        }
+        action.u = st.checked::<M, NPOS>(action.u);
+        plant.apply(k, &action.u)?;
+        st.timing.latency.push(
+            Instant::now()
+                .saturating_duration_since(scheduled)
+                .as_secs_f64(),
+        );
+        if let Some(time) = action.solve_time {
+            st.solve_walls.push(time);
+        }
+        rec.record(k, t, &x, Some(&action.u), Some(&action), task);
+        rec.predicted(controller.prediction(), k);
+        st.x_prev = Some((x, action.u));
+        controller.prepare();
+        let next = scheduled + period;
+        let now = Instant::now();
+        let slack = if now <= next {
+            (next - now).as_secs_f64()
+        } else {
+            -(now - next).as_secs_f64()
+        };
+        st.timing.solve_slack.push((k + 1, slack));
+        if slack < 0.0 {
+            st.stats.deadline_misses += 1;
+            // (A failed sample is counted once, late or not.)
+            st.consecutive += usize::from(action.failure.is_none());
+        } else if action.failure.is_none() {
+            st.consecutive = 0;
         }
     }
+    Ok(())
 }
 
 /// The wall-clock loop of [`run`]: the worker thread, the first plan, the samples.
@@ -698,14 +872,7 @@ where
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
         // from the first state, which must be one the model can take.
-        let x0 = plant.read(0)?;
-        if !plausible::<M, NX, NU, NPOS>(&x0, settings.state_tolerance) {
-            st.stats.bad_states += 1;
-            return Err(PlantIoError::Protocol(format!(
-                "the plant's first state {:?} is not finite or lies outside the state box: not starting",
-                x0.as_slice()
-            )));
-        }
+        let x0 = st.first_state::<M, P, NPOS>(plant, settings)?;
         // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
         let mut first = smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);

@@ -93,6 +93,7 @@ where
         rec.predicted(controller.prediction(), k);
         last = Some((seen, a.u));
         plant.step(&a.u, dt)?;
+        controller.prepare();
     }
     let mut run = rec.finish(task, controller.name(), seed, controller.guarantee());
     run.summary.bad_measurements = bad;

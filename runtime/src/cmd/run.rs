@@ -1,7 +1,11 @@
-//! `smpc run`: the smooth controller on the wall clock (OCP 2 on its own thread) against
-//! the simulator or a UDP plant; the files of `simulate` plus `latency.csv` and a histogram.
+//! `smpc run`: a controller on the wall clock against the simulator or a UDP plant — the
+//! smooth one (OCP 2 on its own thread, [`scheduler::run`]) or one that solves in the loop
+//! (`rti`, `ideal`: [`scheduler::run_direct`]); the files of `simulate` plus `latency.csv`
+//! and a histogram.
 
 use anyhow::{Context, Result, bail};
+use smooth_mpc_runtime::controller::ideal::IdealController;
+use smooth_mpc_runtime::controller::rti;
 use smooth_mpc_runtime::controller::smooth::SmoothController;
 use smooth_mpc_runtime::model::DynamicsModel;
 use smooth_mpc_runtime::output::write_run;
@@ -9,7 +13,7 @@ use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDela
 use smooth_mpc_runtime::sim::{Faults, Summary};
 use smooth_mpc_runtime::udp::UdpPlant;
 
-use super::args::{CommonArgs, PlantAddr};
+use super::args::{CommonArgs, ControllerArg, PlantAddr};
 use super::{prepare, sim_plant, warn_guarantee};
 
 /// Arguments of `smpc run`.
@@ -17,6 +21,12 @@ use super::{prepare, sim_plant, warn_guarantee};
 pub struct RunArgs {
     #[command(flatten)]
     pub c: CommonArgs,
+    /// Controller: `smooth` (Algorithm 2, OCP 2 on its own thread), `rti` (one QP per
+    /// sample in the loop: the feedback phase between state and input, the preparation
+    /// phase after the input) or `ideal` (OCP 1 to convergence in the loop). The
+    /// time-triggered controller is a simulation of a late answer: `simulate` only.
+    #[arg(long, value_enum, default_value = "smooth")]
+    pub controller: ControllerArg,
     /// Sample period δ in seconds of model time [default and only value: the model's, which is
     /// generated into it].
     #[arg(long)]
@@ -142,8 +152,23 @@ fn run<
         solve_delay,
     };
     settings.validate().map_err(super::flag_error)?;
-    let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
-    warn_guarantee(&smooth, p.eta);
+    let controller = match a.controller {
+        ControllerArg::Smooth => {
+            let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
+            warn_guarantee(&smooth, p.eta);
+            Loop::Smooth(Box::new(smooth))
+        }
+        ControllerArg::Rti => Loop::Direct(Box::new(rti::for_model::<M, NX, NU, NPOS>(
+            p.task.clone(),
+            p.ideal,
+        )?)),
+        ControllerArg::Ideal => Loop::Direct(Box::new(
+            IdealController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.ideal)?,
+        )),
+        ControllerArg::TimeTriggered => bail!(
+            "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`; `run` measures the real computation of smooth, rti or ideal"
+        ),
+    };
     let outcome = match a.plant {
         PlantAddr::Sim => {
             if a.key_file.is_some() {
@@ -152,14 +177,14 @@ fn run<
             let mut plant = SimPlant {
                 plant: sim_plant::<M, NX, NU, NPOS>(&p),
             };
-            scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings)
+            controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings)
         }
         PlantAddr::Udp(addr) => {
             let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
             let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
             let key = super::link_key(a.key_file.as_deref())?;
             let mut plant = UdpPlant::<NX, NU>::connect(addr, timeout, key)?;
-            let out = scheduler::run(smooth, &mut plant, &p.task, samples, a.c.d.seed, &settings);
+            let out = controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings);
             plant.close();
             out
         }
@@ -190,6 +215,42 @@ fn run<
     super::check_failures(&run.summary, a.c.allow_failures)?;
     check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
+}
+
+/// The loop a controller runs in: the smooth controller's ahead-solve scheduler, or the
+/// in-loop one of the controllers that solve between state and input.
+enum Loop<M, const NX: usize, const NU: usize, const NPOS: usize>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    Smooth(Box<SmoothController<M, NX, NU, NPOS>>),
+    Direct(Box<IdealController<M, NX, NU, NPOS>>),
+}
+
+type Outcome<const NX: usize, const NU: usize, const NPOS: usize> = Result<
+    (smooth_mpc_runtime::sim::Run<NX, NU, NPOS>, Timing),
+    Box<scheduler::Aborted<NX, NU, NPOS>>,
+>;
+
+impl<M, const NX: usize, const NU: usize, const NPOS: usize> Loop<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+{
+    fn run<P: scheduler::RtPlant<NX, NU>>(
+        self,
+        plant: &mut P,
+        task: &smooth_mpc_runtime::task::Task<NX, NU, NPOS>,
+        samples: usize,
+        seed: u64,
+        settings: &SchedulerSettings,
+    ) -> Outcome<NX, NU, NPOS> {
+        match self {
+            Loop::Smooth(s) => scheduler::run(*s, plant, task, samples, seed, settings),
+            Loop::Direct(mut c) => scheduler::run_direct::<M, _, _, NX, NU, NPOS>(
+                &mut *c, plant, task, samples, seed, settings,
+            ),
+        }
+    }
 }
 
 /// [`OVERLOAD_SHARE`]: warns, and fails unless `allow`.
@@ -253,9 +314,10 @@ pub fn main(args: &RunArgs) -> Result<()> {
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
     if let Some(rt) = &s.realtime {
         println!(
-            "{} {} smooth in real time ({:.3} ms period): J {:.4}, max violation state {:.2e} input {:.2e}; {} deadline misses ({} injected delays), safe mode {}+{} samples, {} states lost; latency p50 {:.1} µs p99 {:.1} µs max {:.1} µs; solve p50 {:.3} ms p99 {:.3} ms max {:.3} ms",
+            "{} {} {} in real time ({:.3} ms period): J {:.4}, max violation state {:.2e} input {:.2e}; {} deadline misses ({} injected delays), safe mode {}+{} samples, {} states lost; latency p50 {:.1} µs p99 {:.1} µs max {:.1} µs; solve p50 {:.3} ms p99 {:.3} ms max {:.3} ms",
             s.model,
             s.task,
+            s.controller,
             1e3 * rt.period_s,
             s.total_cost,
             s.max_state_violation,

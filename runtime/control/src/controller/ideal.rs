@@ -26,6 +26,11 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     fail_next: bool,
     /// One QP per sample after the first ([`super::rti`]) instead of an SQP to convergence.
     one_step: bool,
+    /// RTI: the preparation phase of the next sample ran ([`Controller::prepare`]).
+    prepared: bool,
+    /// The first plan made before the clock started ([`Controller::first_plan`]), for
+    /// the first sample: its failure and σ.
+    first: Option<(Option<Failure>, f64)>,
 }
 
 /// The ideal controller on a run-time layout: the type [`Ideal::for_model`] builds.
@@ -75,6 +80,8 @@ where
             started: false,
             fail_next: false,
             one_step: false,
+            prepared: false,
+            first: None,
         })
     }
 
@@ -100,9 +107,11 @@ where
         let cold = !self.started;
         self.started = true;
         if !cold {
-            self.ocp.shift(1);
-            if self.one_step {
-                // RTI's preparation phase, before the clock of the feedback phase starts.
+            if !self.one_step {
+                self.ocp.shift(1);
+            } else if !std::mem::take(&mut self.prepared) {
+                // RTI's preparation phase, when the loop did not run it after the last
+                // input (the clock of the feedback phase starts after it either way).
                 self.ocp.rti_prepare();
             }
         }
@@ -147,7 +156,33 @@ where
         self.fail_next = true;
     }
 
+    fn prepare(&mut self) {
+        if self.one_step && self.started && !self.prepared {
+            self.ocp.rti_prepare();
+            self.prepared = true;
+        }
+    }
+
+    fn first_plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Option<Failure> {
+        if self.started {
+            return None;
+        }
+        let (failure, _, sigma) = self.plan(t, x);
+        self.first = Some((failure, sigma));
+        failure
+    }
+
     fn step(&mut self, _k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
+        if let Some((failure, sigma)) = self.first.take() {
+            // The first plan, made before the clock started from this very state: not a
+            // solve of the loop's, only its failure is recorded.
+            return Action {
+                u: self.plan_inputs()[0],
+                solve_time: None,
+                slack_used: failure.is_none() && sigma > SLACK_USED,
+                failure,
+            };
+        }
         let (failure, time, sigma) = self.plan(t, x);
         // Fallback on a failed solve: the shifted previous plan's first input (at the start:
         // the first input of the last first guess tried).

@@ -84,6 +84,22 @@ pub trait Controller<const NX: usize, const NU: usize> {
     /// Fault injection: the next solve this controller makes fails, and its documented
     /// fallback runs.
     fn inject_solve_failure(&mut self);
+
+    /// The preparation phase of the next sample, run once this sample's input is sent
+    /// (RTI: the plan shifted and linearised, so that [`Controller::step`] is the feedback
+    /// phase alone). Controllers without one do nothing; one that needs it and was not
+    /// given it runs it at the start of its next step.
+    fn prepare(&mut self) {}
+
+    /// Computes the first plan from the first state `x` at time `t` before a real-time
+    /// loop's clock starts (the ideal controllers' cold OCP 1, the smooth controller's
+    /// Algorithm 2 "Require" step); the first [`Controller::step`], which must be given
+    /// the same state, then applies it. Returns its failure, if it failed. The simulator
+    /// does not call it (its first step makes the plan, and records its solve time).
+    fn first_plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Option<Failure> {
+        let _ = (t, x);
+        None
+    }
 }
 
 /// A predicted set {x : ‖x − x̂‖ ≤ r_m} for a sample (Lemma 3), checked for containment

@@ -6,7 +6,10 @@
 //! solves one QP from it (the Riccati solver, Clarabel the backup) and takes its full step
 //! ([`crate::ocp::Ocp1Solver::rti_feedback`]). The first sample solves OCP 1 to convergence
 //! from the ideal controller's cold starts. The solve time recorded is the feedback phase's,
-//! the latency from state to input; a failed QP keeps the shifted plan (counted).
+//! the latency from state to input; a failed QP keeps the shifted plan (counted). Loops
+//! run the preparation phase after each input is sent ([`super::Controller::prepare`]:
+//! the simulator and [`crate::scheduler::run_direct`], which `smpc run --controller rti`
+//! uses); a step without it prepares first, with the same result bit for bit.
 
 use crate::model::DynamicsModel;
 use crate::settings::{IdealSettings, SetupError};

@@ -894,6 +894,10 @@ where
         self.fail_next = true;
     }
 
+    fn first_plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Option<Failure> {
+        self.initialise(0, t, x).and_then(|(failure, _)| failure)
+    }
+
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
         let mut action = Action {
             u: SVector::zeros(),
