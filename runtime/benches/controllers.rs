@@ -1,7 +1,9 @@
 //! The controllers' solves on the paper's problem, as the closed loop makes them:
 //! generated model evaluation, one cold OCP 1 (SQP to convergence), the solves of the ideal
 //! controller (OCP 1, warm) and of the smooth controller (OCP 2, one warm QP) over the reach
-//! and track runs, one whole smooth reach run, and the smooth solves on `ur5_locked`.
+//! and track runs, the RTI controller's feedback phase (and, in the table printed first,
+//! its whole sample: feedback + preparation), one whole smooth reach run, and the smooth
+//! solves on `ur5_locked`.
 //!
 //! `cargo bench -p smooth-mpc-runtime --bench controllers && cargo xtask bench-table`
 
@@ -87,7 +89,43 @@ fn run_once<
         if p.step(&a.u, dt).is_err() {
             return;
         }
+        c.prepare();
     }
+}
+
+/// Wall time of each whole sample after the first (step, then the preparation phase of
+/// the next: RTI's feedback + preparation) over `runs` runs of the task, sorted.
+fn per_sample<
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    make: &dyn Fn() -> C,
+    samples: usize,
+    runs: usize,
+) -> Vec<f64> {
+    let dt = M::SAMPLE_PERIOD;
+    let mut times = Vec::with_capacity(runs * samples);
+    for _ in 0..runs {
+        let mut c = make();
+        let mut p = plant::<M, NX, NU, NPOS>();
+        for k in 0..samples {
+            let x = *p.state();
+            let start = std::time::Instant::now();
+            let a = c.step(k, k as f64 * dt, &x);
+            c.prepare();
+            if k > 0 {
+                times.push(start.elapsed().as_secs_f64());
+            }
+            if p.step(&a.u, dt).is_err() {
+                break;
+            }
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times
 }
 
 /// Total wall time of the next `iters` solves the controller reports while it runs the
@@ -114,7 +152,7 @@ fn solve_time<
     Duration::from_secs_f64(total)
 }
 
-/// Every solve time of `runs` runs of the task, sorted.
+/// Every solve time of `runs` runs of the task but the first `skip` of each run, sorted.
 fn per_solve<
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
@@ -125,11 +163,16 @@ fn per_solve<
     make: &dyn Fn() -> C,
     samples: usize,
     runs: usize,
+    skip: usize,
 ) -> Vec<f64> {
     let mut times = Vec::new();
     for _ in 0..runs {
+        let mut seen = 0;
         run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |t| {
-            times.push(t);
+            seen += 1;
+            if seen > skip {
+                times.push(t);
+            }
             true
         });
     }
@@ -144,9 +187,9 @@ fn per_solve_medians() {
     let q = |t: &[f64], f: f64| t[((f * t.len() as f64).ceil() as usize).clamp(1, t.len()) - 1];
     println!("\nper-solve times over 20 closed-loop runs (three_link_planar, N = 30, m = 4)");
     println!(
-        "| task | ideal OCP 1 median | p99 | smooth OCP 2 median | p99 | median ratio smooth / ideal |"
+        "| task | ideal OCP 1 (warm SQP) median | p99 | smooth OCP 2 median | p99 | median ratio smooth / ideal | rti feedback median | p99 | rti whole sample (feedback + preparation) median | p99 |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for (name, task, samples) in [
         (
             "reach",
@@ -162,6 +205,7 @@ fn per_solve_medians() {
             },
             samples,
             20,
+            0,
         );
         let smooth = per_solve::<Arm, _, 5, 3, 2>(
             &|| {
@@ -175,14 +219,27 @@ fn per_solve_medians() {
             },
             samples,
             20,
+            0,
         );
+        let make_rti = || {
+            Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task.clone(), ocp1_settings(dt))
+                .expect("ok")
+                .real_time_iteration()
+        };
+        // (The first sample's cold OCP 1 is not an RTI feedback phase.)
+        let rti = per_solve::<Arm, _, 5, 3, 2>(&make_rti, samples, 20, 1);
+        let sample = per_sample::<Arm, _, 5, 3, 2>(&make_rti, samples, 20);
         println!(
-            "| {name} | {:.3} ms | {:.3} ms | {:.3} ms | {:.3} ms | {:.3} |",
+            "| {name} | {:.3} ms | {:.3} ms | {:.3} ms | {:.3} ms | {:.3} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs |",
             1e3 * q(&ideal, 0.5),
             1e3 * q(&ideal, 0.99),
             1e3 * q(&smooth, 0.5),
             1e3 * q(&smooth, 0.99),
-            q(&smooth, 0.5) / q(&ideal, 0.5)
+            q(&smooth, 0.5) / q(&ideal, 0.5),
+            1e6 * q(&rti, 0.5),
+            1e6 * q(&rti, 0.99),
+            1e6 * q(&sample, 0.5),
+            1e6 * q(&sample, 0.99)
         );
     }
     println!();
@@ -262,8 +319,13 @@ fn benches(c: &mut Criterion) {
         g.bench_function(BenchmarkId::new("ocp1_ideal", name), |b| {
             b.iter_custom(|iters| solve_time::<Arm, _, 5, 3, 2>(&make, samples, iters))
         });
-        let make = smooth(task);
+        let make = smooth(task.clone());
         g.bench_function(BenchmarkId::new("ocp2_smooth", name), |b| {
+            b.iter_custom(|iters| solve_time::<Arm, _, 5, 3, 2>(&make, samples, iters))
+        });
+        // RTI's feedback phase (its solve time; the first sample's cold OCP 1 among them).
+        let make = move || ideal(task.clone())().real_time_iteration();
+        g.bench_function(BenchmarkId::new("rti_feedback", name), |b| {
             b.iter_custom(|iters| solve_time::<Arm, _, 5, 3, 2>(&make, samples, iters))
         });
     }
