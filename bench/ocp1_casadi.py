@@ -1,5 +1,6 @@
 """OCP 1 (Eq. 9-10) as CasADi + IPOPT users write it: multiple shooting with RK4 sub-steps
-of the model's own `model.py`, exact Hessians, IPOPT with MUMPS.
+of the model's own `model.py`, exact Hessians, IPOPT with MUMPS; and the same NLP for
+fatrop (the structure-exploiting interior-point solver CasADi ships as a plugin).
 
 Shared by `bench/peers.py` (the peer benchmark) and `runtime/tests/python/ocp1_ipopt.py`
 (the SQP-vs-IPOPT test). The problem is a JSON object with keys model_py, params (name ->
@@ -47,16 +48,22 @@ def variable_bounds(req, fix_x0):
     return lbx, ubx
 
 
-def build(req, ipopt_options=None):
-    """Returns (solve, unpack): solve() runs IPOPT from the zero-input rollout and returns
-    the raw result and the solver's stats; unpack(result) gives (cost, X, U, sigma)."""
+def dynamics(req, sym=ca.SX):
+    """The model's f as a CasADi Function of (x, u) in `sym` symbols, from its `model.py`."""
     spec = importlib.util.spec_from_file_location("model", req["model_py"])
     model = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(model)
-    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
-    xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    nx, nu = len(req["x0"]), len(req["u_min"][0])
+    xs, us = sym.sym("x", nx), sym.sym("u", nu)
     p = types.SimpleNamespace(**req["params"])
-    f = ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+    return ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+
+
+def build(req, ipopt_options=None):
+    """Returns (solve, unpack): solve() runs IPOPT from the zero-input rollout and returns
+    the raw result and the solver's stats; unpack(result) gives (cost, X, U, sigma)."""
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    f = dynamics(req)
     h = req["dt"] / req["substeps"]
 
     def step(x, u):
@@ -106,3 +113,64 @@ def build(req, ipopt_options=None):
         return float(res["f"]), xv, uv, float(wv[-1])
 
     return solve, unpack
+
+
+def build_fatrop(req):
+    """The same NLP for fatrop (CasADi's `fatrop` plugin, its structure detected): the
+    variables declared stage by stage (x_k, u_k; σ last) and each stage's gap constraint
+    before its bounds, as fatrop's structure detection needs; from the same zero-input
+    rollout. Returns (solve, unpack) as `build`: solve() gives (cost, iterations, success)."""
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    f = dynamics(req, ca.MX)
+    h = req["dt"] / req["substeps"]
+    xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    step = ca.Function("F", [xs, us], [rk4(f, xs, us, h, req["substeps"])])
+    opti = ca.Opti()
+    X, U = [], []
+    for k in range(n + 1):
+        X.append(opti.variable(nx))
+        if k < n:
+            U.append(opti.variable(nu))
+    sig = opti.variable()
+    Q, R = ca.diag(req["q"]), ca.diag(req["r"])
+    P, L = ca.DM(req["P"]), ca.DM(req["L"])
+    ref = [ca.DM(r) for r in req["x_ref"]]
+    bounded = req.get("state_bounds", list(range(nx)))
+    cost = 0
+    for k in range(n):
+        e = X[k] - ref[k]
+        cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[k].T, R, U[k]])
+    e = X[n] - ref[n]
+    cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
+    opti.minimize(cost)
+    opti.subject_to(X[0] == ca.DM(req["x0"]))
+    for k in range(n):
+        opti.subject_to(X[k + 1] == step(X[k], U[k]))
+        for i in bounded:
+            if k > 0:
+                opti.subject_to(opti.bounded(req["x_min"][k][i], X[k][i], req["x_max"][k][i]))
+        opti.subject_to(opti.bounded(ca.DM(req["u_min"][k]), U[k], ca.DM(req["u_max"][k])))
+    for i in bounded:
+        opti.subject_to(opti.bounded(req["x_min"][n][i], X[n][i], req["x_max"][n][i]))
+    le = ca.mtimes(L, X[n] - ref[n])
+    opti.subject_to(ca.dot(le, le) - (req["eps"] + sig) ** 2 <= 0)
+    opti.subject_to(sig >= 0)
+    x = ca.DM(req["x0"])
+    for k in range(n + 1):
+        opti.set_initial(X[k], x)
+        if k < n:
+            opti.set_initial(U[k], 0)
+            x = step(x, ca.DM.zeros(nu))
+    opti.set_initial(sig, 0)
+    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False, "fatrop": {"print_level": 0}})
+
+    def solve():
+        try:
+            opti.solve()
+            ok = True
+        except RuntimeError:
+            ok = False
+        stats = opti.stats()
+        return (float(opti.debug.value(cost)), int(stats.get("iter_count", -1)), ok and bool(stats.get("success", False)))
+
+    return solve

@@ -124,6 +124,23 @@ def time_ipopt(req, reps):
     return out
 
 
+def time_fatrop(req, reps):
+    solve = ocp1_casadi.build_fatrop(req)
+    # One untimed solve first: CasADi finishes fatrop's set-up (structure detection,
+    # expansion) in the first call.
+    solve()
+    out = {"times": [], "objectives": [], "iterations": [], "failures": 0}
+    for rep in range(reps):
+        start = time.perf_counter()
+        cost, iterations, ok = solve()
+        out["times"].append(time.perf_counter() - start)
+        if rep == 0:
+            out["objectives"].append(cost)
+            out["iterations"].append(iterations)
+            out["failures"] += int(not ok)
+    return out
+
+
 def cmd_time(directory, rnd, reps):
     problems = json.loads((directory / "problems.json").read_text())
     ocp2 = dict((name, qps) for name, qps in problems["ocp2"])
@@ -137,6 +154,7 @@ def cmd_time(directory, rnd, reps):
     add("clarabel-py defaults", "ocp2_qp", time_clarabel(ocp2["ocp2_qp"], reps, tuned=False))
     add("osqp-py (eps 1e-7, polished, warm-started)", "ocp2_qp", time_osqp(ocp2["ocp2_qp"], reps))
     add("casadi + ipopt (mumps, exact Hessian)", "ocp1", time_ipopt(problems["ocp1"], max(2, -(-reps // 10))))
+    add("casadi + fatrop (exact Hessian, structure detected)", "ocp1", time_fatrop(problems["ocp1"], max(2, -(-reps // 10))))
     (directory / f"python-{rnd}.json").write_text(json.dumps(results))
 
 

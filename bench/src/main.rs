@@ -549,33 +549,41 @@ fn time(dir: &Path, round: usize, reps: usize, only: Option<&str>) -> Result<()>
         }
         out.push(t);
     }
-    // OCP 1 by SQP from the zero-input rollout, to convergence.
-    let name = "smooth-mpc SQP (Clarabel QPs)";
-    if !wanted(name, "ocp1") {
-        return write_timings(dir, round, &out);
-    }
-    let mut s = ocp1_solver()?;
-    let mut t = Timing {
-        solver: name.to_owned(),
-        problem: "ocp1".to_owned(),
-        times: Vec::new(),
-        objectives: Vec::new(),
-        iterations: Vec::new(),
-        failures: 0,
-    };
-    for rep in 0..reps.div_ceil(10).max(2) {
-        s.cold_start();
-        let start = Instant::now();
-        let report = s.solve();
-        t.times.push(start.elapsed().as_secs_f64());
-        if rep == 0 {
-            t.objectives.push(report.cost);
-            t.iterations.push(report.iterations as u32);
-            t.failures +=
-                usize::from(report.status != smooth_mpc_runtime::ocp::Ocp1Status::Converged);
+    // OCP 1 by SQP from the zero-input rollout, to convergence: its QPs by the Riccati
+    // solver (the controllers'), and by Clarabel alone, side by side.
+    for (name, clarabel) in [
+        ("smooth-mpc SQP (Riccati QPs)", false),
+        ("smooth-mpc SQP (Clarabel QPs)", true),
+    ] {
+        if !wanted(name, "ocp1") {
+            continue;
         }
+        let mut s = ocp1_solver()?;
+        if clarabel {
+            s.clarabel_only();
+        }
+        let mut t = Timing {
+            solver: name.to_owned(),
+            problem: "ocp1".to_owned(),
+            times: Vec::new(),
+            objectives: Vec::new(),
+            iterations: Vec::new(),
+            failures: 0,
+        };
+        for rep in 0..reps.div_ceil(10).max(2) {
+            s.cold_start();
+            let start = Instant::now();
+            let report = s.solve();
+            t.times.push(start.elapsed().as_secs_f64());
+            if rep == 0 {
+                t.objectives.push(report.cost);
+                t.iterations.push(report.iterations as u32);
+                t.failures +=
+                    usize::from(report.status != smooth_mpc_runtime::ocp::Ocp1Status::Converged);
+            }
+        }
+        out.push(t);
     }
-    out.push(t);
     write_timings(dir, round, &out)
 }
 

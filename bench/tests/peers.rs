@@ -56,6 +56,8 @@ fn every_peer_reaches_the_reference_optimum_on_the_exported_problems() {
         "clarabel-py defaults",
         "osqp-py (eps 1e-7, polished, warm-started)",
         "casadi + ipopt (mumps, exact Hessian)",
+        "casadi + fatrop (exact Hessian, structure detected)",
+        "smooth-mpc SQP (Riccati QPs)",
         "smooth-mpc SQP (Clarabel QPs)",
     ] {
         assert!(

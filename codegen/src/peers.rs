@@ -61,7 +61,7 @@ impl Row {
 pub fn reference(problem: &str) -> (&'static str, &'static str) {
     match problem {
         "ocp2_qp" => ("clarabel-rs defaults", "ocp2_qp"),
-        "ocp1" => ("smooth-mpc SQP (Clarabel QPs)", "ocp1"),
+        "ocp1" => ("smooth-mpc SQP (Riccati QPs)", "ocp1"),
         _ => ("clarabel-rs defaults", "ocp2"),
     }
 }
@@ -235,7 +235,7 @@ fn problem_name(p: &str) -> &str {
 pub fn peer_table(rows: &[Row]) -> String {
     let project = |problem: &str| {
         let solver = if problem == "ocp1" {
-            "smooth-mpc SQP (Clarabel QPs)"
+            "smooth-mpc SQP (Riccati QPs)"
         } else {
             "smooth-mpc Riccati IPM"
         };
