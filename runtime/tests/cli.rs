@@ -300,7 +300,11 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// (ideal reach and the smooth runs below 1e-10), and when the RTI controller joined the demo
 /// (its two runs added, the others unchanged), and when OCP 2's tightening kept room for the
 /// candidate from x̂ rather than for the shifted plan itself, which moved the smooth runs' J
-/// by 1e-16 and 3e-12 relative (reach/smooth's final error 1.1173455e-8 → 1.1173474e-8)):
+/// by 1e-16 and 3e-12 relative (reach/smooth's final error 1.1173455e-8 → 1.1173474e-8), and
+/// when the Riccati solver's stage kernel changed its rounding (fixed-size Cholesky, H_uu⁻¹
+/// as L⁻ᵀL⁻¹), which moved every J by less than 1e-10 relative but track/ideal's, from
+/// 1.32031 to 1.31885: its SQP stops at the iteration limit on the last 16 samples, and
+/// where it stops follows the rounding):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).

@@ -393,7 +393,7 @@ where
 
             // Line search on the ℓ1 merit along d = z_qp − z.
             let j0 = self.cost(&self.xs, &self.us, self.sigma);
-            let (c0, _) = self.defect_l1(&self.xs, &self.us);
+            let (c0, c0_inf) = self.defect_l1(&self.xs, &self.us);
             let phi0 = j0 + mu * c0;
             let grad_d = self.cost_directional(sigma_qp);
             let dphi = grad_d - mu * c0;
@@ -426,9 +426,14 @@ where
                 // No decrease at any step length. At a dynamically feasible point whose
                 // predicted decrease is at the QP's own accuracy, that is stationarity
                 // (the step left is interior-point noise in a flat direction).
-                let (_, defect) = self.defect_l1(&self.xs, &self.us);
-                let status = if defect <= self.settings.tol_defect
-                    && dphi.abs() <= STATIONARY_DECREASE * (1.0 + phi0.abs())
+                // (At a point that meets the dynamics, stationarity is the cost's: a
+                // degenerate QP — an active bound, the terminal cone and its slack at once
+                // — returns dynamics multipliers of 1e7 to 1e16, and μ times a
+                // rounding-level defect then makes the merit's slope look steep; the
+                // cart-pole's swing-up had 4 line searches "fail" at converged points.)
+                let status = if c0_inf <= self.settings.tol_defect
+                    && grad_d.abs().min(dphi.abs())
+                        <= STATIONARY_DECREASE * (1.0 + j0.abs().min(phi0.abs()))
                 {
                     Ocp1Status::Converged
                 } else {
@@ -525,10 +530,16 @@ where
             if status.solved() {
                 self.trial_x.copy_from_slice(r.states());
                 self.trial_u.copy_from_slice(r.inputs());
-                let lam = r
-                    .dynamics_multipliers()
-                    .iter()
-                    .fold(0.0f64, |m, v| m.max(v.amax()));
+                // The multipliers of an iterate stopped by rounding short of the tolerances
+                // are not the QP's (1e13 to 1e17 on the cart-pole's swing-up, where the
+                // merit's μ then made every step fail): they leave μ as it was.
+                let lam = if status == crate::riccati::RiccatiStatus::Solved {
+                    r.dynamics_multipliers()
+                        .iter()
+                        .fold(0.0f64, |m, v| m.max(v.amax()))
+                } else {
+                    0.0
+                };
                 return Ok((r.slack(), lam));
             }
             self.backup_solves += 1;

@@ -39,19 +39,19 @@ impl<const D: usize> Bounds<D> {
     /// The largest step ≤ `cap` along `d` that keeps the slacks and multipliers of the
     /// bounded components (`mask`) ≥ 0.
     pub(super) fn step_bound(&self, d: &Self, mask: &SVector<f64, D>, cap: f64) -> f64 {
-        let mut a = cap;
-        let mut ratio = |s: f64, ds: f64| {
-            if ds < 0.0 {
-                a = a.min(-s / ds);
-            }
+        // Branch-free: every ratio is computed and selected (a select, not a jump, per
+        // component: the signs of the steps are what a branch predictor cannot learn).
+        let ratio = |a: f64, s: f64, ds: f64| {
+            let r = -s / ds;
+            if ds < 0.0 && r < a { r } else { a }
         };
+        let mut a = cap;
         for i in 0..D {
-            if mask[i] > 0.0 {
-                ratio(self.su[i], d.su[i]);
-                ratio(self.sl[i], d.sl[i]);
-                ratio(self.lu[i], d.lu[i]);
-                ratio(self.ll[i], d.ll[i]);
-            }
+            let mut b = ratio(a, self.su[i], d.su[i]);
+            b = ratio(b, self.sl[i], d.sl[i]);
+            b = ratio(b, self.lu[i], d.lu[i]);
+            b = ratio(b, self.ll[i], d.ll[i]);
+            a = if mask[i] > 0.0 { b } else { a };
         }
         a
     }

@@ -180,8 +180,8 @@ struct Factors<const NX: usize, const NU: usize> {
     g_sig: f64,
     k: Vec<SMatrix<f64, NU, NX>>,
     kff: Vec<SVector<f64, NU>>,
-    /// Cholesky factor of each stage's H_uu.
-    huu_l: Vec<SMatrix<f64, NU, NU>>,
+    /// L⁻¹ of each stage's H_uu = L Lᵀ (Cholesky).
+    huu_l_inv: Vec<SMatrix<f64, NU, NU>>,
     t_xs: SVector<f64, NX>,
     t_ss: f64,
     w: NtScaling<NX>,
@@ -285,7 +285,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 g_sig: 0.0,
                 k: vec![SMatrix::zeros(); n],
                 kff: vec![SVector::zeros(); n],
-                huu_l: vec![SMatrix::identity(); n],
+                huu_l_inv: vec![SMatrix::identity(); n],
                 t_xs: SVector::zeros(),
                 t_ss: 0.0,
                 w: NtScaling {
@@ -339,7 +339,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             + bytes(&self.it.ub)
             + bytes(&self.fac.k)
             + bytes(&self.fac.kff)
-            + bytes(&self.fac.huu_l)
+            + bytes(&self.fac.huu_l_inv)
             + bytes(&self.best.x)
             + bytes(&self.best.u)
     }

@@ -314,11 +314,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let huu =
                 SMatrix::from_diagonal(&(d.r * 2.0 + self.it.ub[k].w2())) + b.transpose() * pb * b;
             let hux = b.transpose() * pa;
-            let Some(chol) = huu.cholesky() else {
+            let Some(l) = cholesky(&huu) else {
                 return false;
             };
-            self.fac.k[k] = -chol.solve(&hux);
-            self.fac.huu_l[k] = chol.l();
+            // H_uu⁻¹ = L⁻ᵀL⁻¹: both the gain and (in `direction`) the feed-forward are then
+            // two fixed-size triangular products.
+            let l_inv = lower_inverse(&l);
+            self.fac.k[k] = -(l_inv.transpose() * (l_inv * hux));
+            self.fac.huu_l_inv[k] = l_inv;
             if k > 0 {
                 let qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.it.xb[k].w2()));
                 let pk = qk + a.transpose() * pa + hux.transpose() * self.fac.k[k];
@@ -363,7 +366,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         // Backward recursion of the vectors: p_k, the cost-to-go's gradient at Δx_k = 0.
         for k in (0..n).rev() {
             let hu = self.grad_u(k) + d.b[k].transpose() * pv;
-            self.fac.kff[k] = -cholesky_solve(&self.fac.huu_l[k], &hu);
+            let l_inv = &self.fac.huu_l_inv[k];
+            self.fac.kff[k] = -(l_inv.transpose() * (l_inv * hu));
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
                 pv = self.grad_x(k) + d.a[k].transpose() * pv + self.fac.k[k].transpose() * hu;
@@ -572,20 +576,44 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     }
 }
 
-/// x with L Lᵀ x = b, L lower triangular with a positive diagonal.
-fn cholesky_solve<const D: usize>(l: &SMatrix<f64, D, D>, b: &SVector<f64, D>) -> SVector<f64, D> {
-    let mut y = *b;
-    for i in 0..D {
-        for j in 0..i {
-            y[i] -= l[(i, j)] * y[j];
+/// The lower Cholesky factor L of a symmetric positive definite `m` (L Lᵀ = m; only the
+/// lower triangle of `m` is read), by fixed-size loops; `None` when a pivot is not
+/// positive and finite.
+fn cholesky<const D: usize>(m: &SMatrix<f64, D, D>) -> Option<SMatrix<f64, D, D>> {
+    let mut l = SMatrix::<f64, D, D>::zeros();
+    for j in 0..D {
+        let mut d = m[(j, j)];
+        for c in 0..j {
+            d -= l[(j, c)] * l[(j, c)];
         }
-        y[i] /= l[(i, i)];
-    }
-    for i in (0..D).rev() {
-        for j in i + 1..D {
-            y[i] -= l[(j, i)] * y[j];
+        if !(d > 0.0 && d.is_finite()) {
+            return None;
         }
-        y[i] /= l[(i, i)];
+        let ljj = d.sqrt();
+        l[(j, j)] = ljj;
+        for i in j + 1..D {
+            let mut v = m[(i, j)];
+            for c in 0..j {
+                v -= l[(i, c)] * l[(j, c)];
+            }
+            l[(i, j)] = v / ljj;
+        }
     }
-    y
+    Some(l)
+}
+
+/// L⁻¹ of a lower triangular L with a positive diagonal (itself lower triangular).
+fn lower_inverse<const D: usize>(l: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
+    let mut x = SMatrix::<f64, D, D>::zeros();
+    for j in 0..D {
+        x[(j, j)] = 1.0 / l[(j, j)];
+        for i in j + 1..D {
+            let mut v = 0.0;
+            for c in j..i {
+                v -= l[(i, c)] * x[(c, j)];
+            }
+            x[(i, j)] = v / l[(i, i)];
+        }
+    }
+    x
 }
