@@ -20,7 +20,7 @@ pub struct CampaignArgs {
         long,
         value_enum,
         value_delimiter = ',',
-        default_value = "ideal,time-triggered,smooth"
+        default_value = "ideal,time-triggered,smooth,rti"
     )]
     pub controllers: Vec<ControllerArg>,
     /// Runs per controller (seeds --seed .. --seed + runs).
