@@ -198,6 +198,7 @@ fn per_solve_medians() {
         ),
         ("track", Task::track_checked::<Arm>().expect("planar"), 40),
     ] {
+        // (Warm: the first sample's cold OCP 1 is in `ocp1_cold`.)
         let ideal = per_solve::<Arm, _, 5, 3, 2>(
             &|| {
                 Ideal::<Arm, _, 5, 3, 2>::new(ArmOcp1::new(), task.clone(), ocp1_settings(dt))
@@ -205,7 +206,7 @@ fn per_solve_medians() {
             },
             samples,
             20,
-            0,
+            1,
         );
         let smooth = per_solve::<Arm, _, 5, 3, 2>(
             &|| {
