@@ -62,8 +62,10 @@ fn plant<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
     )
 }
 
-/// One run of the task from a fresh controller, handing each solve time the controller
-/// reports (its own timer) to `on_solve`; stops early when that returns false.
+/// One run of the task from a fresh controller, handing `on_sample` each sample's index,
+/// the solve time the controller reports (its own timer; `None` when it solved nothing)
+/// and the wall time of its step plus the next sample's preparation phase (RTI's feedback +
+/// preparation); stops early when that returns false.
 fn run_once<
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
@@ -73,23 +75,23 @@ fn run_once<
 >(
     make: &dyn Fn() -> C,
     samples: usize,
-    on_solve: &mut dyn FnMut(f64) -> bool,
+    on_sample: &mut dyn FnMut(usize, Option<f64>, f64) -> bool,
 ) {
     let dt = M::SAMPLE_PERIOD;
     let mut c = make();
     let mut p = plant::<M, NX, NU, NPOS>();
     for k in 0..samples {
         let x = *p.state();
+        let start = std::time::Instant::now();
         let a = c.step(k, k as f64 * dt, &x);
-        if let Some(t) = a.solve_time
-            && !on_solve(t)
-        {
-            return;
-        }
-        if p.step(&a.u, dt).is_err() {
-            return;
-        }
+        let stepped = start.elapsed();
+        let alive = p.step(&a.u, dt).is_ok();
+        let start = std::time::Instant::now();
         c.prepare();
+        let wall = (stepped + start.elapsed()).as_secs_f64();
+        if !on_sample(k, a.solve_time, wall) || !alive {
+            return;
+        }
     }
 }
 
@@ -106,23 +108,14 @@ fn per_sample<
     samples: usize,
     runs: usize,
 ) -> Vec<f64> {
-    let dt = M::SAMPLE_PERIOD;
     let mut times = Vec::with_capacity(runs * samples);
     for _ in 0..runs {
-        let mut c = make();
-        let mut p = plant::<M, NX, NU, NPOS>();
-        for k in 0..samples {
-            let x = *p.state();
-            let start = std::time::Instant::now();
-            let a = c.step(k, k as f64 * dt, &x);
-            c.prepare();
+        run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |k, _, wall| {
             if k > 0 {
-                times.push(start.elapsed().as_secs_f64());
+                times.push(wall);
             }
-            if p.step(&a.u, dt).is_err() {
-                break;
-            }
-        }
+            true
+        });
     }
     times.sort_by(f64::total_cmp);
     times
@@ -143,7 +136,8 @@ fn solve_time<
 ) -> Duration {
     let (mut total, mut count) = (0.0, 0u64);
     while count < iters {
-        run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |t| {
+        run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |_, t, _| {
+            let Some(t) = t else { return true };
             total += t;
             count += 1;
             count < iters
@@ -168,7 +162,8 @@ fn per_solve<
     let mut times = Vec::new();
     for _ in 0..runs {
         let mut seen = 0;
-        run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |t| {
+        run_once::<M, C, NX, NU, NPOS>(make, samples, &mut |_, t, _| {
+            let Some(t) = t else { return true };
             seen += 1;
             if seen > skip {
                 times.push(t);

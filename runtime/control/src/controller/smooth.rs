@@ -170,6 +170,11 @@ pub struct Plan<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
+    /// The tube feedback at stage `i`; `fallback` past the plan's gains.
+    pub fn gain_at(&self, i: usize, fallback: &SMatrix<f64, NU, NX>) -> SMatrix<f64, NU, NX> {
+        self.k.get(i).copied().unwrap_or(*fallback)
+    }
+
     /// A zero plan of horizon `n`.
     pub fn zeros(n: usize) -> Self {
         Plan {
@@ -419,12 +424,7 @@ where
         // plan's own feedback steers it back (Eq. 30); the tightening keeps room for it.
         let mut xc = xh;
         for j in 0..n {
-            let kj = job
-                .basis
-                .k
-                .get(shift + j)
-                .copied()
-                .unwrap_or(self.tube.lqr.k);
+            let kj = job.basis.gain_at(shift + j, &self.tube.lqr.k);
             let u = self.lin.v[j] + kj * (xc - self.lin.x[j]);
             let u =
                 SVector::<f64, NU>::from_fn(|c, _| u[c].clamp(M::INPUT_MIN[c], M::INPUT_MAX[c]));
@@ -767,7 +767,7 @@ where
 
     /// The tube feedback at stage `i` of the current plan (the tube's K past its end).
     fn gain_at(&self, i: usize) -> SMatrix<f64, NU, NX> {
-        self.plan.k.get(i).copied().unwrap_or(self.tube.lqr.k)
+        self.plan.gain_at(i, &self.tube.lqr.k)
     }
 
     /// Fills `job` for the plan due at `due`, from the state `x` sampled at `k`: the
