@@ -39,7 +39,8 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Create (or update) the project-local venv with the pinned CasADi.
+    /// Create (or update) the project-local venv with the pinned CasADi, and build and
+    /// install the Python package `smooth_mpc` (python/) into it.
     Venv,
     /// Print the medians of the last `cargo bench` run (target/criterion) as Markdown tables.
     BenchTable,
@@ -57,7 +58,8 @@ enum Cmd {
         #[arg(long)]
         no_profile: bool,
     },
-    /// Everything CI runs: the venv, fmt, clippy, `cargo bench --no-run`, then `cargo test --workspace`.
+    /// Everything CI runs: the venv (with the `smooth_mpc` package), fmt, clippy, `cargo
+    /// bench --no-run`, `cargo test --workspace`, then pytest over python/tests.
     Test {
         /// Extra arguments for `cargo test`.
         #[arg(trailing_var_arg = true)]
@@ -144,12 +146,16 @@ fn run(cli: Cli) -> Result<()> {
         } => bench_peers(&paths.root, rounds, reps, !no_profile),
         Cmd::Venv => {
             let py = venv::ensure(&paths.root)?;
+            let wheel = venv::ensure_package(&paths.root, &py)?;
+            eprintln!("installed {} into the venv", wheel.display());
             println!("{}", py.display());
             Ok(())
         }
         Cmd::Test { args } => {
             let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
             let py = venv::ensure(&paths.root)?;
+            let wheel = venv::ensure_package(&paths.root, &py)?;
+            eprintln!("==> installed {}", wheel.display());
             let step = |what: &str, a: &[&str], extra: &[String]| -> Result<()> {
                 eprintln!(
                     "==> cargo {}",
@@ -215,12 +221,65 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
             let status = child.wait()?;
-            println!(
-                "summary: {} passed, {} failed, {} skipped",
-                totals[0], totals[1], totals[2]
-            );
             if !status.success() {
+                println!(
+                    "summary: {} passed, {} failed, {} skipped (pytest not run)",
+                    totals[0], totals[1], totals[2]
+                );
                 bail!("the test suite failed ({status})");
+            }
+            // The Python package's tests: against the wheel just installed and the release
+            // `smpc` (for the trajectories and messages it must equal).
+            step(
+                "cargo build --release --bin smpc",
+                &[
+                    "build",
+                    "--release",
+                    "-p",
+                    "smooth-mpc-runtime",
+                    "--bin",
+                    "smpc",
+                ],
+                &[],
+            )?;
+            let smpc = paths.root.join("target").join("release").join("smpc");
+            eprintln!("==> python -m pytest python/tests");
+            let mut child = Command::new(&py)
+                .args([
+                    "-m",
+                    "pytest",
+                    "-p",
+                    "no:cacheprovider",
+                    "-rs",
+                    "python/tests",
+                ])
+                .current_dir(&paths.root)
+                .env("SMPC_BIN", &smpc)
+                .env("SMPC_PYTHON", &py)
+                .stdout(std::process::Stdio::piped())
+                .spawn()
+                .context("starting pytest")?;
+            let mut closing = String::new();
+            if let Some(out) = child.stdout.take() {
+                for line in std::io::BufRead::lines(std::io::BufReader::new(out)) {
+                    let line = line?;
+                    println!("{line}");
+                    if line.starts_with('=') && line.contains(" in ") {
+                        closing = line;
+                    }
+                }
+            }
+            let py_status = child.wait()?;
+            let py_counts = pytest_counts(&closing);
+            for (t, p) in totals.iter_mut().zip(py_counts) {
+                *t += p;
+            }
+            println!(
+                "summary: {} passed, {} failed, {} skipped (pytest: {} passed, {} failed, {} skipped)",
+                totals[0], totals[1], totals[2], py_counts[0], py_counts[1], py_counts[2]
+            );
+            if !py_status.success() || py_counts[0] == 0 {
+                bail!("the Python tests failed ({py_status}): {closing}");
             }
             Ok(())
         }
@@ -238,6 +297,26 @@ fn count_before(line: &str, what: &str) -> u64 {
         })
         .find_map(|n| n.trim().parse().ok())
         .unwrap_or(0)
+}
+
+/// Passed, failed (failures and errors) and skipped of pytest's closing line
+/// (`===== 9 passed, 1 skipped in 3.2s =====`).
+fn pytest_counts(line: &str) -> [u64; 3] {
+    let mut c = [0u64; 3];
+    let words: Vec<&str> = line
+        .split([',', ' ', '='])
+        .filter(|w| !w.is_empty())
+        .collect();
+    for w in words.windows(2) {
+        let Ok(n) = w[0].parse::<u64>() else { continue };
+        match w[1] {
+            "passed" => c[0] += n,
+            "failed" | "error" | "errors" => c[1] += n,
+            "skipped" | "xfailed" | "deselected" => c[2] += n,
+            _ => {}
+        }
+    }
+    c
 }
 
 /// Runs `cmd`, failing with its stderr; returns its stdout.
@@ -625,4 +704,22 @@ fn l2_cache() -> Option<String> {
             .flatten()
             .map(|s| s.trim().to_owned())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pytest_counts;
+
+    #[test]
+    fn pytest_closing_lines_are_counted() {
+        assert_eq!(
+            pytest_counts("============ 9 passed, 1 skipped in 3.21s ============"),
+            [9, 0, 1]
+        );
+        assert_eq!(
+            pytest_counts("==== 2 failed, 7 passed, 1 error in 10.00s ===="),
+            [7, 3, 0]
+        );
+        assert_eq!(pytest_counts("no tests ran in 0.01s"), [0, 0, 0]);
+    }
 }

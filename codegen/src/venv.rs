@@ -4,6 +4,9 @@
 //! re-installed when the requirements file changes (a stamp file records its content).
 //! `$SMPC_PYTHON` names an interpreter to use instead, without installing anything.
 //! Creation holds a lock file so parallel tests never race on it.
+//!
+//! [`ensure_package`] builds the Python package `smooth_mpc` (`python/`) with the venv's
+//! maturin into `target/wheels/` and installs that wheel into the venv.
 
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
@@ -81,4 +84,62 @@ fn run(cmd: &mut Command, what: &str) -> Result<()> {
         bail!("{what} failed with {status}");
     }
     Ok(())
+}
+
+/// The wheel of the Python package `smooth_mpc` (`python/`), built by [`ensure_package`].
+pub fn wheel_dir(root: &Path) -> PathBuf {
+    root.join("target").join("wheels")
+}
+
+/// Builds the Python package `smooth_mpc` (`python/`: the PyO3 crate `smooth-mpc-python`
+/// and the pure-Python `smooth_mpc/`) with `python -m maturin build --release` into
+/// [`wheel_dir`] and installs the wheel into the environment of `python` (replacing an
+/// older build). Cargo makes the rebuild of an unchanged crate a no-op; the install takes
+/// about a second. Returns the wheel's path.
+///
+/// # Errors
+/// When maturin or pip fails (their output is on stderr), or no wheel was written.
+pub fn ensure_package(root: &Path, python: &Path) -> Result<PathBuf> {
+    let out = wheel_dir(root);
+    // Only this build's wheel is left to install.
+    if let Ok(entries) = fs::read_dir(&out) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with("smooth_mpc-") {
+                let _ = fs::remove_file(e.path());
+            }
+        }
+    }
+    run(
+        Command::new(python)
+            .args(["-m", "maturin", "build", "--release", "--quiet", "-m"])
+            .arg(root.join("python").join("Cargo.toml"))
+            .arg("--out")
+            .arg(&out),
+        "`maturin build` of python/ (the smooth_mpc package)",
+    )?;
+    let wheel = fs::read_dir(&out)
+        .with_context(|| format!("reading {}", out.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("smooth_mpc-"))
+                && p.extension().is_some_and(|e| e == "whl")
+        })
+        .with_context(|| format!("maturin wrote no smooth_mpc wheel into {}", out.display()))?;
+    run(
+        Command::new(python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "-q",
+                "--force-reinstall",
+                "--no-deps",
+            ])
+            .arg(&wheel),
+        "`pip install` of the smooth_mpc wheel",
+    )?;
+    Ok(wheel)
 }

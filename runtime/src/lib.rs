@@ -7,6 +7,7 @@
 //! the application's code reads `smooth_mpc_runtime::controller::…` as before.
 
 pub mod campaign;
+pub mod cli;
 pub mod output;
 pub mod plot;
 pub mod udp;

@@ -1,10 +1,10 @@
 //! Arguments shared by several commands, with clap value parsers for the typed ones
 //! (targets, shards, plant addresses), and what they become in the library's types.
 
+use crate::controller::smooth::Linearise;
+use crate::plant::Disturbance;
+use crate::sim::Faults;
 use anyhow::{Result, bail};
-use smooth_mpc_runtime::controller::smooth::Linearise;
-use smooth_mpc_runtime::plant::Disturbance;
-use smooth_mpc_runtime::sim::Faults;
 
 /// Largest `--horizon` (stages of one OCP).
 pub const MAX_HORIZON: usize = 10_000;
@@ -203,11 +203,17 @@ pub struct CommonArgs {
     /// `endpoint_z`, linearly interpolated and held after its end.
     #[arg(long, conflicts_with = "target")]
     pub reference: Option<std::path::PathBuf>,
+    /// A reference table given as text rather than a file (the Python package's
+    /// `reference=` array); not a flag. Its errors are named `reference`.
+    #[arg(skip)]
+    pub reference_text: Option<String>,
+    /// The plant's disturbance.
     #[command(flatten)]
     pub d: DisturbanceArgs,
     /// Computation budget m in samples.
     #[arg(long = "delay-steps", default_value_t = 4)]
     pub delay_steps: usize,
+    /// Injected faults.
     #[command(flatten)]
     pub faults: FaultArgs,
     /// Horizon N [default: the model's].

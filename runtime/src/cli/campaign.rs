@@ -1,11 +1,11 @@
 //! `smpc campaign` and `smpc campaign-merge`: many seeded runs per controller in parallel,
 //! sharded by seed ranges, merged into the same files as an unsharded campaign.
 
+use crate::campaign::{self, Aggregate, CampaignRow, CampaignSpec};
+use crate::controller::smooth::SmoothController;
+use crate::model::DynamicsModel;
+use crate::sim::FailureCount;
 use anyhow::{Context, Result, bail};
-use smooth_mpc_runtime::campaign::{self, Aggregate, CampaignRow, CampaignSpec};
-use smooth_mpc_runtime::controller::smooth::SmoothController;
-use smooth_mpc_runtime::model::DynamicsModel;
-use smooth_mpc_runtime::sim::FailureCount;
 
 use super::args::{CommonArgs, ControllerArg, Shard};
 use super::{prepare, run_controller, sim_plant, warn_guarantee};
@@ -13,6 +13,7 @@ use super::{prepare, run_controller, sim_plant, warn_guarantee};
 /// Arguments of `smpc campaign`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct CampaignArgs {
+    /// The arguments every simulated run takes.
     #[command(flatten)]
     pub c: CommonArgs,
     /// Controllers, comma-separated.
@@ -37,6 +38,23 @@ pub struct CampaignArgs {
     /// result is byte-identical to an uninterrupted campaign's.
     #[arg(long)]
     pub resume: bool,
+    /// Where the runs go: this machine's threads, or shards run as Ray tasks by `python -m
+    /// smooth_mpc.campaign` (the interpreter `$SMPC_PYTHON`, default `python3`, with the
+    /// package installed: `cargo xtask venv`), merged into the same files.
+    #[arg(long, value_enum, default_value_t = Backend::Local)]
+    pub backend: Backend,
+    /// The Ray cluster's address for `--backend ray` [default: a local Ray instance].
+    #[arg(long)]
+    pub address: Option<String>,
+}
+
+/// `--backend`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// This machine's worker threads (`--jobs`).
+    Local,
+    /// Shards as Ray tasks, on a local instance or the cluster at `--address`.
+    Ray,
 }
 
 /// What `--goal`, `--start` and `--reference` (its contents' FNV-1a hash) asked for, for the
@@ -60,9 +78,28 @@ fn task_args(c: &CommonArgs) -> Result<String> {
     Ok(parts.join("; "))
 }
 
+/// What a campaign (or one shard of it) ran: its aggregate (`campaign.json`'s figures) and
+/// how long it took.
+#[derive(Debug)]
+pub struct CampaignOutcome {
+    /// The aggregate written to `campaign.json`.
+    pub aggregate: Aggregate,
+    /// Runs made by this execution.
+    pub ran: usize,
+    /// Runs in the result (those made plus those taken from the journal).
+    pub total: usize,
+    /// Wall time of the runs \[s\].
+    pub wall_s: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// More solves of a controller failed than `--allow-failures` lets pass: the error the
+    /// command ends with, once the files are written and the table printed.
+    pub too_many_failures: Option<anyhow::Error>,
+}
+
 fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
     a: &CampaignArgs,
-) -> Result<()> {
+) -> Result<CampaignOutcome> {
     use rayon::prelude::*;
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
     let faults = a.c.faults.faults()?;
@@ -207,9 +244,9 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     drop(journal);
     let env = campaign::envelope(&rows, &order);
     let agg = campaign::write(&a.c.out, &mut rows, &env, &order, spec, M::SAMPLE_PERIOD)?;
-    print_campaign(&agg);
     // Failed solves per controller and kind over all runs: warned, and past the share an
-    // error (after the files are written).
+    // error (after the files are written and the table printed).
+    let mut too_many_failures = None;
     for c in &controllers {
         let (mut solves, mut total) = (0, Vec::<FailureCount>::new());
         for (name, n, failures) in &outcomes {
@@ -224,19 +261,18 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             }
         }
         let label = format!("{} {} {} (campaign)", M::NAME, p.task.name(), c.name());
-        super::check_failure_counts(&label, solves, &total, a.c.allow_failures)?;
+        if let Err(e) = super::check_failure_counts(&label, solves, &total, a.c.allow_failures) {
+            too_many_failures.get_or_insert(e);
+        }
     }
-    println!(
-        "{ran} runs in {wall:.1} s on {threads} threads ({:.1} runs/s){}; wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
-        ran as f64 / wall,
-        if ran < rows.len() {
-            format!(", {} from the journal", rows.len() - ran)
-        } else {
-            String::new()
-        },
-        a.c.out.display()
-    );
-    Ok(())
+    Ok(CampaignOutcome {
+        aggregate: agg,
+        ran,
+        total: rows.len(),
+        wall_s: wall,
+        threads,
+        too_many_failures,
+    })
 }
 
 /// The campaign table (Markdown) on stdout.
@@ -274,11 +310,83 @@ fn print_campaign(agg: &Aggregate) {
     }
 }
 
-/// `smpc campaign`.
-pub fn main(args: &CampaignArgs) -> Result<()> {
-    smooth_mpc_runtime::model(&args.c.model)?;
-    smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), campaign, args)
+/// Runs the campaign (or the shard) of `args` and writes its files; prints nothing on
+/// stdout (warnings go to stderr). Too many failed solves are in the outcome's
+/// `too_many_failures`, for the caller to end with.
+///
+/// # Errors
+/// Bad arguments, a failed run or an unwritable `--out`.
+pub fn run_campaign(args: &CampaignArgs) -> Result<CampaignOutcome> {
+    if args.backend == Backend::Ray {
+        bail!("--backend ray is run by `smpc campaign` or `python -m smooth_mpc.campaign`");
+    }
+    if args.address.is_some() {
+        bail!("--address is the Ray backend's: give --backend ray");
+    }
+    crate::model(&args.c.model)?;
+    crate::models::dispatch_model!(args.c.model.as_str(), campaign, args)
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))?
+}
+
+/// `smpc campaign --backend ray`: this command's flags (from the process's arguments,
+/// without `--backend` and `--address`) handed to `python -m smooth_mpc.campaign`.
+fn on_ray(args: &CampaignArgs) -> Result<()> {
+    let mut rest: Vec<std::ffi::OsString> = Vec::new();
+    let mut raw = std::env::args_os()
+        .skip(1)
+        .skip_while(|a| a != "campaign")
+        .skip(1);
+    while let Some(a) = raw.next() {
+        let text = a.to_string_lossy();
+        if text == "--backend" || text == "--address" {
+            raw.next();
+        } else if !(text.starts_with("--backend=") || text.starts_with("--address=")) {
+            rest.push(a);
+        }
+    }
+    let python = std::env::var_os("SMPC_PYTHON").unwrap_or_else(|| "python3".into());
+    let mut cmd = std::process::Command::new(&python);
+    cmd.args(["-m", "smooth_mpc.campaign"]);
+    if let Some(addr) = &args.address {
+        cmd.arg(format!("--address={addr}"));
+    }
+    let status = cmd.args(&rest).status().with_context(|| {
+        format!(
+            "--backend ray: starting {} (set $SMPC_PYTHON to the venv's python with the smooth_mpc package: `cargo xtask venv`)",
+            python.to_string_lossy()
+        )
+    })?;
+    if !status.success() {
+        bail!("--backend ray: `python -m smooth_mpc.campaign` failed ({status})");
+    }
+    Ok(())
+}
+
+/// `smpc campaign`: [`run_campaign`], then its table and a line of timing on stdout (or,
+/// with `--backend ray`, the shards on Ray).
+pub fn main(args: &CampaignArgs) -> Result<()> {
+    if args.backend == Backend::Ray {
+        return on_ray(args);
+    }
+    let o = run_campaign(args)?;
+    print_campaign(&o.aggregate);
+    if let Some(e) = o.too_many_failures {
+        return Err(e);
+    }
+    println!(
+        "{} runs in {:.1} s on {} threads ({:.1} runs/s){}; wrote {}/campaign.csv, campaign.json, envelope.csv and the plots",
+        o.ran,
+        o.wall_s,
+        o.threads,
+        o.ran as f64 / o.wall_s,
+        if o.ran < o.total {
+            format!(", {} from the journal", o.total - o.ran)
+        } else {
+            String::new()
+        },
+        args.c.out.display()
+    );
+    Ok(())
 }
 
 /// `smpc campaign-merge SHARDS… --out DIR`.

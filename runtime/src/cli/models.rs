@@ -6,7 +6,7 @@ pub fn main() {
         "{:<20} {:>3} {:>3} {:>4} {:>3} {:>7}  description",
         "model", "nx", "nu", "npos", "N", "delta"
     );
-    for m in smooth_mpc_runtime::models::MODELS {
+    for m in crate::models::MODELS {
         println!(
             "{:<20} {:>3} {:>3} {:>4} {:>3} {:>7}  {}",
             m.name,

@@ -1,10 +1,10 @@
 //! `smpc simulate`: one closed-loop run, its files and a one-line summary.
 
+use crate::model::DynamicsModel;
+use crate::output::{plot_run, write_run};
+use crate::plot::PlotRun;
+use crate::sim::Summary;
 use anyhow::Result;
-use smooth_mpc_runtime::model::DynamicsModel;
-use smooth_mpc_runtime::output::{plot_run, write_run};
-use smooth_mpc_runtime::plot::PlotRun;
-use smooth_mpc_runtime::sim::Summary;
 
 use super::args::{CommonArgs, ControllerArg};
 use super::{prepare, run_controller, sim_plant};
@@ -15,6 +15,7 @@ pub struct SimArgs {
     /// Controller.
     #[arg(long, value_enum)]
     pub controller: ControllerArg,
+    /// The arguments every simulated run takes.
     #[command(flatten)]
     pub c: CommonArgs,
 }
@@ -39,10 +40,9 @@ pub fn simulate<
 
 /// `smpc simulate`.
 pub fn main(args: &SimArgs) -> Result<()> {
-    smooth_mpc_runtime::model(&args.c.model)?;
-    let (summary, _) =
-        smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), simulate, args)
-            .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
+    crate::model(&args.c.model)?;
+    let (summary, _) = crate::models::dispatch_model!(args.c.model.as_str(), simulate, args)
+        .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
     println!(
         "{} {} {}: final error ({}) {:.3e}, RMS error {:.4}, J {:.4}, max violation state {:.2e} input {:.2e}, {} solves (median {:.2} ms), slack {}, fallbacks {}, containment {:.1} %",
         summary.model,

@@ -1,9 +1,9 @@
 //! `smpc plant-sim`: the model simulated behind a UDP socket, playing the robot for
 //! `smpc run --plant udp://ADDR`.
 
+use crate::model::DynamicsModel;
+use crate::udp::ServeSettings;
 use anyhow::{Context, Result, bail};
-use smooth_mpc_runtime::model::DynamicsModel;
-use smooth_mpc_runtime::udp::ServeSettings;
 
 use super::args::DisturbanceArgs;
 
@@ -19,6 +19,7 @@ pub struct PlantSimArgs {
     /// Fault injection: probability of dropping each datagram, either way.
     #[arg(long, default_value_t = 0.0)]
     pub loss: f64,
+    /// The plant's disturbance.
     #[command(flatten)]
     pub d: DisturbanceArgs,
     /// Exit after this many seconds without a packet.
@@ -62,7 +63,7 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
     }
     let start = match &a.task {
         Some(name) => Some(
-            smooth_mpc_runtime::task::Task::<NX, NU, NPOS>::named::<M>(name)
+            crate::task::Task::<NX, NU, NPOS>::named::<M>(name)
                 .map_err(|e| anyhow::anyhow!("--task {name}: {e}"))?
                 .initial_state()
                 .as_slice()
@@ -80,7 +81,7 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
         watchdog: super::args::wait_duration("--watchdog-ms (s)", watchdog_ms * 1e-3)?,
         key,
     };
-    let stats = smooth_mpc_runtime::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
+    let stats = crate::udp::serve::<M, NX, NU, NPOS>(&socket, &settings)?;
     if stats.watchdog_trips > 0 {
         eprintln!(
             "warning: plant-sim: the watchdog fired {} time(s) (longest silence {:.1} ms, limit {watchdog_ms} ms): the safe input {:?} was held",
@@ -110,7 +111,7 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
 
 /// `smpc plant-sim`.
 pub fn main(args: &PlantSimArgs) -> Result<()> {
-    smooth_mpc_runtime::model(&args.model)?;
-    smooth_mpc_runtime::models::dispatch_model!(args.model.as_str(), serve, args)
+    crate::model(&args.model)?;
+    crate::models::dispatch_model!(args.model.as_str(), serve, args)
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))?
 }

@@ -3,15 +3,15 @@
 //! (`rti`, `ideal`: [`scheduler::run_direct`]); the files of `simulate` plus `latency.csv`
 //! and a histogram.
 
+use crate::controller::ideal::IdealController;
+use crate::controller::rti;
+use crate::controller::smooth::SmoothController;
+use crate::model::DynamicsModel;
+use crate::output::write_run;
+use crate::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
+use crate::sim::{Faults, Summary};
+use crate::udp::UdpPlant;
 use anyhow::{Context, Result, bail};
-use smooth_mpc_runtime::controller::ideal::IdealController;
-use smooth_mpc_runtime::controller::rti;
-use smooth_mpc_runtime::controller::smooth::SmoothController;
-use smooth_mpc_runtime::model::DynamicsModel;
-use smooth_mpc_runtime::output::write_run;
-use smooth_mpc_runtime::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
-use smooth_mpc_runtime::sim::{Faults, Summary};
-use smooth_mpc_runtime::udp::UdpPlant;
 
 use super::args::{CommonArgs, ControllerArg, PlantAddr};
 use super::{prepare, sim_plant, warn_guarantee};
@@ -19,6 +19,7 @@ use super::{prepare, sim_plant, warn_guarantee};
 /// Arguments of `smpc run`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
+    /// The arguments every simulated run takes.
     #[command(flatten)]
     pub c: CommonArgs,
     /// Controller: `smooth` (Algorithm 2, OCP 2 on its own thread), `rti` (one QP per
@@ -227,10 +228,8 @@ where
     Direct(Box<IdealController<M, NX, NU, NPOS>>),
 }
 
-type Outcome<const NX: usize, const NU: usize, const NPOS: usize> = Result<
-    (smooth_mpc_runtime::sim::Run<NX, NU, NPOS>, Timing),
-    Box<scheduler::Aborted<NX, NU, NPOS>>,
->;
+type Outcome<const NX: usize, const NU: usize, const NPOS: usize> =
+    Result<(crate::sim::Run<NX, NU, NPOS>, Timing), Box<scheduler::Aborted<NX, NU, NPOS>>>;
 
 impl<M, const NX: usize, const NU: usize, const NPOS: usize> Loop<M, NX, NU, NPOS>
 where
@@ -239,7 +238,7 @@ where
     fn run<P: scheduler::RtPlant<NX, NU>>(
         self,
         plant: &mut P,
-        task: &smooth_mpc_runtime::task::Task<NX, NU, NPOS>,
+        task: &crate::task::Task<NX, NU, NPOS>,
         samples: usize,
         seed: u64,
         settings: &SchedulerSettings,
@@ -294,10 +293,10 @@ fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
         }
         csv.push('\n');
     }
-    smooth_mpc_runtime::output::write_aside(&dir.join("latency.csv"), &csv)
+    crate::output::write_aside(&dir.join("latency.csv"), &csv)
         .with_context(|| format!("writing {}", dir.join("latency.csv").display()))?;
     let us: Vec<f64> = timing.latency.iter().map(|l| l * 1e6).collect();
-    smooth_mpc_runtime::plot::write_histogram(
+    crate::plot::write_histogram(
         dir,
         "latency",
         "sample -> input applied",
@@ -309,8 +308,8 @@ fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
 
 /// `smpc run`.
 pub fn main(args: &RunArgs) -> Result<()> {
-    smooth_mpc_runtime::model(&args.c.model)?;
-    let s = smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), run, args)
+    crate::model(&args.c.model)?;
+    let s = crate::models::dispatch_model!(args.c.model.as_str(), run, args)
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
     if let Some(rt) = &s.realtime {
         println!(

@@ -2,10 +2,10 @@
 //! smooth on three_link_planar, and the real-time-iteration controller beside them), a table
 //! on stdout, every run's files and comparison plots.
 
+use crate::models::three_link_planar::Model as Arm;
+use crate::output::plot_info;
+use crate::plot::write_plots;
 use anyhow::Result;
-use smooth_mpc_runtime::models::three_link_planar::Model as Arm;
-use smooth_mpc_runtime::output::plot_info;
-use smooth_mpc_runtime::plot::write_plots;
 
 use super::args::{
     CommonArgs, ControllerArg, DisturbanceArg, DisturbanceArgs, FaultArgs, LineariseArg,
@@ -32,6 +32,7 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                     goal: None,
                     start: None,
                     reference: None,
+                    reference_text: None,
                     d: DisturbanceArgs {
                         seed: 0,
                         disturbance: DisturbanceArg::None,

@@ -1,6 +1,11 @@
-//! The commands of `smpc`, one file each, and what `simulate`, `run` and `campaign` share:
+//! The `smpc` command line as a library: [`Cli`] (its clap definition), [`run`] (one
+//! command), one module per command, and what `simulate`, `run` and `campaign` share:
 //! [`prepare`] (the checked task, budget and settings, built by the library's
 //! `for_model` / `validate`) and [`run_controller`] (one simulated run of a controller).
+//!
+//! This is the application layer (it reports with `anyhow`, in the words of the command
+//! line's flags); two front ends drive it: the `smpc` binary and the Python package
+//! (`python/`), whose exceptions therefore carry the same messages.
 
 pub mod args;
 pub mod campaign;
@@ -11,36 +16,110 @@ pub mod plant_sim;
 pub mod run;
 pub mod simulate;
 
+use crate::controller::ideal::IdealController;
+use crate::controller::rti;
+use crate::controller::smooth::{MAX_TIGHTENING, SmoothController, SmoothSettings};
+use crate::controller::time_triggered::TimeTriggeredController;
+use crate::model::DynamicsModel;
+use crate::plant::{Plant, PlantSettings};
+use crate::settings::{IdealSettings, SettingsError, TimeTriggeredSettings};
+use crate::sim::{Run, simulate_with};
+use crate::task::Task;
 use anyhow::{Result, bail};
 use nalgebra::SVector;
-use smooth_mpc_runtime::controller::ideal::IdealController;
-use smooth_mpc_runtime::controller::rti;
-use smooth_mpc_runtime::controller::smooth::{MAX_TIGHTENING, SmoothController, SmoothSettings};
-use smooth_mpc_runtime::controller::time_triggered::TimeTriggeredController;
-use smooth_mpc_runtime::model::DynamicsModel;
-use smooth_mpc_runtime::plant::{Plant, PlantSettings};
-use smooth_mpc_runtime::settings::{IdealSettings, SettingsError, TimeTriggeredSettings};
-use smooth_mpc_runtime::sim::{Run, simulate_with};
-use smooth_mpc_runtime::task::Task;
 
 use args::{CommonArgs, ControllerArg, DisturbanceArgs};
+
+/// `smpc`: its subcommands and their arguments.
+#[derive(clap::Parser, Debug)]
+#[command(name = "smpc", version, about = "Robust tube-based smooth MPC")]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// The commands of `smpc`.
+#[derive(clap::Subcommand, Debug)]
+pub enum Cmd {
+    /// List the built-in models with their dims.
+    Models,
+    /// The paper's two simulations: reach and track × ideal, time-triggered, smooth on
+    /// three_link_planar; a table on stdout and every run's files under `DIR/<task>/<controller>`.
+    Demo {
+        /// Output directory.
+        #[arg(long, default_value = "out/demo")]
+        out: std::path::PathBuf,
+    },
+    /// Simulate one closed-loop run and write trajectory.csv, summary.json and the plots.
+    Simulate(simulate::SimArgs),
+    /// Run the smooth controller in real time (solver on its own thread) against the
+    /// simulator or a UDP plant; the files of `simulate` plus latency.csv and a histogram.
+    Run(run::RunArgs),
+    /// Play the robot for `smpc run --plant udp://ADDR`: the model simulated behind a UDP
+    /// socket.
+    PlantSim(plant_sim::PlantSimArgs),
+    /// Many seeded runs per controller in parallel: campaign.csv, campaign.json,
+    /// envelope.csv and plots (J distribution, worst error envelope).
+    Campaign(campaign::CampaignArgs),
+    /// Merge the output directories of `campaign --shard i/n` runs into DIR (the same files
+    /// as the unsharded campaign).
+    CampaignMerge {
+        /// Shard directories.
+        #[arg(required = true)]
+        shards: Vec<std::path::PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Print the model constants the theory depends on (l1, l2, eta_R, ...).
+    Check {
+        /// Model name (see `smpc models`).
+        #[arg(long)]
+        model: String,
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Computation budget m in samples (for r_m and Theorem 1).
+        #[arg(long, default_value_t = 4)]
+        m: usize,
+    },
+}
+
+/// Runs one command.
+///
+/// # Errors
+/// The command's error, in the words of its flags.
+pub fn run(cli: &Cli) -> Result<()> {
+    match &cli.cmd {
+        Cmd::Models => {
+            models::main();
+            Ok(())
+        }
+        Cmd::Demo { out } => demo::main(out),
+        Cmd::Simulate(a) => simulate::main(a),
+        Cmd::Run(a) => run::main(a),
+        Cmd::PlantSim(a) => plant_sim::main(a),
+        Cmd::Campaign(a) => campaign::main(a),
+        Cmd::CampaignMerge { shards, out } => campaign::merge(shards, out),
+        Cmd::Check { model, json, m } => check::main(model, *json, *m),
+    }
+}
 
 /// The link key of `--key-file`, or `None` with the warning that the link is
 /// unauthenticated (either end).
 ///
 /// # Errors
 /// The file cannot be read or is shorter than 16 bytes.
-pub fn link_key(
-    path: Option<&std::path::Path>,
-) -> Result<Option<smooth_mpc_runtime::udp::LinkKey>> {
+pub fn link_key(path: Option<&std::path::Path>) -> Result<Option<crate::udp::LinkKey>> {
     let Some(path) = path else {
         eprintln!(
             "warning: the UDP link is unauthenticated (no --key-file): whoever sees its traffic can forge states and inputs; give both ends the same key file (threat model: runtime/src/udp.rs)"
         );
         return Ok(None);
     };
-    let key = smooth_mpc_runtime::udp::LinkKey::from_file(path)
-        .map_err(|e| anyhow::anyhow!("--key-file {e}"))?;
+    let key =
+        crate::udp::LinkKey::from_file(path).map_err(|e| anyhow::anyhow!("--key-file {e}"))?;
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt as _;
@@ -199,7 +278,7 @@ pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     c: &CommonArgs,
 ) -> Result<Task<NX, NU, NPOS>> {
     // "--target [2, 9] is not reachable…", "--goal: model `m` has no state…".
-    fn flag(flag: &'static str) -> impl Fn(smooth_mpc_runtime::task::TaskError) -> anyhow::Error {
+    fn flag(flag: &'static str) -> impl Fn(crate::task::TaskError) -> anyhow::Error {
         move |e| {
             let text = e.to_string();
             let name = flag.trim_start_matches('-');
@@ -216,6 +295,9 @@ pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             let text = e.to_string();
             anyhow::anyhow!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
         });
+    }
+    if let Some(text) = &c.reference_text {
+        return Task::reference_checked::<M>(text).map_err(|e| anyhow::anyhow!("reference: {e}"));
     }
     if let Some(path) = &c.reference {
         let text = std::fs::read_to_string(path)
@@ -264,7 +346,7 @@ pub const MAX_FAILED_SHARE: f64 = 0.05;
 ///
 /// # Errors
 /// Too many failed solves.
-pub fn check_failures(s: &smooth_mpc_runtime::sim::Summary, allow: bool) -> Result<()> {
+pub fn check_failures(s: &crate::sim::Summary, allow: bool) -> Result<()> {
     let label = format!("{} {} {}", s.model, s.task, s.controller);
     check_failure_counts(&label, s.solves, &s.failures, allow)
 }
@@ -277,7 +359,7 @@ pub fn check_failures(s: &smooth_mpc_runtime::sim::Summary, allow: bool) -> Resu
 pub fn check_failure_counts(
     label: &str,
     solves: usize,
-    failures: &[smooth_mpc_runtime::sim::FailureCount],
+    failures: &[crate::sim::FailureCount],
     allow: bool,
 ) -> Result<()> {
     for f in failures {
@@ -311,7 +393,7 @@ pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
 ) where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    use smooth_mpc_runtime::controller::Controller as _;
+    use crate::controller::Controller as _;
     let Some(g) = s.guarantee() else { return };
     if plant_eta > g.eta {
         eprintln!(
@@ -397,7 +479,7 @@ pub fn sim_plant<
 #[cfg(test)]
 mod tests {
     use super::*;
-    use smooth_mpc_runtime::sim::FailureCount;
+    use crate::sim::FailureCount;
 
     fn kind(kind: &str, count: usize, injected: bool) -> FailureCount {
         FailureCount {
