@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import smooth_mpc
-from conftest import cli_error, read_csv
+from conftest import assert_same_campaign, cli_error, read_csv
 
 
 def test_models_match_the_cli_table(smpc):
@@ -164,20 +164,6 @@ def test_a_bad_state_or_measurement_is_refused_or_replaced():
     assert ctrl.stats["fallbacks"] >= 1
     assert any(f["kind"] == "injected failure" for f in ctrl.stats["failures"])
     assert smooth_mpc.Controller("cart_pole", kind="ideal", task="upright").prediction is None
-
-
-WALL = {"solve_median_s", "solve_p99_s", "solve_max_s"}
-
-
-def assert_same_campaign(a, b):
-    """campaign.json and envelope.csv byte for byte, campaign.csv but for its wall times."""
-    for name in ("campaign.json", "envelope.csv"):
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
-    ha, ra = read_csv(a / "campaign.csv")
-    hb, rb = read_csv(b / "campaign.csv")
-    assert ha == hb and len(ra) == len(rb)
-    keep = [i for i, h in enumerate(ha) if h not in WALL]
-    assert [[r[i] for i in keep] for r in ra] == [[r[i] for i in keep] for r in rb]
 
 
 CAMPAIGN = ["--model", "cart_pole", "--task", "upright", "--controllers", "smooth,rti", "--runs", "12",
