@@ -1,6 +1,7 @@
 """A smooth campaign on a local Ray instance of 2 CPUs against the local `smpc campaign
 --jobs 2`, one after the other in one run: wall time of each (the whole command, start to
-merged files), runs per second, and whether the results are identical (campaign.json and
+merged files, Ray's start and shutdown included; and the runs alone, as each command
+reports them), runs per second, and whether the results are identical (campaign.json and
 envelope.csv byte for byte, campaign.csv but for its three wall-time columns).
 
     cargo build --release && .venv/bin/python python/bench/ray_campaign.py [--runs 1000]
@@ -9,6 +10,7 @@ envelope.csv byte for byte, campaign.csv but for its three wall-time columns).
 import argparse
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -50,15 +52,16 @@ def main() -> None:
         wall = time.perf_counter() - t0
         if p.returncode != 0:
             sys.exit(f"{name} failed:\n{p.stderr}")
-        rows.append((name, wall))
+        runs_s = float(re.search(r"runs in ([0-9.]+) s", p.stdout).group(1))
+        rows.append((name, wall, runs_s))
     same = all((out / "local" / f).read_bytes() == (out / "ray" / f).read_bytes()
                for f in ("campaign.json", "envelope.csv"))
     same_csv = csv_without_wall(out / "local" / "campaign.csv") == csv_without_wall(out / "ray" / "campaign.csv")
     print(f"{a.runs} runs, {a.model} {a.task}, smooth, uniform disturbance (declared eta)")
-    print("| backend | wall time | runs/s |")
-    print("|---|---|---|")
-    for name, wall in rows:
-        print(f"| {name} | {wall:.1f} s | {a.runs / wall:.1f} |")
+    print("| backend | whole command | runs/s | the runs alone | runs/s |")
+    print("|---|---|---|---|---|")
+    for name, wall, runs_s in rows:
+        print(f"| {name} | {wall:.1f} s | {a.runs / wall:.1f} | {runs_s:.1f} s | {a.runs / runs_s:.1f} |")
     print(f"campaign.json and envelope.csv byte-identical: {same}; campaign.csv identical but for its wall-time columns: {same_csv}")
     if not (same and same_csv):
         sys.exit(1)

@@ -5,6 +5,7 @@ controller stepped from Python, simulate, bad arguments and campaigns (local and
 import json
 import math
 import pathlib
+import time
 
 import numpy as np
 import pytest
@@ -206,3 +207,29 @@ def test_smpc_campaign_backend_ray_is_the_local_campaign(smpc, tmp_path):
     assert_same_campaign(tmp_path / "local", tmp_path / "ray")
     bad = smpc("campaign", *CAMPAIGN, "--address", "127.0.0.1:1", "--out", tmp_path / "bad", check=False)
     assert cli_error(bad) == "--address is the Ray backend's: give --backend ray"
+
+
+def test_solves_release_the_gil():
+    """Another Python thread runs while a run is inside Rust: with the GIL held it could not
+    wake once until the call returned."""
+    import threading
+
+    ticks, stop = [], threading.Event()
+
+    def tick():
+        while not stop.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(0.001)
+
+    th = threading.Thread(target=tick)
+    th.start()
+    try:
+        t0 = time.perf_counter()
+        smooth_mpc.simulate("three_link_planar", "ideal", task="track", duration=4.0)
+        t1 = time.perf_counter()
+    finally:
+        stop.set()
+        th.join()
+    assert t1 - t0 > 0.2, f"the run took {t1 - t0:.3f} s: too short to tell"
+    inside = [t for t in ticks if t0 + 0.05 < t < t1 - 0.05]
+    assert len(inside) >= 10, f"{len(inside)} wake-ups of the other thread in a {t1 - t0:.2f} s call"
