@@ -270,6 +270,8 @@ struct Erased<M, C, const NX: usize, const NU: usize, const NPOS: usize> {
     initial: SVector<f64, NX>,
     /// The last good measurement and the input applied from it.
     last: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
+    /// The plant's disturbance bound (`eta=`): above the design's, the guarantee is void.
+    plant_eta: f64,
     model: PhantomData<fn() -> M>,
 }
 
@@ -317,9 +319,13 @@ where
     }
 
     fn guarantee_json(&self) -> Option<String> {
-        self.c
-            .guarantee()
-            .and_then(|g| serde_json::to_string(&g).ok())
+        let mut g = self.c.guarantee()?;
+        // As `smpc simulate` writes it to summary.json.
+        if self.plant_eta > g.eta {
+            g.disturbance_exceeds_design = true;
+            g.holds = false;
+        }
+        serde_json::to_string(&g).ok()
     }
 
     fn inject_solve_failure(&mut self) {
@@ -340,6 +346,7 @@ where
         dt: M::SAMPLE_PERIOD,
         initial: p.task.initial_state(),
         last: None,
+        plant_eta: p.eta,
         model: PhantomData,
     })
 }

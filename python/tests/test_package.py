@@ -165,6 +165,15 @@ def test_a_bad_state_or_measurement_is_refused_or_replaced():
     assert ctrl.stats["fallbacks"] >= 1
     assert any(f["kind"] == "injected failure" for f in ctrl.stats["failures"])
     assert smooth_mpc.Controller("cart_pole", kind="ideal", task="upright").prediction is None
+    # A plant disturbed beyond the declared bound voids the guarantee, as summary.json says.
+    declared = next(m for m in smooth_mpc.models() if m["name"] == "cart_pole")["disturbance_bound"]
+    g = smooth_mpc.Controller("cart_pole", kind="smooth", task="upright", eta=2 * declared).guarantee
+    assert g["disturbance_exceeds_design"] and not g["holds"]
+    s = smooth_mpc.simulate("cart_pole", "smooth", task="upright", eta=2 * declared, duration=0.5)
+    # (A tightening capped during the run is known only after it.)
+    assert {k: v for k, v in s.summary["guarantee"].items() if k != "tightening_capped"} == {
+        k: v for k, v in g.items() if k != "tightening_capped"
+    }
 
 
 CAMPAIGN = ["--model", "cart_pole", "--task", "upright", "--controllers", "smooth,rti", "--runs", "12",
