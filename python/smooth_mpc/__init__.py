@@ -427,13 +427,17 @@ def simulate(
     stuck_input_from: Optional[int] = None,
     allow_failures: bool = False,
     out: Union[None, str, "os.PathLike[str]"] = None,
+    mcap: Union[None, str, "os.PathLike[str]"] = None,
 ) -> SimulationResult:
     """One closed-loop run, ``smpc simulate``: the result holds summary.json and
     trajectory.csv in memory; with ``out=DIR`` the run files and plots are written there
-    too. A reference array has rows ``t, endpoint...`` or ``t, states...`` (or name its
+    too; with ``mcap=FILE`` the run is recorded as MCAP (``smpc simulate --mcap``). A
+    reference array has rows ``t, endpoint...`` or ``t, states...`` (or name its
     columns with ``reference_columns``). More failed solves than 5 % raise RuntimeError
     unless ``allow_failures``."""
     argv = ["simulate", f"--controller={controller}"] + _run_argv(model, **_run_flags(locals()))
+    if mcap is not None:
+        argv.append(f"--mcap={os.fspath(mcap)}")
     summary, csv = _native.simulate(argv, _reference_text(model, reference, reference_columns), out is not None)
     columns, data = _parse_trajectory(csv)
     return SimulationResult(json.loads(summary), columns, data)

@@ -157,10 +157,21 @@ fn simulate_model<
     let p = cli::prepare::<M, NX, NU, NPOS>(&a.c).map_err(|e| Fail::value(&e))?;
     a.c.faults.faults().map_err(|e| Fail::value(&e))?;
     let mut plant = cli::sim_plant::<M, NX, NU, NPOS>(&p);
-    let run = cli::run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true)
-        .map_err(|e| Fail::runtime(&e))?;
+    let run = cli::run_controller::<M, NX, NU, NPOS>(
+        a.controller,
+        &a.c,
+        &p,
+        &mut plant,
+        true,
+        a.mcap.is_some(),
+    )
+    .map_err(|e| Fail::runtime(&e))?;
     if write {
         smooth_mpc_runtime::output::write_run::<M, NX, NU, NPOS>(&a.c.out, &run)
+            .map_err(|e| Fail::Runtime(e.to_string()))?;
+    }
+    if let Some(path) = &a.mcap {
+        smooth_mpc_runtime::recording::write_mcap::<M, NX, NU, NPOS>(path, &[("", &run)])
             .map_err(|e| Fail::Runtime(e.to_string()))?;
     }
     cli::check_failures(&run.summary, a.c.allow_failures).map_err(|e| Fail::runtime(&e))?;

@@ -10,6 +10,7 @@ pub mod campaign;
 pub mod cli;
 pub mod output;
 pub mod plot;
+pub mod recording;
 pub mod udp;
 
 pub use smooth_mpc_control::{

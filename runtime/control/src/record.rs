@@ -34,6 +34,33 @@ pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
     pub stage_cost: f64,
     /// Wall time of a solve that ended at this sample.
     pub solve_time: Option<f64>,
+    /// Whether that solve used the terminal slack.
+    pub slack_used: bool,
+    /// Why that solve failed (the documented fallback was applied), if it did.
+    pub failure: Option<crate::controller::Failure>,
+}
+
+/// What a run logs beyond its rows, for a recording (`--mcap`): each sample's plan and
+/// predicted set. Preallocated by [`Recorder::with_log`]; nothing is allocated per sample.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RunLog<const NX: usize> {
+    /// Per sample with an input, in order: (sample of the plan's stage 0, index of its
+    /// first state in [`RunLog::states`], number of states); `None` without a plan.
+    pub plans: Vec<Option<(usize, usize, usize)>>,
+    /// The plans' states, one after the other.
+    pub states: Vec<SVector<f64, NX>>,
+    /// Per sample with an input: the predicted set the controller holds after it.
+    pub predictions: Vec<Option<Prediction<NX>>>,
+    /// States kept per plan (the horizon N + 1; a longer plan is cut there).
+    pub plan_capacity: usize,
+}
+
+impl<const NX: usize> RunLog<NX> {
+    /// The plan of the `i`-th sample with an input: the sample of its stage 0 and its states.
+    pub fn plan(&self, i: usize) -> Option<(usize, &[SVector<f64, NX>])> {
+        let (start, at, len) = (*self.plans.get(i)?)?;
+        Some((start, &self.states[at..at + len]))
+    }
 }
 
 /// Solve-time statistics \[s\].
@@ -132,6 +159,8 @@ pub struct Run<const NX: usize, const NU: usize, const NPOS: usize> {
     pub rows: Vec<Row<NX, NU, NPOS>>,
     /// The summary.
     pub summary: Summary,
+    /// Each sample's plan and predicted set, when the loop was asked to log them.
+    pub log: Option<RunLog<NX>>,
 }
 
 /// Quantile of sorted data (nearest rank; 0 for no data).
@@ -170,6 +199,7 @@ pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     containment: (usize, usize, f64),
     pending: Option<Prediction<NX>>,
     weights: (SVector<f64, NX>, SVector<f64, NU>),
+    log: Option<RunLog<NX>>,
     _model: std::marker::PhantomData<M>,
 }
 
@@ -191,8 +221,44 @@ where
             containment: (0, 0, 0.0),
             pending: None,
             weights: (q, r),
+            log: None,
             _model: std::marker::PhantomData,
         }
+    }
+
+    /// A recorder that also logs each sample's plan (up to `horizon + 1` states) and
+    /// predicted set ([`Recorder::log`]), preallocated for `samples` samples.
+    pub fn with_log(samples: usize, horizon: usize) -> Self {
+        let mut r = Self::new(samples);
+        r.log = Some(RunLog {
+            plans: Vec::with_capacity(samples),
+            states: Vec::with_capacity(samples * (horizon + 1)),
+            predictions: Vec::with_capacity(samples),
+            plan_capacity: horizon + 1,
+        });
+        r
+    }
+
+    /// Logs the plan and the predicted set after a sample's input (when made by
+    /// [`Recorder::with_log`]; otherwise nothing). Call once per sample with an input.
+    pub fn log(
+        &mut self,
+        plan: Option<crate::controller::PlanView<'_, NX>>,
+        prediction: Option<Prediction<NX>>,
+    ) {
+        let Some(log) = self.log.as_mut() else { return };
+        // Within the preallocated room only (a run longer than its samples logs no more).
+        if log.plans.len() == log.plans.capacity() {
+            return;
+        }
+        let entry = plan.map(|p| {
+            let len = p.x.len().min(log.plan_capacity);
+            let at = log.states.len();
+            log.states.extend_from_slice(&p.x[..len]);
+            (p.start, at, len)
+        });
+        log.plans.push(entry);
+        log.predictions.push(prediction);
     }
 
     /// Records sample `k` at time `t`: state `x`, input `u` applied over the next sample
@@ -264,6 +330,8 @@ where
             error: task.error(x, &pos, &r),
             stage_cost,
             solve_time,
+            slack_used: action.is_some_and(|a| a.slack_used),
+            failure: action.and_then(|a| a.failure),
         });
     }
 
@@ -362,7 +430,11 @@ where
             bad_measurements: 0,
             faults: Faults::default(),
         };
-        Run { rows, summary }
+        Run {
+            rows,
+            summary,
+            log: self.log,
+        }
     }
 }
 

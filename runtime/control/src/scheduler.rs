@@ -167,6 +167,10 @@ pub struct SchedulerSettings {
     pub state_tolerance: f64,
     /// Fault injection.
     pub solve_delay: Option<SolveDelay>,
+    /// Some(N): log each sample's plan (up to N + 1 states) and predicted set into
+    /// [`Run::log`] (for a recording, `--mcap`; preallocated, a copy of the plan's states
+    /// per sample).
+    pub log_horizon: Option<usize>,
 }
 
 impl SchedulerSettings {
@@ -208,6 +212,7 @@ impl Default for SchedulerSettings {
             max_silence: 10,
             state_tolerance: 0.05,
             solve_delay: None,
+            log_horizon: None,
         }
     }
 }
@@ -657,6 +662,20 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     }
 }
 
+/// The loop's recorder, logging plans when [`SchedulerSettings::log_horizon`] asks for it.
+fn recorder<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    samples: usize,
+    settings: &SchedulerSettings,
+) -> Recorder<M, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    match settings.log_horizon {
+        Some(n) => Recorder::with_log(samples, n),
+        None => Recorder::new(samples),
+    }
+}
+
 /// Whether a measured state can be taken: finite, and inside the state box up to
 /// `tolerance` of each bounded state's box width.
 pub fn plausible<M, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -701,7 +720,7 @@ where
     let period = settings.wall_period(dt);
     let n = smooth.horizon();
     let m = smooth.m();
-    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
     let mut st = LoopState::new(n, m, samples, period, settings);
     let result = match smooth.take_planner() {
         None => Err(PlantIoError::Protocol(
@@ -753,7 +772,7 @@ where
     P: RtPlant<NX, NU>,
 {
     let period = settings.wall_period(M::SAMPLE_PERIOD);
-    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
     let mut st = LoopState::new(0, 1, samples, period, settings);
     let result = direct_loop(
         controller, plant, task, samples, settings, &mut st, &mut rec,
@@ -823,6 +842,7 @@ where
         }
         rec.record(k, t, &x, Some(&action.u), Some(&action), task);
         rec.predicted(controller.prediction(), k);
+        rec.log(controller.plan_view(), controller.prediction());
         st.x_prev = Some((x, action.u));
         controller.prepare();
         let next = scheduled + period;
@@ -912,6 +932,7 @@ where
                     .as_secs_f64(),
             );
             rec.record(k, t, &x, Some(&action.u), Some(&action), task);
+            rec.log(smooth.plan_view(), smooth.prediction());
             st.x_prev = Some((x, action.u));
         }
         drop(to_worker);

@@ -9,7 +9,7 @@ use crate::plant::{Plant, PlantError};
 use crate::task::Task;
 
 pub use crate::record::{
-    FailureCount, Faults, Recorder, Row, Run, SolveTimes, Summary, position, quantile,
+    FailureCount, Faults, Recorder, Row, Run, RunLog, SolveTimes, Summary, position, quantile,
 };
 
 /// Runs `controller` on `plant` for `task` over `duration` seconds.
@@ -49,9 +49,33 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
 {
+    simulate_logged(controller, plant, task, duration, seed, faults, None)
+}
+
+/// [`simulate_with`] that, given `log_horizon` = Some(N), also logs each sample's plan (up
+/// to N + 1 states) and predicted set into [`Run::log`] (for a recording, `--mcap`).
+///
+/// # Errors
+/// [`PlantError`] when the plant state becomes non-finite (the run stops there).
+pub fn simulate_logged<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    task: &Task<NX, NU, NPOS>,
+    duration: f64,
+    seed: u64,
+    faults: &Faults,
+    log_horizon: Option<usize>,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
     let dt = M::SAMPLE_PERIOD;
     let samples = (duration / dt).round() as usize;
-    let mut rec = Recorder::<M, NX, NU, NPOS>::new(samples);
+    let mut rec = match log_horizon {
+        Some(n) => Recorder::<M, NX, NU, NPOS>::with_log(samples, n),
+        None => Recorder::<M, NX, NU, NPOS>::new(samples),
+    };
     let mut noise = crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265);
     let mut last: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
     let mut stuck: Option<SVector<f64, NU>> = None;
@@ -91,6 +115,7 @@ where
         }
         rec.record(k, t, &x, Some(&a.u), Some(&a), task);
         rec.predicted(controller.prediction(), k);
+        rec.log(controller.plan_view(), controller.prediction());
         last = Some((seen, a.u));
         plant.step(&a.u, dt)?;
         controller.prepare();

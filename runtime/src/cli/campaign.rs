@@ -214,8 +214,9 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
                 let mut p = p.clone();
                 p.plant.seed = seed;
                 let mut plant = sim_plant::<M, NX, NU, NPOS>(&p);
-                let run = run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false)
-                    .with_context(|| format!("{} seed {seed}", controller.name()))?;
+                let run =
+                    run_controller::<M, NX, NU, NPOS>(controller, &c, &p, &mut plant, false, false)
+                        .with_context(|| format!("{} seed {seed}", controller.name()))?;
                 bar.inc(1);
                 let s = &run.summary;
                 let row = CampaignRow::new(s, run.rows.iter().map(|r| r.pos_err).collect());

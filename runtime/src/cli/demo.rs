@@ -10,11 +10,12 @@ use anyhow::Result;
 use super::args::{
     CommonArgs, ControllerArg, DisturbanceArg, DisturbanceArgs, FaultArgs, LineariseArg,
 };
-use super::simulate::{SimArgs, simulate};
+use super::simulate::{SimArgs, simulate_run};
 
-/// `smpc demo --out DIR`.
-pub fn main(out: &std::path::Path) -> Result<()> {
+/// `smpc demo --out DIR [--mcap FILE]`.
+pub fn main(out: &std::path::Path, mcap: Option<&std::path::Path>) -> Result<()> {
     let mut rows = Vec::new();
+    let mut runs = Vec::new();
     let mut plots = Vec::new();
     for task_name in ["reach", "track"] {
         let mut curves = Vec::new();
@@ -47,13 +48,23 @@ pub fn main(out: &std::path::Path) -> Result<()> {
                     allow_failures: false,
                     out: out.join(task_name).join(controller.name()),
                 },
+                mcap: None,
             };
-            let (summary, curve) = simulate::<Arm, 5, 3, 2>(&args)?;
-            rows.push(summary);
+            let (run, curve) = simulate_run::<Arm, 5, 3, 2>(&args, mcap.is_some())?;
+            super::check_failures(&run.summary, args.c.allow_failures)?;
+            rows.push(run.summary.clone());
             curves.push(curve);
+            if mcap.is_some() {
+                runs.push((format!("/{task_name}/{}", controller.name()), run));
+            }
         }
         let info = plot_info::<Arm, 5, 3, 2>(&format!("three_link_planar {task_name}"));
         plots.extend(write_plots(&out.join(task_name), &info, &curves)?);
+    }
+    if let Some(path) = mcap {
+        let all: Vec<(&str, &crate::sim::Run<5, 3, 2>)> =
+            runs.iter().map(|(p, r)| (p.as_str(), r)).collect();
+        crate::recording::write_mcap::<Arm, 5, 3, 2>(path, &all)?;
     }
     println!(
         "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"

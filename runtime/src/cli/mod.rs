@@ -23,7 +23,7 @@ use crate::controller::time_triggered::TimeTriggeredController;
 use crate::model::DynamicsModel;
 use crate::plant::{Plant, PlantSettings};
 use crate::settings::{IdealSettings, SettingsError, TimeTriggeredSettings};
-use crate::sim::{Run, simulate_with};
+use crate::sim::{Run, simulate_logged};
 use crate::task::Task;
 use anyhow::{Result, bail};
 use nalgebra::SVector;
@@ -50,6 +50,9 @@ pub enum Cmd {
         /// Output directory.
         #[arg(long, default_value = "out/demo")]
         out: std::path::PathBuf,
+        /// Also record every run into this MCAP file (topics `/<task>/<controller>/…`).
+        #[arg(long)]
+        mcap: Option<std::path::PathBuf>,
     },
     /// Simulate one closed-loop run and write trajectory.csv, summary.json and the plots.
     Simulate(simulate::SimArgs),
@@ -96,7 +99,7 @@ pub fn run(cli: &Cli) -> Result<()> {
             models::main();
             Ok(())
         }
-        Cmd::Demo { out } => demo::main(out),
+        Cmd::Demo { out, mcap } => demo::main(out, mcap.as_deref()),
         Cmd::Simulate(a) => simulate::main(a),
         Cmd::Run(a) => run::main(a),
         Cmd::PlantSim(a) => plant_sim::main(a),
@@ -416,7 +419,8 @@ pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
 }
 
 /// One simulated run of `controller` for the prepared task, faults included; the smooth
-/// controller's guarantee says when the plant's η exceeds the declared one.
+/// controller's guarantee says when the plant's η exceeds the declared one. With `log`,
+/// each sample's plan and predicted set are logged too (for `--mcap`).
 pub fn run_controller<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -428,31 +432,33 @@ pub fn run_controller<
     p: &Prepared<NX, NU, NPOS>,
     plant: &mut Plant<M, NX, NU, NPOS>,
     warn: bool,
+    log: bool,
 ) -> Result<Run<NX, NU, NPOS>> {
     let (task, duration, seed) = (p.task.clone(), p.duration, c.d.seed);
     let faults = c.faults.faults()?;
+    let log = log.then_some(p.horizon());
     let mut run = match controller {
         ControllerArg::Ideal => {
             let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), p.ideal)?;
-            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
         }
         ControllerArg::Rti => {
             let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), p.ideal)?;
-            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
         }
         ControllerArg::TimeTriggered => {
             let mut c = TimeTriggeredController::<M, NX, NU, NPOS>::for_model(
                 task.clone(),
                 p.time_triggered,
             )?;
-            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
         }
         ControllerArg::Smooth => {
             let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(task.clone(), p.smooth)?;
             if warn {
                 warn_guarantee(&c, p.eta);
             }
-            simulate_with(&mut c, plant, &task, duration, seed, &faults)?
+            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
         }
     };
     if let Some(g) = run.summary.guarantee.as_mut()

@@ -42,6 +42,10 @@ pub struct RunArgs {
     /// Run length in samples [default: --duration / δ].
     #[arg(long)]
     pub samples: Option<usize>,
+    /// Also record the run as MCAP into this file (as `simulate --mcap`; timestamps are the
+    /// samples' model time).
+    #[arg(long)]
+    pub mcap: Option<std::path::PathBuf>,
     /// Consecutive deadline misses that enter safe mode.
     #[arg(long, default_value_t = 3)]
     pub max_misses: usize,
@@ -151,6 +155,7 @@ fn run<
         max_silence: a.max_silence,
         state_tolerance: a.state_tolerance,
         solve_delay,
+        log_horizon: a.mcap.is_some().then_some(p.horizon()),
     };
     settings.validate().map_err(super::flag_error)?;
     let controller = match a.controller {
@@ -197,7 +202,8 @@ fn run<
             let rows = aborted.run.rows.len();
             let kept = write_run::<M, NX, NU, NPOS>(&a.c.out, &aborted.run)
                 .map_err(anyhow::Error::from)
-                .and_then(|()| write_timing(&a.c.out, &aborted.timing));
+                .and_then(|()| write_timing(&a.c.out, &aborted.timing))
+                .and_then(|()| record::<M, NX, NU, NPOS>(a, &aborted.run));
             return Err(match kept {
                 Ok(()) => anyhow::anyhow!(
                     "{}; the {rows} samples recorded are in {}/trajectory.csv and summary.json (status \"error\")",
@@ -213,6 +219,7 @@ fn run<
     };
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     write_timing(&a.c.out, &timing)?;
+    record::<M, NX, NU, NPOS>(a, &run)?;
     super::check_failures(&run.summary, a.c.allow_failures)?;
     check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
@@ -281,6 +288,17 @@ fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
 }
 
 /// `latency.csv` (one row per sample; the solve slack where a plan was taken over) and the
+/// The `--mcap` recording of `run`, when asked for.
+fn record<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+    a: &RunArgs,
+    run: &crate::sim::Run<NX, NU, NPOS>,
+) -> Result<()> {
+    if let Some(path) = &a.mcap {
+        crate::recording::write_mcap::<M, NX, NU, NPOS>(path, &[("", run)])?;
+    }
+    Ok(())
+}
+
 /// latency histogram `latency.png/.svg`.
 fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
     use std::fmt::Write as _;

@@ -3,7 +3,8 @@
 use crate::model::DynamicsModel;
 use crate::output::{plot_run, write_run};
 use crate::plot::PlotRun;
-use crate::sim::Summary;
+use crate::recording::write_mcap;
+use crate::sim::{Run, Summary};
 use anyhow::Result;
 
 use super::args::{CommonArgs, ControllerArg};
@@ -18,9 +19,14 @@ pub struct SimArgs {
     /// The arguments every simulated run takes.
     #[command(flatten)]
     pub c: CommonArgs,
+    /// Also record the run as MCAP into this file (state, input, reference, plan, predicted
+    /// set and solver channels; for Foxglove; see `runtime/src/recording.rs`).
+    #[arg(long)]
+    pub mcap: Option<std::path::PathBuf>,
 }
 
-/// One run of model `M`: `trajectory.csv`, `summary.json` and the plots under `--out`.
+/// One run of model `M`: `trajectory.csv`, `summary.json` and the plots under `--out`, and
+/// the `--mcap` recording; then the failure check.
 pub fn simulate<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -29,13 +35,31 @@ pub fn simulate<
 >(
     a: &SimArgs,
 ) -> Result<(Summary, PlotRun)> {
+    let (run, plot) = simulate_run::<M, NX, NU, NPOS>(a, a.mcap.is_some())?;
+    if let Some(path) = &a.mcap {
+        write_mcap::<M, NX, NU, NPOS>(path, &[("", &run)])?;
+    }
+    super::check_failures(&run.summary, a.c.allow_failures)?;
+    Ok((run.summary, plot))
+}
+
+/// One run of model `M` and its files under `--out` (no recording, no failure check);
+/// with `log`, its plans and predicted sets are logged (for a recording).
+pub fn simulate_run<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &SimArgs,
+    log: bool,
+) -> Result<(Run<NX, NU, NPOS>, PlotRun)> {
     let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
     let mut plant = sim_plant::<M, NX, NU, NPOS>(&p);
-    let run = run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true)?;
+    let run = run_controller::<M, NX, NU, NPOS>(a.controller, &a.c, &p, &mut plant, true, log)?;
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
-    super::check_failures(&run.summary, a.c.allow_failures)?;
     let plot = plot_run(&run.summary.controller, &run);
-    Ok((run.summary, plot))
+    Ok((run, plot))
 }
 
 /// `smpc simulate`.
@@ -69,8 +93,11 @@ pub fn main(args: &SimArgs) -> Result<()> {
         );
     }
     println!(
-        "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs, states .png/.svg)",
-        args.c.out.display()
+        "wrote {}/trajectory.csv, summary.json and the plots (trajectory, error, cost, inputs, states .png/.svg){}",
+        args.c.out.display(),
+        args.mcap
+            .as_ref()
+            .map_or_else(String::new, |m| format!("; the recording {}", m.display()))
     );
     Ok(())
 }

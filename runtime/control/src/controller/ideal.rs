@@ -7,7 +7,7 @@ use crate::model::DynamicsModel;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    Action, Controller, Failure, SLACK_USED, base_data, first_guess_gain, ocp1_failure,
+    Action, Controller, Failure, PlanView, SLACK_USED, base_data, first_guess_gain, ocp1_failure,
     set_reference,
 };
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
@@ -31,6 +31,8 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     /// The first plan made before the clock started ([`Controller::first_plan`]), for
     /// the first sample: its failure and σ.
     first: Option<(Option<Failure>, f64)>,
+    /// Sample of the last plan's stage 0.
+    planned_at: usize,
 }
 
 /// The ideal controller on a run-time layout: the type [`Ideal::for_model`] builds.
@@ -82,6 +84,7 @@ where
             one_step: false,
             prepared: false,
             first: None,
+            planned_at: 0,
         })
     }
 
@@ -104,6 +107,7 @@ where
     pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Option<Failure>, f64, f64) {
         set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
         self.ocp.data.x_hat = *x;
+        self.planned_at = (t / M::SAMPLE_PERIOD).round() as usize;
         let cold = !self.started;
         self.started = true;
         if !cold {
@@ -154,6 +158,13 @@ where
 
     fn inject_solve_failure(&mut self) {
         self.fail_next = true;
+    }
+
+    fn plan_view(&self) -> Option<PlanView<'_, NX>> {
+        self.started.then(|| PlanView {
+            start: self.planned_at,
+            x: self.ocp.states(),
+        })
     }
 
     fn prepare(&mut self) {

@@ -76,6 +76,12 @@ pub trait Controller<const NX: usize, const NU: usize> {
         None
     }
 
+    /// The plan this controller applies or is computing (its predicted trajectory), with
+    /// the sample of its stage 0; `None` before the first plan.
+    fn plan_view(&self) -> Option<PlanView<'_, NX>> {
+        None
+    }
+
     /// Whether the robust guarantee holds (tube controllers); `None` for the others.
     fn guarantee(&self) -> Option<Guarantee> {
         None
@@ -100,6 +106,15 @@ pub trait Controller<const NX: usize, const NU: usize> {
         let _ = (t, x);
         None
     }
+}
+
+/// A controller's plan: the states of its stages, stage 0 at sample `start`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanView<'a, const NX: usize> {
+    /// Sample of stage 0.
+    pub start: usize,
+    /// The states x*₀ … x*_N.
+    pub x: &'a [SVector<f64, NX>],
 }
 
 /// A predicted set {x : ‖x − x̂‖ ≤ r_m} for a sample (Lemma 3), checked for containment

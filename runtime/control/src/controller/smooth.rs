@@ -48,8 +48,8 @@ use crate::model::DynamicsModel;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    Action, Controller, Failure, Guarantee, Prediction, SLACK_USED, base_data, first_guess_gain,
-    ocp1_failure, set_reference,
+    Action, Controller, Failure, Guarantee, PlanView, Prediction, SLACK_USED, base_data,
+    first_guess_gain, ocp1_failure, set_reference,
 };
 use crate::dynamics::rk4_with_jacobians;
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
@@ -875,6 +875,14 @@ where
 
     fn prediction(&self) -> Option<Prediction<NX>> {
         self.prediction
+    }
+
+    fn plan_view(&self) -> Option<PlanView<'_, NX>> {
+        // Before the first plan (made by the first step) there is none.
+        self.initial.is_none().then(|| PlanView {
+            start: self.plan.start,
+            x: &self.plan.x,
+        })
     }
 
     fn guarantee(&self) -> Option<Guarantee> {

@@ -7,7 +7,7 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
 use super::ideal::Ideal;
-use super::{Action, Controller, Failure, SLACK_USED};
+use super::{Action, Controller, Failure, PlanView, SLACK_USED};
 use crate::ocp::Ocp1Settings;
 use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
 use crate::settings::{SetupError, TimeTriggeredSettings};
@@ -101,6 +101,11 @@ where
 
     fn inject_solve_failure(&mut self) {
         self.inner.inject_solve_failure();
+    }
+
+    fn plan_view(&self) -> Option<PlanView<'_, NX>> {
+        // The plan being computed (its first input arrives m samples after its stage 0).
+        self.inner.plan_view()
     }
 
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
