@@ -9,6 +9,7 @@ pub mod three_link_planar;
 pub mod torque_arm;
 pub mod unicycle;
 pub mod ur5_locked;
+pub mod ur5_urdf;
 /// Calls the generic function `$f::<Model, NX, NU, NPOS>($args…)` of the model named
 /// `$name` (a `&str` at run time), giving `Some(result)`, or `None` for an unknown name:
 /// how a binary dispatches to code monomorphised per model.
@@ -31,17 +32,20 @@ macro_rules! dispatch_model {
         $crate::unicycle::NPOS } > ($($arg),*)), "ur5_locked" =>
         ::core::option::Option::Some($f :: < $crate::ur5_locked::Model, {
         $crate::ur5_locked::NX }, { $crate::ur5_locked::NU }, { $crate::ur5_locked::NPOS
-        } > ($($arg),*)), _ => ::core::option::Option::None, }
+        } > ($($arg),*)), "ur5_urdf" => ::core::option::Option::Some($f :: <
+        $crate::ur5_urdf::Model, { $crate::ur5_urdf::NX }, { $crate::ur5_urdf::NU }, {
+        $crate::ur5_urdf::NPOS } > ($($arg),*)), _ => ::core::option::Option::None, }
     };
 }
 /// Every built-in model, sorted by name.
-pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 6] = [
+pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 7] = [
     &cart_pole::INFO,
     &planar_quadrotor::INFO,
     &three_link_planar::INFO,
     &torque_arm::INFO,
     &unicycle::INFO,
     &ur5_locked::INFO,
+    &ur5_urdf::INFO,
 ];
 /// The built-in model called `name`.
 #[must_use]

@@ -191,6 +191,7 @@ macro_rules! model_tests {
 
 model_tests!(three_link_planar);
 model_tests!(ur5_locked);
+model_tests!(ur5_urdf);
 model_tests!(cart_pole);
 model_tests!(unicycle);
 model_tests!(planar_quadrotor);
@@ -238,5 +239,39 @@ fn three_link_initial_endpoint_is_the_papers_text() {
     assert!(
         (p0[0] - 0.0).abs() < 1e-12 && (p0[1] - 4.0).abs() < 1e-12,
         "p0 = {p0}"
+    );
+}
+
+/// The UR5 from its URDF (the URDF front end, adam-robotics' kinematics) against the
+/// hand-written Denavit-Hartenberg `ur5_locked` at 1000 random configurations of the driven
+/// joints: the same flange position (`tool0` in the URDF's `base` frame). They differ by a few
+/// 1e-12 m because the URDF writes pi/2 as 1.57079632679 (5e-12 rad short) in three joint
+/// origins; both Jacobians agree likewise.
+#[test]
+fn ur5_urdf_endpoint_is_ur5_locked_at_1000_configurations() {
+    use smooth_mpc_generated::{ur5_locked as dh, ur5_urdf as urdf};
+    let mut rng = Rng::new(0x0005_0005);
+    let (lo, hi) = (urdf::STATE_MIN, urdf::STATE_MAX);
+    assert_eq!((lo, hi), (dh::STATE_MIN, dh::STATE_MAX));
+    let (mut worst, mut worst_jac) = (0.0f64, 0.0f64);
+    for _ in 0..1000 {
+        let x = rng.in_box(&lo, &hi);
+        let a = urdf::endpoint(&x, &urdf::Params::NOMINAL);
+        let b = dh::endpoint(&x, &dh::Params::NOMINAL);
+        worst = worst.max((a - b).amax());
+        let ja = urdf::endpoint_jac(&x, &urdf::Params::NOMINAL);
+        let jb = dh::endpoint_jac(&x, &dh::Params::NOMINAL);
+        worst_jac = worst_jac.max((ja - jb).amax());
+    }
+    println!(
+        "ur5_urdf vs ur5_locked: max |endpoint difference| {worst:.2e} m, max |Jacobian difference| {worst_jac:.2e}"
+    );
+    assert!(
+        worst < 1e-10 && worst_jac < 1e-10,
+        "endpoint {worst:e}, Jacobian {worst_jac:e}"
+    );
+    assert!(
+        worst > 0.0,
+        "identical to the last bit: the URDF model is not the URDF's"
     );
 }
