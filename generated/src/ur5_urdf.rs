@@ -193,7 +193,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 #[must_use]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
-    let v0: f64 = 0.00000000000020682310711021447f64;
+    let v0: f64 = 0.00000000000020682310711021444f64;
     let v1: f64 = 0.09465f64;
     let v2: f64 = 0.0000000000048965888601467475f64;
     let v3: f64 = p.q4;
@@ -374,7 +374,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
     let v178: f64 = v176 * v177;
     let v179: f64 = v152 + v178;
     out[(0, 0)] = v179;
-    let v181: f64 = -0.00000000000020682310711021447f64;
+    let v181: f64 = -0.00000000000020682310711021444f64;
     let v182: f64 = v181 * v102;
     let v183: f64 = v182 - v71;
     let v184: f64 = v183 * v104;
@@ -433,7 +433,7 @@ pub fn jac_x(
 ) -> SMatrix<f64, NX, NX> {
     let mut out = SMatrix::<f64, NX, NX>::zeros();
     let v0: f64 = u[0];
-    let v1: f64 = 0.00000000000020682310711021447f64;
+    let v1: f64 = 0.00000000000020682310711021444f64;
     let v2: f64 = 0.09465f64;
     let v3: f64 = 0.0000000000048965888601467475f64;
     let v4: f64 = p.q4;
@@ -592,7 +592,7 @@ pub fn jac_x(
     let v157: f64 = v143 * v156;
     let v158: f64 = v142 + v157;
     out[(0, 3)] = v158;
-    let v160: f64 = -0.00000000000020682310711021447f64;
+    let v160: f64 = -0.00000000000020682310711021444f64;
     let v161: f64 = v160 * v103;
     let v162: f64 = v161 - v72;
     let v163: f64 = v0 * v162;
@@ -825,7 +825,7 @@ pub fn jac_u(
     p: &Params,
 ) -> SMatrix<f64, NX, NU> {
     let mut out = SMatrix::<f64, NX, NU>::zeros();
-    let v0: f64 = 0.00000000000020682310711021447f64;
+    let v0: f64 = 0.00000000000020682310711021444f64;
     let v1: f64 = 0.09465f64;
     let v2: f64 = 0.0000000000048965888601467475f64;
     let v3: f64 = p.q4;
@@ -930,7 +930,7 @@ pub fn jac_u(
     let v102: f64 = v94 - v101;
     let v103: f64 = v72 - v102;
     out[(0, 0)] = v103;
-    let v105: f64 = -0.00000000000020682310711021447f64;
+    let v105: f64 = -0.00000000000020682310711021444f64;
     let v106: f64 = v105 * v102;
     let v107: f64 = v106 - v71;
     out[(1, 0)] = v107;
@@ -1056,7 +1056,7 @@ pub fn hessians(
     let v0: f64 = x[5];
     let v1: f64 = v0.sin();
     let v2: f64 = 0.0823f64;
-    let v3: f64 = 0.00000000000020682310711021447f64;
+    let v3: f64 = 0.00000000000020682310711021444f64;
     let v4: f64 = u[2];
     let v5: f64 = v3 * v4;
     let v6: f64 = v2 * v5;
@@ -1776,7 +1776,7 @@ pub fn hessians(
     out[0][(3, 8)] = v440;
     out[0][(4, 8)] = v641;
     out[0][(5, 8)] = v712;
-    let v723: f64 = -0.00000000000020682310711021447f64;
+    let v723: f64 = -0.00000000000020682310711021444f64;
     let v724: f64 = v723 * v4;
     let v725: f64 = v2 * v724;
     let v726: f64 = v1 * v725;
@@ -2242,7 +2242,7 @@ pub fn hessians(
 #[must_use]
 pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
     let mut out = SVector::<f64, NPOS>::zeros();
-    let v0: f64 = 0.00000000000020682310711021447f64;
+    let v0: f64 = 0.00000000000020682310711021444f64;
     let v1: f64 = 0.0823f64;
     let v2: f64 = 1f64;
     let v3: f64 = x[3];
@@ -2349,7 +2349,7 @@ pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
     let v104: f64 = v96 - v103;
     let v105: f64 = v74 - v104;
     out[(0, 0)] = v105;
-    let v107: f64 = -0.00000000000020682310711021447f64;
+    let v107: f64 = -0.00000000000020682310711021444f64;
     let v108: f64 = v107 * v104;
     let v109: f64 = v108 - v73;
     out[(1, 0)] = v109;
@@ -2383,7 +2383,7 @@ pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
 #[must_use]
 pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> {
     let mut out = SMatrix::<f64, NPOS, NX>::zeros();
-    let v0: f64 = 0.00000000000020682310711021447f64;
+    let v0: f64 = 0.00000000000020682310711021444f64;
     let v1: f64 = 0.09465f64;
     let v2: f64 = 0.0000000000048965888601467475f64;
     let v3: f64 = p.q4;
@@ -2488,7 +2488,7 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     let v102: f64 = v94 - v101;
     let v103: f64 = v72 - v102;
     out[(0, 3)] = v103;
-    let v105: f64 = -0.00000000000020682310711021447f64;
+    let v105: f64 = -0.00000000000020682310711021444f64;
     let v106: f64 = v105 * v102;
     let v107: f64 = v106 - v71;
     out[(1, 3)] = v107;
