@@ -4,6 +4,7 @@
 //! endpoint map as straight-line code (no heap allocation), with the certified bounds
 //! l1, l2, η_R over the constraint box. Regenerate with `cargo xtask codegen --all`.
 pub mod cart_pole;
+pub mod panda;
 pub mod planar_quadrotor;
 pub mod three_link_planar;
 pub mod torque_arm;
@@ -18,8 +19,10 @@ macro_rules! dispatch_model {
     ($name:expr, $f:ident $(, $arg:expr)*) => {
         match $name { "cart_pole" => ::core::option::Option::Some($f :: <
         $crate::cart_pole::Model, { $crate::cart_pole::NX }, { $crate::cart_pole::NU }, {
-        $crate::cart_pole::NPOS } > ($($arg),*)), "planar_quadrotor" =>
-        ::core::option::Option::Some($f :: < $crate::planar_quadrotor::Model, {
+        $crate::cart_pole::NPOS } > ($($arg),*)), "panda" =>
+        ::core::option::Option::Some($f :: < $crate::panda::Model, { $crate::panda::NX },
+        { $crate::panda::NU }, { $crate::panda::NPOS } > ($($arg),*)), "planar_quadrotor"
+        => ::core::option::Option::Some($f :: < $crate::planar_quadrotor::Model, {
         $crate::planar_quadrotor::NX }, { $crate::planar_quadrotor::NU }, {
         $crate::planar_quadrotor::NPOS } > ($($arg),*)), "three_link_planar" =>
         ::core::option::Option::Some($f :: < $crate::three_link_planar::Model, {
@@ -38,8 +41,9 @@ macro_rules! dispatch_model {
     };
 }
 /// Every built-in model, sorted by name.
-pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 7] = [
+pub static MODELS: [&::smooth_mpc_control::model::ModelInfo; 8] = [
     &cart_pole::INFO,
+    &panda::INFO,
     &planar_quadrotor::INFO,
     &three_link_planar::INFO,
     &torque_arm::INFO,

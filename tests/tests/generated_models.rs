@@ -192,6 +192,7 @@ macro_rules! model_tests {
 model_tests!(three_link_planar);
 model_tests!(ur5_locked);
 model_tests!(ur5_urdf);
+model_tests!(panda);
 model_tests!(cart_pole);
 model_tests!(unicycle);
 model_tests!(planar_quadrotor);
