@@ -122,7 +122,7 @@ fn unknown_model_is_a_clear_error() {
     assert!(
         err.contains("unknown model `four_link`")
             && err.contains(
-                "cart_pole, planar_quadrotor, three_link_planar, torque_arm, unicycle, ur5_locked"
+                "cart_pole, panda, planar_quadrotor, three_link_planar, torque_arm, unicycle, ur5_locked, ur5_urdf"
             ),
         "{err}"
     );
