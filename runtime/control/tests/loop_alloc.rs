@@ -139,3 +139,54 @@ fn the_ideal_loop_allocates_nothing_per_sample() {
     assert_eq!(c.backup_solves(), 0, "the Riccati solver needed Clarabel");
     assert!(per_sample.iter().all(|&n| n == 0), "{per_sample:?}");
 }
+
+/// Logging each sample's plan and predicted set for a recording (`--mcap`:
+/// `Recorder::with_log`) allocates nothing per sample either: the rows, plans and predictions
+/// go into room reserved for the run.
+#[test]
+fn logging_plans_for_a_recording_allocates_nothing_per_sample() {
+    use smooth_mpc_control::record::Recorder;
+    let settings = smooth_mpc_tests::arm::smooth_settings();
+    let task = smooth_mpc_tests::arm::track();
+    let mut c =
+        Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp2Qp::new(), task.clone(), settings)
+            .expect("layouts");
+    let mut plant = Plant::<Arm, 5, 3, 2>::new(
+        SVector::from(arm::INITIAL_STATE),
+        PlantSettings {
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+            disturbance: Disturbance::Uniform,
+            eta: 0.2,
+            seed: 3,
+        },
+    );
+    let (samples, horizon) = (40, settings.horizon);
+    let mut rec = Recorder::<Arm, 5, 3, 2>::with_log(samples, horizon);
+    let dt = arm::SAMPLE_PERIOD;
+    let mut per_sample = Vec::with_capacity(samples);
+    for k in 0..samples {
+        let x = *plant.state();
+        let a = c.step(k, k as f64 * dt, &x);
+        let before = GLOBAL.count_this_thread();
+        rec.record(k, k as f64 * dt, &x, Some(&a.u), Some(&a), &task);
+        rec.log(c.plan_view(), c.prediction());
+        per_sample.push(GLOBAL.count_this_thread() - before);
+        plant.step(&a.u, dt).expect("finite");
+    }
+    assert!(
+        per_sample.iter().all(|&n| n == 0),
+        "allocations per sample: {per_sample:?}"
+    );
+    let run = rec.finish(&task, "smooth", 3, None);
+    let log = run.log.expect("logged");
+    assert_eq!(log.plans.len(), samples);
+    for i in 0..samples {
+        let (start, states) = log.plan(i).expect("a plan at every sample");
+        assert!(
+            start <= i && states.len() == horizon + 1,
+            "sample {i}: start {start}, {} states",
+            states.len()
+        );
+    }
+    assert!(log.predictions.iter().flatten().count() > 0);
+}
