@@ -198,10 +198,14 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             // The test suite: stdout is echoed line by line and its `test result:` lines
             // are summed, so the run ends with one plain total (the last binary cargo
-            // reports is often a doc-test target with 0 tests).
-            eprintln!("==> cargo test --workspace {}", args.join(" "));
+            // reports is often a doc-test target with 0 tests). `--no-fail-fast`: a failing
+            // test binary does not hide the results of the others.
+            eprintln!(
+                "==> cargo test --workspace --no-fail-fast {}",
+                args.join(" ")
+            );
             let mut child = Command::new(&cargo)
-                .args(["test", "--workspace"])
+                .args(["test", "--workspace", "--no-fail-fast"])
                 .args(&args)
                 .current_dir(&paths.root)
                 .env("SMPC_PYTHON", &py)
