@@ -61,21 +61,19 @@ pub fn ensure(root: &Path) -> Result<PathBuf> {
         )?;
     }
     run(
-        Command::new(python_in(&venv))
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--disable-pip-version-check",
-                "-q",
-                "-r",
-            ])
-            .arg(&req_path),
+        pip_install(&python_in(&venv)).arg("-r").arg(&req_path),
         "`pip install -r codegen/requirements.txt`",
     )?;
     fs::write(&stamp, &req).with_context(|| format!("writing {}", stamp.display()))?;
     drop(lock);
     Ok(python_in(&venv))
+}
+
+/// `python -m pip install -q` (quiet, no version check), for arguments to follow.
+fn pip_install(python: &Path) -> Command {
+    let mut cmd = Command::new(python);
+    cmd.args(["-m", "pip", "install", "--disable-pip-version-check", "-q"]);
+    cmd
 }
 
 fn run(cmd: &mut Command, what: &str) -> Result<()> {
@@ -128,16 +126,8 @@ pub fn ensure_package(root: &Path, python: &Path) -> Result<PathBuf> {
         })
         .with_context(|| format!("maturin wrote no smooth_mpc wheel into {}", out.display()))?;
     run(
-        Command::new(python)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--disable-pip-version-check",
-                "-q",
-                "--force-reinstall",
-                "--no-deps",
-            ])
+        pip_install(python)
+            .args(["--force-reinstall", "--no-deps"])
             .arg(&wheel),
         "`pip install` of the smooth_mpc wheel",
     )?;

@@ -32,6 +32,19 @@ fn structure() -> Ocp2Structure {
     }
 }
 
+/// The arm at its initial state under the uniform disturbance of η = 0.2 (seed 3).
+fn disturbed_arm() -> Plant<Arm, 5, 3, 2> {
+    Plant::<Arm, 5, 3, 2>::new(
+        SVector::from(arm::INITIAL_STATE),
+        PlantSettings {
+            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+            disturbance: Disturbance::Uniform,
+            eta: 0.2,
+            seed: 3,
+        },
+    )
+}
+
 /// (samples with a solve, allocations on them, allocations on the other samples, backup
 /// solves).
 fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(
@@ -41,15 +54,7 @@ fn count<L: Ocp2Layout<5, 3>, I: Ocp2Layout<5, 3>>(
     let settings = smooth_mpc_tests::arm::smooth_settings();
     let task = smooth_mpc_tests::arm::track();
     let mut c = Smooth::<Arm, _, _, 5, 3, 2>::new(ocp2, ocp1, task, settings).expect("layouts");
-    let mut plant = Plant::<Arm, 5, 3, 2>::new(
-        SVector::from(arm::INITIAL_STATE),
-        PlantSettings {
-            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
-            disturbance: Disturbance::Uniform,
-            eta: 0.2,
-            seed: 3,
-        },
-    );
+    let mut plant = disturbed_arm();
     let dt = arm::SAMPLE_PERIOD;
     let (mut solves, mut on_solve, mut elsewhere) = (0, Vec::new(), 0);
     for k in 0..40 {
@@ -151,15 +156,7 @@ fn logging_plans_for_a_recording_allocates_nothing_per_sample() {
     let mut c =
         Smooth::<Arm, _, _, 5, 3, 2>::new(Ocp2Qp::new(), Ocp2Qp::new(), task.clone(), settings)
             .expect("layouts");
-    let mut plant = Plant::<Arm, 5, 3, 2>::new(
-        SVector::from(arm::INITIAL_STATE),
-        PlantSettings {
-            substeps: smooth_mpc_control::dynamics::RK4_SUBSTEPS,
-            disturbance: Disturbance::Uniform,
-            eta: 0.2,
-            seed: 3,
-        },
-    );
+    let mut plant = disturbed_arm();
     let (samples, horizon) = (40, settings.horizon);
     let mut rec = Recorder::<Arm, 5, 3, 2>::with_log(samples, horizon);
     let dt = arm::SAMPLE_PERIOD;
