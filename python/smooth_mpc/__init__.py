@@ -186,7 +186,9 @@ def _run_flags(kwargs: Mapping[str, Any]) -> dict:
 def models() -> list:
     """The built-in models: a list of dicts with ``name``, ``description``, ``nx``,
     ``nu``, ``npos``, ``horizon``, ``sample_period``, ``disturbance_bound``, the state and
-    input names and bounds, and the names of its ``tasks`` (``smpc models``)."""
+    input names and bounds, the names of its ``tasks`` (``smpc models``), its
+    ``parameters`` (name to value), ``safe_input`` (what a fail-safe applies) and
+    ``initial_state``."""
     return json.loads(_native.models_json())
 
 

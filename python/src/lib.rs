@@ -104,7 +104,22 @@ fn dispatch<T>(name: &str, r: Option<Result<T, Fail>>) -> Result<T, Fail> {
 // ---------------------------------------------------------------------------------------
 // models, check
 
-/// The built-in models as a JSON list (name, description, dims, names, bounds, tasks).
+fn safe_input<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+) -> Vec<f64> {
+    M::SAFE_INPUT.to_vec()
+}
+
+fn initial_state<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>() -> Vec<f64> {
+    M::INITIAL_STATE.to_vec()
+}
+
+/// The built-in models as a JSON list (name, description, dims, names, bounds, tasks,
+/// parameters, safe input, initial state).
 #[pyfunction]
 fn models_json() -> String {
     let list: Vec<serde_json::Value> = smooth_mpc_runtime::models::MODELS
@@ -126,6 +141,14 @@ fn models_json() -> String {
                 "input_min": m.input_min,
                 "input_max": m.input_max,
                 "tasks": m.tasks.iter().map(|t| t.name).collect::<Vec<_>>(),
+                "parameters": m
+                    .param_names
+                    .iter()
+                    .zip(m.param_values)
+                    .map(|(n, v)| ((*n).to_owned(), serde_json::json!(v)))
+                    .collect::<serde_json::Map<_, _>>(),
+                "safe_input": smooth_mpc_runtime::models::dispatch_model!(m.name, safe_input),
+                "initial_state": smooth_mpc_runtime::models::dispatch_model!(m.name, initial_state),
             })
         })
         .collect();
