@@ -104,8 +104,12 @@ fn dispatch<T>(name: &str, r: Option<Result<T, Fail>>) -> Result<T, Fail> {
 // ---------------------------------------------------------------------------------------
 // models, check
 
-fn safe_input<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
-) -> Vec<f64> {
+fn safe_input<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>() -> Vec<f64> {
     M::SAFE_INPUT.to_vec()
 }
 

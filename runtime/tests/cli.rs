@@ -742,7 +742,7 @@ fn run_and_plant_sim_reject_bad_input() {
         ),
         (
             &["--plant", "tcp://x"],
-            "expected `sim` or `udp://HOST:PORT`",
+            "expected `sim`, `mujoco` or `udp://HOST:PORT`",
         ),
         (&["--plant", "udp://nonsense"], "not a HOST:PORT address"),
         (&["--inject-solve-delay=-3"], "--inject-solve-delay -3"),

@@ -104,13 +104,15 @@ impl std::str::FromStr for Shard {
     }
 }
 
-/// `--plant sim|udp://HOST:PORT`.
+/// `--plant sim|mujoco|udp://HOST:PORT`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum PlantAddr {
     /// The simulator, stepped in real time.
     Sim,
     /// A UDP peer speaking the protocol of `runtime/src/udp.rs`.
     Udp(std::net::SocketAddr),
+    /// The MuJoCo plant, started for the run (`plants/mujoco/`).
+    Mujoco,
 }
 
 impl std::str::FromStr for PlantAddr {
@@ -120,8 +122,13 @@ impl std::str::FromStr for PlantAddr {
         if s == "sim" {
             return Ok(PlantAddr::Sim);
         }
+        if s == "mujoco" {
+            return Ok(PlantAddr::Mujoco);
+        }
         let Some(addr) = s.strip_prefix("udp://") else {
-            return Err(format!("`{s}`: expected `sim` or `udp://HOST:PORT`"));
+            return Err(format!(
+                "`{s}`: expected `sim`, `mujoco` or `udp://HOST:PORT`"
+            ));
         };
         std::net::ToSocketAddrs::to_socket_addrs(addr)
             .map_err(|e| format!("{s}: not a HOST:PORT address ({e})"))?

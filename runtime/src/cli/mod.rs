@@ -12,6 +12,7 @@ pub mod campaign;
 pub mod check;
 pub mod demo;
 pub mod models;
+pub mod mujoco;
 pub mod plant_sim;
 pub mod run;
 pub mod simulate;

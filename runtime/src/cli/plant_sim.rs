@@ -1,5 +1,6 @@
-//! `smpc plant-sim`: the model simulated behind a UDP socket, playing the robot for
-//! `smpc run --plant udp://ADDR`.
+//! `smpc plant-sim`: a plant behind a UDP socket, playing the robot for `smpc run --plant
+//! udp://ADDR`: the model itself (`--engine model`) or MuJoCo (`--engine mujoco`,
+//! `plants/mujoco/`).
 
 use crate::model::DynamicsModel;
 use crate::udp::ServeSettings;
@@ -37,6 +38,50 @@ pub struct PlantSimArgs {
     /// model's initial state].
     #[arg(long)]
     pub task: Option<String>,
+    /// What plays the robot: the model itself (RK4, `--disturbance`), or MuJoCo
+    /// (`plants/mujoco/`: the same URDF, velocity servos; `--force`, `--gain-error`,
+    /// `--sensor-noise`).
+    #[arg(long, value_enum, default_value_t = Engine::Model)]
+    pub engine: Engine,
+    /// The MuJoCo plant's disturbances and servos.
+    #[command(flatten)]
+    pub mujoco: super::mujoco::MujocoArgs,
+}
+
+/// `--engine`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Engine {
+    /// The model's own dynamics, integrated as `simulate` does.
+    Model,
+    /// MuJoCo (`python -m plants.mujoco`).
+    Mujoco,
+}
+
+/// The arguments of `python -m plants.mujoco` for these of `plant-sim`.
+fn mujoco_flags(a: &PlantSimArgs) -> Result<Vec<String>> {
+    if a.d.disturbance != super::args::DisturbanceArg::None || a.d.eta.is_some() {
+        bail!(
+            "--disturbance and --eta disturb the model engine; the MuJoCo plant's own are --force, --gain-error and --sensor-noise"
+        );
+    }
+    let mut f = vec![
+        format!("--model={}", a.model),
+        format!("--listen={}", a.listen),
+        format!("--loss={}", a.loss),
+        format!("--seed={}", a.d.seed),
+        format!("--idle={}", a.idle),
+    ];
+    if let Some(ms) = a.watchdog_ms {
+        f.push(format!("--watchdog-ms={ms}"));
+    }
+    if let Some(k) = &a.key_file {
+        f.push(format!("--key-file={}", k.display()));
+    }
+    if let Some(t) = &a.task {
+        f.push(format!("--task={t}"));
+    }
+    f.extend(a.mujoco.plant_flags());
+    Ok(f)
 }
 
 fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
@@ -112,6 +157,11 @@ fn serve<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const
 /// `smpc plant-sim`.
 pub fn main(args: &PlantSimArgs) -> Result<()> {
     crate::model(&args.model)?;
+    if args.engine == Engine::Mujoco {
+        return super::mujoco::serve(&mujoco_flags(args)?);
+    }
+    args.mujoco
+        .refuse("give --engine mujoco, or disturb the model engine with --disturbance")?;
     crate::models::dispatch_model!(args.model.as_str(), serve, args)
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.model))?
 }

@@ -35,10 +35,15 @@ pub struct RunArgs {
     /// Model time per wall time: 10 runs a 0.1 s loop every 10 ms.
     #[arg(long, default_value_t = 1.0)]
     pub time_scale: f64,
-    /// `sim` (the simulator, stepped in real time) or `udp://HOST:PORT` (`smpc plant-sim`
-    /// or a robot driver speaking the protocol of `runtime/src/udp.rs`).
+    /// `sim` (the simulator, stepped in real time), `udp://HOST:PORT` (`smpc plant-sim`
+    /// or a robot driver speaking the protocol of `runtime/src/udp.rs`) or `mujoco` (the
+    /// MuJoCo plant of `plants/mujoco/`, started on a free local port and driven over the
+    /// UDP link; its statistics go to `plant.json`).
     #[arg(long, default_value = "sim")]
     pub plant: PlantAddr,
+    /// The MuJoCo plant's disturbances and servos (`--plant mujoco`).
+    #[command(flatten)]
+    pub mujoco: super::mujoco::MujocoArgs,
     /// Run length in samples [default: --duration / δ].
     #[arg(long)]
     pub samples: Option<usize>,
@@ -61,7 +66,7 @@ pub struct RunArgs {
     pub udp_timeout_ms: Option<f64>,
     /// UDP: the pre-shared key (at least 16 bytes; the same file as `plant-sim --key-file`):
     /// every packet is tagged with HMAC-SHA256 and checked. Without it the link is
-    /// unauthenticated (warned).
+    /// unauthenticated (warned), except to `--plant mujoco`, which gets a fresh key.
     #[arg(long)]
     pub key_file: Option<std::path::PathBuf>,
     /// Lost or refused states in a row that apply the model's safe input.
@@ -175,10 +180,14 @@ fn run<
             "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`; `run` measures the real computation of smooth, rti or ideal"
         ),
     };
+    if a.plant != PlantAddr::Mujoco {
+        a.mujoco.refuse("give --plant mujoco")?;
+    }
+    let mut mujoco = None;
     let outcome = match a.plant {
         PlantAddr::Sim => {
             if a.key_file.is_some() {
-                bail!("--key-file keys the UDP link: it needs --plant udp://HOST:PORT");
+                bail!("--key-file keys the UDP link: it needs --plant udp://HOST:PORT or mujoco");
             }
             let mut plant = SimPlant {
                 plant: sim_plant::<M, NX, NU, NPOS>(&p),
@@ -194,7 +203,35 @@ fn run<
             plant.close();
             out
         }
+        PlantAddr::Mujoco => {
+            // Without --key-file, a fresh key for both ends: the local link is authenticated.
+            let ephemeral = match &a.key_file {
+                Some(_) => None,
+                None => Some(super::mujoco::EphemeralKey::new()?),
+            };
+            let key_file = a
+                .key_file
+                .as_deref()
+                .or(ephemeral.as_ref().map(|k| k.path.as_path()));
+            let spawned = super::mujoco::spawn(&mujoco_flags(a, key_file)?)?;
+            let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
+            let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
+            let key = super::link_key(key_file)?;
+            let mut plant = UdpPlant::<NX, NU>::connect(spawned.addr, timeout, key)?;
+            let out = controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings);
+            plant.close();
+            // Its failure is raised after the run's files are written.
+            mujoco = Some(spawned.finish());
+            out
+        }
     };
+    if let Some(Ok(stats)) = &mujoco {
+        std::fs::create_dir_all(&a.c.out)
+            .with_context(|| format!("creating {}", a.c.out.display()))?;
+        let path = a.c.out.join("plant.json");
+        std::fs::write(&path, serde_json::to_string_pretty(stats)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let (run, timing) = match outcome {
         Ok(done) => done,
         Err(aborted) => {
@@ -220,9 +257,42 @@ fn run<
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     write_timing(&a.c.out, &timing)?;
     record::<M, NX, NU, NPOS>(a, &run)?;
+    if let Some(Err(e)) = mujoco {
+        return Err(e.context(format!(
+            "the run's files are in {} (no plant.json)",
+            a.c.out.display()
+        )));
+    }
     super::check_failures(&run.summary, a.c.allow_failures)?;
     check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
+}
+
+/// The arguments of `python -m plants.mujoco` for `run --plant mujoco` (its address is
+/// added by [`super::mujoco::spawn`]).
+fn mujoco_flags(a: &RunArgs, key_file: Option<&std::path::Path>) -> Result<Vec<String>> {
+    if a.c.d.disturbance != super::args::DisturbanceArg::None || a.c.d.eta.is_some() {
+        bail!(
+            "--disturbance and --eta disturb the simulator; the MuJoCo plant's own are --force, --gain-error and --sensor-noise"
+        );
+    }
+    if a.c.start.is_some() {
+        bail!("--start: the MuJoCo plant starts where the task starts (--task)");
+    }
+    let mut f = vec![
+        format!("--model={}", a.c.model),
+        format!("--seed={}", a.c.d.seed),
+        // It ends with the run's BYE; this only bounds a controller that vanished.
+        "--idle=10".to_owned(),
+    ];
+    if let Some(t) = &a.c.task {
+        f.push(format!("--task={t}"));
+    }
+    if let Some(k) = key_file {
+        f.push(format!("--key-file={}", k.display()));
+    }
+    f.extend(a.mujoco.plant_flags());
+    Ok(f)
 }
 
 /// The loop a controller runs in: the smooth controller's ahead-solve scheduler, or the
