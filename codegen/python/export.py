@@ -16,6 +16,7 @@ errors in what it returns (wrong type or shape) name the function and exit code 
 
 import importlib.util
 import json
+import math
 import sys
 import traceback
 import types
@@ -120,12 +121,43 @@ def build(req):
         (ca.Function("endpoint", [x, p], [e]), ["x", "p"]),
         (ca.Function("endpoint_jac", [x, p], [ca.jacobian(e, x)]), ["x", "p"]),
     ]
-    return {
+    ir = {
         "format": 1,
         "casadi": ca.__version__,
         "model": req["name"],
         "functions": [export(fn, inputs) for fn, inputs in fns],
     }
+    if callable(getattr(module, "limits", None)):
+        ir["limits"] = model_limits(module, req)
+    return ir
+
+
+def model_limits(module, req):
+    """model.py's `limits(p)` at the parameters' values: {state or input name: [lower,
+    upper]} (e.g. a URDF's joint limits), for model.yaml's bounds written `urdf`."""
+    values = req.get("parameter_values", [])
+    params = types.SimpleNamespace(**dict(zip(req["parameters"], values)))
+    try:
+        got = module.limits(params)
+    except Exception:
+        raise_user("limits")
+    names = list(req["states"]) + list(req["inputs"])
+    if not isinstance(got, dict):
+        raise ModelError(f"limits(p) must return a dict of state or input name to (lower, upper), not {type(got).__name__}")
+    out = {}
+    for name, lim in got.items():
+        if name not in names:
+            raise ModelError(f"limits(p): `{name}` is not a state or input (they are: {', '.join(names)})")
+        try:
+            lo, hi = (float(v) for v in lim)
+        except (TypeError, ValueError):
+            raise ModelError(f"limits(p)[{name!r}] must be two numbers (lower, upper), not {lim!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ModelError(f"limits(p)[{name!r}] = ({lo}, {hi}) is not finite (a continuous joint has no position limit): write that bound in model.yaml")
+        if not lo <= hi:
+            raise ModelError(f"limits(p)[{name!r}]: lower {lo} > upper {hi}")
+        out[name] = [lo, hi]
+    return dict(sorted(out.items()))
 
 
 def raise_user(fname):
@@ -139,7 +171,10 @@ def raise_user(fname):
 def write(ir, out):
     out.write("{\n")
     out.write(f'  "format": {ir["format"]},\n  "casadi": {json.dumps(ir["casadi"])},\n')
-    out.write(f'  "model": {json.dumps(ir["model"])},\n  "functions": [\n')
+    out.write(f'  "model": {json.dumps(ir["model"])},\n')
+    if "limits" in ir:
+        out.write(f'  "limits": {json.dumps(ir["limits"])},\n')
+    out.write('  "functions": [\n')
     for i, fn in enumerate(ir["functions"]):
         out.write("    {\n")
         out.write(f'      "name": {json.dumps(fn["name"])},\n')

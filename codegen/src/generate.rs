@@ -248,6 +248,37 @@ pub fn load_spec(paths: &Paths, name: &str) -> Result<ModelSpec> {
     spec::parse_in(&text, &shown, &dir, name).map_err(|e| anyhow!("{e}"))
 }
 
+/// The spec with its `urdf` bounds filled from the limits model.py's `limits(p)` gave
+/// the CasADi stage (recorded in the IR); the spec itself when it has none.
+///
+/// # Errors
+/// `urdf` bounds while model.py defines no `limits`, or limits that do not bound them.
+pub fn resolve_limits(
+    paths: &Paths,
+    name: &str,
+    spec: ModelSpec,
+    ir_text: &str,
+    ir_shown: &Path,
+) -> Result<ModelSpec> {
+    if !spec.bounds_from_model {
+        return Ok(spec);
+    }
+    let limits = crate::ir::model_limits(ir_text)
+        .map_err(|e| anyhow!("{}: {e}", ir_shown.display()))?
+        .ok_or_else(|| {
+            anyhow!(
+                "{}: a bound is `urdf`, but {} defines no `limits(p)` (a dict of state or input name to (lower, upper), e.g. from smpc_urdf's Robot.limits)",
+                rel_display(paths, &paths.models.join(name).join("model.yaml")).display(),
+                rel_display(paths, &paths.models.join(name).join("model.py")).display()
+            )
+        })?;
+    let yaml = paths.models.join(name).join("model.yaml");
+    let shown = rel_display(paths, &yaml);
+    let text = fs::read_to_string(&yaml).with_context(|| format!("reading {}", shown.display()))?;
+    spec::parse_with_limits(&text, &shown, &paths.models.join(name), name, Some(&limits))
+        .map_err(|e| anyhow!("{e}"))
+}
+
 /// Stage 1: runs `model.py` through CasADi with `python`, returning the IR text.
 ///
 /// # Errors
@@ -267,6 +298,7 @@ pub fn run_casadi(paths: &Paths, spec: &ModelSpec, python: &Path) -> Result<Stri
         "states": spec.states,
         "inputs": spec.inputs,
         "parameters": spec.parameters.iter().map(|(n, _)| n).collect::<Vec<_>>(),
+        "parameter_values": spec.parameters.iter().map(|(_, v)| v).collect::<Vec<_>>(),
         "position_states": spec.position_states,
     });
     let script = paths.root.join("codegen").join("python").join("export.py");
@@ -506,6 +538,7 @@ pub fn generate(
                 })?
             }
         };
+        let spec = resolve_limits(paths, name, spec, &ir_text, &ir_rel)?;
         let ir = parse_ir(&spec, &ir_text, &ir_rel)?;
         let rust = emit_model(&spec, &ir, paths.command(), &paths.ir_shown(name))?;
         if stages == Stages::Full {

@@ -215,7 +215,26 @@ struct RawIr {
     format: u32,
     casadi: String,
     model: String,
+    /// model.py's `limits(p)` when it defines one (read by [`model_limits`]).
+    #[serde(default)]
+    #[allow(dead_code)]
+    limits: Option<crate::spec::ModelLimits>,
     functions: Vec<RawFunction>,
+}
+
+/// The `limits` that the CasADi stage recorded (model.py's `limits(p)`), if any.
+///
+/// # Errors
+/// Text that is not JSON, or limits that are not name → [lower, upper].
+pub fn model_limits(text: &str) -> Result<Option<crate::spec::ModelLimits>, String> {
+    #[derive(Deserialize)]
+    struct Only {
+        #[serde(default)]
+        limits: Option<crate::spec::ModelLimits>,
+    }
+    serde_json::from_str::<Only>(text)
+        .map(|o| o.limits)
+        .map_err(|e| format!("its `limits`: {e}"))
 }
 
 #[derive(Deserialize)]

@@ -201,6 +201,12 @@ struct RawEndpoint {
     states: SVec<String>,
 }
 
+/// The bound entry that takes its value from model.py's `limits(p)` (a URDF's joint limits).
+pub const URDF_BOUND: &str = "urdf";
+
+/// model.py's `limits(p)`: state or input name → [lower, upper].
+pub type ModelLimits = BTreeMap<String, [f64; 2]>;
+
 /// A validated model description: every expression evaluated, every dimension checked.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ModelSpec {
@@ -242,6 +248,9 @@ pub struct ModelSpec {
     pub safe_input: Vec<f64>,
     /// The model's named tasks, sorted by name.
     pub tasks: Vec<TaskSpec>,
+    /// Some bound is `urdf` (model.py's `limits(p)`): until resolved with the limits
+    /// ([`parse_with_limits`]), those bounds are infinite.
+    pub bounds_from_model: bool,
 }
 
 /// A named task of `model.yaml`: a goal over named states, an endpoint target, or a
@@ -320,6 +329,67 @@ impl Ctx<'_> {
                 }
             },
         }
+    }
+
+    /// A bound vector whose entries may be `urdf`: the limit that model.py's `limits(p)`
+    /// gives the state or input (`side` 0: its lower, 1: its upper). While those are not
+    /// known yet (`limits` is `None`, before the CasADi stage), such an entry is unbounded.
+    #[allow(clippy::too_many_arguments)]
+    fn bound_vector(
+        &mut self,
+        v: &SVec<Scalar>,
+        field: &str,
+        names: &[String],
+        what: &str,
+        vars: &BTreeMap<String, f64>,
+        limits: Option<&ModelLimits>,
+        side: usize,
+    ) -> Option<Vec<f64>> {
+        if v.value.len() != names.len() {
+            return self.vector(v, field, names, what, vars);
+        }
+        let out: Vec<Option<f64>> = v
+            .value
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                if s.value != Scalar::Expr(URDF_BOUND.to_owned()) {
+                    return self.scalar(s, &format!("{field}[{i}]"), vars);
+                }
+                let Some(limits) = limits else {
+                    return Some(if side == 0 { f64::NEG_INFINITY } else { f64::INFINITY });
+                };
+                match limits.get(&names[i]) {
+                    Some(lim) if lim[side].is_finite() => Some(lim[side]),
+                    Some(lim) => {
+                        self.err(
+                            s,
+                            format!("{field}[{i}]"),
+                            format!(
+                                "`{URDF_BOUND}`: model.py's limits(p) gives `{}` the {} limit {}, which is not finite (write the bound here)",
+                                names[i],
+                                if side == 0 { "lower" } else { "upper" },
+                                lim[side]
+                            ),
+                        );
+                        None
+                    }
+                    None => {
+                        self.err(
+                            s,
+                            format!("{field}[{i}]"),
+                            format!(
+                                "`{URDF_BOUND}`: model.py's limits(p) gives no limit for `{}` (it gives: {})",
+                                names[i],
+                                limits.keys().cloned().collect::<Vec<_>>().join(", ")
+                            ),
+                        );
+                        None
+                    }
+                }
+            })
+            .collect();
+        out.into_iter().collect()
     }
 
     fn vector(
@@ -741,6 +811,22 @@ pub fn parse_in(
     dir: &Path,
     expected_name: &str,
 ) -> Result<ModelSpec, SpecError> {
+    parse_with_limits(text, path, dir, expected_name, None)
+}
+
+/// [`parse_in`] with the `urdf` bound entries filled from `limits` (model.py's
+/// `limits(p)`, which the CasADi stage records in the IR); with `None` they are unbounded
+/// and [`ModelSpec::bounds_from_model`] says that they must be resolved.
+///
+/// # Errors
+/// As [`load`], and a `urdf` entry whose state or input `limits` does not bound.
+pub fn parse_with_limits(
+    text: &str,
+    path: &Path,
+    dir: &Path,
+    expected_name: &str,
+    limits: Option<&ModelLimits>,
+) -> Result<ModelSpec, SpecError> {
     let raw: RawModel = serde_saphyr::from_str(text).map_err(|e| {
         let (line, column) = e
             .location()
@@ -850,34 +936,51 @@ pub fn parse_in(
 
     let states = cx.names(&raw.states, "states");
     let inputs = cx.names(&raw.inputs, "inputs");
-    let state_min = cx.vector(
+    let state_min = cx.bound_vector(
         &raw.bounds.state.min,
         "bounds.state.min",
         &states,
         "state",
         &vars,
+        limits,
+        0,
     );
-    let state_max = cx.vector(
+    let state_max = cx.bound_vector(
         &raw.bounds.state.max,
         "bounds.state.max",
         &states,
         "state",
         &vars,
+        limits,
+        1,
     );
-    let input_min = cx.vector(
+    let input_min = cx.bound_vector(
         &raw.bounds.input.min,
         "bounds.input.min",
         &inputs,
         "input",
         &vars,
+        limits,
+        0,
     );
-    let input_max = cx.vector(
+    let input_max = cx.bound_vector(
         &raw.bounds.input.max,
         "bounds.input.max",
         &inputs,
         "input",
         &vars,
+        limits,
+        1,
     );
+    let urdf = Scalar::Expr(URDF_BOUND.to_owned());
+    let bounds_from_model = [
+        &raw.bounds.state.min,
+        &raw.bounds.state.max,
+        &raw.bounds.input.min,
+        &raw.bounds.input.max,
+    ]
+    .iter()
+    .any(|v| v.value.iter().any(|s| s.value == urdf));
     if let (Some(lo), Some(hi)) = (&state_min, &state_max) {
         cx.min_max(&raw.bounds.state, "bounds.state", &states, lo, hi);
     }
@@ -1012,6 +1115,7 @@ pub fn parse_in(
         initial_state,
         safe_input,
         tasks,
+        bounds_from_model,
     })
 }
 

@@ -447,3 +447,99 @@ fn safe_input_outside_the_input_box_declared_or_by_default() {
         ],
     );
 }
+
+/// A state bound written `urdf` (model.py's `limits(p)`, as the Panda's joint ranges are):
+/// with `limits` giving the value the YAML typed, the generated file is the checked-in one.
+#[test]
+fn a_urdf_bound_takes_model_pys_limits() {
+    let c = case();
+    c.edit(
+        "model.yaml",
+        "min: [-(L1 + L2 + L3), -(L1 + L2 + L3), pi/2, 0, 0]",
+        "min: [-(L1 + L2 + L3), -(L1 + L2 + L3), urdf, 0, 0]",
+    );
+    c.edit(
+        "model.py",
+        "def endpoint(x, p):",
+        "def limits(p):\n    return {\"theta1\": (3.141592653589793 / 2, 3.141592653589793)}\n\n\ndef endpoint(x, p):",
+    );
+    let python = venv::ensure(&Paths::workspace().root).expect("venv");
+    let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
+        .args(["codegen", MODEL, "--models"])
+        .arg(&c.models)
+        .arg("--out")
+        .arg(&c.out)
+        .env("SMPC_PYTHON", python)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rel = format!("src/{MODEL}.rs");
+    let ours = fs::read_to_string(c.out.join(&rel)).expect("written");
+    let theirs = fs::read_to_string(Paths::workspace().out.join(&rel)).expect("checked in");
+    assert!(ours == theirs, "the `urdf` bound did not become pi/2");
+    let ir = fs::read_to_string(c.out.join(format!("ir/{MODEL}.json"))).expect("IR written");
+    assert!(ir.contains(r#""limits": {"theta1": [1.5707963267948966, 3.141592653589793]}"#));
+}
+
+#[test]
+fn a_urdf_bound_without_limits_in_model_py() {
+    let c = case();
+    c.edit(
+        "model.yaml",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, pi, pi/2]",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, urdf, pi/2]",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "model.yaml: a bound is `urdf`, but",
+            "model.py defines no `limits(p)`",
+        ],
+    );
+}
+
+#[test]
+fn a_urdf_bound_that_limits_does_not_give() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, pi, pi/2]",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, urdf, pi/2]",
+    );
+    c.edit(
+        "model.py",
+        "def endpoint(x, p):",
+        "def limits(p):\n    return {\"theta1\": (1.6, 3.1)}\n\n\ndef endpoint(x, p):",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{line}:"),
+            "bounds.state.max[3]",
+            "model.py's limits(p) gives no limit for `theta2` (it gives: theta1)",
+        ],
+    );
+}
+
+#[test]
+fn model_py_limits_of_an_unknown_name() {
+    let c = case();
+    c.edit(
+        "model.yaml",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, pi, pi/2]",
+        "max: [L1 + L2 + L3, L1 + L2 + L3, pi, urdf, pi/2]",
+    );
+    c.edit(
+        "model.py",
+        "def endpoint(x, p):",
+        "def limits(p):\n    return {\"elbow\": (0, 1)}\n\n\ndef endpoint(x, p):",
+    );
+    let e = c.fails(MODEL);
+    assert_has(&e, &["limits(p): `elbow` is not a state or input"]);
+}

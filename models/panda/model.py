@@ -18,6 +18,12 @@ def joints(x):
                         locked={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0})
 
 
+def limits(p):
+    """The URDF's position limits of the arm's joints: the bounds of q1..q7 that
+    model.yaml writes `urdf`."""
+    return {f"q{i + 1}": (ROBOT.limits(j)["lower"], ROBOT.limits(j)["upper"]) for i, j in enumerate(ARM)}
+
+
 def endpoint(x, p):
     """The tool centre point's position in the base link."""
     return ROBOT.position("panda_hand_tcp", joints(x))

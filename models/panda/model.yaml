@@ -15,9 +15,9 @@ states: [px, py, pz, q1, q2, q3, q4, q5, q6, q7]
 inputs: [w1, w2, w3, w4, w5, w6, w7]
 bounds:
   state:
-    # The joints' position limits are the URDF's (a test compares them with the URDF).
-    min: [-reach, -reach, shoulder - reach, -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
-    max: [reach, reach, shoulder + reach, 2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]
+    # `urdf`: the joints' position limits, read from the URDF by model.py's limits(p).
+    min: [-reach, -reach, shoulder - reach, urdf, urdf, urdf, urdf, urdf, urdf, urdf]
+    max: [reach, reach, shoulder + reach, urdf, urdf, urdf, urdf, urdf, urdf, urdf]
   input:
     # 0.3 rad/s: about an eighth of the URDF's 2.175 (joints 1-4) and 2.61 rad/s (5-7)
     # limits, a speed for working beside people (the UR5 models' choice).
