@@ -127,9 +127,13 @@ def _run(a) -> int:
         f"plant-sim (mujoco): {stats.received} datagrams received, {stats.dropped} dropped (loss injection), "
         f"{stats.malformed} malformed, {stats.foreign} foreign, {stats.stale} stale, {stats.ahead} ahead, "
         f"{stats.non_finite} non-finite inputs, {stats.clamped} clamped, {stats.samples} samples simulated, "
-        f"{stats.watchdog_trips} watchdog trips, {stats.safe_samples} safe samples; servo tracking: "
-        f"joint error per sample max {stats.joint_step_error_max:.3e} rad (rms {stats.joint_step_error_rms:.3e}), "
-        f"endpoint {stats.endpoint_step_error_max:.3e}",
+        f"{stats.watchdog_trips} watchdog trips, {stats.safe_samples} safe samples; "
+        + (
+            f"servo tracking: joint error per sample max {stats.joint_step_error_max:.3e} rad "
+            f"(rms {stats.joint_step_error_rms:.3e}), endpoint {stats.endpoint_step_error_max:.3e}"
+            if robot.servo
+            else "torque motors"
+        ),
         flush=True,
     )
     print(f"plant-sim stats: {serve.stats_json(stats)}", flush=True)

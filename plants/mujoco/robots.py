@@ -7,6 +7,9 @@ MuJoCo's joints.
   rigid); every driven joint gets a velocity servo.
 * `three_link_planar` is an MJCF written from the model's parameters (its link lengths):
   three hinges about z in the horizontal plane, uniform rods.
+* `torque_arm` (torque-driven, gravity acting) is an MJCF written from its parameters
+  (masses, lengths, g) with torque motors: MuJoCo's rigid-body dynamics in place of the
+  model's hand-written M, C, g.
 
 Velocity servos (MuJoCo's ``velocity`` actuator, force = kv (u - q')) are what the velocity
 interfaces of industrial arms are: the joint follows the commanded speed with the servo's
@@ -100,15 +103,24 @@ class Robot:
     command_of: Callable[[np.ndarray], np.ndarray]
     # The body a force disturbance pushes (the end link).
     end_body: int
-    # Where the driven angles and the endpoint sit in the smpc state.
-    angles: np.ndarray
+    # Where the driven angles and the endpoint sit in the smpc state (velocity-driven
+    # models; None for a torque-driven one, whose mismatch is not a servo's lag).
+    angles: Optional[np.ndarray]
     endpoint: Optional[np.ndarray]
+    # Velocity servos (True) or torque motors (False).
+    servo: bool = True
+    # Maps a state to the joints' rates (torque-driven models, whose state has them).
+    rates_of_state: Optional[Callable[[np.ndarray], np.ndarray]] = None
     servo_gains: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def reset(self, x0: np.ndarray) -> mujoco.MjData:
-        """Fresh data at the smpc state `x0` (joints from it; the endpoint follows)."""
+        """Fresh data at the smpc state `x0` (joints, and rates where the state has them;
+        the endpoint follows)."""
         data = mujoco.MjData(self.model)
-        data.qpos[self.qpos_adr] = self.joints_of_state(np.asarray(x0, dtype=float))
+        x0 = np.asarray(x0, dtype=float)
+        data.qpos[self.qpos_adr] = self.joints_of_state(x0)
+        if self.rates_of_state is not None:
+            data.qvel[self.dof_adr] = self.rates_of_state(x0)
         mujoco.mj_forward(self.model, data)
         return data
 
@@ -142,22 +154,28 @@ def urdf_text(package: str, path: str) -> str:
     return text[: opening.end()] + ext + text[opening.end() :]
 
 
-def _finish(spec: mujoco.MjSpec, driven: Sequence[str]) -> mujoco.MjModel:
-    """Servos on the driven joints, gravity compensation, no contacts, the integrator."""
+def _finish(spec: mujoco.MjSpec, driven: Sequence[str], servo: bool = True) -> mujoco.MjModel:
+    """Velocity servos with gravity compensation (or plain torque motors, gravity acting) on
+    the driven joints, no contacts, the integrator."""
     spec.option.timestep = TIMESTEP
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # Stiff servos want the implicit integrator; motors the accurate one.
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST if servo else mujoco.mjtIntegrator.mjINT_RK4
     for g in spec.geoms:
         g.contype = 0
         g.conaffinity = 0
-    for b in spec.bodies:
-        if b.name != "world":
-            b.gravcomp = 1.0
+    if servo:
+        for b in spec.bodies:
+            if b.name != "world":
+                b.gravcomp = 1.0
     for j in driven:
         act = spec.add_actuator()
-        act.name = f"servo_{j}"
+        act.name = f"{'servo' if servo else 'motor'}_{j}"
         act.target = j
         act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.set_to_velocity(kv=1.0)
+        if servo:
+            act.set_to_velocity(kv=1.0)
+        else:
+            act.set_to_motor()
         act.ctrllimited = 0
     return spec.compile()
 
@@ -269,7 +287,49 @@ def _build_three_link(info: dict, tau: float) -> Robot:
     )
 
 
-BUILDERS = ["three_link_planar", *URDF_ROBOTS]
+def torque_arm_mjcf(m1: float, m2: float, l1: float, l2: float, g: float) -> str:
+    """The `torque_arm` model (two uniform rods in a vertical plane, gravity along -y) as
+    MJCF: hinges about z, each link's inertial written as the model's (centre of mass at
+    half length, m l^2 / 12 about it)."""
+
+    def link(i: int, m: float, length: float, at: float) -> str:
+        inertia = m * length**2 / 12
+        return (
+            f'<body name="link{i}" pos="{at} 0 0">'
+            f'<joint name="joint{i}" type="hinge" axis="0 0 1"/>'
+            f'<inertial pos="{length / 2} 0 0" mass="{m}" diaginertia="{1e-9 * inertia} {inertia} {inertia}"/>'
+            f'<geom type="capsule" fromto="0 0 0 {length} 0 0" size="0.02" mass="0"/>'
+        )
+
+    body = link(1, m1, l1, 0) + link(2, m2, l2, l1) + f'<site name="endpoint" pos="{l2} 0 0"/></body></body>'
+    return (
+        f'<mujoco model="torque_arm"><option gravity="0 {-g} 0"/>'
+        f"<worldbody>{body}</worldbody></mujoco>"
+    )
+
+
+def _build_torque_arm(info: dict) -> Robot:
+    p = info["parameters"]
+    spec = mujoco.MjSpec.from_string(torque_arm_mjcf(p["m1"], p["m2"], p["l1"], p["l2"], p["g"]))
+    driven = ["joint1", "joint2"]
+    model = _finish(spec, driven, servo=False)
+    qpos_adr = np.array([model.jnt_qposadr[model.joint(j).id] for j in driven])
+    dof_adr = np.array([model.jnt_dofadr[model.joint(j).id] for j in driven])
+    nx = info["nx"]
+
+    def state_of(d: mujoco.MjData) -> np.ndarray:
+        x = np.zeros(nx)
+        x[0:2] = d.qpos[qpos_adr]
+        x[2:4] = d.qvel[dof_adr]
+        return x
+
+    return Robot(
+        "torque_arm", model, qpos_adr, dof_adr, lambda x: x[0:2], state_of, lambda u: u,
+        model.body("link2").id, angles=None, endpoint=None, servo=False, rates_of_state=lambda x: x[2:4],
+    )
+
+
+BUILDERS = ["three_link_planar", "torque_arm", *URDF_ROBOTS]
 
 
 def build(info: dict, x0: np.ndarray, tau: float) -> Robot:
@@ -280,6 +340,10 @@ def build(info: dict, x0: np.ndarray, tau: float) -> Robot:
         raise RobotError(f"--servo-tau {tau} must be a positive number of seconds")
     if name == "three_link_planar":
         robot = _build_three_link(info, tau)
+    elif name == "torque_arm":
+        robot = _build_torque_arm(info)
+        robot.servo_gains = np.ones(robot.model.nu)  # the motors' gains: torque = ctrl
+        return robot
     elif name in URDF_ROBOTS:
         robot = _build_urdf(name, info, tau)
     else:

@@ -67,7 +67,8 @@ class Stats:
     watchdog_latency_s: float = 0.0
     safe_samples: int = 0
     # The velocity servos against the controller's model (q_{k+1} = q_k + u delta): the
-    # largest and the RMS joint-angle error per sample [rad], and the endpoint's [m].
+    # largest and the RMS joint-angle error per sample [rad], and the endpoint's [m]
+    # (0 for torque motors, which have no servo).
     joint_step_error_max: float = 0.0
     joint_step_error_rms: float = 0.0
     endpoint_step_error_max: float = 0.0
@@ -90,7 +91,8 @@ class _Sim:
         for i in range(nu):
             kv = robot.servo_gains[i] * self.factors[i]
             robot.model.actuator_gainprm[i, 0] = kv
-            robot.model.actuator_biasprm[i, 2] = -kv
+            if robot.servo:
+                robot.model.actuator_biasprm[i, 2] = -kv
         self.data = robot.reset(s.x0)
         self.steps = max(1, round(s.info["sample_period"] / robot.model.opt.timestep))
         self.measured = self._measure()
@@ -114,6 +116,9 @@ class _Sim:
         after = r.state_of(d)
         if not np.all(np.isfinite(after)):
             return f"MuJoCo's state is not finite after sample {self.stats.samples}"
+        self.measured = self._measure()
+        if r.angles is None:
+            return None  # torque motors: no servo to lag
         delta = self.s.info["sample_period"]
         ang = r.angles
         err = np.abs((after[ang] - before[ang]) - u * delta).max()
@@ -126,7 +131,6 @@ class _Sim:
         if predicted is not None:
             e = np.abs(after[r.endpoint] - predicted).max()
             st.endpoint_step_error_max = max(st.endpoint_step_error_max, float(e))
-        self.measured = self._measure()
         return None
 
 

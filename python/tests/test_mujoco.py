@@ -111,6 +111,60 @@ def test_rigid_body_dynamics_match_mujoco():
     assert worst <= 1e-9 * max(scale, 1.0)
 
 
+def test_velocity_dynamics_move_the_endpoint_as_mujoco():
+    """smpc_urdf's velocity_dynamics x' = (J(q) u, u) for the Panda's tool centre point
+    against MuJoCo's Jacobian of the same body (mj_jacBody) at 100 random configurations."""
+    panda = model_script("panda")
+    q = ca.SX.sym("q", 7)
+    u = ca.SX.sym("u", 7)
+    joints = panda.ROBOT.joints(dict(zip(panda.ARM, [q[i] for i in range(7)])),
+                                locked={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0})
+    f = ca.Function("f", [q, u], [panda.ROBOT.velocity_dynamics("panda_hand_tcp", joints, [q[i] for i in range(7)], u)])
+    m = info("panda")
+    robot = robots.build(m, np.array(m["initial_state"]), 0.01)
+    body = robot.model.body("panda_hand_tcp").id
+    rng = np.random.default_rng(5)
+    lo, hi = np.array(m["state_min"])[3:], np.array(m["state_max"])[3:]
+    worst = 0.0
+    for _ in range(100):
+        qv, uv = rng.uniform(lo, hi), rng.uniform(-0.3, 0.3, 7)
+        x = np.array(m["initial_state"])
+        x[3:] = qv
+        d = robot.reset(x)
+        jacp = np.zeros((3, robot.model.nv))
+        mujoco.mj_jacBody(robot.model, d, jacp, None, body)
+        ours = np.array(f(qv, uv)).ravel()
+        worst = max(worst, float(np.abs(ours[:3] - jacp[:, robot.dof_adr] @ uv).max()))
+        assert np.array_equal(ours[3:], uv)
+    print(f"panda: max |J u (smpc_urdf) - J u (MuJoCo)| = {worst:.1e} m/s")
+    assert worst <= 1e-12
+
+
+def test_the_torque_arms_dynamics_are_mujocos():
+    """torque_arm's hand-written M(q) q'' + C q' + g = tau (its model.py) against MuJoCo's
+    forward dynamics of the MJCF the plant writes from its parameters, at 200 random
+    states and torques inside the box."""
+    m = info("torque_arm")
+    robot = robots.build(m, np.array(m["initial_state"]), 0.01)
+    mod = model_script("torque_arm")
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
+    f = ca.Function("f", [x, u], [ca.vertcat(*mod.dynamics(x, u, types.SimpleNamespace(**m["parameters"])))])
+    rng = np.random.default_rng(11)
+    lo, hi = np.array(m["state_min"]), np.array(m["state_max"])
+    worst, scale = 0.0, 0.0
+    for _ in range(200):
+        xv = rng.uniform(lo, hi)
+        uv = rng.uniform(m["input_min"], m["input_max"])
+        d = robot.reset(xv)
+        d.ctrl[:] = uv
+        mujoco.mj_forward(robot.model, d)
+        ours = np.array(f(xv, uv)).ravel()[2:]
+        worst = max(worst, float(np.abs(ours - d.qacc[robot.dof_adr]).max()))
+        scale = max(scale, float(np.abs(ours).max()))
+    print(f"torque_arm: max |q''(model.py) - q''(MuJoCo)| = {worst:.1e} (|q''| up to {scale:.0f})")
+    assert worst <= 1e-9 * scale
+
+
 # ---------------------------------------------------------------------------------------
 # The protocol at the robot
 
@@ -218,7 +272,7 @@ def test_a_keyed_plant_drops_what_the_key_did_not_make(tmp_path):
 
 def test_bad_plant_arguments_are_errors(smpc, tmp_path):
     p = smpc("plant-sim", "--engine", "mujoco", "--model", "cart_pole", "--listen", "127.0.0.1:0", check=False)
-    assert "model `cart_pole` has no MuJoCo plant (there are: three_link_planar, ur5_urdf, panda)" in p.stderr
+    assert "model `cart_pole` has no MuJoCo plant (there are: three_link_planar, torque_arm, ur5_urdf, panda)" in p.stderr
     assert p.returncode == 2
     p = smpc("run", "--model", "three_link_planar", "--force", "1", "--out", tmp_path, check=False)
     assert cli_error(p) == "--force is a MuJoCo plant's: give --plant mujoco"
@@ -240,13 +294,15 @@ TASKS = {
     "three_link_planar": ["--task", "reach"],
     "ur5_urdf": ["--task", "reach", "--target=-0.35,-0.63,0.41"],
     "panda": ["--task", "reach_front"],
+    "torque_arm": ["--task", "hold_tip"],
 }
 
 
-@pytest.mark.parametrize("model", ARMS)
+@pytest.mark.parametrize("model", ARMS + ["torque_arm"])
 def test_smpc_run_against_mujoco(smpc, tmp_path, model):
     """The issue's figures: time scale 10, 0 deadline misses, 0 state violations, final
-    error <= 0.02, J within 10 % of the simulated smooth run; the recording's counts."""
+    error <= 0.02, J within 10 % of the simulated smooth run; the recording's counts. Also
+    the torque-driven arm (torque motors, gravity acting in MuJoCo)."""
     sim, real = tmp_path / "sim", tmp_path / "mujoco"
     smpc("simulate", "--model", model, *TASKS[model], "--controller", "smooth", "--out", sim)
     p = smpc("run", "--model", model, *TASKS[model], "--time-scale", "10", "--plant", "mujoco",
@@ -269,7 +325,10 @@ def test_smpc_run_against_mujoco(smpc, tmp_path, model):
     # The plant simulated every sample, and the servos lag (a real model mismatch).
     rows = (real / "trajectory.csv").read_text().splitlines()[1:]
     assert plant["samples"] == len(rows) - 1 and plant["sessions"] == 1
-    assert 0.0 < plant["joint_step_error_max"] < 0.05
+    if model == "torque_arm":
+        assert plant["joint_step_error_max"] == 0.0  # no servo: MuJoCo integrates the torques
+    else:
+        assert 0.0 < plant["joint_step_error_max"] < 0.05
     from test_mcap import check_against_csv
     check_against_csv(real / "run.mcap", real / "trajectory.csv", model, predicts=True)
 

@@ -39,8 +39,8 @@ pub struct CampaignArgs {
     #[arg(long)]
     pub resume: bool,
     /// Where the runs go: this machine's threads, or shards run as Ray tasks by `python -m
-    /// smooth_mpc.campaign` (the interpreter `$SMPC_PYTHON`, default `python3`, with the
-    /// package installed: `cargo xtask venv`), merged into the same files.
+    /// smooth_mpc.campaign` (the interpreter `$SMPC_PYTHON`, else the project's `.venv`, else
+    /// `python3`, with the package installed: `cargo xtask venv`), merged into the same files.
     #[arg(long, value_enum, default_value_t = Backend::Local)]
     pub backend: Backend,
     /// The Ray cluster's address for `--backend ray` [default: a local Ray instance].
@@ -345,7 +345,7 @@ fn on_ray(args: &CampaignArgs) -> Result<()> {
             rest.push(a);
         }
     }
-    let python = std::env::var_os("SMPC_PYTHON").unwrap_or_else(|| "python3".into());
+    let python = super::python();
     let mut cmd = std::process::Command::new(&python);
     cmd.args(["-m", "smooth_mpc.campaign"]);
     if let Some(addr) = &args.address {
@@ -354,7 +354,7 @@ fn on_ray(args: &CampaignArgs) -> Result<()> {
     let status = cmd.args(&rest).status().with_context(|| {
         format!(
             "--backend ray: starting {} (set $SMPC_PYTHON to the venv's python with the smooth_mpc package: `cargo xtask venv`)",
-            python.to_string_lossy()
+            python.display()
         )
     })?;
     if !status.success() {

@@ -110,6 +110,20 @@ pub fn run(cli: &Cli) -> Result<()> {
     }
 }
 
+/// The Python interpreter that has the `smooth_mpc` package and the pins:
+/// `$SMPC_PYTHON`, else the project's `.venv` (`cargo xtask venv`) when it exists, else
+/// `python3`.
+pub fn python() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("SMPC_PYTHON") {
+        return p.into();
+    }
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    if venv.exists() {
+        return venv;
+    }
+    "python3".into()
+}
+
 /// The link key of `--key-file`, or `None` with the warning that the link is
 /// unauthenticated (either end).
 ///

@@ -64,20 +64,6 @@ impl MujocoArgs {
     }
 }
 
-/// The Python interpreter that has the `smooth_mpc` package and the pins:
-/// `$SMPC_PYTHON`, else the project's `.venv` (`cargo xtask venv`) when it exists, else
-/// `python3`.
-pub fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("SMPC_PYTHON") {
-        return p.into();
-    }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
-    if venv.exists() {
-        return venv;
-    }
-    "python3".into()
-}
-
 /// The folder that holds the `plants` package: `$SMPC_PLANTS_DIR`, else this checkout's
 /// root.
 fn plants_root() -> Result<PathBuf> {
@@ -106,7 +92,7 @@ pub fn command(args: &[String]) -> Result<Command> {
         path.push(":");
         path.push(old);
     }
-    let mut cmd = Command::new(python());
+    let mut cmd = Command::new(super::python());
     cmd.args(["-m", "plants.mujoco"])
         .args(args)
         .env("PYTHONPATH", path);
