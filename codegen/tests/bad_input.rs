@@ -98,6 +98,25 @@ impl Case {
         base
     }
 
+    /// Runs codegen for the model; asserts success; whether its Rust file equals the
+    /// checked-in one.
+    fn generates_the_checked_in_file(&self) -> bool {
+        let python = venv::ensure(&Paths::workspace().root).expect("venv");
+        let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
+            .args(["codegen", MODEL, "--models"])
+            .arg(&self.models)
+            .arg("--out")
+            .arg(&self.out)
+            .env("SMPC_PYTHON", python)
+            .output()
+            .expect("runs");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        let rel = format!("src/{MODEL}.rs");
+        let ours = fs::read_to_string(self.out.join(&rel)).expect("written");
+        ours == fs::read_to_string(Paths::workspace().out.join(&rel)).expect("checked in")
+    }
+
     /// Runs codegen for `name`; asserts failure, no change under `out`, and returns stderr.
     fn fails(&self, name: &str) -> String {
         let before = snapshot(&self.out);
@@ -135,23 +154,9 @@ fn assert_has(stderr: &str, parts: &[&str]) {
 fn the_unmodified_copy_generates_the_checked_in_file() {
     // The fixture itself is good, so each failure below comes from its one defect.
     let c = case();
-    let python = venv::ensure(&Paths::workspace().root).expect("venv");
-    let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
-        .args(["codegen", MODEL, "--models"])
-        .arg(&c.models)
-        .arg("--out")
-        .arg(&c.out)
-        .env("SMPC_PYTHON", python)
-        .output()
-        .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    let rel = format!("src/{MODEL}.rs");
-    let ours = fs::read_to_string(c.out.join(&rel)).expect("written");
-    let theirs = fs::read_to_string(Paths::workspace().out.join(&rel)).expect("checked in");
     assert!(
-        ours == theirs,
-        "generating from a copy of models/{MODEL} differs from generated/{rel}"
+        c.generates_the_checked_in_file(),
+        "generating from a copy of models/{MODEL} differs from generated/src/{MODEL}.rs"
     );
 }
 
@@ -463,24 +468,10 @@ fn a_urdf_bound_takes_model_pys_limits() {
         "def endpoint(x, p):",
         "def limits(p):\n    return {\"theta1\": (3.141592653589793 / 2, 3.141592653589793)}\n\n\ndef endpoint(x, p):",
     );
-    let python = venv::ensure(&Paths::workspace().root).expect("venv");
-    let out = Command::new(env!("CARGO_BIN_EXE_smooth-mpc-codegen"))
-        .args(["codegen", MODEL, "--models"])
-        .arg(&c.models)
-        .arg("--out")
-        .arg(&c.out)
-        .env("SMPC_PYTHON", python)
-        .output()
-        .expect("runs");
     assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        c.generates_the_checked_in_file(),
+        "the `urdf` bound did not become pi/2"
     );
-    let rel = format!("src/{MODEL}.rs");
-    let ours = fs::read_to_string(c.out.join(&rel)).expect("written");
-    let theirs = fs::read_to_string(Paths::workspace().out.join(&rel)).expect("checked in");
-    assert!(ours == theirs, "the `urdf` bound did not become pi/2");
     let ir = fs::read_to_string(c.out.join(format!("ir/{MODEL}.json"))).expect("IR written");
     assert!(ir.contains(r#""limits": {"theta1": [1.5707963267948966, 3.141592653589793]}"#));
 }
