@@ -13,14 +13,19 @@ stage cost sum_k |x_k - x_ref,k|^2_Q + |u_k|^2_R over the same horizon:
 - "no terminal set, stage cost at N" : no terminal ingredient at all (Q at stage N).
 
 Each is solved to IPOPT's defaults (MUMPS, exact Hessian), warm-started from the previous
-sample's solution shifted by one. The closed-loop J is summed exactly as `summary.json`'s
+sample's solution shifted by one; the first also with fatrop ("terminal set, fatrop",
+CasADi's structure-exploiting interior point, one CasADi Function made by Opti). Each
+solve is timed (wall clock of the call, time.perf_counter), as the project's own solves
+are (summary.json's solve_time_s, which `smpc-peers track` records). The closed-loop J is summed exactly as `summary.json`'s
 total_cost (rows k = 0..K, the last without an input). Writes DIR/nmpc.json:
-{formulation: {"total_cost": J, "failures": n, "solves": K}} and prints a table.
+{formulation: {"total_cost": J, "failures": n, "solves": K, "solve_median_s": .., "solve_p99_s": ..}}
+and prints a table.
 """
 
 import importlib.util
 import json
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -84,12 +89,107 @@ def build(req, f, formulation):
     return solver, (lbx, ubx, lbg, ubg), unpack
 
 
-def closed_loop(track, formulation):
+def build_fatrop(req, f):
+    """The project's OCP 1 ("terminal set") for fatrop, with x0 and the reference window as
+    parameters, as one CasADi Function (initial guess in, solution out) made by Opti:
+    (x0, ref, X, U, sigma) -> (X, U, sigma, success)."""
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    h = req["dt"] / req["substeps"]
+    xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    fm = ca.Function("fm", [xs, us], [f(xs, us)])
+    step = ca.Function("F", [xs, us], [rk4(fm, xs, us, h, req["substeps"])])
+    opti = ca.Opti()
+    X, U = [], []
+    for k in range(n + 1):
+        X.append(opti.variable(nx))
+        if k < n:
+            U.append(opti.variable(nu))
+    sig = opti.variable()
+    x0 = opti.parameter(nx)
+    ref = opti.parameter(nx, n + 1)
+    Q, R = ca.diag(req["q"]), ca.diag(req["r"])
+    P, L = ca.DM(req["P"]), ca.DM(req["L"])
+    bounded = req.get("state_bounds", list(range(nx)))
+    cost = 0
+    for k in range(n):
+        e = X[k] - ref[:, k]
+        cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[k].T, R, U[k]])
+    e = X[n] - ref[:, n]
+    cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
+    opti.minimize(cost)
+    opti.subject_to(X[0] == x0)
+    for k in range(n):
+        opti.subject_to(X[k + 1] == step(X[k], U[k]))
+        for i in bounded:
+            if k > 0:
+                opti.subject_to(opti.bounded(req["x_min"][k][i], X[k][i], req["x_max"][k][i]))
+        opti.subject_to(opti.bounded(ca.DM(req["u_min"][k]), U[k], ca.DM(req["u_max"][k])))
+    for i in bounded:
+        opti.subject_to(opti.bounded(req["x_min"][n][i], X[n][i], req["x_max"][n][i]))
+    le = ca.mtimes(L, e)
+    opti.subject_to(ca.dot(le, le) - (req["eps"] + sig) ** 2 <= 0)
+    opti.subject_to(sig >= 0)
+    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,
+                           "error_on_fail": False, "fatrop": {"print_level": 0}})
+    xm, um = ca.horzcat(*X), ca.horzcat(*U)
+    return opti.to_function("ocp1_fatrop", [x0, ref, xm, um, sig], [xm, um, sig])
+
+
+def closed_loop_fatrop(track):
+    """The project's OCP 1 in the same loop with fatrop, warm-started from the shifted
+    solution; its solve times."""
     req = track["ocp"]
+    f = dynamics_of(req)
+    solve = build_fatrop(req, f)
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    refs = np.array(track["reference"])
+    q, r = np.array(req["q"]), np.array(req["r"])
+    hp = req["dt"] / track["plant_substeps"]
+    x = np.array(req["x0"], dtype=float)
+    xs = [x]
+    for _ in range(n):
+        xs.append(np.array(rk4(f, ca.DM(xs[-1]), ca.DM.zeros(nu), req["dt"] / req["substeps"], req["substeps"])).ravel())
+    xg, ug, sg = np.array(xs).T, np.zeros((nu, n)), 0.0
+    # One untimed solve: CasADi finishes fatrop's set-up (structure detection, allocation).
+    solve(x, refs[0 : n + 1].T, xg, ug, sg)
+    total, failures, times = 0.0, 0, []
+    for k in range(track["samples"]):
+        window = refs[k : k + n + 1].T
+        start = time.perf_counter()
+        xv, uv, sv = solve(x, window, xg, ug, sg)
+        times.append(time.perf_counter() - start)
+        xv, uv = np.array(xv), np.array(uv)
+        if not (np.all(np.isfinite(xv)) and np.all(np.isfinite(uv))):
+            failures += 1
+        u = uv[:, 0]
+        e = x - refs[k]
+        total += float(e @ (q * e) + u @ (r * u))
+        x = np.array(rk4(f, ca.DM(x), ca.DM(u), hp, track["plant_substeps"])).ravel()
+        xg = np.hstack([xv[:, 1:], xv[:, -1:]])
+        ug = np.hstack([uv[:, 1:], uv[:, -1:]])
+        sg = float(sv)
+    e = x - refs[track["samples"]]
+    total += float(e @ (q * e))
+    return {"total_cost": total, "failures": failures, "solves": track["samples"], **time_stats(times)}
+
+
+def time_stats(times):
+    """Median and p99 (nearest rank) of the warm solve times [s]: the first (cold) solve
+    left out, as `smpc-peers track` does for the project's."""
+    t = np.sort(np.array(times[1:]))
+    return {"solve_median_s": float(np.median(t)), "solve_p99_s": float(t[min(len(t) - 1, int(np.ceil(0.99 * len(t))) - 1)])}
+
+
+def dynamics_of(req):
     model = load_model(req["model_py"])
     p = types.SimpleNamespace(**req["params"])
     xs, us = ca.SX.sym("x", len(req["x0"])), ca.SX.sym("u", len(req["u_min"][0]))
-    f = ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+    return ca.Function("f", [xs, us], [ca.vertcat(*model.dynamics(xs, us, p))])
+
+
+def closed_loop(track, formulation):
+    req = track["ocp"]
+    f = dynamics_of(req)
     solver, (lbx, ubx, lbg, ubg), unpack = build(req, f, formulation)
     nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
     refs = np.array(track["reference"])
@@ -101,10 +201,12 @@ def closed_loop(track, formulation):
     for _ in range(n):
         guess.append(np.array(rk4(f, ca.DM(guess[-1]), ca.DM.zeros(nu), req["dt"] / req["substeps"], req["substeps"])).ravel())
     w0 = np.concatenate([np.array(guess).ravel(), np.zeros(nu * n), [0.0]])
-    total, failures = 0.0, 0
+    total, failures, times = 0.0, 0, []
     for k in range(track["samples"]):
         window = refs[k : k + n + 1].T
+        start = time.perf_counter()
         res = solver(x0=w0, p=np.concatenate([x, window.ravel(order="F")]), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        times.append(time.perf_counter() - start)
         if not solver.stats()["success"]:
             failures += 1
         wv = res["x"].full().ravel()
@@ -119,10 +221,12 @@ def closed_loop(track, formulation):
         w0 = np.concatenate([xs_next.ravel(), us_next.ravel(), [wv[-1]]])
     e = x - refs[track["samples"]]
     total += float(e @ (q * e))
-    return {"total_cost": total, "failures": failures, "solves": track["samples"]}
+    return {"total_cost": total, "failures": failures, "solves": track["samples"], **time_stats(times)}
 
 
 FORMULATIONS = ["terminal set", "no terminal set, terminal cost P", "no terminal set, stage cost at N"]
+# The project's OCP 1 ("terminal set") with fatrop in place of IPOPT.
+FATROP = "terminal set, fatrop"
 
 
 def main():
@@ -131,14 +235,19 @@ def main():
     d = Path(sys.argv[1])
     track = json.loads((d / "track.json").read_text())
     out = {name: closed_loop(track, name) for name in FORMULATIONS}
+    out[FATROP] = closed_loop_fatrop(track)
     (d / "nmpc.json").write_text(json.dumps(out, indent=1))
     project = dict(track["total_cost"])
-    print("| loop | total_cost | failed solves |")
-    print("|---|---|---|")
+    times = {n: (m, p) for n, m, p in track.get("solve_time_s", [])}
+    print("| loop | total_cost | failed solves | solve median / p99 [ms] |")
+    print("|---|---|---|---|")
     for name, j in project.items():
-        print(f"| smooth-mpc {name} | {j:.6f} | - |")
+        m, p = times.get(name, (float("nan"), float("nan")))
+        print(f"| smooth-mpc {name} | {j:.6f} | - | {1e3 * m:.3f} / {1e3 * p:.3f} |")
     for name, res in out.items():
-        print(f"| casadi + ipopt NMPC, {name} | {res['total_cost']:.6f} | {res['failures']} of {res['solves']} |")
+        solver = "fatrop" if name == FATROP else "ipopt"
+        print(f"| casadi + {solver} NMPC, {name} | {res['total_cost']:.6f} | {res['failures']} of {res['solves']} | "
+              f"{1e3 * res['solve_median_s']:.3f} / {1e3 * res['solve_p99_s']:.3f} |")
 
 
 if __name__ == "__main__":

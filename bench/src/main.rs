@@ -331,6 +331,10 @@ struct Track {
     plant_substeps: usize,
     /// The project's controllers on this loop: name → total_cost (`summary.json`).
     total_cost: Vec<(String, f64)>,
+    /// The same runs' warm solve times (wall clock of each solve along the loop, the first,
+    /// cold one left out): name → (median, p99) \[s\].
+    #[serde(default)]
+    solve_time_s: Vec<(String, f64, f64)>,
 }
 
 /// `peers track DIR`: writes `DIR/track.json` ([`Track`]), the closed loop of the ideal
@@ -358,23 +362,42 @@ fn track(dir: &Path) -> Result<()> {
         IdealSettings::for_model::<Arm, 5, 3, 2>(),
     )?;
     let mut plant = fixtures::plant(plant_settings);
-    let j_ideal = smooth_mpc_runtime::sim::simulate(&mut ideal, &mut plant, &task, duration, 0)?
-        .summary
-        .total_cost;
+    let ideal_run = smooth_mpc_runtime::sim::simulate(&mut ideal, &mut plant, &task, duration, 0)?;
+    let mut rti = smooth_mpc_runtime::controller::rti::for_model::<Arm, 5, 3, 2>(
+        task.clone(),
+        IdealSettings::for_model::<Arm, 5, 3, 2>(),
+    )?;
+    let mut plant = fixtures::plant(plant_settings);
+    let rti_run = smooth_mpc_runtime::sim::simulate(&mut rti, &mut plant, &task, duration, 0)?;
     let mut smooth = SmoothController::<Arm, 5, 3, 2>::for_model(
         task.clone(),
         SmoothSettings::for_model::<Arm, 5, 3, 2>(),
     )?;
     let mut plant = fixtures::plant(plant_settings);
-    let j_smooth = smooth_mpc_runtime::sim::simulate(&mut smooth, &mut plant, &task, duration, 0)?
-        .summary
-        .total_cost;
+    let smooth_run =
+        smooth_mpc_runtime::sim::simulate(&mut smooth, &mut plant, &task, duration, 0)?;
+    let runs = [
+        ("ideal", &ideal_run),
+        ("rti", &rti_run),
+        ("smooth", &smooth_run),
+    ];
+    let (j_ideal, j_smooth) = (ideal_run.summary.total_cost, smooth_run.summary.total_cost);
     let out = Track {
         ocp,
         samples,
         reference,
         plant_substeps: plant_settings.substeps,
-        total_cost: vec![("ideal".into(), j_ideal), ("smooth".into(), j_smooth)],
+        total_cost: runs
+            .iter()
+            .map(|(n, r)| ((*n).to_owned(), r.summary.total_cost))
+            .collect(),
+        solve_time_s: runs
+            .iter()
+            .map(|(n, rows)| {
+                let (median, p99) = warm_times(&rows.rows);
+                ((*n).to_owned(), median, p99)
+            })
+            .collect(),
     };
     std::fs::create_dir_all(dir)?;
     let path = dir.join("track.json");
@@ -382,6 +405,18 @@ fn track(dir: &Path) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))?;
     println!("track: ideal J {j_ideal:.6}, smooth J {j_smooth:.6}");
     Ok(())
+}
+
+/// Median and p99 (nearest rank) of a run's solve times \[s\], its first (cold) solve left
+/// out, as `bench/nmpc_track.py` reports the peers'.
+fn warm_times(rows: &[smooth_mpc_runtime::record::Row<5, 3, 2>]) -> (f64, f64) {
+    let mut t: Vec<f64> = rows.iter().filter_map(|r| r.solve_time).skip(1).collect();
+    t.sort_by(f64::total_cmp);
+    if t.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let p99 = t[((0.99 * t.len() as f64).ceil() as usize).clamp(1, t.len()) - 1];
+    (median(&mut t), p99)
 }
 
 /// The Rust solvers timed: name, formulation, Clarabel settings.

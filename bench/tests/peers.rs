@@ -124,4 +124,27 @@ fn the_ideal_track_cost_is_within_3_percent_of_an_nmpc_without_terminal_set() {
         (ideal - same).abs() <= 1e-2 * same,
         "the same OCP in the same loop: ideal J {ideal} vs IPOPT's {same}"
     );
+    // fatrop on the same NLP converges to IPOPT's loop (issue 16: every peer in closed loop).
+    let fatrop = j("terminal set, fatrop");
+    assert!(
+        (fatrop - same).abs() <= 1e-6 * same,
+        "fatrop's loop J {fatrop} vs IPOPT's {same}"
+    );
+    // Warm solve times of every loop, the project's three controllers and the peers.
+    for (name, v) in nmpc.as_object().expect("nmpc.json") {
+        for key in ["solve_median_s", "solve_p99_s"] {
+            let t = v[key].as_f64().unwrap_or(f64::NAN);
+            assert!(t > 0.0 && t < 10.0, "{name}: {key} {t}");
+        }
+    }
+    let names: Vec<&str> = track["solve_time_s"]
+        .as_array()
+        .expect("solve_time_s")
+        .iter()
+        .map(|t| {
+            assert!(t[1].as_f64().unwrap_or(0.0) > 0.0 && t[2].as_f64() >= t[1].as_f64());
+            t[0].as_str().expect("name")
+        })
+        .collect();
+    assert_eq!(names, ["ideal", "rti", "smooth"]);
 }

@@ -406,13 +406,14 @@ fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
 }
 
 /// The `## The track task against an NMPC` section of `RESULTS.md`: the project's
-/// closed-loop total_cost on the paper's track task (`smpc-peers track`, `track.json`)
-/// beside CasADi + IPOPT NMPC loops with the same stage cost (`bench/nmpc_track.py`,
-/// `nmpc.json`), each as a ratio to the best NMPC without a terminal set.
+/// closed-loop total_cost and warm solve times on the paper's track task (`smpc-peers
+/// track`, `track.json`) beside CasADi NMPC loops with the same stage cost (IPOPT and
+/// fatrop, `bench/nmpc_track.py`, `nmpc.json`), each J as a ratio to the best NMPC without
+/// a terminal set.
 pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> String {
     use std::fmt::Write as _;
     let mut md = String::from(
-        "\n## The track task against an NMPC without a terminal set\n\nClosed loop on the paper's track task (Eq. 45, 4 s, no disturbance), the project's controllers as `smpc simulate --task track` runs them, beside CasADi + IPOPT NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, IPOPT's defaults, warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set.\n\n| loop | total_cost | ratio | failed solves |\n|---|---|---|---|\n",
+        "\n## The track task in closed loop, against NMPC peers\n\nClosed loop on the paper's track task (Eq. 45, 4 s, 40 samples, no disturbance), the project's controllers as `smpc simulate --task track` runs them, beside CasADi NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, exact Hessians; IPOPT's defaults, and fatrop on the project's OCP 1; each warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set. Solve times are the wall clock of each solve along the loop, the first (cold) one left out: for `ideal` the SQP to convergence, for `rti` the feedback phase's one QP, for `smooth` OCP 2 (solved ahead, off the loop's critical path); for the peers the solver call.\n\n| loop | total_cost | ratio | failed solves | solve median / p99 [ms] |\n|---|---|---|---|---|\n",
     );
     let best = nmpc
         .as_object()
@@ -421,16 +422,39 @@ pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> St
         .filter(|(k, _)| k.starts_with("no terminal set"))
         .filter_map(|(_, v)| v["total_cost"].as_f64())
         .fold(f64::INFINITY, f64::min);
+    let times: Vec<(&str, f64, f64)> = track["solve_time_s"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|t| Some((t[0].as_str()?, t[1].as_f64()?, t[2].as_f64()?)))
+        .collect();
+    let ms = |m: f64, p: f64| format!("{:.3} / {:.3}", 1e3 * m, 1e3 * p);
     for pair in track["total_cost"].as_array().into_iter().flatten() {
         if let (Some(name), Some(j)) = (pair[0].as_str(), pair[1].as_f64()) {
-            let _ = writeln!(md, "| smooth-mpc {name} | {j:.6} | {:.4} | - |", j / best);
+            let t = times
+                .iter()
+                .find(|t| t.0 == name)
+                .map_or("-".to_owned(), |t| ms(t.1, t.2));
+            let _ = writeln!(
+                md,
+                "| smooth-mpc {name} | {j:.6} | {:.4} | - | {t} |",
+                j / best
+            );
         }
     }
     for (name, v) in nmpc.as_object().into_iter().flatten() {
         let j = v["total_cost"].as_f64().unwrap_or(f64::NAN);
+        let (solver, label) = match name.strip_suffix(", fatrop") {
+            Some(base) => ("fatrop", base),
+            None => ("ipopt", name.as_str()),
+        };
+        let t = match (v["solve_median_s"].as_f64(), v["solve_p99_s"].as_f64()) {
+            (Some(m), Some(p)) => ms(m, p),
+            _ => "-".to_owned(),
+        };
         let _ = writeln!(
             md,
-            "| casadi + ipopt NMPC, {name} | {j:.6} | {:.4} | {} of {} |",
+            "| casadi + {solver} NMPC, {label} | {j:.6} | {:.4} | {} of {} | {t} |",
             j / best,
             v["failures"],
             v["solves"]
