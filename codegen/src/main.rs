@@ -420,7 +420,7 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
         ]),
         "bench/peers.py memory",
     )?)?;
-    eprintln!("==> the track task in closed loop against an IPOPT NMPC");
+    eprintln!("==> the track task in closed loop against IPOPT and fatrop NMPC loops");
     output(Command::new(&peers_bin).args(["track", &d]), "peers track")?;
     output(
         Command::new(&py)
