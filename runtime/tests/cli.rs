@@ -948,3 +948,37 @@ fn simulate_runs_the_rti_controller() {
     assert_eq!(v["failed_solves"], 0);
     assert!(v["final_error"].as_f64().is_some_and(|e| e <= 1e-2), "{v}");
 }
+
+/// A smooth run whose design guarantee holds (`smpc check` says so) but which has to cap a
+/// tightening on the way (the UR5 reaching across its workspace) is VOID, and says so on
+/// stderr with the reason, not only in summary.json.
+#[test]
+fn a_tightening_capped_during_a_run_voids_its_guarantee_loudly() {
+    let check = smpc(&["check", "--model", "ur5_locked", "--json"]);
+    assert!(check.status.success());
+    let c: serde_json::Value = serde_json::from_slice(&check.stdout).expect("json");
+    assert_eq!(c["guarantee_holds"], true, "{c}");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let r = smpc(&[
+        "simulate",
+        "--model",
+        "ur5_locked",
+        "--task",
+        "reach",
+        "--target=-0.35,-0.63,0.41",
+        "--controller",
+        "smooth",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("warning: ur5_locked smooth: the robust guarantee is VOID for this run: a tube tightening had to be capped"),
+        "{err}"
+    );
+    let g = &summary_json(&out)["guarantee"];
+    assert_eq!(g["holds"], false);
+    assert_eq!(g["tightening_capped"], true);
+}

@@ -249,7 +249,7 @@ impl CheckReport {
                 s,
                 "    robust guarantee: {}",
                 if t.guarantee_holds {
-                    "holds".to_owned()
+                    "holds for this design (a run voids it where a tightening must be capped short of its start, reference or bounds: summary.json's `tightening_capped`, warned)".to_owned()
                 } else {
                     format!(
                         "VOID for the declared eta: {} (runs still work; containment is measured)",

@@ -433,6 +433,18 @@ pub fn warn_guarantee<M, const NX: usize, const NU: usize, const NPOS: usize>(
     }
 }
 
+/// Warns on stderr when a smooth run whose design guarantee held had to cap a tightening
+/// (`tightening_capped`): its plans were not robust there, so the guarantee is void.
+pub fn warn_capped(model: &str, summary: &crate::sim::Summary) {
+    if let Some(g) = &summary.guarantee
+        && g.tightening_capped
+    {
+        eprintln!(
+            "warning: {model} smooth: the robust guarantee is VOID for this run: a tube tightening had to be capped during it (at {MAX_TIGHTENING} of a bound's half-range, or short of the start, the reference or the shifted plan), so OCP 2 was not robust there; summary.json records `tightening_capped` (see `smpc check --model {model}`)"
+        );
+    }
+}
+
 /// One simulated run of `controller` for the prepared task, faults included; the smooth
 /// controller's guarantee says when the plant's η exceeds the declared one. With `log`,
 /// each sample's plan and predicted set are logged too (for `--mcap`).
@@ -473,7 +485,13 @@ pub fn run_controller<
             if warn {
                 warn_guarantee(&c, p.eta);
             }
-            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
+            let held = crate::controller::Controller::guarantee(&c)
+                .is_some_and(|g| g.holds && p.eta <= g.eta);
+            let run = simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?;
+            if warn && held {
+                warn_capped(M::NAME, &run.summary);
+            }
+            run
         }
     };
     if let Some(g) = run.summary.guarantee.as_mut()

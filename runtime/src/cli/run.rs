@@ -163,10 +163,13 @@ fn run<
         log_horizon: a.mcap.is_some().then_some(p.horizon()),
     };
     settings.validate().map_err(super::flag_error)?;
+    let mut design_held = false;
     let controller = match a.controller {
         ControllerArg::Smooth => {
             let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
             warn_guarantee(&smooth, p.eta);
+            design_held = crate::controller::Controller::guarantee(&smooth)
+                .is_some_and(|g| g.holds && p.eta <= g.eta);
             Loop::Smooth(Box::new(smooth))
         }
         ControllerArg::Rti => Loop::Direct(Box::new(rti::for_model::<M, NX, NU, NPOS>(
@@ -254,6 +257,9 @@ fn run<
             });
         }
     };
+    if design_held {
+        super::warn_capped(M::NAME, &run.summary);
+    }
     write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
     write_timing(&a.c.out, &timing)?;
     record::<M, NX, NU, NPOS>(a, &run)?;
