@@ -230,13 +230,15 @@ FATROP = "terminal set, fatrop"
 
 
 def main():
-    if len(sys.argv) != 2:
-        sys.exit("usage: nmpc_track.py DIR  (DIR/track.json from `smpc-peers track DIR`)")
+    if len(sys.argv) not in (2, 3) or (len(sys.argv) == 3 and sys.argv[2] not in ("track", "reach")):
+        sys.exit("usage: nmpc_track.py DIR [track|reach]  (DIR/track.json or DIR/reach.json from "
+                 "`smpc-peers track|reach DIR`; writes DIR/nmpc.json or DIR/nmpc-reach.json)")
     d = Path(sys.argv[1])
-    track = json.loads((d / "track.json").read_text())
+    loop = sys.argv[2] if len(sys.argv) == 3 else "track"
+    track = json.loads((d / f"{loop}.json").read_text())
     out = {name: closed_loop(track, name) for name in FORMULATIONS}
     out[FATROP] = closed_loop_fatrop(track)
-    (d / "nmpc.json").write_text(json.dumps(out, indent=1))
+    (d / ("nmpc.json" if loop == "track" else f"nmpc-{loop}.json")).write_text(json.dumps(out, indent=1))
     project = dict(track["total_cost"])
     times = {n: (m, p) for n, m, p in track.get("solve_time_s", [])}
     print("| loop | total_cost | failed solves | solve median / p99 [ms] |")

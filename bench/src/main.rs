@@ -6,8 +6,9 @@
 //! - `peers time DIR ROUND REPS [ONLY]`: solves each problem of `DIR/problems.json` REPS
 //!   times with the project's solvers (only the one whose "solver problem" is ONLY, if given) and
 //!   writes the times and objectives to `DIR/rust-ROUND.json`.
-//! - `peers track DIR`: the paper's track task in closed loop (the controllers' total_cost,
-//!   the reference, the OCP 1 data) to `DIR/track.json`, for `bench/peers.py nmpc`.
+//! - `peers track DIR` / `peers reach DIR`: the paper's track (reach) task in closed loop
+//!   (the controllers' total_cost and warm solve times, the reference, the OCP 1 data) to
+//!   `DIR/track.json` (`DIR/reach.json`), for `bench/nmpc_track.py`.
 //! - `peers memory`: the smooth controller's heap bytes after set-up and its first OCP 2,
 //!   as JSON on stdout.
 //! - `peers scaling DIR REPS`: OCP 2 solve time against the horizon, `DIR/scaling.json` and
@@ -322,6 +323,9 @@ fn ocp1_problem(s: &Ocp1Solver<Arm, fixtures::Ocp1Qp, 5, 3, 2>) -> Result<Ocp1> 
 /// sub-steps, and the project's closed-loop total_cost of each controller.
 #[derive(Serialize, Deserialize)]
 struct Track {
+    /// The task: `track` or `reach`.
+    #[serde(default)]
+    task: String,
     ocp: Ocp1,
     /// Samples of the run (its rows are 0..=samples; the last has no input).
     samples: usize,
@@ -337,11 +341,15 @@ struct Track {
     solve_time_s: Vec<(String, f64, f64)>,
 }
 
-/// `peers track DIR`: writes `DIR/track.json` ([`Track`]), the closed loop of the ideal
-/// and the smooth controller on the paper's track task without disturbance, as
-/// `smpc simulate --task track` runs them.
-fn track(dir: &Path) -> Result<()> {
-    let task = fixtures::track();
+/// `peers track DIR` / `peers reach DIR`: writes `DIR/track.json` / `DIR/reach.json`
+/// ([`Track`]), the closed loops of the ideal, rti and smooth controllers on the paper's
+/// track (or reach) task without disturbance, as `smpc simulate --task …` runs them.
+fn track(dir: &Path, name: &str) -> Result<()> {
+    let task = match name {
+        "track" => fixtures::track(),
+        "reach" => fixtures::reach(),
+        other => bail!("no closed loop `{other}` (reach, track)"),
+    };
     let duration = task.default_duration();
     let samples = (duration / arm::SAMPLE_PERIOD).round() as usize;
     let mut s = ocp1_solver()?;
@@ -383,6 +391,7 @@ fn track(dir: &Path) -> Result<()> {
     ];
     let (j_ideal, j_smooth) = (ideal_run.summary.total_cost, smooth_run.summary.total_cost);
     let out = Track {
+        task: name.to_owned(),
         ocp,
         samples,
         reference,
@@ -400,10 +409,10 @@ fn track(dir: &Path) -> Result<()> {
             .collect(),
     };
     std::fs::create_dir_all(dir)?;
-    let path = dir.join("track.json");
+    let path = dir.join(format!("{name}.json"));
     std::fs::write(&path, serde_json::to_string(&out)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    println!("track: ideal J {j_ideal:.6}, smooth J {j_smooth:.6}");
+    println!("{name}: ideal J {j_ideal:.6}, smooth J {j_smooth:.6}");
     Ok(())
 }
 
@@ -861,10 +870,11 @@ fn main() -> Result<()> {
             only.first().copied(),
         ),
         ["memory"] => memory(),
-        ["track", dir] => track(Path::new(dir)),
+        ["track", dir] => track(Path::new(dir), "track"),
+        ["reach", dir] => track(Path::new(dir), "reach"),
         ["scaling", dir, reps] => scaling(Path::new(dir), reps.parse().context("REPS")?),
         _ => bail!(
-            "usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory | peers scaling DIR REPS | peers track DIR"
+            "usage: peers export DIR | peers time DIR ROUND REPS [ONLY] | peers memory | peers scaling DIR REPS | peers track DIR | peers reach DIR"
         ),
     }
 }

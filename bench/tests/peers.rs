@@ -148,3 +148,44 @@ fn the_ideal_track_cost_is_within_3_percent_of_an_nmpc_without_terminal_set() {
         .collect();
     assert_eq!(names, ["ideal", "rti", "smooth"]);
 }
+
+/// Issue 16: the reach task in closed loop. Every loop converges. The project's ideal loop,
+/// IPOPT's and fatrop's solve the same OCP 1 each sample, so their total_cost agree to
+/// 1e-6. Every loop reports warm solve times.
+#[test]
+fn the_reach_loop_of_every_solver_is_the_same_loop() {
+    let paths = Paths::workspace();
+    let python = venv::ensure(&paths.root).expect("the pinned venv");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path().display().to_string();
+    run(Command::new(peers_example()).args(["reach", &d]));
+    let table = run(Command::new(&python)
+        .arg(paths.root.join("bench").join("nmpc_track.py"))
+        .args([d.as_str(), "reach"]));
+    eprintln!("{table}");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join(name)).expect(name))
+            .expect(name)
+    };
+    let (reach, nmpc) = (read("reach.json"), read("nmpc-reach.json"));
+    assert_eq!(reach["task"], "reach");
+    let ideal = reach["total_cost"]
+        .as_array()
+        .and_then(|a| a.iter().find(|p| p[0] == "ideal"))
+        .and_then(|p| p[1].as_f64())
+        .expect("ideal J");
+    for name in ["terminal set", "terminal set, fatrop"] {
+        assert_eq!(nmpc[name]["failures"], 0, "{name} failed");
+        let j = nmpc[name]["total_cost"].as_f64().expect(name);
+        assert!(
+            (j - ideal).abs() <= 1e-6 * ideal,
+            "{name}: J {j} vs the ideal loop's {ideal}"
+        );
+        assert!(nmpc[name]["solve_p99_s"].as_f64().unwrap_or(0.0) > 0.0);
+    }
+    assert_eq!(
+        reach["solve_time_s"].as_array().map(Vec::len),
+        Some(3),
+        "{reach}"
+    );
+}

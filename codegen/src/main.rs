@@ -420,18 +420,24 @@ fn bench_peers(root: &std::path::Path, rounds: usize, reps: usize, profile: bool
         ]),
         "bench/peers.py memory",
     )?)?;
-    eprintln!("==> the track task in closed loop against IPOPT and fatrop NMPC loops");
-    output(Command::new(&peers_bin).args(["track", &d]), "peers track")?;
-    output(
-        Command::new(&py)
-            .arg(root.join("bench").join("nmpc_track.py"))
-            .arg(&d),
-        "bench/nmpc_track.py",
-    )?;
-    let track_md = peers::track_markdown(
-        &read_json(&dir.join("track.json"))?,
-        &read_json(&dir.join("nmpc.json"))?,
-    );
+    let mut track_md = String::new();
+    for (task, nmpc) in [("track", "nmpc.json"), ("reach", "nmpc-reach.json")] {
+        eprintln!("==> the {task} task in closed loop against IPOPT and fatrop NMPC loops");
+        output(
+            Command::new(&peers_bin).args([task, &d]),
+            &format!("peers {task}"),
+        )?;
+        output(
+            Command::new(&py)
+                .arg(root.join("bench").join("nmpc_track.py"))
+                .args([&d, task]),
+            "bench/nmpc_track.py",
+        )?;
+        track_md += &peers::track_markdown(
+            &read_json(&dir.join(format!("{task}.json")))?,
+            &read_json(&dir.join(nmpc))?,
+        );
+    }
     let versions = output(
         Command::new(&py).arg(&script).arg("versions"),
         "bench/peers.py versions",

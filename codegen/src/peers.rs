@@ -412,8 +412,14 @@ fn loglog_slope(points: &[(f64, f64)]) -> Option<f64> {
 /// a terminal set.
 pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> String {
     use std::fmt::Write as _;
-    let mut md = String::from(
-        "\n## The track task in closed loop, against NMPC peers\n\nClosed loop on the paper's track task (Eq. 45, 4 s, 40 samples, no disturbance), the project's controllers as `smpc simulate --task track` runs them, beside CasADi NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, exact Hessians; IPOPT's defaults, and fatrop on the project's OCP 1; each warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set. Solve times are the wall clock of each solve along the loop, the first (cold) one left out: for `ideal` the SQP to convergence, for `rti` the feedback phase's one QP, for `smooth` OCP 2 (solved ahead, off the loop's critical path); for the peers the solver call.\n\n| loop | total_cost | ratio | failed solves | solve median / p99 [ms] |\n|---|---|---|---|---|\n",
+    let samples = track["samples"].as_u64().unwrap_or(0);
+    let (title, what) = if track["task"] == "reach" {
+        ("reach", "the paper's reach task (target (2, 6)")
+    } else {
+        ("track", "the paper's track task (Eq. 45")
+    };
+    let mut md = format!(
+        "\n## The {title} task in closed loop, against NMPC peers\n\nClosed loop on {what}, {samples} samples, no disturbance), the project's controllers as `smpc simulate --task {title}` runs them, beside CasADi NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, exact Hessians; IPOPT's defaults, and fatrop on the project's OCP 1; each warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set. Solve times are the wall clock of each solve along the loop, the first (cold) one left out: for `ideal` the SQP to convergence, for `rti` the feedback phase's one QP, for `smooth` OCP 2 (solved ahead, off the loop's critical path); for the peers the solver call.\n\n| loop | total_cost | ratio | failed solves | solve median / p99 [ms] |\n|---|---|---|---|---|\n"
     );
     let best = nmpc
         .as_object()
