@@ -10,8 +10,6 @@ import math
 import socket
 import sys
 
-import numpy as np
-
 MAX_WAIT_S = 3600.0
 
 
@@ -65,7 +63,15 @@ def main(argv=None) -> int:
 
 
 def _run(a) -> int:
-    import smooth_mpc
+    try:
+        import mujoco  # noqa: F401
+        import numpy as np
+        import smooth_mpc
+    except ImportError as e:
+        raise ArgError(
+            f"the MuJoCo plant needs the Python package `{e.name}` (pinned in codegen/requirements.txt; "
+            "`cargo xtask venv` installs it into .venv, whose python `smpc` uses, or set $SMPC_PYTHON)"
+        ) from None
 
     from . import robots, serve, wire
 
