@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ocp1_casadi import rk4, variable_bounds  # noqa: E402
+from ocp1_casadi import fatrop_problem, rk4, rollout, variable_bounds  # noqa: E402
 
 
 def load_model(path):
@@ -90,47 +90,10 @@ def build(req, f, formulation):
 
 
 def build_fatrop(req, f):
-    """The project's OCP 1 ("terminal set") for fatrop, with x0 and the reference window as
-    parameters, as one CasADi Function (initial guess in, solution out) made by Opti:
-    (x0, ref, X, U, sigma) -> (X, U, sigma, success)."""
-    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
-    h = req["dt"] / req["substeps"]
-    xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    fm = ca.Function("fm", [xs, us], [f(xs, us)])
-    step = ca.Function("F", [xs, us], [rk4(fm, xs, us, h, req["substeps"])])
-    opti = ca.Opti()
-    X, U = [], []
-    for k in range(n + 1):
-        X.append(opti.variable(nx))
-        if k < n:
-            U.append(opti.variable(nu))
-    sig = opti.variable()
-    x0 = opti.parameter(nx)
-    ref = opti.parameter(nx, n + 1)
-    Q, R = ca.diag(req["q"]), ca.diag(req["r"])
-    P, L = ca.DM(req["P"]), ca.DM(req["L"])
-    bounded = req.get("state_bounds", list(range(nx)))
-    cost = 0
-    for k in range(n):
-        e = X[k] - ref[:, k]
-        cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[k].T, R, U[k]])
-    e = X[n] - ref[:, n]
-    cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
-    opti.minimize(cost)
-    opti.subject_to(X[0] == x0)
-    for k in range(n):
-        opti.subject_to(X[k + 1] == step(X[k], U[k]))
-        for i in bounded:
-            if k > 0:
-                opti.subject_to(opti.bounded(req["x_min"][k][i], X[k][i], req["x_max"][k][i]))
-        opti.subject_to(opti.bounded(ca.DM(req["u_min"][k]), U[k], ca.DM(req["u_max"][k])))
-    for i in bounded:
-        opti.subject_to(opti.bounded(req["x_min"][n][i], X[n][i], req["x_max"][n][i]))
-    le = ca.mtimes(L, e)
-    opti.subject_to(ca.dot(le, le) - (req["eps"] + sig) ** 2 <= 0)
-    opti.subject_to(sig >= 0)
-    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,
-                           "error_on_fail": False, "fatrop": {"print_level": 0}})
+    """The project's OCP 1 ("terminal set") for fatrop (`ocp1_casadi.fatrop_problem`), as
+    one CasADi Function made by Opti: (x0, ref, X, U, sigma) -> (X, U, sigma), the initial
+    guess in, the solution out."""
+    opti, X, U, sig, x0, ref, _, _ = fatrop_problem(req, f)
     xm, um = ca.horzcat(*X), ca.horzcat(*U)
     return opti.to_function("ocp1_fatrop", [x0, ref, xm, um, sig], [xm, um, sig])
 
@@ -146,10 +109,7 @@ def closed_loop_fatrop(track):
     q, r = np.array(req["q"]), np.array(req["r"])
     hp = req["dt"] / track["plant_substeps"]
     x = np.array(req["x0"], dtype=float)
-    xs = [x]
-    for _ in range(n):
-        xs.append(np.array(rk4(f, ca.DM(xs[-1]), ca.DM.zeros(nu), req["dt"] / req["substeps"], req["substeps"])).ravel())
-    xg, ug, sg = np.array(xs).T, np.zeros((nu, n)), 0.0
+    xg, ug, sg = np.array(rollout(model_step(req, f), x, nu, n)).T, np.zeros((nu, n)), 0.0
     # One untimed solve: CasADi finishes fatrop's set-up (structure detection, allocation).
     solve(x, refs[0 : n + 1].T, xg, ug, sg)
     total, failures, times = 0.0, 0, []
@@ -180,6 +140,11 @@ def time_stats(times):
     return {"solve_median_s": float(np.median(t)), "solve_p99_s": float(t[min(len(t) - 1, int(np.ceil(0.99 * len(t))) - 1)])}
 
 
+def model_step(req, f):
+    """The controller's RK4 map of one sample (req's sub-steps) on numbers."""
+    return lambda x, u: rk4(f, x, u, req["dt"] / req["substeps"], req["substeps"])
+
+
 def dynamics_of(req):
     model = load_model(req["model_py"])
     p = types.SimpleNamespace(**req["params"])
@@ -197,9 +162,7 @@ def closed_loop(track, formulation):
     hp = req["dt"] / track["plant_substeps"]
     x = np.array(req["x0"], dtype=float)
     # Cold start: the zero-input rollout (the project's SQP starts there too).
-    guess = [x]
-    for _ in range(n):
-        guess.append(np.array(rk4(f, ca.DM(guess[-1]), ca.DM.zeros(nu), req["dt"] / req["substeps"], req["substeps"])).ravel())
+    guess = rollout(model_step(req, f), x, nu, n)
     w0 = np.concatenate([np.array(guess).ravel(), np.zeros(nu * n), [0.0]])
     total, failures, times = 0.0, 0, []
     for k in range(track["samples"]):

@@ -115,16 +115,19 @@ def build(req, ipopt_options=None):
     return solve, unpack
 
 
-def build_fatrop(req):
-    """The same NLP for fatrop (CasADi's `fatrop` plugin, its structure detected): the
-    variables declared stage by stage (x_k, u_k; σ last) and each stage's gap constraint
-    before its bounds, as fatrop's structure detection needs; from the same zero-input
-    rollout. Returns (solve, unpack) as `build`: solve() gives (cost, iterations, success)."""
+def fatrop_problem(req, f=None):
+    """The project's OCP 1 for fatrop (CasADi's `fatrop` plugin, its structure detected):
+    the variables declared stage by stage (x_k, u_k; σ last) and each stage's gap constraint
+    before its bounds, as fatrop's structure detection needs; x₀ and the reference window
+    are Opti parameters. `f` is the model's f (CasADi SX Function; default: from its
+    model.py). Returns (opti, X, U, sigma, x0, ref, cost, step): X and U lists of stage
+    variables, `step` the RK4 map as an MX Function."""
     nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
-    f = dynamics(req, ca.MX)
+    f = f if f is not None else dynamics(req)
     h = req["dt"] / req["substeps"]
     xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    step = ca.Function("F", [xs, us], [rk4(f, xs, us, h, req["substeps"])])
+    fm = ca.Function("fm", [xs, us], [f(xs, us)])
+    step = ca.Function("F", [xs, us], [rk4(fm, xs, us, h, req["substeps"])])
     opti = ca.Opti()
     X, U = [], []
     for k in range(n + 1):
@@ -132,18 +135,19 @@ def build_fatrop(req):
         if k < n:
             U.append(opti.variable(nu))
     sig = opti.variable()
+    x0 = opti.parameter(nx)
+    ref = opti.parameter(nx, n + 1)
     Q, R = ca.diag(req["q"]), ca.diag(req["r"])
     P, L = ca.DM(req["P"]), ca.DM(req["L"])
-    ref = [ca.DM(r) for r in req["x_ref"]]
     bounded = req.get("state_bounds", list(range(nx)))
     cost = 0
     for k in range(n):
-        e = X[k] - ref[k]
+        e = X[k] - ref[:, k]
         cost += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[k].T, R, U[k]])
-    e = X[n] - ref[n]
+    e = X[n] - ref[:, n]
     cost += ca.mtimes([e.T, P, e]) + req["slack_weight"] * sig
     opti.minimize(cost)
-    opti.subject_to(X[0] == ca.DM(req["x0"]))
+    opti.subject_to(X[0] == x0)
     for k in range(n):
         opti.subject_to(X[k + 1] == step(X[k], U[k]))
         for i in bounded:
@@ -152,25 +156,44 @@ def build_fatrop(req):
         opti.subject_to(opti.bounded(ca.DM(req["u_min"][k]), U[k], ca.DM(req["u_max"][k])))
     for i in bounded:
         opti.subject_to(opti.bounded(req["x_min"][n][i], X[n][i], req["x_max"][n][i]))
-    le = ca.mtimes(L, X[n] - ref[n])
+    le = ca.mtimes(L, e)
     opti.subject_to(ca.dot(le, le) - (req["eps"] + sig) ** 2 <= 0)
     opti.subject_to(sig >= 0)
-    x = ca.DM(req["x0"])
-    for k in range(n + 1):
+    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,
+                           "error_on_fail": False, "fatrop": {"print_level": 0}})
+    return opti, X, U, sig, x0, ref, cost, step
+
+
+def rollout(step, x, nu, n):
+    """The zero-input rollout of n samples from x (the SQP's cold start), as a list of n + 1
+    states (numpy arrays); `step` maps (x, u) to the next state."""
+    import numpy as np
+
+    xs = [np.asarray(x, dtype=float).ravel()]
+    for _ in range(n):
+        xs.append(np.array(step(ca.DM(xs[-1]), ca.DM.zeros(nu))).ravel())
+    return xs
+
+
+def build_fatrop(req):
+    """The project's OCP 1 at req's x₀ and reference for fatrop ([`fatrop_problem`]), from
+    the same zero-input rollout as the SQP. Returns solve(): (cost, iterations, success)."""
+    nx, nu, n = len(req["x0"]), len(req["u_min"][0]), req["N"]
+    opti, X, U, sig, x0, ref, cost, step = fatrop_problem(req)
+    opti.set_value(x0, ca.DM(req["x0"]))
+    opti.set_value(ref, ca.horzcat(*[ca.DM(r) for r in req["x_ref"]]))
+    for k, x in enumerate(rollout(step, req["x0"], nu, n)):
         opti.set_initial(X[k], x)
         if k < n:
             opti.set_initial(U[k], 0)
-            x = step(x, ca.DM.zeros(nu))
     opti.set_initial(sig, 0)
-    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False, "fatrop": {"print_level": 0}})
 
     def solve():
         try:
             opti.solve()
-            ok = True
         except RuntimeError:
-            ok = False
+            return (float("nan"), -1, False)
         stats = opti.stats()
-        return (float(opti.debug.value(cost)), int(stats.get("iter_count", -1)), ok and bool(stats.get("success", False)))
+        return (float(opti.debug.value(cost)), int(stats.get("iter_count", -1)), bool(stats.get("success", False)))
 
     return solve

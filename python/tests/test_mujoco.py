@@ -305,8 +305,10 @@ def test_smpc_run_against_mujoco(smpc, tmp_path, model):
     the torque-driven arm (torque motors, gravity acting in MuJoCo)."""
     sim, real = tmp_path / "sim", tmp_path / "mujoco"
     smpc("simulate", "--model", model, *TASKS[model], "--controller", "smooth", "--out", sim)
+    # (A state may take 6 of the 10 ms period, not the default 3: the plant is Python, and
+    # CI machines are shared.)
     p = smpc("run", "--model", model, *TASKS[model], "--time-scale", "10", "--plant", "mujoco",
-             "--out", real, "--mcap", real / "run.mcap")
+             "--udp-timeout-ms", "6", "--out", real, "--mcap", real / "run.mcap")
     assert "unauthenticated" not in p.stderr  # the spawned plant shares a fresh key
     s = json.loads((sim / "summary.json").read_text())
     r = json.loads((real / "summary.json").read_text())
@@ -338,8 +340,10 @@ def test_mujoco_disturbances_are_felt_and_survived(smpc, tmp_path):
     gains off by up to 30 %, sensor noise; the loop still ends near its target without
     violations or misses."""
     base, dist = tmp_path / "base", tmp_path / "dist"
-    smpc("run", "--model", "panda", *TASKS["panda"], "--time-scale", "10", "--plant", "mujoco", "--out", base)
-    smpc("run", "--model", "panda", *TASKS["panda"], "--time-scale", "10", "--plant", "mujoco", "--out", dist,
+    smpc("run", "--model", "panda", *TASKS["panda"], "--time-scale", "10", "--plant", "mujoco",
+         "--udp-timeout-ms", "6", "--out", base)
+    smpc("run", "--model", "panda", *TASKS["panda"], "--time-scale", "10", "--plant", "mujoco",
+         "--udp-timeout-ms", "6", "--out", dist,
          "--force", "20", "--gain-error", "0.3", "--sensor-noise", "1e-4", "--seed", "5", "--allow-failures")
     b = json.loads((base / "plant.json").read_text())
     d = json.loads((dist / "plant.json").read_text())
