@@ -94,6 +94,8 @@ class _Sim:
             if robot.servo:
                 robot.model.actuator_biasprm[i, 2] = -kv
         self.data = robot.reset(s.x0)
+        # Scratch for the endpoint exact tracking would reach (kinematics only).
+        self.scratch = mujoco.MjData(robot.model)
         self.steps = max(1, round(s.info["sample_period"] / robot.model.opt.timestep))
         self.measured = self._measure()
 
@@ -127,21 +129,20 @@ class _Sim:
         st._sq += float(err) ** 2
         st._n += 1
         st.joint_step_error_rms = math.sqrt(st._sq / st._n)
-        predicted = _endpoint_prediction(r, before, u, delta)
+        predicted = _endpoint_prediction(r, self.scratch, before, u, delta)
         if predicted is not None:
             e = np.abs(after[r.endpoint] - predicted).max()
             st.endpoint_step_error_max = max(st.endpoint_step_error_max, float(e))
         return None
 
 
-def _endpoint_prediction(r: Robot, x: np.ndarray, u: np.ndarray, delta: float):
+def _endpoint_prediction(r: Robot, d: mujoco.MjData, x: np.ndarray, u: np.ndarray, delta: float):
     """The endpoint where exact velocity tracking would put it after one sample (the
-    joints moved by u delta, the endpoint from MuJoCo's kinematics there)."""
+    joints moved by u delta, the endpoint from MuJoCo's kinematics there, in `d`)."""
     if r.endpoint is None:
         return None
     moved = x.copy()
     moved[r.angles] = x[r.angles] + u * delta
-    d = mujoco.MjData(r.model)
     d.qpos[r.qpos_adr] = r.joints_of_state(moved)
     mujoco.mj_kinematics(r.model, d)
     return r.state_of(d)[r.endpoint]
