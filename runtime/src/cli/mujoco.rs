@@ -29,20 +29,22 @@ pub struct MujocoArgs {
 }
 
 impl MujocoArgs {
+    /// Each flag: its name here, the plant's own name for it, its value.
+    fn flags(&self) -> [(&'static str, &'static str, Option<f64>); 4] {
+        [
+            ("--force", "--force", self.force),
+            ("--gain-error", "--gain-error", self.gain_error),
+            ("--sensor-noise", "--noise", self.sensor_noise),
+            ("--servo-tau", "--servo-tau", self.servo_tau),
+        ]
+    }
+
     /// The flags given, as the plant's own (`--force=…`), checked by it.
     pub fn plant_flags(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        for (flag, v) in [
-            ("--force", self.force),
-            ("--gain-error", self.gain_error),
-            ("--noise", self.sensor_noise),
-            ("--servo-tau", self.servo_tau),
-        ] {
-            if let Some(v) = v {
-                out.push(format!("{flag}={v}"));
-            }
-        }
-        out
+        self.flags()
+            .into_iter()
+            .filter_map(|(_, plant, v)| v.map(|v| format!("{plant}={v}")))
+            .collect()
     }
 
     /// An error naming the first flag given, for a plant that is not MuJoCo.
@@ -50,17 +52,10 @@ impl MujocoArgs {
     /// # Errors
     /// A MuJoCo flag was given.
     pub fn refuse(&self, why: &str) -> Result<()> {
-        for (flag, v) in [
-            ("--force", self.force),
-            ("--gain-error", self.gain_error),
-            ("--sensor-noise", self.sensor_noise),
-            ("--servo-tau", self.servo_tau),
-        ] {
-            if v.is_some() {
-                bail!("{flag} is a MuJoCo plant's: {why}");
-            }
+        match self.flags().into_iter().find(|f| f.2.is_some()) {
+            Some((flag, _, _)) => bail!("{flag} is a MuJoCo plant's: {why}"),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 
