@@ -357,3 +357,18 @@ def test_mujoco_disturbances_are_felt_and_survived(smpc, tmp_path):
     # A 20 N push redrawn every sample moves the hand between two measurements (the wrist's
     # servos, tuned from its small inertia, are soft): the loop holds it within 5 cm.
     assert r["final_pos_err"] <= 0.05
+
+
+@pytest.mark.parametrize("controller", ["rti", "ideal"])
+def test_the_in_loop_controllers_run_against_mujoco(smpc, tmp_path, controller):
+    """`smpc run --controller rti|ideal --plant mujoco` (the loop that solves between state
+    and input): no misses, no violations, the UR5 at its target."""
+    p = smpc("run", "--model", "ur5_urdf", *TASKS["ur5_urdf"], "--controller", controller, "--time-scale", "10",
+             "--plant", "mujoco", "--udp-timeout-ms", "6", "--out", tmp_path)
+    r = json.loads((tmp_path / "summary.json").read_text())
+    print(f"ur5_urdf {controller} vs MuJoCo: final error {r['final_pos_err']:.2e}, J {r['total_cost']:.5f}, "
+          f"latency p99 {1e6 * r['realtime']['latency_s']['p99']:.0f} us")
+    assert r["status"] == "ok" and r["deadline_misses"] == 0 and r["max_state_violation"] == 0.0
+    assert r["final_pos_err"] <= 0.02 and r["realtime"]["state_losses"] == 0
+    rows = (tmp_path / "trajectory.csv").read_text().splitlines()[1:]
+    assert json.loads((tmp_path / "plant.json").read_text())["samples"] == len(rows) - 1
