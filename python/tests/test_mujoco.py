@@ -372,3 +372,27 @@ def test_the_in_loop_controllers_run_against_mujoco(smpc, tmp_path, controller):
     assert r["final_pos_err"] <= 0.02 and r["realtime"]["state_losses"] == 0
     rows = (tmp_path / "trajectory.csv").read_text().splitlines()[1:]
     assert json.loads((tmp_path / "plant.json").read_text())["samples"] == len(rows) - 1
+
+
+def test_a_mujoco_plant_that_dies_mid_run_ends_the_run_in_safe_mode(smpc_bin, tmp_path):
+    """The robot link when the peer dies: the MuJoCo plant is killed in the middle of an
+    `smpc run`; the controller counts the lost states, applies the safe input past
+    --max-lost, and ends the run with an error past --max-silence, its samples kept."""
+    plant = PlantProcess("three_link_planar")
+    run = subprocess.Popen(
+        [str(smpc_bin), "run", "--model", "three_link_planar", "--time-scale", "10",
+         "--plant", f"udp://{plant.addr[0]}:{plant.addr[1]}", "--udp-timeout-ms", "6",
+         "--out", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.25)  # about 25 of the run's 60 samples of 10 ms
+    plant.p.kill()
+    plant.p.wait()
+    out, err = run.communicate(timeout=30)
+    assert run.returncode != 0, out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    rt = s["realtime"]
+    print(f"plant killed: exit {run.returncode}, status {s['status']}, state losses {rt['state_losses']}, "
+          f"link safe samples {rt['link_safe_samples']}; {err.strip().splitlines()[-1]}")
+    assert s["status"] == "error"
+    assert rt["state_losses"] >= 10 and rt["link_safe_samples"] >= 1
+    assert "error:" in err
