@@ -84,31 +84,49 @@ fn every_peer_reaches_the_reference_optimum_on_the_exported_problems() {
     assert!(all_bounds.gap.is_some_and(|g| g <= 1e-7), "{all_bounds:?}");
 }
 
+/// One closed loop of `bench-peers` (`smpc-peers TASK DIR`, then `bench/nmpc_track.py DIR
+/// TASK`): its directory (kept alive by the guard), the project's loops (`TASK.json`) and the
+/// NMPC peers' (`nmpc.json` for track, `nmpc-TASK.json` otherwise).
+fn closed_loop(task: &str) -> (tempfile::TempDir, serde_json::Value, serde_json::Value) {
+    let paths = Paths::workspace();
+    let python = venv::ensure(&paths.root).expect("the pinned venv");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path().display().to_string();
+    run(Command::new(peers_example()).args([task, &d]));
+    let table = run(Command::new(&python)
+        .arg(paths.root.join("bench").join("nmpc_track.py"))
+        .args([d.as_str(), task]));
+    eprintln!("{table}");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join(name)).expect(name))
+            .expect(name)
+    };
+    let nmpc = if task == "track" {
+        "nmpc.json".to_owned()
+    } else {
+        format!("nmpc-{task}.json")
+    };
+    let (project, peers) = (read(&format!("{task}.json")), read(&nmpc));
+    (dir, project, peers)
+}
+
+/// The total_cost of the project's controller `name` in a loop of [`closed_loop`].
+fn project_cost(project: &serde_json::Value, name: &str) -> f64 {
+    project["total_cost"]
+        .as_array()
+        .and_then(|a| a.iter().find(|p| p[0] == name))
+        .and_then(|p| p[1].as_f64())
+        .unwrap_or_else(|| panic!("{name} J"))
+}
+
 /// Issue 14: the track task's ideal total_cost within 3 % of an NMPC with the same stage
 /// cost and no terminal set (CasADi + IPOPT, `bench/nmpc_track.py`), and the NMPC with the
 /// project's own terminal set reproducing the ideal controller's loop (the same plant, cost
 /// and reference: within 1 %, the SQP's and IPOPT's optima apart).
 #[test]
 fn the_ideal_track_cost_is_within_3_percent_of_an_nmpc_without_terminal_set() {
-    let paths = Paths::workspace();
-    let python = venv::ensure(&paths.root).expect("the pinned venv");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let d = dir.path().display().to_string();
-    run(Command::new(peers_example()).args(["track", &d]));
-    let table = run(Command::new(&python)
-        .arg(paths.root.join("bench").join("nmpc_track.py"))
-        .arg(&d));
-    eprintln!("{table}");
-    let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join(name)).expect(name))
-            .expect(name)
-    };
-    let (track, nmpc) = (read("track.json"), read("nmpc.json"));
-    let ideal = track["total_cost"]
-        .as_array()
-        .and_then(|a| a.iter().find(|p| p[0] == "ideal"))
-        .and_then(|p| p[1].as_f64())
-        .expect("ideal J");
+    let (_dir, track, nmpc) = closed_loop("track");
+    let ideal = project_cost(&track, "ideal");
     let j = |name: &str| {
         assert_eq!(nmpc[name]["failures"], 0, "{name}: IPOPT failed");
         nmpc[name]["total_cost"].as_f64().expect(name)
@@ -154,26 +172,9 @@ fn the_ideal_track_cost_is_within_3_percent_of_an_nmpc_without_terminal_set() {
 /// 1e-6. Every loop reports warm solve times.
 #[test]
 fn the_reach_loop_of_every_solver_is_the_same_loop() {
-    let paths = Paths::workspace();
-    let python = venv::ensure(&paths.root).expect("the pinned venv");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let d = dir.path().display().to_string();
-    run(Command::new(peers_example()).args(["reach", &d]));
-    let table = run(Command::new(&python)
-        .arg(paths.root.join("bench").join("nmpc_track.py"))
-        .args([d.as_str(), "reach"]));
-    eprintln!("{table}");
-    let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join(name)).expect(name))
-            .expect(name)
-    };
-    let (reach, nmpc) = (read("reach.json"), read("nmpc-reach.json"));
+    let (_dir, reach, nmpc) = closed_loop("reach");
     assert_eq!(reach["task"], "reach");
-    let ideal = reach["total_cost"]
-        .as_array()
-        .and_then(|a| a.iter().find(|p| p[0] == "ideal"))
-        .and_then(|p| p[1].as_f64())
-        .expect("ideal J");
+    let ideal = project_cost(&reach, "ideal");
     for name in ["terminal set", "terminal set, fatrop"] {
         assert_eq!(nmpc[name]["failures"], 0, "{name} failed");
         let j = nmpc[name]["total_cost"].as_f64().expect(name);
