@@ -458,6 +458,22 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    fn weighted_hessian(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        w: &SVector<f64, NX>,
+    ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
+        let h = hessians(x, u, &Params::NOMINAL);
+        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
+        for (hi, wi) in h.iter().zip(w.iter()) {
+            m += hi * *wi;
+        }
+        Some(::smooth_mpc_control::model::WeightedHessian {
+            xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
+            ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),
+            uu: m.fixed_view::<NU, NU>(NX, NX).into_owned(),
+        })
+    }
 }
 /// The smooth controller of this model on run-time layouts:
 /// `Smooth::for_model(task, SmoothSettings::for_model::<Model, _, _, _>())`.

@@ -3,6 +3,8 @@
 //! * [`rk4_with_jacobians`] / [`rk4_discrete`]: the plant's RK4 step over δ (sub-steps
 //!   inside, input held) and its exact Jacobians, by forward differentiation through the
 //!   RK4 stages — what OCP 1, OCP 2, the tube and the predictors linearise with.
+//! * [`rk4_with_hessian`]: the same step, its Jacobians and the curvature ∇²(νᵀF) of the
+//!   step weighted by ν (the SQP's Lagrangian Hessian), by the step's discrete adjoint.
 //! * [`rk4`]: the same step's state alone (bit-identical), for what needs no Jacobians.
 //! * [`discretise`]: the zero-order-hold discretisation of the continuous linearisation.
 //!
@@ -14,7 +16,7 @@
 //! (no allocation): a degree-[`TAYLOR_DEGREE`] Taylor series at δ/2^s with ‖A‖δ/2^s ≤ ½,
 //! then Φ₂ₕ = Φₕ², Γ₂ₕ = Γₕ + ΦₕΓₕ.
 
-use crate::model::DynamicsModel;
+use crate::model::{DynamicsModel, WeightedHessian};
 use nalgebra::{SMatrix, SVector};
 
 /// RK4 sub-steps per sample of the plant and of every model of it (OCP 1, OCP 2, the tube
@@ -131,6 +133,124 @@ pub fn rk4_with_jacobians<
         bu += (ku[0] + ku[1] * 2.0 + ku[2] * 2.0 + ku[3]) * w;
     }
     (xs, ax, bu)
+}
+
+/// RK4 stages per sub-step.
+const STAGES: usize = 4;
+
+/// One f-evaluation of the RK4 step, kept for the adjoint pass of [`rk4_with_hessian`]:
+/// its point P, ∂f/∂x there, and dP/d(x, u).
+#[derive(Clone, Copy)]
+struct Tape<const NX: usize, const NU: usize> {
+    p: SVector<f64, NX>,
+    fx: SMatrix<f64, NX, NX>,
+    sx: SMatrix<f64, NX, NX>,
+    su: SMatrix<f64, NX, NU>,
+}
+
+/// One RK4 step (as [`rk4_with_jacobians`], the same successor and Jacobians bit for bit)
+/// and the Hessian of νᵀF(x, u) in (x, u), exact: the step's adjoint weights λₑ of every
+/// f-evaluation e (a reverse sweep through the stages from ν), then
+/// Σₑ Wₑᵀ (Σᵢ λₑ,ᵢ ∇²fᵢ(Pₑ, u)) Wₑ with Wₑ = d(Pₑ, u)/d(x, u), the forward sensitivities —
+/// the second-order chain rule through a map whose only nonlinear parts are the f's.
+///
+/// `None` when `M` gives no second derivatives ([`DynamicsModel::weighted_hessian`]) or
+/// `substeps` exceeds [`RK4_SUBSTEPS`] (the tape is a fixed array: no allocation).
+#[allow(clippy::type_complexity)]
+pub fn rk4_with_hessian<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    nu: &SVector<f64, NX>,
+    dt: f64,
+    substeps: usize,
+) -> Option<(
+    SVector<f64, NX>,
+    SMatrix<f64, NX, NX>,
+    SMatrix<f64, NX, NU>,
+    WeightedHessian<NX, NU>,
+)> {
+    let n = substeps.max(1);
+    if n > RK4_SUBSTEPS {
+        return None;
+    }
+    let h = dt / n as f64;
+    let c = [0.0, 0.5 * h, 0.5 * h, h];
+    let w = h / 6.0;
+    let blank = Tape {
+        p: SVector::zeros(),
+        fx: SMatrix::zeros(),
+        sx: SMatrix::zeros(),
+        su: SMatrix::zeros(),
+    };
+    let mut tape = [blank; STAGES * RK4_SUBSTEPS];
+    let mut xs = *x;
+    let mut ax = SMatrix::<f64, NX, NX>::identity();
+    let mut bu = SMatrix::<f64, NX, NU>::zeros();
+    // Forward: the same arithmetic as `rk4_with_jacobians`, with its points on the tape.
+    for s in 0..n {
+        let mut k = [SVector::<f64, NX>::zeros(); STAGES];
+        let mut kx = [SMatrix::<f64, NX, NX>::zeros(); STAGES];
+        let mut ku = [SMatrix::<f64, NX, NU>::zeros(); STAGES];
+        for i in 0..STAGES {
+            let (pt, px, pu) = if i == 0 {
+                (xs, ax, bu)
+            } else {
+                (
+                    xs + k[i - 1] * c[i],
+                    ax + kx[i - 1] * c[i],
+                    bu + ku[i - 1] * c[i],
+                )
+            };
+            let (ja, jb) = (M::jac_x(&pt, u), M::jac_u(&pt, u));
+            k[i] = M::f(&pt, u);
+            kx[i] = ja * px;
+            ku[i] = ja * pu + jb;
+            tape[s * STAGES + i] = Tape {
+                p: pt,
+                fx: ja,
+                sx: px,
+                su: pu,
+            };
+        }
+        xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;
+        ax += (kx[0] + kx[1] * 2.0 + kx[2] * 2.0 + kx[3]) * w;
+        bu += (ku[0] + ku[1] * 2.0 + ku[2] * 2.0 + ku[3]) * w;
+    }
+    // Reverse: X̄ the adjoint of a sub-step's end, K̄ᵢ of its slopes (the weights λₑ).
+    let mut hess = WeightedHessian::<NX, NU>::zeros();
+    let mut xbar = *nu;
+    let b = [1.0, 2.0, 2.0, 1.0];
+    for s in (0..n).rev() {
+        let mut pbar_next = SVector::<f64, NX>::zeros();
+        let mut xbar_prev = xbar;
+        for i in (0..STAGES).rev() {
+            let t = &tape[s * STAGES + i];
+            // K_i feeds the end with weight b_i w and the next stage's point with c_{i+1}.
+            let kbar = if i + 1 < STAGES {
+                xbar * (b[i] * w) + pbar_next * c[i + 1]
+            } else {
+                xbar * (b[i] * w)
+            };
+            let m = M::weighted_hessian(&t.p, u, &kbar)?;
+            // Wᵀ M W with W = [[S_x, S_u], [0, I]].
+            let hxx_sx = m.xx * t.sx;
+            let hxx_su = m.xx * t.su;
+            hess.xx += t.sx.transpose() * hxx_sx;
+            hess.ux += t.su.transpose() * hxx_sx + m.ux * t.sx;
+            let cross = m.ux * t.su;
+            hess.uu += t.su.transpose() * hxx_su + cross + cross.transpose() + m.uu;
+            let pbar = t.fx.transpose() * kbar;
+            xbar_prev += pbar;
+            pbar_next = pbar;
+        }
+        xbar = xbar_prev;
+    }
+    Some((xs, ax, bu, hess))
 }
 
 /// The plant's RK4 step over δ without Jacobians: the state of [`rk4_with_jacobians`]

@@ -119,6 +119,30 @@ pub struct ModelInfo {
     pub tasks: &'static [NamedTask],
 }
 
+/// Σᵢ wᵢ ∇²fᵢ(x, u), the curvature of wᵀf, in the blocks of z = (x, u) (Eq. 6's Hessians
+/// weighted): what the SQP's Lagrangian Hessian is built from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WeightedHessian<const NX: usize, const NU: usize> {
+    /// ∂²/∂x².
+    pub xx: SMatrix<f64, NX, NX>,
+    /// ∂²/∂u∂x.
+    pub ux: SMatrix<f64, NU, NX>,
+    /// ∂²/∂u².
+    pub uu: SMatrix<f64, NU, NU>,
+}
+
+impl<const NX: usize, const NU: usize> WeightedHessian<NX, NU> {
+    /// No curvature.
+    #[must_use]
+    pub fn zeros() -> Self {
+        WeightedHessian {
+            xx: SMatrix::zeros(),
+            ux: SMatrix::zeros(),
+            uu: SMatrix::zeros(),
+        }
+    }
+}
+
 /// A model as a type: dims as const parameters, functions at the nominal parameters.
 /// Each generated model module defines `Model` implementing it.
 pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
@@ -171,4 +195,15 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS>;
     /// ∂endpoint/∂x.
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX>;
+    /// Σᵢ wᵢ ∇²fᵢ(x, u) from the model's second derivatives (the generated models give it
+    /// from their `hessians`); `None` for a model without them, whose SQP then keeps the
+    /// Gauss–Newton Hessian.
+    fn weighted_hessian(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        w: &SVector<f64, NX>,
+    ) -> Option<WeightedHessian<NX, NU>> {
+        let _ = (x, u, w);
+        None
+    }
 }
