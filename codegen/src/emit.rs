@@ -457,9 +457,16 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
         quote!(out[#o][(#r, #c)] = #v;)
     };
     let hs_body = body(hs, &xup, &h_store);
+    let w_store = |out: usize, nz: usize, v: &TokenStream| {
+        let (r, c) = h_entries[out][nz];
+        let (o, r, c) = (usize_lit(out), usize_lit(r), usize_lit(c));
+        quote!(out[(#r, #c)] += w[#o] * #v;)
+    };
+    let wh_body = body(hs, &xup, &w_store);
     quote! {
         /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
         #[must_use]
+        #[inline]
         pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
             let mut out = SVector::<f64, NX>::zeros();
             #f_body
@@ -468,6 +475,7 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
 
         /// A = ∂f/∂x at (x, u) (Eq. 5).
         #[must_use]
+        #[inline]
         pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NX> {
             let mut out = SMatrix::<f64, NX, NX>::zeros();
             #jx_body
@@ -476,6 +484,7 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
 
         /// B = ∂f/∂u at (x, u) (Eq. 5).
         #[must_use]
+        #[inline]
         pub fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NU> {
             let mut out = SMatrix::<f64, NX, NU>::zeros();
             #ju_body
@@ -487,6 +496,16 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
         pub fn hessians(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> [SMatrix<f64, NZ, NZ>; NX] {
             let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
             #hs_body
+            out
+        }
+
+        /// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+        /// wᵀf, from which the SQP builds its Lagrangian Hessian).
+        #[must_use]
+        #[inline]
+        pub fn weighted_hessian(x: &SVector<f64, NX>, u: &SVector<f64, NU>, w: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NZ, NZ> {
+            let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+            #wh_body
             out
         }
 
@@ -547,12 +566,15 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
             const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
             const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+            #[inline]
             fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
                 f(x, u, &Params::NOMINAL)
             }
+            #[inline]
             fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
                 jac_x(x, u, &Params::NOMINAL)
             }
+            #[inline]
             fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
                 jac_u(x, u, &Params::NOMINAL)
             }
@@ -562,16 +584,13 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
                 endpoint_jac(x, &Params::NOMINAL)
             }
+            #[inline]
             fn weighted_hessian(
                 x: &SVector<f64, NX>,
                 u: &SVector<f64, NU>,
                 w: &SVector<f64, NX>,
             ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-                let h = hessians(x, u, &Params::NOMINAL);
-                let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-                for (hi, wi) in h.iter().zip(w.iter()) {
-                    m += hi * *wi;
-                }
+                let m = weighted_hessian(x, u, w, &Params::NOMINAL);
                 Some(::smooth_mpc_control::model::WeightedHessian {
                     xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
                     ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

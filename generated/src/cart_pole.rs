@@ -159,6 +159,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 };
 /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
 #[must_use]
+#[inline]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
     let v0: f64 = x[2];
@@ -204,6 +205,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_x(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -292,6 +294,7 @@ pub fn jac_x(
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_u(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -533,6 +536,228 @@ pub fn hessians(
     out[3][(1, 4)] = v201;
     out
 }
+/// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+/// wᵀf, from which the SQP builds its Lagrangian Hessian).
+#[must_use]
+#[inline]
+pub fn weighted_hessian(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    w: &SVector<f64, NX>,
+    p: &Params,
+) -> SMatrix<f64, NZ, NZ> {
+    let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+    let v0: f64 = x[1];
+    let v1: f64 = v0.cos();
+    let v2: f64 = p.m_pole;
+    let v3: f64 = p.l;
+    let v4: f64 = v2 * v3;
+    let v5: f64 = x[3];
+    let v6: f64 = p.m_cart;
+    let v7: f64 = v6 + v2;
+    let v8: f64 = v2 * v1;
+    let v9: f64 = v8 * v1;
+    let v10: f64 = v7 - v9;
+    let v11: f64 = v5 / v10;
+    let v12: f64 = v11 / v10;
+    let v13: f64 = v0.sin();
+    let v14: f64 = v2 * v13;
+    let v15: f64 = v1 * v14;
+    let v16: f64 = v8 * v13;
+    let v17: f64 = v15 + v16;
+    let v18: f64 = v12 * v17;
+    let v19: f64 = v5 * v18;
+    let v20: f64 = v4 * v19;
+    let v21: f64 = p.g;
+    let v22: f64 = v2 * v21;
+    let v23: f64 = v22 * v13;
+    let v24: f64 = v23 / v10;
+    let v25: f64 = v22 * v1;
+    let v26: f64 = v25 / v10;
+    let v27: f64 = v26 / v10;
+    let v28: f64 = v27 * v17;
+    let v29: f64 = v24 + v28;
+    let v30: f64 = v20 - v29;
+    let v31: f64 = v1 * v30;
+    let v32: f64 = v5 * v11;
+    let v33: f64 = v4 * v32;
+    let v34: f64 = v26 - v33;
+    let v35: f64 = v34 * v13;
+    let v36: f64 = v31 - v35;
+    let v37: f64 = v25 * v13;
+    let v38: f64 = v4 * v13;
+    let v39: f64 = v38 * v5;
+    let v40: f64 = v39 * v5;
+    let v41: f64 = v37 - v40;
+    let v42: f64 = u[0];
+    let v43: f64 = v41 + v42;
+    let v44: f64 = v43 / v10;
+    let v45: f64 = v44 / v10;
+    let v46: f64 = v8 * v45;
+    let v47: f64 = v1 * v45;
+    let v48: f64 = v2 * v47;
+    let v49: f64 = v46 + v48;
+    let v50: f64 = v13 / v10;
+    let v51: f64 = v22 * v50;
+    let v52: f64 = v49 + v51;
+    let v53: f64 = v52 * v1;
+    let v54: f64 = v25 * v1;
+    let v55: f64 = v13 * v23;
+    let v56: f64 = v54 - v55;
+    let v57: f64 = v4 * v1;
+    let v58: f64 = v5 * v57;
+    let v59: f64 = v5 * v58;
+    let v60: f64 = v56 - v59;
+    let v61: f64 = v60 / v10;
+    let v62: f64 = v45 * v17;
+    let v63: f64 = v61 - v62;
+    let v64: f64 = v63 / v10;
+    let v65: f64 = v45 / v10;
+    let v66: f64 = v65 * v17;
+    let v67: f64 = v64 - v66;
+    let v68: f64 = v8 * v67;
+    let v69: f64 = v45 * v14;
+    let v70: f64 = v68 - v69;
+    let v71: f64 = v1 * v67;
+    let v72: f64 = v45 * v13;
+    let v73: f64 = v71 - v72;
+    let v74: f64 = v2 * v73;
+    let v75: f64 = v70 + v74;
+    let v76: f64 = v1 / v10;
+    let v77: f64 = v50 / v10;
+    let v78: f64 = v77 * v17;
+    let v79: f64 = v76 - v78;
+    let v80: f64 = v22 * v79;
+    let v81: f64 = v75 + v80;
+    let v82: f64 = v13 * v81;
+    let v83: f64 = v53 + v82;
+    let v84: f64 = v36 - v83;
+    out[(1, 1)] += w[2] * v84;
+    let v86: f64 = v58 / v10;
+    let v87: f64 = v39 / v10;
+    let v88: f64 = v87 / v10;
+    let v89: f64 = v88 * v17;
+    let v90: f64 = v86 - v89;
+    let v91: f64 = v11 * v57;
+    let v92: f64 = v38 * v18;
+    let v93: f64 = v91 - v92;
+    let v94: f64 = v90 + v93;
+    let v95: f64 = -v94;
+    out[(3, 1)] += w[2] * v95;
+    let v97: f64 = 1.0 / v10;
+    let v98: f64 = v97 / v10;
+    let v99: f64 = v98 * v17;
+    let v100: f64 = -v99;
+    out[(4, 1)] += w[2] * v100;
+    out[(1, 3)] += w[2] * v95;
+    let v103: f64 = v38 / v10;
+    let v104: f64 = v103 + v103;
+    let v105: f64 = -v104;
+    out[(3, 3)] += w[2] * v105;
+    out[(1, 4)] += w[2] * v100;
+    let v108: f64 = v3 * v10;
+    let v109: f64 = v5 / v108;
+    let v110: f64 = v5 * v109;
+    let v111: f64 = v110 * v38;
+    let v112: f64 = v109 / v108;
+    let v113: f64 = v3 * v17;
+    let v114: f64 = v112 * v113;
+    let v115: f64 = v5 * v114;
+    let v116: f64 = v57 * v115;
+    let v117: f64 = v111 + v116;
+    let v118: f64 = v7 * v21;
+    let v119: f64 = v118 / v108;
+    let v120: f64 = v119 / v108;
+    let v121: f64 = v120 * v113;
+    let v122: f64 = v117 - v121;
+    let v123: f64 = v1 * v122;
+    let v124: f64 = v57 * v110;
+    let v125: f64 = v119 - v124;
+    let v126: f64 = v125 * v13;
+    let v127: f64 = v123 - v126;
+    let v128: f64 = v42 * v1;
+    let v129: f64 = v57 * v13;
+    let v130: f64 = v129 * v5;
+    let v131: f64 = v130 * v5;
+    let v132: f64 = v128 - v131;
+    let v133: f64 = v118 * v13;
+    let v134: f64 = v132 + v133;
+    let v135: f64 = v134 / v108;
+    let v136: f64 = v135 / v108;
+    let v137: f64 = v3 * v136;
+    let v138: f64 = v8 * v137;
+    let v139: f64 = v1 * v137;
+    let v140: f64 = v2 * v139;
+    let v141: f64 = v138 + v140;
+    let v142: f64 = v13 * v110;
+    let v143: f64 = v4 * v142;
+    let v144: f64 = v141 - v143;
+    let v145: f64 = v42 / v108;
+    let v146: f64 = v144 + v145;
+    let v147: f64 = v146 * v1;
+    let v148: f64 = v118 * v1;
+    let v149: f64 = v42 * v13;
+    let v150: f64 = v57 * v1;
+    let v151: f64 = v13 * v38;
+    let v152: f64 = v150 - v151;
+    let v153: f64 = v5 * v152;
+    let v154: f64 = v5 * v153;
+    let v155: f64 = v149 + v154;
+    let v156: f64 = v148 - v155;
+    let v157: f64 = v156 / v108;
+    let v158: f64 = v136 * v113;
+    let v159: f64 = v157 - v158;
+    let v160: f64 = v159 / v108;
+    let v161: f64 = v136 / v108;
+    let v162: f64 = v161 * v113;
+    let v163: f64 = v160 - v162;
+    let v164: f64 = v3 * v163;
+    let v165: f64 = v8 * v164;
+    let v166: f64 = v137 * v14;
+    let v167: f64 = v165 - v166;
+    let v168: f64 = v1 * v164;
+    let v169: f64 = v137 * v13;
+    let v170: f64 = v168 - v169;
+    let v171: f64 = v2 * v170;
+    let v172: f64 = v167 + v171;
+    let v173: f64 = v110 * v1;
+    let v174: f64 = v13 * v115;
+    let v175: f64 = v173 - v174;
+    let v176: f64 = v4 * v175;
+    let v177: f64 = v172 - v176;
+    let v178: f64 = v145 / v108;
+    let v179: f64 = v178 * v113;
+    let v180: f64 = v177 - v179;
+    let v181: f64 = v13 * v180;
+    let v182: f64 = v147 + v181;
+    let v183: f64 = v127 - v182;
+    out[(1, 1)] += w[3] * v183;
+    let v185: f64 = v153 / v108;
+    let v186: f64 = v130 / v108;
+    let v187: f64 = v186 / v108;
+    let v188: f64 = v187 * v113;
+    let v189: f64 = v185 - v188;
+    let v190: f64 = v109 * v152;
+    let v191: f64 = v129 * v114;
+    let v192: f64 = v190 - v191;
+    let v193: f64 = v189 + v192;
+    let v194: f64 = -v193;
+    out[(3, 1)] += w[3] * v194;
+    let v196: f64 = v13 / v108;
+    let v197: f64 = v1 / v108;
+    let v198: f64 = v197 / v108;
+    let v199: f64 = v198 * v113;
+    let v200: f64 = v196 + v199;
+    let v201: f64 = -v200;
+    out[(4, 1)] += w[3] * v201;
+    out[(1, 3)] += w[3] * v194;
+    let v204: f64 = v129 / v108;
+    let v205: f64 = v204 + v204;
+    let v206: f64 = -v205;
+    out[(3, 3)] += w[3] * v206;
+    out[(1, 4)] += w[3] * v201;
+    out
+}
 /// Endpoint position from the state (forward kinematics).
 #[must_use]
 pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
@@ -590,12 +815,15 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+    #[inline]
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         jac_x(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
     }
@@ -605,16 +833,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    #[inline]
     fn weighted_hessian(
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         w: &SVector<f64, NX>,
     ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-        let h = hessians(x, u, &Params::NOMINAL);
-        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-        for (hi, wi) in h.iter().zip(w.iter()) {
-            m += hi * *wi;
-        }
+        let m = weighted_hessian(x, u, w, &Params::NOMINAL);
         Some(::smooth_mpc_control::model::WeightedHessian {
             xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
             ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

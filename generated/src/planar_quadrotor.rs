@@ -150,6 +150,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 };
 /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
 #[must_use]
+#[inline]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
     let v0: f64 = x[3];
@@ -184,6 +185,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_x(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -213,6 +215,7 @@ pub fn jac_x(
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_u(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -273,6 +276,44 @@ pub fn hessians(
     out[4][(2, 7)] = v20;
     out
 }
+/// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+/// wᵀf, from which the SQP builds its Lagrangian Hessian).
+#[must_use]
+#[inline]
+pub fn weighted_hessian(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    w: &SVector<f64, NX>,
+    p: &Params,
+) -> SMatrix<f64, NZ, NZ> {
+    let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+    let v0: f64 = u[0];
+    let v1: f64 = u[1];
+    let v2: f64 = v0 + v1;
+    let v3: f64 = p.mass;
+    let v4: f64 = v2 / v3;
+    let v5: f64 = x[2];
+    let v6: f64 = v5.sin();
+    let v7: f64 = v4 * v6;
+    out[(2, 2)] += w[3] * v7;
+    let v9: f64 = v5.cos();
+    let v10: f64 = v9 / v3;
+    let v11: f64 = -v10;
+    out[(6, 2)] += w[3] * v11;
+    out[(7, 2)] += w[3] * v11;
+    out[(2, 6)] += w[3] * v11;
+    out[(2, 7)] += w[3] * v11;
+    let v16: f64 = v4 * v9;
+    let v17: f64 = -v16;
+    out[(2, 2)] += w[4] * v17;
+    let v19: f64 = v6 / v3;
+    let v20: f64 = -v19;
+    out[(6, 2)] += w[4] * v20;
+    out[(7, 2)] += w[4] * v20;
+    out[(2, 6)] += w[4] * v20;
+    out[(2, 7)] += w[4] * v20;
+    out
+}
 /// Endpoint position from the state (forward kinematics).
 #[must_use]
 pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
@@ -315,12 +356,15 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+    #[inline]
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         jac_x(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
     }
@@ -330,16 +374,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    #[inline]
     fn weighted_hessian(
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         w: &SVector<f64, NX>,
     ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-        let h = hessians(x, u, &Params::NOMINAL);
-        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-        for (hi, wi) in h.iter().zip(w.iter()) {
-            m += hi * *wi;
-        }
+        let m = weighted_hessian(x, u, w, &Params::NOMINAL);
         Some(::smooth_mpc_control::model::WeightedHessian {
             xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
             ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

@@ -159,6 +159,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 };
 /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
 #[must_use]
+#[inline]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
     let v0: f64 = p.l1;
@@ -202,6 +203,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_x(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -251,6 +253,7 @@ pub fn jac_x(
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_u(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -357,6 +360,76 @@ pub fn hessians(
     out[1][(4, 7)] = v52;
     out
 }
+/// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+/// wᵀf, from which the SQP builds its Lagrangian Hessian).
+#[must_use]
+#[inline]
+pub fn weighted_hessian(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    w: &SVector<f64, NX>,
+    p: &Params,
+) -> SMatrix<f64, NZ, NZ> {
+    let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+    let v0: f64 = p.l1;
+    let v1: f64 = u[0];
+    let v2: f64 = v0 * v1;
+    let v3: f64 = x[2];
+    let v4: f64 = v3.sin();
+    let v5: f64 = v2 * v4;
+    out[(2, 2)] += w[0] * v5;
+    let v7: f64 = v3.cos();
+    let v8: f64 = v7 * v0;
+    let v9: f64 = -v8;
+    out[(5, 2)] += w[0] * v9;
+    let v11: f64 = p.l2;
+    let v12: f64 = u[1];
+    let v13: f64 = v11 * v12;
+    let v14: f64 = x[3];
+    let v15: f64 = v14.sin();
+    let v16: f64 = v13 * v15;
+    out[(3, 3)] += w[0] * v16;
+    let v18: f64 = v14.cos();
+    let v19: f64 = v18 * v11;
+    let v20: f64 = -v19;
+    out[(6, 3)] += w[0] * v20;
+    let v22: f64 = p.l3;
+    let v23: f64 = u[2];
+    let v24: f64 = v22 * v23;
+    let v25: f64 = x[4];
+    let v26: f64 = v25.sin();
+    let v27: f64 = v24 * v26;
+    out[(4, 4)] += w[0] * v27;
+    let v29: f64 = v25.cos();
+    let v30: f64 = v29 * v22;
+    let v31: f64 = -v30;
+    out[(7, 4)] += w[0] * v31;
+    out[(2, 5)] += w[0] * v9;
+    out[(3, 6)] += w[0] * v20;
+    out[(4, 7)] += w[0] * v31;
+    let v36: f64 = v2 * v7;
+    let v37: f64 = -v36;
+    out[(2, 2)] += w[1] * v37;
+    let v39: f64 = v4 * v0;
+    let v40: f64 = -v39;
+    out[(5, 2)] += w[1] * v40;
+    let v42: f64 = v13 * v18;
+    let v43: f64 = -v42;
+    out[(3, 3)] += w[1] * v43;
+    let v45: f64 = v15 * v11;
+    let v46: f64 = -v45;
+    out[(6, 3)] += w[1] * v46;
+    let v48: f64 = v24 * v29;
+    let v49: f64 = -v48;
+    out[(4, 4)] += w[1] * v49;
+    let v51: f64 = v26 * v22;
+    let v52: f64 = -v51;
+    out[(7, 4)] += w[1] * v52;
+    out[(2, 5)] += w[1] * v40;
+    out[(3, 6)] += w[1] * v46;
+    out[(4, 7)] += w[1] * v52;
+    out
+}
 /// Endpoint position from the state (forward kinematics).
 #[must_use]
 pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
@@ -443,12 +516,15 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+    #[inline]
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         jac_x(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
     }
@@ -458,16 +534,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    #[inline]
     fn weighted_hessian(
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         w: &SVector<f64, NX>,
     ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-        let h = hessians(x, u, &Params::NOMINAL);
-        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-        for (hi, wi) in h.iter().zip(w.iter()) {
-            m += hi * *wi;
-        }
+        let m = weighted_hessian(x, u, w, &Params::NOMINAL);
         Some(::smooth_mpc_control::model::WeightedHessian {
             xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
             ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

@@ -144,6 +144,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 };
 /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
 #[must_use]
+#[inline]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
     let v0: f64 = x[2];
@@ -227,6 +228,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_x(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -383,6 +385,7 @@ pub fn jac_x(
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_u(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -797,6 +800,371 @@ pub fn hessians(
     out[3][(1, 5)] = v334;
     out
 }
+/// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+/// wᵀf, from which the SQP builds its Lagrangian Hessian).
+#[must_use]
+#[inline]
+pub fn weighted_hessian(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    w: &SVector<f64, NX>,
+    p: &Params,
+) -> SMatrix<f64, NZ, NZ> {
+    let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+    let v0: f64 = p.m2;
+    let v1: f64 = p.l2;
+    let v2: f64 = 2f64;
+    let v3: f64 = v1 / v2;
+    let v4: f64 = v0 * v3;
+    let v5: f64 = p.g;
+    let v6: f64 = v4 * v5;
+    let v7: f64 = v1 * v1;
+    let v8: f64 = v0 * v7;
+    let v9: f64 = 12f64;
+    let v10: f64 = v8 / v9;
+    let v11: f64 = v3 * v3;
+    let v12: f64 = v0 * v11;
+    let v13: f64 = v10 + v12;
+    let v14: f64 = p.m1;
+    let v15: f64 = p.l1;
+    let v16: f64 = v15 * v15;
+    let v17: f64 = v14 * v16;
+    let v18: f64 = v17 / v9;
+    let v19: f64 = v18 + v10;
+    let v20: f64 = v15 / v2;
+    let v21: f64 = v20 * v20;
+    let v22: f64 = v14 * v21;
+    let v23: f64 = v19 + v22;
+    let v24: f64 = v16 + v11;
+    let v25: f64 = v0 * v24;
+    let v26: f64 = v23 + v25;
+    let v27: f64 = v0 * v15;
+    let v28: f64 = v27 * v3;
+    let v29: f64 = v2 * v28;
+    let v30: f64 = x[1];
+    let v31: f64 = v30.cos();
+    let v32: f64 = v29 * v31;
+    let v33: f64 = v26 + v32;
+    let v34: f64 = v33 * v13;
+    let v35: f64 = v28 * v31;
+    let v36: f64 = v13 + v35;
+    let v37: f64 = v36 * v36;
+    let v38: f64 = v34 - v37;
+    let v39: f64 = v13 / v38;
+    let v40: f64 = v6 * v39;
+    let v41: f64 = x[0];
+    let v42: f64 = v41 + v30;
+    let v43: f64 = v42.cos();
+    let v44: f64 = v40 * v43;
+    let v45: f64 = v36 / v38;
+    let v46: f64 = v6 * v45;
+    let v47: f64 = v46 * v43;
+    let v48: f64 = v44 - v47;
+    let v49: f64 = v14 * v20;
+    let v50: f64 = v49 + v27;
+    let v51: f64 = v50 * v5;
+    let v52: f64 = v51 * v39;
+    let v53: f64 = v41.cos();
+    let v54: f64 = v52 * v53;
+    let v55: f64 = v48 + v54;
+    out[(0, 0)] += w[2] * v55;
+    let v57: f64 = v42.sin();
+    let v58: f64 = v39 / v38;
+    let v59: f64 = v36 + v36;
+    let v60: f64 = v30.sin();
+    let v61: f64 = v28 * v60;
+    let v62: f64 = v59 * v61;
+    let v63: f64 = v29 * v60;
+    let v64: f64 = v13 * v63;
+    let v65: f64 = v62 - v64;
+    let v66: f64 = v58 * v65;
+    let v67: f64 = v6 * v66;
+    let v68: f64 = v57 * v67;
+    let v69: f64 = v44 - v68;
+    let v70: f64 = v61 / v38;
+    let v71: f64 = v45 / v38;
+    let v72: f64 = v71 * v65;
+    let v73: f64 = v70 + v72;
+    let v74: f64 = v6 * v73;
+    let v75: f64 = v57 * v74;
+    let v76: f64 = v47 - v75;
+    let v77: f64 = v69 - v76;
+    let v78: f64 = v41.sin();
+    let v79: f64 = v51 * v66;
+    let v80: f64 = v78 * v79;
+    let v81: f64 = v77 - v80;
+    out[(1, 0)] += w[2] * v81;
+    out[(0, 1)] += w[2] * v81;
+    let v84: f64 = u[0];
+    let v85: f64 = x[3];
+    let v86: f64 = v61 * v85;
+    let v87: f64 = x[2];
+    let v88: f64 = v2 * v87;
+    let v89: f64 = v88 + v85;
+    let v90: f64 = v86 * v89;
+    let v91: f64 = v84 + v90;
+    let v92: f64 = v51 * v53;
+    let v93: f64 = v6 * v43;
+    let v94: f64 = v92 + v93;
+    let v95: f64 = v91 - v94;
+    let v96: f64 = v13 * v95;
+    let v97: f64 = u[1];
+    let v98: f64 = v87 * v87;
+    let v99: f64 = v61 * v98;
+    let v100: f64 = v97 - v99;
+    let v101: f64 = v100 - v93;
+    let v102: f64 = v36 * v101;
+    let v103: f64 = v96 - v102;
+    let v104: f64 = v103 / v38;
+    let v105: f64 = v104 / v38;
+    let v106: f64 = v13 * v105;
+    let v107: f64 = v29 * v106;
+    let v108: f64 = v107 * v31;
+    let v109: f64 = v85 * v35;
+    let v110: f64 = v89 * v109;
+    let v111: f64 = v6 * v57;
+    let v112: f64 = v110 + v111;
+    let v113: f64 = v13 * v112;
+    let v114: f64 = v98 * v35;
+    let v115: f64 = v111 - v114;
+    let v116: f64 = v36 * v115;
+    let v117: f64 = v101 * v61;
+    let v118: f64 = v116 - v117;
+    let v119: f64 = v113 - v118;
+    let v120: f64 = v119 / v38;
+    let v121: f64 = v105 * v65;
+    let v122: f64 = v120 - v121;
+    let v123: f64 = v122 / v38;
+    let v124: f64 = v105 / v38;
+    let v125: f64 = v124 * v65;
+    let v126: f64 = v123 - v125;
+    let v127: f64 = v13 * v126;
+    let v128: f64 = v29 * v127;
+    let v129: f64 = v60 * v128;
+    let v130: f64 = v108 + v129;
+    let v131: f64 = v130 - v76;
+    let v132: f64 = v98 * v45;
+    let v133: f64 = v28 * v132;
+    let v134: f64 = v133 * v60;
+    let v135: f64 = v98 * v73;
+    let v136: f64 = v28 * v135;
+    let v137: f64 = v31 * v136;
+    let v138: f64 = v134 + v137;
+    let v139: f64 = v131 - v138;
+    let v140: f64 = v59 * v105;
+    let v141: f64 = v101 / v38;
+    let v142: f64 = v140 - v141;
+    let v143: f64 = v28 * v142;
+    let v144: f64 = v143 * v31;
+    let v145: f64 = v59 * v126;
+    let v146: f64 = v61 + v61;
+    let v147: f64 = v105 * v146;
+    let v148: f64 = v145 - v147;
+    let v149: f64 = v115 / v38;
+    let v150: f64 = v141 / v38;
+    let v151: f64 = v150 * v65;
+    let v152: f64 = v149 - v151;
+    let v153: f64 = v148 - v152;
+    let v154: f64 = v28 * v153;
+    let v155: f64 = v60 * v154;
+    let v156: f64 = v144 + v155;
+    let v157: f64 = v139 - v156;
+    let v158: f64 = v157 + v69;
+    let v159: f64 = v89 * v39;
+    let v160: f64 = v85 * v159;
+    let v161: f64 = v28 * v160;
+    let v162: f64 = v161 * v60;
+    let v163: f64 = v89 * v66;
+    let v164: f64 = v85 * v163;
+    let v165: f64 = v28 * v164;
+    let v166: f64 = v31 * v165;
+    let v167: f64 = v162 + v166;
+    let v168: f64 = v158 - v167;
+    out[(1, 1)] += w[2] * v168;
+    let v170: f64 = v87 + v87;
+    let v171: f64 = v45 * v35;
+    let v172: f64 = v61 * v73;
+    let v173: f64 = v171 - v172;
+    let v174: f64 = v170 * v173;
+    let v175: f64 = v39 * v109;
+    let v176: f64 = v86 * v66;
+    let v177: f64 = v175 - v176;
+    let v178: f64 = v2 * v177;
+    let v179: f64 = v174 + v178;
+    out[(2, 1)] += w[2] * v179;
+    let v181: f64 = v89 * v61;
+    let v182: f64 = v181 + v86;
+    let v183: f64 = v13 * v182;
+    let v184: f64 = v183 / v38;
+    let v185: f64 = v184 / v38;
+    let v186: f64 = v13 * v185;
+    let v187: f64 = v29 * v186;
+    let v188: f64 = v60 * v187;
+    let v189: f64 = v59 * v185;
+    let v190: f64 = v28 * v189;
+    let v191: f64 = v60 * v190;
+    let v192: f64 = v188 - v191;
+    let v193: f64 = v85 * v39;
+    let v194: f64 = v159 + v193;
+    let v195: f64 = v28 * v194;
+    let v196: f64 = v31 * v195;
+    let v197: f64 = v192 + v196;
+    out[(3, 1)] += w[2] * v197;
+    let v199: f64 = -v66;
+    out[(4, 1)] += w[2] * v199;
+    out[(5, 1)] += w[2] * v73;
+    out[(1, 2)] += w[2] * v179;
+    let v203: f64 = v61 * v45;
+    let v204: f64 = v2 * v203;
+    out[(2, 2)] += w[2] * v204;
+    let v206: f64 = v39 * v61;
+    let v207: f64 = v2 * v206;
+    out[(3, 2)] += w[2] * v207;
+    out[(1, 3)] += w[2] * v197;
+    out[(2, 3)] += w[2] * v207;
+    let v211: f64 = v61 * v39;
+    let v212: f64 = v206 + v211;
+    out[(3, 3)] += w[2] * v212;
+    out[(1, 4)] += w[2] * v199;
+    out[(1, 5)] += w[2] * v73;
+    let v216: f64 = v33 / v38;
+    let v217: f64 = v6 * v216;
+    let v218: f64 = v217 * v43;
+    let v219: f64 = v51 * v45;
+    let v220: f64 = v219 * v53;
+    let v221: f64 = v47 + v220;
+    let v222: f64 = v218 - v221;
+    out[(0, 0)] += w[3] * v222;
+    let v224: f64 = v63 / v38;
+    let v225: f64 = v216 / v38;
+    let v226: f64 = v225 * v65;
+    let v227: f64 = v224 + v226;
+    let v228: f64 = v6 * v227;
+    let v229: f64 = v57 * v228;
+    let v230: f64 = v218 - v229;
+    let v231: f64 = v51 * v73;
+    let v232: f64 = v78 * v231;
+    let v233: f64 = v76 - v232;
+    let v234: f64 = v230 - v233;
+    out[(1, 0)] += w[3] * v234;
+    out[(0, 1)] += w[3] * v234;
+    let v237: f64 = v89 * v45;
+    let v238: f64 = v85 * v237;
+    let v239: f64 = v28 * v238;
+    let v240: f64 = v239 * v60;
+    let v241: f64 = v89 * v73;
+    let v242: f64 = v85 * v241;
+    let v243: f64 = v28 * v242;
+    let v244: f64 = v31 * v243;
+    let v245: f64 = v240 + v244;
+    let v246: f64 = v76 - v245;
+    let v247: f64 = v33 * v101;
+    let v248: f64 = v36 * v95;
+    let v249: f64 = v247 - v248;
+    let v250: f64 = v249 / v38;
+    let v251: f64 = v250 / v38;
+    let v252: f64 = v59 * v251;
+    let v253: f64 = v95 / v38;
+    let v254: f64 = v252 - v253;
+    let v255: f64 = v28 * v254;
+    let v256: f64 = v255 * v31;
+    let v257: f64 = v33 * v115;
+    let v258: f64 = v101 * v63;
+    let v259: f64 = v257 - v258;
+    let v260: f64 = v36 * v112;
+    let v261: f64 = v95 * v61;
+    let v262: f64 = v260 - v261;
+    let v263: f64 = v259 - v262;
+    let v264: f64 = v263 / v38;
+    let v265: f64 = v251 * v65;
+    let v266: f64 = v264 - v265;
+    let v267: f64 = v266 / v38;
+    let v268: f64 = v251 / v38;
+    let v269: f64 = v268 * v65;
+    let v270: f64 = v267 - v269;
+    let v271: f64 = v59 * v270;
+    let v272: f64 = v251 * v146;
+    let v273: f64 = v271 - v272;
+    let v274: f64 = v112 / v38;
+    let v275: f64 = v253 / v38;
+    let v276: f64 = v275 * v65;
+    let v277: f64 = v274 - v276;
+    let v278: f64 = v273 - v277;
+    let v279: f64 = v28 * v278;
+    let v280: f64 = v60 * v279;
+    let v281: f64 = v256 + v280;
+    let v282: f64 = v246 + v281;
+    let v283: f64 = v230 - v282;
+    let v284: f64 = v98 * v216;
+    let v285: f64 = v28 * v284;
+    let v286: f64 = v285 * v60;
+    let v287: f64 = v98 * v227;
+    let v288: f64 = v28 * v287;
+    let v289: f64 = v31 * v288;
+    let v290: f64 = v286 + v289;
+    let v291: f64 = v283 + v290;
+    let v292: f64 = v13 * v251;
+    let v293: f64 = v141 - v292;
+    let v294: f64 = v29 * v293;
+    let v295: f64 = v294 * v31;
+    let v296: f64 = v13 * v270;
+    let v297: f64 = v152 - v296;
+    let v298: f64 = v29 * v297;
+    let v299: f64 = v60 * v298;
+    let v300: f64 = v295 + v299;
+    let v301: f64 = v291 - v300;
+    out[(1, 1)] += w[3] * v301;
+    let v303: f64 = v45 * v109;
+    let v304: f64 = v86 * v73;
+    let v305: f64 = v303 - v304;
+    let v306: f64 = v2 * v305;
+    let v307: f64 = v216 * v35;
+    let v308: f64 = v61 * v227;
+    let v309: f64 = v307 - v308;
+    let v310: f64 = v170 * v309;
+    let v311: f64 = v306 + v310;
+    let v312: f64 = -v311;
+    out[(2, 1)] += w[3] * v312;
+    let v314: f64 = v85 * v45;
+    let v315: f64 = v237 + v314;
+    let v316: f64 = v28 * v315;
+    let v317: f64 = v31 * v316;
+    let v318: f64 = v36 * v182;
+    let v319: f64 = v318 / v38;
+    let v320: f64 = v319 / v38;
+    let v321: f64 = v59 * v320;
+    let v322: f64 = v182 / v38;
+    let v323: f64 = v321 + v322;
+    let v324: f64 = v28 * v323;
+    let v325: f64 = v60 * v324;
+    let v326: f64 = v317 - v325;
+    let v327: f64 = v13 * v320;
+    let v328: f64 = v29 * v327;
+    let v329: f64 = v60 * v328;
+    let v330: f64 = v326 + v329;
+    let v331: f64 = -v330;
+    out[(3, 1)] += w[3] * v331;
+    out[(4, 1)] += w[3] * v73;
+    let v334: f64 = -v227;
+    out[(5, 1)] += w[3] * v334;
+    out[(1, 2)] += w[3] * v312;
+    let v337: f64 = v61 * v216;
+    let v338: f64 = v2 * v337;
+    let v339: f64 = -v338;
+    out[(2, 2)] += w[3] * v339;
+    let v341: f64 = v45 * v61;
+    let v342: f64 = v2 * v341;
+    let v343: f64 = -v342;
+    out[(3, 2)] += w[3] * v343;
+    out[(1, 3)] += w[3] * v331;
+    out[(2, 3)] += w[3] * v343;
+    let v347: f64 = v341 + v203;
+    let v348: f64 = -v347;
+    out[(3, 3)] += w[3] * v348;
+    out[(1, 4)] += w[3] * v73;
+    out[(1, 5)] += w[3] * v334;
+    out
+}
 /// Endpoint position from the state (forward kinematics).
 #[must_use]
 pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
@@ -870,12 +1238,15 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+    #[inline]
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         jac_x(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
     }
@@ -885,16 +1256,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    #[inline]
     fn weighted_hessian(
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         w: &SVector<f64, NX>,
     ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-        let h = hessians(x, u, &Params::NOMINAL);
-        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-        for (hi, wi) in h.iter().zip(w.iter()) {
-            m += hi * *wi;
-        }
+        let m = weighted_hessian(x, u, w, &Params::NOMINAL);
         Some(::smooth_mpc_control::model::WeightedHessian {
             xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
             ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

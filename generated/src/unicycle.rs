@@ -122,6 +122,7 @@ pub const ENDPOINT_JAC_PATTERN: ::smooth_mpc_control::model::CscPattern = ::smoo
 };
 /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
 #[must_use]
+#[inline]
 pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
     let mut out = SVector::<f64, NX>::zeros();
     let v0: f64 = u[0];
@@ -138,6 +139,7 @@ pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64,
 }
 /// A = ∂f/∂x at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_x(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -157,6 +159,7 @@ pub fn jac_x(
 }
 /// B = ∂f/∂u at (x, u) (Eq. 5).
 #[must_use]
+#[inline]
 pub fn jac_u(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
@@ -195,6 +198,34 @@ pub fn hessians(
     out[1][(2, 2)] = v11;
     out[1][(3, 2)] = v2;
     out[1][(2, 3)] = v2;
+    out
+}
+/// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
+/// wᵀf, from which the SQP builds its Lagrangian Hessian).
+#[must_use]
+#[inline]
+pub fn weighted_hessian(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    w: &SVector<f64, NX>,
+    p: &Params,
+) -> SMatrix<f64, NZ, NZ> {
+    let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+    let v0: f64 = u[0];
+    let v1: f64 = x[2];
+    let v2: f64 = v1.cos();
+    let v3: f64 = v0 * v2;
+    let v4: f64 = -v3;
+    out[(2, 2)] += w[0] * v4;
+    let v6: f64 = v1.sin();
+    let v7: f64 = -v6;
+    out[(3, 2)] += w[0] * v7;
+    out[(2, 3)] += w[0] * v7;
+    let v10: f64 = v0 * v6;
+    let v11: f64 = -v10;
+    out[(2, 2)] += w[1] * v11;
+    out[(3, 2)] += w[1] * v2;
+    out[(2, 3)] += w[1] * v2;
     out
 }
 /// Endpoint position from the state (forward kinematics).
@@ -239,12 +270,15 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     const BOUNDS: ::smooth_mpc_control::model::ModelBounds = BOUNDS;
     const TASKS: &'static [::smooth_mpc_control::model::NamedTask] = TASKS;
     const INACTIVE_STATE_BOUNDS: [bool; NX] = INACTIVE_STATE_BOUNDS;
+    #[inline]
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         f(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         jac_x(x, u, &Params::NOMINAL)
     }
+    #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
     }
@@ -254,16 +288,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     fn endpoint_jac(x: &SVector<f64, NX>) -> SMatrix<f64, NPOS, NX> {
         endpoint_jac(x, &Params::NOMINAL)
     }
+    #[inline]
     fn weighted_hessian(
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
         w: &SVector<f64, NX>,
     ) -> Option<::smooth_mpc_control::model::WeightedHessian<NX, NU>> {
-        let h = hessians(x, u, &Params::NOMINAL);
-        let mut m = SMatrix::<f64, NZ, NZ>::zeros();
-        for (hi, wi) in h.iter().zip(w.iter()) {
-            m += hi * *wi;
-        }
+        let m = weighted_hessian(x, u, w, &Params::NOMINAL);
         Some(::smooth_mpc_control::model::WeightedHessian {
             xx: m.fixed_view::<NX, NX>(0, 0).into_owned(),
             ux: m.fixed_view::<NU, NX>(NX, 0).into_owned(),

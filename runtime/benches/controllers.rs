@@ -255,6 +255,36 @@ fn benches(c: &mut Criterion) {
     g.bench_function(BenchmarkId::new("jac_u", "three_link_planar"), |b| {
         b.iter(|| Arm::jac_u(black_box(&x), black_box(&u)))
     });
+    // One shooting stage of OCP 1: the RK4 step with its Jacobians (Gauss–Newton), and
+    // with the Lagrangian Hessian of νᵀF as well (the SQP's default).
+    let nu = SVector::<f64, 5>::new(150.0, -80.0, 3.0, -2.0, 1.0);
+    g.bench_function(
+        BenchmarkId::new("rk4_with_jacobians", "three_link_planar"),
+        |b| {
+            b.iter(|| {
+                smooth_mpc_control::dynamics::rk4_with_jacobians::<Arm, 5, 3, 2>(
+                    black_box(&x),
+                    black_box(&u),
+                    arm::SAMPLE_PERIOD,
+                    smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+                )
+            })
+        },
+    );
+    g.bench_function(
+        BenchmarkId::new("rk4_with_hessian", "three_link_planar"),
+        |b| {
+            b.iter(|| {
+                smooth_mpc_control::dynamics::rk4_with_hessian::<Arm, 5, 3, 2>(
+                    black_box(&x),
+                    black_box(&u),
+                    black_box(&nu),
+                    arm::SAMPLE_PERIOD,
+                    smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+                )
+            })
+        },
+    );
     let xu = SVector::<f64, 6>::from(ur5::INITIAL_STATE);
     g.bench_function(BenchmarkId::new("f", "ur5_locked"), |b| {
         b.iter(|| Ur5::f(black_box(&xu), black_box(&u)))

@@ -1,23 +1,32 @@
 //! OCP 1 (Eq. 9–10): the nonlinear OCP, discretised by multiple shooting with the plant's
 //! RK4 map F (sub-steps within each sample), solved by SQP whose QPs have OCP 2's structure
-//! (initial equality, boxes, terminal cone with slack; the Gauss–Newton Hessian, PSD by
-//! construction): each is solved by the Riccati interior-point solver of [`crate::riccati`],
-//! and by Clarabel on the OCP 2 layout of [`crate::qp`] when that does not converge
-//! (counted in [`Ocp1Solver::backup_solves`]).
+//! (initial equality, boxes, terminal cone with slack). Their Hessian is the Lagrangian's:
+//! the cost's plus Σₖ ∇²(νₖᵀF) at the iterate, the exact curvature of the RK4 step weighted
+//! by the last QP's dynamics multipliers ([`crate::dynamics::rk4_with_hessian`]), for a
+//! model that gives its second derivatives (every generated one); else, and at a cold
+//! start, the Gauss–Newton Hessian. Each QP is solved by the Riccati interior-point solver
+//! of [`crate::riccati`] (again with the cost's Hessian when the Lagrangian's does not
+//! factor, counted in [`Ocp1Solver::hessian_fallbacks`]), and by Clarabel on the OCP 2
+//! layout of [`crate::qp`] when that does not converge (counted in
+//! [`Ocp1Solver::backup_solves`]).
 //!
 //! Each SQP iteration linearises F at the current iterate with its exact Jacobians
 //! (forward differentiation through the RK4 stages with the generated ∂f/∂x, ∂f/∂u), solves
 //! the QP in absolute variables, and takes a step along the difference with a backtracking
 //! line search on the ℓ1 merit φ(z) = J(z) + μ Σₖ‖x_{k+1} − F(x_k, u_k)‖₁, μ kept above
-//! twice the largest dynamics multiplier. It stops when the dynamics defect and the SQP
-//! step are both below tolerance: at a zero step the QP's KKT conditions are the NLP's,
-//! so these are the primal and stationarity parts of the KKT residual.
+//! twice the largest dynamics multiplier, a second-order correction and a watchdog
+//! ([`Ocp1Solver::solve`]). It stops when the dynamics defect and the SQP step are both
+//! below tolerance (at a zero step the QP's KKT conditions are the NLP's, so these are the
+//! primal and stationarity parts of the KKT residual), or the defect is and the full step
+//! changes J by no more than the QPs' accuracy (a step left in a flat direction).
 
-use crate::dynamics::{RK4_SUBSTEPS, rk4_with_jacobians};
-use crate::model::DynamicsModel;
+use crate::dynamics::{RK4_SUBSTEPS, rk4_with_hessian, rk4_with_jacobians};
+use crate::model::{DynamicsModel, WeightedHessian};
 use nalgebra::SVector;
 
-use crate::qp::{Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, default_settings};
+use crate::qp::{
+    Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, StageHessian, default_settings,
+};
 use crate::riccati::{RiccatiSettings, RiccatiSolver};
 
 /// Predicted merit decrease, relative to 1 + |merit|, below which a point whose line search
@@ -47,6 +56,42 @@ fn qp_settings() -> clarabel::solver::DefaultSettings<f64> {
     s
 }
 
+/// Full steps the watchdog takes without a merit decrease before it goes back
+/// ([`Ocp1Solver::solve`]).
+pub const WATCHDOG_STEPS: usize = 3;
+
+/// The merit's parts at an iterate, for the step to its QP point.
+#[derive(Debug, Clone, Copy)]
+struct MeritPoint {
+    /// J.
+    j: f64,
+    /// ‖defect‖₁.
+    c: f64,
+    /// ‖defect‖∞.
+    c_inf: f64,
+    /// ∇J·d.
+    grad: f64,
+}
+
+impl MeritPoint {
+    /// The merit a later point must reach to be accepted for this one's step: Armijo's
+    /// decrease at the full step, at penalty μ.
+    fn target(&self, mu: f64, armijo: f64) -> f64 {
+        self.j + mu * self.c + armijo * (self.grad - mu * self.c).min(0.0)
+    }
+}
+
+/// The point a watchdog left, to come back to.
+#[derive(Debug, Clone, Copy)]
+struct Watch {
+    point: MeritPoint,
+    sigma: f64,
+    sigma_qp: f64,
+    step: f64,
+    /// Relaxed steps left.
+    left: usize,
+}
+
 /// SQP settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ocp1Settings {
@@ -64,6 +109,11 @@ pub struct Ocp1Settings {
     pub armijo: f64,
     /// Smallest step length tried.
     pub min_alpha: f64,
+    /// The QPs' Hessian: the Lagrangian's (`true`: the cost's plus the RK4 step's exact
+    /// curvature weighted by the last QP's dynamics multipliers, for a model that gives
+    /// its second derivatives; Newton-type convergence) or the cost's alone (`false`:
+    /// Gauss–Newton, linear convergence where the multipliers are large).
+    pub lagrangian_hessian: bool,
 }
 
 impl Default for Ocp1Settings {
@@ -76,6 +126,7 @@ impl Default for Ocp1Settings {
             tol_step: 1e-7,
             armijo: 1e-4,
             min_alpha: 1e-8,
+            lagrangian_hessian: true,
         }
     }
 }
@@ -140,6 +191,33 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     trial_u: Vec<SVector<f64, NU>>,
     settings: Ocp1Settings,
     slack_col: Option<usize>,
+    /// The dynamics multipliers of the last QP solved to tolerance, shifted with the plan:
+    /// the weights of the Lagrangian Hessian; `nu_valid` false when there are none (a cold
+    /// start, a QP answered by the backup), when the next QP has the cost's Hessian.
+    nu: Vec<SVector<f64, NX>>,
+    nu_valid: bool,
+    /// The QP point while a second-order correction is tried.
+    qp_x: Vec<SVector<f64, NX>>,
+    qp_u: Vec<SVector<f64, NU>>,
+    /// The iterate a watchdog left and its QP point.
+    watch_x: Vec<SVector<f64, NX>>,
+    watch_u: Vec<SVector<f64, NU>>,
+    watch_qx: Vec<SVector<f64, NX>>,
+    watch_qu: Vec<SVector<f64, NU>>,
+    /// Watchdogs started.
+    watchdogs: usize,
+    /// Whether the last QP was the Riccati solver's (its factors are the QP's).
+    last_qp_by_riccati: bool,
+    /// RTI: the prepared step's report, and its K₀ for the feedback phase.
+    rti_prepared: Option<Ocp1Report>,
+    rti_gain: Option<nalgebra::SMatrix<f64, NU, NX>>,
+    /// The QP's dynamics constants, kept while the correction's QP moves them.
+    qp_c: Vec<SVector<f64, NX>>,
+    /// QPs whose Lagrangian Hessian made the Riccati solver fail, solved again with the
+    /// cost's.
+    hessian_fallbacks: usize,
+    /// Second-order corrections tried, and accepted.
+    corrections: (usize, usize),
     _model: std::marker::PhantomData<M>,
 }
 
@@ -158,12 +236,16 @@ where
             return Err(Ocp1Error::Layout);
         }
         let n = s.n;
+        let mut data = Ocp2Data::new(n);
+        if settings.lagrangian_hessian {
+            data.stage_hessians = vec![StageHessian::zero(); n];
+        }
         Ok(Ocp1Solver {
             riccati: RiccatiSolver::new(&s, riccati_settings()).ok(),
             backup_solves: 0,
             layout,
             solver: None,
-            data: Ocp2Data::new(n),
+            data,
             xs: vec![SVector::zeros(); n + 1],
             us: vec![SVector::zeros(); n],
             sigma: 0.0,
@@ -171,6 +253,21 @@ where
             trial_u: vec![SVector::zeros(); n],
             settings,
             slack_col: s.terminal_slack.then_some(n * (NX + NU) + NX),
+            nu: vec![SVector::zeros(); n],
+            nu_valid: false,
+            qp_x: vec![SVector::zeros(); n + 1],
+            qp_u: vec![SVector::zeros(); n],
+            qp_c: vec![SVector::zeros(); n],
+            watch_x: vec![SVector::zeros(); n + 1],
+            watch_u: vec![SVector::zeros(); n],
+            watch_qx: vec![SVector::zeros(); n + 1],
+            watch_qu: vec![SVector::zeros(); n],
+            watchdogs: 0,
+            last_qp_by_riccati: false,
+            rti_prepared: None,
+            rti_gain: None,
+            hessian_fallbacks: 0,
+            corrections: (0, 0),
             _model: std::marker::PhantomData,
         })
     }
@@ -183,6 +280,23 @@ where
     /// QPs that the Riccati solver did not converge on and Clarabel answered.
     pub fn backup_solves(&self) -> usize {
         self.backup_solves
+    }
+
+    /// QPs whose Lagrangian Hessian the Riccati solver could not factor (a reduced Hessian
+    /// not positive definite), solved again with the cost's Hessian.
+    pub fn hessian_fallbacks(&self) -> usize {
+        self.hessian_fallbacks
+    }
+
+    /// Second-order corrections tried after a rejected full step, and how many of them
+    /// the line search accepted.
+    pub fn corrections(&self) -> (usize, usize) {
+        self.corrections
+    }
+
+    /// Watchdogs started (full steps taken after a failed line search).
+    pub fn watchdogs(&self) -> usize {
+        self.watchdogs
     }
 
     /// Solves every QP with Clarabel (the backup alone): for comparisons and benchmarks.
@@ -208,6 +322,7 @@ where
     /// Initialises the iterate with a rollout of zero input from `data.x_hat`.
     pub fn cold_start(&mut self) {
         let n = self.horizon();
+        self.nu_valid = false;
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             self.us[k] = SVector::zeros();
@@ -227,6 +342,7 @@ where
     /// [`crate::controller::first_guess_gain`]). The retry after a failed cold start.
     pub fn stabilised_start(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) {
         let n = self.horizon();
+        self.nu_valid = false;
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             let u = self.data.u_ref[k] + gain * (self.xs[k] - self.data.x_ref[k]);
@@ -306,6 +422,15 @@ where
         let s = steps.min(n);
         self.xs.rotate_left(s);
         self.us.rotate_left(s);
+        self.nu.rotate_left(s);
+        let last_nu = if s < n {
+            self.nu[n - s - 1]
+        } else {
+            SVector::zeros()
+        };
+        for k in n - s..n {
+            self.nu[k] = last_nu;
+        }
         let last = if s < n {
             self.us[n - s - 1]
         } else {
@@ -368,84 +493,118 @@ where
     }
 
     /// Solves from the current iterate (call [`Self::cold_start`] or [`Self::shift`] first).
+    ///
+    /// With the Lagrangian Hessian, a full step that the merit rejects gets a second-order
+    /// correction, and when that is rejected too, the watchdog: up to [`WATCHDOG_STEPS`]
+    /// full steps are taken without a decrease, and kept when they end below the merit of
+    /// the point they left; else that point is restored and its step backtracked. In a
+    /// flat valley (a redundant arm's self-motion, weighted only by the inputs) the Newton
+    /// step is long and its merit decrease tiny, below the ℓ1 merit's second-order rise:
+    /// backtracking alone then creeps along it at α ≈ 1e-4.
     pub fn solve(&mut self) -> Ocp1Report {
-        let n = self.horizon();
         let mut mu = 1.0;
         let mut qp_iterations = 0;
         let mut last_step = f64::INFINITY;
+        let mut watch: Option<Watch> = None;
+        // A watchdog just went back: the next step is the backtracked one.
+        let mut restored = false;
         for it in 1..=self.settings.max_iterations {
             self.linearise();
-            let (sigma_qp, lam) = match self.solve_qp(&mut qp_iterations) {
+            let (sigma_qp, lam) = match self.solve_qp(&mut qp_iterations, true) {
                 Ok(answer) => answer,
                 Err(status) => {
                     return self.report(Ocp1Status::QpFailed(status), it, qp_iterations, last_step);
                 }
             };
-            let mut step: f64 = 0.0;
-            for k in 0..=n {
-                step = step.max((self.trial_x[k] - self.xs[k]).amax());
-                if k < n {
-                    step = step.max((self.trial_u[k] - self.us[k]).amax());
-                }
-            }
+            self.qp_x.copy_from_slice(&self.trial_x);
+            self.qp_u.copy_from_slice(&self.trial_u);
+            let step = self.step_length();
             mu = f64::max(mu, 2.0 * lam + 1e-3);
             last_step = step;
 
             // Line search on the ℓ1 merit along d = z_qp − z.
-            let j0 = self.cost(&self.xs, &self.us, self.sigma);
-            let (c0, c0_inf) = self.defect_l1(&self.xs, &self.us);
-            let phi0 = j0 + mu * c0;
-            let grad_d = self.cost_directional(sigma_qp);
-            let dphi = grad_d - mu * c0;
-            let mut alpha = 1.0;
-            let accepted = loop {
-                // The trial buffers hold z + 2α·d from the last try (the QP point at α = 1):
-                // halve the step in place.
-                if alpha < 1.0 {
-                    for k in 0..=n {
-                        self.trial_x[k] = self.xs[k] + (self.trial_x[k] - self.xs[k]) * 0.5;
-                    }
-                    for k in 0..n {
-                        self.trial_u[k] = self.us[k] + (self.trial_u[k] - self.us[k]) * 0.5;
+            let here = self.merit_point(sigma_qp);
+            let accepted = self.line_search(&here, mu, sigma_qp, &mut qp_iterations);
+            let after_restore = std::mem::take(&mut restored);
+            let relaxed = match (&mut watch, accepted) {
+                (Some(w), found) => {
+                    let found = found.map(|(sig, _)| sig);
+                    let target = w.point.target(mu, self.settings.armijo);
+                    let below = found.is_some_and(|sig| {
+                        self.merit(&self.trial_x, &self.trial_u, sig, mu) <= target
+                    });
+                    if below {
+                        watch = None;
+                        found
+                    } else if w.left > 0 {
+                        w.left -= 1;
+                        None
+                    } else {
+                        // Back to the point the watchdog left, and its step backtracked.
+                        let w = watch.take().expect("watching");
+                        self.xs.copy_from_slice(&self.watch_x);
+                        self.us.copy_from_slice(&self.watch_u);
+                        self.sigma = w.sigma;
+                        self.qp_x.copy_from_slice(&self.watch_qx);
+                        self.qp_u.copy_from_slice(&self.watch_qu);
+                        self.trial_x.copy_from_slice(&self.qp_x);
+                        self.trial_u.copy_from_slice(&self.qp_u);
+                        restored = true;
+                        match self.backtrack(0.5, &w.point, mu, w.sigma_qp) {
+                            Some(sig) => Some(sig),
+                            None => {
+                                return self.line_search_failed(
+                                    &w.point,
+                                    mu,
+                                    it,
+                                    qp_iterations,
+                                    w.step,
+                                );
+                            }
+                        }
                     }
                 }
-                let sig = self.sigma + alpha * (sigma_qp - self.sigma);
-                let phi = self.cost(&self.trial_x, &self.trial_u, sig)
-                    + mu * self.defect_l1(&self.trial_x, &self.trial_u).0;
-                if phi <= phi0 + self.settings.armijo * alpha * dphi.min(0.0)
-                    || phi <= phi0 - 1e-15 * phi0.abs() && alpha == 1.0
-                {
-                    break Some(sig);
+                (None, Some((sig, true))) => Some(sig),
+                (None, Some((sig, false))) if !self.curvature_on() || after_restore => Some(sig),
+                (None, _) if self.curvature_on() => {
+                    watch = Some(Watch {
+                        point: here,
+                        sigma: self.sigma,
+                        sigma_qp,
+                        step,
+                        left: WATCHDOG_STEPS - 1,
+                    });
+                    self.watch_x.copy_from_slice(&self.xs);
+                    self.watch_u.copy_from_slice(&self.us);
+                    self.watch_qx.copy_from_slice(&self.qp_x);
+                    self.watch_qu.copy_from_slice(&self.qp_u);
+                    self.watchdogs += 1;
+                    None
                 }
-                alpha *= 0.5;
-                if alpha < self.settings.min_alpha {
-                    break None;
+                (None, _) => {
+                    return self.line_search_failed(&here, mu, it, qp_iterations, step);
                 }
             };
-            let Some(sig) = accepted else {
-                // No decrease at any step length. At a dynamically feasible point whose
-                // predicted decrease is at the QP's own accuracy, that is stationarity
-                // (the step left is interior-point noise in a flat direction).
-                // (At a point that meets the dynamics, stationarity is the cost's: a
-                // degenerate QP — an active bound, the terminal cone and its slack at once
-                // — returns dynamics multipliers of 1e7 to 1e16, and μ times a
-                // rounding-level defect then makes the merit's slope look steep; the
-                // cart-pole's swing-up had 4 line searches "fail" at converged points.)
-                let status = if c0_inf <= self.settings.tol_defect
-                    && grad_d.abs().min(dphi.abs())
-                        <= STATIONARY_DECREASE * (1.0 + j0.abs().min(phi0.abs()))
-                {
-                    Ocp1Status::Converged
-                } else {
-                    Ocp1Status::LineSearchFailed
-                };
-                return self.report(status, it, qp_iterations, last_step);
+            let sig = match relaxed {
+                Some(sig) => sig,
+                None => {
+                    // A relaxed full step: to the QP point, whatever its merit.
+                    self.trial_x.copy_from_slice(&self.qp_x);
+                    self.trial_u.copy_from_slice(&self.qp_u);
+                    sigma_qp
+                }
             };
             std::mem::swap(&mut self.xs, &mut self.trial_x);
             std::mem::swap(&mut self.us, &mut self.trial_u);
             self.sigma = sig;
             let (_, defect) = self.defect_l1(&self.xs, &self.us);
-            if defect <= self.settings.tol_defect && step <= self.settings.tol_step {
+            // Stationary in the cost: the full step changes J by no more than the QPs'
+            // accuracy (a step left in a flat direction, e.g. a redundant arm's
+            // self-motion, is interior-point noise there: 1e-7 and more at 1e-13 in J).
+            let full = matches!(accepted, Some((_, true))) && watch.is_none();
+            let stationary = full && here.grad.abs() <= QP_TOLERANCE * (1.0 + here.j.abs());
+            if defect <= self.settings.tol_defect && (step <= self.settings.tol_step || stationary)
+            {
                 return self.report(Ocp1Status::Converged, it, qp_iterations, step);
             }
         }
@@ -457,6 +616,119 @@ where
         )
     }
 
+    /// The largest component of the SQP step (the QP point in the trial buffers).
+    fn step_length(&self) -> f64 {
+        let mut step: f64 = 0.0;
+        for (t, x) in self.trial_x.iter().zip(&self.xs) {
+            step = step.max((t - x).amax());
+        }
+        for (t, u) in self.trial_u.iter().zip(&self.us) {
+            step = step.max((t - u).amax());
+        }
+        step
+    }
+
+    /// The merit's parts at the current iterate, for the step to the QP point.
+    fn merit_point(&self, sigma_qp: f64) -> MeritPoint {
+        let j = self.cost(&self.xs, &self.us, self.sigma);
+        let (c, c_inf) = self.defect_l1(&self.xs, &self.us);
+        MeritPoint {
+            j,
+            c,
+            c_inf,
+            grad: self.cost_directional(sigma_qp),
+        }
+    }
+
+    /// φ = J + μ‖defect‖₁ at a point.
+    fn merit(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], sigma: f64, mu: f64) -> f64 {
+        self.cost(xs, us, sigma) + mu * self.defect_l1(xs, us).0
+    }
+
+    /// The line search from the current iterate to the QP point (in the trial buffers):
+    /// the full step, its second-order correction (with the Lagrangian Hessian), then
+    /// backtracking. The accepted point is left in the trial buffers, its slack returned
+    /// with whether it is the full (or corrected) step.
+    fn line_search(
+        &mut self,
+        here: &MeritPoint,
+        mu: f64,
+        sigma_qp: f64,
+        qp_iterations: &mut u32,
+    ) -> Option<(f64, bool)> {
+        let phi0 = here.j + mu * here.c;
+        let dphi = here.grad - mu * here.c;
+        let phi = self.merit(&self.trial_x, &self.trial_u, sigma_qp, mu);
+        if phi <= phi0 + self.settings.armijo * dphi.min(0.0) || phi <= phi0 - 1e-15 * phi0.abs() {
+            return Some((sigma_qp, true));
+        }
+        if self.curvature_on() {
+            // The full Newton step rejected by the merit (the Maratos effect): one
+            // second-order correction before backtracking.
+            let accept = phi0 + self.settings.armijo * dphi.min(0.0);
+            if let Some(sig) = self.second_order_correction(qp_iterations, accept, mu) {
+                return Some((sig, true));
+            }
+        }
+        self.backtrack(0.5, here, mu, sigma_qp)
+            .map(|sig| (sig, false))
+    }
+
+    /// Backtracking from step length `alpha` (< 1) towards the current iterate, the trial
+    /// buffers holding the QP point; Armijo on the merit.
+    fn backtrack(&mut self, alpha: f64, here: &MeritPoint, mu: f64, sigma_qp: f64) -> Option<f64> {
+        let n = self.horizon();
+        let phi0 = here.j + mu * here.c;
+        let dphi = here.grad - mu * here.c;
+        let mut alpha = alpha;
+        while alpha >= self.settings.min_alpha {
+            // The trial buffers hold z + 2α·d from the last try (the QP point at first):
+            // halve the step in place.
+            for k in 0..=n {
+                self.trial_x[k] = self.xs[k] + (self.trial_x[k] - self.xs[k]) * 0.5;
+            }
+            for k in 0..n {
+                self.trial_u[k] = self.us[k] + (self.trial_u[k] - self.us[k]) * 0.5;
+            }
+            let sig = self.sigma + alpha * (sigma_qp - self.sigma);
+            let phi = self.merit(&self.trial_x, &self.trial_u, sig, mu);
+            if phi <= phi0 + self.settings.armijo * alpha * dphi.min(0.0) {
+                return Some(sig);
+            }
+            alpha *= 0.5;
+        }
+        None
+    }
+
+    /// No decrease at any step length from `here`: stationary or failed.
+    fn line_search_failed(
+        &self,
+        here: &MeritPoint,
+        mu: f64,
+        it: usize,
+        qp_iterations: u32,
+        step: f64,
+    ) -> Ocp1Report {
+        // At a dynamically feasible point whose predicted decrease is at the QP's own
+        // accuracy, that is stationarity (the step left is interior-point noise in a flat
+        // direction). (At a point that meets the dynamics, stationarity is the cost's: a
+        // degenerate QP — an active bound, the terminal cone and its slack at once —
+        // returns dynamics multipliers of 1e7 to 1e16, and μ times a rounding-level defect
+        // then makes the merit's slope look steep; the cart-pole's swing-up had 4 line
+        // searches "fail" at converged points.)
+        let phi0 = here.j + mu * here.c;
+        let dphi = here.grad - mu * here.c;
+        let status = if here.c_inf <= self.settings.tol_defect
+            && here.grad.abs().min(dphi.abs())
+                <= STATIONARY_DECREASE * (1.0 + here.j.abs().min(phi0.abs()))
+        {
+            Ocp1Status::Converged
+        } else {
+            Ocp1Status::LineSearchFailed
+        };
+        self.report(status, it, qp_iterations, step)
+    }
+
     /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
     fn linearise(&mut self) {
         for k in 0..self.horizon() {
@@ -464,46 +736,170 @@ where
         }
     }
 
-    /// Stage `k`'s dynamics linearised at the current iterate.
+    /// Whether the next QP has the Lagrangian Hessian: asked for, and multipliers to weigh
+    /// the curvature with.
+    fn curvature_on(&self) -> bool {
+        self.nu_valid && !self.data.stage_hessians.is_empty()
+    }
+
+    /// Stage `k`'s dynamics linearised at the current iterate, and with
+    /// [`Ocp1Settings::lagrangian_hessian`] its curvature ∇²(νₖᵀF) there (zero without
+    /// multipliers; the setting dropped for good for a model without second derivatives).
     fn linearise_stage(&mut self, k: usize) {
         let (dt, sub) = (self.settings.dt, self.settings.substeps);
-        let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&self.xs[k], &self.us[k], dt, sub);
+        let (x, u) = (self.xs[k], self.us[k]);
+        let (xn, a, b) = if self.curvature_on() {
+            match rk4_with_hessian::<M, NX, NU, NPOS>(&x, &u, &self.nu[k], dt, sub) {
+                Some((xn, a, b, h)) => {
+                    self.data.stage_hessians[k] = StageHessian { h, x, u };
+                    (xn, a, b)
+                }
+                None => {
+                    self.data.stage_hessians = Vec::new();
+                    rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+                }
+            }
+        } else {
+            if let Some(h) = self.data.stage_hessians.get_mut(k) {
+                *h = StageHessian::zero();
+            }
+            rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+        };
         self.data.a[k] = a;
         self.data.b[k] = b;
-        self.data.c[k] = xn - a * self.xs[k] - b * self.us[k];
+        self.data.c[k] = xn - a * x - b * u;
     }
 
-    /// Real-time iteration, preparation phase (acados' RTI), run before the next state is
-    /// measured: the plan shifted by one sample ([`Self::shift`] without its re-anchoring)
-    /// and the dynamics linearised along it at stages 1..N — everything that does not need
-    /// the new state. [`Self::rti_feedback`] then needs only stage 0 and the QP.
-    pub fn rti_prepare(&mut self) {
-        self.shift_plan(1);
-        for k in 1..self.horizon() {
-            self.linearise_stage(k);
+    /// The second-order correction of a rejected full step: the QP again, its dynamics'
+    /// constants moved by the defect F(z⁺) − x⁺ that the step z⁺ leaves (the same Jacobians
+    /// and Hessian), so that its answer meets the dynamics to second order. The corrected
+    /// point (in the trial buffers) and its slack when its merit is below `accept`; else
+    /// `None`, with the trial buffers back at the QP point.
+    fn second_order_correction(
+        &mut self,
+        qp_iterations: &mut u32,
+        accept: f64,
+        mu: f64,
+    ) -> Option<f64> {
+        let (dt, sub) = (self.settings.dt, self.settings.substeps);
+        self.corrections.0 += 1;
+        self.qp_c.copy_from_slice(&self.data.c);
+        for k in 0..self.horizon() {
+            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(&self.qp_x[k], &self.qp_u[k], dt, sub);
+            self.data.c[k] += xn - self.qp_x[k + 1];
         }
+        let corrected = match self.solve_qp(qp_iterations, false) {
+            Ok((sig, _)) => {
+                let phi = self.cost(&self.trial_x, &self.trial_u, sig)
+                    + mu * self.defect_l1(&self.trial_x, &self.trial_u).0;
+                (phi <= accept).then_some(sig)
+            }
+            Err(_) => None,
+        };
+        self.data.c.copy_from_slice(&self.qp_c);
+        if corrected.is_some() {
+            self.corrections.1 += 1;
+        } else {
+            self.trial_x.copy_from_slice(&self.qp_x);
+            self.trial_u.copy_from_slice(&self.qp_u);
+        }
+        corrected
     }
 
-    /// Real-time iteration, feedback phase: with `data.x_hat` the measured state and
-    /// `data`'s reference set for the new sample, the prepared plan anchored there
-    /// (stage 0 at x̂ and linearised, the terminal slack the plan's end needs), one QP on
-    /// the prepared linearisation and its full step (no line search: the next sample's
-    /// iteration goes on from it). Status [`Ocp1Status::MaxIterations`] (one iteration, by
-    /// design) or the QP's failure, when the iterate is kept. The same iterate as
-    /// [`Self::shift`] then one QP at [`Self::linearise`]'s point, bit for bit.
-    pub fn rti_feedback(&mut self) -> Ocp1Report {
-        self.anchor();
-        self.linearise_stage(0);
+    /// Real-time iteration, preparation phase (acados' RTI with the advanced step), run
+    /// before the next state is measured, with `data`'s reference already set for the next
+    /// sample: the state predicted from the last measured one under the input applied
+    /// (the plan's stage 0, [`Self::rti_feedback`] leaves them there), the plan shifted by
+    /// one sample and anchored at that prediction, the dynamics linearised along it (with
+    /// the Lagrangian Hessian), one QP from the predicted state and its full step, and the
+    /// first input's sensitivity to the state, K₀ ([`RiccatiSolver::initial_gain`]).
+    /// Everything but the correction for the prediction's error, which is the feedback.
+    pub fn rti_prepare(&mut self) -> Ocp1Report {
+        let predicted = crate::dynamics::rk4::<M, NX, NU, NPOS>(
+            &self.xs[0],
+            &self.us[0],
+            self.settings.dt,
+            self.settings.substeps,
+        );
+        self.shift_plan(1);
+        self.data.x_hat = predicted;
+        self.rti_gain = None;
+        let report = self.rti_iteration();
+        if report.status == Ocp1Status::MaxIterations
+            && self.last_qp_by_riccati
+            && let Some(r) = &mut self.riccati
+        {
+            self.rti_gain = r.initial_gain(&self.data);
+        }
+        self.rti_prepared = Some(report);
+        report
+    }
+
+    /// Real-time iteration, feedback phase, with `x` the measured state: the prepared
+    /// plan's first input corrected by the tangential predictor, u₀ + K₀(x − x̂), clamped
+    /// to the input box, and the plan's stage 0 set to (x, u) — a few hundred flops, the
+    /// latency from state to input. Without a prepared gain (the prepared QP failed or
+    /// Clarabel answered it, or no preparation ran for this state), one QP from `x` on the
+    /// prepared linearisation instead (RTI without the advanced step). Status
+    /// [`Ocp1Status::MaxIterations`] (one iteration, by design) or the QP's failure, when
+    /// the shifted plan is kept.
+    pub fn rti_feedback(&mut self, x: &SVector<f64, NX>) -> Ocp1Report {
+        let prepared = self.rti_prepared.take();
+        if let (Some(report), Some(k0)) = (prepared, self.rti_gain.take()) {
+            let u = self.us[0] + k0 * (x - self.data.x_hat);
+            self.us[0] = SVector::from_fn(|j, _| {
+                let v = u[j].clamp(self.data.u_min[0][j], self.data.u_max[0][j]);
+                if v.is_finite() { v } else { self.us[0][j] }
+            });
+            self.xs[0] = *x;
+            self.data.x_hat = *x;
+            return report;
+        }
+        self.data.x_hat = *x;
+        if prepared.is_none() {
+            // Not prepared for this state: the plan shifted as a preparation would.
+            self.shift_plan(1);
+        }
+        self.rti_iteration()
+    }
+
+    /// The first input of the prepared QP solved again from `x` (the same linearisation,
+    /// Hessian and reference; only x₀ differs): what the feedback phase approximates to
+    /// first order, for measuring the predictor's error. The plan is left as it is;
+    /// `None` when the QP fails.
+    pub fn rti_exact_input(&mut self, x: &SVector<f64, NX>) -> Option<SVector<f64, NU>> {
+        self.rti_prepared?;
+        let predicted = self.data.x_hat;
+        self.data.x_hat = *x;
         let mut qp_iterations = 0;
-        match self.solve_qp(&mut qp_iterations) {
+        let answer = self
+            .solve_qp(&mut qp_iterations, false)
+            .ok()
+            .map(|_| self.trial_u[0]);
+        self.data.x_hat = predicted;
+        answer
+    }
+
+    /// K₀ of the prepared step (`None` before a preparation, or without one).
+    pub fn rti_gain(&self) -> Option<nalgebra::SMatrix<f64, NU, NX>> {
+        self.rti_gain
+    }
+
+    /// Drops the prepared step's gain (it was prepared for another sample): the feedback
+    /// phase then solves its QP from the state.
+    pub fn rti_forget_gain(&mut self) {
+        self.rti_gain = None;
+    }
+
+    /// One RTI step from `data.x_hat`: the plan anchored there, linearised, one QP and
+    /// its full step (no line search: the next sample's iteration goes on from it).
+    fn rti_iteration(&mut self) -> Ocp1Report {
+        self.anchor();
+        self.linearise();
+        let mut qp_iterations = 0;
+        match self.solve_qp(&mut qp_iterations, true) {
             Ok((sigma_qp, _)) => {
-                let mut step: f64 = 0.0;
-                for (t, x) in self.trial_x.iter().zip(&self.xs) {
-                    step = step.max((t - x).amax());
-                }
-                for (t, u) in self.trial_u.iter().zip(&self.us) {
-                    step = step.max((t - u).amax());
-                }
+                let step = self.step_length();
                 std::mem::swap(&mut self.xs, &mut self.trial_x);
                 std::mem::swap(&mut self.us, &mut self.trial_u);
                 self.sigma = sigma_qp;
@@ -514,10 +910,12 @@ where
     }
 
     /// The QP at the current linearisation: its solution into the trial buffers, its slack
-    /// and the largest dynamics multiplier; the Riccati solver first, Clarabel when that
-    /// does not converge.
-    fn solve_qp(&mut self, qp_iterations: &mut u32) -> Result<(f64, f64), QpStatus> {
+    /// and the largest dynamics multiplier; the Riccati solver first (with the cost's
+    /// Hessian again when the Lagrangian's does not factor), Clarabel when that does not
+    /// converge. With `keep`, its dynamics multipliers become the next Hessian's weights.
+    fn solve_qp(&mut self, qp_iterations: &mut u32, keep: bool) -> Result<(f64, f64), QpStatus> {
         let n = self.horizon();
+        self.last_qp_by_riccati = false;
         if self.solver.is_none() && self.riccati.is_some() {
             // The backup is built at the first QP, so that a later backup solve allocates
             // nothing (as OCP 2's); updated only when it is used.
@@ -525,8 +923,23 @@ where
             self.solver = QpSolver::new(&self.layout, qp_settings()).ok();
         }
         if let Some(r) = &mut self.riccati {
-            let status = r.solve(&self.data);
+            let mut status = r.solve(&self.data);
             *qp_iterations += r.iterations();
+            if !status.solved()
+                && self
+                    .data
+                    .stage_hessians
+                    .iter()
+                    .any(|h| h.h != WeightedHessian::zeros())
+            {
+                self.hessian_fallbacks += 1;
+                for h in &mut self.data.stage_hessians {
+                    *h = StageHessian::zero();
+                }
+                status = r.solve(&self.data);
+                *qp_iterations += r.iterations();
+            }
+            self.last_qp_by_riccati = status.solved();
             if status.solved() {
                 self.trial_x.copy_from_slice(r.states());
                 self.trial_u.copy_from_slice(r.inputs());
@@ -534,15 +947,26 @@ where
                 // are not the QP's (1e13 to 1e17 on the cart-pole's swing-up, where the
                 // merit's μ then made every step fail): they leave μ as it was.
                 let lam = if status == crate::riccati::RiccatiStatus::Solved {
+                    if keep {
+                        self.nu.copy_from_slice(r.dynamics_multipliers());
+                        self.nu_valid = true;
+                    }
                     r.dynamics_multipliers()
                         .iter()
                         .fold(0.0f64, |m, v| m.max(v.amax()))
                 } else {
+                    if keep {
+                        self.nu_valid = false;
+                    }
                     0.0
                 };
                 return Ok((r.slack(), lam));
             }
             self.backup_solves += 1;
+        }
+        // Clarabel's QP has the cost's Hessian only (and its multipliers another sign).
+        if keep {
+            self.nu_valid = false;
         }
         self.layout.fill_from(&self.data);
         let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)

@@ -26,6 +26,7 @@
 
 #![allow(non_snake_case)]
 
+use crate::model::WeightedHessian;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -97,6 +98,58 @@ pub struct Ocp2Data<const NX: usize, const NU: usize> {
     pub u_max: Vec<SVector<f64, NU>>,
     /// Weight of the terminal slack σ (exact penalty).
     pub slack_weight: f64,
+    /// Curvature of the dynamics per stage, k = 0..N−1, added to the cost's Hessian
+    /// (OCP 1's SQP with the Lagrangian Hessian; empty: none). Read by the Riccati solver
+    /// only; Clarabel's layout leaves it out.
+    pub stage_hessians: Vec<StageHessian<NX, NU>>,
+}
+
+/// A stage's curvature term ½ (z − z̄)ᵀ H (z − z̄) in z = (x, u), added to OCP 1's QP cost
+/// by the SQP with the Lagrangian Hessian: H = ∇²(νᵀF) at its iterate z̄ = (x̄, ū), the RK4
+/// step's curvature weighted by the dynamics multipliers (the cost's own Hessian is the
+/// diagonal weights). Not PSD in general: the Riccati recursion needs only its reduced
+/// Hessians positive definite, and says so when they are not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageHessian<const NX: usize, const NU: usize> {
+    /// H.
+    pub h: WeightedHessian<NX, NU>,
+    /// x̄.
+    pub x: SVector<f64, NX>,
+    /// ū.
+    pub u: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> StageHessian<NX, NU> {
+    /// No curvature at z̄ = 0.
+    #[must_use]
+    pub fn zero() -> Self {
+        StageHessian {
+            h: WeightedHessian::zeros(),
+            x: SVector::zeros(),
+            u: SVector::zeros(),
+        }
+    }
+
+    /// The gradient of the term at (x, u): (H_xx Δx + H_uxᵀ Δu, H_ux Δx + H_uu Δu).
+    #[must_use]
+    pub fn gradient(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+    ) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let (dx, du) = (x - self.x, u - self.u);
+        (
+            self.h.xx * dx + self.h.ux.transpose() * du,
+            self.h.ux * dx + self.h.uu * du,
+        )
+    }
+
+    /// The term's value at (x, u).
+    #[must_use]
+    pub fn value(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
+        let (gx, gu) = self.gradient(x, u);
+        0.5 * ((x - self.x).dot(&gx) + (u - self.u).dot(&gu))
+    }
 }
 
 impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
@@ -121,6 +174,7 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
             u_min: vec![SVector::zeros(); n],
             u_max: vec![SVector::zeros(); n],
             slack_weight: 0.0,
+            stage_hessians: Vec::new(),
         }
     }
 

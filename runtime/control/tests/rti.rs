@@ -95,3 +95,85 @@ fn an_injected_failure_falls_back_to_the_shifted_plan_and_is_counted() {
     // The next sample solves again.
     assert!(rti.step(2, 0.1, &x1).failure.is_none());
 }
+
+/// RTI's feedback phase is the tangential predictor of the QP it prepared: for a state
+/// δ off the prediction, its input u₀ + K₀δ against the input of the same QP solved from
+/// that state. Returns, over the samples of an undisturbed run, the largest error
+/// relative to the input change the QP makes, and how many samples are exact to second
+/// order (the error shrinks ≥ 30× when δ does 10×).
+fn feedback_is_the_tangential_predictor<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    name: &str,
+) -> (f64, usize)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    use smooth_mpc_control::controller::{base_data, first_guess_gain, set_reference};
+    use smooth_mpc_control::ocp::Ocp1Solver;
+    use smooth_mpc_control::qp::{DynamicLayout, Ocp2Structure};
+    let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
+    let settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    let layout = DynamicLayout::new(Ocp2Structure::for_model::<M, NX, NU, NPOS>(
+        settings.horizon,
+    ))
+    .expect("layout");
+    let mut s = Ocp1Solver::<M, _, NX, NU, NPOS>::new(layout, settings.ocp1).expect("ocp");
+    base_data::<M, NX, NU, NPOS>(&mut s.data);
+    let gain = first_guess_gain::<M, NX, NU, NPOS>(&task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
+    set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, 0.0);
+    s.data.x_hat = task.initial_state();
+    s.solve_cold(&gain);
+    let mut rng = smooth_mpc_control::rng::SplitMix64::new(3);
+    let (mut exact, mut worst) = (0, 0.0f64);
+    let samples = 12;
+    for k in 1..=samples {
+        set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
+        s.rti_prepare();
+        let (predicted, u0) = (s.data.x_hat, s.inputs()[0]);
+        let k0 = s.rti_gain().expect("a prepared gain");
+        let direction = rng.unit::<NX>();
+        let mut gaps = [0.0; 2];
+        for (g, size) in gaps.iter_mut().zip([1e-3, 1e-4]) {
+            let x = predicted + direction * size;
+            let qp = s.rti_exact_input(&x).expect("the prepared QP from x");
+            *g = (u0 + k0 * (x - predicted) - qp).amax();
+            if size == 1e-3 {
+                // (An input held at its bound changes by rounding only: 1e-8 absolute.)
+                worst = worst.max(*g / ((qp - u0).amax() + 1e-8));
+            }
+        }
+        if gaps[0] <= 1e-10 || gaps[0] >= 30.0 * gaps[1] {
+            exact += 1;
+        }
+        // The feedback's input is the predictor's, clamped; the run goes on undisturbed.
+        let x = predicted + direction * 1e-3;
+        s.rti_feedback(&x);
+        let want = u0 + k0 * (x - predicted);
+        let have = s.inputs()[0];
+        for j in 0..NU {
+            let clamped = want[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]);
+            assert!((have[j] - clamped).abs() <= 1e-15 * (1.0 + clamped.abs()));
+        }
+        s.rti_feedback(&predicted);
+    }
+    eprintln!(
+        "{} {name}: predictor error ≤ {:.2} % of the QP's input change at |δ| = 1e-3, {exact} of {samples} samples exact to second order",
+        M::NAME,
+        100.0 * worst
+    );
+    (worst, exact)
+}
+
+#[test]
+fn the_feedback_phase_is_the_tangential_predictor_of_the_prepared_qp() {
+    // Within 3 % of the QP's own answer, and exact to second order where its terminal
+    // cone is not active (with the cone active, the interior point's scaling of the cone
+    // at its answer makes K₀ a few per cent off the exact sensitivity).
+    for (worst, exact) in [
+        feedback_is_the_tangential_predictor::<CartPole, 4, 1, 2>("upright"),
+        feedback_is_the_tangential_predictor::<Unicycle, 3, 2, 2>("park"),
+        feedback_is_the_tangential_predictor::<TorqueArm, 4, 2, 2>("hold_tip"),
+    ] {
+        assert!(worst <= 0.03, "predictor error {worst}");
+        assert!(exact >= 1, "no sample exact to second order");
+    }
+}

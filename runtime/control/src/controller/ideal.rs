@@ -26,8 +26,8 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     fail_next: bool,
     /// One QP per sample after the first ([`super::rti`]) instead of an SQP to convergence.
     one_step: bool,
-    /// RTI: the preparation phase of the next sample ran ([`Controller::prepare`]).
-    prepared: bool,
+    /// RTI: the sample the preparation phase ran for ([`Controller::prepare`]).
+    prepared: Option<usize>,
     /// The first plan made before the clock started ([`Controller::first_plan`]), for
     /// the first sample: its failure and σ.
     first: Option<(Option<Failure>, f64)>,
@@ -82,7 +82,7 @@ where
             started: false,
             fail_next: false,
             one_step: false,
-            prepared: false,
+            prepared: None,
             first: None,
             planned_at: 0,
         })
@@ -105,19 +105,27 @@ where
     /// failed (if it did), the wall time and σ. The first solve is
     /// [`Ocp1Solver::solve_cold`].
     pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Option<Failure>, f64, f64) {
-        set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
-        self.ocp.data.x_hat = *x;
-        self.planned_at = (t / M::SAMPLE_PERIOD).round() as usize;
+        let sample = (t / M::SAMPLE_PERIOD).round() as usize;
         let cold = !self.started;
-        self.started = true;
-        if !cold {
-            if !self.one_step {
-                self.ocp.shift(1);
-            } else if !std::mem::take(&mut self.prepared) {
-                // RTI's preparation phase, when the loop did not run it after the last
-                // input (the clock of the feedback phase starts after it either way).
-                self.ocp.rti_prepare();
+        if self.one_step && !cold && self.prepared.take() != Some(sample) {
+            // RTI's preparation phase, when the loop did not run it after the last input
+            // (the clock of the feedback phase starts after it either way); for a sample
+            // other than the next, the feedback solves its QP from the state itself.
+            if sample == self.planned_at + 1 {
+                self.prepare();
+                self.prepared = None;
+            } else {
+                set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+                self.ocp.rti_forget_gain();
             }
+        } else if !self.one_step || cold {
+            set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+            self.ocp.data.x_hat = *x;
+        }
+        self.planned_at = sample;
+        self.started = true;
+        if !cold && !self.one_step {
+            self.ocp.shift(1);
         }
         let start = Instant::now();
         if std::mem::take(&mut self.fail_next) {
@@ -132,12 +140,19 @@ where
         let report = if cold {
             self.ocp.solve_cold(&self.retry_gain)
         } else if self.one_step {
-            self.ocp.rti_feedback()
+            self.ocp.rti_feedback(x)
         } else {
             self.ocp.solve()
         };
         let failure = ocp1_failure(report.status);
         (failure, start.elapsed().as_secs_f64(), self.ocp.slack())
+    }
+
+    /// The plan's first input in the input box: an interior-point answer may sit past a
+    /// bound by rounding (6e-13 on the arm's track task); the plant is given it clamped.
+    fn applied_input(&self) -> SVector<f64, NU> {
+        let u = self.plan_inputs()[0];
+        SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
     }
 
     /// The current plan's inputs.
@@ -168,9 +183,15 @@ where
     }
 
     fn prepare(&mut self) {
-        if self.one_step && self.started && !self.prepared {
+        if self.one_step && self.started && self.prepared.is_none() {
+            let next = self.planned_at + 1;
+            set_reference::<M, NX, NU, NPOS>(
+                &mut self.ocp.data,
+                &self.task,
+                next as f64 * M::SAMPLE_PERIOD,
+            );
             self.ocp.rti_prepare();
-            self.prepared = true;
+            self.prepared = Some(next);
         }
     }
 
@@ -188,7 +209,7 @@ where
             // The first plan, made before the clock started from this very state: not a
             // solve of the loop's, only its failure is recorded.
             return Action {
-                u: self.plan_inputs()[0],
+                u: self.applied_input(),
                 solve_time: None,
                 slack_used: failure.is_none() && sigma > SLACK_USED,
                 failure,
@@ -198,7 +219,7 @@ where
         // Fallback on a failed solve: the shifted previous plan's first input (at the start:
         // the first input of the last first guess tried).
         Action {
-            u: self.plan_inputs()[0],
+            u: self.applied_input(),
             solve_time: Some(time),
             slack_used: failure.is_none() && sigma > SLACK_USED,
             failure,

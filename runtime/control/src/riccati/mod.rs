@@ -62,6 +62,10 @@ pub const REDUCED_TOLERANCE: f64 = 5e-5;
 /// relative to 1 + the cost gradient's magnitude (a tenth of the default `tol_feas`).
 const REFINE_BELOW: f64 = 1e-9;
 
+/// The residual a sensitivity solve of [`RiccatiSolver::initial_gain`] is refined below
+/// (per unit Δx₀).
+const SENSITIVITY_REFINE_BELOW: f64 = 1e-11;
+
 /// At most this many refinement solves per direction.
 const MAX_REFINEMENTS: usize = 2;
 
@@ -219,6 +223,8 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     dd_soc: Soc<NX>,
     fac: Factors<NX, NU>,
     best: Best<NX, NU>,
+    /// Δx₀ of the next direction (zero but in a sensitivity solve).
+    dx0: SVector<f64, NX>,
     iterations: u32,
     cost: f64,
 }
@@ -294,6 +300,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                     w1: SVector::zeros(),
                 },
             },
+            dx0: SVector::zeros(),
             best: Best {
                 x: vec![SVector::zeros(); n + 1],
                 u: vec![SVector::zeros(); n],
@@ -359,12 +366,42 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         &self.it.nu
     }
 
+    /// The first input's sensitivity to the initial state at the last solve's answer,
+    /// ∂u₀/∂x₀, so that u₀(x̂ + δ) ≈ u₀(x̂) + K₀δ with the active set the barrier sees there
+    /// (the tangential predictor of RTI's feedback phase): the Newton system factored at
+    /// the answer and solved for each unit Δx₀ with zero residuals, each solve refined as
+    /// the solver's own directions are (with the terminal cone and its slack both active,
+    /// the Riccati gain alone is a few per cent off: the refinement rows). Call it after
+    /// a solve that [`RiccatiStatus::solved`]; `None` when the factorisation fails there.
+    /// The solver's iterate is left as it was.
+    pub fn initial_gain(&mut self, d: &Ocp2Data<NX, NU>) -> Option<SMatrix<f64, NU, NX>> {
+        if self.n == 0 || !self.scaling() || !self.factor(d) {
+            return None;
+        }
+        self.rhs.clear();
+        let mut gain = SMatrix::<f64, NU, NX>::zeros();
+        for j in 0..NX {
+            self.dx0 = SVector::zeros();
+            self.dx0[j] = 1.0;
+            let direction = self.direction(d);
+            self.dx0 = SVector::zeros();
+            if !direction || !self.refine_direction(d, SENSITIVITY_REFINE_BELOW) {
+                return None;
+            }
+            gain.set_column(j, &self.dir.du[0]);
+        }
+        Some(gain)
+    }
+
     fn objective(&self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut j = 0.0;
         for k in 0..self.n {
             let e = self.it.x[k] - d.x_ref[k];
             let w = self.it.u[k] - d.u_ref[k];
             j += e.component_mul(&e).dot(&d.q) + w.component_mul(&w).dot(&d.r);
+            if let Some(h) = d.stage_hessians.get(k) {
+                j += h.value(&self.it.x[k], &self.it.u[k]);
+            }
         }
         let e = self.it.x[self.n] - d.x_ref[self.n];
         j += (e.transpose() * d.terminal_p * e)[(0, 0)];
@@ -379,6 +416,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> RiccatiStatus {
         self.iterations = 0;
         self.cost = f64::NAN;
+
         if d.horizon() != self.n
             || d.x_ref.len() != self.n + 1
             || d.u_ref.len() != self.n

@@ -31,6 +31,24 @@ pub(super) struct Rhs<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
+    /// All residuals and targets zero: the Newton system of a sensitivity.
+    pub(super) fn clear(&mut self) {
+        for v in self.rcx.iter_mut().chain(self.rix.iter_mut()) {
+            *v = BoxResidual::zeros();
+        }
+        for v in self.rcu.iter_mut().chain(self.riu.iter_mut()) {
+            *v = BoxResidual::zeros();
+        }
+        for v in &mut self.rdx {
+            *v = SVector::zeros();
+        }
+        for v in &mut self.rdu {
+            *v = SVector::zeros();
+        }
+        (self.rc_sig, self.ri_sig, self.rd_sig) = (0.0, 0.0, 0.0);
+        (self.rc_soc, self.ri_soc) = (Soc::zeros(), Soc::zeros());
+    }
+
     pub(super) fn bytes(&self) -> usize {
         bytes(&self.rcx)
             + bytes(&self.rcu)
@@ -143,11 +161,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             } else {
                 d.terminal_p * (self.it.x[n] - d.x_ref[n]) * 2.0
             };
-            let next = if k < n {
+            let mut next = if k < n {
                 d.a[k].transpose() * self.it.nu[k]
             } else {
                 SVector::zeros()
             };
+            if let Some(h) = d.stage_hessians.get(k) {
+                next += h.gradient(&self.it.x[k], &self.it.u[k]).0;
+            }
             self.rhs.rdx[k] = q + next - self.it.nu[k - 1] + b.lu - b.ll;
         }
         for k in 0..n {
@@ -165,6 +186,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 + d.b[k].transpose() * self.it.nu[k]
                 + b.lu
                 - b.ll;
+            if let Some(h) = d.stage_hessians.get(k) {
+                self.rhs.rdu[k] += h.gradient(&self.it.x[k], &self.it.u[k]).1;
+            }
         }
         self.rhs.rd_sig = 0.0;
         if self.slack {
@@ -311,9 +335,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let (a, b) = (&d.a[k], &d.b[k]);
             let pb = p_next;
             let pa = pb * a;
-            let huu =
+            let mut huu =
                 SMatrix::from_diagonal(&(d.r * 2.0 + self.it.ub[k].w2())) + b.transpose() * pb * b;
-            let hux = b.transpose() * pa;
+            let mut hux = b.transpose() * pa;
+            let h = d.stage_hessians.get(k);
+            if let Some(h) = h {
+                huu += h.h.uu;
+                hux += h.h.ux;
+            }
             let Some(l) = cholesky(&huu) else {
                 return false;
             };
@@ -323,7 +352,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.fac.k[k] = -(l_inv.transpose() * (l_inv * hux));
             self.fac.huu_l_inv[k] = l_inv;
             if k > 0 {
-                let qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.it.xb[k].w2()));
+                let mut qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.it.xb[k].w2()));
+                if let Some(h) = h {
+                    qk += h.h.xx;
+                }
                 let pk = qk + a.transpose() * pa + hux.transpose() * self.fac.k[k];
                 p_next = (pk + pk.transpose()) * 0.5;
             }
@@ -374,7 +406,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             }
         }
         // Forward.
-        self.dir.dx[0] = SVector::zeros();
+        self.dir.dx[0] = self.dx0;
         for k in 0..n {
             self.dir.du[k] = self.fac.k[k] * self.dir.dx[k] + self.fac.kff[k];
             self.dir.dx[k + 1] = d.a[k] * self.dir.dx[k] + d.b[k] * self.dir.du[k];
@@ -421,11 +453,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut e: f64 = 0.0;
         for k in 0..self.n {
             let db = &self.dir.dub[k];
-            let r = self.dir.du[k].component_mul(&d.r) * 2.0
+            let mut r = self.dir.du[k].component_mul(&d.r) * 2.0
                 + d.b[k].transpose() * self.dir.dnu[k]
                 + db.lu
                 - db.ll
                 + self.rhs.rdu[k];
+            if let Some(h) = d.stage_hessians.get(k) {
+                r += h.h.ux * self.dir.dx[k] + h.h.uu * self.dir.du[k];
+            }
             e = e.max(r.amax());
             self.refine.rdu[k] = r;
         }
@@ -468,6 +503,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.dir.dnu[k - 1] = self.dir.dx[k].component_mul(&d.q) * 2.0 + self.rhs.rdx[k] + b.lu
                 - b.ll
                 + d.a[k].transpose() * self.dir.dnu[k];
+            if let Some(h) = d.stage_hessians.get(k) {
+                self.dir.dnu[k - 1] +=
+                    h.h.xx * self.dir.dx[k] + h.h.ux.transpose() * self.dir.du[k];
+            }
         }
     }
 
