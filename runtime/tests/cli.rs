@@ -304,7 +304,12 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// when the Riccati solver's stage kernel changed its rounding (fixed-size Cholesky, H_uu⁻¹
 /// as L⁻ᵀL⁻¹), which moved every J by less than 1e-10 relative but track/ideal's, from
 /// 1.32031 to 1.31885: its SQP stops at the iteration limit on the last 16 samples, and
-/// where it stops follows the rounding):
+/// where it stops follows the rounding, and when OCP 1's QPs took the Lagrangian Hessian
+/// (the SQP converging in 3–5 iterations there) and RTI the advanced step, which moved
+/// track/ideal's J from 1.318850 to 1.313903 (IPOPT's and fatrop's optimum), track/rti's
+/// from 1.313932 to the same 1.313903 (its terminal slack used at 40 samples, not 27),
+/// track/time-triggered's from 3.443995 to 3.442756 (its OCP 1 converging too), and every
+/// other J by less than 1e-9 relative):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
