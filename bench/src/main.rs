@@ -339,6 +339,68 @@ struct Track {
     /// cold one left out): name → (median, p99) \[s\].
     #[serde(default)]
     solve_time_s: Vec<(String, f64, f64)>,
+    /// RTI's preparation phase (after each input is sent) and a whole RTI sample
+    /// (feedback + preparation), warm: (median, p99) \[s\].
+    #[serde(default)]
+    rti_preparation_s: Option<(f64, f64)>,
+    #[serde(default)]
+    rti_sample_s: Option<(f64, f64)>,
+}
+
+/// A controller whose preparation phase ([`Controller::prepare`]) is timed, the rest
+/// passed through: the same run, bit for bit.
+struct TimedPrepare<C> {
+    inner: C,
+    /// Wall clock of each preparation \[s\].
+    times: Vec<f64>,
+}
+
+impl<C: Controller<5, 3>> Controller<5, 3> for TimedPrepare<C> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn step(
+        &mut self,
+        k: usize,
+        t: f64,
+        x: &nalgebra::SVector<f64, 5>,
+    ) -> smooth_mpc_runtime::controller::Action<3> {
+        self.inner.step(k, t, x)
+    }
+    fn prediction(&self) -> Option<smooth_mpc_runtime::controller::Prediction<5>> {
+        self.inner.prediction()
+    }
+    fn plan_view(&self) -> Option<smooth_mpc_runtime::controller::PlanView<'_, 5>> {
+        self.inner.plan_view()
+    }
+    fn guarantee(&self) -> Option<smooth_mpc_runtime::controller::Guarantee> {
+        self.inner.guarantee()
+    }
+    fn inject_solve_failure(&mut self) {
+        self.inner.inject_solve_failure();
+    }
+    fn prepare(&mut self) {
+        let start = Instant::now();
+        self.inner.prepare();
+        self.times.push(start.elapsed().as_secs_f64());
+    }
+    fn first_plan(
+        &mut self,
+        t: f64,
+        x: &nalgebra::SVector<f64, 5>,
+    ) -> Option<smooth_mpc_runtime::controller::Failure> {
+        self.inner.first_plan(t, x)
+    }
+}
+
+/// Median and p99 (nearest rank) of warm times \[s\].
+fn median_p99(mut t: Vec<f64>) -> Option<(f64, f64)> {
+    t.sort_by(f64::total_cmp);
+    if t.is_empty() {
+        return None;
+    }
+    let p99 = t[((0.99 * t.len() as f64).ceil() as usize).clamp(1, t.len()) - 1];
+    Some((median(&mut t), p99))
 }
 
 /// `peers track DIR` / `peers reach DIR`: writes `DIR/track.json` / `DIR/reach.json`
@@ -371,12 +433,20 @@ fn track(dir: &Path, name: &str) -> Result<()> {
     )?;
     let mut plant = fixtures::plant(plant_settings);
     let ideal_run = smooth_mpc_runtime::sim::simulate(&mut ideal, &mut plant, &task, duration, 0)?;
-    let mut rti = smooth_mpc_runtime::controller::rti::for_model::<Arm, 5, 3, 2>(
-        task.clone(),
-        IdealSettings::for_model::<Arm, 5, 3, 2>(),
-    )?;
+    let mut rti = TimedPrepare {
+        inner: smooth_mpc_runtime::controller::rti::for_model::<Arm, 5, 3, 2>(
+            task.clone(),
+            IdealSettings::for_model::<Arm, 5, 3, 2>(),
+        )?,
+        times: Vec::with_capacity(samples + 1),
+    };
     let mut plant = fixtures::plant(plant_settings);
     let rti_run = smooth_mpc_runtime::sim::simulate(&mut rti, &mut plant, &task, duration, 0)?;
+    // Sample k's feedback (k ≥ 1) follows the preparation run after sample k − 1.
+    let feedback: Vec<f64> = rti_run.rows.iter().filter_map(|r| r.solve_time).collect();
+    let prep = &rti.times;
+    let rti_preparation_s = median_p99(prep.iter().take(feedback.len().saturating_sub(1)).copied().collect());
+    let rti_sample_s = median_p99(feedback.iter().skip(1).zip(prep).map(|(f, p)| f + p).collect());
     let mut smooth = SmoothController::<Arm, 5, 3, 2>::for_model(
         task.clone(),
         SmoothSettings::for_model::<Arm, 5, 3, 2>(),
@@ -407,6 +477,8 @@ fn track(dir: &Path, name: &str) -> Result<()> {
                 ((*n).to_owned(), median, p99)
             })
             .collect(),
+        rti_preparation_s,
+        rti_sample_s,
     };
     std::fs::create_dir_all(dir)?;
     let path = dir.join(format!("{name}.json"));
@@ -419,13 +491,8 @@ fn track(dir: &Path, name: &str) -> Result<()> {
 /// Median and p99 (nearest rank) of a run's solve times \[s\], its first (cold) solve left
 /// out, as `bench/nmpc_track.py` reports the peers'.
 fn warm_times(rows: &[smooth_mpc_runtime::record::Row<5, 3, 2>]) -> (f64, f64) {
-    let mut t: Vec<f64> = rows.iter().filter_map(|r| r.solve_time).skip(1).collect();
-    t.sort_by(f64::total_cmp);
-    if t.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let p99 = t[((0.99 * t.len() as f64).ceil() as usize).clamp(1, t.len()) - 1];
-    (median(&mut t), p99)
+    median_p99(rows.iter().filter_map(|r| r.solve_time).skip(1).collect())
+        .unwrap_or((f64::NAN, f64::NAN))
 }
 
 /// The Rust solvers timed: name, formulation, Clarabel settings.

@@ -120,7 +120,7 @@ pub fn aggregate(rounds: &[Vec<Timing>]) -> Vec<Row> {
         .collect()
 }
 
-/// A duration in µs or ms.
+/// A duration in ns, µs, ms or s.
 pub fn fmt_time(s: f64) -> String {
     if !s.is_finite() {
         "-".to_owned()
@@ -128,8 +128,10 @@ pub fn fmt_time(s: f64) -> String {
         format!("{s:.2} s")
     } else if s >= 1e-3 {
         format!("{:.2} ms", s * 1e3)
-    } else {
+    } else if s >= 1e-6 {
         format!("{:.1} µs", s * 1e6)
+    } else {
+        format!("{:.0} ns", s * 1e9)
     }
 }
 
@@ -419,7 +421,7 @@ pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> St
         ("track", "the paper's track task (Eq. 45")
     };
     let mut md = format!(
-        "\n## The {title} task in closed loop, against NMPC peers\n\nClosed loop on {what}, {samples} samples, no disturbance), the project's controllers as `smpc simulate --task {title}` runs them, beside CasADi NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, exact Hessians; IPOPT's defaults, and fatrop on the project's OCP 1; each warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set. Solve times are the wall clock of each solve along the loop, the first (cold) one left out: for `ideal` the SQP to convergence, for `rti` the feedback phase's one QP, for `smooth` OCP 2 (solved ahead, off the loop's critical path); for the peers the solver call.\n\n| loop | total_cost | ratio | failed solves | solve median / p99 [ms] |\n|---|---|---|---|---|\n"
+        "\n## The {title} task in closed loop, against NMPC peers\n\nClosed loop on {what}, {samples} samples, no disturbance), the project's controllers as `smpc simulate --task {title}` runs them, beside CasADi NMPC loops on the same plant with the same stage cost (`bench/nmpc_track.py`: multiple shooting, RK4 of the model's `model.py`, exact Hessians; IPOPT's defaults, and fatrop on the project's OCP 1; each warm-started from the shifted solution). J is `summary.json`'s total_cost; the ratio is to the best NMPC without a terminal set. Solve times are the wall clock of each solve along the loop, the first (cold) one left out: for `ideal` the SQP to convergence, for `rti` the feedback phase (the tangential predictor u₀ + K₀(x − x̂) of the QP its preparation phase solved from the predicted state x̂), for `smooth` OCP 2 (solved ahead, off the loop's critical path); for the peers the solver call.\n\n| loop | total_cost | ratio | failed solves | solve median / p99 |\n|---|---|---|---|---|\n"
     );
     let best = nmpc
         .as_object()
@@ -434,7 +436,7 @@ pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> St
         .flatten()
         .filter_map(|t| Some((t[0].as_str()?, t[1].as_f64()?, t[2].as_f64()?)))
         .collect();
-    let ms = |m: f64, p: f64| format!("{:.3} / {:.3}", 1e3 * m, 1e3 * p);
+    let ms = |m: f64, p: f64| format!("{} / {}", fmt_time(m), fmt_time(p));
     for pair in track["total_cost"].as_array().into_iter().flatten() {
         if let (Some(name), Some(j)) = (pair[0].as_str(), pair[1].as_f64()) {
             let t = times
@@ -448,6 +450,17 @@ pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> St
             );
         }
     }
+    let pair = |key: &str| Some((track[key][0].as_f64()?, track[key][1].as_f64()?));
+    let rti_lines = match (pair("rti_preparation_s"), pair("rti_sample_s")) {
+        (Some(p), Some(s)) => format!(
+            "\nRTI's preparation phase (run after each input is sent: the prediction, the shift, the linearisation with the Lagrangian Hessian, the QP and K₀) takes {} (median) / {} (p99); a whole RTI sample, feedback and preparation, {} / {}.\n",
+            fmt_time(p.0),
+            fmt_time(p.1),
+            fmt_time(s.0),
+            fmt_time(s.1)
+        ),
+        _ => String::new(),
+    };
     for (name, v) in nmpc.as_object().into_iter().flatten() {
         let j = v["total_cost"].as_f64().unwrap_or(f64::NAN);
         let (solver, label) = match name.strip_suffix(", fatrop") {
@@ -466,7 +479,7 @@ pub fn track_markdown(track: &serde_json::Value, nmpc: &serde_json::Value) -> St
             v["solves"]
         );
     }
-    md
+    md + &rti_lines
 }
 
 #[cfg(test)]

@@ -234,7 +234,9 @@ def test_solves_release_the_gil():
     th.start()
     try:
         t0 = time.perf_counter()
-        smooth_mpc.simulate("three_link_planar", "ideal", task="track", duration=4.0)
+        # (30 s of the track, its end held: ~0.6 s of solves here since OCP 1's SQP
+        # converges in 3-5 iterations; 4 s took 0.12 s, too short to tell.)
+        smooth_mpc.simulate("three_link_planar", "ideal", task="track", duration=30.0)
         t1 = time.perf_counter()
     finally:
         stop.set()

@@ -223,6 +223,8 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     dd_soc: Soc<NX>,
     fac: Factors<NX, NU>,
     best: Best<NX, NU>,
+    /// K₀ of the last factorisation of the last solve (one Newton step before its answer).
+    last_k0: Option<SMatrix<f64, NU, NX>>,
     /// Δx₀ of the next direction (zero but in a sensitivity solve).
     dx0: SVector<f64, NX>,
     iterations: u32,
@@ -301,6 +303,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 },
             },
             dx0: SVector::zeros(),
+            last_k0: None,
             best: Best {
                 x: vec![SVector::zeros(); n + 1],
                 u: vec![SVector::zeros(); n],
@@ -372,11 +375,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// the answer and solved for each unit Δx₀ with zero residuals, each solve refined as
     /// the solver's own directions are (with the terminal cone and its slack both active,
     /// the Riccati gain alone is a few per cent off: the refinement rows). Call it after
-    /// a solve that [`RiccatiStatus::solved`]; `None` when the factorisation fails there.
-    /// The solver's iterate is left as it was.
+    /// a solve that [`RiccatiStatus::solved`]. Where the answer sits on the terminal cone's
+    /// boundary to rounding (its slack's determinant ≤ 0, so that the cone's scaling is not
+    /// defined there), the K₀ of the solve's last factorisation, one Newton step before the
+    /// answer with its active set; `None` when there is none. The solver's iterate is left
+    /// as it was.
     pub fn initial_gain(&mut self, d: &Ocp2Data<NX, NU>) -> Option<SMatrix<f64, NU, NX>> {
         if self.n == 0 || !self.scaling() || !self.factor(d) {
-            return None;
+            return self.last_k0;
         }
         self.rhs.clear();
         let mut gain = SMatrix::<f64, NU, NX>::zeros();
@@ -386,7 +392,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let direction = self.direction(d);
             self.dx0 = SVector::zeros();
             if !direction || !self.refine_direction(d, SENSITIVITY_REFINE_BELOW) {
-                return None;
+                return self.last_k0;
             }
             gain.set_column(j, &self.dir.du[0]);
         }
@@ -416,6 +422,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> RiccatiStatus {
         self.iterations = 0;
         self.cost = f64::NAN;
+        self.last_k0 = None;
 
         if d.horizon() != self.n
             || d.x_ref.len() != self.n + 1
@@ -467,6 +474,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 end = RiccatiStatus::NumericalError;
                 break;
             }
+            self.last_k0 = self.fac.k.first().copied();
             // Predictor: the affine direction.
             self.affine_targets();
             if !self.direction(d) {
