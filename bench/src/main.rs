@@ -445,8 +445,20 @@ fn track(dir: &Path, name: &str) -> Result<()> {
     // Sample k's feedback (k ≥ 1) follows the preparation run after sample k − 1.
     let feedback: Vec<f64> = rti_run.rows.iter().filter_map(|r| r.solve_time).collect();
     let prep = &rti.times;
-    let rti_preparation_s = median_p99(prep.iter().take(feedback.len().saturating_sub(1)).copied().collect());
-    let rti_sample_s = median_p99(feedback.iter().skip(1).zip(prep).map(|(f, p)| f + p).collect());
+    let rti_preparation_s = median_p99(
+        prep.iter()
+            .take(feedback.len().saturating_sub(1))
+            .copied()
+            .collect(),
+    );
+    let rti_sample_s = median_p99(
+        feedback
+            .iter()
+            .skip(1)
+            .zip(prep)
+            .map(|(f, p)| f + p)
+            .collect(),
+    );
     let mut smooth = SmoothController::<Arm, 5, 3, 2>::for_model(
         task.clone(),
         SmoothSettings::for_model::<Arm, 5, 3, 2>(),

@@ -105,17 +105,34 @@ pub fn rk4_with_jacobians<
     dt: f64,
     substeps: usize,
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
+    rk4_forward::<M, NX, NU, NPOS>(x, u, dt, substeps, |_, _| {})
+}
+
+/// The RK4 step with its Jacobians by forward differentiation through the stages, each
+/// f-evaluation handed to `record` (its index and [`Tape`]) for an adjoint pass.
+fn rk4_forward<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    dt: f64,
+    substeps: usize,
+    mut record: impl FnMut(usize, Tape<NX, NU>),
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
     let n = substeps.max(1);
     let h = dt / n as f64;
     let mut xs = *x;
     let mut ax = SMatrix::<f64, NX, NX>::identity();
     let mut bu = SMatrix::<f64, NX, NU>::zeros();
-    for _ in 0..n {
+    for s in 0..n {
         // Stage i: point X_i = X + c_i h k_{i-1}, slope k_i = f(X_i, u).
-        let mut k = [SVector::<f64, NX>::zeros(); 4];
-        let mut kx = [SMatrix::<f64, NX, NX>::zeros(); 4];
-        let mut ku = [SMatrix::<f64, NX, NU>::zeros(); 4];
-        for i in 0..4 {
+        let mut k = [SVector::<f64, NX>::zeros(); STAGES];
+        let mut kx = [SMatrix::<f64, NX, NX>::zeros(); STAGES];
+        let mut ku = [SMatrix::<f64, NX, NU>::zeros(); STAGES];
+        for i in 0..STAGES {
             let c = [0.0, 0.5 * h, 0.5 * h, h][i];
             let (pt, px, pu) = if i == 0 {
                 (xs, ax, bu)
@@ -126,6 +143,15 @@ pub fn rk4_with_jacobians<
             k[i] = M::f(&pt, u);
             kx[i] = ja * px;
             ku[i] = ja * pu + jb;
+            record(
+                s * STAGES + i,
+                Tape {
+                    p: pt,
+                    fx: ja,
+                    sx: px,
+                    su: pu,
+                },
+            );
         }
         let w = h / 6.0;
         xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;
@@ -188,39 +214,8 @@ pub fn rk4_with_hessian<
         su: SMatrix::zeros(),
     };
     let mut tape = [blank; STAGES * RK4_SUBSTEPS];
-    let mut xs = *x;
-    let mut ax = SMatrix::<f64, NX, NX>::identity();
-    let mut bu = SMatrix::<f64, NX, NU>::zeros();
-    // Forward: the same arithmetic as `rk4_with_jacobians`, with its points on the tape.
-    for s in 0..n {
-        let mut k = [SVector::<f64, NX>::zeros(); STAGES];
-        let mut kx = [SMatrix::<f64, NX, NX>::zeros(); STAGES];
-        let mut ku = [SMatrix::<f64, NX, NU>::zeros(); STAGES];
-        for i in 0..STAGES {
-            let (pt, px, pu) = if i == 0 {
-                (xs, ax, bu)
-            } else {
-                (
-                    xs + k[i - 1] * c[i],
-                    ax + kx[i - 1] * c[i],
-                    bu + ku[i - 1] * c[i],
-                )
-            };
-            let (ja, jb) = (M::jac_x(&pt, u), M::jac_u(&pt, u));
-            k[i] = M::f(&pt, u);
-            kx[i] = ja * px;
-            ku[i] = ja * pu + jb;
-            tape[s * STAGES + i] = Tape {
-                p: pt,
-                fx: ja,
-                sx: px,
-                su: pu,
-            };
-        }
-        xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;
-        ax += (kx[0] + kx[1] * 2.0 + kx[2] * 2.0 + kx[3]) * w;
-        bu += (ku[0] + ku[1] * 2.0 + ku[2] * 2.0 + ku[3]) * w;
-    }
+    // Forward: `rk4_with_jacobians`'s arithmetic, its points on the tape.
+    let (xs, ax, bu) = rk4_forward::<M, NX, NU, NPOS>(x, u, dt, n, |e, t| tape[e] = t);
     // Reverse: X̄ the adjoint of a sub-step's end, K̄ᵢ of its slopes (the weights λₑ).
     let mut hess = WeightedHessian::<NX, NU>::zeros();
     let mut xbar = *nu;

@@ -7,13 +7,14 @@ use smooth_mpc_control::dynamics::{RK4_SUBSTEPS, rk4, rk4_with_jacobians};
 use smooth_mpc_control::model::DynamicsModel;
 use smooth_mpc_control::rng::SplitMix64;
 
-fn same_state<M, const NX: usize, const NU: usize, const NPOS: usize>(seed: u64)
+/// A point of the model's box and input box (unbounded rows: a unit range around 0).
+fn random_point<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    rng: &mut SplitMix64,
+) -> (SVector<f64, NX>, SVector<f64, NU>)
 where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    let mut rng = SplitMix64::new(seed);
     let mut within = |lo: f64, hi: f64| {
-        // Unbounded rows: a unit range around 0.
         let (lo, hi) = if (hi - lo).is_finite() {
             (lo, hi)
         } else {
@@ -21,9 +22,18 @@ where
         };
         lo + (hi - lo) * rng.next_f64()
     };
+    let x = SVector::<f64, NX>::from_fn(|i, _| within(M::STATE_MIN[i], M::STATE_MAX[i]));
+    let u = SVector::<f64, NU>::from_fn(|j, _| within(M::INPUT_MIN[j], M::INPUT_MAX[j]));
+    (x, u)
+}
+
+fn same_state<M, const NX: usize, const NU: usize, const NPOS: usize>(seed: u64)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let mut rng = SplitMix64::new(seed);
     for _ in 0..200 {
-        let x = SVector::<f64, NX>::from_fn(|i, _| within(M::STATE_MIN[i], M::STATE_MAX[i]));
-        let u = SVector::<f64, NU>::from_fn(|j, _| within(M::INPUT_MIN[j], M::INPUT_MAX[j]));
+        let (x, u) = random_point::<M, NX, NU, NPOS>(&mut rng);
         for substeps in [1, RK4_SUBSTEPS] {
             let (want, _, _) =
                 rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, M::SAMPLE_PERIOD, substeps);
@@ -61,20 +71,11 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     let mut rng = SplitMix64::new(seed);
-    let mut within = |lo: f64, hi: f64| {
-        let (lo, hi) = if (hi - lo).is_finite() {
-            (lo, hi)
-        } else {
-            (-1.0, 1.0)
-        };
-        lo + (hi - lo) * rng.next_f64()
-    };
     let dt = M::SAMPLE_PERIOD;
     let mut worst: f64 = 0.0;
     for _ in 0..40 {
-        let x = SVector::<f64, NX>::from_fn(|i, _| within(M::STATE_MIN[i], M::STATE_MAX[i]));
-        let u = SVector::<f64, NU>::from_fn(|j, _| within(M::INPUT_MIN[j], M::INPUT_MAX[j]));
-        let nu = SVector::<f64, NX>::from_fn(|_, _| within(-100.0, 100.0));
+        let (x, u) = random_point::<M, NX, NU, NPOS>(&mut rng);
+        let nu = SVector::<f64, NX>::from_fn(|_, _| -100.0 + 200.0 * rng.next_f64());
         let (xn, a, b, h) = smooth_mpc_control::dynamics::rk4_with_hessian::<M, NX, NU, NPOS>(
             &x,
             &u,
