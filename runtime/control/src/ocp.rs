@@ -526,6 +526,8 @@ where
             let here = self.merit_point(sigma_qp);
             let accepted = self.line_search(&here, mu, sigma_qp, &mut qp_iterations);
             let after_restore = std::mem::take(&mut restored);
+            // The step taken: this iterate's, or after a restore the restored point's.
+            let mut taken = (step, matches!(accepted, Some((_, true))));
             let relaxed = match (&mut watch, accepted) {
                 (Some(w), found) => {
                     let found = found.map(|(sig, _)| sig);
@@ -550,6 +552,7 @@ where
                         self.trial_x.copy_from_slice(&self.qp_x);
                         self.trial_u.copy_from_slice(&self.qp_u);
                         restored = true;
+                        taken = (w.step, false);
                         match self.backtrack(0.5, &w.point, mu, w.sigma_qp) {
                             Some(sig) => Some(sig),
                             None => {
@@ -601,7 +604,7 @@ where
             // Stationary in the cost: the full step changes J by no more than the QPs'
             // accuracy (a step left in a flat direction, e.g. a redundant arm's
             // self-motion, is interior-point noise there: 1e-7 and more at 1e-13 in J).
-            let full = matches!(accepted, Some((_, true))) && watch.is_none();
+            let (step, full) = (taken.0, taken.1 && watch.is_none());
             let stationary = full && here.grad.abs() <= QP_TOLERANCE * (1.0 + here.j.abs());
             if defect <= self.settings.tol_defect && (step <= self.settings.tol_step || stationary)
             {
@@ -839,8 +842,9 @@ where
     /// plan's first input corrected by the tangential predictor, u₀ + K₀(x − x̂), clamped
     /// to the input box, and the plan's stage 0 set to (x, u) — a few hundred flops, the
     /// latency from state to input. Without a prepared gain (the prepared QP failed or
-    /// Clarabel answered it, or no preparation ran for this state), one QP from `x` on the
-    /// prepared linearisation instead (RTI without the advanced step). Status
+    /// Clarabel answered it, or no preparation ran for this state), one more SQP iteration
+    /// from `x` instead: the plan anchored at `x`, linearised and one QP (RTI without the
+    /// advanced step, at the cost of a whole QP in the latency). Status
     /// [`Ocp1Status::MaxIterations`] (one iteration, by design) or the QP's failure, when
     /// the shifted plan is kept.
     pub fn rti_feedback(&mut self, x: &SVector<f64, NX>) -> Ocp1Report {

@@ -10,7 +10,7 @@
 //! * Feedback phase, once the state x is measured ([`crate::ocp::Ocp1Solver::rti_feedback`]):
 //!   u = u₀ + K₀(x − x̂) clamped to the input box — the tangential predictor of the QP from
 //!   x, a few hundred flops: the latency from state to input. Without a gain (the prepared
-//!   QP failed or Clarabel answered it) the feedback solves that QP from x.
+//!   QP failed or Clarabel answered it) the feedback runs one more SQP iteration from x.
 //!
 //! The first sample solves OCP 1 to convergence from the ideal controller's cold starts.
 //! The solve time recorded is the feedback phase's; a failed QP keeps the shifted plan
