@@ -133,7 +133,7 @@ fn rk4_forward<
         let mut kx = [SMatrix::<f64, NX, NX>::zeros(); STAGES];
         let mut ku = [SMatrix::<f64, NX, NU>::zeros(); STAGES];
         for i in 0..STAGES {
-            let c = [0.0, 0.5 * h, 0.5 * h, h][i];
+            let c = nodes(h)[i];
             let (pt, px, pu) = if i == 0 {
                 (xs, ax, bu)
             } else {
@@ -163,6 +163,11 @@ fn rk4_forward<
 
 /// RK4 stages per sub-step.
 const STAGES: usize = 4;
+
+/// The RK4 nodes c_i h of a sub-step of length h: stage i's point is X + c_i h k_{i−1}.
+fn nodes(h: f64) -> [f64; STAGES] {
+    [0.0, 0.5 * h, 0.5 * h, h]
+}
 
 /// One f-evaluation of the RK4 step, kept for the adjoint pass of [`rk4_with_hessian`]:
 /// its point P, ∂f/∂x there, and dP/d(x, u).
@@ -205,7 +210,7 @@ pub fn rk4_with_hessian<
         return None;
     }
     let h = dt / n as f64;
-    let c = [0.0, 0.5 * h, 0.5 * h, h];
+    let c = nodes(h);
     let w = h / 6.0;
     let blank = Tape {
         p: SVector::zeros(),
@@ -263,7 +268,7 @@ pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, con
     for _ in 0..n {
         let mut k = [SVector::<f64, NX>::zeros(); 4];
         for i in 0..4 {
-            let c = [0.0, 0.5 * h, 0.5 * h, h][i];
+            let c = nodes(h)[i];
             let pt = if i == 0 { xs } else { xs + k[i - 1] * c };
             k[i] = M::f(&pt, u);
         }

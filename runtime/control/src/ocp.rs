@@ -74,10 +74,20 @@ struct MeritPoint {
 }
 
 impl MeritPoint {
-    /// The merit a later point must reach to be accepted for this one's step: Armijo's
-    /// decrease at the full step, at penalty μ.
-    fn target(&self, mu: f64, armijo: f64) -> f64 {
-        self.j + mu * self.c + armijo * (self.grad - mu * self.c).min(0.0)
+    /// φ = J + μ‖defect‖₁ here, at penalty μ.
+    fn phi(&self, mu: f64) -> f64 {
+        self.j + mu * self.c
+    }
+
+    /// The merit's slope along the step to the QP point, ∇J·d − μ‖defect‖₁ (the QP's
+    /// step meets the linearised dynamics).
+    fn slope(&self, mu: f64) -> f64 {
+        self.grad - mu * self.c
+    }
+
+    /// The merit a point at step length α must reach to be accepted: Armijo's decrease.
+    fn armijo(&self, mu: f64, armijo: f64, alpha: f64) -> f64 {
+        self.phi(mu) + armijo * alpha * self.slope(mu).min(0.0)
     }
 }
 
@@ -196,7 +206,8 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     /// start, a QP answered by the backup), when the next QP has the cost's Hessian.
     nu: Vec<SVector<f64, NX>>,
     nu_valid: bool,
-    /// The QP point while a second-order correction is tried.
+    /// The QP point of the current iterate (the line search, its correction and the
+    /// watchdog come back to it).
     qp_x: Vec<SVector<f64, NX>>,
     qp_u: Vec<SVector<f64, NU>>,
     /// The iterate a watchdog left and its QP point.
@@ -528,10 +539,11 @@ where
             let after_restore = std::mem::take(&mut restored);
             // The step taken: this iterate's, or after a restore the restored point's.
             let mut taken = (step, matches!(accepted, Some((_, true))));
-            let relaxed = match (&mut watch, accepted) {
+            // The accepted point's slack; `None`: a relaxed full step.
+            let kept = match (&mut watch, accepted) {
                 (Some(w), found) => {
                     let found = found.map(|(sig, _)| sig);
-                    let target = w.point.target(mu, self.settings.armijo);
+                    let target = w.point.armijo(mu, self.settings.armijo, 1.0);
                     let below = found.is_some_and(|sig| {
                         self.merit(&self.trial_x, &self.trial_u, sig, mu) <= target
                     });
@@ -549,8 +561,7 @@ where
                         self.sigma = w.sigma;
                         self.qp_x.copy_from_slice(&self.watch_qx);
                         self.qp_u.copy_from_slice(&self.watch_qu);
-                        self.trial_x.copy_from_slice(&self.qp_x);
-                        self.trial_u.copy_from_slice(&self.qp_u);
+                        self.trial_at_qp_point();
                         restored = true;
                         taken = (w.step, false);
                         match self.backtrack(0.5, &w.point, mu, w.sigma_qp) {
@@ -588,12 +599,11 @@ where
                     return self.line_search_failed(&here, mu, it, qp_iterations, step);
                 }
             };
-            let sig = match relaxed {
+            let sig = match kept {
                 Some(sig) => sig,
                 None => {
                     // A relaxed full step: to the QP point, whatever its merit.
-                    self.trial_x.copy_from_slice(&self.qp_x);
-                    self.trial_u.copy_from_slice(&self.qp_u);
+                    self.trial_at_qp_point();
                     sigma_qp
                 }
             };
@@ -617,6 +627,12 @@ where
             qp_iterations,
             last_step,
         )
+    }
+
+    /// The trial buffers back at the QP point (`qp_x`, `qp_u`).
+    fn trial_at_qp_point(&mut self) {
+        self.trial_x.copy_from_slice(&self.qp_x);
+        self.trial_u.copy_from_slice(&self.qp_u);
     }
 
     /// The largest component of the SQP step (the QP point in the trial buffers).
@@ -659,16 +675,15 @@ where
         sigma_qp: f64,
         qp_iterations: &mut u32,
     ) -> Option<(f64, bool)> {
-        let phi0 = here.j + mu * here.c;
-        let dphi = here.grad - mu * here.c;
+        let phi0 = here.phi(mu);
+        let accept = here.armijo(mu, self.settings.armijo, 1.0);
         let phi = self.merit(&self.trial_x, &self.trial_u, sigma_qp, mu);
-        if phi <= phi0 + self.settings.armijo * dphi.min(0.0) || phi <= phi0 - 1e-15 * phi0.abs() {
+        if phi <= accept || phi <= phi0 - 1e-15 * phi0.abs() {
             return Some((sigma_qp, true));
         }
         if self.curvature_on() {
             // The full Newton step rejected by the merit (the Maratos effect): one
             // second-order correction before backtracking.
-            let accept = phi0 + self.settings.armijo * dphi.min(0.0);
             if let Some(sig) = self.second_order_correction(qp_iterations, accept, mu) {
                 return Some((sig, true));
             }
@@ -681,8 +696,6 @@ where
     /// buffers holding the QP point; Armijo on the merit.
     fn backtrack(&mut self, alpha: f64, here: &MeritPoint, mu: f64, sigma_qp: f64) -> Option<f64> {
         let n = self.horizon();
-        let phi0 = here.j + mu * here.c;
-        let dphi = here.grad - mu * here.c;
         let mut alpha = alpha;
         while alpha >= self.settings.min_alpha {
             // The trial buffers hold z + 2α·d from the last try (the QP point at first):
@@ -695,7 +708,7 @@ where
             }
             let sig = self.sigma + alpha * (sigma_qp - self.sigma);
             let phi = self.merit(&self.trial_x, &self.trial_u, sig, mu);
-            if phi <= phi0 + self.settings.armijo * alpha * dphi.min(0.0) {
+            if phi <= here.armijo(mu, self.settings.armijo, alpha) {
                 return Some(sig);
             }
             alpha *= 0.5;
@@ -719,8 +732,7 @@ where
         // returns dynamics multipliers of 1e7 to 1e16, and μ times a rounding-level defect
         // then makes the merit's slope look steep; the cart-pole's swing-up had 4 line
         // searches "fail" at converged points.)
-        let phi0 = here.j + mu * here.c;
-        let dphi = here.grad - mu * here.c;
+        let (phi0, dphi) = (here.phi(mu), here.slope(mu));
         let status = if here.c_inf <= self.settings.tol_defect
             && here.grad.abs().min(dphi.abs())
                 <= STATIONARY_DECREASE * (1.0 + here.j.abs().min(phi0.abs()))
@@ -803,8 +815,7 @@ where
         if corrected.is_some() {
             self.corrections.1 += 1;
         } else {
-            self.trial_x.copy_from_slice(&self.qp_x);
-            self.trial_u.copy_from_slice(&self.qp_u);
+            self.trial_at_qp_point();
         }
         corrected
     }

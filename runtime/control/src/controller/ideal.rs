@@ -107,7 +107,13 @@ where
     pub(crate) fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> (Option<Failure>, f64, f64) {
         let sample = (t / M::SAMPLE_PERIOD).round() as usize;
         let cold = !self.started;
-        if self.one_step && !cold && self.prepared.take() != Some(sample) {
+        if cold || !self.one_step {
+            set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+            self.ocp.data.x_hat = *x;
+            if !cold {
+                self.ocp.shift(1);
+            }
+        } else if self.prepared.take() != Some(sample) {
             // RTI's preparation phase, when the loop did not run it after the last input
             // (the clock of the feedback phase starts after it either way); for a sample
             // other than the next, the feedback solves its QP from the state itself.
@@ -118,15 +124,9 @@ where
                 set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
                 self.ocp.rti_forget_gain();
             }
-        } else if !self.one_step || cold {
-            set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
-            self.ocp.data.x_hat = *x;
         }
         self.planned_at = sample;
         self.started = true;
-        if !cold && !self.one_step {
-            self.ocp.shift(1);
-        }
         let start = Instant::now();
         if std::mem::take(&mut self.fail_next) {
             // Injected failure: no solve; the shifted previous plan (at the start, the
