@@ -451,12 +451,6 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
     let ep_body = body(ep, &xp, &store_mat(&ep.outputs[0]));
     let ej_body = body(ej, &xp, &store_mat(&ej.outputs[0]));
     let h_entries: Vec<Vec<(usize, usize)>> = hs.outputs.iter().map(|sp| sp.entries()).collect();
-    let h_store = |out: usize, nz: usize, v: &TokenStream| {
-        let (r, c) = h_entries[out][nz];
-        let (o, r, c) = (usize_lit(out), usize_lit(r), usize_lit(c));
-        quote!(out[#o][(#r, #c)] = #v;)
-    };
-    let hs_body = body(hs, &xup, &h_store);
     let w_store = |out: usize, nz: usize, v: &TokenStream| {
         let (r, c) = h_entries[out][nz];
         let (o, r, c) = (usize_lit(out), usize_lit(r), usize_lit(c));
@@ -491,12 +485,11 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
             out
         }
 
-        /// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6).
+        /// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
+        /// unit weight (one expression graph for both).
         #[must_use]
         pub fn hessians(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> [SMatrix<f64, NZ, NZ>; NX] {
-            let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
-            #hs_body
-            out
+            ::core::array::from_fn(|i| weighted_hessian(x, u, &SVector::<f64, NX>::from_fn(|j, _| if j == i { 1.0 } else { 0.0 }), p))
         }
 
         /// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of

@@ -241,40 +241,20 @@ pub fn jac_u(
     out[(5, 1)] = v15;
     out
 }
-/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6).
+/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
+/// unit weight (one expression graph for both).
 #[must_use]
 pub fn hessians(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
     p: &Params,
 ) -> [SMatrix<f64, NZ, NZ>; NX] {
-    let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
-    let v0: f64 = u[0];
-    let v1: f64 = u[1];
-    let v2: f64 = v0 + v1;
-    let v3: f64 = p.mass;
-    let v4: f64 = v2 / v3;
-    let v5: f64 = x[2];
-    let v6: f64 = v5.sin();
-    let v7: f64 = v4 * v6;
-    out[3][(2, 2)] = v7;
-    let v9: f64 = v5.cos();
-    let v10: f64 = v9 / v3;
-    let v11: f64 = -v10;
-    out[3][(6, 2)] = v11;
-    out[3][(7, 2)] = v11;
-    out[3][(2, 6)] = v11;
-    out[3][(2, 7)] = v11;
-    let v16: f64 = v4 * v9;
-    let v17: f64 = -v16;
-    out[4][(2, 2)] = v17;
-    let v19: f64 = v6 / v3;
-    let v20: f64 = -v19;
-    out[4][(6, 2)] = v20;
-    out[4][(7, 2)] = v20;
-    out[4][(2, 6)] = v20;
-    out[4][(2, 7)] = v20;
-    out
+    ::core::array::from_fn(|i| weighted_hessian(
+        x,
+        u,
+        &SVector::<f64, NX>::from_fn(|j, _| if j == i { 1.0 } else { 0.0 }),
+        p,
+    ))
 }
 /// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
 /// wᵀf, from which the SQP builds its Lagrangian Hessian).

@@ -293,72 +293,20 @@ pub fn jac_u(
     out[(4, 2)] = v9;
     out
 }
-/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6).
+/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
+/// unit weight (one expression graph for both).
 #[must_use]
 pub fn hessians(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
     p: &Params,
 ) -> [SMatrix<f64, NZ, NZ>; NX] {
-    let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
-    let v0: f64 = p.l1;
-    let v1: f64 = u[0];
-    let v2: f64 = v0 * v1;
-    let v3: f64 = x[2];
-    let v4: f64 = v3.sin();
-    let v5: f64 = v2 * v4;
-    out[0][(2, 2)] = v5;
-    let v7: f64 = v3.cos();
-    let v8: f64 = v7 * v0;
-    let v9: f64 = -v8;
-    out[0][(5, 2)] = v9;
-    let v11: f64 = p.l2;
-    let v12: f64 = u[1];
-    let v13: f64 = v11 * v12;
-    let v14: f64 = x[3];
-    let v15: f64 = v14.sin();
-    let v16: f64 = v13 * v15;
-    out[0][(3, 3)] = v16;
-    let v18: f64 = v14.cos();
-    let v19: f64 = v18 * v11;
-    let v20: f64 = -v19;
-    out[0][(6, 3)] = v20;
-    let v22: f64 = p.l3;
-    let v23: f64 = u[2];
-    let v24: f64 = v22 * v23;
-    let v25: f64 = x[4];
-    let v26: f64 = v25.sin();
-    let v27: f64 = v24 * v26;
-    out[0][(4, 4)] = v27;
-    let v29: f64 = v25.cos();
-    let v30: f64 = v29 * v22;
-    let v31: f64 = -v30;
-    out[0][(7, 4)] = v31;
-    out[0][(2, 5)] = v9;
-    out[0][(3, 6)] = v20;
-    out[0][(4, 7)] = v31;
-    let v36: f64 = v2 * v7;
-    let v37: f64 = -v36;
-    out[1][(2, 2)] = v37;
-    let v39: f64 = v4 * v0;
-    let v40: f64 = -v39;
-    out[1][(5, 2)] = v40;
-    let v42: f64 = v13 * v18;
-    let v43: f64 = -v42;
-    out[1][(3, 3)] = v43;
-    let v45: f64 = v15 * v11;
-    let v46: f64 = -v45;
-    out[1][(6, 3)] = v46;
-    let v48: f64 = v24 * v29;
-    let v49: f64 = -v48;
-    out[1][(4, 4)] = v49;
-    let v51: f64 = v26 * v22;
-    let v52: f64 = -v51;
-    out[1][(7, 4)] = v52;
-    out[1][(2, 5)] = v40;
-    out[1][(3, 6)] = v46;
-    out[1][(4, 7)] = v52;
-    out
+    ::core::array::from_fn(|i| weighted_hessian(
+        x,
+        u,
+        &SVector::<f64, NX>::from_fn(|j, _| if j == i { 1.0 } else { 0.0 }),
+        p,
+    ))
 }
 /// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
 /// wᵀf, from which the SQP builds its Lagrangian Hessian).

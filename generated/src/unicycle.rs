@@ -175,30 +175,20 @@ pub fn jac_u(
     out[(2, 1)] = v5;
     out
 }
-/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6).
+/// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
+/// unit weight (one expression graph for both).
 #[must_use]
 pub fn hessians(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
     p: &Params,
 ) -> [SMatrix<f64, NZ, NZ>; NX] {
-    let mut out = [SMatrix::<f64, NZ, NZ>::zeros(); NX];
-    let v0: f64 = u[0];
-    let v1: f64 = x[2];
-    let v2: f64 = v1.cos();
-    let v3: f64 = v0 * v2;
-    let v4: f64 = -v3;
-    out[0][(2, 2)] = v4;
-    let v6: f64 = v1.sin();
-    let v7: f64 = -v6;
-    out[0][(3, 2)] = v7;
-    out[0][(2, 3)] = v7;
-    let v10: f64 = v0 * v6;
-    let v11: f64 = -v10;
-    out[1][(2, 2)] = v11;
-    out[1][(3, 2)] = v2;
-    out[1][(2, 3)] = v2;
-    out
+    ::core::array::from_fn(|i| weighted_hessian(
+        x,
+        u,
+        &SVector::<f64, NX>::from_fn(|j, _| if j == i { 1.0 } else { 0.0 }),
+        p,
+    ))
 }
 /// Σᵢ wᵢ ∇²fᵢ in z = (x, u): the Hessians weighted in one pass (the curvature of
 /// wᵀf, from which the SQP builds its Lagrangian Hessian).
