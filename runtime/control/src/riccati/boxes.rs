@@ -1,113 +1,151 @@
-//! The box rows x̲ ≤ x ≤ x̄, u̲ ≤ v ≤ ū of one stage: slacks and multipliers of the upper
-//! and lower rows, their residuals and targets, and the fused passes over them.
+//! The box rows x̲ ≤ x_k ≤ x̄ (k ≥ 1) and u̲ ≤ v_k ≤ ū of every stage, flat: only the
+//! bounded components' rows, one contiguous `[f64]` per quantity (slacks, multipliers,
+//! their steps, residuals, targets), so that the element-wise passes of an iteration
+//! (targets, recovery, step bound, gap, the step itself) are single branch-free loops over
+//! the whole horizon, and a stage reaches its rows by an offset.
+//!
+//! Layout: the state rows of stage k = 1..N, then the input rows of stage k = 0..N−1;
+//! within a stage the upper rows of its bounded components (in the structure's order), then
+//! the lower ones. A row is `g z + s = b` with g = +e_i (upper, b = x̄_i) or −e_i (lower,
+//! b = −x̲_i), s ≥ 0, λ ≥ 0.
 
 use nalgebra::SVector;
 
-/// One box: slack and multiplier of the upper and the lower row, per component.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct Bounds<const D: usize> {
-    pub(super) su: SVector<f64, D>,
-    pub(super) sl: SVector<f64, D>,
-    pub(super) lu: SVector<f64, D>,
-    pub(super) ll: SVector<f64, D>,
+/// Where every stage's box rows are.
+#[derive(Debug, Clone)]
+pub(super) struct BoxLayout {
+    /// The bounded state components (rows of stages 1..N).
+    pub(super) xidx: Vec<usize>,
+    /// The bounded input components (rows of stages 0..N−1).
+    pub(super) uidx: Vec<usize>,
+    n: usize,
 }
 
-impl<const D: usize> Bounds<D> {
-    pub(super) fn zeros() -> Self {
-        Bounds {
-            su: SVector::zeros(),
-            sl: SVector::zeros(),
-            lu: SVector::zeros(),
-            ll: SVector::zeros(),
+/// One stage's rows of one variable: its bounded components and the offset of its first
+/// (upper) row; the lower rows follow at `offset + idx.len()`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Span<'a> {
+    pub(super) idx: &'a [usize],
+    pub(super) offset: usize,
+}
+
+impl BoxLayout {
+    /// The layout for horizon `n` and bounded components `xidx`, `uidx` (sorted, without
+    /// repeats).
+    pub(super) fn new(n: usize, xidx: Vec<usize>, uidx: Vec<usize>) -> Self {
+        BoxLayout { xidx, uidx, n }
+    }
+
+    /// All rows.
+    pub(super) fn rows(&self) -> usize {
+        2 * (self.xidx.len() + self.uidx.len()) * self.n
+    }
+
+    /// The state rows of stage k (1 ≤ k ≤ N).
+    pub(super) fn x(&self, k: usize) -> Span<'_> {
+        Span {
+            idx: &self.xidx,
+            offset: (k - 1) * 2 * self.xidx.len(),
         }
     }
 
-    /// self += α o.
-    pub(super) fn axpy(&mut self, alpha: f64, o: &Self) {
-        self.su += o.su * alpha;
-        self.sl += o.sl * alpha;
-        self.lu += o.lu * alpha;
-        self.ll += o.ll * alpha;
-    }
-
-    /// The box's sᵀλ after a step of α along `d`.
-    pub(super) fn gap_along(&self, d: &Self, alpha: f64) -> f64 {
-        (self.su + d.su * alpha).dot(&(self.lu + d.lu * alpha))
-            + (self.sl + d.sl * alpha).dot(&(self.ll + d.ll * alpha))
-    }
-
-    /// The largest step ≤ `cap` along `d` that keeps the slacks and multipliers of the
-    /// bounded components (`mask`) ≥ 0.
-    pub(super) fn step_bound(&self, d: &Self, mask: &SVector<f64, D>, cap: f64) -> f64 {
-        // Branch-free: every ratio is computed and selected (a select, not a jump, per
-        // component: the signs of the steps are what a branch predictor cannot learn).
-        let ratio = |a: f64, s: f64, ds: f64| {
-            let r = -s / ds;
-            if ds < 0.0 && r < a { r } else { a }
-        };
-        let mut a = cap;
-        for i in 0..D {
-            let mut b = ratio(a, self.su[i], d.su[i]);
-            b = ratio(b, self.sl[i], d.sl[i]);
-            b = ratio(b, self.lu[i], d.lu[i]);
-            b = ratio(b, self.ll[i], d.ll[i]);
-            a = if mask[i] > 0.0 { b } else { a };
+    /// The input rows of stage k (0 ≤ k < N).
+    pub(super) fn u(&self, k: usize) -> Span<'_> {
+        Span {
+            idx: &self.uidx,
+            offset: 2 * self.xidx.len() * self.n + k * 2 * self.uidx.len(),
         }
-        a
+    }
+}
+
+impl Span<'_> {
+    /// (upper, lower) halves of this span's rows in `v`.
+    #[inline]
+    fn halves<'v>(&self, v: &'v [f64]) -> (&'v [f64], &'v [f64]) {
+        let m = self.idx.len();
+        v[self.offset..self.offset + 2 * m].split_at(m)
     }
 
-    /// The box's Δs = −r_i − GΔz and Δλ = (−r_c − λΔs)/s (λΔs + sΔλ = −r_c) for its
-    /// residual `r`, targets `rc` and the step `dz` of its bounded components.
-    pub(super) fn recovered(
+    /// out += Gᵀv of this span: out_i += v_upper − v_lower.
+    #[inline]
+    pub(super) fn add_gt<const D: usize>(&self, v: &[f64], out: &mut SVector<f64, D>) {
+        let (up, lo) = self.halves(v);
+        for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
+            out[i] += a - b;
+        }
+    }
+
+    /// out_i += w_upper + w_lower: the diagonal GᵀWG of weights `w` (λ/s for GᵀW⁻²G).
+    #[inline]
+    pub(super) fn add_diag<const D: usize>(&self, w: &[f64], out: &mut SVector<f64, D>) {
+        let (up, lo) = self.halves(w);
+        for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
+            out[i] += a + b;
+        }
+    }
+
+    /// out = base + g z for every row (`base` and `out` may be any two row arrays): the
+    /// residual r_i = Gz + s − b with base = s − b, or Δs = −r_i − GΔz with z = −Δz and
+    /// base = −r_i.
+    #[inline]
+    pub(super) fn g_plus<const D: usize>(&self, z: &SVector<f64, D>, out: &mut [f64]) {
+        let m = self.idx.len();
+        let (up, lo) = out[self.offset..self.offset + 2 * m].split_at_mut(m);
+        for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
+            *a += z[i];
+            *b -= z[i];
+        }
+    }
+
+    /// The rows' bounds b from the stage's (lower, upper) limits.
+    #[inline]
+    pub(super) fn set_bounds<const D: usize>(
         &self,
-        r: &BoxResidual<D>,
-        rc: &BoxResidual<D>,
-        dz: &SVector<f64, D>,
-    ) -> Self {
-        let su = -r.upper - dz;
-        let sl = -r.lower + dz;
-        Bounds {
-            lu: safe_div(&(-rc.upper - self.lu.component_mul(&su)), &self.su),
-            ll: safe_div(&(-rc.lower - self.ll.component_mul(&sl)), &self.sl),
-            su,
-            sl,
-        }
-    }
-
-    /// GᵀW⁻²G of the box: a row with G = ±e_i adds W⁻² = λ/s to the diagonal.
-    pub(super) fn w2(&self) -> SVector<f64, D> {
-        safe_div(&self.lu, &self.su) + safe_div(&self.ll, &self.sl)
-    }
-
-    /// GᵀW⁻²(r_i + W d) of the box for residual `r` and targets `rc`: per row
-    /// (λ r_i − r_c)/s, upper minus lower.
-    pub(super) fn reduced(&self, r: &BoxResidual<D>, rc: &BoxResidual<D>) -> SVector<f64, D> {
-        safe_div(&(self.lu.component_mul(&r.upper) - rc.upper), &self.su)
-            - safe_div(&(self.ll.component_mul(&r.lower) - rc.lower), &self.sl)
-    }
-}
-
-/// Per-component values of one box's upper and lower rows: residuals r_i = Gz + s − b or
-/// complementarity targets r_c.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct BoxResidual<const D: usize> {
-    pub(super) upper: SVector<f64, D>,
-    pub(super) lower: SVector<f64, D>,
-}
-
-impl<const D: usize> BoxResidual<D> {
-    pub(super) fn zeros() -> Self {
-        BoxResidual {
-            upper: SVector::zeros(),
-            lower: SVector::zeros(),
+        lower: &SVector<f64, D>,
+        upper: &SVector<f64, D>,
+        out: &mut [f64],
+    ) {
+        let m = self.idx.len();
+        let (up, lo) = out[self.offset..self.offset + 2 * m].split_at_mut(m);
+        for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
+            *a = upper[i];
+            *b = -lower[i];
         }
     }
 }
 
-/// a / b componentwise, 0 where b is 0 (unbounded components carry s = λ = 0).
-pub(super) fn safe_div<const D: usize>(
-    a: &SVector<f64, D>,
-    b: &SVector<f64, D>,
-) -> SVector<f64, D> {
-    a.zip_map(b, |x, y| if y == 0.0 { 0.0 } else { x / y })
+/// The largest step ≤ `cap` that keeps every s + αΔs and λ + αΔλ ≥ 0. A row divides only
+/// where it shortens the step found so far (s + aΔs < 0), which after the first rows is
+/// rare: the test is a predictable branch and most rows cost a multiply-add, not a division.
+#[inline]
+pub(super) fn step_bound(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], cap: f64) -> f64 {
+    let mut a = cap;
+    for (((&s, &ds), &l), &dl) in s.iter().zip(ds).zip(l).zip(dl) {
+        if s + a * ds < 0.0 {
+            a = -s / ds;
+        }
+        if l + a * dl < 0.0 {
+            a = -l / dl;
+        }
+    }
+    a
+}
+
+/// Σ (s + αΔs)(λ + αΔλ).
+#[inline]
+pub(super) fn gap_along(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], alpha: f64) -> f64 {
+    s.iter()
+        .zip(ds)
+        .zip(l)
+        .zip(dl)
+        .map(|(((&s, &ds), &l), &dl)| (s + alpha * ds) * (l + alpha * dl))
+        .sum()
+}
+
+/// v += α d.
+#[inline]
+pub(super) fn axpy(v: &mut [f64], alpha: f64, d: &[f64]) {
+    for (v, d) in v.iter_mut().zip(d) {
+        *v += alpha * d;
+    }
 }

@@ -48,9 +48,10 @@ use crate::qp::{Ocp2Data, Ocp2Structure};
 
 mod boxes;
 mod cone;
+mod kernel;
 mod newton;
 
-use boxes::Bounds;
+use boxes::BoxLayout;
 use cone::{NtScaling, Soc};
 use newton::{Direction, Rhs};
 
@@ -169,8 +170,9 @@ struct Iterate<const NX: usize, const NU: usize> {
     u: Vec<SVector<f64, NU>>,
     nu: Vec<SVector<f64, NX>>,
     sigma: f64,
-    xb: Vec<Bounds<NX>>,
-    ub: Vec<Bounds<NU>>,
+    /// Slacks and multipliers of the box rows (the layout of [`boxes`]).
+    s: Vec<f64>,
+    l: Vec<f64>,
     s_sig: f64,
     l_sig: f64,
     sc: Soc<NX>,
@@ -179,8 +181,12 @@ struct Iterate<const NX: usize, const NU: usize> {
 
 /// The factors of one Newton step's Riccati recursion (`factor` writes, `direction`
 /// reads): feedback gains, Cholesky factors of H_uu, the terminal (x_N, σ) block's
-/// reduced terms and the cone's Nesterov–Todd scaling.
+/// reduced terms, the box rows' scalings and the cone's Nesterov–Todd scaling.
 struct Factors<const NX: usize, const NU: usize> {
+    /// 1/s of each box row.
+    inv_s: Vec<f64>,
+    /// λ/s of each box row: its GᵀW⁻²G.
+    w2: Vec<f64>,
     g_sig: f64,
     k: Vec<SMatrix<f64, NU, NX>>,
     kff: Vec<SVector<f64, NU>>,
@@ -203,9 +209,12 @@ struct Best<const NX: usize, const NU: usize> {
 pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     n: usize,
     settings: RiccatiSettings,
-    /// 1 for bounded components, 0 otherwise.
-    xmask: SVector<f64, NX>,
-    umask: SVector<f64, NU>,
+    /// Where each stage's box rows are.
+    boxes: BoxLayout,
+    /// The box rows' b (x̄_i, −x̲_i, ū_i, −u̲_i) of the data being solved.
+    bnd: Vec<f64>,
+    /// (λ r_i − r_c)/s of each box row, for the current right-hand side (`direction`).
+    red: Vec<f64>,
     terminal: bool,
     slack: bool,
     m_deg: f64,
@@ -256,19 +265,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         if n == 0 {
             return Err(RiccatiError::Horizon);
         }
-        let xmask: SVector<f64, NX> =
-            SVector::from_fn(|i, _| f64::from(u8::from(s.state_bounds.contains(&i))));
-        let umask: SVector<f64, NU> =
-            SVector::from_fn(|i, _| f64::from(u8::from(s.input_bounds.contains(&i))));
+        let components = |v: &[usize]| {
+            let mut v = v.to_vec();
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let boxes = BoxLayout::new(n, components(&s.state_bounds), components(&s.input_bounds));
+        let rows = boxes.rows();
         let slack = s.terminal && s.terminal_slack;
-        let m_deg = 2.0 * (n as f64 * xmask.sum() + n as f64 * umask.sum())
-            + f64::from(u8::from(slack))
-            + f64::from(u8::from(s.terminal));
+        let m_deg = rows as f64 + f64::from(u8::from(slack)) + f64::from(u8::from(s.terminal));
         Ok(RiccatiSolver {
             n,
             settings,
-            xmask,
-            umask,
+            boxes,
+            bnd: vec![0.0; rows],
+            red: vec![0.0; rows],
             terminal: s.terminal,
             slack,
             m_deg: m_deg.max(1.0),
@@ -277,19 +289,21 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 u: vec![SVector::zeros(); n],
                 nu: vec![SVector::zeros(); n],
                 sigma: 0.0,
-                xb: vec![Bounds::zeros(); n + 1],
-                ub: vec![Bounds::zeros(); n],
+                s: vec![0.0; rows],
+                l: vec![0.0; rows],
                 s_sig: 1.0,
                 l_sig: 1.0,
                 sc: Soc::e(),
                 lc: Soc::e(),
             },
-            dir: Direction::zeros(n),
-            rhs: Rhs::zeros(n),
-            refine: Rhs::zeros(n),
-            alt: Direction::zeros(n),
+            dir: Direction::zeros(n, rows),
+            rhs: Rhs::zeros(n, rows),
+            refine: Rhs::zeros(n, rows),
+            alt: Direction::zeros(n, rows),
             dd_soc: Soc::zeros(),
             fac: Factors {
+                inv_s: vec![0.0; rows],
+                w2: vec![0.0; rows],
                 g_sig: 0.0,
                 k: vec![SMatrix::zeros(); n],
                 kff: vec![SVector::zeros(); n],
@@ -345,8 +359,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             + bytes(&self.it.x)
             + bytes(&self.it.u)
             + bytes(&self.it.nu)
-            + bytes(&self.it.xb)
-            + bytes(&self.it.ub)
+            + bytes(&self.it.s)
+            + bytes(&self.it.l)
+            + bytes(&self.fac.inv_s)
+            + bytes(&self.fac.w2)
+            + bytes(&self.bnd)
+            + bytes(&self.red)
             + bytes(&self.fac.k)
             + bytes(&self.fac.kff)
             + bytes(&self.fac.huu_l_inv)
@@ -477,7 +495,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.last_k0 = self.fac.k.first().copied();
             // Predictor: the affine direction.
             self.affine_targets();
-            if !self.direction(d) {
+            if !self.affine_direction(d) {
                 end = RiccatiStatus::NumericalError;
                 break;
             }
@@ -536,17 +554,25 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         g = g.max((d.terminal_p * d.x_ref[self.n] * 2.0).amax());
         let mut s = d.x_hat.amax();
+        let bounded = |s: f64, idx: &[usize], lo: &[f64], hi: &[f64]| {
+            idx.iter()
+                .fold(s, |s, &i| s.max(lo[i].abs()).max(hi[i].abs()))
+        };
         for k in 0..=self.n {
-            s = s
-                .max(d.x_ref[k].amax())
-                .max(d.x_min[k].component_mul(&self.xmask).amax())
-                .max(d.x_max[k].component_mul(&self.xmask).amax());
+            s = bounded(
+                s.max(d.x_ref[k].amax()),
+                &self.boxes.xidx,
+                d.x_min[k].as_slice(),
+                d.x_max[k].as_slice(),
+            );
         }
         for k in 0..self.n {
-            s = s
-                .max(d.u_min[k].component_mul(&self.umask).amax())
-                .max(d.u_max[k].component_mul(&self.umask).amax())
-                .max(d.c[k].amax());
+            s = bounded(
+                s.max(d.c[k].amax()),
+                &self.boxes.uidx,
+                d.u_min[k].as_slice(),
+                d.u_max[k].as_slice(),
+            );
         }
         (s, g)
     }
@@ -558,33 +584,38 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let n = self.n;
         self.it.x[0] = d.x_hat;
         for k in 0..n {
-            self.it.u[k] = (d.u_min[k] + d.u_max[k]).component_mul(&self.umask) * 0.5;
+            let mut u = SVector::zeros();
+            for &i in &self.boxes.uidx {
+                u[i] = (d.u_min[k][i] + d.u_max[k][i]) * 0.5;
+            }
+            self.it.u[k] = u;
             self.it.x[k + 1] = d.a[k] * self.it.x[k] + d.b[k] * self.it.u[k] + d.c[k];
             self.it.nu[k] = SVector::zeros();
         }
-        let ones_x = self.xmask;
+        // The box rows' b, then s = max(b − Gz, 1) and λ = 1.
         for k in 1..=n {
-            let b = &mut self.it.xb[k];
-            b.su = (d.x_max[k] - self.it.x[k])
-                .map(|v| v.max(1.0))
-                .component_mul(&ones_x);
-            b.sl = (self.it.x[k] - d.x_min[k])
-                .map(|v| v.max(1.0))
-                .component_mul(&ones_x);
-            b.lu = ones_x;
-            b.ll = ones_x;
+            self.boxes
+                .x(k)
+                .set_bounds(&d.x_min[k], &d.x_max[k], &mut self.bnd);
         }
         for k in 0..n {
-            let b = &mut self.it.ub[k];
-            b.su = (d.u_max[k] - self.it.u[k])
-                .map(|v| v.max(1.0))
-                .component_mul(&self.umask);
-            b.sl = (self.it.u[k] - d.u_min[k])
-                .map(|v| v.max(1.0))
-                .component_mul(&self.umask);
-            b.lu = self.umask;
-            b.ll = self.umask;
+            self.boxes
+                .u(k)
+                .set_bounds(&d.u_min[k], &d.u_max[k], &mut self.bnd);
         }
+        for (s, b) in self.it.s.iter_mut().zip(&self.bnd) {
+            *s = -b;
+        }
+        for k in 1..=n {
+            self.boxes.x(k).g_plus(&self.it.x[k], &mut self.it.s);
+        }
+        for k in 0..n {
+            self.boxes.u(k).g_plus(&self.it.u[k], &mut self.it.s);
+        }
+        for s in &mut self.it.s {
+            *s = (-*s).max(1.0);
+        }
+        self.it.l.fill(1.0);
         // The terminal rows start feasible: σ (and its slack) large enough for the cone;
         // their multipliers share the slack's price w, as they do at a solution with σ = 0.
         let v = d.terminal_factor * (self.it.x[n] - d.x_ref[n]);

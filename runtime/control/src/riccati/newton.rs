@@ -6,22 +6,21 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::boxes::BoxResidual;
+use super::boxes;
 use super::cone::{NtScaling, Soc};
-use super::{Bounds, MAX_REFINEMENTS, RiccatiSolver, bytes};
+use super::kernel::{self, CostToGo, StageCost};
+use super::{MAX_REFINEMENTS, RiccatiSolver, bytes};
 use crate::qp::Ocp2Data;
 
 /// The right-hand side of a Newton system (`direction` reads it).
 pub(super) struct Rhs<const NX: usize, const NU: usize> {
-    /// Complementarity targets r_c of the upper and lower box rows.
-    pub(super) rcx: Vec<BoxResidual<NX>>,
-    pub(super) rcu: Vec<BoxResidual<NU>>,
+    /// Complementarity targets r_c of the box rows (the layout of [`super::boxes`]).
+    pub(super) rc: Vec<f64>,
     pub(super) rc_sig: f64,
     pub(super) rc_soc: Soc<NX>,
-    /// Inequality residuals r_i (the dynamics' r_p is 0: the states are always the
-    /// rollout of the inputs).
-    pub(super) rix: Vec<BoxResidual<NX>>,
-    pub(super) riu: Vec<BoxResidual<NU>>,
+    /// Inequality residuals r_i of the box rows (the dynamics' r_p is 0: the states are
+    /// always the rollout of the inputs).
+    pub(super) ri: Vec<f64>,
     pub(super) ri_sig: f64,
     pub(super) ri_soc: Soc<NX>,
     /// Stationarity residuals r_d.
@@ -33,12 +32,8 @@ pub(super) struct Rhs<const NX: usize, const NU: usize> {
 impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
     /// All residuals and targets zero: the Newton system of a sensitivity.
     pub(super) fn clear(&mut self) {
-        for v in self.rcx.iter_mut().chain(self.rix.iter_mut()) {
-            *v = BoxResidual::zeros();
-        }
-        for v in self.rcu.iter_mut().chain(self.riu.iter_mut()) {
-            *v = BoxResidual::zeros();
-        }
+        self.rc.fill(0.0);
+        self.ri.fill(0.0);
         for v in &mut self.rdx {
             *v = SVector::zeros();
         }
@@ -50,22 +45,15 @@ impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
     }
 
     pub(super) fn bytes(&self) -> usize {
-        bytes(&self.rcx)
-            + bytes(&self.rcu)
-            + bytes(&self.rix)
-            + bytes(&self.riu)
-            + bytes(&self.rdx)
-            + bytes(&self.rdu)
+        bytes(&self.rc) + bytes(&self.ri) + bytes(&self.rdx) + bytes(&self.rdu)
     }
 
-    pub(super) fn zeros(n: usize) -> Self {
+    pub(super) fn zeros(n: usize, rows: usize) -> Self {
         Rhs {
-            rcx: vec![BoxResidual::zeros(); n + 1],
-            rcu: vec![BoxResidual::zeros(); n],
+            rc: vec![0.0; rows],
             rc_sig: 0.0,
             rc_soc: Soc::zeros(),
-            rix: vec![BoxResidual::zeros(); n + 1],
-            riu: vec![BoxResidual::zeros(); n],
+            ri: vec![0.0; rows],
             ri_sig: 0.0,
             ri_soc: Soc::zeros(),
             rdx: vec![SVector::zeros(); n + 1],
@@ -81,8 +69,9 @@ pub(super) struct Direction<const NX: usize, const NU: usize> {
     pub(super) du: Vec<SVector<f64, NU>>,
     pub(super) dnu: Vec<SVector<f64, NX>>,
     pub(super) dsigma: f64,
-    pub(super) dxb: Vec<Bounds<NX>>,
-    pub(super) dub: Vec<Bounds<NU>>,
+    /// Δs, Δλ of the box rows.
+    pub(super) ds: Vec<f64>,
+    pub(super) dl: Vec<f64>,
     pub(super) ds_sig: f64,
     pub(super) dl_sig: f64,
     pub(super) dsc: Soc<NX>,
@@ -91,7 +80,7 @@ pub(super) struct Direction<const NX: usize, const NU: usize> {
 
 impl<const NX: usize, const NU: usize> Direction<NX, NU> {
     pub(super) fn bytes(&self) -> usize {
-        bytes(&self.dx) + bytes(&self.du) + bytes(&self.dnu) + bytes(&self.dxb) + bytes(&self.dub)
+        bytes(&self.dx) + bytes(&self.du) + bytes(&self.dnu) + bytes(&self.ds) + bytes(&self.dl)
     }
 
     /// self += o.
@@ -105,12 +94,8 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
         for (v, w) in self.dnu.iter_mut().zip(&o.dnu) {
             *v += w;
         }
-        for (v, w) in self.dxb.iter_mut().zip(&o.dxb) {
-            v.axpy(1.0, w);
-        }
-        for (v, w) in self.dub.iter_mut().zip(&o.dub) {
-            v.axpy(1.0, w);
-        }
+        boxes::axpy(&mut self.ds, 1.0, &o.ds);
+        boxes::axpy(&mut self.dl, 1.0, &o.dl);
         self.dsigma += o.dsigma;
         self.ds_sig += o.ds_sig;
         self.dl_sig += o.dl_sig;
@@ -118,14 +103,14 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
         self.dlc = self.dlc.axpy(1.0, &o.dlc);
     }
 
-    pub(super) fn zeros(n: usize) -> Self {
+    pub(super) fn zeros(n: usize, rows: usize) -> Self {
         Direction {
             dx: vec![SVector::zeros(); n + 1],
             du: vec![SVector::zeros(); n],
             dnu: vec![SVector::zeros(); n],
             dsigma: 0.0,
-            dxb: vec![Bounds::zeros(); n + 1],
-            dub: vec![Bounds::zeros(); n],
+            ds: vec![0.0; rows],
+            dl: vec![0.0; rows],
             ds_sig: 0.0,
             dl_sig: 0.0,
             dsc: Soc::zeros(),
@@ -141,54 +126,50 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     pub(super) fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64, f64) {
         let n = self.n;
-        let mut res_p: f64 = 0.0;
-        let mut res_d: f64 = 0.0;
-        let mut gap = 0.0;
-        let mut largest: f64 = 0.0;
+        // The box rows, flat: r_i = s − b, plus Gz stage by stage.
+        for ((r, s), b) in self.rhs.ri.iter_mut().zip(&self.it.s).zip(&self.bnd) {
+            *r = s - b;
+        }
         for k in 1..=n {
-            let b = &self.it.xb[k];
-            let r = BoxResidual {
-                upper: (self.it.x[k] + b.su - d.x_max[k]).component_mul(&self.xmask),
-                lower: (-self.it.x[k] + b.sl + d.x_min[k]).component_mul(&self.xmask),
-            };
-            res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
-            self.rhs.rix[k] = r;
-            let (pu, pl) = (b.su.component_mul(&b.lu), b.sl.component_mul(&b.ll));
-            gap += pu.sum() + pl.sum();
-            largest = largest.max(pu.max()).max(pl.max());
-            let q = if k < n {
+            self.boxes.x(k).g_plus(&self.it.x[k], &mut self.rhs.ri);
+        }
+        for k in 0..n {
+            self.boxes.u(k).g_plus(&self.it.u[k], &mut self.rhs.ri);
+        }
+        let mut res_p = self.rhs.ri.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
+        let (mut gap, mut largest) = (0.0, 0.0_f64);
+        for (s, l) in self.it.s.iter().zip(&self.it.l) {
+            let p = s * l;
+            gap += p;
+            largest = largest.max(p);
+        }
+        let mut res_d: f64 = 0.0;
+        for k in 1..=n {
+            let mut r = if k < n {
                 (self.it.x[k] - d.x_ref[k]).component_mul(&d.q) * 2.0
+                    + d.a[k].transpose() * self.it.nu[k]
             } else {
                 d.terminal_p * (self.it.x[n] - d.x_ref[n]) * 2.0
             };
-            let mut next = if k < n {
-                d.a[k].transpose() * self.it.nu[k]
-            } else {
-                SVector::zeros()
-            };
             if let Some(h) = d.stage_hessians.get(k) {
-                next += h.gradient(&self.it.x[k], &self.it.u[k]).0;
+                r += h.gradient(&self.it.x[k], &self.it.u[k]).0;
             }
-            self.rhs.rdx[k] = q + next - self.it.nu[k - 1] + b.lu - b.ll;
+            r -= self.it.nu[k - 1];
+            self.boxes.x(k).add_gt(&self.it.l, &mut r);
+            if k < n {
+                res_d = res_d.max(r.amax());
+            }
+            self.rhs.rdx[k] = r;
         }
         for k in 0..n {
-            let b = &self.it.ub[k];
-            let r = BoxResidual {
-                upper: (self.it.u[k] + b.su - d.u_max[k]).component_mul(&self.umask),
-                lower: (-self.it.u[k] + b.sl + d.u_min[k]).component_mul(&self.umask),
-            };
-            res_p = res_p.max(r.upper.amax()).max(r.lower.amax());
-            self.rhs.riu[k] = r;
-            let (pu, pl) = (b.su.component_mul(&b.lu), b.sl.component_mul(&b.ll));
-            gap += pu.sum() + pl.sum();
-            largest = largest.max(pu.max()).max(pl.max());
-            self.rhs.rdu[k] = (self.it.u[k] - d.u_ref[k]).component_mul(&d.r) * 2.0
-                + d.b[k].transpose() * self.it.nu[k]
-                + b.lu
-                - b.ll;
+            let mut r = (self.it.u[k] - d.u_ref[k]).component_mul(&d.r) * 2.0
+                + d.b[k].transpose() * self.it.nu[k];
             if let Some(h) = d.stage_hessians.get(k) {
-                self.rhs.rdu[k] += h.gradient(&self.it.x[k], &self.it.u[k]).1;
+                r += h.gradient(&self.it.x[k], &self.it.u[k]).1;
             }
+            self.boxes.u(k).add_gt(&self.it.l, &mut r);
+            res_d = res_d.max(r.amax());
+            self.rhs.rdu[k] = r;
         }
         self.rhs.rd_sig = 0.0;
         if self.slack {
@@ -215,18 +196,26 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 self.rhs.rd_sig -= self.it.lc.t;
             }
         }
-        for k in 1..=n {
-            res_d = res_d.max(self.rhs.rdx[k].amax());
-        }
-        for k in 0..n {
-            res_d = res_d.max(self.rhs.rdu[k].amax());
-        }
+        res_d = res_d.max(self.rhs.rdx[n].amax());
         res_d = res_d.max(self.rhs.rd_sig.abs());
         (res_p, res_d, gap, largest)
     }
 
+    /// The scalings of the current iterate: 1/s and λ/s (GᵀW⁻²G) of every box row, and the
+    /// terminal cone's Nesterov–Todd W. False where the cone's is not defined.
     #[inline(never)]
     pub(super) fn scaling(&mut self) -> bool {
+        for (((inv, w), s), l) in self
+            .fac
+            .inv_s
+            .iter_mut()
+            .zip(&mut self.fac.w2)
+            .zip(&self.it.s)
+            .zip(&self.it.l)
+        {
+            *inv = 1.0 / s;
+            *w = l * *inv;
+        }
         if self.terminal {
             if self.it.sc.det() <= 0.0
                 || self.it.lc.det() <= 0.0
@@ -243,15 +232,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(never)]
     pub(super) fn affine_targets(&mut self) {
-        for k in 1..=self.n {
-            let b = &self.it.xb[k];
-            self.rhs.rcx[k].upper = b.su.component_mul(&b.lu);
-            self.rhs.rcx[k].lower = b.sl.component_mul(&b.ll);
-        }
-        for k in 0..self.n {
-            let b = &self.it.ub[k];
-            self.rhs.rcu[k].upper = b.su.component_mul(&b.lu);
-            self.rhs.rcu[k].lower = b.sl.component_mul(&b.ll);
+        for ((rc, s), l) in self.rhs.rc.iter_mut().zip(&self.it.s).zip(&self.it.l) {
+            *rc = s * l;
         }
         self.rhs.rc_sig = self.it.s_sig * self.it.l_sig;
         if self.terminal {
@@ -262,17 +244,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(never)]
     pub(super) fn combined_targets(&mut self, target: f64) {
-        for k in 1..=self.n {
-            let (b, db) = (&self.it.xb[k], &self.dir.dxb[k]);
-            let m = self.xmask * target;
-            self.rhs.rcx[k].upper = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
-            self.rhs.rcx[k].lower = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
-        }
-        for k in 0..self.n {
-            let (b, db) = (&self.it.ub[k], &self.dir.dub[k]);
-            let m = self.umask * target;
-            self.rhs.rcu[k].upper = b.su.component_mul(&b.lu) + db.su.component_mul(&db.lu) - m;
-            self.rhs.rcu[k].lower = b.sl.component_mul(&b.ll) + db.sl.component_mul(&db.ll) - m;
+        let rows = self
+            .rhs
+            .rc
+            .iter_mut()
+            .zip(&self.it.s)
+            .zip(&self.it.l)
+            .zip(&self.dir.ds)
+            .zip(&self.dir.dl);
+        for ((((rc, s), l), ds), dl) in rows {
+            *rc = s * l + ds * dl - target;
         }
         if self.slack {
             self.rhs.rc_sig =
@@ -302,7 +283,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         // direction; the Schur complement P_N = B₀ + a aᵀ β c₀ / (c₀ + β w₀²) is formed
         // in that closed form, not as T_xx − T_xσT_σxᵀ/T_σσ, which would cancel two huge
         // terms and lose the digits of P_N.
-        let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&self.it.xb[n].w2());
+        let mut box_n = SVector::zeros();
+        self.boxes.x(n).add_diag(&self.fac.w2, &mut box_n);
+        let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&box_n);
         let mut a = SVector::<f64, NX>::zeros();
         let (mut beta, mut w0, mut c0) = (0.0, 0.0, 0.0);
         if self.terminal {
@@ -315,7 +298,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             b0 += l.transpose() * l * e2;
             c0 -= e2;
         }
-        let mut p_next = if self.slack {
+        let p_n = if self.slack {
             c0 += self.it.l_sig / self.it.s_sig;
             let t_ss = c0 + beta * w0 * w0;
             if t_ss <= 0.0 || !t_ss.is_finite() {
@@ -329,46 +312,57 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.fac.t_ss = 1.0;
             b0 + a * a.transpose() * beta
         };
-        // Backward recursion of the matrices: P_k is needed only for P_{k−1} (the states
-        // meet the dynamics exactly, so no P_{k+1} r_p term enters the vector recursion).
+        // Backward recursion of the matrices in the square-root form (`kernel`): P_k is
+        // needed only for P_{k−1} (the states meet the dynamics exactly, so no P_{k+1} r_p
+        // term enters the vector recursion).
+        let mut next = CostToGo::of(&p_n);
         for k in (0..n).rev() {
-            let (a, b) = (&d.a[k], &d.b[k]);
-            let pb = p_next;
-            let pa = pb * a;
-            let mut huu =
-                SMatrix::from_diagonal(&(d.r * 2.0 + self.it.ub[k].w2())) + b.transpose() * pb * b;
-            let mut hux = b.transpose() * pa;
-            let h = d.stage_hessians.get(k);
-            if let Some(h) = h {
-                huu += h.h.uu;
-                hux += h.h.ux;
-            }
-            let Some(l) = cholesky(&huu) else {
-                return false;
+            let mut cost = StageCost {
+                r: d.r * 2.0,
+                q: d.q * 2.0,
+                h: d.stage_hessians.get(k).map(|h| &h.h),
             };
-            // H_uu⁻¹ = L⁻ᵀL⁻¹: both the gain and (in `direction`) the feed-forward are then
-            // two fixed-size triangular products.
-            let l_inv = lower_inverse(&l);
-            self.fac.k[k] = -(l_inv.transpose() * (l_inv * hux));
-            self.fac.huu_l_inv[k] = l_inv;
+            self.boxes.u(k).add_diag(&self.fac.w2, &mut cost.r);
             if k > 0 {
-                let mut qk = SMatrix::from_diagonal(&(d.q * 2.0 + self.it.xb[k].w2()));
-                if let Some(h) = h {
-                    qk += h.h.xx;
-                }
-                let pk = qk + a.transpose() * pa + hux.transpose() * self.fac.k[k];
-                p_next = (pk + pk.transpose()) * 0.5;
+                self.boxes.x(k).add_diag(&self.fac.w2, &mut cost.q);
+            }
+            let (a, b) = (&d.a[k], &d.b[k]);
+            let (gain, l_inv) = (&mut self.fac.k[k], &mut self.fac.huu_l_inv[k]);
+            if !kernel::stage(&mut next, a, b, &cost, k > 0, gain, l_inv) {
+                return false;
             }
         }
         // A NaN or ∞ anywhere propagates to P_1.
-        p_next.iter().all(|v| v.is_finite())
+        next.is_finite()
     }
 
     /// The Newton direction for the current targets r_c on the factorised system: the
     /// reduced gradient, the vector half of the Riccati recursion, then Δs, Δλ.
     #[inline(never)]
     pub(super) fn direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        self.direction_of(d, true)
+    }
+
+    /// The predictor's direction: as [`Self::direction`] without Δν, which neither the
+    /// corrector's targets nor the step bound read (the corrector's direction replaces it).
+    #[inline(never)]
+    pub(super) fn affine_direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        self.direction_of(d, false)
+    }
+
+    fn direction_of(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool) -> bool {
         let n = self.n;
+        // GᵀW⁻²(r_i + W d) of the box rows: per row (λ r_i − r_c)/s, flat.
+        let rows = self
+            .red
+            .iter_mut()
+            .zip(&self.it.l)
+            .zip(&self.rhs.ri)
+            .zip(&self.rhs.rc)
+            .zip(&self.fac.inv_s);
+        for ((((t, l), ri), rc), inv) in rows {
+            *t = (l * ri - rc) * inv;
+        }
         let mut t_x = self.grad_x(n);
         let mut t_s = 0.0;
         if self.slack {
@@ -417,9 +411,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             0.0
         };
         self.recover(d);
-        self.multipliers(d);
+        if multipliers {
+            self.multipliers(d);
+        }
         self.dir.dx.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && self.dir.dnu.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && (!multipliers || self.dir.dnu.iter().all(|v| v.iter().all(|x| x.is_finite())))
             && self.dir.dsigma.is_finite()
     }
 
@@ -452,12 +448,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     pub(super) fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut e: f64 = 0.0;
         for k in 0..self.n {
-            let db = &self.dir.dub[k];
             let mut r = self.dir.du[k].component_mul(&d.r) * 2.0
                 + d.b[k].transpose() * self.dir.dnu[k]
-                + db.lu
-                - db.ll
                 + self.rhs.rdu[k];
+            self.boxes.u(k).add_gt(&self.dir.dl, &mut r);
             if let Some(h) = d.stage_hessians.get(k) {
                 r += h.h.ux * self.dir.dx[k] + h.h.uu * self.dir.du[k];
             }
@@ -475,14 +469,19 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         e
     }
 
-    /// The reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d) of x_k (k ≥ 1), box rows only.
+    /// The reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d) of x_k (k ≥ 1), box rows only
+    /// (`red`, which `direction` fills).
     pub(super) fn grad_x(&self, k: usize) -> SVector<f64, NX> {
-        self.rhs.rdx[k] + self.it.xb[k].reduced(&self.rhs.rix[k], &self.rhs.rcx[k])
+        let mut g = self.rhs.rdx[k];
+        self.boxes.x(k).add_gt(&self.red, &mut g);
+        g
     }
 
     /// The reduced gradient of v_k.
     pub(super) fn grad_u(&self, k: usize) -> SVector<f64, NU> {
-        self.rhs.rdu[k] + self.it.ub[k].reduced(&self.rhs.riu[k], &self.rhs.rcu[k])
+        let mut g = self.rhs.rdu[k];
+        self.boxes.u(k).add_gt(&self.red, &mut g);
+        g
     }
 
     /// Δν from the unreduced stationarity in x, backwards:
@@ -492,21 +491,21 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     pub(super) fn multipliers(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
-        let b = &self.dir.dxb[n];
-        let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n] + b.lu - b.ll;
+        let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n];
+        self.boxes.x(n).add_gt(&self.dir.dl, &mut next);
         if self.terminal {
             next -= d.terminal_factor.transpose() * self.dir.dlc.v;
         }
         self.dir.dnu[n - 1] = next;
         for k in (1..n).rev() {
-            let b = &self.dir.dxb[k];
-            self.dir.dnu[k - 1] = self.dir.dx[k].component_mul(&d.q) * 2.0 + self.rhs.rdx[k] + b.lu
-                - b.ll
+            let mut v = self.dir.dx[k].component_mul(&d.q) * 2.0
+                + self.rhs.rdx[k]
                 + d.a[k].transpose() * self.dir.dnu[k];
+            self.boxes.x(k).add_gt(&self.dir.dl, &mut v);
             if let Some(h) = d.stage_hessians.get(k) {
-                self.dir.dnu[k - 1] +=
-                    h.h.xx * self.dir.dx[k] + h.h.ux.transpose() * self.dir.du[k];
+                v += h.h.xx * self.dir.dx[k] + h.h.ux.transpose() * self.dir.du[k];
             }
+            self.dir.dnu[k - 1] = v;
         }
     }
 
@@ -514,13 +513,26 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     pub(super) fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
+        for (ds, ri) in self.dir.ds.iter_mut().zip(&self.rhs.ri) {
+            *ds = -ri;
+        }
         for k in 1..=n {
-            let dz = self.dir.dx[k].component_mul(&self.xmask);
-            self.dir.dxb[k] = self.it.xb[k].recovered(&self.rhs.rix[k], &self.rhs.rcx[k], &dz);
+            self.boxes.x(k).g_plus(&-self.dir.dx[k], &mut self.dir.ds);
         }
         for k in 0..n {
-            let dz = self.dir.du[k].component_mul(&self.umask);
-            self.dir.dub[k] = self.it.ub[k].recovered(&self.rhs.riu[k], &self.rhs.rcu[k], &dz);
+            self.boxes.u(k).g_plus(&-self.dir.du[k], &mut self.dir.ds);
+        }
+        // λΔs + sΔλ = −r_c.
+        let rows = self
+            .dir
+            .dl
+            .iter_mut()
+            .zip(&self.dir.ds)
+            .zip(&self.rhs.rc)
+            .zip(&self.it.l)
+            .zip(&self.fac.inv_s);
+        for ((((dl, ds), rc), l), inv) in rows {
+            *dl = (-rc - l * ds) * inv;
         }
         if self.slack {
             self.dir.ds_sig = -self.rhs.ri_sig + self.dir.dsigma;
@@ -541,13 +553,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// The largest step ≤ `cap` that keeps every s and λ in its cone.
     #[inline(never)]
     pub(super) fn max_step(&self, cap: f64) -> f64 {
-        let mut a = cap;
-        for k in 1..=self.n {
-            a = self.it.xb[k].step_bound(&self.dir.dxb[k], &self.xmask, a);
-        }
-        for k in 0..self.n {
-            a = self.it.ub[k].step_bound(&self.dir.dub[k], &self.umask, a);
-        }
+        let mut a = boxes::step_bound(&self.it.s, &self.dir.ds, &self.it.l, &self.dir.dl, cap);
         let mut ratio = |s: f64, ds: f64| {
             if ds < 0.0 {
                 a = a.min(-s / ds);
@@ -567,13 +573,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// sᵀλ after a step of `alpha` along the current direction.
     #[inline(never)]
     pub(super) fn gap_after(&self, alpha: f64) -> f64 {
-        let mut g = 0.0;
-        for k in 1..=self.n {
-            g += self.it.xb[k].gap_along(&self.dir.dxb[k], alpha);
-        }
-        for k in 0..self.n {
-            g += self.it.ub[k].gap_along(&self.dir.dub[k], alpha);
-        }
+        let mut g = boxes::gap_along(&self.it.s, &self.dir.ds, &self.it.l, &self.dir.dl, alpha);
         if self.slack {
             g += (self.it.s_sig + alpha * self.dir.ds_sig)
                 * (self.it.l_sig + alpha * self.dir.dl_sig);
@@ -597,12 +597,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.it.nu[k] += self.dir.dnu[k] * alpha;
             self.it.x[k + 1] = d.a[k] * self.it.x[k] + d.b[k] * self.it.u[k] + d.c[k];
         }
-        for k in 1..=self.n {
-            self.it.xb[k].axpy(alpha, &self.dir.dxb[k]);
-        }
-        for k in 0..self.n {
-            self.it.ub[k].axpy(alpha, &self.dir.dub[k]);
-        }
+        boxes::axpy(&mut self.it.s, alpha, &self.dir.ds);
+        boxes::axpy(&mut self.it.l, alpha, &self.dir.dl);
         if self.slack {
             self.it.sigma += alpha * self.dir.dsigma;
             self.it.s_sig += alpha * self.dir.ds_sig;
@@ -613,46 +609,4 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.it.lc = self.it.lc.axpy(alpha, &self.dir.dlc);
         }
     }
-}
-
-/// The lower Cholesky factor L of a symmetric positive definite `m` (L Lᵀ = m; only the
-/// lower triangle of `m` is read), by fixed-size loops; `None` when a pivot is not
-/// positive and finite.
-fn cholesky<const D: usize>(m: &SMatrix<f64, D, D>) -> Option<SMatrix<f64, D, D>> {
-    let mut l = SMatrix::<f64, D, D>::zeros();
-    for j in 0..D {
-        let mut d = m[(j, j)];
-        for c in 0..j {
-            d -= l[(j, c)] * l[(j, c)];
-        }
-        if !(d > 0.0 && d.is_finite()) {
-            return None;
-        }
-        let ljj = d.sqrt();
-        l[(j, j)] = ljj;
-        for i in j + 1..D {
-            let mut v = m[(i, j)];
-            for c in 0..j {
-                v -= l[(i, c)] * l[(j, c)];
-            }
-            l[(i, j)] = v / ljj;
-        }
-    }
-    Some(l)
-}
-
-/// L⁻¹ of a lower triangular L with a positive diagonal (itself lower triangular).
-fn lower_inverse<const D: usize>(l: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
-    let mut x = SMatrix::<f64, D, D>::zeros();
-    for j in 0..D {
-        x[(j, j)] = 1.0 / l[(j, j)];
-        for i in j + 1..D {
-            let mut v = 0.0;
-            for c in j..i {
-                v -= l[(i, c)] * x[(c, j)];
-            }
-            x[(i, j)] = v / l[(i, i)];
-        }
-    }
-    x
 }

@@ -1,0 +1,411 @@
+//! One stage of the backward Riccati factorisation (Eq. 31–32's Newton system) in the
+//! square-root form of HPIPM: the cost-to-go's Hessian P_{k+1} arrives as its Cholesky
+//! factor L (P = L Lᵀ), one triangular multiply M = Lᵀ[B A] and a fused syrk + Cholesky
+//! of the (nu + nx) block
+//!
+//! ```text
+//! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_uu  0   ] [L_uu  0   ]ᵀ
+//! [H_xu  H_xx] = [MₓᵀMᵤ  MₓᵀMₓ] + [H̄_xu      Q̃ + H̄_xx] = [L_xu  L_xx] [L_xu  L_xx]
+//! ```
+//!
+//! leave the stage's gain K = −L_uu⁻ᵀL_xuᵀ, L_uu⁻¹ (for the feed-forward) and L_xx, the
+//! Cholesky factor of P_k = H_xx − H_xu H_uu⁻¹ H_ux, for the stage before. R̃, Q̃ are the
+//! cost's diagonals plus the boxes' GᵀW⁻²G, H̄ a stage's Lagrangian Hessian (OCP 1).
+//!
+//! Where P_k is not positive definite (a Lagrangian Hessian can make it indefinite while
+//! H_uu stays positive definite, all the recursion needs), the Schur complement is passed
+//! on explicitly instead and the stage before forms its block as [B A]ᵀP[B A]: the same
+//! factorisation, two ways in. All sizes are const generics; every loop has fixed bounds.
+
+#![allow(non_snake_case)]
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::model::WeightedHessian;
+
+/// The cost-to-go's Hessian P_{k+1} as the stage recursion receives it.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum CostToGo<const NX: usize> {
+    /// Its lower Cholesky factor L, P = L Lᵀ.
+    Factor(SMatrix<f64, NX, NX>),
+    /// P itself (symmetric), when it has no Cholesky factor.
+    Explicit(SMatrix<f64, NX, NX>),
+}
+
+impl<const NX: usize> CostToGo<NX> {
+    /// P as a Cholesky factor where it is positive definite, else explicit (only the
+    /// lower triangle of `p` is read).
+    pub(super) fn of(p: &SMatrix<f64, NX, NX>) -> Self {
+        let mut c = CostToGo::Factor(SMatrix::zeros());
+        c.set(p);
+        c
+    }
+
+    /// Becomes `p` (lower triangle read), as [`Self::of`], in place.
+    #[inline]
+    pub(super) fn set(&mut self, p: &SMatrix<f64, NX, NX>) {
+        let mut inv = SVector::<f64, NX>::zeros();
+        if let CostToGo::Factor(l) = self {
+            if cholesky_into(p, l, &mut inv) {
+                return;
+            }
+        } else {
+            let mut l = SMatrix::zeros();
+            if cholesky_into(p, &mut l, &mut inv) {
+                *self = CostToGo::Factor(l);
+                return;
+            }
+        }
+        *self = CostToGo::Explicit(symmetric_from_lower(p));
+    }
+
+    /// True when every entry is finite.
+    pub(super) fn is_finite(&self) -> bool {
+        let (CostToGo::Factor(m) | CostToGo::Explicit(m)) = self;
+        m.iter().all(|v| v.is_finite())
+    }
+}
+
+/// The stage's diagonal terms and Lagrangian Hessian.
+pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
+    /// R̃: 2R plus the input box's GᵀW⁻²G.
+    pub(super) r: SVector<f64, NU>,
+    /// Q̃: 2Q plus the state box's GᵀW⁻²G (unused at stage 0, whose P is not needed).
+    pub(super) q: SVector<f64, NX>,
+    /// H̄ of OCP 1's Lagrangian, if any.
+    pub(super) h: Option<&'a WeightedHessian<NX, NU>>,
+}
+
+/// One stage of the recursion: from P_{k+1} (`next`), the dynamics (A, B) and the stage's
+/// cost, the stage's gain K = −H_uu⁻¹H_ux into `k` and L_uu⁻¹ into `huu_l_inv`, and (when
+/// `want_p`, i.e. k > 0) P_k into `next`. False when H_uu is not positive definite (or not
+/// finite).
+#[inline]
+pub(super) fn stage<const NX: usize, const NU: usize>(
+    next: &mut CostToGo<NX>,
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    cost: &StageCost<'_, NX, NU>,
+    want_p: bool,
+    k: &mut SMatrix<f64, NU, NX>,
+    huu_l_inv: &mut SMatrix<f64, NU, NU>,
+) -> bool {
+    // The block's lower triangle: H_uu (NU × NU), H_xu (NX × NU), H_xx (NX × NX).
+    let mut huu = SMatrix::<f64, NU, NU>::zeros();
+    let mut hxu = SMatrix::<f64, NX, NU>::zeros();
+    let mut hxx = SMatrix::<f64, NX, NX>::zeros();
+    match next {
+        CostToGo::Factor(l) => {
+            // M = Lᵀ[B A]: Lᵀ is upper triangular, (LᵀX)_ij = Σ_{r ≥ i} L_ri X_rj.
+            let mut mu = SMatrix::<f64, NX, NU>::zeros();
+            let mut mx = SMatrix::<f64, NX, NX>::zeros();
+            for i in 0..NX {
+                for j in 0..NU {
+                    let mut s = 0.0;
+                    for r in i..NX {
+                        s += l[(r, i)] * b[(r, j)];
+                    }
+                    mu[(i, j)] = s;
+                }
+                for j in 0..NX {
+                    let mut s = 0.0;
+                    for r in i..NX {
+                        s += l[(r, i)] * a[(r, j)];
+                    }
+                    mx[(i, j)] = s;
+                }
+            }
+            // syrk: the lower triangle of MᵀM.
+            for j in 0..NU {
+                for i in j..NU {
+                    huu[(i, j)] = column_dot(&mu, i, &mu, j);
+                }
+                for i in 0..NX {
+                    hxu[(i, j)] = column_dot(&mx, i, &mu, j);
+                }
+            }
+            if want_p {
+                for j in 0..NX {
+                    for i in j..NX {
+                        hxx[(i, j)] = column_dot(&mx, i, &mx, j);
+                    }
+                }
+            }
+        }
+        CostToGo::Explicit(p) => {
+            let pb = *p * b;
+            for j in 0..NU {
+                for i in j..NU {
+                    huu[(i, j)] = column_dot(b, i, &pb, j);
+                }
+                for i in 0..NX {
+                    hxu[(i, j)] = column_dot(a, i, &pb, j);
+                }
+            }
+            if want_p {
+                let pa = *p * a;
+                for j in 0..NX {
+                    for i in j..NX {
+                        hxx[(i, j)] = column_dot(a, i, &pa, j);
+                    }
+                }
+            }
+        }
+    }
+    for i in 0..NU {
+        huu[(i, i)] += cost.r[i];
+    }
+    if let Some(h) = cost.h {
+        huu += h.uu;
+        hxu += h.ux.transpose();
+    }
+    // L_uu, with the reciprocals of its diagonal.
+    let mut luu = SMatrix::<f64, NU, NU>::zeros();
+    let mut inv = SVector::<f64, NU>::zeros();
+    if !cholesky_into(&huu, &mut luu, &mut inv) {
+        return false;
+    }
+    // L_xu = H_xu L_uu⁻ᵀ: row i solves L_uu yᵀ = H_xu[i, :]ᵀ (forward substitution).
+    let mut lxu = SMatrix::<f64, NX, NU>::zeros();
+    for j in 0..NU {
+        for i in 0..NX {
+            let mut v = hxu[(i, j)];
+            for c in 0..j {
+                v -= luu[(j, c)] * lxu[(i, c)];
+            }
+            lxu[(i, j)] = v * inv[j];
+        }
+    }
+    // K = −L_uu⁻ᵀ L_xuᵀ: column c solves L_uuᵀ y = −L_xu[c, :]ᵀ (back substitution).
+    for j in (0..NU).rev() {
+        for c in 0..NX {
+            let mut v = -lxu[(c, j)];
+            for r in j + 1..NU {
+                v -= luu[(r, j)] * k[(r, c)];
+            }
+            k[(j, c)] = v * inv[j];
+        }
+    }
+    lower_inverse_into(&luu, &inv, huu_l_inv);
+    if !want_p {
+        return true;
+    }
+    // P_k = Q̃ + H̄_xx + MₓᵀMₓ − L_xu L_xuᵀ (lower triangle), then its Cholesky factor.
+    for i in 0..NX {
+        hxx[(i, i)] += cost.q[i];
+    }
+    if let Some(h) = cost.h {
+        hxx += h.xx;
+    }
+    for j in 0..NX {
+        for i in j..NX {
+            let mut s = hxx[(i, j)];
+            for c in 0..NU {
+                s -= lxu[(i, c)] * lxu[(j, c)];
+            }
+            hxx[(i, j)] = s;
+        }
+    }
+    next.set(&hxx);
+    true
+}
+
+/// Σ_r x_ri y_rj: the (i, j) entry of XᵀY.
+#[inline]
+fn column_dot<const R: usize, const C1: usize, const C2: usize>(
+    x: &SMatrix<f64, R, C1>,
+    i: usize,
+    y: &SMatrix<f64, R, C2>,
+    j: usize,
+) -> f64 {
+    let mut s = 0.0;
+    for r in 0..R {
+        s += x[(r, i)] * y[(r, j)];
+    }
+    s
+}
+
+/// The symmetric matrix whose lower triangle is that of `m`.
+fn symmetric_from_lower<const D: usize>(m: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
+    SMatrix::from_fn(|i, j| if i >= j { m[(i, j)] } else { m[(j, i)] })
+}
+
+/// The lower Cholesky factor L of a symmetric positive definite `m` (L Lᵀ = m; only the
+/// lower triangle of `m` is read) into `l` (its upper triangle left as it was) and the
+/// reciprocals of its diagonal into `inv`, by fixed-size loops; false when a pivot is not
+/// positive and finite.
+#[inline]
+fn cholesky_into<const D: usize>(
+    m: &SMatrix<f64, D, D>,
+    l: &mut SMatrix<f64, D, D>,
+    inv: &mut SVector<f64, D>,
+) -> bool {
+    for j in 0..D {
+        let mut d = m[(j, j)];
+        for c in 0..j {
+            d -= l[(j, c)] * l[(j, c)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let ljj = d.sqrt();
+        let r = 1.0 / ljj;
+        l[(j, j)] = ljj;
+        inv[j] = r;
+        for i in j + 1..D {
+            let mut v = m[(i, j)];
+            for c in 0..j {
+                v -= l[(i, c)] * l[(j, c)];
+            }
+            l[(i, j)] = v * r;
+        }
+    }
+    true
+}
+
+/// L⁻¹ of a lower triangular L whose diagonal's reciprocals are `inv` (itself lower
+/// triangular), into `x`.
+#[inline]
+fn lower_inverse_into<const D: usize>(
+    l: &SMatrix<f64, D, D>,
+    inv: &SVector<f64, D>,
+    x: &mut SMatrix<f64, D, D>,
+) {
+    *x = SMatrix::zeros();
+    for j in 0..D {
+        x[(j, j)] = inv[j];
+        for i in j + 1..D {
+            let mut v = 0.0;
+            for c in j..i {
+                v -= l[(i, c)] * x[(c, j)];
+            }
+            x[(i, j)] = v * inv[i];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic pseudo-random matrix.
+    fn m<const R: usize, const C: usize>(seed: u64) -> SMatrix<f64, R, C> {
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        SMatrix::from_fn(|_, _| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+    }
+
+    /// The classic recursion: P_k = Q + AᵀPA − H_xu H_uu⁻¹ H_ux, K = −H_uu⁻¹H_ux.
+    fn classic(
+        p: &SMatrix<f64, 5, 5>,
+        a: &SMatrix<f64, 5, 5>,
+        b: &SMatrix<f64, 5, 3>,
+        c: &StageCost<'_, 5, 3>,
+    ) -> (SMatrix<f64, 3, 5>, SMatrix<f64, 5, 5>, SMatrix<f64, 3, 3>) {
+        let mut huu = SMatrix::from_diagonal(&c.r) + b.transpose() * p * b;
+        let mut hux = b.transpose() * p * a;
+        let mut hxx = SMatrix::from_diagonal(&c.q) + a.transpose() * p * a;
+        if let Some(h) = c.h {
+            huu += h.uu;
+            hux += h.ux;
+            hxx += h.xx;
+        }
+        let inv = huu.try_inverse().expect("invertible");
+        let k = -(inv * hux);
+        (k, hxx + hux.transpose() * k, huu)
+    }
+
+    fn check(p: SMatrix<f64, 5, 5>, h: Option<&WeightedHessian<5, 3>>, explicit: bool) {
+        let (a, b) = (m::<5, 5>(3), m::<5, 3>(4));
+        let cost = StageCost {
+            r: SVector::from_fn(|i, _| 0.5 + i as f64),
+            q: SVector::from_fn(|i, _| 0.1 * i as f64),
+            h,
+        };
+        let next = if explicit {
+            CostToGo::Explicit(p)
+        } else {
+            CostToGo::of(&p)
+        };
+        assert_eq!(matches!(next, CostToGo::Explicit(_)), explicit);
+        let (mut next, mut fk, mut l_inv) = (next, SMatrix::zeros(), SMatrix::zeros());
+        assert!(
+            stage(&mut next, &a, &b, &cost, true, &mut fk, &mut l_inv),
+            "H_uu positive definite"
+        );
+        let (k, p_ref, huu) = classic(&p, &a, &b, &cost);
+        let scale = 1.0 + p_ref.amax();
+        assert!((fk - k).amax() < 1e-11 * (1.0 + k.amax()), "K {fk} vs {k}");
+        // L_uu⁻¹ H_uu L_uu⁻ᵀ = I.
+        let id = l_inv * huu * l_inv.transpose();
+        assert!(
+            (id - SMatrix::<f64, 3, 3>::identity()).amax() < 1e-11,
+            "{id}"
+        );
+        let p_k = match next {
+            CostToGo::Factor(l) => l * l.transpose(),
+            CostToGo::Explicit(p) => p,
+        };
+        assert!((p_k - p_ref).amax() < 1e-11 * scale, "P_k {p_k} vs {p_ref}");
+    }
+
+    #[test]
+    fn the_square_root_stage_is_the_classic_recursion() {
+        let g = m::<5, 5>(1);
+        let pd = g * g.transpose() + SMatrix::<f64, 5, 5>::identity() * 0.3;
+        check(pd, None, false);
+        check(pd, None, true);
+        // A Lagrangian Hessian that leaves P_k indefinite: passed on explicitly.
+        let hx = m::<5, 5>(7);
+        let h = WeightedHessian {
+            xx: (hx + hx.transpose()) * -20.0,
+            ux: m::<3, 5>(8) * 0.1,
+            uu: SMatrix::identity() * 0.2,
+        };
+        let mut p_ind = CostToGo::of(&pd);
+        let ok = stage(
+            &mut p_ind,
+            &m::<5, 5>(3),
+            &m::<5, 3>(4),
+            &StageCost {
+                r: SVector::from_fn(|i, _| 0.5 + i as f64),
+                q: SVector::from_fn(|i, _| 0.1 * i as f64),
+                h: Some(&h),
+            },
+            true,
+            &mut SMatrix::zeros(),
+            &mut SMatrix::zeros(),
+        );
+        assert!(ok, "H_uu positive definite");
+        assert!(matches!(p_ind, CostToGo::Explicit(_)), "P_k indefinite");
+        check(pd, Some(&h), false);
+        // And an indefinite P_{k+1} in.
+        check(pd - SMatrix::<f64, 5, 5>::identity() * 0.5, None, true);
+    }
+
+    #[test]
+    fn an_indefinite_input_block_is_refused() {
+        let l = SMatrix::<f64, 5, 5>::identity();
+        let cost: StageCost<'_, 5, 3> = StageCost {
+            r: SVector::from_element(-10.0),
+            q: SVector::zeros(),
+            h: None,
+        };
+        let ok = stage(
+            &mut CostToGo::Factor(l),
+            &m::<5, 5>(3),
+            &m::<5, 3>(4),
+            &cost,
+            true,
+            &mut SMatrix::zeros(),
+            &mut SMatrix::zeros(),
+        );
+        assert!(!ok);
+    }
+}
