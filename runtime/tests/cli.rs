@@ -311,7 +311,7 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// track/time-triggered's from 3.443995 to 3.442756 (its OCP 1 converging too), and every
 /// other J by less than 1e-9 relative, and when the Riccati solver's factorisation took the
 /// square-root form and its box rows a flat layout of the bounded components alone, which
-/// moved every J by less than 5e-13 relative and the 4.5e-11 final errors of reach/ideal
+/// moved every J by less than 2e-12 relative and the 4.5e-11 final errors of reach/ideal
 /// and reach/rti in their fifth digit):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its

@@ -131,15 +131,64 @@ pub(super) fn step_bound(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], cap: f64)
     a
 }
 
-/// Σ (s + αΔs)(λ + αΔλ).
+/// Σ (s + αΔs)(λ + αΔλ), in four interleaved partial sums (see [`gap_and_residual`]).
 #[inline]
 pub(super) fn gap_along(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], alpha: f64) -> f64 {
-    s.iter()
-        .zip(ds)
-        .zip(l)
-        .zip(dl)
-        .map(|(((&s, &ds), &l), &dl)| (s + alpha * ds) * (l + alpha * dl))
-        .sum()
+    let term = |s: f64, ds: f64, l: f64, dl: f64| (s + alpha * ds) * (l + alpha * dl);
+    let mut acc = [0.0; 4];
+    let chunks = s
+        .chunks_exact(4)
+        .zip(ds.chunks_exact(4))
+        .zip(l.chunks_exact(4).zip(dl.chunks_exact(4)));
+    for ((s, ds), (l, dl)) in chunks {
+        for j in 0..4 {
+            acc[j] += term(s[j], ds[j], l[j], dl[j]);
+        }
+    }
+    let tail = s.len() / 4 * 4;
+    let rest = s[tail..]
+        .iter()
+        .zip(&ds[tail..])
+        .zip(l[tail..].iter().zip(&dl[tail..]));
+    for ((&s, &ds), (&l, &dl)) in rest {
+        acc[0] += term(s, ds, l, dl);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
+/// (Σ s λ, max s λ, max |r|) of the rows: the gap, its largest product and the residual's
+/// ∞-norm, each in four interleaved partial results. A single running sum or max is a
+/// dependency chain through all the horizon's rows (a maximum's NaN handling alone costs
+/// five instructions per link); four chains run side by side. NaN products are not
+/// maxima here: they reach the sum, which the caller tests.
+#[inline]
+pub(super) fn gap_and_residual(s: &[f64], l: &[f64], r: &[f64]) -> (f64, f64, f64) {
+    let (mut sum, mut big, mut res) = ([0.0; 4], [0.0_f64; 4], [0.0_f64; 4]);
+    let mut row = |j: usize, s: f64, l: f64, r: f64| {
+        let p = s * l;
+        sum[j] += p;
+        if p > big[j] {
+            big[j] = p;
+        }
+        if r.abs() > res[j] {
+            res[j] = r.abs();
+        }
+    };
+    let chunks = s
+        .chunks_exact(4)
+        .zip(l.chunks_exact(4))
+        .zip(r.chunks_exact(4));
+    for ((s, l), r) in chunks {
+        for j in 0..4 {
+            row(j, s[j], l[j], r[j]);
+        }
+    }
+    let tail = s.len() / 4 * 4;
+    for ((&s, &l), &r) in s[tail..].iter().zip(&l[tail..]).zip(&r[tail..]) {
+        row(0, s, l, r);
+    }
+    let max4 = |v: [f64; 4]| v[0].max(v[1]).max(v[2].max(v[3]));
+    ((sum[0] + sum[1]) + (sum[2] + sum[3]), max4(big), max4(res))
 }
 
 /// v += α d.

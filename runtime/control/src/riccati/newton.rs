@@ -136,13 +136,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for k in 0..n {
             self.boxes.u(k).g_plus(&self.it.u[k], &mut self.rhs.ri);
         }
-        let mut res_p = self.rhs.ri.iter().fold(0.0_f64, |m, r| m.max(r.abs()));
-        let (mut gap, mut largest) = (0.0, 0.0_f64);
-        for (s, l) in self.it.s.iter().zip(&self.it.l) {
-            let p = s * l;
-            gap += p;
-            largest = largest.max(p);
-        }
+        let (mut gap, mut largest, mut res_p) =
+            boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
         let mut res_d: f64 = 0.0;
         for k in 1..=n {
             let mut r = if k < n {
