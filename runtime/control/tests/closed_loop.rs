@@ -204,3 +204,39 @@ fn smooth_under_uniform_disturbance_keeps_bounds_and_prediction() {
     assert!(total >= 50 * 10, "predictions were checked: {total}");
     assert!(worst > 0.0 && worst <= 1.0, "{worst}");
 }
+
+/// The second-order correction is an option of the line search (off by default): on the
+/// track task it is tried and sometimes accepted, and the closed loop ends with the same J
+/// as the watchdog alone reaches.
+#[test]
+fn the_second_order_correction_reaches_the_watchdogs_plans() {
+    let task = Task::track_checked::<Arm>().expect("planar");
+    let run = |correction: bool| {
+        let s = Ocp1Settings {
+            second_order_correction: correction,
+            ..settings()
+        };
+        let mut ideal =
+            Ideal::<Arm, _, 5, 3, 2>::new(Ocp1Qp::new(), task.clone(), s).expect("layout");
+        let j = simulate(&mut ideal, &mut plant(), &task, 4.0, 0)
+            .expect("finite")
+            .summary;
+        (j, ideal.ocp1().corrections(), ideal.ocp1().watchdogs())
+    };
+    let (off, c_off, w_off) = run(false);
+    let (on, c_on, w_on) = run(true);
+    eprintln!(
+        "J {} (watchdogs {w_off:?}) vs {} with corrections {c_on:?} (watchdogs {w_on:?})",
+        off.total_cost, on.total_cost
+    );
+    assert_eq!(c_off, (0, 0), "no correction when it is off");
+    assert!(c_on.0 > 0, "the track task rejects full steps: {c_on:?}");
+    assert_eq!((off.failed_solves, on.failed_solves), (0, 0));
+    let rel = (on.total_cost - off.total_cost).abs() / off.total_cost;
+    assert!(
+        rel < 1e-8,
+        "J {} vs {}: {rel:e}",
+        on.total_cost,
+        off.total_cost
+    );
+}

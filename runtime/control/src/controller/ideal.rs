@@ -101,6 +101,11 @@ where
         self.ocp.backup_solves()
     }
 
+    /// OCP 1's solver, for its counters (corrections, watchdogs, Hessian fallbacks).
+    pub fn ocp1(&self) -> &Ocp1Solver<M, L, NX, NU, NPOS> {
+        &self.ocp
+    }
+
     /// Solves OCP 1 from `x` at time `t`; the plan is then in the solver. Returns why it
     /// failed (if it did), the wall time and σ. The first solve is
     /// [`Ocp1Solver::solve_cold`].
