@@ -1,7 +1,9 @@
 //! One stage of the backward Riccati factorisation (Eq. 31–32's Newton system) in the
 //! square-root form of HPIPM: the cost-to-go's Hessian P_{k+1} arrives as its Cholesky
-//! factor L (P = L Lᵀ), one triangular multiply M = Lᵀ[B A] and a fused syrk + Cholesky
-//! of the (nu + nx) block
+//! factor L (P = L Lᵀ); one triangular multiply M = Lᵀ[B A], the syrk MᵀM (lower
+//! triangle) and the Cholesky factorisation of the (nu + nx) block, block by block (const
+//! generics cannot name an (nu + nx)² matrix): L_uu, then L_xu by a triangular solve, then
+//! L_xx of the Schur complement, formed and factored in one pass,
 //!
 //! ```text
 //! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_uu  0   ] [L_uu  0   ]ᵀ

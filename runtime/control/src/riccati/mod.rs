@@ -28,10 +28,11 @@
 //! inexact by the conditioning of an active terminal cone and slack (W⁻² spans ~1/μ) is
 //! refined on the same factors ([`RiccatiSolver::solve`] to the full tolerances there).
 //!
-//! Files by concept: `boxes` (the box rows' slacks, multipliers and residuals),
-//! `cone` (the terminal second-order cone and its Nesterov–Todd scaling), `newton`
-//! (residuals, targets, the Riccati factorisation, the direction, its refinement and the
-//! step); this file holds the settings, the solver's state grouped by lifetime
+//! Files by concept: `boxes` (the flat layout of the box rows, bounded components only,
+//! and the element-wise passes over them), `cone` (the terminal second-order cone and its
+//! Nesterov–Todd scaling), `kernel` (one stage of the square-root Riccati factorisation),
+//! `newton` (residuals, targets, the factorisation's passes, the direction, its refinement
+//! and the step); this file holds the settings, the solver's state grouped by lifetime
 //! (iterate, factors, best iterate) and the predictor–corrector loop.
 //!
 //! Everything is preallocated in [`RiccatiSolver::new`]; a solve
