@@ -84,9 +84,9 @@ impl Span<'_> {
         }
     }
 
-    /// out = base + g z for every row (`base` and `out` may be any two row arrays): the
-    /// residual r_i = Gz + s − b with base = s − b, or Δs = −r_i − GΔz with z = −Δz and
-    /// base = −r_i.
+    /// out += g z for every row of the span, in place: with `out` holding s − b it becomes
+    /// the residual r_i = Gz + s − b; holding −r_i with z = −Δz, it becomes
+    /// Δs = −r_i − GΔz.
     #[inline]
     pub(super) fn g_plus<const D: usize>(&self, z: &SVector<f64, D>, out: &mut [f64]) {
         let m = self.idx.len();
@@ -196,5 +196,52 @@ pub(super) fn gap_and_residual(s: &[f64], l: &[f64], r: &[f64]) -> (f64, f64, f6
 pub(super) fn axpy(v: &mut [f64], alpha: f64, d: &[f64]) {
     for (v, d) in v.iter_mut().zip(d) {
         *v += alpha * d;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows of every length mod 4 against the one-chain definitions.
+    #[test]
+    fn the_interleaved_reductions_are_the_plain_ones() {
+        for n in 0..11 {
+            let v = |a: f64| {
+                (0..n)
+                    .map(|i| (a * (i as f64 + 1.0)).sin())
+                    .collect::<Vec<_>>()
+            };
+            let (s, l, r, ds, dl) = (v(1.3), v(0.7), v(2.9), v(5.1), v(3.3));
+            let (s, l): (Vec<f64>, Vec<f64>) = (
+                s.iter().map(|x| x.abs() + 0.1).collect(),
+                l.iter().map(|x| x.abs() + 0.2).collect(),
+            );
+            let (gap, big, res) = gap_and_residual(&s, &l, &r);
+            let want_gap: f64 = s.iter().zip(&l).map(|(a, b)| a * b).sum();
+            let want_big = s.iter().zip(&l).map(|(a, b)| a * b).fold(0.0, f64::max);
+            let want_res = r.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            assert!(
+                (gap - want_gap).abs() <= 1e-14 * (1.0 + want_gap),
+                "n = {n}"
+            );
+            assert_eq!((big, res), (want_big, want_res), "n = {n}");
+            let along = gap_along(&s, &ds, &l, &dl, 0.3);
+            let want: f64 = (0..n)
+                .map(|i| (s[i] + 0.3 * ds[i]) * (l[i] + 0.3 * dl[i]))
+                .sum();
+            assert!(
+                (along - want).abs() <= 1e-14 * (1.0 + want.abs()),
+                "n = {n}"
+            );
+            // The step bound: the largest α ≤ 1 keeping every row ≥ 0, and it is tight.
+            let a = step_bound(&s, &ds, &l, &dl, 1.0);
+            let want = (0..n)
+                .flat_map(|i| [(s[i], ds[i]), (l[i], dl[i])])
+                .filter(|&(_, d)| d < 0.0)
+                .map(|(x, d)| -x / d)
+                .fold(1.0, f64::min);
+            assert_eq!(a, want, "n = {n}");
+        }
     }
 }
