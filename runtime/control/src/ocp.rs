@@ -126,9 +126,10 @@ pub struct Ocp1Settings {
     pub lagrangian_hessian: bool,
     /// With the Lagrangian Hessian, whether a full step that the merit rejects gets a
     /// second-order correction (one more QP, its dynamics constants moved by the defect the
-    /// step leaves) before the watchdog. Off by default: on the arm's tasks, the cart-pole,
-    /// the unicycle and the torque-driven arm the watchdog alone reaches the same plans
-    /// (closed-loop J to 1e-13), with 14 % fewer instructions in the arm's track SQP.
+    /// step leaves) before the watchdog. Off by default: on the arm's tasks the watchdog
+    /// alone reaches the same plans (closed-loop J to 1e-13) with 9 % (track) and 18 %
+    /// (reach) fewer SQP instructions, and the cart-pole's, unicycle's and torque-driven
+    /// arm's closed-loop tests pass without it.
     pub second_order_correction: bool,
 }
 
