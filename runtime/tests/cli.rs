@@ -313,7 +313,9 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// square-root form and its box rows a flat layout of the bounded components alone, which
 /// moved every J by less than 2e-12 relative and the 4.5e-11 final errors of reach/ideal
 /// and reach/rti in their fifth digit, and when OCP 1's second-order correction became an
-/// option, off, which moved the ideal, rti and time-triggered J by less than 2e-13):
+/// option, off, which moved the ideal, rti and time-triggered J by less than 2e-13, and when
+/// the classic recursion became the default again through the same stage kernel, which
+/// moved every J by less than 7e-13):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).

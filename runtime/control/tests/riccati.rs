@@ -348,3 +348,47 @@ fn plans_meet_the_dynamics_exactly() {
         }
     }
 }
+
+/// The classic and the square-root recursion (`RiccatiSettings::factorisation`) solve every
+/// closed-loop QP of both tasks to the same status, iteration count and objective.
+#[test]
+fn both_factorisations_give_the_same_solves() {
+    use smooth_mpc_control::riccati::Factorisation;
+    let s = structure(true, true);
+    let form = |factorisation| {
+        RiccatiSolver::<5, 3>::new(
+            &s,
+            RiccatiSettings {
+                factorisation,
+                ..RiccatiSettings::default()
+            },
+        )
+        .expect("structure")
+    };
+    let (mut classic, mut sqrt) = (
+        form(Factorisation::Classic),
+        form(Factorisation::SquareRoot),
+    );
+    let mut worst: f64 = 0.0;
+    for task in [fixtures::reach(), fixtures::track()] {
+        let name = task.name().to_owned();
+        for (i, d) in closed_loop_data(task).iter().enumerate() {
+            let (a, b) = (classic.solve(d), sqrt.solve(d));
+            assert_eq!(
+                (a, b),
+                (RiccatiStatus::Solved, RiccatiStatus::Solved),
+                "{name} #{i}"
+            );
+            assert_eq!(classic.iterations(), sqrt.iterations(), "{name} #{i}");
+            let rel = (classic.cost() - sqrt.cost()).abs() / classic.cost().abs().max(1e-12);
+            assert!(
+                rel <= 1e-9,
+                "{name} #{i}: J {} vs {}",
+                classic.cost(),
+                sqrt.cost()
+            );
+            worst = worst.max(rel);
+        }
+    }
+    eprintln!("worst relative J difference {worst:.1e}");
+}

@@ -1,6 +1,7 @@
-//! One stage of the backward Riccati factorisation (Eq. 31–32's Newton system) in the
-//! square-root form of HPIPM: the cost-to-go's Hessian P_{k+1} arrives as its Cholesky
-//! factor L (P = L Lᵀ); one triangular multiply M = Lᵀ[B A], the syrk MᵀM (lower
+//! One stage of the backward Riccati factorisation (Eq. 31–32's Newton system), in either
+//! of HPIPM's two forms ([`super::Factorisation`]). In the square-root form the
+//! cost-to-go's Hessian P_{k+1} arrives as its Cholesky factor L (P = L Lᵀ); one
+//! triangular multiply M = Lᵀ[B A], the syrk MᵀM (lower
 //! triangle) and the Cholesky factorisation of the (nu + nx) block, block by block (const
 //! generics cannot name an (nu + nx)² matrix): L_uu, then L_xu by a triangular solve, then
 //! L_xx of the Schur complement, formed and factored in one pass,
@@ -14,10 +15,10 @@
 //! Cholesky factor of P_k = H_xx − H_xu H_uu⁻¹ H_ux, for the stage before. R̃, Q̃ are the
 //! cost's diagonals plus the boxes' GᵀW⁻²G, H̄ a stage's Lagrangian Hessian (OCP 1).
 //!
-//! Where P_k is not positive definite (a Lagrangian Hessian can make it indefinite while
-//! H_uu stays positive definite, all the recursion needs), the Schur complement is passed
-//! on explicitly instead and the stage before forms its block as [B A]ᵀP[B A]: the same
-//! factorisation, two ways in. All sizes are const generics; every loop has fixed bounds.
+//! In the classic form, and in the square-root form wherever P_k is not positive definite
+//! (a Lagrangian Hessian can make it indefinite while H_uu stays positive definite, all the
+//! recursion needs), the Schur complement is passed on explicitly and the stage before
+//! forms its block as [B A]ᵀP[B A]: the same factorisation, two ways in. All sizes are const generics; every loop has fixed bounds.
 
 #![allow(non_snake_case)]
 
@@ -35,17 +36,21 @@ pub(super) enum CostToGo<const NX: usize> {
 }
 
 impl<const NX: usize> CostToGo<NX> {
-    /// P as a Cholesky factor where it is positive definite, else explicit (only the
-    /// lower triangle of `p` is read).
-    pub(super) fn of(p: &SMatrix<f64, NX, NX>) -> Self {
+    /// P (only the lower triangle of `p` is read): with `square_root`, as its Cholesky
+    /// factor where it is positive definite; else explicit.
+    pub(super) fn of(p: &SMatrix<f64, NX, NX>, square_root: bool) -> Self {
         let mut c = CostToGo::Factor(SMatrix::zeros());
-        c.set(p);
+        c.set(p, square_root);
         c
     }
 
     /// Becomes `p` (lower triangle read), as [`Self::of`], in place.
     #[inline]
-    pub(super) fn set(&mut self, p: &SMatrix<f64, NX, NX>) {
+    pub(super) fn set(&mut self, p: &SMatrix<f64, NX, NX>, square_root: bool) {
+        if !square_root {
+            *self = CostToGo::Explicit(symmetric_from_lower(p));
+            return;
+        }
         let mut inv = SVector::<f64, NX>::zeros();
         if let CostToGo::Factor(l) = self {
             if cholesky_into(p, l, &mut inv) {
@@ -72,26 +77,27 @@ impl<const NX: usize> CostToGo<NX> {
 pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
     /// R̃: 2R plus the input box's GᵀW⁻²G.
     pub(super) r: SVector<f64, NU>,
-    /// Q̃: 2Q plus the state box's GᵀW⁻²G (unused at stage 0, whose P is not needed).
-    pub(super) q: SVector<f64, NX>,
+    /// Q̃: 2Q plus the state box's GᵀW⁻²G; `None` at stage 0, whose P is not needed.
+    pub(super) q: Option<SVector<f64, NX>>,
     /// H̄ of OCP 1's Lagrangian, if any.
     pub(super) h: Option<&'a WeightedHessian<NX, NU>>,
 }
 
 /// One stage of the recursion: from P_{k+1} (`next`), the dynamics (A, B) and the stage's
 /// cost, the stage's gain K = −H_uu⁻¹H_ux into `k` and L_uu⁻¹ into `huu_l_inv`, and (when
-/// `want_p`, i.e. k > 0) P_k into `next`. False when H_uu is not positive definite (or not
-/// finite).
+/// the cost has a Q̃, i.e. k > 0) P_k into `next`, as a Cholesky factor with `square_root`. False
+/// when H_uu is not positive definite (or not finite).
 #[inline]
 pub(super) fn stage<const NX: usize, const NU: usize>(
     next: &mut CostToGo<NX>,
     a: &SMatrix<f64, NX, NX>,
     b: &SMatrix<f64, NX, NU>,
     cost: &StageCost<'_, NX, NU>,
-    want_p: bool,
+    square_root: bool,
     k: &mut SMatrix<f64, NU, NX>,
     huu_l_inv: &mut SMatrix<f64, NU, NU>,
 ) -> bool {
+    let want_p = cost.q.is_some();
     // The block's lower triangle: H_uu (NU × NU), H_xu (NX × NU), H_xx (NX × NX).
     let mut huu = SMatrix::<f64, NU, NU>::zeros();
     let mut hxu = SMatrix::<f64, NX, NU>::zeros();
@@ -189,12 +195,12 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
         }
     }
     lower_inverse_into(&luu, &inv, huu_l_inv);
-    if !want_p {
+    let Some(q) = cost.q else {
         return true;
-    }
+    };
     // P_k = Q̃ + H̄_xx + MₓᵀMₓ − L_xu L_xuᵀ (lower triangle), then its Cholesky factor.
     for i in 0..NX {
-        hxx[(i, i)] += cost.q[i];
+        hxx[(i, i)] += q[i];
     }
     if let Some(h) = cost.h {
         hxx += h.xx;
@@ -208,7 +214,7 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
             hxx[(i, j)] = s;
         }
     }
-    next.set(&hxx);
+    next.set(&hxx, square_root);
     true
 }
 
@@ -312,7 +318,7 @@ mod tests {
     ) -> (SMatrix<f64, 3, 5>, SMatrix<f64, 5, 5>, SMatrix<f64, 3, 3>) {
         let mut huu = SMatrix::from_diagonal(&c.r) + b.transpose() * p * b;
         let mut hux = b.transpose() * p * a;
-        let mut hxx = SMatrix::from_diagonal(&c.q) + a.transpose() * p * a;
+        let mut hxx = SMatrix::from_diagonal(&c.q.expect("stage k > 0")) + a.transpose() * p * a;
         if let Some(h) = c.h {
             huu += h.uu;
             hux += h.ux;
@@ -327,13 +333,13 @@ mod tests {
         let (a, b) = (m::<5, 5>(3), m::<5, 3>(4));
         let cost = StageCost {
             r: SVector::from_fn(|i, _| 0.5 + i as f64),
-            q: SVector::from_fn(|i, _| 0.1 * i as f64),
+            q: Some(SVector::from_fn(|i, _| 0.1 * i as f64)),
             h,
         };
         let next = if explicit {
             CostToGo::Explicit(p)
         } else {
-            CostToGo::of(&p)
+            CostToGo::of(&p, true)
         };
         assert_eq!(matches!(next, CostToGo::Explicit(_)), explicit);
         let (mut next, mut fk, mut l_inv) = (next, SMatrix::zeros(), SMatrix::zeros());
@@ -370,14 +376,14 @@ mod tests {
             ux: m::<3, 5>(8) * 0.1,
             uu: SMatrix::identity() * 0.2,
         };
-        let mut p_ind = CostToGo::of(&pd);
+        let mut p_ind = CostToGo::of(&pd, true);
         let ok = stage(
             &mut p_ind,
             &m::<5, 5>(3),
             &m::<5, 3>(4),
             &StageCost {
                 r: SVector::from_fn(|i, _| 0.5 + i as f64),
-                q: SVector::from_fn(|i, _| 0.1 * i as f64),
+                q: Some(SVector::from_fn(|i, _| 0.1 * i as f64)),
                 h: Some(&h),
             },
             true,
@@ -396,7 +402,7 @@ mod tests {
         let l = SMatrix::<f64, 5, 5>::identity();
         let cost: StageCost<'_, 5, 3> = StageCost {
             r: SVector::from_element(-10.0),
-            q: SVector::zeros(),
+            q: Some(SVector::zeros()),
             h: None,
         };
         let ok = stage(

@@ -9,7 +9,7 @@ use nalgebra::{SMatrix, SVector};
 use super::boxes;
 use super::cone::{NtScaling, Soc};
 use super::kernel::{self, CostToGo, StageCost};
-use super::{MAX_REFINEMENTS, RiccatiSolver, bytes};
+use super::{Factorisation, MAX_REFINEMENTS, RiccatiSolver, bytes};
 use crate::qp::Ocp2Data;
 
 /// The right-hand side of a Newton system (`direction` reads it).
@@ -307,23 +307,24 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.fac.t_ss = 1.0;
             b0 + a * a.transpose() * beta
         };
-        // Backward recursion of the matrices in the square-root form (`kernel`): P_k is
+        // Backward recursion of the matrices (`kernel`, in the settings' form): P_k is
         // needed only for P_{k−1} (the states meet the dynamics exactly, so no P_{k+1} r_p
         // term enters the vector recursion).
-        let mut next = CostToGo::of(&p_n);
+        let square_root = self.settings.factorisation == Factorisation::SquareRoot;
+        let mut next = CostToGo::of(&p_n, square_root);
         for k in (0..n).rev() {
             let mut cost = StageCost {
                 r: d.r * 2.0,
-                q: d.q * 2.0,
+                q: (k > 0).then(|| d.q * 2.0),
                 h: d.stage_hessians.get(k).map(|h| &h.h),
             };
             self.boxes.u(k).add_diag(&self.fac.w2, &mut cost.r);
-            if k > 0 {
-                self.boxes.x(k).add_diag(&self.fac.w2, &mut cost.q);
+            if let Some(q) = &mut cost.q {
+                self.boxes.x(k).add_diag(&self.fac.w2, q);
             }
             let (a, b) = (&d.a[k], &d.b[k]);
             let (gain, l_inv) = (&mut self.fac.k[k], &mut self.fac.huu_l_inv[k]);
-            if !kernel::stage(&mut next, a, b, &cost, k > 0, gain, l_inv) {
+            if !kernel::stage(&mut next, a, b, &cost, square_root, gain, l_inv) {
                 return false;
             }
         }
