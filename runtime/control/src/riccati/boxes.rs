@@ -58,6 +58,24 @@ impl BoxLayout {
     }
 }
 
+impl BoxLayout {
+    /// out += Gz over every stage's rows, for states `xs` (stages 1..N) and inputs `us`
+    /// (stages 0..N−1): see [`Span::g_plus`].
+    pub(super) fn add_g<const NX: usize, const NU: usize>(
+        &self,
+        xs: &[SVector<f64, NX>],
+        us: &[SVector<f64, NU>],
+        out: &mut [f64],
+    ) {
+        for (k, x) in xs.iter().enumerate().take(self.n + 1).skip(1) {
+            self.x(k).g_plus(x, out);
+        }
+        for (k, u) in us.iter().enumerate().take(self.n) {
+            self.u(k).g_plus(u, out);
+        }
+    }
+}
+
 impl Span<'_> {
     /// (upper, lower) halves of this span's rows in `v`.
     #[inline]
@@ -85,8 +103,7 @@ impl Span<'_> {
     }
 
     /// out += g z for every row of the span, in place: with `out` holding s − b it becomes
-    /// the residual r_i = Gz + s − b; holding −r_i with z = −Δz, it becomes
-    /// Δs = −r_i − GΔz.
+    /// the residual r_i = Gz + s − b; holding r_i with z = Δz, it becomes −Δs = r_i + GΔz.
     #[inline]
     pub(super) fn g_plus<const D: usize>(&self, z: &SVector<f64, D>, out: &mut [f64]) {
         let m = self.idx.len();

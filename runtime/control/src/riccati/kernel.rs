@@ -47,23 +47,23 @@ impl<const NX: usize> CostToGo<NX> {
     /// Becomes `p` (lower triangle read), as [`Self::of`], in place.
     #[inline]
     pub(super) fn set(&mut self, p: &SMatrix<f64, NX, NX>, square_root: bool) {
-        if !square_root {
-            *self = CostToGo::Explicit(symmetric_from_lower(p));
-            return;
-        }
-        let mut inv = SVector::<f64, NX>::zeros();
-        if let CostToGo::Factor(l) = self {
-            if cholesky_into(p, l, &mut inv) {
-                return;
-            }
-        } else {
-            let mut l = SMatrix::zeros();
-            if cholesky_into(p, &mut l, &mut inv) {
-                *self = CostToGo::Factor(l);
-                return;
+        if square_root {
+            let mut inv = SVector::<f64, NX>::zeros();
+            if let CostToGo::Factor(l) = self {
+                if cholesky_into(p, l, &mut inv) {
+                    return;
+                }
+            } else {
+                let mut l = SMatrix::zeros();
+                if cholesky_into(p, &mut l, &mut inv) {
+                    *self = CostToGo::Factor(l);
+                    return;
+                }
             }
         }
-        *self = CostToGo::Explicit(symmetric_from_lower(p));
+        let mut full = *p;
+        full.fill_upper_triangle_with_lower_triangle();
+        *self = CostToGo::Explicit(full);
     }
 
     /// True when every entry is finite.
@@ -231,11 +231,6 @@ fn column_dot<const R: usize, const C1: usize, const C2: usize>(
         s += x[(r, i)] * y[(r, j)];
     }
     s
-}
-
-/// The symmetric matrix whose lower triangle is that of `m`.
-fn symmetric_from_lower<const D: usize>(m: &SMatrix<f64, D, D>) -> SMatrix<f64, D, D> {
-    SMatrix::from_fn(|i, j| if i >= j { m[(i, j)] } else { m[(j, i)] })
 }
 
 /// The lower Cholesky factor L of a symmetric positive definite `m` (L Lᵀ = m; only the

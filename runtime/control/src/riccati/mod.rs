@@ -627,12 +627,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for (s, b) in self.it.s.iter_mut().zip(&self.bnd) {
             *s = -b;
         }
-        for k in 1..=n {
-            self.boxes.x(k).g_plus(&self.it.x[k], &mut self.it.s);
-        }
-        for k in 0..n {
-            self.boxes.u(k).g_plus(&self.it.u[k], &mut self.it.s);
-        }
+        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.it.s);
         for s in &mut self.it.s {
             *s = (-*s).max(1.0);
         }

@@ -130,12 +130,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for ((r, s), b) in self.rhs.ri.iter_mut().zip(&self.it.s).zip(&self.bnd) {
             *r = s - b;
         }
-        for k in 1..=n {
-            self.boxes.x(k).g_plus(&self.it.x[k], &mut self.rhs.ri);
-        }
-        for k in 0..n {
-            self.boxes.u(k).g_plus(&self.it.u[k], &mut self.rhs.ri);
-        }
+        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.rhs.ri);
         let (mut gap, mut largest, mut res_p) =
             boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
         let mut res_d: f64 = 0.0;
@@ -509,26 +504,23 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     pub(super) fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
-        for (ds, ri) in self.dir.ds.iter_mut().zip(&self.rhs.ri) {
-            *ds = -ri;
-        }
-        for k in 1..=n {
-            self.boxes.x(k).g_plus(&-self.dir.dx[k], &mut self.dir.ds);
-        }
-        for k in 0..n {
-            self.boxes.u(k).g_plus(&-self.dir.du[k], &mut self.dir.ds);
-        }
+        // Δs = −(r_i + GΔz) (bit for bit −r_i − GΔz: negation is exact), the sum formed in
+        // Δs's storage and negated in the Δλ pass.
+        self.dir.ds.copy_from_slice(&self.rhs.ri);
+        self.boxes
+            .add_g(&self.dir.dx, &self.dir.du, &mut self.dir.ds);
         // λΔs + sΔλ = −r_c.
         let rows = self
             .dir
             .dl
             .iter_mut()
-            .zip(&self.dir.ds)
+            .zip(&mut self.dir.ds)
             .zip(&self.rhs.rc)
             .zip(&self.it.l)
             .zip(&self.fac.inv_s);
         for ((((dl, ds), rc), l), inv) in rows {
-            *dl = (-rc - l * ds) * inv;
+            *ds = -*ds;
+            *dl = (-rc - l * *ds) * inv;
         }
         if self.slack {
             self.dir.ds_sig = -self.rhs.ri_sig + self.dir.dsigma;
