@@ -315,7 +315,12 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// and reach/rti in their fifth digit, and when OCP 1's second-order correction became an
 /// option, off, which moved the ideal, rti and time-triggered J by less than 2e-13, and when
 /// the classic recursion became the default again through the same stage kernel, which
-/// moved every J by less than 7e-13):
+/// moved every J by less than 7e-13, and when OCP 1's QPs started warm from the Riccati
+/// solver's last answer, the Lagrangian Hessian took the one-sub-step RK4 map's curvature
+/// and RTI's QP a 1e-6 tolerance, which moved track/rti's J from 1.3139029 to 1.3139836
+/// (6e-5 relative; the ideal controller's 1.3139029) and reach/rti's by 4e-8, every other
+/// J by less than 2e-9, and time-triggered's input was clamped to the box as the ideal
+/// controller's is):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).

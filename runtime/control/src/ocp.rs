@@ -38,12 +38,13 @@ pub const STATIONARY_DECREASE: f64 = 1e-8;
 /// that SQP steps are not dominated by interior-point inaccuracy near convergence.
 pub const QP_TOLERANCE: f64 = 1e-10;
 
-/// The Riccati solver's settings for OCP 1's QPs: [`QP_TOLERANCE`] on every residual.
-fn riccati_settings() -> RiccatiSettings {
+/// The Riccati solver's settings for OCP 1's QPs: `tolerance` ([`QP_TOLERANCE`] in the
+/// SQP) on every residual.
+fn riccati_settings(tolerance: f64) -> RiccatiSettings {
     RiccatiSettings {
-        tol_feas: QP_TOLERANCE,
-        tol_gap_abs: QP_TOLERANCE,
-        tol_gap_rel: QP_TOLERANCE,
+        tol_feas: tolerance,
+        tol_gap_abs: tolerance,
+        tol_gap_rel: tolerance,
         ..RiccatiSettings::default()
     }
 }
@@ -131,6 +132,24 @@ pub struct Ocp1Settings {
     /// (reach) fewer SQP instructions, and the cart-pole's, unicycle's and torque-driven
     /// arm's closed-loop tests pass without it.
     pub second_order_correction: bool,
+    /// RK4 sub-steps of the map whose curvature the Lagrangian Hessian is, ∇²(νᵀF_h) with
+    /// F_h the step over δ in this many sub-steps (1 to [`RK4_SUBSTEPS`]). The dynamics,
+    /// their Jacobians and so every QP's constraints keep [`Self::substeps`]: the Hessian
+    /// shapes only the Newton step, not the KKT point the SQP and RTI converge to. Default
+    /// 1, a quarter of the model Hessians of the full step: on the arm's tasks the same
+    /// iterations and closed-loop J to 1e-13 as the full step's curvature.
+    pub hessian_substeps: usize,
+    /// The tolerance of RTI's one QP per sample (gap and feasibility, as [`QP_TOLERANCE`]
+    /// is the SQP's): the next sample's iteration goes on from its answer, so digits past
+    /// the step's own accuracy are interior-point iterations spent on nothing. Default
+    /// 1e-6.
+    pub rti_qp_tolerance: f64,
+    /// Whether each QP the Riccati solver answers starts from its last answer, moved on as
+    /// far as the plan has been since ([`crate::riccati::RiccatiSolver::solve_warm`]; a
+    /// cold start when that does not converge). Default `true`: RTI's QP per sample takes
+    /// 2–5 interior-point iterations instead of 6–12 on the arm, cart-pole, unicycle,
+    /// torque-driven arm and quadrotor, and the SQP's 1e-10 QPs 10–18 % fewer instructions.
+    pub warm_start: bool,
 }
 
 impl Default for Ocp1Settings {
@@ -145,6 +164,9 @@ impl Default for Ocp1Settings {
             min_alpha: 1e-8,
             lagrangian_hessian: true,
             second_order_correction: false,
+            hessian_substeps: 1,
+            rti_qp_tolerance: 1e-6,
+            warm_start: true,
         }
     }
 }
@@ -171,7 +193,9 @@ pub struct Ocp1Report {
     pub iterations: usize,
     /// Interior-point iterations summed over the QPs.
     pub qp_iterations: u32,
-    /// Largest dynamics defect at the end.
+    /// Largest dynamics defect at the end; of a real-time iteration (one step, no line
+    /// search), of the plan it was linearised at, which the linearisation computes at no
+    /// cost (the step's own defect is the next sample's).
     pub defect: f64,
     /// Largest component of the last full SQP step.
     pub step: f64,
@@ -227,6 +251,9 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     watchdogs: usize,
     /// Whether the last QP was the Riccati solver's (its factors are the QP's).
     last_qp_by_riccati: bool,
+    /// Stages the plan has moved since the Riccati solver's last answer (`None`: no answer
+    /// to start from, as after a first guess): the shift of the next QP's warm start.
+    qp_shift: Option<usize>,
     /// RTI: the prepared step's report, and its K₀ for the feedback phase.
     rti_prepared: Option<Ocp1Report>,
     rti_gain: Option<nalgebra::SMatrix<f64, NU, NX>>,
@@ -260,7 +287,7 @@ where
             data.stage_hessians = vec![StageHessian::zero(); n];
         }
         Ok(Ocp1Solver {
-            riccati: RiccatiSolver::new(&s, riccati_settings()).ok(),
+            riccati: RiccatiSolver::new(&s, riccati_settings(QP_TOLERANCE)).ok(),
             backup_solves: 0,
             layout,
             solver: None,
@@ -283,6 +310,7 @@ where
             watch_qu: vec![SVector::zeros(); n],
             watchdogs: 0,
             last_qp_by_riccati: false,
+            qp_shift: None,
             rti_prepared: None,
             rti_gain: None,
             hessian_fallbacks: 0,
@@ -342,6 +370,7 @@ where
     pub fn cold_start(&mut self) {
         let n = self.horizon();
         self.nu_valid = false;
+        self.qp_shift = None;
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             self.us[k] = SVector::zeros();
@@ -362,6 +391,7 @@ where
     pub fn stabilised_start(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) {
         let n = self.horizon();
         self.nu_valid = false;
+        self.qp_shift = None;
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             let u = self.data.u_ref[k] + gain * (self.xs[k] - self.data.x_ref[k]);
@@ -439,6 +469,7 @@ where
     fn shift_plan(&mut self, steps: usize) {
         let n = self.horizon();
         let s = steps.min(n);
+        self.qp_shift = self.qp_shift.map(|k| k + s);
         self.xs.rotate_left(s);
         self.us.rotate_left(s);
         self.nu.rotate_left(s);
@@ -754,10 +785,14 @@ where
     }
 
     /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
-    fn linearise(&mut self) {
+    /// Every stage linearised ([`Self::linearise_stage`]); returns the plan's largest
+    /// dynamics defect |F(x_k, u_k) − x_{k+1}|, which the linearisation computes anyway.
+    fn linearise(&mut self) -> f64 {
+        let mut defect: f64 = 0.0;
         for k in 0..self.horizon() {
-            self.linearise_stage(k);
+            defect = defect.max(self.linearise_stage(k));
         }
+        defect
     }
 
     /// Whether the next QP has the Lagrangian Hessian: asked for, and multipliers to weigh
@@ -767,16 +802,22 @@ where
     }
 
     /// Stage `k`'s dynamics linearised at the current iterate, and with
-    /// [`Ocp1Settings::lagrangian_hessian`] its curvature ∇²(νₖᵀF) there (zero without
-    /// multipliers; the setting dropped for good for a model without second derivatives).
-    fn linearise_stage(&mut self, k: usize) {
+    /// [`Ocp1Settings::lagrangian_hessian`] its curvature ∇²(νₖᵀF_h) there, F_h the step in
+    /// [`Ocp1Settings::hessian_substeps`] (zero without multipliers; the setting dropped
+    /// for good for a model without second derivatives).
+    fn linearise_stage(&mut self, k: usize) -> f64 {
         let (dt, sub) = (self.settings.dt, self.settings.substeps);
         let (x, u) = (self.xs[k], self.us[k]);
         let (xn, a, b) = if self.curvature_on() {
-            match rk4_with_hessian::<M, NX, NU, NPOS>(&x, &u, &self.nu[k], dt, sub) {
+            let coarse = self.settings.hessian_substeps;
+            match rk4_with_hessian::<M, NX, NU, NPOS>(&x, &u, &self.nu[k], dt, coarse) {
                 Some((xn, a, b, h)) => {
                     self.data.stage_hessians[k] = StageHessian { h, x, u };
-                    (xn, a, b)
+                    if coarse == sub {
+                        (xn, a, b)
+                    } else {
+                        rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+                    }
                 }
                 None => {
                     self.data.stage_hessians = Vec::new();
@@ -792,6 +833,7 @@ where
         self.data.a[k] = a;
         self.data.b[k] = b;
         self.data.c[k] = xn - a * x - b * u;
+        (xn - self.xs[k + 1]).amax()
     }
 
     /// The second-order correction of a rejected full step: the QP again, its dynamics'
@@ -897,7 +939,7 @@ where
         self.data.x_hat = *x;
         let mut qp_iterations = 0;
         let answer = self
-            .solve_qp(&mut qp_iterations, false)
+            .rti_qp(&mut qp_iterations, false)
             .ok()
             .map(|_| self.trial_u[0]);
         self.data.x_hat = predicted;
@@ -919,18 +961,36 @@ where
     /// its full step (no line search: the next sample's iteration goes on from it).
     fn rti_iteration(&mut self) -> Ocp1Report {
         self.anchor();
-        self.linearise();
+        let defect = self.linearise();
         let mut qp_iterations = 0;
-        match self.solve_qp(&mut qp_iterations, true) {
+        let (status, step) = match self.rti_qp(&mut qp_iterations, true) {
             Ok((sigma_qp, _)) => {
                 let step = self.step_length();
                 std::mem::swap(&mut self.xs, &mut self.trial_x);
                 std::mem::swap(&mut self.us, &mut self.trial_u);
                 self.sigma = sigma_qp;
-                self.report(Ocp1Status::MaxIterations, 1, qp_iterations, step)
+                (Ocp1Status::MaxIterations, step)
             }
-            Err(status) => self.report(Ocp1Status::QpFailed(status), 1, qp_iterations, 0.0),
+            Err(status) => (Ocp1Status::QpFailed(status), 0.0),
+        };
+        Ocp1Report {
+            defect,
+            ..self.report_without_defect(status, 1, qp_iterations, step)
         }
+    }
+
+    /// [`Self::solve_qp`] to [`Ocp1Settings::rti_qp_tolerance`] (the Riccati solver's; the
+    /// backup keeps [`QP_TOLERANCE`]).
+    fn rti_qp(&mut self, qp_iterations: &mut u32, keep: bool) -> Result<(f64, f64), QpStatus> {
+        let tolerance = self.settings.rti_qp_tolerance;
+        if let Some(r) = &mut self.riccati {
+            r.set_settings(riccati_settings(tolerance));
+        }
+        let answer = self.solve_qp(qp_iterations, keep);
+        if let Some(r) = &mut self.riccati {
+            r.set_settings(riccati_settings(QP_TOLERANCE));
+        }
+        answer
     }
 
     /// The QP at the current linearisation: its solution into the trial buffers, its slack
@@ -947,7 +1007,10 @@ where
             self.solver = QpSolver::new(&self.layout, qp_settings()).ok();
         }
         if let Some(r) = &mut self.riccati {
-            let mut status = r.solve(&self.data);
+            let mut status = match self.qp_shift {
+                Some(shift) if self.settings.warm_start => r.solve_warm(&self.data, shift),
+                _ => r.solve(&self.data),
+            };
             *qp_iterations += r.iterations();
             if !status.solved()
                 && self
@@ -964,6 +1027,7 @@ where
                 *qp_iterations += r.iterations();
             }
             self.last_qp_by_riccati = status.solved();
+            self.qp_shift = status.solved().then_some(0);
             if status.solved() {
                 self.trial_x.copy_from_slice(r.states());
                 self.trial_u.copy_from_slice(r.inputs());
@@ -1047,10 +1111,24 @@ where
         step: f64,
     ) -> Ocp1Report {
         Ocp1Report {
+            defect: self.defect_l1(&self.xs, &self.us).1,
+            ..self.report_without_defect(status, iterations, qp_iterations, step)
+        }
+    }
+
+    /// [`Self::report`] with the defect left NaN, for the caller to fill.
+    fn report_without_defect(
+        &self,
+        status: Ocp1Status,
+        iterations: usize,
+        qp_iterations: u32,
+        step: f64,
+    ) -> Ocp1Report {
+        Ocp1Report {
             status,
             iterations,
             qp_iterations,
-            defect: self.defect_l1(&self.xs, &self.us).1,
+            defect: f64::NAN,
             step,
             cost: self.cost(&self.xs, &self.us, self.sigma),
         }

@@ -127,6 +127,14 @@ impl Ocp1Settings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         check_positive("ocp1.dt", self.dt)?;
         check_at_least_one("ocp1.substeps", self.substeps)?;
+        if !(1..=RK4_SUBSTEPS).contains(&self.hessian_substeps) {
+            return Err(invalid(
+                "ocp1.hessian_substeps",
+                self.hessian_substeps,
+                "must lie in 1..=RK4_SUBSTEPS, the RK4 tape's length",
+            ));
+        }
+        check_positive("ocp1.rti_qp_tolerance", self.rti_qp_tolerance)?;
         check_at_least_one("ocp1.max_iterations", self.max_iterations)?;
         check_positive("ocp1.tol_defect", self.tol_defect)?;
         check_positive("ocp1.tol_step", self.tol_step)?;

@@ -419,3 +419,67 @@ fn cart_pole_swings_up_from_hanging() {
     let ratio = runs[1].total_cost / runs[0].total_cost;
     assert!(ratio <= 1.05, "smooth / ideal J = {ratio}");
 }
+
+/// The ideal controller's undisturbed closed loop on a named task (from its start), its
+/// Lagrangian Hessian from the RK4 map in `hessian_substeps`.
+fn ideal_with_hessian_substeps<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    name: &str,
+    hessian_substeps: usize,
+) -> Summary
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
+    let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    settings.ocp1.hessian_substeps = hessian_substeps;
+    let mut ideal =
+        IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), settings).expect("ideal");
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(
+        task.initial_state(),
+        PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
+    );
+    simulate(&mut ideal, &mut plant, &task, task.default_duration(), 0)
+        .map(|r| r.summary)
+        .expect("the plant stays finite")
+}
+
+/// The Hessian shapes the SQP's steps, not the KKT point they converge to: its
+/// one-sub-step approximation (the default) ends the closed loop with the full step's J.
+#[test]
+fn the_one_sub_step_hessian_reaches_the_full_steps_plans() {
+    let full = smooth_mpc_control::dynamics::RK4_SUBSTEPS;
+    for (name, coarse, exact) in [
+        (
+            "cart_pole swing_up",
+            ideal_with_hessian_substeps::<CartPole, 4, 1, 2>("swing_up", 1),
+            ideal_with_hessian_substeps::<CartPole, 4, 1, 2>("swing_up", full),
+        ),
+        (
+            "unicycle park",
+            ideal_with_hessian_substeps::<Unicycle, 3, 2, 2>("park", 1),
+            ideal_with_hessian_substeps::<Unicycle, 3, 2, 2>("park", full),
+        ),
+        (
+            "torque_arm hold_tip",
+            ideal_with_hessian_substeps::<TorqueArm, 4, 2, 2>("hold_tip", 1),
+            ideal_with_hessian_substeps::<TorqueArm, 4, 2, 2>("hold_tip", full),
+        ),
+        (
+            "planar_quadrotor fly_to",
+            ideal_with_hessian_substeps::<Quadrotor, 6, 2, 2>("fly_to", 1),
+            ideal_with_hessian_substeps::<Quadrotor, 6, 2, 2>("fly_to", full),
+        ),
+    ] {
+        let rel = (coarse.total_cost / exact.total_cost - 1.0).abs();
+        eprintln!(
+            "{name}: J {} (1 sub-step) vs {} ({full}), {rel:.1e} relative",
+            coarse.total_cost, exact.total_cost
+        );
+        assert_eq!(
+            (coarse.failed_solves, exact.failed_solves),
+            (0, 0),
+            "{name}"
+        );
+        assert!(rel <= 1e-6, "{name}: {rel:e}");
+    }
+}

@@ -392,3 +392,75 @@ fn both_factorisations_give_the_same_solves() {
     }
     eprintln!("worst relative J difference {worst:.1e}");
 }
+
+#[test]
+fn a_warm_start_reaches_the_cold_starts_answers() {
+    // Each closed-loop QP warm-started from the previous sample's answer moved one stage
+    // on (the receding horizon's shift), against the same QP from the cold start. (On
+    // these OCP 2 sequences, tightened anew each sample and solved to 1e-8, the warm start
+    // is not faster: 87 against 127 iterations on reach, 129 against 106 on track, which is
+    // why only OCP 1's QPs use it; `tests/rti.rs` measures those.)
+    let s = structure(true, true);
+    let new = || RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
+    let (mut cold, mut warm) = (new(), new());
+    let mut worst: f64 = 0.0;
+    for task in [fixtures::reach(), fixtures::track()] {
+        let name = task.name().to_owned();
+        let (mut cold_its, mut warm_its) = (0, 0);
+        for (i, d) in closed_loop_data(task).iter().enumerate() {
+            let a = cold.solve(d);
+            // (The first QP of a task has no answer of its own run to start from: the
+            // other task's last, whose shift is refused.)
+            let b = if i == 0 {
+                warm.solve_warm(d, s.n)
+            } else {
+                warm.solve_warm(d, 1)
+            };
+            assert_eq!(
+                (a, b),
+                (RiccatiStatus::Solved, RiccatiStatus::Solved),
+                "{name} #{i}"
+            );
+            if i == 0 {
+                // A refused shift is the cold start itself, bit for bit.
+                assert_eq!(warm.cost().to_bits(), cold.cost().to_bits(), "{name}");
+                assert_eq!(warm.iterations(), cold.iterations(), "{name}");
+            }
+            // (Both within the solver's 1e-8 gap of the optimum: relative where J is not
+            // near 0, absolute where it is.)
+            let diff = (warm.cost() - cold.cost()).abs();
+            assert!(
+                diff <= 1e-7 * cold.cost().abs() || diff <= 1e-10,
+                "{name} #{i}: J {} vs {}",
+                warm.cost(),
+                cold.cost()
+            );
+            worst = worst.max(diff / cold.cost().abs().max(1e-12));
+            cold_its += cold.iterations();
+            warm_its += warm.iterations();
+        }
+        eprintln!("{name}: {warm_its} iterations warm, {cold_its} cold");
+    }
+    eprintln!(
+        "worst relative J difference {worst:.1e}, {} warm starts fell back",
+        warm.warm_failures()
+    );
+    assert_eq!(warm.warm_failures(), 0);
+}
+
+#[test]
+fn a_warm_start_without_an_answer_is_the_cold_start() {
+    let s = structure(true, true);
+    let d = &closed_loop_data(fixtures::reach())[3];
+    let new = || RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
+    let (mut cold, mut warm) = (new(), new());
+    assert_eq!(cold.solve(d), warm.solve_warm(d, 1));
+    assert_eq!(cold.cost().to_bits(), warm.cost().to_bits());
+    assert_eq!(cold.states(), warm.states());
+    // After a failed solve there is no answer to start from either.
+    let mut broken = d.clone();
+    broken.x_hat[0] = f64::NAN;
+    assert_eq!(warm.solve(&broken), RiccatiStatus::NumericalError);
+    assert_eq!(warm.solve_warm(d, 0), cold.solve(d));
+    assert_eq!(cold.cost().to_bits(), warm.cost().to_bits());
+}

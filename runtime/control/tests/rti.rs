@@ -57,7 +57,15 @@ where
         rti.backup_solves()
     );
     assert_eq!(r.controller, "rti");
-    assert_eq!((r.max_state_violation, r.max_input_violation), (0.0, 0.0));
+    // RTI's QP holds the bounds for the dynamics linearised along the shifted plan; the
+    // plant's state differs from that by the linearisation error, which at RTI's fixed
+    // point is rounding (1.8e-15 on the torque-driven arm's joint bound).
+    assert!(
+        r.max_state_violation <= 1e-12 && r.max_input_violation == 0.0,
+        "violations {} {}",
+        r.max_state_violation,
+        r.max_input_violation
+    );
     assert_eq!(r.failed_solves, 0, "{:?}", r.failures);
     assert!(r.final_error <= 1e-2, "final error {}", r.final_error);
     let ratio = r.total_cost / i.total_cost;
@@ -96,6 +104,37 @@ fn an_injected_failure_falls_back_to_the_shifted_plan_and_is_counted() {
     assert!(rti.step(2, 0.1, &x1).failure.is_none());
 }
 
+/// OCP 1's solver for `task` with `settings`, its first sample solved cold from the task's
+/// start, as the RTI controller's first sample is.
+fn solved_cold<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    task: &Task<NX, NU, NPOS>,
+    settings: &IdealSettings,
+) -> smooth_mpc_control::ocp::Ocp1Solver<
+    M,
+    smooth_mpc_control::qp::DynamicLayout<NX, NU>,
+    NX,
+    NU,
+    NPOS,
+>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    use smooth_mpc_control::controller::{base_data, first_guess_gain, set_reference};
+    use smooth_mpc_control::ocp::Ocp1Solver;
+    use smooth_mpc_control::qp::{DynamicLayout, Ocp2Structure};
+    let layout = DynamicLayout::new(Ocp2Structure::for_model::<M, NX, NU, NPOS>(
+        settings.horizon,
+    ))
+    .expect("layout");
+    let mut s = Ocp1Solver::<M, _, NX, NU, NPOS>::new(layout, settings.ocp1).expect("ocp");
+    base_data::<M, NX, NU, NPOS>(&mut s.data);
+    let gain = first_guess_gain::<M, NX, NU, NPOS>(task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
+    set_reference::<M, NX, NU, NPOS>(&mut s.data, task, 0.0);
+    s.data.x_hat = task.initial_state();
+    s.solve_cold(&gain);
+    s
+}
+
 /// RTI's feedback phase is the tangential predictor of the QP it prepared: for a state
 /// δ off the prediction, its input u₀ + K₀δ against the input of the same QP solved from
 /// that state. Returns, over the samples of an undisturbed run, the largest error
@@ -107,21 +146,13 @@ fn feedback_is_the_tangential_predictor<M, const NX: usize, const NU: usize, con
 where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    use smooth_mpc_control::controller::{base_data, first_guess_gain, set_reference};
-    use smooth_mpc_control::ocp::Ocp1Solver;
-    use smooth_mpc_control::qp::{DynamicLayout, Ocp2Structure};
+    use smooth_mpc_control::controller::set_reference;
     let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
-    let settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
-    let layout = DynamicLayout::new(Ocp2Structure::for_model::<M, NX, NU, NPOS>(
-        settings.horizon,
-    ))
-    .expect("layout");
-    let mut s = Ocp1Solver::<M, _, NX, NU, NPOS>::new(layout, settings.ocp1).expect("ocp");
-    base_data::<M, NX, NU, NPOS>(&mut s.data);
-    let gain = first_guess_gain::<M, NX, NU, NPOS>(&task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
-    set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, 0.0);
-    s.data.x_hat = task.initial_state();
-    s.solve_cold(&gain);
+    let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    // The predictor is measured against QPs solved from states 1e-3 and 1e-4 away: their
+    // answers must be exact to far below that (the default RTI tolerance, 1e-6, is not).
+    settings.ocp1.rti_qp_tolerance = smooth_mpc_control::ocp::QP_TOLERANCE;
+    let mut s = solved_cold::<M, NX, NU, NPOS>(&task, &settings);
     let mut rng = smooth_mpc_control::rng::SplitMix64::new(3);
     let (mut exact, mut worst) = (0, 0.0f64);
     let samples = 12;
@@ -175,5 +206,79 @@ fn the_feedback_phase_is_the_tangential_predictor_of_the_prepared_qp() {
     ] {
         assert!(worst <= 0.03, "predictor error {worst}");
         assert!(exact >= 1, "no sample exact to second order");
+    }
+}
+
+/// Interior-point iterations of RTI's prepared QPs over an undisturbed run of the task
+/// (the first sample's cold SQP left out), and the closed-loop J, with or without
+/// [`smooth_mpc_control::ocp::Ocp1Settings::warm_start`].
+fn rti_iterations<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    name: &str,
+    warm: bool,
+) -> (u32, f64)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    use smooth_mpc_control::controller::set_reference;
+    let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
+    let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    settings.ocp1.warm_start = warm;
+    let mut s = solved_cold::<M, NX, NU, NPOS>(&task, &settings);
+    let samples = (task.default_duration() / M::SAMPLE_PERIOD).round() as usize;
+    let mut iterations = 0;
+    for k in 1..samples {
+        set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
+        let report = s.rti_prepare();
+        assert!(
+            !matches!(
+                report.status,
+                smooth_mpc_control::ocp::Ocp1Status::QpFailed(_)
+            ),
+            "{} {name} sample {k}: {:?}",
+            M::NAME,
+            report.status
+        );
+        iterations += report.qp_iterations;
+        // Undisturbed: the plant is where the preparation predicted it.
+        let predicted = s.data.x_hat;
+        s.rti_feedback(&predicted);
+    }
+    let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), settings).expect("rti");
+    (
+        iterations,
+        run::<M, _, NX, NU, NPOS>(&mut c, &task).total_cost,
+    )
+}
+
+#[test]
+fn warm_started_qps_cut_rtis_interior_point_iterations_on_five_shapes() {
+    fn both<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+        name: &str,
+    ) -> (String, (u32, f64), (u32, f64)) {
+        (
+            format!("{} {name}", M::NAME),
+            rti_iterations::<M, NX, NU, NPOS>(name, true),
+            rti_iterations::<M, NX, NU, NPOS>(name, false),
+        )
+    }
+    for (name, (warm, j_warm), (cold, j_cold)) in [
+        both::<CartPole, 4, 1, 2>("upright"),
+        both::<CartPole, 4, 1, 2>("swing_up"),
+        both::<Unicycle, 3, 2, 2>("park"),
+        both::<TorqueArm, 4, 2, 2>("hold_tip"),
+        both::<Quadrotor, 6, 2, 2>("fly_to"),
+    ] {
+        eprintln!(
+            "{name}: {warm} interior-point iterations warm, {cold} cold ({:.2}×); J {j_warm:.6} / {j_cold:.6}",
+            f64::from(cold) / f64::from(warm)
+        );
+        assert!(
+            f64::from(warm) <= 0.6 * f64::from(cold),
+            "{name}: {warm} warm against {cold} cold"
+        );
+        assert!(
+            (j_warm / j_cold - 1.0).abs() <= 1e-3,
+            "{name}: J {j_warm} warm against {j_cold} cold"
+        );
     }
 }

@@ -52,6 +52,22 @@ fn validate_names_the_field_out_of_range() {
     let mut s = base;
     s.ocp1.dt = 0.0;
     assert_eq!(invalid_field(&s.validate().unwrap_err()), "ocp1.dt");
+    for h in [0, smooth_mpc_control::dynamics::RK4_SUBSTEPS + 1] {
+        let mut s = base;
+        s.ocp1.hessian_substeps = h;
+        assert_eq!(
+            invalid_field(&s.validate().unwrap_err()),
+            "ocp1.hessian_substeps"
+        );
+    }
+    for tol in [0.0, -1e-6, f64::INFINITY] {
+        let mut s = base;
+        s.ocp1.rti_qp_tolerance = tol;
+        assert_eq!(
+            invalid_field(&s.validate().unwrap_err()),
+            "ocp1.rti_qp_tolerance"
+        );
+    }
     let mut t = TimeTriggeredSettings::for_model::<Arm, 5, 3, 2>();
     t.delay = 0;
     assert_eq!(invalid_field(&t.validate().unwrap_err()), "delay");

@@ -155,7 +155,7 @@ where
 
     /// The plan's first input in the input box: an interior-point answer may sit past a
     /// bound by rounding (6e-13 on the arm's track task); the plant is given it clamped.
-    fn applied_input(&self) -> SVector<f64, NU> {
+    pub(crate) fn applied_input(&self) -> SVector<f64, NU> {
         let u = self.plan_inputs()[0];
         SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
     }

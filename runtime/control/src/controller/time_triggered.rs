@@ -131,7 +131,9 @@ where
             // A new solve starts from the state sampled now; its answer is due at k + m.
             let (failure, time, sigma) = self.inner.plan(t, x);
             self.pending = Some(PendingAnswer {
-                u: self.inner.plan_inputs()[0],
+                // (Clamped to the input box as the ideal controller's: an interior-point
+                // answer may sit past a bound by rounding.)
+                u: self.inner.applied_input(),
                 time,
                 slack_used: failure.is_none() && sigma > SLACK_USED,
                 failure,

@@ -59,6 +59,24 @@ impl BoxLayout {
 }
 
 impl BoxLayout {
+    /// Every stage's rows of `v` moved `by` stages towards stage 0 (the state rows of
+    /// stage k take stage k + by's), the last `by` stages keeping the last one's.
+    pub(super) fn shift_rows(&self, v: &mut [f64], by: usize) {
+        for (block, stride) in [
+            (0..2 * self.xidx.len() * self.n, 2 * self.xidx.len()),
+            (2 * self.xidx.len() * self.n..v.len(), 2 * self.uidx.len()),
+        ] {
+            let (start, end) = (block.start, block.end);
+            if stride == 0 || end - start <= by * stride {
+                continue;
+            }
+            v.copy_within(start + by * stride..end, start);
+            for k in (end - by * stride..end).step_by(stride) {
+                v.copy_within(end - by * stride - stride..end - by * stride, k);
+            }
+        }
+    }
+
     /// out += Gz over every stage's rows, for states `xs` (stages 1..N) and inputs `us`
     /// (stages 0..N−1): see [`Span::g_plus`].
     pub(super) fn add_g<const NX: usize, const NU: usize>(
@@ -219,6 +237,47 @@ pub(super) fn axpy(v: &mut [f64], alpha: f64, d: &[f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every row of stage k takes stage k + by's, the last `by` stages the last one's.
+    #[test]
+    fn shifting_moves_every_stages_rows_and_repeats_the_last() {
+        for (xidx, uidx) in [
+            (vec![1, 3], vec![0]),
+            (vec![], vec![0, 1]),
+            (vec![2], vec![]),
+        ] {
+            let layout = BoxLayout::new(4, xidx.clone(), uidx.clone());
+            // Row value = 100 · block + 10 · stage + row within the stage.
+            let tag =
+                |block: usize, stage: usize, row: usize| (100 * block + 10 * stage + row) as f64;
+            let mut v = Vec::new();
+            for k in 1..=4 {
+                v.extend((0..2 * xidx.len()).map(|r| tag(0, k, r)));
+            }
+            for k in 0..4 {
+                v.extend((0..2 * uidx.len()).map(|r| tag(1, k, r)));
+            }
+            assert_eq!(v.len(), layout.rows());
+            for by in 0..4 {
+                let mut w = v.clone();
+                layout.shift_rows(&mut w, by);
+                for k in 1..=4 {
+                    let from = (k + by).min(4);
+                    let span = layout.x(k);
+                    for r in 0..2 * xidx.len() {
+                        assert_eq!(w[span.offset + r], tag(0, from, r), "x stage {k} by {by}");
+                    }
+                }
+                for k in 0..4 {
+                    let from = (k + by).min(3);
+                    let span = layout.u(k);
+                    for r in 0..2 * uidx.len() {
+                        assert_eq!(w[span.offset + r], tag(1, from, r), "u stage {k} by {by}");
+                    }
+                }
+            }
+        }
+    }
 
     /// Rows of every length mod 4 against the one-chain definitions.
     #[test]

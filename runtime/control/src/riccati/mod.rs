@@ -71,6 +71,11 @@ const SENSITIVITY_REFINE_BELOW: f64 = 1e-11;
 /// At most this many refinement solves per direction.
 const MAX_REFINEMENTS: usize = 2;
 
+/// How far inside their cones [`RiccatiSolver::solve_warm`] moves the last answer's
+/// slacks and multipliers (the converged ones sit within the tolerance of the boundary,
+/// where the first Newton steps could barely move).
+pub const WARM_MARGIN: f64 = 1e-2;
+
 /// Settings of [`RiccatiSolver`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RiccatiSettings {
@@ -258,6 +263,9 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     /// Δx₀ of the next direction (zero but in a sensitivity solve).
     dx0: SVector<f64, NX>,
     iterations: u32,
+    /// The last solve succeeded: its answer can start [`Self::solve_warm`].
+    warm_ready: bool,
+    warm_failures: usize,
     cost: f64,
 }
 
@@ -346,6 +354,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 cost: f64::NAN,
             },
             iterations: 0,
+            warm_ready: false,
+            warm_failures: 0,
             cost: f64::NAN,
         })
     }
@@ -460,6 +470,40 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// [`Self::inputs`], [`Self::slack`].
     pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> RiccatiStatus {
         self.iterations = 0;
+        let status = self.solve_from(d, None);
+        self.warm_ready = status.solved();
+        status
+    }
+
+    /// Solves OCP 2 for `d` from the last solve's answer moved `shift` stages on (the
+    /// plan shifted as a receding horizon does: RTI's next QP), its slacks and multipliers
+    /// kept at least [`WARM_MARGIN`] inside their cones; from a cold start when the last
+    /// solve did not succeed, `shift` is not below the horizon, or the warm start does not
+    /// converge (counted in [`Self::warm_failures`]; [`Self::iterations`] then counts
+    /// both).
+    pub fn solve_warm(&mut self, d: &Ocp2Data<NX, NU>, shift: usize) -> RiccatiStatus {
+        self.iterations = 0;
+        if self.warm_ready && shift < self.n {
+            let status = self.solve_from(d, Some(shift));
+            if status.solved() {
+                return status;
+            }
+            self.warm_failures += 1;
+        }
+        let status = self.solve_from(d, None);
+        self.warm_ready = status.solved();
+        status
+    }
+
+    /// Warm starts ([`Self::solve_warm`]) that did not converge, since the solver was built.
+    pub fn warm_failures(&self) -> usize {
+        self.warm_failures
+    }
+
+    /// The interior-point iterations from a cold start (`warm = None`) or from the last
+    /// answer shifted.
+    fn solve_from(&mut self, d: &Ocp2Data<NX, NU>, warm: Option<usize>) -> RiccatiStatus {
+        let first = self.iterations;
         self.cost = f64::NAN;
         self.last_k0 = None;
 
@@ -468,7 +512,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             || d.u_ref.len() != self.n
             || d.x_min.len() != self.n + 1
             || d.u_min.len() != self.n
-            || !self.initialise(d)
+            || !match warm {
+                None => self.initialise(d),
+                Some(shift) => self.shifted_start(d, shift),
+            }
         {
             return RiccatiStatus::NumericalError;
         }
@@ -476,7 +523,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut best = f64::INFINITY;
         let mut end = RiccatiStatus::MaxIterations;
         for it in 0..self.settings.max_iter {
-            self.iterations = it;
+            self.iterations = first + it;
             let (res_p, res_d, total, largest) = self.residuals(d);
             let gap = match self.settings.gap_measure {
                 GapMeasure::Largest => largest,
@@ -535,7 +582,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let tau = 1.0 - (1.0 - self.settings.step_fraction) * (mu_aff / mu).clamp(0.01, 1.0);
             let alpha = tau * self.max_step(1.0 / tau);
             self.take_step(alpha.min(1.0), d);
-            self.iterations = it + 1;
+            self.iterations = first + it + 1;
         }
         // The best iterate, if it meets the reduced tolerances (Clarabel's "almost solved").
         if best <= REDUCED_TOLERANCE {
@@ -614,23 +661,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.it.nu[k] = SVector::zeros();
         }
         // The box rows' b, then s = max(b − Gz, 1) and λ = 1.
-        for k in 1..=n {
-            self.boxes
-                .x(k)
-                .set_bounds(&d.x_min[k], &d.x_max[k], &mut self.bnd);
-        }
-        for k in 0..n {
-            self.boxes
-                .u(k)
-                .set_bounds(&d.u_min[k], &d.u_max[k], &mut self.bnd);
-        }
-        for (s, b) in self.it.s.iter_mut().zip(&self.bnd) {
-            *s = -b;
-        }
-        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.it.s);
-        for s in &mut self.it.s {
-            *s = (-*s).max(1.0);
-        }
+        self.primal_slacks(d, 1.0);
         self.it.l.fill(1.0);
         // The terminal rows start feasible: σ (and its slack) large enough for the cone;
         // their multipliers share the slack's price w, as they do at a solution with σ = 0.
@@ -653,6 +684,78 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         self.it.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
     }
+
+    /// The warm start of [`Self::solve_warm`]: the last answer's inputs, dynamics
+    /// multipliers and box multipliers moved `shift` stages on (the last stage's repeated),
+    /// the states their rollout from x̂ under `d`'s dynamics (which the iterates always
+    /// meet), the slacks b − Gz there; every slack and multiplier at least [`WARM_MARGIN`]
+    /// inside its cone.
+    fn shifted_start(&mut self, d: &Ocp2Data<NX, NU>, shift: usize) -> bool {
+        let n = self.n;
+        let margin = WARM_MARGIN;
+        if shift > 0 {
+            shift_stages(&mut self.it.nu, shift);
+            shift_stages(&mut self.it.u, shift);
+            self.boxes.shift_rows(&mut self.it.l, shift);
+        }
+        self.it.x[0] = d.x_hat;
+        for k in 0..n {
+            self.it.x[k + 1] = d.a[k] * self.it.x[k] + d.b[k] * self.it.u[k] + d.c[k];
+        }
+        self.primal_slacks(d, margin);
+        for l in &mut self.it.l {
+            *l = l.max(margin);
+        }
+        let v = d.terminal_factor * (self.it.x[n] - d.x_ref[n]);
+        if self.slack {
+            self.it.sigma = self.it.sigma.max(0.0);
+            self.it.s_sig = self.it.sigma.max(margin);
+            self.it.l_sig = self.it.l_sig.max(margin);
+        }
+        if self.terminal {
+            self.it.sc = Soc {
+                t: (d.eps + self.it.sigma).max(v.norm() + margin),
+                v,
+            };
+            let lc = self.it.lc;
+            self.it.lc = Soc {
+                t: lc.t.max(lc.v.norm() + margin),
+                v: lc.v,
+            };
+        }
+        self.it.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
+            && self.it.l.iter().all(|v| v.is_finite())
+    }
+
+    /// The box rows' b of `d`, and the slacks s = max(b − Gz, `floor`) of the iterate.
+    fn primal_slacks(&mut self, d: &Ocp2Data<NX, NU>, floor: f64) {
+        let n = self.n;
+        for k in 1..=n {
+            self.boxes
+                .x(k)
+                .set_bounds(&d.x_min[k], &d.x_max[k], &mut self.bnd);
+        }
+        for k in 0..n {
+            self.boxes
+                .u(k)
+                .set_bounds(&d.u_min[k], &d.u_max[k], &mut self.bnd);
+        }
+        for (s, b) in self.it.s.iter_mut().zip(&self.bnd) {
+            *s = -b;
+        }
+        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.it.s);
+        for s in &mut self.it.s {
+            *s = (-*s).max(floor);
+        }
+    }
+}
+
+/// `v` moved `by` stages towards its start, its last element repeated in the `by` freed.
+fn shift_stages<T: Copy>(v: &mut [T], by: usize) {
+    let n = v.len();
+    v.copy_within(by.., 0);
+    let last = v[n - 1 - by];
+    v[n - by..].fill(last);
 }
 
 /// Heap bytes of a buffer.
