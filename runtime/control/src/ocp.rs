@@ -57,6 +57,9 @@ fn qp_settings() -> clarabel::solver::DefaultSettings<f64> {
     s
 }
 
+/// The age of a stage Hessian that is not there (zero, or a stage the shift appended).
+const STALE: usize = usize::MAX;
+
 /// Full steps the watchdog takes without a merit decrease before it goes back
 /// ([`Ocp1Solver::solve`]).
 pub const WATCHDOG_STEPS: usize = 3;
@@ -147,9 +150,17 @@ pub struct Ocp1Settings {
     /// Whether each QP the Riccati solver answers starts from its last answer, moved on as
     /// far as the plan has been since ([`crate::riccati::RiccatiSolver::solve_warm`]; a
     /// cold start when that does not converge). Default `true`: RTI's QP per sample takes
-    /// 2–5 interior-point iterations instead of 6–12 on the arm, cart-pole, unicycle,
-    /// torque-driven arm and quadrotor, and the SQP's 1e-10 QPs 10–18 % fewer instructions.
+    /// 2.6–5.9× fewer interior-point iterations on the cart-pole, unicycle, torque-driven
+    /// arm and quadrotor (`tests/rti.rs`), and the arm's SQP 10–18 % fewer instructions.
     pub warm_start: bool,
+    /// RTI recomputes each stage's Lagrangian Hessian every this many samples, and carries
+    /// it over from sample to sample with the plan in between (the Jacobians and the
+    /// constraints are new every sample): a staggered P-th of the stages, and the stage
+    /// the shift appends, get a new one each sample. 1 recomputes them all every sample,
+    /// as the SQP always does. Default 5: RTI's closed-loop J within 7e-5 of what it is
+    /// with every Hessian new, on the arm, cart-pole, unicycle, torque-driven arm and
+    /// quadrotor, for a fifth of the Hessians.
+    pub rti_hessian_period: usize,
 }
 
 impl Default for Ocp1Settings {
@@ -167,6 +178,7 @@ impl Default for Ocp1Settings {
             hessian_substeps: 1,
             rti_qp_tolerance: 1e-6,
             warm_start: true,
+            rti_hessian_period: 5,
         }
     }
 }
@@ -254,6 +266,9 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     /// Stages the plan has moved since the Riccati solver's last answer (`None`: no answer
     /// to start from, as after a first guess): the shift of the next QP's warm start.
     qp_shift: Option<usize>,
+    /// Samples since each stage's Lagrangian Hessian was computed ([`STALE`]: it has none),
+    /// moved with the plan ([`Ocp1Settings::rti_hessian_period`]).
+    hessian_age: Vec<usize>,
     /// RTI: the prepared step's report, and its K₀ for the feedback phase.
     rti_prepared: Option<Ocp1Report>,
     rti_gain: Option<nalgebra::SMatrix<f64, NU, NX>>,
@@ -311,6 +326,7 @@ where
             watchdogs: 0,
             last_qp_by_riccati: false,
             qp_shift: None,
+            hessian_age: vec![STALE; n],
             rti_prepared: None,
             rti_gain: None,
             hessian_fallbacks: 0,
@@ -470,6 +486,17 @@ where
         let n = self.horizon();
         let s = steps.min(n);
         self.qp_shift = self.qp_shift.map(|k| k + s);
+        if !self.data.stage_hessians.is_empty() {
+            self.data.stage_hessians.rotate_left(s);
+        }
+        self.hessian_age.rotate_left(s);
+        for (k, age) in self.hessian_age.iter_mut().enumerate() {
+            *age = if k + s < n {
+                age.saturating_add(s)
+            } else {
+                STALE
+            };
+        }
         self.xs.rotate_left(s);
         self.us.rotate_left(s);
         self.nu.rotate_left(s);
@@ -785,12 +812,19 @@ where
     }
 
     /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
-    /// Every stage linearised ([`Self::linearise_stage`]); returns the plan's largest
-    /// dynamics defect |F(x_k, u_k) − x_{k+1}|, which the linearisation computes anyway.
+    /// Every stage linearised ([`Self::linearise_stage`]), its Hessian new; returns the
+    /// plan's largest dynamics defect |F(x_k, u_k) − x_{k+1}|, which the linearisation
+    /// computes anyway.
     fn linearise(&mut self) -> f64 {
+        self.linearise_keeping(1)
+    }
+
+    /// [`Self::linearise`], keeping each stage Hessian younger than `period` samples (all
+    /// new for `period` 1).
+    fn linearise_keeping(&mut self, period: usize) -> f64 {
         let mut defect: f64 = 0.0;
         for k in 0..self.horizon() {
-            defect = defect.max(self.linearise_stage(k));
+            defect = defect.max(self.linearise_stage(k, period));
         }
         defect
     }
@@ -805,14 +839,26 @@ where
     /// [`Ocp1Settings::lagrangian_hessian`] its curvature ∇²(νₖᵀF_h) there, F_h the step in
     /// [`Ocp1Settings::hessian_substeps`] (zero without multipliers; the setting dropped
     /// for good for a model without second derivatives).
-    fn linearise_stage(&mut self, k: usize) -> f64 {
+    fn linearise_stage(&mut self, k: usize, period: usize) -> f64 {
         let (dt, sub) = (self.settings.dt, self.settings.substeps);
         let (x, u) = (self.xs[k], self.us[k]);
-        let (xn, a, b) = if self.curvature_on() {
+        let (xn, a, b) = if period > 1 && self.curvature_on() && self.hessian_age[k] < period {
+            // The Hessian kept (its expansion point moved to the plan's).
+            let h = self.data.stage_hessians[k].h;
+            self.data.stage_hessians[k] = StageHessian { h, x, u };
+            rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+        } else if self.curvature_on() {
             let coarse = self.settings.hessian_substeps;
             match rk4_with_hessian::<M, NX, NU, NPOS>(&x, &u, &self.nu[k], dt, coarse) {
                 Some((xn, a, b, h)) => {
                     self.data.stage_hessians[k] = StageHessian { h, x, u };
+                    // Staggered: a plan linearised whole counts its stage k as k mod P
+                    // samples old, so that RTI's refreshes come due a P-th at a time.
+                    self.hessian_age[k] = if period == 1 {
+                        k % self.settings.rti_hessian_period
+                    } else {
+                        0
+                    };
                     if coarse == sub {
                         (xn, a, b)
                     } else {
@@ -828,6 +874,7 @@ where
             if let Some(h) = self.data.stage_hessians.get_mut(k) {
                 *h = StageHessian::zero();
             }
+            self.hessian_age[k] = STALE;
             rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
         };
         self.data.a[k] = a;
@@ -889,6 +936,7 @@ where
         self.shift_plan(1);
         self.data.x_hat = predicted;
         self.rti_gain = None;
+        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
         let report = self.rti_iteration();
         if report.status == Ocp1Status::MaxIterations
             && self.last_qp_by_riccati
@@ -896,6 +944,7 @@ where
         {
             self.rti_gain = r.initial_gain(&self.data);
         }
+        self.set_qp_tolerance(QP_TOLERANCE);
         self.rti_prepared = Some(report);
         report
     }
@@ -926,7 +975,10 @@ where
             // Not prepared for this state: the plan shifted as a preparation would.
             self.shift_plan(1);
         }
-        self.rti_iteration()
+        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
+        let report = self.rti_iteration();
+        self.set_qp_tolerance(QP_TOLERANCE);
+        report
     }
 
     /// The first input of the prepared QP solved again from `x` (the same linearisation,
@@ -938,10 +990,12 @@ where
         let predicted = self.data.x_hat;
         self.data.x_hat = *x;
         let mut qp_iterations = 0;
+        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
         let answer = self
-            .rti_qp(&mut qp_iterations, false)
+            .solve_qp(&mut qp_iterations, false)
             .ok()
             .map(|_| self.trial_u[0]);
+        self.set_qp_tolerance(QP_TOLERANCE);
         self.data.x_hat = predicted;
         answer
     }
@@ -961,9 +1015,9 @@ where
     /// its full step (no line search: the next sample's iteration goes on from it).
     fn rti_iteration(&mut self) -> Ocp1Report {
         self.anchor();
-        let defect = self.linearise();
+        let defect = self.linearise_keeping(self.settings.rti_hessian_period);
         let mut qp_iterations = 0;
-        let (status, step) = match self.rti_qp(&mut qp_iterations, true) {
+        let (status, step) = match self.solve_qp(&mut qp_iterations, true) {
             Ok((sigma_qp, _)) => {
                 let step = self.step_length();
                 std::mem::swap(&mut self.xs, &mut self.trial_x);
@@ -979,18 +1033,12 @@ where
         }
     }
 
-    /// [`Self::solve_qp`] to [`Ocp1Settings::rti_qp_tolerance`] (the Riccati solver's; the
-    /// backup keeps [`QP_TOLERANCE`]).
-    fn rti_qp(&mut self, qp_iterations: &mut u32, keep: bool) -> Result<(f64, f64), QpStatus> {
-        let tolerance = self.settings.rti_qp_tolerance;
+    /// The Riccati solver's tolerance: [`Ocp1Settings::rti_qp_tolerance`] for RTI's QP and
+    /// its K₀, [`QP_TOLERANCE`] for the SQP's (Clarabel, the backup, keeps the latter).
+    fn set_qp_tolerance(&mut self, tolerance: f64) {
         if let Some(r) = &mut self.riccati {
             r.set_settings(riccati_settings(tolerance));
         }
-        let answer = self.solve_qp(qp_iterations, keep);
-        if let Some(r) = &mut self.riccati {
-            r.set_settings(riccati_settings(QP_TOLERANCE));
-        }
-        answer
     }
 
     /// The QP at the current linearisation: its solution into the trial buffers, its slack
@@ -1023,6 +1071,7 @@ where
                 for h in &mut self.data.stage_hessians {
                     *h = StageHessian::zero();
                 }
+                self.hessian_age.fill(STALE);
                 status = r.solve(&self.data);
                 *qp_iterations += r.iterations();
             }

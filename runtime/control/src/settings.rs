@@ -135,6 +135,7 @@ impl Ocp1Settings {
             ));
         }
         check_positive("ocp1.rti_qp_tolerance", self.rti_qp_tolerance)?;
+        check_at_least_one("ocp1.rti_hessian_period", self.rti_hessian_period)?;
         check_at_least_one("ocp1.max_iterations", self.max_iterations)?;
         check_positive("ocp1.tol_defect", self.tol_defect)?;
         check_positive("ocp1.tol_step", self.tol_step)?;

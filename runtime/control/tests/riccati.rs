@@ -398,7 +398,7 @@ fn a_warm_start_reaches_the_cold_starts_answers() {
     // Each closed-loop QP warm-started from the previous sample's answer moved one stage
     // on (the receding horizon's shift), against the same QP from the cold start. (On
     // these OCP 2 sequences, tightened anew each sample and solved to 1e-8, the warm start
-    // is not faster: 87 against 127 iterations on reach, 129 against 106 on track, which is
+    // is not faster: 68 against 127 iterations on reach, 156 against 106 on track, which is
     // why only OCP 1's QPs use it; `tests/rti.rs` measures those.)
     let s = structure(true, true);
     let new = || RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
@@ -426,23 +426,23 @@ fn a_warm_start_reaches_the_cold_starts_answers() {
                 assert_eq!(warm.cost().to_bits(), cold.cost().to_bits(), "{name}");
                 assert_eq!(warm.iterations(), cold.iterations(), "{name}");
             }
-            // (Both within the solver's 1e-8 gap of the optimum: relative where J is not
-            // near 0, absolute where it is.)
+            // (Both stop on a per-row gap of 1e-8, not a total one: 1e-6 relative, as
+            // against Clarabel above, or 1e-8 absolute where J is near 0.)
             let diff = (warm.cost() - cold.cost()).abs();
             assert!(
-                diff <= 1e-7 * cold.cost().abs() || diff <= 1e-10,
+                diff <= 1e-6 * cold.cost().abs() || diff <= 1e-8,
                 "{name} #{i}: J {} vs {}",
                 warm.cost(),
                 cold.cost()
             );
-            worst = worst.max(diff / cold.cost().abs().max(1e-12));
+            worst = worst.max(diff / cold.cost().abs().max(1e-2));
             cold_its += cold.iterations();
             warm_its += warm.iterations();
         }
         eprintln!("{name}: {warm_its} iterations warm, {cold_its} cold");
     }
     eprintln!(
-        "worst relative J difference {worst:.1e}, {} warm starts fell back",
+        "worst J difference {worst:.1e} (relative to max(|J|, 1e-2)), {} warm starts fell back",
         warm.warm_failures()
     );
     assert_eq!(warm.warm_failures(), 0);

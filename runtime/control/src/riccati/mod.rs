@@ -64,10 +64,6 @@ pub const REDUCED_TOLERANCE: f64 = 5e-5;
 /// relative to 1 + the cost gradient's magnitude (a tenth of the default `tol_feas`).
 const REFINE_BELOW: f64 = 1e-9;
 
-/// The residual a sensitivity solve of [`RiccatiSolver::initial_gain`] is refined below
-/// (per unit Δx₀).
-const SENSITIVITY_REFINE_BELOW: f64 = 1e-11;
-
 /// At most this many refinement solves per direction.
 const MAX_REFINEMENTS: usize = 2;
 
@@ -422,8 +418,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// ∂u₀/∂x₀, so that u₀(x̂ + δ) ≈ u₀(x̂) + K₀δ with the active set the barrier sees there
     /// (the tangential predictor of RTI's feedback phase): the Newton system factored at
     /// the answer and solved for each unit Δx₀ with zero residuals, each solve refined as
-    /// the solver's own directions are (with the terminal cone and its slack both active,
-    /// the Riccati gain alone is a few per cent off: the refinement rows). Call it after
+    /// the solver's own directions are until its residual is below the settings'
+    /// `tol_feas` per unit Δx₀ (with the terminal cone and its slack both active, the
+    /// Riccati gain alone is up to a few per cent off: residuals of 1e-9 to 2e-4 on the
+    /// arm's track task, median 3e-7; the answer itself is no closer). Call it after
     /// a solve that [`RiccatiStatus::solved`]. Where the answer sits on the terminal cone's
     /// boundary to rounding (its slack's determinant ≤ 0, so that the cone's scaling is not
     /// defined there), the K₀ of the solve's last factorisation, one Newton step before the
@@ -440,7 +438,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.dx0[j] = 1.0;
             let direction = self.direction(d);
             self.dx0 = SVector::zeros();
-            if !direction || !self.refine_direction(d, SENSITIVITY_REFINE_BELOW) {
+            if !direction || !self.refine_direction(d, self.settings.tol_feas) {
                 return self.last_k0;
             }
             gain.set_column(j, &self.dir.du[0]);
@@ -688,8 +686,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// The warm start of [`Self::solve_warm`]: the last answer's inputs, dynamics
     /// multipliers and box multipliers moved `shift` stages on (the last stage's repeated),
     /// the states their rollout from x̂ under `d`'s dynamics (which the iterates always
-    /// meet), the slacks b − Gz there; every slack and multiplier at least [`WARM_MARGIN`]
-    /// inside its cone.
+    /// meet), the box slacks b − Gz there, σ and the terminal cone's slack and multiplier as
+    /// they were; every slack and multiplier at least [`WARM_MARGIN`] inside its cone.
     fn shifted_start(&mut self, d: &Ocp2Data<NX, NU>, shift: usize) -> bool {
         let n = self.n;
         let margin = WARM_MARGIN;
@@ -706,22 +704,18 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for l in &mut self.it.l {
             *l = l.max(margin);
         }
-        let v = d.terminal_factor * (self.it.x[n] - d.x_ref[n]);
         if self.slack {
             self.it.sigma = self.it.sigma.max(0.0);
             self.it.s_sig = self.it.sigma.max(margin);
             self.it.l_sig = self.it.l_sig.max(margin);
         }
         if self.terminal {
-            self.it.sc = Soc {
-                t: (d.eps + self.it.sigma).max(v.norm() + margin),
-                v,
-            };
-            let lc = self.it.lc;
-            self.it.lc = Soc {
-                t: lc.t.max(lc.v.norm() + margin),
-                v: lc.v,
-            };
+            // The cone's slack and multiplier kept too (its residual takes up the move of
+            // x_N): on the arm's track task, where the cone is active at every sample, RTI
+            // then needs fewer iterations than from a slack made anew from x_N.
+            for c in [&mut self.it.sc, &mut self.it.lc] {
+                c.t = c.t.max(c.v.norm() + margin);
+            }
         }
         self.it.x.iter().all(|x| x.iter().all(|v| v.is_finite()))
             && self.it.l.iter().all(|v| v.is_finite())
