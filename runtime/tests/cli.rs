@@ -320,9 +320,9 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// and RTI's QP a 1e-6 tolerance, which moved track/rti's J from 1.3139029 to 1.3139836
 /// (6e-5 relative; the ideal controller's 1.3139029) and reach/rti's by 4e-8, every other
 /// J by less than 2e-9, and time-triggered's input was clamped to the box as the ideal
-/// controller's is, and when RTI kept its stage Hessians for 5 samples, its K₀ refined to
+/// controller's is, and when RTI kept its stage Hessians for 2 samples, its K₀ refined to
 /// the QP's own tolerance and the warm start kept the terminal cone's slack, which moved
-/// track/rti's J to 1.3140320 (1e-4 above the ideal controller's) and reach/rti's by 3e-7,
+/// track/rti's J to 1.3139569 (4e-5 above the ideal controller's) and reach/rti's by 3e-7,
 /// every other J by less than 1e-9):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its

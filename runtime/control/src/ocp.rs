@@ -157,9 +157,10 @@ pub struct Ocp1Settings {
     /// it over from sample to sample with the plan in between (the Jacobians and the
     /// constraints are new every sample): a staggered P-th of the stages, and the stage
     /// the shift appends, get a new one each sample. 1 recomputes them all every sample,
-    /// as the SQP always does. Default 5: RTI's closed-loop J within 7e-5 of what it is
-    /// with every Hessian new, on the arm, cart-pole, unicycle, torque-driven arm and
-    /// quadrotor, for a fifth of the Hessians.
+    /// as the SQP always does. Default 2, half the Hessians: under the arm's track
+    /// campaign (uniform η = 0.2, 50 seeds) RTI's mean J is 0.29 % above the ideal
+    /// controller's, against 0.15 % with every Hessian new and 0.90 % (one seed 12.8 %)
+    /// with a period of 5: kept Hessians go stale where disturbances move the plan.
     pub rti_hessian_period: usize,
 }
 
@@ -178,7 +179,7 @@ impl Default for Ocp1Settings {
             hessian_substeps: 1,
             rti_qp_tolerance: 1e-6,
             warm_start: true,
-            rti_hessian_period: 5,
+            rti_hessian_period: 2,
         }
     }
 }
