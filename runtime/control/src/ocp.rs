@@ -225,6 +225,9 @@ pub enum Ocp1Error {
     /// Clarabel rejected the QP.
     #[error(transparent)]
     Solver(#[from] SolverSetupError),
+    /// A setting out of range ([`Ocp1Settings::validate`]).
+    #[error(transparent)]
+    Settings(#[from] crate::settings::SettingsError),
 }
 
 /// The OCP 1 solver: preallocated iterate and data, the Riccati QP solver and its warm
@@ -291,8 +294,10 @@ where
     /// A solver for horizon `layout`'s N.
     ///
     /// # Errors
-    /// [`Ocp1Error::Layout`] for a layout with an initial cone or feedback inputs.
+    /// [`Ocp1Error::Layout`] for a layout with an initial cone or feedback inputs,
+    /// [`Ocp1Error::Settings`] for settings out of range.
     pub fn new(layout: L, settings: Ocp1Settings) -> Result<Self, Ocp1Error> {
+        settings.validate()?;
         let s = layout.layout_structure();
         if s.initial_cone || s.feedback || s.nx != NX || s.nu != NU {
             return Err(Ocp1Error::Layout);
@@ -812,10 +817,9 @@ where
         self.report(status, it, qp_iterations, step)
     }
 
-    /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14).
-    /// Every stage linearised ([`Self::linearise_stage`]), its Hessian new; returns the
-    /// plan's largest dynamics defect |F(x_k, u_k) − x_{k+1}|, which the linearisation
-    /// computes anyway.
+    /// The dynamics linearised at the current iterate (exact RK4 Jacobians, Eq. 13–14),
+    /// every stage's Hessian new ([`Self::linearise_stage`]); returns the plan's largest
+    /// dynamics defect |F(x_k, u_k) − x_{k+1}|, which the linearisation computes anyway.
     fn linearise(&mut self) -> f64 {
         self.linearise_keeping(1)
     }

@@ -191,3 +191,23 @@ fn every_controller_builds_for_a_3d_model_and_steps() {
         assert!(e < 0.8 * e0, "{}: {e0} -> {e}", c.name());
     }
 }
+
+#[test]
+fn the_ocp1_solver_refuses_settings_out_of_range() {
+    use smooth_mpc_control::ocp::{Ocp1Error, Ocp1Settings, Ocp1Solver};
+    let layout = || {
+        DynamicLayout::new(Ocp2Structure::for_model::<Arm, 5, 3, 2>(arm::N_HORIZON))
+            .expect("layout")
+    };
+    let settings = Ocp1Settings::for_model::<Arm, 5, 3, 2>();
+    assert!(Ocp1Solver::<Arm, _, 5, 3, 2>::new(layout(), settings).is_ok());
+    let bad = Ocp1Settings {
+        rti_hessian_period: 0,
+        ..settings
+    };
+    match Ocp1Solver::<Arm, _, 5, 3, 2>::new(layout(), bad) {
+        Err(Ocp1Error::Settings(e)) => assert_eq!(invalid_field(&e), "ocp1.rti_hessian_period"),
+        Err(e) => panic!("another error: {e}"),
+        Ok(_) => panic!("accepted a period of 0"),
+    }
+}
