@@ -941,15 +941,16 @@ where
         self.shift_plan(1);
         self.data.x_hat = predicted;
         self.rti_gain = None;
-        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
-        let report = self.rti_iteration();
-        if report.status == Ocp1Status::MaxIterations
-            && self.last_qp_by_riccati
-            && let Some(r) = &mut self.riccati
-        {
-            self.rti_gain = r.initial_gain(&self.data);
-        }
-        self.set_qp_tolerance(QP_TOLERANCE);
+        let report = self.at_rti_tolerance(|s| {
+            let report = s.rti_iteration();
+            if report.status == Ocp1Status::MaxIterations
+                && s.last_qp_by_riccati
+                && let Some(r) = &mut s.riccati
+            {
+                s.rti_gain = r.initial_gain(&s.data);
+            }
+            report
+        });
         self.rti_prepared = Some(report);
         report
     }
@@ -980,10 +981,7 @@ where
             // Not prepared for this state: the plan shifted as a preparation would.
             self.shift_plan(1);
         }
-        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
-        let report = self.rti_iteration();
-        self.set_qp_tolerance(QP_TOLERANCE);
-        report
+        self.at_rti_tolerance(Self::rti_iteration)
     }
 
     /// The first input of the prepared QP solved again from `x` (the same linearisation,
@@ -995,12 +993,11 @@ where
         let predicted = self.data.x_hat;
         self.data.x_hat = *x;
         let mut qp_iterations = 0;
-        self.set_qp_tolerance(self.settings.rti_qp_tolerance);
-        let answer = self
-            .solve_qp(&mut qp_iterations, false)
-            .ok()
-            .map(|_| self.trial_u[0]);
-        self.set_qp_tolerance(QP_TOLERANCE);
+        let answer = self.at_rti_tolerance(|s| {
+            s.solve_qp(&mut qp_iterations, false)
+                .ok()
+                .map(|_| s.trial_u[0])
+        });
         self.data.x_hat = predicted;
         answer
     }
@@ -1038,12 +1035,18 @@ where
         }
     }
 
-    /// The Riccati solver's tolerance: [`Ocp1Settings::rti_qp_tolerance`] for RTI's QP and
-    /// its K₀, [`QP_TOLERANCE`] for the SQP's (Clarabel, the backup, keeps the latter).
-    fn set_qp_tolerance(&mut self, tolerance: f64) {
-        if let Some(r) = &mut self.riccati {
-            r.set_settings(riccati_settings(tolerance));
-        }
+    /// `f` with the Riccati solver at [`Ocp1Settings::rti_qp_tolerance`] (RTI's QP and its
+    /// K₀), then back at the SQP's [`QP_TOLERANCE`] (Clarabel, the backup, keeps that).
+    fn at_rti_tolerance<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R {
+        let set = |s: &mut Self, tolerance: f64| {
+            if let Some(r) = &mut s.riccati {
+                r.set_settings(riccati_settings(tolerance));
+            }
+        };
+        set(self, self.settings.rti_qp_tolerance);
+        let answer = f(self);
+        set(self, QP_TOLERANCE);
+        answer
     }
 
     /// The QP at the current linearisation: its solution into the trial buffers, its slack
