@@ -448,27 +448,23 @@ where
 #[test]
 fn the_one_sub_step_hessian_reaches_the_full_steps_plans() {
     let full = smooth_mpc_control::dynamics::RK4_SUBSTEPS;
+    fn both<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
+        name: &str,
+    ) -> (String, Summary, Summary) {
+        (
+            format!("{} {name}", M::NAME),
+            ideal_with_hessian_substeps::<M, NX, NU, NPOS>(name, 1),
+            ideal_with_hessian_substeps::<M, NX, NU, NPOS>(
+                name,
+                smooth_mpc_control::dynamics::RK4_SUBSTEPS,
+            ),
+        )
+    }
     for (name, coarse, exact) in [
-        (
-            "cart_pole swing_up",
-            ideal_with_hessian_substeps::<CartPole, 4, 1, 2>("swing_up", 1),
-            ideal_with_hessian_substeps::<CartPole, 4, 1, 2>("swing_up", full),
-        ),
-        (
-            "unicycle park",
-            ideal_with_hessian_substeps::<Unicycle, 3, 2, 2>("park", 1),
-            ideal_with_hessian_substeps::<Unicycle, 3, 2, 2>("park", full),
-        ),
-        (
-            "torque_arm hold_tip",
-            ideal_with_hessian_substeps::<TorqueArm, 4, 2, 2>("hold_tip", 1),
-            ideal_with_hessian_substeps::<TorqueArm, 4, 2, 2>("hold_tip", full),
-        ),
-        (
-            "planar_quadrotor fly_to",
-            ideal_with_hessian_substeps::<Quadrotor, 6, 2, 2>("fly_to", 1),
-            ideal_with_hessian_substeps::<Quadrotor, 6, 2, 2>("fly_to", full),
-        ),
+        both::<CartPole, 4, 1, 2>("swing_up"),
+        both::<Unicycle, 3, 2, 2>("park"),
+        both::<TorqueArm, 4, 2, 2>("hold_tip"),
+        both::<Quadrotor, 6, 2, 2>("fly_to"),
     ] {
         let rel = (coarse.total_cost / exact.total_cost - 1.0).abs();
         eprintln!(
