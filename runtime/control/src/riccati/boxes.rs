@@ -78,18 +78,34 @@ impl BoxLayout {
     }
 
     /// out += Gz over every stage's rows, for states `xs` (stages 1..N) and inputs `us`
-    /// (stages 0..N−1): see [`Span::g_plus`].
+    /// (stages 0..N−1): see [`add_selected`].
     pub(super) fn add_g<const NX: usize, const NU: usize>(
         &self,
         xs: &[SVector<f64, NX>],
         us: &[SVector<f64, NU>],
         out: &mut [f64],
     ) {
-        for (k, x) in xs.iter().enumerate().take(self.n + 1).skip(1) {
-            self.x(k).g_plus(x, out);
-        }
-        for (k, u) in us.iter().enumerate().take(self.n) {
-            self.u(k).g_plus(u, out);
+        let (xo, uo) = out.split_at_mut(2 * self.xidx.len() * self.n);
+        add_selected(&self.xidx, &xs[1..=self.n], xo);
+        add_selected(&self.uidx, &us[..self.n], uo);
+    }
+}
+
+/// out += g z for every row of consecutive stages, in place (stage j's rows are the j-th
+/// run of 2·|idx| in `out`, upper then lower): with `out` holding s − b it becomes the
+/// residual r_i = Gz + s − b; holding r_i with z = Δz, it becomes −Δs = r_i + GΔz.
+#[inline]
+fn add_selected<const D: usize>(idx: &[usize], zs: &[SVector<f64, D>], out: &mut [f64]) {
+    let m = idx.len();
+    if m == 0 {
+        return;
+    }
+    for (z, rows) in zs.iter().zip(out.chunks_exact_mut(2 * m)) {
+        let (up, lo) = rows.split_at_mut(m);
+        for ((&i, a), b) in idx.iter().zip(up).zip(lo) {
+            let v = z[i];
+            *a += v;
+            *b -= v;
         }
     }
 }
@@ -120,18 +136,6 @@ impl Span<'_> {
         }
     }
 
-    /// out += g z for every row of the span, in place: with `out` holding s − b it becomes
-    /// the residual r_i = Gz + s − b; holding r_i with z = Δz, it becomes −Δs = r_i + GΔz.
-    #[inline]
-    pub(super) fn g_plus<const D: usize>(&self, z: &SVector<f64, D>, out: &mut [f64]) {
-        let m = self.idx.len();
-        let (up, lo) = out[self.offset..self.offset + 2 * m].split_at_mut(m);
-        for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
-            *a += z[i];
-            *b -= z[i];
-        }
-    }
-
     /// The rows' bounds b from the stage's (lower, upper) limits.
     #[inline]
     pub(super) fn set_bounds<const D: usize>(
@@ -149,21 +153,42 @@ impl Span<'_> {
     }
 }
 
-/// The largest step ≤ `cap` that keeps every s + αΔs and λ + αΔλ ≥ 0. A row divides only
-/// where it shortens the step found so far (s + aΔs < 0), which after the first rows is
-/// rare: the test is a predictable branch and most rows cost a multiply-add, not a division.
+/// The largest step ≤ `cap` that keeps every s + αΔs and λ + αΔλ ≥ 0, from the rows'
+/// reciprocals 1/s and 1/λ: 1/α = max(1/cap, max −Δs/s, max −Δλ/λ), one product a row
+/// and four interleaved maxima (branch-free, and no division a row). It is the ratio test
+/// min −s/Δs to the rounding of a reciprocal and a product (a few ulps), which the
+/// fraction to the boundary τ < 1 that scales every step taken leaves room for.
 #[inline]
-pub(super) fn step_bound(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], cap: f64) -> f64 {
-    let mut a = cap;
-    for (((&s, &ds), &l), &dl) in s.iter().zip(ds).zip(l).zip(dl) {
-        if s + a * ds < 0.0 {
-            a = -s / ds;
+pub(super) fn step_bound(ds: &[f64], inv_s: &[f64], dl: &[f64], inv_l: &[f64], cap: f64) -> f64 {
+    let mut big = [0.0_f64; 4];
+    let mut row = |j: usize, ds: f64, inv_s: f64, dl: f64, inv_l: f64| {
+        let (a, b) = (-ds * inv_s, -dl * inv_l);
+        if a > big[j] {
+            big[j] = a;
         }
-        if l + a * dl < 0.0 {
-            a = -l / dl;
+        if b > big[j] {
+            big[j] = b;
+        }
+    };
+    let chunks = ds
+        .chunks_exact(4)
+        .zip(inv_s.chunks_exact(4))
+        .zip(dl.chunks_exact(4).zip(inv_l.chunks_exact(4)));
+    for ((ds, is), (dl, il)) in chunks {
+        for j in 0..4 {
+            row(j, ds[j], is[j], dl[j], il[j]);
         }
     }
-    a
+    let tail = ds.len() / 4 * 4;
+    let rest = ds[tail..]
+        .iter()
+        .zip(&inv_s[tail..])
+        .zip(dl[tail..].iter().zip(&inv_l[tail..]));
+    for ((&ds, &is), (&dl, &il)) in rest {
+        row(0, ds, is, dl, il);
+    }
+    let t = big[0].max(big[1]).max(big[2].max(big[3]));
+    if t * cap > 1.0 { 1.0 / t } else { cap }
 }
 
 /// Σ (s + αΔs)(λ + αΔλ), in four interleaved partial sums (see [`gap_and_residual`]).
@@ -310,14 +335,20 @@ mod tests {
                 (along - want).abs() <= 1e-14 * (1.0 + want.abs()),
                 "n = {n}"
             );
-            // The step bound: the largest α ≤ 1 keeping every row ≥ 0, and it is tight.
-            let a = step_bound(&s, &ds, &l, &dl, 1.0);
-            let want = (0..n)
-                .flat_map(|i| [(s[i], ds[i]), (l[i], dl[i])])
-                .filter(|&(_, d)| d < 0.0)
-                .map(|(x, d)| -x / d)
-                .fold(1.0, f64::min);
-            assert_eq!(a, want, "n = {n}");
+            // The step bound: the largest α ≤ cap keeping every row ≥ 0, to a few ulps.
+            let inv = |v: &[f64]| v.iter().map(|x| 1.0 / x).collect::<Vec<_>>();
+            for cap in [1.0, 1e3] {
+                let a = step_bound(&ds, &inv(&s), &dl, &inv(&l), cap);
+                let want = (0..n)
+                    .flat_map(|i| [(s[i], ds[i]), (l[i], dl[i])])
+                    .filter(|&(_, d)| d < 0.0)
+                    .map(|(x, d)| -x / d)
+                    .fold(cap, f64::min);
+                assert!(
+                    (a - want).abs() <= 4.0 * f64::EPSILON * want,
+                    "n = {n}: {a} vs {want}"
+                );
+            }
         }
     }
 }

@@ -22,8 +22,9 @@
 
 #![allow(non_snake_case)]
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{ArrayStorage, SMatrix, SVector};
 
+use super::dense;
 use crate::model::WeightedHessian;
 
 /// The cost-to-go's Hessian P_{k+1} as the stage recursion receives it.
@@ -73,6 +74,36 @@ impl<const NX: usize> CostToGo<NX> {
     }
 }
 
+/// A stage's dynamics x_{k+1} = A x + B v + c, with Aᵀ and Bᵀ (the transposed products
+/// run in the axpy form of [`dense`]).
+#[derive(Clone, Copy)]
+pub(super) struct Dynamics<'a, const NX: usize, const NU: usize> {
+    pub(super) a: &'a SMatrix<f64, NX, NX>,
+    pub(super) b: &'a SMatrix<f64, NX, NU>,
+    pub(super) at: &'a SMatrix<f64, NX, NX>,
+    pub(super) bt: &'a SMatrix<f64, NU, NX>,
+}
+
+/// What a stage's factorisation leaves for the direction: the gain K = −H_uu⁻¹H_ux, its
+/// transpose, and L_uu⁻¹ (H_uu = L_uu L_uuᵀ).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Gain<const NX: usize, const NU: usize> {
+    pub(super) k: SMatrix<f64, NU, NX>,
+    pub(super) kt: SMatrix<f64, NX, NU>,
+    pub(super) huu_l_inv: SMatrix<f64, NU, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Gain<NX, NU> {
+    /// K = 0, L_uu⁻¹ = I.
+    pub(super) fn zero() -> Self {
+        Gain {
+            k: SMatrix::zeros(),
+            kt: SMatrix::zeros(),
+            huu_l_inv: SMatrix::identity(),
+        }
+    }
+}
+
 /// The stage's diagonal terms and Lagrangian Hessian.
 pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
     /// R̃: 2R plus the input box's GᵀW⁻²G.
@@ -90,13 +121,12 @@ pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
 #[inline]
 pub(super) fn stage<const NX: usize, const NU: usize>(
     next: &mut CostToGo<NX>,
-    a: &SMatrix<f64, NX, NX>,
-    b: &SMatrix<f64, NX, NU>,
+    dynamics: &Dynamics<'_, NX, NU>,
     cost: &StageCost<'_, NX, NU>,
     square_root: bool,
-    k: &mut SMatrix<f64, NU, NX>,
-    huu_l_inv: &mut SMatrix<f64, NU, NU>,
+    gain: &mut Gain<NX, NU>,
 ) -> bool {
+    let Dynamics { a, b, at, bt } = *dynamics;
     let want_p = cost.q.is_some();
     // The block's lower triangle: H_uu (NU × NU), H_xu (NX × NU), H_xx (NX × NX).
     let mut huu = SMatrix::<f64, NU, NU>::zeros();
@@ -141,22 +171,13 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
             }
         }
         CostToGo::Explicit(p) => {
-            let pb = *p * b;
-            for j in 0..NU {
-                for i in j..NU {
-                    huu[(i, j)] = column_dot(b, i, &pb, j);
-                }
-                for i in 0..NX {
-                    hxu[(i, j)] = column_dot(a, i, &pb, j);
-                }
-            }
+            // [B A]ᵀ P [B A] as Bᵀ(PB), Aᵀ(PB), Aᵀ(PA), whole blocks (the lower triangles
+            // are read: the whole columns vectorise, their lower parts do not).
+            let pb = dense::mul(p, b);
+            huu = dense::mul(bt, &pb);
+            hxu = dense::mul(at, &pb);
             if want_p {
-                let pa = *p * a;
-                for j in 0..NX {
-                    for i in j..NX {
-                        hxx[(i, j)] = column_dot(a, i, &pa, j);
-                    }
-                }
+                hxx = dense::mul(at, &dense::mul(p, a));
             }
         }
     }
@@ -173,28 +194,45 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
     if !cholesky_into(&huu, &mut luu, &mut inv) {
         return false;
     }
-    // L_xu = H_xu L_uu⁻ᵀ: row i solves L_uu yᵀ = H_xu[i, :]ᵀ (forward substitution).
-    let mut lxu = SMatrix::<f64, NX, NU>::zeros();
+    // L_xu = H_xu L_uu⁻ᵀ: row i solves L_uu yᵀ = H_xu[i, :]ᵀ (forward substitution),
+    // column by column: L_xu[:, j] = (H_xu[:, j] − Σ_{c<j} L_xu[:, c] L_uu[j, c]) / L_uu[j, j].
+    let mut lxu = hxu.data.0;
     for j in 0..NU {
-        for i in 0..NX {
-            let mut v = hxu[(i, j)];
-            for c in 0..j {
-                v -= luu[(j, c)] * lxu[(i, c)];
+        let (done, rest) = lxu.split_at_mut(j);
+        let col = &mut rest[0];
+        for (c, dc) in done.iter().enumerate() {
+            let f = luu[(j, c)];
+            for (v, &w) in col.iter_mut().zip(dc) {
+                *v -= f * w;
             }
-            lxu[(i, j)] = v * inv[j];
+        }
+        for v in col.iter_mut() {
+            *v *= inv[j];
         }
     }
-    // K = −L_uu⁻ᵀ L_xuᵀ: column c solves L_uuᵀ y = −L_xu[c, :]ᵀ (back substitution).
+    // Kᵀ = −L_xu L_uu⁻¹: row c solves L_uuᵀ y = −L_xu[c, :]ᵀ (back substitution), column
+    // by column from the last: Kᵀ[:, j] = (−L_xu[:, j] − Σ_{r>j} Kᵀ[:, r] L_uu[r, j]) / L_uu[j, j].
+    let mut kt = [[0.0; NX]; NU];
     for j in (0..NU).rev() {
-        for c in 0..NX {
-            let mut v = -lxu[(c, j)];
-            for r in j + 1..NU {
-                v -= luu[(r, j)] * k[(r, c)];
+        let (head, done) = kt.split_at_mut(j + 1);
+        let col = &mut head[j];
+        for (v, &w) in col.iter_mut().zip(&lxu[j]) {
+            *v = -w;
+        }
+        for (r, dr) in done.iter().enumerate() {
+            let f = luu[(j + 1 + r, j)];
+            for (v, &w) in col.iter_mut().zip(dr) {
+                *v -= f * w;
             }
-            k[(j, c)] = v * inv[j];
+        }
+        for v in col.iter_mut() {
+            *v *= inv[j];
         }
     }
-    lower_inverse_into(&luu, &inv, huu_l_inv);
+    gain.kt = SMatrix::from_array_storage(ArrayStorage(kt));
+    gain.k = gain.kt.transpose();
+    lower_inverse_into(&luu, &inv, &mut gain.huu_l_inv);
+    let lxu = SMatrix::<f64, NX, NU>::from_array_storage(ArrayStorage(lxu));
     let Some(q) = cost.q else {
         return true;
     };
@@ -205,16 +243,7 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
     if let Some(h) = cost.h {
         hxx += h.xx;
     }
-    for j in 0..NX {
-        for i in j..NX {
-            let mut s = hxx[(i, j)];
-            for c in 0..NU {
-                s -= lxu[(i, c)] * lxu[(j, c)];
-            }
-            hxx[(i, j)] = s;
-        }
-    }
-    next.set(&hxx, square_root);
+    next.set(&dense::sub_outer(&hxx, &lxu), square_root);
     true
 }
 
@@ -324,7 +353,31 @@ mod tests {
         (k, hxx + hux.transpose() * k, huu)
     }
 
-    fn check(p: SMatrix<f64, 5, 5>, h: Option<&WeightedHessian<5, 3>>, explicit: bool) {
+    /// One stage of (A, B), with their transposes.
+    fn run(
+        next: &mut CostToGo<5>,
+        a: &SMatrix<f64, 5, 5>,
+        b: &SMatrix<f64, 5, 3>,
+        cost: &StageCost<'_, 5, 3>,
+        square_root: bool,
+        gain: &mut Gain<5, 3>,
+    ) -> bool {
+        let (at, bt) = (a.transpose(), b.transpose());
+        let dynamics = Dynamics {
+            a,
+            b,
+            at: &at,
+            bt: &bt,
+        };
+        stage(next, &dynamics, cost, square_root, gain)
+    }
+
+    fn check(
+        p: SMatrix<f64, 5, 5>,
+        h: Option<&WeightedHessian<5, 3>>,
+        explicit: bool,
+        square_root: bool,
+    ) {
         let (a, b) = (m::<5, 5>(3), m::<5, 3>(4));
         let cost = StageCost {
             r: SVector::from_fn(|i, _| 0.5 + i as f64),
@@ -337,11 +390,14 @@ mod tests {
             CostToGo::of(&p, true)
         };
         assert_eq!(matches!(next, CostToGo::Explicit(_)), explicit);
-        let (mut next, mut fk, mut l_inv) = (next, SMatrix::zeros(), SMatrix::zeros());
+        let (mut next, mut gain) = (next, Gain::zero());
         assert!(
-            stage(&mut next, &a, &b, &cost, true, &mut fk, &mut l_inv),
+            run(&mut next, &a, &b, &cost, square_root, &mut gain),
             "H_uu positive definite"
         );
+        assert!(square_root || matches!(next, CostToGo::Explicit(_)));
+        let (fk, l_inv) = (gain.k, gain.huu_l_inv);
+        assert_eq!(gain.kt, fk.transpose());
         let (k, p_ref, huu) = classic(&p, &a, &b, &cost);
         let scale = 1.0 + p_ref.amax();
         assert!((fk - k).amax() < 1e-11 * (1.0 + k.amax()), "K {fk} vs {k}");
@@ -362,8 +418,10 @@ mod tests {
     fn the_square_root_stage_is_the_classic_recursion() {
         let g = m::<5, 5>(1);
         let pd = g * g.transpose() + SMatrix::<f64, 5, 5>::identity() * 0.3;
-        check(pd, None, false);
-        check(pd, None, true);
+        for square_root in [true, false] {
+            check(pd, None, false, square_root);
+            check(pd, None, true, square_root);
+        }
         // A Lagrangian Hessian that leaves P_k indefinite: passed on explicitly.
         let hx = m::<5, 5>(7);
         let h = WeightedHessian {
@@ -372,7 +430,7 @@ mod tests {
             uu: SMatrix::identity() * 0.2,
         };
         let mut p_ind = CostToGo::of(&pd, true);
-        let ok = stage(
+        let ok = run(
             &mut p_ind,
             &m::<5, 5>(3),
             &m::<5, 3>(4),
@@ -382,14 +440,19 @@ mod tests {
                 h: Some(&h),
             },
             true,
-            &mut SMatrix::zeros(),
-            &mut SMatrix::zeros(),
+            &mut Gain::zero(),
         );
         assert!(ok, "H_uu positive definite");
         assert!(matches!(p_ind, CostToGo::Explicit(_)), "P_k indefinite");
-        check(pd, Some(&h), false);
+        check(pd, Some(&h), false, true);
+        check(pd, Some(&h), false, false);
         // And an indefinite P_{k+1} in.
-        check(pd - SMatrix::<f64, 5, 5>::identity() * 0.5, None, true);
+        check(
+            pd - SMatrix::<f64, 5, 5>::identity() * 0.5,
+            None,
+            true,
+            false,
+        );
     }
 
     #[test]
@@ -400,15 +463,17 @@ mod tests {
             q: Some(SVector::zeros()),
             h: None,
         };
-        let ok = stage(
-            &mut CostToGo::Factor(l),
-            &m::<5, 5>(3),
-            &m::<5, 3>(4),
-            &cost,
-            true,
-            &mut SMatrix::zeros(),
-            &mut SMatrix::zeros(),
-        );
-        assert!(!ok);
+        for (mut next, square_root) in [(CostToGo::Factor(l), true), (CostToGo::Explicit(l), false)]
+        {
+            let ok = run(
+                &mut next,
+                &m::<5, 5>(3),
+                &m::<5, 3>(4),
+                &cost,
+                square_root,
+                &mut Gain::zero(),
+            );
+            assert!(!ok);
+        }
     }
 }

@@ -49,11 +49,13 @@ use crate::qp::{Ocp2Data, Ocp2Structure};
 
 mod boxes;
 mod cone;
+mod dense;
 mod kernel;
 mod newton;
 
 use boxes::BoxLayout;
 use cone::{NtScaling, Soc};
+use kernel::Gain;
 use newton::{Direction, Rhs};
 
 /// Relative residual and gap that an iterate must reach to be returned as
@@ -207,13 +209,14 @@ struct Iterate<const NX: usize, const NU: usize> {
 struct Factors<const NX: usize, const NU: usize> {
     /// 1/s of each box row.
     inv_s: Vec<f64>,
+    /// 1/λ of each box row.
+    inv_l: Vec<f64>,
     /// λ/s of each box row: its GᵀW⁻²G.
     w2: Vec<f64>,
     g_sig: f64,
-    k: Vec<SMatrix<f64, NU, NX>>,
+    /// Each stage's gain K, Kᵀ and L⁻¹ of its H_uu = L Lᵀ (Cholesky).
+    gain: Vec<Gain<NX, NU>>,
     kff: Vec<SVector<f64, NU>>,
-    /// L⁻¹ of each stage's H_uu = L Lᵀ (Cholesky).
-    huu_l_inv: Vec<SMatrix<f64, NU, NU>>,
     t_xs: SVector<f64, NX>,
     t_ss: f64,
     w: NtScaling<NX>,
@@ -235,6 +238,9 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     boxes: BoxLayout,
     /// The box rows' b (x̄_i, −x̲_i, ū_i, −u̲_i) of the data being solved.
     bnd: Vec<f64>,
+    /// A_kᵀ and B_kᵀ of the data being solved (set at the start of each solve).
+    at: Vec<SMatrix<f64, NX, NX>>,
+    bt: Vec<SMatrix<f64, NU, NX>>,
     /// (λ r_i − r_c)/s of each box row, for the current right-hand side (`direction`).
     red: Vec<f64>,
     terminal: bool,
@@ -305,6 +311,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             settings,
             boxes,
             bnd: vec![0.0; rows],
+            at: vec![SMatrix::zeros(); n],
+            bt: vec![SMatrix::zeros(); n],
             red: vec![0.0; rows],
             terminal: s.terminal,
             slack,
@@ -328,11 +336,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             dd_soc: Soc::zeros(),
             fac: Factors {
                 inv_s: vec![0.0; rows],
+                inv_l: vec![0.0; rows],
                 w2: vec![0.0; rows],
                 g_sig: 0.0,
-                k: vec![SMatrix::zeros(); n],
+                gain: vec![Gain::zero(); n],
                 kff: vec![SVector::zeros(); n],
-                huu_l_inv: vec![SMatrix::identity(); n],
                 t_xs: SVector::zeros(),
                 t_ss: 0.0,
                 w: NtScaling {
@@ -389,12 +397,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             + bytes(&self.it.s)
             + bytes(&self.it.l)
             + bytes(&self.fac.inv_s)
+            + bytes(&self.fac.inv_l)
             + bytes(&self.fac.w2)
             + bytes(&self.bnd)
             + bytes(&self.red)
-            + bytes(&self.fac.k)
+            + bytes(&self.fac.gain)
             + bytes(&self.fac.kff)
-            + bytes(&self.fac.huu_l_inv)
+            + bytes(&self.at)
+            + bytes(&self.bt)
             + bytes(&self.best.x)
             + bytes(&self.best.u)
     }
@@ -428,7 +438,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// answer with its active set; `None` when there is none. The solver's iterate is left
     /// as it was.
     pub fn initial_gain(&mut self, d: &Ocp2Data<NX, NU>) -> Option<SMatrix<f64, NU, NX>> {
-        if self.n == 0 || !self.scaling() || !self.factor(d) {
+        if self.n == 0 || !self.fits(d) {
+            return self.last_k0;
+        }
+        self.set_transposes(d);
+        if !self.scaling() || !self.factor(d) {
             return self.last_k0;
         }
         self.rhs.clear();
@@ -505,11 +519,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.cost = f64::NAN;
         self.last_k0 = None;
 
-        if d.horizon() != self.n
-            || d.x_ref.len() != self.n + 1
-            || d.u_ref.len() != self.n
-            || d.x_min.len() != self.n + 1
-            || d.u_min.len() != self.n
+        if !self.fits(d)
             || !match warm {
                 None => self.initialise(d),
                 Some(shift) => self.shifted_start(d, shift),
@@ -517,6 +527,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         {
             return RiccatiStatus::NumericalError;
         }
+        self.set_transposes(d);
         let (scale, gscale) = self.data_scale(d);
         let mut best = f64::INFINITY;
         let mut end = RiccatiStatus::MaxIterations;
@@ -558,7 +569,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 end = RiccatiStatus::NumericalError;
                 break;
             }
-            self.last_k0 = self.fac.k.first().copied();
+            self.last_k0 = self.fac.gain.first().map(|g| g.k);
             // Predictor: the affine direction.
             self.affine_targets();
             if !self.affine_direction(d) {
@@ -589,6 +600,32 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         self.cost = self.objective(d);
         end
+    }
+
+    /// Every per-stage vector of `d` has the solver's horizon (the loops zip them), and
+    /// there are no more stage Hessians than stages (k = 0..N−1, or none).
+    fn fits(&self, d: &Ocp2Data<NX, NU>) -> bool {
+        let n = self.n;
+        d.horizon() == n
+            && d.b.len() == n
+            && d.c.len() == n
+            && d.x_ref.len() == n + 1
+            && d.u_ref.len() == n
+            && d.x_min.len() == n + 1
+            && d.x_max.len() == n + 1
+            && d.u_min.len() == n
+            && d.u_max.len() == n
+            && d.stage_hessians.len() <= n
+    }
+
+    /// A_kᵀ and B_kᵀ of `d` (whose horizon is the solver's).
+    fn set_transposes(&mut self, d: &Ocp2Data<NX, NU>) {
+        for (t, a) in self.at.iter_mut().zip(&d.a) {
+            *t = a.transpose();
+        }
+        for (t, b) in self.bt.iter_mut().zip(&d.b) {
+            *t = b.transpose();
+        }
     }
 
     fn keep_best(&mut self, cost: f64) {

@@ -8,7 +8,8 @@ use nalgebra::{SMatrix, SVector};
 
 use super::boxes;
 use super::cone::{NtScaling, Soc};
-use super::kernel::{self, CostToGo, StageCost};
+use super::dense;
+use super::kernel::{self, CostToGo, Dynamics, StageCost};
 use super::{Factorisation, MAX_REFINEMENTS, RiccatiSolver, bytes};
 use crate::qp::Ocp2Data;
 
@@ -134,33 +135,42 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let (mut gap, mut largest, mut res_p) =
             boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
         let mut res_d: f64 = 0.0;
-        for k in 1..=n {
-            let mut r = if k < n {
-                (self.it.x[k] - d.x_ref[k]).component_mul(&d.q) * 2.0
-                    + d.a[k].transpose() * self.it.nu[k]
-            } else {
-                d.terminal_p * (self.it.x[n] - d.x_ref[n]) * 2.0
-            };
-            if let Some(h) = d.stage_hessians.get(k) {
-                r += h.gradient(&self.it.x[k], &self.it.u[k]).0;
+        // Stage by stage, with the stage's curvature gradient (OCP 1) formed once:
+        // r_d,v of v_k and (k ≥ 1) r_d,x of x_k.
+        let it = &self.it;
+        let stages =
+            it.x.iter()
+                .zip(&it.u)
+                .zip(it.nu.iter().zip(&self.at).zip(&self.bt))
+                .zip(self.rhs.rdx.iter_mut().zip(&mut self.rhs.rdu))
+                .zip(d.x_ref.iter().zip(&d.u_ref))
+                .enumerate();
+        let mut nu_prev = SVector::<f64, NX>::zeros();
+        for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
+            let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
+            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + dense::mul_vec(bt, nu);
+            if let Some(g) = &g {
+                r += g.1;
             }
-            r -= self.it.nu[k - 1];
-            self.boxes.x(k).add_gt(&self.it.l, &mut r);
-            if k < n {
-                res_d = res_d.max(r.amax());
-            }
-            self.rhs.rdx[k] = r;
-        }
-        for k in 0..n {
-            let mut r = (self.it.u[k] - d.u_ref[k]).component_mul(&d.r) * 2.0
-                + d.b[k].transpose() * self.it.nu[k];
-            if let Some(h) = d.stage_hessians.get(k) {
-                r += h.gradient(&self.it.x[k], &self.it.u[k]).1;
-            }
-            self.boxes.u(k).add_gt(&self.it.l, &mut r);
+            self.boxes.u(k).add_gt(&it.l, &mut r);
             res_d = res_d.max(r.amax());
-            self.rhs.rdu[k] = r;
+            *rdu = r;
+            if k > 0 {
+                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + dense::mul_vec(at, nu);
+                if let Some(g) = &g {
+                    r += g.0;
+                }
+                r -= nu_prev;
+                self.boxes.x(k).add_gt(&it.l, &mut r);
+                res_d = res_d.max(r.amax());
+                *rdx = r;
+            }
+            nu_prev = *nu;
         }
+        let mut r = d.terminal_p * (it.x[n] - d.x_ref[n]) * 2.0;
+        r -= it.nu[n - 1];
+        self.boxes.x(n).add_gt(&it.l, &mut r);
+        self.rhs.rdx[n] = r;
         self.rhs.rd_sig = 0.0;
         if self.slack {
             // Row σ ≥ 0: s = σ; residual −σ + s.
@@ -191,20 +201,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         (res_p, res_d, gap, largest)
     }
 
-    /// The scalings of the current iterate: 1/s and λ/s (GᵀW⁻²G) of every box row, and the
-    /// terminal cone's Nesterov–Todd W. False where the cone's is not defined.
+    /// The scalings of the current iterate: 1/s, λ/s (GᵀW⁻²G) and 1/λ (for the step
+    /// bound) of every box row, and the terminal cone's Nesterov–Todd W. False where the
+    /// cone's is not defined.
     #[inline(never)]
     pub(super) fn scaling(&mut self) -> bool {
-        for (((inv, w), s), l) in self
-            .fac
+        let f = &mut self.fac;
+        let rows = f
             .inv_s
             .iter_mut()
-            .zip(&mut self.fac.w2)
-            .zip(&self.it.s)
-            .zip(&self.it.l)
-        {
+            .zip(&mut f.w2)
+            .zip(&mut f.inv_l)
+            .zip(self.it.s.iter().zip(&self.it.l));
+        for (((inv, w), inv_l), (s, l)) in rows {
             *inv = 1.0 / s;
             *w = l * *inv;
+            *inv_l = 1.0 / l;
         }
         if self.terminal {
             if self.it.sc.det() <= 0.0
@@ -317,9 +329,19 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             if let Some(q) = &mut cost.q {
                 self.boxes.x(k).add_diag(&self.fac.w2, q);
             }
-            let (a, b) = (&d.a[k], &d.b[k]);
-            let (gain, l_inv) = (&mut self.fac.k[k], &mut self.fac.huu_l_inv[k]);
-            if !kernel::stage(&mut next, a, b, &cost, square_root, gain, l_inv) {
+            let dynamics = Dynamics {
+                a: &d.a[k],
+                b: &d.b[k],
+                at: &self.at[k],
+                bt: &self.bt[k],
+            };
+            if !kernel::stage(
+                &mut next,
+                &dynamics,
+                &cost,
+                square_root,
+                &mut self.fac.gain[k],
+            ) {
                 return false;
             }
         }
@@ -380,21 +402,44 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         } else {
             t_x
         };
-        // Backward recursion of the vectors: p_k, the cost-to-go's gradient at Δx_k = 0.
-        for k in (0..n).rev() {
-            let hu = self.grad_u(k) + d.b[k].transpose() * pv;
-            let l_inv = &self.fac.huu_l_inv[k];
-            self.fac.kff[k] = -(l_inv.transpose() * (l_inv * hu));
+        // Backward recursion of the vectors: p_k, the cost-to-go's gradient at Δx_k = 0;
+        // stage k = N−1..1 reads its x rows too, stage 0 only its u rows.
+        let stages = self
+            .bt
+            .iter()
+            .zip(&self.at)
+            .zip(&self.fac.gain)
+            .zip(&mut self.fac.kff)
+            .zip(self.rhs.rdu.iter().zip(&self.rhs.rdx))
+            .enumerate()
+            .rev();
+        for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
+            let mut hu = *rdu;
+            self.boxes.u(k).add_gt(&self.red, &mut hu);
+            let hu = hu + dense::mul_vec(bt, &pv);
+            *kff = -(g.huu_l_inv.tr_mul(&(g.huu_l_inv * hu)));
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
-                pv = self.grad_x(k) + d.a[k].transpose() * pv + self.fac.k[k].transpose() * hu;
+                let mut gx = *rdx;
+                self.boxes.x(k).add_gt(&self.red, &mut gx);
+                pv = gx + dense::mul_vec(at, &pv) + dense::mul_vec(&g.kt, &hu);
             }
         }
         // Forward.
-        self.dir.dx[0] = self.dx0;
-        for k in 0..n {
-            self.dir.du[k] = self.fac.k[k] * self.dir.dx[k] + self.fac.kff[k];
-            self.dir.dx[k + 1] = d.a[k] * self.dir.dx[k] + d.b[k] * self.dir.du[k];
+        let mut dx = self.dx0;
+        self.dir.dx[0] = dx;
+        let stages = self
+            .dir
+            .du
+            .iter_mut()
+            .zip(&mut self.dir.dx[1..])
+            .zip(self.fac.gain.iter().zip(&self.fac.kff))
+            .zip(d.a.iter().zip(&d.b));
+        for (((du, dx_next), (g, kff)), (a, b)) in stages {
+            let u = dense::mul_vec(&g.k, &dx) + kff;
+            *du = u;
+            dx = dense::mul_vec(a, &dx) + dense::mul_vec(b, &u);
+            *dx_next = dx;
         }
         self.dir.dsigma = if self.slack {
             -(self.fac.t_xs.dot(&self.dir.dx[n]) + self.fac.g_sig) / self.fac.t_ss
@@ -438,16 +483,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// `refine` (the rest of `refine` stays 0); returns their ∞-norm.
     pub(super) fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut e: f64 = 0.0;
-        for k in 0..self.n {
-            let mut r = self.dir.du[k].component_mul(&d.r) * 2.0
-                + d.b[k].transpose() * self.dir.dnu[k]
-                + self.rhs.rdu[k];
-            self.boxes.u(k).add_gt(&self.dir.dl, &mut r);
+        let dir = &self.dir;
+        let stages = dir
+            .du
+            .iter()
+            .zip(&dir.dx)
+            .zip(dir.dnu.iter().zip(&self.bt))
+            .zip(self.rhs.rdu.iter().zip(&mut self.refine.rdu))
+            .enumerate();
+        for (k, (((du, dx), (dnu, bt)), (rdu, out))) in stages {
+            let mut r = du.component_mul(&d.r) * 2.0 + dense::mul_vec(bt, dnu) + rdu;
+            self.boxes.u(k).add_gt(&dir.dl, &mut r);
             if let Some(h) = d.stage_hessians.get(k) {
-                r += h.h.ux * self.dir.dx[k] + h.h.uu * self.dir.du[k];
+                r += h.h.ux * dx + h.h.uu * du;
             }
             e = e.max(r.amax());
-            self.refine.rdu[k] = r;
+            *out = r;
         }
         if self.slack {
             let mut r = self.rhs.rd_sig - self.dir.dl_sig;
@@ -468,13 +519,6 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         g
     }
 
-    /// The reduced gradient of v_k.
-    pub(super) fn grad_u(&self, k: usize) -> SVector<f64, NU> {
-        let mut g = self.rhs.rdu[k];
-        self.boxes.u(k).add_gt(&self.red, &mut g);
-        g
-    }
-
     /// Δν from the unreduced stationarity in x, backwards:
     /// Δν_{k−1} = 2QΔx_k + r_d,k + GᵀΔλ_k + A_kᵀΔν_k. Equal to P_kΔx_k + p_k in exact
     /// arithmetic, but without P's λ/s ≈ λ²/μ entries, which near convergence would cost
@@ -487,16 +531,25 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         if self.terminal {
             next -= d.terminal_factor.transpose() * self.dir.dlc.v;
         }
-        self.dir.dnu[n - 1] = next;
-        for k in (1..n).rev() {
-            let mut v = self.dir.dx[k].component_mul(&d.q) * 2.0
-                + self.rhs.rdx[k]
-                + d.a[k].transpose() * self.dir.dnu[k];
-            self.boxes.x(k).add_gt(&self.dir.dl, &mut v);
+        // Stage k = N−1..1 sets Δν_{k−1} from Δν_k (`next`).
+        let dir = &mut self.dir;
+        dir.dnu[n - 1] = next;
+        let stages = dir.dx[1..n]
+            .iter()
+            .zip(&dir.du[1..])
+            .zip(self.rhs.rdx[1..n].iter().zip(&self.at[1..]))
+            .zip(&mut dir.dnu[..n - 1])
+            .enumerate()
+            .rev();
+        for (j, (((dx, du), (rdx, at)), out)) in stages {
+            let k = j + 1;
+            let mut v = dx.component_mul(&d.q) * 2.0 + rdx + dense::mul_vec(at, &next);
+            self.boxes.x(k).add_gt(&dir.dl, &mut v);
             if let Some(h) = d.stage_hessians.get(k) {
-                v += h.h.xx * self.dir.dx[k] + h.h.ux.transpose() * self.dir.du[k];
+                v += h.h.xx * dx + h.h.ux.tr_mul(du);
             }
-            self.dir.dnu[k - 1] = v;
+            *out = v;
+            next = v;
         }
     }
 
@@ -541,7 +594,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// The largest step ≤ `cap` that keeps every s and λ in its cone.
     #[inline(never)]
     pub(super) fn max_step(&self, cap: f64) -> f64 {
-        let mut a = boxes::step_bound(&self.it.s, &self.dir.ds, &self.it.l, &self.dir.dl, cap);
+        let f = &self.fac;
+        let mut a = boxes::step_bound(&self.dir.ds, &f.inv_s, &self.dir.dl, &f.inv_l, cap);
         let mut ratio = |s: f64, ds: f64| {
             if ds < 0.0 {
                 a = a.min(-s / ds);
@@ -580,10 +634,19 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     pub(super) fn take_step(&mut self, alpha: f64, d: &Ocp2Data<NX, NU>) {
         // x + αΔx is the rollout of v + αΔv (Δx meets the linearised dynamics with r_p =
         // 0); rolling out keeps r_p exactly 0 instead of accumulating rounding in it.
-        for k in 0..self.n {
-            self.it.u[k] += self.dir.du[k] * alpha;
-            self.it.nu[k] += self.dir.dnu[k] * alpha;
-            self.it.x[k + 1] = d.a[k] * self.it.x[k] + d.b[k] * self.it.u[k] + d.c[k];
+        let it = &mut self.it;
+        let mut x = it.x[0];
+        let stages =
+            it.u.iter_mut()
+                .zip(&mut it.nu)
+                .zip(&mut it.x[1..])
+                .zip(self.dir.du.iter().zip(&self.dir.dnu))
+                .zip(d.a.iter().zip(&d.b).zip(&d.c));
+        for ((((u, nu), x_next), (du, dnu)), ((a, b), c)) in stages {
+            *u += du * alpha;
+            *nu += dnu * alpha;
+            x = dense::mul_vec(a, &x) + dense::mul_vec(b, u) + c;
+            *x_next = x;
         }
         boxes::axpy(&mut self.it.s, alpha, &self.dir.ds);
         boxes::axpy(&mut self.it.l, alpha, &self.dir.dl);
