@@ -277,7 +277,7 @@ fn cholesky_into<const D: usize>(
         for c in 0..j {
             d -= l[(j, c)] * l[(j, c)];
         }
-        if !(d > 0.0 && d.is_finite()) {
+        if !(d > 0.0 && d < f64::INFINITY) {
             return false;
         }
         let ljj = d.sqrt();

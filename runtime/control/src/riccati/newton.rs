@@ -450,8 +450,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         if multipliers {
             self.multipliers(d);
         }
-        self.dir.dx.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && (!multipliers || self.dir.dnu.iter().all(|v| v.iter().all(|x| x.is_finite())))
+        // A NaN or ∞ in any Δx_k or Δv_k reaches every entry of Δx_N (0·∞ and 0·NaN are
+        // NaN: the products are all formed, zeros of A and B too), and one in any Δν_k every
+        // entry of Δν_0: the ends alone tell.
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        finite(self.dir.dx[n].as_slice())
+            && (!multipliers || finite(self.dir.dnu[0].as_slice()))
             && self.dir.dsigma.is_finite()
     }
 
