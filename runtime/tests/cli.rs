@@ -323,7 +323,10 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// controller's is, and when RTI kept its stage Hessians for 2 samples, its K₀ refined to
 /// the QP's own tolerance and the warm start kept the terminal cone's slack, which moved
 /// track/rti's J to 1.3139569 (4e-5 above the ideal controller's) and reach/rti's by 3e-7,
-/// every other J by less than 1e-9):
+/// every other J by less than 1e-9, and when the Riccati solver's step bound took the rows'
+/// reciprocals (1/α = max −Δs/s, −Δλ/λ, a few ulps from the ratio test), which moved every
+/// J by less than 1e-10 relative (track/ideal's by 9.6e-11, the others below 2e-14) and
+/// the 4.5e-11 and 1.1e-8 final errors of the reach runs in their fifth and sixth digits):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
