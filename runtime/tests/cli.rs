@@ -1004,3 +1004,36 @@ fn a_tightening_capped_during_a_run_voids_its_guarantee_loudly() {
     assert_eq!(g["holds"], false);
     assert_eq!(g["tightening_capped"], true);
 }
+
+/// The ideal controller on the unicycle's park task under the uniform disturbance at
+/// η = 0.1: where no step along the Lagrangian Hessian's direction decreased the SQP's merit
+/// (seeds 0 and 13: 2 and 1 failed solves, each a fallback to the safe input), one
+/// Gauss–Newton iteration from the point the watchdog went back to finds the decrease.
+#[test]
+fn the_ideal_controller_parks_the_disturbed_unicycle_without_a_failed_solve() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for seed in ["0", "13"] {
+        let out = dir.path().join(seed);
+        let o = smpc(&[
+            "simulate",
+            "--model",
+            "unicycle",
+            "--task",
+            "park",
+            "--controller",
+            "ideal",
+            "--disturbance",
+            "uniform",
+            "--eta",
+            "0.1",
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v = summary_json(&out);
+        assert_eq!(v["failed_solves"], 0, "seed {seed}: {v}");
+        assert_eq!(v["fallbacks"], 0, "seed {seed}: {v}");
+    }
+}

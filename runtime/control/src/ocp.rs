@@ -265,6 +265,8 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     watch_qu: Vec<SVector<f64, NU>>,
     /// Watchdogs started.
     watchdogs: usize,
+    /// Gauss–Newton iterations taken where the Lagrangian Hessian's step found no decrease.
+    gauss_newton_steps: usize,
     /// Whether the last QP was the Riccati solver's (its factors are the QP's).
     last_qp_by_riccati: bool,
     /// Stages the plan has moved since the Riccati solver's last answer (`None`: no answer
@@ -330,6 +332,7 @@ where
             watch_qx: vec![SVector::zeros(); n + 1],
             watch_qu: vec![SVector::zeros(); n],
             watchdogs: 0,
+            gauss_newton_steps: 0,
             last_qp_by_riccati: false,
             qp_shift: None,
             hessian_age: vec![STALE; n],
@@ -366,6 +369,12 @@ where
     /// Watchdogs started (full steps taken after a failed line search).
     pub fn watchdogs(&self) -> usize {
         self.watchdogs
+    }
+
+    /// Gauss–Newton iterations taken because no step along the Lagrangian Hessian's
+    /// direction decreased the merit (after its watchdog went back).
+    pub fn gauss_newton_steps(&self) -> usize {
+        self.gauss_newton_steps
     }
 
     /// Solves every QP with Clarabel (the backup alone): for comparisons and benchmarks.
@@ -640,13 +649,13 @@ where
                         match self.backtrack(0.5, &w.point, mu, w.sigma_qp) {
                             Some(sig) => Some(sig),
                             None => {
-                                return self.line_search_failed(
-                                    &w.point,
-                                    mu,
-                                    it,
-                                    qp_iterations,
-                                    w.step,
-                                );
+                                // No step along the Lagrangian Hessian's direction decreases
+                                // the merit from here: one Gauss–Newton iteration from the
+                                // restored point (its Hessian PSD, its step a descent
+                                // direction of the ℓ1 merit), the curvature back after it.
+                                self.nu_valid = false;
+                                self.gauss_newton_steps += 1;
+                                continue;
                             }
                         }
                     }
