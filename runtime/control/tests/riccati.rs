@@ -195,6 +195,37 @@ fn infeasible_or_broken_data_is_a_status_not_a_panic() {
     assert_eq!(r.solve(&d), RiccatiStatus::NumericalError);
     let short = Ocp2Data::<5, 3>::new(3);
     assert_eq!(r.solve(&short), RiccatiStatus::NumericalError);
+    // One per-stage vector a stage short (or a stage Hessian too many): a status, not an
+    // index out of bounds.
+    let cut: [fn(&mut Ocp2Data<5, 3>); 8] = [
+        |d| {
+            d.b.pop();
+        },
+        |d| {
+            d.c.pop();
+        },
+        |d| {
+            d.x_ref.pop();
+        },
+        |d| {
+            d.u_ref.pop();
+        },
+        |d| {
+            d.x_max.pop();
+        },
+        |d| {
+            d.u_max.pop();
+        },
+        |d| {
+            d.x_min.pop();
+        },
+        |d| d.stage_hessians = vec![qp::StageHessian::zero(); d.a.len() + 1],
+    ];
+    for (i, f) in cut.iter().enumerate() {
+        let mut d = base[0].clone();
+        f(&mut d);
+        assert_eq!(r.solve(&d), RiccatiStatus::NumericalError, "cut {i}");
+    }
     // And it recovers on good data.
     assert!(r.solve(&base[0]).solved());
 }
