@@ -205,10 +205,39 @@ pub fn rk4_with_hessian<
     SMatrix<f64, NX, NU>,
     WeightedHessian<NX, NU>,
 )> {
-    let n = substeps.max(1);
-    if n > RK4_SUBSTEPS {
-        return None;
+    // The tape is a fixed array of the sub-steps' f-evaluations, made (zeroed) at each
+    // call: one sub-step's (4 evaluations, 2.2 KiB at nx = 5, nu = 3) where one is asked
+    // for, as OCP 1's one-sub-step Hessian is, else room for RK4_SUBSTEPS (9 KiB).
+    match substeps.max(1) {
+        1 => hessian_on_tape::<M, NX, NU, NPOS, STAGES>(x, u, nu, dt, 1),
+        n if n <= RK4_SUBSTEPS => {
+            hessian_on_tape::<M, NX, NU, NPOS, { STAGES * RK4_SUBSTEPS }>(x, u, nu, dt, n)
+        }
+        _ => None,
     }
+}
+
+/// [`rk4_with_hessian`] with a tape of `T` ≥ 4·`n` f-evaluations.
+#[allow(clippy::type_complexity)]
+#[inline]
+fn hessian_on_tape<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+    const T: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    nu: &SVector<f64, NX>,
+    dt: f64,
+    n: usize,
+) -> Option<(
+    SVector<f64, NX>,
+    SMatrix<f64, NX, NX>,
+    SMatrix<f64, NX, NU>,
+    WeightedHessian<NX, NU>,
+)> {
     let h = dt / n as f64;
     let c = nodes(h);
     let w = h / 6.0;
@@ -218,7 +247,7 @@ pub fn rk4_with_hessian<
         sx: SMatrix::zeros(),
         su: SMatrix::zeros(),
     };
-    let mut tape = [blank; STAGES * RK4_SUBSTEPS];
+    let mut tape = [blank; T];
     // Forward: `rk4_with_jacobians`'s arithmetic, its points on the tape.
     let (xs, ax, bu) = rk4_forward::<M, NX, NU, NPOS>(x, u, dt, n, |e, t| tape[e] = t);
     // Reverse: X̄ the adjoint of a sub-step's end, K̄ᵢ of its slopes (the weights λₑ).
