@@ -179,6 +179,15 @@ struct Tape<const NX: usize, const NU: usize> {
     su: SMatrix<f64, NX, NU>,
 }
 
+/// An RK4 step's successor F(x, u), its Jacobians ∂F/∂x, ∂F/∂u and the Hessian of νᵀF in
+/// (x, u) ([`rk4_with_hessian`]).
+pub type StepWithHessian<const NX: usize, const NU: usize> = (
+    SVector<f64, NX>,
+    SMatrix<f64, NX, NX>,
+    SMatrix<f64, NX, NU>,
+    WeightedHessian<NX, NU>,
+);
+
 /// One RK4 step (as [`rk4_with_jacobians`], the same successor and Jacobians bit for bit)
 /// and the Hessian of νᵀF(x, u) in (x, u), exact: the step's adjoint weights λₑ of every
 /// f-evaluation e (a reverse sweep through the stages from ν), then
@@ -187,7 +196,6 @@ struct Tape<const NX: usize, const NU: usize> {
 ///
 /// `None` when `M` gives no second derivatives ([`DynamicsModel::weighted_hessian`]) or
 /// `substeps` exceeds [`RK4_SUBSTEPS`] (the tape is a fixed array: no allocation).
-#[allow(clippy::type_complexity)]
 pub fn rk4_with_hessian<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -199,12 +207,7 @@ pub fn rk4_with_hessian<
     nu: &SVector<f64, NX>,
     dt: f64,
     substeps: usize,
-) -> Option<(
-    SVector<f64, NX>,
-    SMatrix<f64, NX, NX>,
-    SMatrix<f64, NX, NU>,
-    WeightedHessian<NX, NU>,
-)> {
+) -> Option<StepWithHessian<NX, NU>> {
     // The tape is a fixed array of the sub-steps' f-evaluations, made (zeroed) at each
     // call: one sub-step's (4 evaluations, 2.2 KiB at nx = 5, nu = 3) where one is asked
     // for, as OCP 1's one-sub-step Hessian is, else room for RK4_SUBSTEPS (9 KiB).
@@ -218,7 +221,6 @@ pub fn rk4_with_hessian<
 }
 
 /// [`rk4_with_hessian`] with a tape of `T` ≥ 4·`n` f-evaluations.
-#[allow(clippy::type_complexity)]
 #[inline]
 fn hessian_on_tape<
     M: DynamicsModel<NX, NU, NPOS>,
@@ -232,12 +234,7 @@ fn hessian_on_tape<
     nu: &SVector<f64, NX>,
     dt: f64,
     n: usize,
-) -> Option<(
-    SVector<f64, NX>,
-    SMatrix<f64, NX, NX>,
-    SMatrix<f64, NX, NU>,
-    WeightedHessian<NX, NU>,
-)> {
+) -> Option<StepWithHessian<NX, NU>> {
     let h = dt / n as f64;
     let c = nodes(h);
     let w = h / 6.0;
