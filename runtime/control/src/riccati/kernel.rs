@@ -24,7 +24,6 @@
 
 use nalgebra::{ArrayStorage, SMatrix, SVector};
 
-use super::dense;
 use crate::model::WeightedHessian;
 
 /// The cost-to-go's Hessian P_{k+1} as the stage recursion receives it.
@@ -74,8 +73,9 @@ impl<const NX: usize> CostToGo<NX> {
     }
 }
 
-/// A stage's dynamics x_{k+1} = A x + B v + c, with Aᵀ and Bᵀ (the transposed products
-/// run in the axpy form of [`dense`]).
+/// A stage's dynamics x_{k+1} = A x + B v + c, with Aᵀ and Bᵀ: the transposed products
+/// Bᵀ(PB), Aᵀ(PB), Aᵀ(PA) as plain products of stored matrices, which run down contiguous
+/// columns (vectorised) where a product with a transpose is a row of dot products.
 #[derive(Clone, Copy)]
 pub(super) struct Dynamics<'a, const NX: usize, const NU: usize> {
     pub(super) a: &'a SMatrix<f64, NX, NX>,
@@ -173,11 +173,11 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
         CostToGo::Explicit(p) => {
             // [B A]ᵀ P [B A] as Bᵀ(PB), Aᵀ(PB), Aᵀ(PA), whole blocks (the lower triangles
             // are read: the whole columns vectorise, their lower parts do not).
-            let pb = dense::mul(p, b);
-            huu = dense::mul(bt, &pb);
-            hxu = dense::mul(at, &pb);
+            let pb = *p * b;
+            huu = bt * pb;
+            hxu = at * pb;
             if want_p {
-                hxx = dense::mul(at, &dense::mul(p, a));
+                hxx = at * (*p * a);
             }
         }
     }
@@ -243,8 +243,28 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
     if let Some(h) = cost.h {
         hxx += h.xx;
     }
-    next.set(&dense::sub_outer(&hxx, &lxu), square_root);
+    next.set(&sub_outer(&hxx, &lxu), square_root);
     true
+}
+
+/// X − Y·Yᵀ (X: R × R, Y: R × C), the whole square (the lower triangle is what the
+/// recursion reads; a whole column vectorises, a part of one does not), each entry
+/// X_ij − Σ_c Y_ic Y_jc subtracted term by term in the order of c.
+#[inline(always)]
+fn sub_outer<const R: usize, const C: usize>(
+    x: &SMatrix<f64, R, R>,
+    y: &SMatrix<f64, R, C>,
+) -> SMatrix<f64, R, R> {
+    let mut out = x.data.0;
+    for (j, oj) in out.iter_mut().enumerate() {
+        for yc in &y.data.0 {
+            let c = yc[j];
+            for (o, &yi) in oj.iter_mut().zip(yc) {
+                *o -= yi * c;
+            }
+        }
+    }
+    SMatrix::from_array_storage(ArrayStorage(out))
 }
 
 /// Σ_r x_ri y_rj: the (i, j) entry of XᵀY.
@@ -453,6 +473,22 @@ mod tests {
             true,
             false,
         );
+    }
+
+    /// The Schur complement's update subtracts term by term, as a loop over c would.
+    #[test]
+    fn sub_outer_subtracts_in_the_order_of_the_columns() {
+        let (x, y) = (m::<5, 5>(1), m::<5, 3>(2));
+        let d = sub_outer(&x, &y);
+        for j in 0..5 {
+            for i in 0..5 {
+                let mut s = x[(i, j)];
+                for c in 0..3 {
+                    s -= y[(i, c)] * y[(j, c)];
+                }
+                assert_eq!(d[(i, j)].to_bits(), s.to_bits(), "({i}, {j})");
+            }
+        }
     }
 
     #[test]

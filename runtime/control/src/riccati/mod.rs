@@ -49,7 +49,6 @@ use crate::qp::{Ocp2Data, Ocp2Structure};
 
 mod boxes;
 mod cone;
-mod dense;
 mod kernel;
 mod newton;
 

@@ -8,7 +8,6 @@ use nalgebra::{SMatrix, SVector};
 
 use super::boxes;
 use super::cone::{NtScaling, Soc};
-use super::dense;
 use super::kernel::{self, CostToGo, Dynamics, StageCost};
 use super::{Factorisation, MAX_REFINEMENTS, RiccatiSolver, bytes};
 use crate::qp::Ocp2Data;
@@ -148,7 +147,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut nu_prev = SVector::<f64, NX>::zeros();
         for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
             let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
-            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + dense::mul_vec(bt, nu);
+            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + bt * nu;
             if let Some(g) = &g {
                 r += g.1;
             }
@@ -156,7 +155,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             res_d = res_d.max(r.amax());
             *rdu = r;
             if k > 0 {
-                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + dense::mul_vec(at, nu);
+                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + at * nu;
                 if let Some(g) = &g {
                     r += g.0;
                 }
@@ -416,13 +415,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
             let mut hu = *rdu;
             self.boxes.u(k).add_gt(&self.red, &mut hu);
-            let hu = hu + dense::mul_vec(bt, &pv);
+            let hu = hu + bt * pv;
             *kff = -(g.huu_l_inv.tr_mul(&(g.huu_l_inv * hu)));
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
                 let mut gx = *rdx;
                 self.boxes.x(k).add_gt(&self.red, &mut gx);
-                pv = gx + dense::mul_vec(at, &pv) + dense::mul_vec(&g.kt, &hu);
+                pv = gx + at * pv + g.kt * hu;
             }
         }
         // Forward.
@@ -436,9 +435,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .zip(self.fac.gain.iter().zip(&self.fac.kff))
             .zip(d.a.iter().zip(&d.b));
         for (((du, dx_next), (g, kff)), (a, b)) in stages {
-            let u = dense::mul_vec(&g.k, &dx) + kff;
+            let u = g.k * dx + kff;
             *du = u;
-            dx = dense::mul_vec(a, &dx) + dense::mul_vec(b, &u);
+            dx = a * dx + b * u;
             *dx_next = dx;
         }
         self.dir.dsigma = if self.slack {
@@ -496,7 +495,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .zip(self.rhs.rdu.iter().zip(&mut self.refine.rdu))
             .enumerate();
         for (k, (((du, dx), (dnu, bt)), (rdu, out))) in stages {
-            let mut r = du.component_mul(&d.r) * 2.0 + dense::mul_vec(bt, dnu) + rdu;
+            let mut r = du.component_mul(&d.r) * 2.0 + bt * dnu + rdu;
             self.boxes.u(k).add_gt(&dir.dl, &mut r);
             if let Some(h) = d.stage_hessians.get(k) {
                 r += h.h.ux * dx + h.h.uu * du;
@@ -547,7 +546,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .rev();
         for (j, (((dx, du), (rdx, at)), out)) in stages {
             let k = j + 1;
-            let mut v = dx.component_mul(&d.q) * 2.0 + rdx + dense::mul_vec(at, &next);
+            let mut v = dx.component_mul(&d.q) * 2.0 + rdx + at * next;
             self.boxes.x(k).add_gt(&dir.dl, &mut v);
             if let Some(h) = d.stage_hessians.get(k) {
                 v += h.h.xx * dx + h.h.ux.tr_mul(du);
@@ -649,7 +648,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for ((((u, nu), x_next), (du, dnu)), ((a, b), c)) in stages {
             *u += du * alpha;
             *nu += dnu * alpha;
-            x = dense::mul_vec(a, &x) + dense::mul_vec(b, u) + c;
+            x = a * x + b * *u + c;
             *x_next = x;
         }
         boxes::axpy(&mut self.it.s, alpha, &self.dir.ds);
