@@ -127,6 +127,19 @@ impl Span<'_> {
         }
     }
 
+    /// r + Gᵀv of this span: with `v` the rows' (λ r_i − r_c)/s, the reduced gradient
+    /// g̃ = r_d + GᵀW⁻²(r_i + W d) of the stage's variable (box rows only).
+    #[inline]
+    pub(super) fn reduced<const D: usize>(
+        &self,
+        v: &[f64],
+        r: &SVector<f64, D>,
+    ) -> SVector<f64, D> {
+        let mut g = *r;
+        self.add_gt(v, &mut g);
+        g
+    }
+
     /// out_i += w_upper + w_lower: the diagonal GᵀWG of weights `w` (λ/s for GᵀW⁻²G).
     #[inline]
     pub(super) fn add_diag<const D: usize>(&self, w: &[f64], out: &mut SVector<f64, D>) {

@@ -375,7 +375,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for ((((t, l), ri), rc), inv) in rows {
             *t = (l * ri - rc) * inv;
         }
-        let mut t_x = self.grad_x(n);
+        let mut t_x = self.boxes.x(n).reduced(&self.red, &self.rhs.rdx[n]);
         let mut t_s = 0.0;
         if self.slack {
             // G = −1 on σ: Gᵀ W⁻²(r_i + W d) = −(λ r_i − r_c)/s.
@@ -413,15 +413,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .enumerate()
             .rev();
         for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
-            let mut hu = *rdu;
-            self.boxes.u(k).add_gt(&self.red, &mut hu);
-            let hu = hu + bt * pv;
+            let hu = self.boxes.u(k).reduced(&self.red, rdu) + bt * pv;
             *kff = -(g.huu_l_inv.tr_mul(&(g.huu_l_inv * hu)));
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
-                let mut gx = *rdx;
-                self.boxes.x(k).add_gt(&self.red, &mut gx);
-                pv = gx + at * pv + g.kt * hu;
+                pv = self.boxes.x(k).reduced(&self.red, rdx) + at * pv + g.kt * hu;
             }
         }
         // Forward.
@@ -512,14 +508,6 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             self.refine.rd_sig = r;
         }
         e
-    }
-
-    /// The reduced gradient g̃ = r_d + GᵀW⁻²(r_i + W d) of x_k (k ≥ 1), box rows only
-    /// (`red`, which `direction` fills).
-    pub(super) fn grad_x(&self, k: usize) -> SVector<f64, NX> {
-        let mut g = self.rhs.rdx[k];
-        self.boxes.x(k).add_gt(&self.red, &mut g);
-        g
     }
 
     /// Δν from the unreduced stationarity in x, backwards:
