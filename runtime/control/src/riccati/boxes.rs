@@ -86,24 +86,54 @@ impl BoxLayout {
         out: &mut [f64],
     ) {
         let (xo, uo) = out.split_at_mut(2 * self.xidx.len() * self.n);
-        add_selected(&self.xidx, &xs[1..=self.n], xo);
-        add_selected(&self.uidx, &us[..self.n], uo);
+        add_selected::<NX, false>(&self.xidx, &xs[1..=self.n], xo);
+        add_selected::<NU, false>(&self.uidx, &us[..self.n], uo);
+    }
+
+    /// out −= Gz, as [`Self::add_g`].
+    pub(super) fn sub_g<const NX: usize, const NU: usize>(
+        &self,
+        xs: &[SVector<f64, NX>],
+        us: &[SVector<f64, NU>],
+        out: &mut [f64],
+    ) {
+        let (xo, uo) = out.split_at_mut(2 * self.xidx.len() * self.n);
+        add_selected::<NX, true>(&self.xidx, &xs[1..=self.n], xo);
+        add_selected::<NU, true>(&self.uidx, &us[..self.n], uo);
     }
 }
 
-/// out += g z for every row of consecutive stages, in place (stage j's rows are the j-th
-/// run of 2·|idx| in `out`, upper then lower): with `out` holding s − b it becomes the
-/// residual r_i = Gz + s − b; holding r_i with z = Δz, it becomes −Δs = r_i + GΔz.
+/// out += g z (out −= g z with `SUB`) for every row of consecutive stages, in place
+/// (stage j's rows are the j-th run of 2·|idx| in `out`, upper then lower): with `out`
+/// holding s − b it becomes the residual r_i = Gz + s − b; holding −r_i with z = Δz and
+/// `SUB`, it becomes Δs = −r_i − GΔz.
 #[inline]
-fn add_selected<const D: usize>(idx: &[usize], zs: &[SVector<f64, D>], out: &mut [f64]) {
+fn add_selected<const D: usize, const SUB: bool>(
+    idx: &[usize],
+    zs: &[SVector<f64, D>],
+    out: &mut [f64],
+) {
     let m = idx.len();
     if m == 0 {
+        return;
+    }
+    let sign = |v: f64| if SUB { -v } else { v };
+    if m == D {
+        // Every component bounded: `idx` is 0..D (sorted, without repeats, each below
+        // D), so a stage's rows are z and −z, whole vectors (which vectorise).
+        for (z, rows) in zs.iter().zip(out.chunks_exact_mut(2 * D)) {
+            let (up, lo) = rows.split_at_mut(D);
+            for ((a, b), &v) in up.iter_mut().zip(lo).zip(z.iter()) {
+                *a += sign(v);
+                *b -= sign(v);
+            }
+        }
         return;
     }
     for (z, rows) in zs.iter().zip(out.chunks_exact_mut(2 * m)) {
         let (up, lo) = rows.split_at_mut(m);
         for ((&i, a), b) in idx.iter().zip(up).zip(lo) {
-            let v = z[i];
+            let v = sign(z[i]);
             *a += v;
             *b -= v;
         }
@@ -112,16 +142,32 @@ fn add_selected<const D: usize>(idx: &[usize], zs: &[SVector<f64, D>], out: &mut
 
 impl Span<'_> {
     /// (upper, lower) halves of this span's rows in `v`.
-    #[inline]
+    #[inline(always)]
     fn halves<'v>(&self, v: &'v [f64]) -> (&'v [f64], &'v [f64]) {
         let m = self.idx.len();
         v[self.offset..self.offset + 2 * m].split_at(m)
     }
 
+    /// The halves as whole vectors when every component is bounded (`idx` is 0..D: see
+    /// [`add_selected`]).
+    #[inline(always)]
+    fn dense<'v, const D: usize>(
+        up: &'v [f64],
+        lo: &'v [f64],
+    ) -> Option<(&'v [f64; D], &'v [f64; D])> {
+        Some((up.try_into().ok()?, lo.try_into().ok()?))
+    }
+
     /// out += Gᵀv of this span: out_i += v_upper − v_lower.
-    #[inline]
+    #[inline(always)]
     pub(super) fn add_gt<const D: usize>(&self, v: &[f64], out: &mut SVector<f64, D>) {
         let (up, lo) = self.halves(v);
+        if let Some((up, lo)) = Self::dense::<D>(up, lo) {
+            for ((o, a), b) in out.iter_mut().zip(up).zip(lo) {
+                *o += a - b;
+            }
+            return;
+        }
         for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
             out[i] += a - b;
         }
@@ -129,7 +175,7 @@ impl Span<'_> {
 
     /// r + Gᵀv of this span: with `v` the rows' (λ r_i − r_c)/s, the reduced gradient
     /// g̃ = r_d + GᵀW⁻²(r_i + W d) of the stage's variable (box rows only).
-    #[inline]
+    #[inline(always)]
     pub(super) fn reduced<const D: usize>(
         &self,
         v: &[f64],
@@ -141,9 +187,15 @@ impl Span<'_> {
     }
 
     /// out_i += w_upper + w_lower: the diagonal GᵀWG of weights `w` (λ/s for GᵀW⁻²G).
-    #[inline]
+    #[inline(always)]
     pub(super) fn add_diag<const D: usize>(&self, w: &[f64], out: &mut SVector<f64, D>) {
         let (up, lo) = self.halves(w);
+        if let Some((up, lo)) = Self::dense::<D>(up, lo) {
+            for ((o, a), b) in out.iter_mut().zip(up).zip(lo) {
+                *o += a + b;
+            }
+            return;
+        }
         for ((&i, a), b) in self.idx.iter().zip(up).zip(lo) {
             out[i] += a + b;
         }

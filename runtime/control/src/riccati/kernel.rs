@@ -2,17 +2,22 @@
 //! of HPIPM's two forms ([`super::Factorisation`]). In the square-root form the
 //! cost-to-go's Hessian P_{k+1} arrives as its Cholesky factor L (P = L Lᵀ); one
 //! triangular multiply M = Lᵀ[B A], the syrk MᵀM (lower
-//! triangle) and the Cholesky factorisation of the (nu + nx) block, block by block (const
-//! generics cannot name an (nu + nx)² matrix): L_uu, then L_xu by a triangular solve, then
-//! L_xx of the Schur complement, formed and factored in one pass,
+//! triangle) and the factorisation of the (nu + nx) block, block by block (const
+//! generics cannot name an (nu + nx)² matrix): H_uu = L_u D L_uᵀ (unit L_u), then
+//! Y = H_xu L_u⁻ᵀ by a triangular solve, then the Cholesky factor L_xx of the Schur
+//! complement,
 //!
 //! ```text
-//! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_uu  0   ] [L_uu  0   ]ᵀ
-//! [H_xu  H_xx] = [MₓᵀMᵤ  MₓᵀMₓ] + [H̄_xu      Q̃ + H̄_xx] = [L_xu  L_xx] [L_xu  L_xx]
+//! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_u  0 ] [D  0] [L_u  0 ]ᵀ
+//! [H_xu  H_xx] = [MₓᵀMᵤ  MₓᵀMₓ] + [H̄_xu      Q̃ + H̄_xx] = [Yᵀ D⁻¹ I] [0  P] [Yᵀ D⁻¹ I]
 //! ```
 //!
-//! leave the stage's gain K = −L_uu⁻ᵀL_xuᵀ, L_uu⁻¹ (for the feed-forward) and L_xx, the
-//! Cholesky factor of P_k = H_xx − H_xu H_uu⁻¹ H_ux, for the stage before. R̃, Q̃ are the
+//! (the block Cholesky factor with L_uu = L_u D^½, L_xu = Y D^-½), which
+//! leave the stage's gain K = −H_uu⁻¹H_ux, H_uu⁻¹ (for the feed-forward) and L_xx, the
+//! Cholesky factor of P_k = H_xx − H_xu H_uu⁻¹ H_ux = H_xx − Y D⁻¹ Yᵀ, for the stage
+//! before. The LDLᵀ form keeps square roots off the recursion's critical path (P_{k+1} →
+//! H_uu → its factor → P_k): a division a column of H_uu where a Cholesky factor needs a
+//! square root and a division. R̃, Q̃ are the
 //! cost's diagonals plus the boxes' GᵀW⁻²G, H̄ a stage's Lagrangian Hessian (OCP 1).
 //!
 //! In the classic form, and in the square-root form wherever P_k is not positive definite
@@ -85,21 +90,21 @@ pub(super) struct Dynamics<'a, const NX: usize, const NU: usize> {
 }
 
 /// What a stage's factorisation leaves for the direction: the gain K = −H_uu⁻¹H_ux, its
-/// transpose, and L_uu⁻¹ (H_uu = L_uu L_uuᵀ).
+/// transpose, and H_uu⁻¹ (for the feed-forward −H_uu⁻¹h_u).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Gain<const NX: usize, const NU: usize> {
     pub(super) k: SMatrix<f64, NU, NX>,
     pub(super) kt: SMatrix<f64, NX, NU>,
-    pub(super) huu_l_inv: SMatrix<f64, NU, NU>,
+    pub(super) huu_inv: SMatrix<f64, NU, NU>,
 }
 
 impl<const NX: usize, const NU: usize> Gain<NX, NU> {
-    /// K = 0, L_uu⁻¹ = I.
+    /// K = 0, H_uu⁻¹ = I.
     pub(super) fn zero() -> Self {
         Gain {
             k: SMatrix::zeros(),
             kt: SMatrix::zeros(),
-            huu_l_inv: SMatrix::identity(),
+            huu_inv: SMatrix::identity(),
         }
     }
 }
@@ -115,7 +120,7 @@ pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
 }
 
 /// One stage of the recursion: from P_{k+1} (`next`), the dynamics (A, B) and the stage's
-/// cost, the stage's gain K = −H_uu⁻¹H_ux into `k` and L_uu⁻¹ into `huu_l_inv`, and (when
+/// cost, the stage's gain K = −H_uu⁻¹H_ux into `k` and H_uu⁻¹ into `huu_inv`, and (when
 /// the cost has a Q̃, i.e. k > 0) P_k into `next`, as a Cholesky factor with `square_root`. False
 /// when H_uu is not positive definite (or not finite).
 #[inline]
@@ -188,77 +193,81 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
         huu += h.uu;
         hxu += h.ux.transpose();
     }
-    // L_uu, with the reciprocals of its diagonal.
-    let mut luu = SMatrix::<f64, NU, NU>::zeros();
-    let mut inv = SVector::<f64, NU>::zeros();
-    if !cholesky_into(&huu, &mut luu, &mut inv) {
+    // H_uu = L D Lᵀ (L unit lower triangular, the reciprocals of D's diagonal in `d_inv`):
+    // one division a column and no square root on the recursion's critical path
+    // (P_{k+1} → H_uu → its factor → P_k), where a Cholesky factor puts a square root
+    // and a division on it per column.
+    let mut l = SMatrix::<f64, NU, NU>::identity();
+    let mut d_inv = SVector::<f64, NU>::zeros();
+    if !ldl_into(&huu, &mut l, &mut d_inv) {
         return false;
     }
-    // L_xu = H_xu L_uu⁻ᵀ: row i solves L_uu yᵀ = H_xu[i, :]ᵀ (forward substitution),
-    // column by column: L_xu[:, j] = (H_xu[:, j] − Σ_{c<j} L_xu[:, c] L_uu[j, c]) / L_uu[j, j].
-    let mut lxu = hxu.data.0;
+    // Y = H_xu L⁻ᵀ by forward substitution, column by column (unit diagonal):
+    // Y[:, j] = H_xu[:, j] − Σ_{c<j} Y[:, c] L[j, c]; and Z = Y D⁻¹, so that
+    // H_xu H_uu⁻¹ H_ux = Y Zᵀ.
+    let mut y = hxu.data.0;
+    let mut z = [[0.0; NX]; NU];
     for j in 0..NU {
-        let (done, rest) = lxu.split_at_mut(j);
+        let (done, rest) = y.split_at_mut(j);
         let col = &mut rest[0];
         for (c, dc) in done.iter().enumerate() {
-            let f = luu[(j, c)];
+            let f = l[(j, c)];
             for (v, &w) in col.iter_mut().zip(dc) {
                 *v -= f * w;
             }
         }
-        for v in col.iter_mut() {
-            *v *= inv[j];
+        for (zv, &v) in z[j].iter_mut().zip(col.iter()) {
+            *zv = v * d_inv[j];
         }
     }
-    // Kᵀ = −L_xu L_uu⁻¹: row c solves L_uuᵀ y = −L_xu[c, :]ᵀ (back substitution), column
-    // by column from the last: Kᵀ[:, j] = (−L_xu[:, j] − Σ_{r>j} Kᵀ[:, r] L_uu[r, j]) / L_uu[j, j].
+    // Kᵀ = −H_xu H_uu⁻¹ = −Z L⁻¹: Kᵀ L = −Z, column by column from the last:
+    // Kᵀ[:, j] = −Z[:, j] − Σ_{r>j} Kᵀ[:, r] L[r, j].
     let mut kt = [[0.0; NX]; NU];
     for j in (0..NU).rev() {
         let (head, done) = kt.split_at_mut(j + 1);
         let col = &mut head[j];
-        for (v, &w) in col.iter_mut().zip(&lxu[j]) {
+        for (v, &w) in col.iter_mut().zip(&z[j]) {
             *v = -w;
         }
         for (r, dr) in done.iter().enumerate() {
-            let f = luu[(j + 1 + r, j)];
+            let f = l[(j + 1 + r, j)];
             for (v, &w) in col.iter_mut().zip(dr) {
                 *v -= f * w;
             }
         }
-        for v in col.iter_mut() {
-            *v *= inv[j];
-        }
     }
     gain.kt = SMatrix::from_array_storage(ArrayStorage(kt));
     gain.k = gain.kt.transpose();
-    lower_inverse_into(&luu, &inv, &mut gain.huu_l_inv);
-    let lxu = SMatrix::<f64, NX, NU>::from_array_storage(ArrayStorage(lxu));
+    ldl_inverse_into(&l, &d_inv, &mut gain.huu_inv);
+    let y = SMatrix::<f64, NX, NU>::from_array_storage(ArrayStorage(y));
+    let z = SMatrix::<f64, NX, NU>::from_array_storage(ArrayStorage(z));
     let Some(q) = cost.q else {
         return true;
     };
-    // P_k = Q̃ + H̄_xx + MₓᵀMₓ − L_xu L_xuᵀ (lower triangle), then its Cholesky factor.
+    // P_k = Q̃ + H̄_xx + MₓᵀMₓ − Y Zᵀ (lower triangle), then its Cholesky factor.
     for i in 0..NX {
         hxx[(i, i)] += q[i];
     }
     if let Some(h) = cost.h {
         hxx += h.xx;
     }
-    next.set(&sub_outer(&hxx, &lxu), square_root);
+    next.set(&sub_outer(&hxx, &y, &z), square_root);
     true
 }
 
-/// X − Y·Yᵀ (X: R × R, Y: R × C), the whole square (the lower triangle is what the
+/// X − Y·Zᵀ (X: R × R; Y, Z: R × C), the whole square (the lower triangle is what the
 /// recursion reads; a whole column vectorises, a part of one does not), each entry
-/// X_ij − Σ_c Y_ic Y_jc subtracted term by term in the order of c.
+/// X_ij − Σ_c Y_ic Z_jc subtracted term by term in the order of c.
 #[inline(always)]
 fn sub_outer<const R: usize, const C: usize>(
     x: &SMatrix<f64, R, R>,
     y: &SMatrix<f64, R, C>,
+    z: &SMatrix<f64, R, C>,
 ) -> SMatrix<f64, R, R> {
     let mut out = x.data.0;
     for (j, oj) in out.iter_mut().enumerate() {
-        for yc in &y.data.0 {
-            let c = yc[j];
+        for (yc, zc) in y.data.0.iter().zip(&z.data.0) {
+            let c = zc[j];
             for (o, &yi) in oj.iter_mut().zip(yc) {
                 *o -= yi * c;
             }
@@ -315,23 +324,69 @@ fn cholesky_into<const D: usize>(
     true
 }
 
-/// L⁻¹ of a lower triangular L whose diagonal's reciprocals are `inv` (itself lower
-/// triangular), into `x`.
+/// `m` = L D Lᵀ for a symmetric positive definite `m` (only its lower triangle is read):
+/// the unit lower triangular L into `l`'s strict lower triangle (the rest left as it was)
+/// and D's reciprocals into `d_inv`, by fixed-size loops; false when a pivot is not
+/// positive and finite.
 #[inline]
-fn lower_inverse_into<const D: usize>(
+fn ldl_into<const D: usize>(
+    m: &SMatrix<f64, D, D>,
+    l: &mut SMatrix<f64, D, D>,
+    d_inv: &mut SVector<f64, D>,
+) -> bool {
+    // u[(i, c)] = L_ic d_c, the column before its scaling, kept for the updates:
+    // m_ij − Σ_{c<j} L_ic d_c L_jc = m_ij − Σ_{c<j} L_ic u[(j, c)].
+    let mut u = SMatrix::<f64, D, D>::zeros();
+    for j in 0..D {
+        let mut d = m[(j, j)];
+        for c in 0..j {
+            d -= l[(j, c)] * u[(j, c)];
+        }
+        if !(d > 0.0 && d < f64::INFINITY) {
+            return false;
+        }
+        let r = 1.0 / d;
+        d_inv[j] = r;
+        for i in j + 1..D {
+            let mut v = m[(i, j)];
+            for c in 0..j {
+                v -= l[(i, c)] * u[(j, c)];
+            }
+            u[(i, j)] = v;
+            l[(i, j)] = v * r;
+        }
+    }
+    true
+}
+
+/// (L D Lᵀ)⁻¹ = L⁻ᵀ D⁻¹ L⁻¹ from the unit lower triangular L (its strict lower triangle
+/// read) and D's reciprocals, into `x` (symmetric).
+#[inline]
+fn ldl_inverse_into<const D: usize>(
     l: &SMatrix<f64, D, D>,
-    inv: &SVector<f64, D>,
+    d_inv: &SVector<f64, D>,
     x: &mut SMatrix<f64, D, D>,
 ) {
-    *x = SMatrix::zeros();
+    // W = L⁻¹ (unit lower triangular): W_ij = −Σ_{c=j}^{i−1} L_ic W_cj.
+    let mut w = SMatrix::<f64, D, D>::identity();
     for j in 0..D {
-        x[(j, j)] = inv[j];
         for i in j + 1..D {
             let mut v = 0.0;
             for c in j..i {
-                v -= l[(i, c)] * x[(c, j)];
+                v -= l[(i, c)] * w[(c, j)];
             }
-            x[(i, j)] = v * inv[i];
+            w[(i, j)] = v;
+        }
+    }
+    // X_ij = Σ_c W_ci d_c⁻¹ W_cj (c ≥ max(i, j)), the lower triangle mirrored.
+    for j in 0..D {
+        for i in j..D {
+            let mut v = 0.0;
+            for c in i..D {
+                v += w[(c, i)] * d_inv[c] * w[(c, j)];
+            }
+            x[(i, j)] = v;
+            x[(j, i)] = v;
         }
     }
 }
@@ -416,13 +471,14 @@ mod tests {
             "H_uu positive definite"
         );
         assert!(square_root || matches!(next, CostToGo::Explicit(_)));
-        let (fk, l_inv) = (gain.k, gain.huu_l_inv);
+        let (fk, huu_inv) = (gain.k, gain.huu_inv);
         assert_eq!(gain.kt, fk.transpose());
         let (k, p_ref, huu) = classic(&p, &a, &b, &cost);
         let scale = 1.0 + p_ref.amax();
         assert!((fk - k).amax() < 1e-11 * (1.0 + k.amax()), "K {fk} vs {k}");
-        // L_uu⁻¹ H_uu L_uu⁻ᵀ = I.
-        let id = l_inv * huu * l_inv.transpose();
+        // H_uu⁻¹ H_uu = I, and H_uu⁻¹ symmetric.
+        assert_eq!(huu_inv, huu_inv.transpose());
+        let id = huu_inv * huu;
         assert!(
             (id - SMatrix::<f64, 3, 3>::identity()).amax() < 1e-11,
             "{id}"
@@ -478,17 +534,46 @@ mod tests {
     /// The Schur complement's update subtracts term by term, as a loop over c would.
     #[test]
     fn sub_outer_subtracts_in_the_order_of_the_columns() {
-        let (x, y) = (m::<5, 5>(1), m::<5, 3>(2));
-        let d = sub_outer(&x, &y);
+        let (x, y, z) = (m::<5, 5>(1), m::<5, 3>(2), m::<5, 3>(5));
+        let d = sub_outer(&x, &y, &z);
         for j in 0..5 {
             for i in 0..5 {
                 let mut s = x[(i, j)];
                 for c in 0..3 {
-                    s -= y[(i, c)] * y[(j, c)];
+                    s -= y[(i, c)] * z[(j, c)];
                 }
                 assert_eq!(d[(i, j)].to_bits(), s.to_bits(), "({i}, {j})");
             }
         }
+    }
+
+    /// L D Lᵀ rebuilds the matrix, and the inverse from the factors is the inverse, for
+    /// a well and a badly conditioned matrix (box rows near a solution add λ/s ~ 1/μ to
+    /// the diagonal).
+    #[test]
+    fn the_ldl_factors_and_inverse_rebuild_the_matrix() {
+        let g = m::<4, 4>(11);
+        for big in [1.0, 1e8] {
+            let mut h = g * g.transpose() + SMatrix::<f64, 4, 4>::identity() * 0.1;
+            h[(2, 2)] += big;
+            let (mut l, mut d_inv) = (SMatrix::<f64, 4, 4>::identity(), SVector::zeros());
+            assert!(ldl_into(&h, &mut l, &mut d_inv));
+            let dd = SMatrix::from_diagonal(&d_inv.map(|v| 1.0 / v));
+            let back = l * dd * l.transpose();
+            assert!((back - h).amax() < 1e-12 * h.amax(), "{back} vs {h}");
+            let mut inv = SMatrix::zeros();
+            ldl_inverse_into(&l, &d_inv, &mut inv);
+            let id = inv * h;
+            assert!(
+                (id - SMatrix::<f64, 4, 4>::identity()).amax() < 1e-9,
+                "big {big}: {id}"
+            );
+        }
+        // Not positive definite: refused.
+        let mut h = g * g.transpose();
+        h[(3, 3)] = -1.0;
+        let (mut l, mut d_inv) = (SMatrix::<f64, 4, 4>::identity(), SVector::zeros());
+        assert!(!ldl_into(&h, &mut l, &mut d_inv));
     }
 
     #[test]

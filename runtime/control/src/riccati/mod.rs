@@ -221,6 +221,19 @@ struct Factors<const NX: usize, const NU: usize> {
     w: NtScaling<NX>,
 }
 
+/// What the stopping tests read of an iterate ([`RiccatiSolver::measure`]).
+struct Measure {
+    /// The larger relative residual, primal or dual.
+    feas: f64,
+    /// The gap of the settings' measure, and it relative to |J|.
+    gap: f64,
+    rel_gap: f64,
+    /// The whole sᵀλ.
+    total: f64,
+    /// The objective J.
+    cost: f64,
+}
+
 /// The best iterate within the reduced tolerances, returned as `AlmostSolved`.
 struct Best<const NX: usize, const NU: usize> {
     x: Vec<SVector<f64, NX>>,
@@ -530,17 +543,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let (scale, gscale) = self.data_scale(d);
         let mut best = f64::INFINITY;
         let mut end = RiccatiStatus::MaxIterations;
+        // The step taken since the residuals were last formed anew (`residuals`).
+        let mut stepped = None;
         for it in 0..self.settings.max_iter {
             self.iterations = first + it;
-            let (res_p, res_d, total, largest) = self.residuals(d);
-            let gap = match self.settings.gap_measure {
-                GapMeasure::Largest => largest,
-                GapMeasure::Total => total,
-            };
-            let cost = self.objective(d);
-            // Residuals relative to the data (Clarabel's normalisation, in ∞-norms).
-            let feas = (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale));
-            let rel_gap = gap.min(gap / cost.abs().max(1e-300));
+            let mut m = self.measure(d, stepped, scale, gscale);
+            if stepped.is_some() && self.converged(&m) {
+                // Only residuals formed anew from the iterate certify a solution.
+                m = self.measure(d, None, scale, gscale);
+            }
+            let Measure {
+                feas,
+                gap,
+                rel_gap,
+                total,
+                cost,
+            } = m;
             if !(feas.is_finite() && rel_gap.is_finite()) {
                 end = RiccatiStatus::NumericalError;
                 break;
@@ -556,40 +574,15 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 // Rounding has taken over (the iterate drifts away): stop.
                 break;
             }
-            if feas <= self.settings.tol_feas
-                && (gap <= self.settings.tol_gap_abs
-                    || gap <= self.settings.tol_gap_rel * cost.abs())
-            {
+            if self.converged(&m) {
                 self.cost = cost;
                 return RiccatiStatus::Solved;
             }
-            let mu = total / self.m_deg;
-            if !self.scaling() || !self.factor(d) {
+            let Some(alpha) = self.newton_step(d, total / self.m_deg, gscale) else {
                 end = RiccatiStatus::NumericalError;
                 break;
-            }
-            self.last_k0 = self.fac.gain.first().map(|g| g.k);
-            // Predictor: the affine direction.
-            self.affine_targets();
-            if !self.affine_direction(d) {
-                end = RiccatiStatus::NumericalError;
-                break;
-            }
-            let alpha_aff = self.max_step(1.0);
-            let mu_aff = self.gap_after(alpha_aff) / self.m_deg;
-            let centring = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
-            // Corrector: centring plus the second-order term of the affine direction.
-            self.combined_targets(centring * mu);
-            if !self.direction(d) || !self.refine_direction(d, REFINE_BELOW * (1.0 + gscale)) {
-                end = RiccatiStatus::NumericalError;
-                break;
-            }
-            // Fraction to the boundary: `step_fraction` while the affine step leaves much
-            // of the gap, closer to 1 as it succeeds (τ → 1 as μ → 0, Wright 1997 §11), so
-            // that the last iterations are not held to a 1/(1 − τ) gap reduction.
-            let tau = 1.0 - (1.0 - self.settings.step_fraction) * (mu_aff / mu).clamp(0.01, 1.0);
-            let alpha = tau * self.max_step(1.0 / tau);
-            self.take_step(alpha.min(1.0), d);
+            };
+            stepped = Some(alpha);
             self.iterations = first + it + 1;
         }
         // The best iterate, if it meets the reduced tolerances (Clarabel's "almost solved").
@@ -599,6 +592,69 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         self.cost = self.objective(d);
         end
+    }
+
+    /// One predictor–corrector step from the iterate whose residuals `rhs` holds (μ its
+    /// mean complementarity, `gscale` the cost gradient's magnitude): factor, the affine
+    /// direction, the corrector's, refined, and the step along it. Returns the step α, or
+    /// `None` on non-finite factors or directions (the iterate is then left as it was).
+    fn newton_step(&mut self, d: &Ocp2Data<NX, NU>, mu: f64, gscale: f64) -> Option<f64> {
+        if !self.scaling() || !self.factor(d) {
+            return None;
+        }
+        self.last_k0 = self.fac.gain.first().map(|g| g.k);
+        // Predictor: the affine direction.
+        self.affine_targets();
+        if !self.affine_direction(d) {
+            return None;
+        }
+        let alpha_aff = self.max_step(1.0);
+        let mu_aff = self.gap_after(alpha_aff) / self.m_deg;
+        let centring = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
+        // Corrector: centring plus the second-order term of the affine direction.
+        self.combined_targets(centring * mu);
+        if !self.direction(d) || !self.refine_direction(d, REFINE_BELOW * (1.0 + gscale)) {
+            return None;
+        }
+        // Fraction to the boundary: `step_fraction` while the affine step leaves much
+        // of the gap, closer to 1 as it succeeds (τ → 1 as μ → 0, Wright 1997 §11), so
+        // that the last iterations are not held to a 1/(1 − τ) gap reduction.
+        let tau = 1.0 - (1.0 - self.settings.step_fraction) * (mu_aff / mu).clamp(0.01, 1.0);
+        let alpha = (tau * self.max_step(1.0 / tau)).min(1.0);
+        self.take_step(alpha, d);
+        Some(alpha)
+    }
+
+    /// The residuals, the gap and the objective of the iterate, relative to the data's
+    /// magnitudes `scale` (primal) and `gscale` (the cost's gradient), Clarabel's
+    /// normalisation in ∞-norms; `stepped` as in [`Self::residuals`].
+    fn measure(
+        &mut self,
+        d: &Ocp2Data<NX, NU>,
+        stepped: Option<f64>,
+        scale: f64,
+        gscale: f64,
+    ) -> Measure {
+        let (res_p, res_d, total, largest) = self.residuals(d, stepped);
+        let gap = match self.settings.gap_measure {
+            GapMeasure::Largest => largest,
+            GapMeasure::Total => total,
+        };
+        let cost = self.objective(d);
+        Measure {
+            feas: (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale)),
+            gap,
+            rel_gap: gap.min(gap / cost.abs().max(1e-300)),
+            total,
+            cost,
+        }
+    }
+
+    /// The settings' tolerances are met.
+    fn converged(&self, m: &Measure) -> bool {
+        m.feas <= self.settings.tol_feas
+            && (m.gap <= self.settings.tol_gap_abs
+                || m.gap <= self.settings.tol_gap_rel * m.cost.abs())
     }
 
     /// Every per-stage vector of `d` has the solver's horizon (the loops zip them), and
@@ -791,4 +847,117 @@ fn shift_stages<T: Copy>(v: &mut [T], by: usize) {
 /// Heap bytes of a buffer.
 fn bytes<T>(v: &[T]) -> usize {
     std::mem::size_of_val(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::WeightedHessian;
+    use crate::qp::StageHessian;
+
+    /// An inverted pendulum linearised upright (unstable, with gravity's drift c_k), its
+    /// angle and rate bounded (`states`), its torque boxed, a terminal cone with slack, and
+    /// (with `curvature`) a Lagrangian Hessian at every stage, as OCP 1's QPs have.
+    fn pendulum(states: &[usize], curvature: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
+        let n = 20;
+        let h = 0.1;
+        let s = Ocp2Structure {
+            nx: 2,
+            nu: 1,
+            n,
+            state_bounds: states.to_vec(),
+            input_bounds: vec![0],
+            terminal: true,
+            terminal_slack: true,
+            initial_cone: false,
+            feedback: false,
+        };
+        let mut d = Ocp2Data::<2, 1>::new(n);
+        for k in 0..n {
+            d.a[k] = SMatrix::<f64, 2, 2>::new(1.0, h, 9.81 * h, 1.0);
+            d.b[k] = SMatrix::<f64, 2, 1>::new(0.0, h);
+            d.c[k] = SVector::<f64, 2>::new(0.0, 0.02);
+            d.u_min[k] = SVector::from_element(-3.0);
+            d.u_max[k] = SVector::from_element(3.0);
+            if curvature {
+                d.stage_hessians.push(StageHessian {
+                    h: WeightedHessian {
+                        xx: SMatrix::<f64, 2, 2>::new(0.3, 0.1, 0.1, 0.2),
+                        ux: SMatrix::<f64, 1, 2>::new(0.05, -0.02),
+                        uu: SMatrix::from_element(0.1),
+                    },
+                    x: SVector::<f64, 2>::new(0.1, 0.0),
+                    u: SVector::from_element(0.2),
+                });
+            }
+        }
+        for k in 0..=n {
+            d.x_min[k] = SVector::<f64, 2>::new(-0.5, -2.0);
+            d.x_max[k] = SVector::<f64, 2>::new(0.5, 2.0);
+            d.x_ref[k] = SVector::<f64, 2>::new(0.05, 0.0);
+        }
+        d.q = SVector::<f64, 2>::new(10.0, 1.0);
+        d.r = SVector::from_element(0.1);
+        d.terminal_p = SMatrix::<f64, 2, 2>::new(40.0, 8.0, 8.0, 6.0);
+        d.terminal_factor = d.terminal_p.cholesky().expect("P > 0").l().transpose();
+        d.eps = 0.05;
+        d.x_hat = SVector::<f64, 2>::new(0.3, -0.4);
+        d.slack_weight = 50.0;
+        (s, d)
+    }
+
+    /// The residuals after each step, updated along it as (1 − α)·r + α·e, are those
+    /// formed anew from the iterate to rounding, row by row, on every step of a solve: all
+    /// states bounded (the whole-vector box passes) or one (the indexed ones), with and
+    /// without stage Hessians.
+    #[test]
+    fn stepped_residuals_are_the_residuals_formed_anew() {
+        for (states, curvature) in [(&[0, 1][..], false), (&[1][..], false), (&[0, 1][..], true)] {
+            let (s, d) = pendulum(states, curvature);
+            let mut r = RiccatiSolver::<2, 1>::new(&s, RiccatiSettings::default()).expect("solver");
+            assert!(r.fits(&d) && r.initialise(&d));
+            r.set_transposes(&d);
+            let (_, gscale) = r.data_scale(&d);
+            let (_, _, mut total, _) = r.residuals(&d, None);
+            let mut steps = 0;
+            let mut worst: f64 = 0.0;
+            for _ in 0..15 {
+                let alpha = r
+                    .newton_step(&d, total / r.m_deg, gscale)
+                    .expect("a finite step");
+                let stepped = r.residuals(&d, Some(alpha));
+                let (ri, rdx, rdu) = (r.rhs.ri.clone(), r.rhs.rdx.clone(), r.rhs.rdu.clone());
+                let fresh = r.residuals(&d, None);
+                let row = |a: f64, b: f64, what: &str| {
+                    assert!(
+                        (a - b).abs() <= 1e-11 * (1.0 + b.abs()),
+                        "{states:?}/{curvature}, step {steps} (α {alpha}): {what} {a} vs {b}"
+                    );
+                    (a - b).abs()
+                };
+                for (a, b) in ri.iter().zip(&r.rhs.ri) {
+                    worst = worst.max(row(*a, *b, "r_i"));
+                }
+                // Stage 0's x row is not a residual (x₀ = x̂ is fixed).
+                let xs = rdx[1..].iter().zip(&r.rhs.rdx[1..]);
+                for (a, b) in xs.flat_map(|(a, b)| a.iter().zip(b.iter())) {
+                    worst = worst.max(row(*a, *b, "r_d,x"));
+                }
+                let us = rdu.iter().zip(&r.rhs.rdu);
+                for (a, b) in us.flat_map(|(a, b)| a.iter().zip(b.iter())) {
+                    worst = worst.max(row(*a, *b, "r_d,v"));
+                }
+                assert!((stepped.1 - fresh.1).abs() <= 1e-11 * (1.0 + fresh.1));
+                total = fresh.2;
+                steps += 1;
+                if fresh.1 < 1e-9 && fresh.0 < 1e-9 && fresh.3 < 1e-9 {
+                    break;
+                }
+            }
+            assert!(steps >= 5, "{states:?}: only {steps} steps compared");
+            eprintln!("{states:?}/{curvature}: {steps} steps, largest difference {worst:.1e}");
+            // And the solve, which certifies on residuals formed anew, converges.
+            assert_eq!(r.solve(&d), RiccatiStatus::Solved);
+        }
+    }
 }

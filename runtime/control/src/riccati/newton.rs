@@ -123,49 +123,43 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// Residuals r_i (inequalities; the dynamics hold exactly), r_d (stationarity) and
     /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ, the
     /// largest s_iλ_i).
+    ///
+    /// With `stepped = Some(α)`, the iterate is the last one moved by α along the
+    /// direction the solver holds, and the residuals of the box rows and of the stages'
+    /// stationarity rows (v_k; x_k for k < N) are updated instead of formed anew: every
+    /// such row is linear in the iterate, so its residual becomes (1 − α)·r + α·e, with e
+    /// the direction's own residual in its Newton equation, which the direction meets to
+    /// rounding in all those rows but the v rows (their e is `refine.rdu`, which
+    /// [`Self::refine_direction`] leaves as the final direction's). The same to rounding
+    /// as forming them anew, without the stages' matrix products; the terminal rows, σ's
+    /// and the cone's are formed anew either way.
     #[inline(never)]
-    pub(super) fn residuals(&mut self, d: &Ocp2Data<NX, NU>) -> (f64, f64, f64, f64) {
+    pub(super) fn residuals(
+        &mut self,
+        d: &Ocp2Data<NX, NU>,
+        stepped: Option<f64>,
+    ) -> (f64, f64, f64, f64) {
         let n = self.n;
-        // The box rows, flat: r_i = s − b, plus Gz stage by stage.
-        for ((r, s), b) in self.rhs.ri.iter_mut().zip(&self.it.s).zip(&self.bnd) {
-            *r = s - b;
+        if let Some(alpha) = stepped {
+            // r_i + α(Δs + GΔz) with Δs = −r_i − GΔz.
+            let keep = 1.0 - alpha;
+            for r in &mut self.rhs.ri {
+                *r *= keep;
+            }
+        } else {
+            // The box rows, flat: r_i = s − b, plus Gz stage by stage.
+            for ((r, s), b) in self.rhs.ri.iter_mut().zip(&self.it.s).zip(&self.bnd) {
+                *r = s - b;
+            }
+            self.boxes.add_g(&self.it.x, &self.it.u, &mut self.rhs.ri);
         }
-        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.rhs.ri);
         let (mut gap, mut largest, mut res_p) =
             boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
-        let mut res_d: f64 = 0.0;
-        // Stage by stage, with the stage's curvature gradient (OCP 1) formed once:
-        // r_d,v of v_k and (k ≥ 1) r_d,x of x_k.
+        let mut res_d = match stepped {
+            Some(alpha) => self.stepped_stage_residuals(alpha),
+            None => self.stage_residuals(d),
+        };
         let it = &self.it;
-        let stages =
-            it.x.iter()
-                .zip(&it.u)
-                .zip(it.nu.iter().zip(&self.at).zip(&self.bt))
-                .zip(self.rhs.rdx.iter_mut().zip(&mut self.rhs.rdu))
-                .zip(d.x_ref.iter().zip(&d.u_ref))
-                .enumerate();
-        let mut nu_prev = SVector::<f64, NX>::zeros();
-        for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
-            let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
-            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + bt * nu;
-            if let Some(g) = &g {
-                r += g.1;
-            }
-            self.boxes.u(k).add_gt(&it.l, &mut r);
-            res_d = res_d.max(r.amax());
-            *rdu = r;
-            if k > 0 {
-                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + at * nu;
-                if let Some(g) = &g {
-                    r += g.0;
-                }
-                r -= nu_prev;
-                self.boxes.x(k).add_gt(&it.l, &mut r);
-                res_d = res_d.max(r.amax());
-                *rdx = r;
-            }
-            nu_prev = *nu;
-        }
         let mut r = d.terminal_p * (it.x[n] - d.x_ref[n]) * 2.0;
         r -= it.nu[n - 1];
         self.boxes.x(n).add_gt(&it.l, &mut r);
@@ -198,6 +192,61 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         res_d = res_d.max(self.rhs.rdx[n].amax());
         res_d = res_d.max(self.rhs.rd_sig.abs());
         (res_p, res_d, gap, largest)
+    }
+
+    /// The stationarity residuals of stages k < N formed from the iterate, with each
+    /// stage's curvature gradient (OCP 1) formed once: r_d,v of v_k and (k ≥ 1) r_d,x of
+    /// x_k. Returns their ∞-norm.
+    fn stage_residuals(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
+        let mut res_d: f64 = 0.0;
+        let it = &self.it;
+        let stages =
+            it.x.iter()
+                .zip(&it.u)
+                .zip(it.nu.iter().zip(&self.at).zip(&self.bt))
+                .zip(self.rhs.rdx.iter_mut().zip(&mut self.rhs.rdu))
+                .zip(d.x_ref.iter().zip(&d.u_ref))
+                .enumerate();
+        let mut nu_prev = SVector::<f64, NX>::zeros();
+        for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
+            let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
+            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + bt * nu;
+            if let Some(g) = &g {
+                r += g.1;
+            }
+            self.boxes.u(k).add_gt(&it.l, &mut r);
+            res_d = res_d.max(r.amax());
+            *rdu = r;
+            if k > 0 {
+                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + at * nu;
+                if let Some(g) = &g {
+                    r += g.0;
+                }
+                r -= nu_prev;
+                self.boxes.x(k).add_gt(&it.l, &mut r);
+                res_d = res_d.max(r.amax());
+                *rdx = r;
+            }
+            nu_prev = *nu;
+        }
+        res_d
+    }
+
+    /// The stationarity residuals of stages k < N after a step α along the direction:
+    /// (1 − α)·r + α·e (see [`Self::residuals`]). Returns their ∞-norm.
+    fn stepped_stage_residuals(&mut self, alpha: f64) -> f64 {
+        let n = self.n;
+        let keep = 1.0 - alpha;
+        let mut res_d: f64 = 0.0;
+        for (r, e) in self.rhs.rdu.iter_mut().zip(&self.refine.rdu) {
+            *r = *r * keep + e * alpha;
+            res_d = res_d.max(r.amax());
+        }
+        for r in &mut self.rhs.rdx[1..n] {
+            *r *= keep;
+            res_d = res_d.max(r.amax());
+        }
+        res_d
     }
 
     /// The scalings of the current iterate: 1/s, λ/s (GᵀW⁻²G) and 1/λ (for the step
@@ -414,7 +463,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .rev();
         for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
             let hu = self.boxes.u(k).reduced(&self.red, rdu) + bt * pv;
-            *kff = -(g.huu_l_inv.tr_mul(&(g.huu_l_inv * hu)));
+            *kff = -(g.huu_inv * hu);
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
                 pv = self.boxes.x(k).reduced(&self.red, rdx) + at * pv + g.kt * hu;
@@ -462,8 +511,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// factors and added, until it is below `below`. False if a correction is not finite.
     #[inline(never)]
     pub(super) fn refine_direction(&mut self, d: &Ocp2Data<NX, NU>, below: f64) -> bool {
+        let mut e = self.newton_residual(d);
         for _ in 0..MAX_REFINEMENTS {
-            if self.newton_residual(d) <= below {
+            if e <= below {
                 break;
             }
             std::mem::swap(&mut self.dir, &mut self.alt);
@@ -474,6 +524,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 return false;
             }
             self.dir.add(&self.alt);
+            // The refined direction's residual, which the next residuals update reads.
+            e = self.newton_residual(d);
         }
         true
     }
@@ -548,23 +600,23 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(never)]
     pub(super) fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
-        // Δs = −(r_i + GΔz) (bit for bit −r_i − GΔz: negation is exact), the sum formed in
-        // Δs's storage and negated in the Δλ pass.
-        self.dir.ds.copy_from_slice(&self.rhs.ri);
+        // Δs = −r_i − GΔz (bit for bit −(r_i + GΔz): rounding is symmetric in sign).
+        for (ds, ri) in self.dir.ds.iter_mut().zip(&self.rhs.ri) {
+            *ds = -ri;
+        }
         self.boxes
-            .add_g(&self.dir.dx, &self.dir.du, &mut self.dir.ds);
+            .sub_g(&self.dir.dx, &self.dir.du, &mut self.dir.ds);
         // λΔs + sΔλ = −r_c.
         let rows = self
             .dir
             .dl
             .iter_mut()
-            .zip(&mut self.dir.ds)
+            .zip(&self.dir.ds)
             .zip(&self.rhs.rc)
             .zip(&self.it.l)
             .zip(&self.fac.inv_s);
         for ((((dl, ds), rc), l), inv) in rows {
-            *ds = -*ds;
-            *dl = (-rc - l * *ds) * inv;
+            *dl = (-rc - l * ds) * inv;
         }
         if self.slack {
             self.dir.ds_sig = -self.rhs.ri_sig + self.dir.dsigma;
