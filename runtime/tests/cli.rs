@@ -326,7 +326,11 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// every other J by less than 1e-9, and when the Riccati solver's step bound took the rows'
 /// reciprocals (1/α = max −Δs/s, −Δλ/λ, a few ulps from the ratio test), which moved every
 /// J by less than 1e-10 relative (track/ideal's by 9.6e-11, the others below 2e-14) and
-/// the 4.5e-11 and 1.1e-8 final errors of the reach runs in their fifth and sixth digits):
+/// the 4.5e-11 and 1.1e-8 final errors of the reach runs in their fifth and sixth digits, and
+/// when the Riccati solver updated its residuals along each step, factored H_uu as LDLᵀ
+/// and fed forward through H_uu⁻¹, which moved every J by less than 7e-10 relative
+/// (track/smooth's by 6.6e-10, track/ideal's by 1.3e-10, the reach runs' below 1e-12) and
+/// the reach runs' final errors in their fifth and sixth digits, every count unchanged):
 /// every summary field but the wall-clock
 /// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
 /// `solve_time_s` column).
