@@ -8,8 +8,8 @@
 //! complement,
 //!
 //! ```text
-//! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_u  0 ] [D  0] [L_u  0 ]ᵀ
-//! [H_xu  H_xx] = [MₓᵀMᵤ  MₓᵀMₓ] + [H̄_xu      Q̃ + H̄_xx] = [Yᵀ D⁻¹ I] [0  P] [Yᵀ D⁻¹ I]
+//! [H_uu  H_ux]   [MᵤᵀMᵤ  MᵤᵀMₓ]   [R̃ + H̄_uu      H̄_ux]   [L_u    0] [D  0] [L_u    0]ᵀ
+//! [H_xu  H_xx] = [MₓᵀMᵤ  MₓᵀMₓ] + [H̄_xu      Q̃ + H̄_xx] = [Y D⁻¹  I] [0  P] [Y D⁻¹  I]
 //! ```
 //!
 //! (the block Cholesky factor with L_uu = L_u D^½, L_xu = Y D^-½), which

@@ -99,16 +99,17 @@ pub struct RiccatiSettings {
 /// give the same factors to rounding (the tests solve every closed-loop QP both ways).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Factorisation {
-    /// P_{k+1} explicit: each stage forms [B A]ᵀP[B A], factors H_uu and passes on the
-    /// Schur complement. Measured side by side on the arm's OCP 2 (N = 30), 5.5 % faster
-    /// than [`Factorisation::SquareRoot`] in the default (SSE2) build: 3 square roots and
-    /// 3 divisions per stage against 8 and 8, for about the same multiply-adds at
-    /// nx = 5, nu = 3.
+    /// P_{k+1} explicit: each stage forms [B A]ᵀP[B A], factors H_uu (LDLᵀ) and passes
+    /// on the Schur complement: no square root and 3 divisions per stage at nu = 3,
+    /// against [`Factorisation::SquareRoot`]'s 5 and 8 at nx = 5, for about the same
+    /// multiply-adds. Measured side by side on the arm's OCP 2 (N = 30) when both factored
+    /// H_uu by Cholesky, 5.5 % faster in the default (SSE2) build.
     Classic,
-    /// P_{k+1} as its Cholesky factor L: M = Lᵀ[B A], the syrk MᵀM and the Cholesky of the
-    /// (nu + nx) block, whose last block is the next L (HPIPM's square-root form, which
-    /// needs every P_k positive definite: where a Lagrangian Hessian makes one indefinite,
-    /// that stage passes it on explicitly).
+    /// P_{k+1} as its Cholesky factor L: M = Lᵀ[B A], the syrk MᵀM and the block
+    /// factorisation of the (nu + nx) block (H_uu = L_u D L_uᵀ, then the Cholesky factor of
+    /// the Schur complement, the next L: HPIPM's square-root form, which needs every P_k
+    /// positive definite: where a Lagrangian Hessian makes one indefinite, that stage
+    /// passes it on explicitly).
     SquareRoot,
 }
 

@@ -126,7 +126,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     ///
     /// With `stepped = Some(α)`, the iterate is the last one moved by α along the
     /// direction the solver holds, and the residuals of the box rows and of the stages'
-    /// stationarity rows (v_k; x_k for k < N) are updated instead of formed anew: every
+    /// stationarity rows (v_k; x_k for 0 < k < N) are updated instead of formed anew: every
     /// such row is linear in the iterate, so its residual becomes (1 − α)·r + α·e, with e
     /// the direction's own residual in its Newton equation, which the direction meets to
     /// rounding in all those rows but the v rows (their e is `refine.rdu`, which
