@@ -548,17 +548,18 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut stepped = None;
         for it in 0..self.settings.max_iter {
             self.iterations = first + it;
-            let mut m = self.measure(d, stepped, scale, gscale);
+            let cost = self.objective(d);
+            let mut m = self.measure(d, stepped, scale, gscale, cost);
             if stepped.is_some() && self.converged(&m) {
                 // Only residuals formed anew from the iterate certify a solution.
-                m = self.measure(d, None, scale, gscale);
+                m = self.measure(d, None, scale, gscale, cost);
             }
             let Measure {
                 feas,
                 gap,
                 rel_gap,
                 total,
-                cost,
+                ..
             } = m;
             if !(feas.is_finite() && rel_gap.is_finite()) {
                 end = RiccatiStatus::NumericalError;
@@ -626,22 +627,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         Some(alpha)
     }
 
-    /// The residuals, the gap and the objective of the iterate, relative to the data's
-    /// magnitudes `scale` (primal) and `gscale` (the cost's gradient), Clarabel's
-    /// normalisation in ∞-norms; `stepped` as in [`Self::residuals`].
+    /// The residuals and the gap of the iterate, relative to the data's magnitudes `scale`
+    /// (primal) and `gscale` (the cost's gradient), Clarabel's normalisation in ∞-norms,
+    /// with its objective `cost`; `stepped` as in [`Self::residuals`].
     fn measure(
         &mut self,
         d: &Ocp2Data<NX, NU>,
         stepped: Option<f64>,
         scale: f64,
         gscale: f64,
+        cost: f64,
     ) -> Measure {
         let (res_p, res_d, total, largest) = self.residuals(d, stepped);
         let gap = match self.settings.gap_measure {
             GapMeasure::Largest => largest,
             GapMeasure::Total => total,
         };
-        let cost = self.objective(d);
         Measure {
             feas: (res_p / (1.0 + scale)).max(res_d / (1.0 + gscale)),
             gap,
