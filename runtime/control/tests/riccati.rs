@@ -424,6 +424,43 @@ fn both_factorisations_give_the_same_solves() {
     eprintln!("worst relative J difference {worst:.1e}");
 }
 
+/// The AVX2 build of the solver's steps (`RiccatiSettings::vectors`) gives the baseline's
+/// bits on every closed-loop QP of both tasks: status, iterations, objective, plan and K₀.
+#[test]
+#[cfg(target_arch = "x86_64")]
+fn both_vector_builds_give_the_same_bits() {
+    use smooth_mpc_control::riccati::Vectors;
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        eprintln!("SKIPPED: this CPU has no AVX2, so both settings run the baseline steps");
+        return;
+    }
+    let s = structure(true, true);
+    let form = |vectors| {
+        let settings = RiccatiSettings {
+            vectors,
+            ..RiccatiSettings::default()
+        };
+        RiccatiSolver::<5, 3>::new(&s, settings).expect("structure")
+    };
+    let (mut avx2, mut baseline) = (form(Vectors::Detected), form(Vectors::Baseline));
+    let mut solves = 0;
+    for task in [fixtures::reach(), fixtures::track()] {
+        let name = task.name().to_owned();
+        for (i, d) in closed_loop_data(task).iter().enumerate() {
+            let of = |r: &mut RiccatiSolver<5, 3>| {
+                let status = r.solve(d);
+                let mut v = vec![f64::from(r.iterations()), r.cost(), r.slack()];
+                v.extend(z_of(r, &s));
+                v.extend(r.initial_gain(d).iter().flat_map(|k| k.iter().copied()));
+                (status, v.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
+            };
+            assert_eq!(of(&mut avx2), of(&mut baseline), "{name} #{i}");
+            solves += 1;
+        }
+    }
+    eprintln!("{solves} QPs solved to the same bits");
+}
+
 #[test]
 fn a_warm_start_reaches_the_cold_starts_answers() {
     // Each closed-loop QP warm-started from the previous sample's answer moved one stage

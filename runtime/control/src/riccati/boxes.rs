@@ -79,6 +79,7 @@ impl BoxLayout {
 
     /// out += Gz over every stage's rows, for states `xs` (stages 1..N) and inputs `us`
     /// (stages 0..N−1): see [`add_selected`].
+    #[inline(always)]
     pub(super) fn add_g<const NX: usize, const NU: usize>(
         &self,
         xs: &[SVector<f64, NX>],
@@ -91,6 +92,7 @@ impl BoxLayout {
     }
 
     /// out −= Gz, as [`Self::add_g`].
+    #[inline(always)]
     pub(super) fn sub_g<const NX: usize, const NU: usize>(
         &self,
         xs: &[SVector<f64, NX>],
@@ -107,7 +109,7 @@ impl BoxLayout {
 /// (stage j's rows are the j-th run of 2·|idx| in `out`, upper then lower): with `out`
 /// holding s − b it becomes the residual r_i = Gz + s − b; holding −r_i with z = Δz and
 /// `SUB`, it becomes Δs = −r_i − GΔz.
-#[inline]
+#[inline(always)]
 fn add_selected<const D: usize, const SUB: bool>(
     idx: &[usize],
     zs: &[SVector<f64, D>],
@@ -223,7 +225,7 @@ impl Span<'_> {
 /// and four interleaved maxima (branch-free, and no division a row). It is the ratio test
 /// min −s/Δs to the rounding of a reciprocal and a product (a few ulps), which the
 /// fraction to the boundary τ < 1 that scales every step taken leaves room for.
-#[inline]
+#[inline(always)]
 pub(super) fn step_bound(ds: &[f64], inv_s: &[f64], dl: &[f64], inv_l: &[f64], cap: f64) -> f64 {
     let mut big = [0.0_f64; 4];
     let mut row = |j: usize, ds: f64, inv_s: f64, dl: f64, inv_l: f64| {
@@ -257,7 +259,7 @@ pub(super) fn step_bound(ds: &[f64], inv_s: &[f64], dl: &[f64], inv_l: &[f64], c
 }
 
 /// Σ (s + αΔs)(λ + αΔλ), in four interleaved partial sums (see [`gap_and_residual`]).
-#[inline]
+#[inline(always)]
 pub(super) fn gap_along(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], alpha: f64) -> f64 {
     let term = |s: f64, ds: f64, l: f64, dl: f64| (s + alpha * ds) * (l + alpha * dl);
     let mut acc = [0.0; 4];
@@ -286,7 +288,7 @@ pub(super) fn gap_along(s: &[f64], ds: &[f64], l: &[f64], dl: &[f64], alpha: f64
 /// dependency chain through all the horizon's rows (a maximum's NaN handling alone costs
 /// five instructions per link); four chains run side by side. NaN products are not
 /// maxima here: they reach the sum, which the caller tests.
-#[inline]
+#[inline(always)]
 pub(super) fn gap_and_residual(s: &[f64], l: &[f64], r: &[f64]) -> (f64, f64, f64) {
     let (mut sum, mut big, mut res) = ([0.0; 4], [0.0_f64; 4], [0.0_f64; 4]);
     let mut row = |j: usize, s: f64, l: f64, r: f64| {
@@ -317,7 +319,7 @@ pub(super) fn gap_and_residual(s: &[f64], l: &[f64], r: &[f64]) -> (f64, f64, f6
 }
 
 /// v += α d.
-#[inline]
+#[inline(always)]
 pub(super) fn axpy(v: &mut [f64], alpha: f64, d: &[f64]) {
     for (v, d) in v.iter_mut().zip(d) {
         *v += alpha * d;

@@ -29,6 +29,7 @@
 
 use nalgebra::{ArrayStorage, SMatrix, SVector};
 
+use super::small;
 use crate::model::WeightedHessian;
 
 /// The cost-to-go's Hessian P_{k+1} as the stage recursion receives it.
@@ -50,7 +51,7 @@ impl<const NX: usize> CostToGo<NX> {
     }
 
     /// Becomes `p` (lower triangle read), as [`Self::of`], in place.
-    #[inline]
+    #[inline(always)]
     pub(super) fn set(&mut self, p: &SMatrix<f64, NX, NX>, square_root: bool) {
         if square_root {
             let mut inv = SVector::<f64, NX>::zeros();
@@ -123,7 +124,7 @@ pub(super) struct StageCost<'a, const NX: usize, const NU: usize> {
 /// cost, the stage's gain K = −H_uu⁻¹H_ux into `k` and H_uu⁻¹ into `huu_inv`, and (when
 /// the cost has a Q̃, i.e. k > 0) P_k into `next`, as a Cholesky factor with `square_root`. False
 /// when H_uu is not positive definite (or not finite).
-#[inline]
+#[inline(always)]
 pub(super) fn stage<const NX: usize, const NU: usize>(
     next: &mut CostToGo<NX>,
     dynamics: &Dynamics<'_, NX, NU>,
@@ -178,11 +179,11 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
         CostToGo::Explicit(p) => {
             // [B A]ᵀ P [B A] as Bᵀ(PB), Aᵀ(PB), Aᵀ(PA), whole blocks (the lower triangles
             // are read: the whole columns vectorise, their lower parts do not).
-            let pb = *p * b;
-            huu = bt * pb;
-            hxu = at * pb;
+            let pb = small::mul(p, b);
+            huu = small::mul(bt, &pb);
+            hxu = small::mul(at, &pb);
             if want_p {
-                hxx = at * (*p * a);
+                hxx = small::mul(at, &small::mul(p, a));
             }
         }
     }
@@ -277,7 +278,7 @@ fn sub_outer<const R: usize, const C: usize>(
 }
 
 /// Σ_r x_ri y_rj: the (i, j) entry of XᵀY.
-#[inline]
+#[inline(always)]
 fn column_dot<const R: usize, const C1: usize, const C2: usize>(
     x: &SMatrix<f64, R, C1>,
     i: usize,
@@ -295,7 +296,7 @@ fn column_dot<const R: usize, const C1: usize, const C2: usize>(
 /// lower triangle of `m` is read) into `l` (its upper triangle left as it was) and the
 /// reciprocals of its diagonal into `inv`, by fixed-size loops; false when a pivot is not
 /// positive and finite.
-#[inline]
+#[inline(always)]
 fn cholesky_into<const D: usize>(
     m: &SMatrix<f64, D, D>,
     l: &mut SMatrix<f64, D, D>,
@@ -328,7 +329,7 @@ fn cholesky_into<const D: usize>(
 /// the unit lower triangular L into `l`'s strict lower triangle (the rest left as it was)
 /// and D's reciprocals into `d_inv`, by fixed-size loops; false when a pivot is not
 /// positive and finite.
-#[inline]
+#[inline(always)]
 fn ldl_into<const D: usize>(
     m: &SMatrix<f64, D, D>,
     l: &mut SMatrix<f64, D, D>,
@@ -361,7 +362,7 @@ fn ldl_into<const D: usize>(
 
 /// (L D Lᵀ)⁻¹ = L⁻ᵀ D⁻¹ L⁻¹ from the unit lower triangular L (its strict lower triangle
 /// read) and D's reciprocals, into `x` (symmetric).
-#[inline]
+#[inline(always)]
 fn ldl_inverse_into<const D: usize>(
     l: &SMatrix<f64, D, D>,
     d_inv: &SVector<f64, D>,

@@ -6,10 +6,10 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::boxes;
 use super::cone::{NtScaling, Soc};
 use super::kernel::{self, CostToGo, Dynamics, StageCost};
 use super::{Factorisation, MAX_REFINEMENTS, RiccatiSolver, bytes};
+use super::{boxes, small};
 use crate::qp::Ocp2Data;
 
 /// The right-hand side of a Newton system (`direction` reads it).
@@ -120,25 +120,25 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
 }
 
 impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
-    /// Residuals r_i (inequalities; the dynamics hold exactly), r_d (stationarity) and
-    /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ, the
-    /// largest s_iλ_i).
-    ///
-    /// With `stepped = Some(α)`, the iterate is the last one moved by α along the
-    /// direction the solver holds, and the residuals of the box rows and of the stages'
-    /// stationarity rows (v_k; x_k for 0 < k < N) are updated instead of formed anew: every
-    /// such row is linear in the iterate, so its residual becomes (1 − α)·r + α·e, with e
-    /// the direction's own residual in its Newton equation, which the direction meets to
-    /// rounding in all those rows but the v rows (their e is `refine.rdu`, which
-    /// [`Self::refine_direction`] leaves as the final direction's). The same to rounding
-    /// as forming them anew, without the stages' matrix products; the terminal rows, σ's
-    /// and the cone's are formed anew either way.
-    #[inline(never)]
-    pub(super) fn residuals(
-        &mut self,
-        d: &Ocp2Data<NX, NU>,
-        stepped: Option<f64>,
-    ) -> (f64, f64, f64, f64) {
+    vectorised!(
+        /// Residuals r_i (inequalities; the dynamics hold exactly), r_d (stationarity) and
+        /// the gap sᵀλ, and its largest single product. Returns (‖r_i‖∞, ‖r_d‖∞, sᵀλ, the
+        /// largest s_iλ_i).
+        ///
+        /// With `stepped = Some(α)`, the iterate is the last one moved by α along the
+        /// direction the solver holds, and the residuals of the box rows and of the stages'
+        /// stationarity rows (v_k; x_k for 0 < k < N) are updated instead of formed anew: every
+        /// such row is linear in the iterate, so its residual becomes (1 − α)·r + α·e, with e
+        /// the direction's own residual in its Newton equation, which the direction meets to
+        /// rounding in all those rows but the v rows (their e is `refine.rdu`, which
+        /// [`Self::refine_direction`] leaves as the final direction's). The same to rounding
+        /// as forming them anew, without the stages' matrix products; the terminal rows, σ's
+        /// and the cone's are formed anew either way.
+        pub(super) fn residuals / residuals_avx2 = residuals_in(&mut self, d: &Ocp2Data<NX, NU>, stepped: Option<f64>) -> (f64, f64, f64, f64)
+    );
+
+    #[inline(always)]
+    fn residuals_in(&mut self, d: &Ocp2Data<NX, NU>, stepped: Option<f64>) -> (f64, f64, f64, f64) {
         let n = self.n;
         if let Some(alpha) = stepped {
             // r_i + α(Δs + GΔz) with Δs = −r_i − GΔz.
@@ -197,6 +197,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// The stationarity residuals of stages k < N formed from the iterate, with each
     /// stage's curvature gradient (OCP 1) formed once: r_d,v of v_k and (k ≥ 1) r_d,x of
     /// x_k. Returns their ∞-norm.
+    #[inline(always)]
     fn stage_residuals(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut res_d: f64 = 0.0;
         let it = &self.it;
@@ -210,7 +211,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut nu_prev = SVector::<f64, NX>::zeros();
         for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
             let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
-            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + bt * nu;
+            let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + small::mul_vec(bt, nu);
             if let Some(g) = &g {
                 r += g.1;
             }
@@ -218,7 +219,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             res_d = res_d.max(r.amax());
             *rdu = r;
             if k > 0 {
-                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + at * nu;
+                let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + small::mul_vec(at, nu);
                 if let Some(g) = &g {
                     r += g.0;
                 }
@@ -234,6 +235,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// The stationarity residuals of stages k < N after a step α along the direction:
     /// (1 − α)·r + α·e (see [`Self::residuals`]). Returns their ∞-norm.
+    #[inline(always)]
     fn stepped_stage_residuals(&mut self, alpha: f64) -> f64 {
         let n = self.n;
         let keep = 1.0 - alpha;
@@ -249,11 +251,15 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         res_d
     }
 
-    /// The scalings of the current iterate: 1/s, λ/s (GᵀW⁻²G) and 1/λ (for the step
-    /// bound) of every box row, and the terminal cone's Nesterov–Todd W. False where the
-    /// cone's is not defined.
-    #[inline(never)]
-    pub(super) fn scaling(&mut self) -> bool {
+    vectorised!(
+        /// The scalings of the current iterate: 1/s, λ/s (GᵀW⁻²G) and 1/λ (for the step
+        /// bound) of every box row, and the terminal cone's Nesterov–Todd W. False where the
+        /// cone's is not defined.
+        pub(super) fn scaling / scaling_avx2 = scaling_in(&mut self) -> bool
+    );
+
+    #[inline(always)]
+    fn scaling_in(&mut self) -> bool {
         let f = &mut self.fac;
         let rows = f
             .inv_s
@@ -280,8 +286,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         true
     }
 
-    #[inline(never)]
-    pub(super) fn affine_targets(&mut self) {
+    vectorised!(
+        pub(super) fn affine_targets / affine_targets_avx2 = affine_targets_in(&mut self)
+    );
+
+    #[inline(always)]
+    fn affine_targets_in(&mut self) {
         for ((rc, s), l) in self.rhs.rc.iter_mut().zip(&self.it.s).zip(&self.it.l) {
             *rc = s * l;
         }
@@ -292,8 +302,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
     }
 
-    #[inline(never)]
-    pub(super) fn combined_targets(&mut self, target: f64) {
+    vectorised!(
+        pub(super) fn combined_targets / combined_targets_avx2 = combined_targets_in(&mut self, target: f64)
+    );
+
+    #[inline(always)]
+    fn combined_targets_in(&mut self, target: f64) {
         let rows = self
             .rhs
             .rc
@@ -319,10 +333,14 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
     }
 
-    /// Factorises the Newton system of the current iterate: the reduced Hessian (the
-    /// cost's plus GᵀW⁻²G) and its Riccati recursion, shared by predictor and corrector.
-    #[inline(never)]
-    pub(super) fn factor(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+    vectorised!(
+        /// Factorises the Newton system of the current iterate: the reduced Hessian (the
+        /// cost's plus GᵀW⁻²G) and its Riccati recursion, shared by predictor and corrector.
+        pub(super) fn factor / factor_avx2 = factor_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool
+    );
+
+    #[inline(always)]
+    fn factor_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
         // Terminal block on (x_N, σ): cost 2P, the box diagonal, the σ row, the cone.
         // Cone rows s = b − G z with G z = −M z, M(x_N, σ) = (σ, L x_N), add
@@ -397,20 +415,29 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         next.is_finite()
     }
 
-    /// The Newton direction for the current targets r_c on the factorised system: the
-    /// reduced gradient, the vector half of the Riccati recursion, then Δs, Δλ.
-    #[inline(never)]
-    pub(super) fn direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+    vectorised!(
+        /// The Newton direction for the current targets r_c on the factorised system: the
+        /// reduced gradient, the vector half of the Riccati recursion, then Δs, Δλ.
+        pub(super) fn direction / direction_avx2 = direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool
+    );
+
+    #[inline(always)]
+    fn direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         self.direction_of(d, true)
     }
 
-    /// The predictor's direction: as [`Self::direction`] without Δν, which neither the
-    /// corrector's targets nor the step bound read (the corrector's direction replaces it).
-    #[inline(never)]
-    pub(super) fn affine_direction(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+    vectorised!(
+        /// The predictor's direction: as [`Self::direction`] without Δν, which neither the
+        /// corrector's targets nor the step bound read (the corrector's direction replaces it).
+        pub(super) fn affine_direction / affine_direction_avx2 = affine_direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool
+    );
+
+    #[inline(always)]
+    fn affine_direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         self.direction_of(d, false)
     }
 
+    #[inline(always)]
     fn direction_of(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool) -> bool {
         let n = self.n;
         // GᵀW⁻²(r_i + W d) of the box rows: per row (λ r_i − r_c)/s, flat.
@@ -462,11 +489,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .enumerate()
             .rev();
         for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
-            let hu = self.boxes.u(k).reduced(&self.red, rdu) + bt * pv;
-            *kff = -(g.huu_inv * hu);
+            let hu = self.boxes.u(k).reduced(&self.red, rdu) + small::mul_vec(bt, &pv);
+            *kff = -small::mul_vec(&g.huu_inv, &hu);
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
-                pv = self.boxes.x(k).reduced(&self.red, rdx) + at * pv + g.kt * hu;
+                pv = self.boxes.x(k).reduced(&self.red, rdx)
+                    + small::mul_vec(at, &pv)
+                    + small::mul_vec(&g.kt, &hu);
             }
         }
         // Forward.
@@ -480,9 +509,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .zip(self.fac.gain.iter().zip(&self.fac.kff))
             .zip(d.a.iter().zip(&d.b));
         for (((du, dx_next), (g, kff)), (a, b)) in stages {
-            let u = g.k * dx + kff;
+            let u = small::mul_vec(&g.k, &dx) + kff;
             *du = u;
-            dx = a * dx + b * u;
+            dx = small::mul_vec(a, &dx) + small::mul_vec(b, &u);
             *dx_next = dx;
         }
         self.dir.dsigma = if self.slack {
@@ -503,14 +532,18 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             && self.dir.dsigma.is_finite()
     }
 
-    /// Iterative refinement of the direction: the recovery meets every Newton equation but
-    /// the stationarity in v and σ exactly (dynamics by the forward pass, Δs, Δλ by
-    /// `recover`, stationarity in x by `multipliers`); near a solution with the terminal
-    /// cone and its slack both active, W⁻² spans ~1/μ and those rows are left with
-    /// residuals far above the tolerances. Their residual is solved for on the same
-    /// factors and added, until it is below `below`. False if a correction is not finite.
-    #[inline(never)]
-    pub(super) fn refine_direction(&mut self, d: &Ocp2Data<NX, NU>, below: f64) -> bool {
+    vectorised!(
+        /// Iterative refinement of the direction: the recovery meets every Newton equation but
+        /// the stationarity in v and σ exactly (dynamics by the forward pass, Δs, Δλ by
+        /// `recover`, stationarity in x by `multipliers`); near a solution with the terminal
+        /// cone and its slack both active, W⁻² spans ~1/μ and those rows are left with
+        /// residuals far above the tolerances. Their residual is solved for on the same
+        /// factors and added, until it is below `below`. False if a correction is not finite.
+        pub(super) fn refine_direction / refine_direction_avx2 = refine_direction_in(&mut self, d: &Ocp2Data<NX, NU>, below: f64) -> bool
+    );
+
+    #[inline(always)]
+    fn refine_direction_in(&mut self, d: &Ocp2Data<NX, NU>, below: f64) -> bool {
         let mut e = self.newton_residual(d);
         for _ in 0..MAX_REFINEMENTS {
             if e <= below {
@@ -532,6 +565,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// The residuals of the direction in the stationarity rows of v and σ, into
     /// `refine` (the rest of `refine` stays 0); returns their ∞-norm.
+    #[inline(always)]
     pub(super) fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut e: f64 = 0.0;
         let dir = &self.dir;
@@ -543,7 +577,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .zip(self.rhs.rdu.iter().zip(&mut self.refine.rdu))
             .enumerate();
         for (k, (((du, dx), (dnu, bt)), (rdu, out))) in stages {
-            let mut r = du.component_mul(&d.r) * 2.0 + bt * dnu + rdu;
+            let mut r = du.component_mul(&d.r) * 2.0 + small::mul_vec(bt, dnu) + rdu;
             self.boxes.u(k).add_gt(&dir.dl, &mut r);
             if let Some(h) = d.stage_hessians.get(k) {
                 r += h.h.ux * dx + h.h.uu * du;
@@ -562,12 +596,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         e
     }
 
-    /// Δν from the unreduced stationarity in x, backwards:
-    /// Δν_{k−1} = 2QΔx_k + r_d,k + GᵀΔλ_k + A_kᵀΔν_k. Equal to P_kΔx_k + p_k in exact
-    /// arithmetic, but without P's λ/s ≈ λ²/μ entries, which near convergence would cost
-    /// all the digits of ν.
-    #[inline(never)]
-    pub(super) fn multipliers(&mut self, d: &Ocp2Data<NX, NU>) {
+    vectorised!(
+        /// Δν from the unreduced stationarity in x, backwards:
+        /// Δν_{k−1} = 2QΔx_k + r_d,k + GᵀΔλ_k + A_kᵀΔν_k. Equal to P_kΔx_k + p_k in exact
+        /// arithmetic, but without P's λ/s ≈ λ²/μ entries, which near convergence would cost
+        /// all the digits of ν.
+        pub(super) fn multipliers / multipliers_avx2 = multipliers_in(&mut self, d: &Ocp2Data<NX, NU>)
+    );
+
+    #[inline(always)]
+    fn multipliers_in(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n];
         self.boxes.x(n).add_gt(&self.dir.dl, &mut next);
@@ -586,7 +624,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .rev();
         for (j, (((dx, du), (rdx, at)), out)) in stages {
             let k = j + 1;
-            let mut v = dx.component_mul(&d.q) * 2.0 + rdx + at * next;
+            let mut v = dx.component_mul(&d.q) * 2.0 + rdx + small::mul_vec(at, &next);
             self.boxes.x(k).add_gt(&dir.dl, &mut v);
             if let Some(h) = d.stage_hessians.get(k) {
                 v += h.h.xx * dx + h.h.ux.tr_mul(du);
@@ -596,9 +634,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
     }
 
-    /// Δs = −r_i − GΔz and Δλ = W⁻²(GΔz + r_i + W d) for every inequality.
-    #[inline(never)]
-    pub(super) fn recover(&mut self, d: &Ocp2Data<NX, NU>) {
+    vectorised!(
+        /// Δs = −r_i − GΔz and Δλ = W⁻²(GΔz + r_i + W d) for every inequality.
+        pub(super) fn recover / recover_avx2 = recover_in(&mut self, d: &Ocp2Data<NX, NU>)
+    );
+
+    #[inline(always)]
+    fn recover_in(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         // Δs = −r_i − GΔz (bit for bit −(r_i + GΔz): rounding is symmetric in sign).
         for (ds, ri) in self.dir.ds.iter_mut().zip(&self.rhs.ri) {
@@ -634,9 +676,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
     }
 
-    /// The largest step ≤ `cap` that keeps every s and λ in its cone.
-    #[inline(never)]
-    pub(super) fn max_step(&self, cap: f64) -> f64 {
+    vectorised!(
+        /// The largest step ≤ `cap` that keeps every s and λ in its cone.
+        pub(super) fn max_step / max_step_avx2 = max_step_in(&self, cap: f64) -> f64
+    );
+
+    #[inline(always)]
+    fn max_step_in(&self, cap: f64) -> f64 {
         let f = &self.fac;
         let mut a = boxes::step_bound(&self.dir.ds, &f.inv_s, &self.dir.dl, &f.inv_l, cap);
         let mut ratio = |s: f64, ds: f64| {
@@ -655,9 +701,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         a
     }
 
-    /// sᵀλ after a step of `alpha` along the current direction.
-    #[inline(never)]
-    pub(super) fn gap_after(&self, alpha: f64) -> f64 {
+    vectorised!(
+        /// sᵀλ after a step of `alpha` along the current direction.
+        pub(super) fn gap_after / gap_after_avx2 = gap_after_in(&self, alpha: f64) -> f64
+    );
+
+    #[inline(always)]
+    fn gap_after_in(&self, alpha: f64) -> f64 {
         let mut g = boxes::gap_along(&self.it.s, &self.dir.ds, &self.it.l, &self.dir.dl, alpha);
         if self.slack {
             g += (self.it.s_sig + alpha * self.dir.ds_sig)
@@ -673,8 +723,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         g
     }
 
-    #[inline(never)]
-    pub(super) fn take_step(&mut self, alpha: f64, d: &Ocp2Data<NX, NU>) {
+    vectorised!(
+        pub(super) fn take_step / take_step_avx2 = take_step_in(&mut self, alpha: f64, d: &Ocp2Data<NX, NU>)
+    );
+
+    #[inline(always)]
+    fn take_step_in(&mut self, alpha: f64, d: &Ocp2Data<NX, NU>) {
         // x + αΔx is the rollout of v + αΔv (Δx meets the linearised dynamics with r_p =
         // 0); rolling out keeps r_p exactly 0 instead of accumulating rounding in it.
         let it = &mut self.it;
@@ -688,7 +742,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for ((((u, nu), x_next), (du, dnu)), ((a, b), c)) in stages {
             *u += du * alpha;
             *nu += dnu * alpha;
-            x = a * x + b * *u + c;
+            x = small::mul_vec(a, &x) + small::mul_vec(b, u) + c;
             *x_next = x;
         }
         boxes::axpy(&mut self.it.s, alpha, &self.dir.ds);
