@@ -199,7 +199,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// x_k. Returns their ∞-norm.
     #[inline(always)]
     fn stage_residuals(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
-        let mut res_d: f64 = 0.0;
+        let (mut big_u, mut big_x) = ([0.0; NU], [0.0; NX]);
         let it = &self.it;
         let stages =
             it.x.iter()
@@ -216,7 +216,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 r += g.1;
             }
             self.boxes.u(k).add_gt(&it.l, &mut r);
-            res_d = res_d.max(r.amax());
+            small::max_abs_into(&mut big_u, &r);
             *rdu = r;
             if k > 0 {
                 let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + small::mul_vec(at, nu);
@@ -225,12 +225,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 }
                 r -= nu_prev;
                 self.boxes.x(k).add_gt(&it.l, &mut r);
-                res_d = res_d.max(r.amax());
+                small::max_abs_into(&mut big_x, &r);
                 *rdx = r;
             }
             nu_prev = *nu;
         }
-        res_d
+        small::max_of(&big_u).max(small::max_of(&big_x))
     }
 
     /// The stationarity residuals of stages k < N after a step α along the direction:
@@ -239,16 +239,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     fn stepped_stage_residuals(&mut self, alpha: f64) -> f64 {
         let n = self.n;
         let keep = 1.0 - alpha;
-        let mut res_d: f64 = 0.0;
+        let (mut big_u, mut big_x) = ([0.0; NU], [0.0; NX]);
         for (r, e) in self.rhs.rdu.iter_mut().zip(&self.refine.rdu) {
             *r = *r * keep + e * alpha;
-            res_d = res_d.max(r.amax());
+            small::max_abs_into(&mut big_u, r);
         }
         for r in &mut self.rhs.rdx[1..n] {
             *r *= keep;
-            res_d = res_d.max(r.amax());
+            small::max_abs_into(&mut big_x, r);
         }
-        res_d
+        small::max_of(&big_u).max(small::max_of(&big_x))
     }
 
     vectorised!(
@@ -567,7 +567,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// `refine` (the rest of `refine` stays 0); returns their ∞-norm.
     #[inline(always)]
     pub(super) fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
-        let mut e: f64 = 0.0;
+        let mut big = [0.0; NU];
         let dir = &self.dir;
         let stages = dir
             .du
@@ -582,9 +582,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             if let Some(h) = d.stage_hessians.get(k) {
                 r += h.h.ux * dx + h.h.uu * du;
             }
-            e = e.max(r.amax());
+            small::max_abs_into(&mut big, &r);
             *out = r;
         }
+        let mut e = small::max_of(&big);
         if self.slack {
             let mut r = self.rhs.rd_sig - self.dir.dl_sig;
             if self.terminal {

@@ -30,6 +30,26 @@ pub(super) fn mul_vec<const R: usize, const K: usize>(
     SVector::from_array_storage(ArrayStorage([column(&a.data.0, &x.data.0[0])]))
 }
 
+/// The running ∞-norm of a sequence of vectors, entry by entry: `big` holds the largest
+/// |v_i| of each entry i so far (a NaN is not a maximum), without the chain of one scalar
+/// maximum through every entry of every stage (and `amax`'s NaN branches on it); its
+/// [`max_of`] is the sequence's ∞-norm, the same value as folding `amax` with `f64::max`.
+#[inline(always)]
+pub(super) fn max_abs_into<const D: usize>(big: &mut [f64; D], v: &SVector<f64, D>) {
+    for (b, &x) in big.iter_mut().zip(&v.data.0[0]) {
+        let a = x.abs();
+        if a > *b {
+            *b = a;
+        }
+    }
+}
+
+/// The largest entry of `big` (0 for none), as [`max_abs_into`] reads it.
+#[inline(always)]
+pub(super) fn max_of<const D: usize>(big: &[f64; D]) -> f64 {
+    big.iter().fold(0.0, |m: f64, &x| if x > m { x } else { m })
+}
+
 /// Σ_k a_k x_k of the columns a_k, in the order of k (0 without columns).
 #[inline(always)]
 fn column<const R: usize, const K: usize>(a: &[[f64; R]; K], x: &[f64; K]) -> [f64; R] {
@@ -76,5 +96,22 @@ mod tests {
         same(mul_vec(&a5, &x5), a5 * x5);
         same(mul_vec(&b53, &x3), b53 * x3);
         same(mul_vec(&c35, &x5), c35 * x5);
+    }
+
+    /// The entry-by-entry running maximum is the sequence's ∞-norm as `amax` folded with
+    /// `f64::max` gives it, with negative, zero and one-sided entries.
+    #[test]
+    fn the_running_maximum_is_the_infinity_norm() {
+        let vs: Vec<SVector<f64, 3>> = (0..7)
+            .map(|k| m::<3, 1>(0.3 + k as f64) * if k % 3 == 0 { -1.0 } else { 1.0 })
+            .collect();
+        for len in 0..=vs.len() {
+            let mut big = [0.0; 3];
+            for v in &vs[..len] {
+                max_abs_into(&mut big, v);
+            }
+            let want = vs[..len].iter().fold(0.0_f64, |m, v| m.max(v.amax()));
+            assert_eq!(max_of(&big).to_bits(), want.to_bits(), "{len} vectors");
+        }
     }
 }
