@@ -138,8 +138,14 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
     let mut huu = SMatrix::<f64, NU, NU>::zeros();
     let mut hxu = SMatrix::<f64, NX, NU>::zeros();
     let mut hxx = SMatrix::<f64, NX, NX>::zeros();
-    match next {
-        CostToGo::Factor(l) => {
+    // H_uu = L D Lᵀ (L unit lower triangular, the reciprocals of D's diagonal in `d_inv`):
+    // one division a column and no square root on the recursion's critical path
+    // (P_{k+1} → H_uu → its factor → P_k), where a Cholesky factor puts a square root
+    // and a division on it per column.
+    let mut l = SMatrix::<f64, NU, NU>::identity();
+    let mut d_inv = SVector::<f64, NU>::zeros();
+    let factored = match next {
+        CostToGo::Factor(lp) => {
             // M = Lᵀ[B A]: Lᵀ is upper triangular, (LᵀX)_ij = Σ_{r ≥ i} L_ri X_rj.
             let mut mu = SMatrix::<f64, NX, NU>::zeros();
             let mut mx = SMatrix::<f64, NX, NX>::zeros();
@@ -147,14 +153,14 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
                 for j in 0..NU {
                     let mut s = 0.0;
                     for r in i..NX {
-                        s += l[(r, i)] * b[(r, j)];
+                        s += lp[(r, i)] * b[(r, j)];
                     }
                     mu[(i, j)] = s;
                 }
                 for j in 0..NX {
                     let mut s = 0.0;
                     for r in i..NX {
-                        s += l[(r, i)] * a[(r, j)];
+                        s += lp[(r, i)] * a[(r, j)];
                     }
                     mx[(i, j)] = s;
                 }
@@ -175,32 +181,30 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
                     }
                 }
             }
+            add_input_cost(&mut huu, cost);
+            ldl_into(&huu, &mut l, &mut d_inv)
         }
         CostToGo::Explicit(p) => {
             // [B A]ᵀ P [B A] as Bᵀ(PB), Aᵀ(PB), Aᵀ(PA), whole blocks (the lower triangles
-            // are read: the whole columns vectorise, their lower parts do not).
+            // are read: the whole columns vectorise, their lower parts do not). H_uu
+            // first: its factorisation waits on a division a column, and Aᵀ(PB) and
+            // Aᵀ(PA), which follow it in the program, are what the CPU runs meanwhile
+            // (2 % of a solve's time, measured).
             let pb = small::mul(p, b);
             huu = small::mul(bt, &pb);
+            add_input_cost(&mut huu, cost);
+            let factored = ldl_into(&huu, &mut l, &mut d_inv);
             hxu = small::mul(at, &pb);
             if want_p {
                 hxx = small::mul(at, &small::mul(p, a));
             }
+            factored
         }
-    }
-    for i in 0..NU {
-        huu[(i, i)] += cost.r[i];
-    }
+    };
     if let Some(h) = cost.h {
-        huu += h.uu;
         hxu += h.ux.transpose();
     }
-    // H_uu = L D Lᵀ (L unit lower triangular, the reciprocals of D's diagonal in `d_inv`):
-    // one division a column and no square root on the recursion's critical path
-    // (P_{k+1} → H_uu → its factor → P_k), where a Cholesky factor puts a square root
-    // and a division on it per column.
-    let mut l = SMatrix::<f64, NU, NU>::identity();
-    let mut d_inv = SVector::<f64, NU>::zeros();
-    if !ldl_into(&huu, &mut l, &mut d_inv) {
+    if !factored {
         return false;
     }
     // Y = H_xu L⁻ᵀ by forward substitution, column by column (unit diagonal):
@@ -254,6 +258,20 @@ pub(super) fn stage<const NX: usize, const NU: usize>(
     }
     next.set(&sub_outer(&hxx, &y, &z), square_root);
     true
+}
+
+/// H_uu += R̃ + H̄_uu: the stage cost's input block.
+#[inline(always)]
+fn add_input_cost<const NX: usize, const NU: usize>(
+    huu: &mut SMatrix<f64, NU, NU>,
+    cost: &StageCost<'_, NX, NU>,
+) {
+    for i in 0..NU {
+        huu[(i, i)] += cost.r[i];
+    }
+    if let Some(h) = cost.h {
+        *huu += h.uu;
+    }
 }
 
 /// X − Y·Zᵀ (X: R × R; Y, Z: R × C), the whole square (the lower triangle is what the
