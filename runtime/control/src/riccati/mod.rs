@@ -41,7 +41,8 @@
 //! so that a profile (`cargo xtask bench-peers`) names them; each is a pass over all
 //! stages, so the call costs nothing measurable. Each is built twice, for the baseline
 //! instructions and for AVX2, and a solver runs the AVX2 build where the CPU has it
-//! ([`Vectors`]): the same bits, in 31 % fewer instructions on the arm's OCP 2.
+//! ([`Vectors`]): the same bits, in 31 % fewer instructions on the arm's OCP 2 (with the
+//! products of `small`).
 
 #![allow(non_snake_case)]
 
@@ -455,8 +456,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     /// Replaces the settings.
     pub fn set_settings(&mut self, settings: RiccatiSettings) {
+        // RTI switches tolerances twice a sample: the CPU is asked again only when the
+        // choice of instructions changes.
+        if settings.vectors != self.settings.vectors {
+            self.avx2 = settings.vectors.avx2();
+        }
         self.settings = settings;
-        self.avx2 = settings.vectors.avx2();
     }
 
     /// Planned states x₀..x_N of the last solve.

@@ -580,7 +580,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let mut r = du.component_mul(&d.r) * 2.0 + small::mul_vec(bt, dnu) + rdu;
             self.boxes.u(k).add_gt(&dir.dl, &mut r);
             if let Some(h) = d.stage_hessians.get(k) {
-                r += h.h.ux * dx + h.h.uu * du;
+                r += small::mul_vec(&h.h.ux, dx) + small::mul_vec(&h.h.uu, du);
             }
             small::max_abs_into(&mut big, &r);
             *out = r;
@@ -628,7 +628,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let mut v = dx.component_mul(&d.q) * 2.0 + rdx + small::mul_vec(at, &next);
             self.boxes.x(k).add_gt(&dir.dl, &mut v);
             if let Some(h) = d.stage_hessians.get(k) {
-                v += h.h.xx * dx + h.h.ux.tr_mul(du);
+                v += small::mul_vec(&h.h.xx, dx) + h.h.ux.tr_mul(du);
             }
             *out = v;
             next = v;
