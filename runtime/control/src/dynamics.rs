@@ -94,6 +94,7 @@ pub fn discretise<
 }
 
 /// One RK4 shooting step over `dt` and its exact Jacobians ∂F/∂x, ∂F/∂u.
+#[inline(always)]
 pub fn rk4_with_jacobians<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -110,6 +111,7 @@ pub fn rk4_with_jacobians<
 
 /// The RK4 step with its Jacobians by forward differentiation through the stages, each
 /// f-evaluation handed to `record` (its index and [`Tape`]) for an adjoint pass.
+#[inline(always)]
 fn rk4_forward<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -196,6 +198,7 @@ pub type StepWithHessian<const NX: usize, const NU: usize> = (
 ///
 /// `None` when `M` gives no second derivatives ([`DynamicsModel::weighted_hessian`]) or
 /// `substeps` exceeds [`RK4_SUBSTEPS`] (the tape is a fixed array: no allocation).
+#[inline(always)]
 pub fn rk4_with_hessian<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -221,7 +224,7 @@ pub fn rk4_with_hessian<
 }
 
 /// [`rk4_with_hessian`] with a tape of `T` ≥ 4·`n` f-evaluations.
-#[inline]
+#[inline(always)]
 fn hessian_on_tape<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,

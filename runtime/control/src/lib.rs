@@ -38,6 +38,46 @@
 //! Everything here is allocation-free once built, and a solver that does not converge is a
 //! status, never a panic: each controller falls back to a documented safe action and counts it.
 
+/// A method compiled twice: for the build's baseline and for AVX2, the one a call runs
+/// chosen at run time ([`riccati::Vectors`]). `vectorised!(fn step / step_avx2 =
+/// step_in(&mut self, args) -> R)` defines `step`, `#[inline(never)]` (so that a profile
+/// names it), which calls `step_avx2` (the body `step_in` inlined, compiled with AVX2's
+/// instructions) where the receiver's `avx2` flag is set, else `step_in` inlined for the
+/// baseline. The flag must be set only from [`riccati::Vectors`]'s detection (the
+/// Riccati solver's steps, OCP 1's linearisation). The two are the same arithmetic in the
+/// same order (AVX2 without FMA: wider and three-operand vector instructions, which change
+/// no rounding), so the same bits; everything the body calls must be `#[inline(always)]`
+/// for it to run as AVX2 code too.
+macro_rules! vectorised {
+    ($(#[$m:meta])* $vis:vis fn $name:ident / $avx:ident = $body:ident
+        (&mut self $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
+        vectorised!(@fn [mut] $(#[$m])* $vis $name $avx $body ($($arg: $ty),*) $(-> $ret)?);
+    };
+    ($(#[$m:meta])* $vis:vis fn $name:ident / $avx:ident = $body:ident
+        (&self $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
+        vectorised!(@fn [] $(#[$m])* $vis $name $avx $body ($($arg: $ty),*) $(-> $ret)?);
+    };
+    (@fn [$($mutable:tt)?] $(#[$m:meta])* $vis:vis $name:ident $avx:ident $body:ident
+        ($($arg:ident: $ty:ty),*) $(-> $ret:ty)?) => {
+        $(#[$m])*
+        #[inline(never)]
+        #[allow(unsafe_code)]
+        $vis fn $name(&$($mutable)? self $(, $arg: $ty)*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if self.avx2 {
+                // SAFETY: `avx2` is set only where the CPU reports AVX2 (`Vectors::avx2`).
+                return unsafe { self.$avx($($arg),*) };
+            }
+            self.$body($($arg),*)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $avx(&$($mutable)? self $(, $arg: $ty)*) $(-> $ret)? {
+            self.$body($($arg),*)
+        }
+    };
+}
+
 // Lets `qp_layout!` expansions name `::smooth_mpc_control` inside this crate too.
 extern crate self as smooth_mpc_control;
 

@@ -27,7 +27,7 @@ use nalgebra::SVector;
 use crate::qp::{
     Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, StageHessian, default_settings,
 };
-use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::riccati::{RiccatiSettings, RiccatiSolver, Vectors};
 
 /// Predicted merit decrease, relative to 1 + |merit|, below which a point whose line search
 /// fails counts as stationary: a hundred times the QPs' duality-gap tolerance
@@ -39,12 +39,13 @@ pub const STATIONARY_DECREASE: f64 = 1e-8;
 pub const QP_TOLERANCE: f64 = 1e-10;
 
 /// The Riccati solver's settings for OCP 1's QPs: `tolerance` ([`QP_TOLERANCE`] in the
-/// SQP) on every residual.
-fn riccati_settings(tolerance: f64) -> RiccatiSettings {
+/// SQP) on every residual, and OCP 1's choice of instructions.
+fn riccati_settings(tolerance: f64, vectors: Vectors) -> RiccatiSettings {
     RiccatiSettings {
         tol_feas: tolerance,
         tol_gap_abs: tolerance,
         tol_gap_rel: tolerance,
+        vectors,
         ..RiccatiSettings::default()
     }
 }
@@ -162,6 +163,10 @@ pub struct Ocp1Settings {
     /// controller's, against 0.15 % with every Hessian new and 0.90 % (one seed 12.8 %)
     /// with a period of 5: kept Hessians go stale where disturbances move the plan.
     pub rti_hessian_period: usize,
+    /// The instructions of the linearisation (every stage's RK4 step, its Jacobians and
+    /// Hessian) and of the QPs' Riccati solver: AVX2 where the CPU has it (the default),
+    /// or the build's baseline; the same bits either way ([`Vectors`]).
+    pub vectors: Vectors,
 }
 
 impl Default for Ocp1Settings {
@@ -180,6 +185,7 @@ impl Default for Ocp1Settings {
             rti_qp_tolerance: 1e-6,
             warm_start: true,
             rti_hessian_period: 2,
+            vectors: Vectors::Detected,
         }
     }
 }
@@ -238,6 +244,8 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     riccati: Option<RiccatiSolver<NX, NU>>,
     /// QPs the Riccati solver did not converge on, answered by Clarabel instead.
     backup_solves: usize,
+    /// Whether the linearisation runs its AVX2 build ([`Ocp1Settings::vectors`]).
+    avx2: bool,
     solver: Option<QpSolver>,
     /// The problem: weights, references, bounds, terminal set, `x_hat` = x₀. The
     /// dynamics fields are overwritten by the SQP.
@@ -310,7 +318,8 @@ where
             data.stage_hessians = vec![StageHessian::zero(); n];
         }
         Ok(Ocp1Solver {
-            riccati: RiccatiSolver::new(&s, riccati_settings(QP_TOLERANCE)).ok(),
+            riccati: RiccatiSolver::new(&s, riccati_settings(QP_TOLERANCE, settings.vectors)).ok(),
+            avx2: settings.vectors.avx2(),
             backup_solves: 0,
             layout,
             solver: None,
@@ -833,9 +842,14 @@ where
         self.linearise_keeping(1)
     }
 
-    /// [`Self::linearise`], keeping each stage Hessian younger than `period` samples (all
-    /// new for `period` 1).
-    fn linearise_keeping(&mut self, period: usize) -> f64 {
+    vectorised!(
+        /// [`Self::linearise`], keeping each stage Hessian younger than `period` samples (all
+        /// new for `period` 1).
+        fn linearise_keeping / linearise_keeping_avx2 = linearise_keeping_in(&mut self, period: usize) -> f64
+    );
+
+    #[inline(always)]
+    fn linearise_keeping_in(&mut self, period: usize) -> f64 {
         let mut defect: f64 = 0.0;
         for k in 0..self.horizon() {
             defect = defect.max(self.linearise_stage(k, period));
@@ -853,6 +867,7 @@ where
     /// [`Ocp1Settings::lagrangian_hessian`] its curvature ∇²(νₖᵀF_h) there, F_h the step in
     /// [`Ocp1Settings::hessian_substeps`] (zero without multipliers; the setting dropped
     /// for good for a model without second derivatives).
+    #[inline(always)]
     fn linearise_stage(&mut self, k: usize, period: usize) -> f64 {
         let (dt, sub) = (self.settings.dt, self.settings.substeps);
         let (x, u) = (self.xs[k], self.us[k]);
@@ -1049,7 +1064,7 @@ where
     fn at_rti_tolerance<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R {
         let set = |s: &mut Self, tolerance: f64| {
             if let Some(r) = &mut s.riccati {
-                r.set_settings(riccati_settings(tolerance));
+                r.set_settings(riccati_settings(tolerance, s.settings.vectors));
             }
         };
         set(self, self.settings.rti_qp_tolerance);

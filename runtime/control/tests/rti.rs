@@ -282,3 +282,52 @@ fn warm_started_qps_cut_rtis_interior_point_iterations_on_five_shapes() {
         );
     }
 }
+
+/// The closed loop's states and inputs, bit for bit, with `vectors` for OCP 1's
+/// linearisation and QPs.
+fn bits_with<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    name: &str,
+    vectors: smooth_mpc_control::riccati::Vectors,
+) -> Vec<u64>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
+    let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
+    settings.ocp1.vectors = vectors;
+    let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), settings).expect("rti");
+    let mut plant = Plant::<M, NX, NU, NPOS>::new(
+        task.initial_state(),
+        PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
+    );
+    let run = simulate(&mut c, &mut plant, &task, task.default_duration(), 0).expect("finite");
+    run.rows
+        .iter()
+        .flat_map(|r| r.x.iter().chain(r.u.iter()).map(|v| v.to_bits()))
+        .collect()
+}
+
+/// OCP 1's linearisation (the RK4 steps, their Jacobians and Hessians) built for AVX2
+/// gives the baseline build's bits, and so do the QPs: RTI's whole closed loop on an
+/// unstable, a nonholonomic and a second-order robot with gravity is the same bits.
+#[test]
+#[cfg(target_arch = "x86_64")]
+fn the_avx2_linearisation_gives_the_baselines_bits() {
+    use smooth_mpc_control::riccati::Vectors;
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        eprintln!("SKIPPED: this CPU has no AVX2, so both builds are the baseline");
+        return;
+    }
+    let a = bits_with::<CartPole, 4, 1, 2>("swing_up", Vectors::Detected);
+    assert_eq!(
+        a,
+        bits_with::<CartPole, 4, 1, 2>("swing_up", Vectors::Baseline)
+    );
+    let a = bits_with::<Unicycle, 3, 2, 2>("park", Vectors::Detected);
+    assert_eq!(a, bits_with::<Unicycle, 3, 2, 2>("park", Vectors::Baseline));
+    let a = bits_with::<TorqueArm, 4, 2, 2>("hold_tip", Vectors::Detected);
+    assert_eq!(
+        a,
+        bits_with::<TorqueArm, 4, 2, 2>("hold_tip", Vectors::Baseline)
+    );
+}

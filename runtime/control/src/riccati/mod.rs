@@ -50,43 +50,6 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::qp::{Ocp2Data, Ocp2Structure};
 
-/// The steps of an iteration compiled twice: for the build's baseline and for AVX2, the
-/// one a solve runs chosen at run time ([`Vectors`]). `vectorised!(fn step / step_avx2 =
-/// step_in(&mut self, args) -> R)` defines `step`, `#[inline(never)]` (so that a profile
-/// names it), which calls `step_avx2` (the body `step_in` inlined, compiled with AVX2's
-/// instructions) where [`RiccatiSolver::new`] found AVX2, else `step_in` inlined for the
-/// baseline. The two are the same arithmetic in the same order (AVX2 without FMA: wider
-/// and three-operand vector instructions, which change no rounding), so the same bits.
-macro_rules! vectorised {
-    ($(#[$m:meta])* $vis:vis fn $name:ident / $avx:ident = $body:ident
-        (&mut self $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
-        vectorised!(@fn [mut] $(#[$m])* $vis $name $avx $body ($($arg: $ty),*) $(-> $ret)?);
-    };
-    ($(#[$m:meta])* $vis:vis fn $name:ident / $avx:ident = $body:ident
-        (&self $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
-        vectorised!(@fn [] $(#[$m])* $vis $name $avx $body ($($arg: $ty),*) $(-> $ret)?);
-    };
-    (@fn [$($mutable:tt)?] $(#[$m:meta])* $vis:vis $name:ident $avx:ident $body:ident
-        ($($arg:ident: $ty:ty),*) $(-> $ret:ty)?) => {
-        $(#[$m])*
-        #[inline(never)]
-        #[allow(unsafe_code)]
-        $vis fn $name(&$($mutable)? self $(, $arg: $ty)*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            if self.avx2 {
-                // SAFETY: `avx2` is set only where the CPU reports AVX2 (`RiccatiSolver::new`).
-                return unsafe { self.$avx($($arg),*) };
-            }
-            self.$body($($arg),*)
-        }
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $avx(&$($mutable)? self $(, $arg: $ty)*) $(-> $ret)? {
-            self.$body($($arg),*)
-        }
-    };
-}
-
 mod boxes;
 mod cone;
 mod kernel;
@@ -155,7 +118,7 @@ pub enum Vectors {
 
 impl Vectors {
     /// Whether the AVX2 steps run on this CPU.
-    fn avx2(self) -> bool {
+    pub(crate) fn avx2(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             self == Vectors::Detected && std::arch::is_x86_feature_detected!("avx2")
@@ -545,7 +508,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for j in 0..NX {
             self.dx0 = SVector::zeros();
             self.dx0[j] = 1.0;
-            let direction = self.direction(d);
+            let direction = self.sensitivity_direction(d);
             self.dx0 = SVector::zeros();
             if !direction || !self.refine_direction(d, self.settings.tol_feas) {
                 return self.last_k0;

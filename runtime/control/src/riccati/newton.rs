@@ -423,7 +423,20 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(always)]
     fn direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
-        self.direction_of(d, true)
+        self.direction_of(d, true, true)
+    }
+
+    vectorised!(
+        /// The direction for a Δx₀ alone, every residual and target zero (the sensitivity
+        /// solves of [`RiccatiSolver::initial_gain`]): [`Self::direction`] without its
+        /// backward pass, whose vectors are then all zero, so the feedforward terms are
+        /// zero and the direction is the gains' response to Δx₀ (the same values).
+        pub(super) fn sensitivity_direction / sensitivity_direction_avx2 = sensitivity_direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool
+    );
+
+    #[inline(always)]
+    fn sensitivity_direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        self.direction_of(d, true, false)
     }
 
     vectorised!(
@@ -434,11 +447,27 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(always)]
     fn affine_direction_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
-        self.direction_of(d, false)
+        self.direction_of(d, false, true)
     }
 
+    /// The direction on the factorised system; `backward` false where every residual and
+    /// target is zero, so that the backward pass's vectors would all be zero.
     #[inline(always)]
-    fn direction_of(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool) -> bool {
+    fn direction_of(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool, backward: bool) -> bool {
+        if backward {
+            self.backward_vectors(d);
+        } else {
+            self.fac.kff.fill(SVector::zeros());
+            self.fac.g_sig = 0.0;
+            self.dd_soc = Soc::zeros();
+        }
+        self.forward(d, multipliers)
+    }
+
+    /// The reduced gradient and the vector half of the Riccati recursion: the feedforward
+    /// terms k_ff of every stage.
+    #[inline(always)]
+    fn backward_vectors(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         // GᵀW⁻²(r_i + W d) of the box rows: per row (λ r_i − r_c)/s, flat.
         let rows = self
@@ -498,7 +527,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                     + small::mul_vec(&g.kt, &hu);
             }
         }
-        // Forward.
+    }
+
+    /// The forward pass from Δx₀, then Δσ, Δs, Δλ (and Δν with `multipliers`); false when
+    /// the direction is not finite.
+    #[inline(always)]
+    fn forward(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool) -> bool {
+        let n = self.n;
         let mut dx = self.dx0;
         self.dir.dx[0] = dx;
         let stages = self
