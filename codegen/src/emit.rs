@@ -179,7 +179,7 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, EmitError> {
     let params = params(o);
     let bounds = bounds_and_patterns(o, &fns);
     let functions = functions(o, &fns);
-    let model = model_type(o);
+    let model = model_type(o, &fns);
     let file = quote! {
         #head
         #constants
@@ -457,6 +457,7 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
         quote!(out[(#r, #c)] += w[#o] * #v;)
     };
     let wh_body = body(hs, &xup, &w_store);
+    let jxt = jac_x_times(&jx.outputs[0]);
     quote! {
         /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
         #[must_use]
@@ -484,6 +485,8 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
             #ju_body
             out
         }
+
+        #jxt
 
         /// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
         /// unit weight (one expression graph for both).
@@ -520,9 +523,69 @@ fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
     }
 }
 
+/// Whether the RK4 sensitivities multiply by ∂f/∂x through its structural nonzeros
+/// ([`jac_x_times`]): where at most half the entries are nonzero; a denser Jacobian keeps
+/// nalgebra's vectorised dense product (the trait's default).
+fn sparse_jac_x(sp: &crate::ir::Sparsity) -> bool {
+    2 * sp.nnz() <= sp.rows * sp.cols
+}
+
+/// `jac_x_times`, (∂f/∂x)·S through the structural nonzeros of ∂f/∂x alone: each entry of
+/// the product the sum of its row's nonzero terms in the order of the columns, which is
+/// the dense product's order without its terms that are zero by structure, so the same
+/// values (to the sign of a zero). Nothing for a dense Jacobian ([`sparse_jac_x`]).
+fn jac_x_times(sp: &crate::ir::Sparsity) -> TokenStream {
+    if !sparse_jac_x(sp) {
+        return TokenStream::new();
+    }
+    let mut rows: Vec<Vec<usize>> = vec![Vec::new(); sp.rows];
+    for (r, c) in sp.entries() {
+        rows[r].push(c);
+    }
+    for cols in &mut rows {
+        cols.sort_unstable();
+    }
+    let stmts = rows
+        .iter()
+        .enumerate()
+        .filter(|(_, cols)| !cols.is_empty())
+        .map(|(r, cols)| {
+            let rl = usize_lit(r);
+            let terms = cols.iter().map(|&c| {
+                let cl = usize_lit(c);
+                quote!(a[(#rl, #cl)] * s[(#cl, j)])
+            });
+            quote!(out[(#rl, j)] = #(#terms)+*;)
+        });
+    quote! {
+        /// (∂f/∂x)·S for `a` = [`jac_x`] at some point: the sums over its structural nonzeros
+        /// alone, in the dense product's order (the same values to the sign of a zero); what
+        /// every RK4 stage's sensitivities need.
+        #[must_use]
+        #[inline]
+        pub fn jac_x_times<const K: usize>(a: &SMatrix<f64, NX, NX>, s: &SMatrix<f64, NX, K>) -> SMatrix<f64, NX, K> {
+            let mut out = SMatrix::<f64, NX, K>::zeros();
+            for j in 0..K {
+                #(#stmts)*
+            }
+            out
+        }
+    }
+}
+
 /// `Model` implementing `DynamicsModel`, the model's `qp_layout!` shorthand and `INFO`.
-fn model_type(o: &ModelOutput<'_>) -> TokenStream {
+fn model_type(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
     let s = o.spec;
+    let jxt = if sparse_jac_x(&fns.jac_x.outputs[0]) {
+        quote! {
+            #[inline]
+            fn jac_x_times<const K: usize>(a: &SMatrix<f64, NX, NX>, s: &SMatrix<f64, NX, K>) -> SMatrix<f64, NX, K> {
+                jac_x_times(a, s)
+            }
+        }
+    } else {
+        TokenStream::new()
+    };
     let name = &s.name;
     let nx_l = usize_lit(s.nx());
     let nu_l = usize_lit(s.nu());
@@ -571,6 +634,7 @@ fn model_type(o: &ModelOutput<'_>) -> TokenStream {
             fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
                 jac_u(x, u, &Params::NOMINAL)
             }
+            #jxt
             fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS> {
                 endpoint(x, &Params::NOMINAL)
             }

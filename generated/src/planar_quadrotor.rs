@@ -241,6 +241,25 @@ pub fn jac_u(
     out[(5, 1)] = v15;
     out
 }
+/// (∂f/∂x)·S for `a` = [`jac_x`] at some point: the sums over its structural nonzeros
+/// alone, in the dense product's order (the same values to the sign of a zero); what
+/// every RK4 stage's sensitivities need.
+#[must_use]
+#[inline]
+pub fn jac_x_times<const K: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    s: &SMatrix<f64, NX, K>,
+) -> SMatrix<f64, NX, K> {
+    let mut out = SMatrix::<f64, NX, K>::zeros();
+    for j in 0..K {
+        out[(0, j)] = a[(0, 3)] * s[(3, j)];
+        out[(1, j)] = a[(1, 4)] * s[(4, j)];
+        out[(2, j)] = a[(2, 5)] * s[(5, j)];
+        out[(3, j)] = a[(3, 2)] * s[(2, j)];
+        out[(4, j)] = a[(4, 2)] * s[(2, j)];
+    }
+    out
+}
 /// Hessians ∇²fᵢ in z = (x, u), one per state (Eq. 6): [`weighted_hessian`] at each
 /// unit weight (one expression graph for both).
 #[must_use]
@@ -347,6 +366,13 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
     #[inline]
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU> {
         jac_u(x, u, &Params::NOMINAL)
+    }
+    #[inline]
+    fn jac_x_times<const K: usize>(
+        a: &SMatrix<f64, NX, NX>,
+        s: &SMatrix<f64, NX, K>,
+    ) -> SMatrix<f64, NX, K> {
+        jac_x_times(a, s)
     }
     fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS> {
         endpoint(x, &Params::NOMINAL)

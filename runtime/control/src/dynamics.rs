@@ -143,8 +143,8 @@ fn rk4_forward<
             };
             let (ja, jb) = (M::jac_x(&pt, u), M::jac_u(&pt, u));
             k[i] = M::f(&pt, u);
-            kx[i] = ja * px;
-            ku[i] = ja * pu + jb;
+            kx[i] = M::jac_x_times(&ja, &px);
+            ku[i] = M::jac_x_times(&ja, &pu) + jb;
             record(
                 s * STAGES + i,
                 Tape {

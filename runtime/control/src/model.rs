@@ -191,6 +191,18 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX>;
     /// ∂f/∂u.
     fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NU>;
+    /// (∂f/∂x)·S for `a` = [`Self::jac_x`] at some point and S of `K` columns: what every
+    /// RK4 stage's sensitivities need. The generated models of a sparse ∂f/∂x (at most
+    /// half its entries nonzero) sum over its structural nonzeros alone, in the dense
+    /// product's order, so the same values (to the sign of a zero); the default is the
+    /// dense product.
+    #[inline]
+    fn jac_x_times<const K: usize>(
+        a: &SMatrix<f64, NX, NX>,
+        s: &SMatrix<f64, NX, K>,
+    ) -> SMatrix<f64, NX, K> {
+        a * s
+    }
     /// Endpoint position.
     fn endpoint(x: &SVector<f64, NX>) -> SVector<f64, NPOS>;
     /// ∂endpoint/∂x.

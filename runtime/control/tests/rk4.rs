@@ -226,3 +226,34 @@ fn a_model_without_second_derivatives_gives_no_hessian() {
             .is_none()
     );
 }
+
+/// `jac_x_times` (the generated models' product through ∂f/∂x's structural nonzeros, or
+/// the dense default) is the dense product a·S, entry for entry, at random points and S.
+fn jac_x_times_is_dense<M, const NX: usize, const NU: usize, const NPOS: usize>(seed: u64)
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let mut rng = SplitMix64::new(seed);
+    for _ in 0..200 {
+        let (x, u) = random_point::<M, NX, NU, NPOS>(&mut rng);
+        let a = M::jac_x(&x, &u);
+        let s = nalgebra::SMatrix::<f64, NX, 7>::from_fn(|_, _| 4.0 * rng.next_f64() - 2.0);
+        let (have, want) = (M::jac_x_times(&a, &s), a * s);
+        for (h, w) in have.iter().zip(want.iter()) {
+            // The same value; a zero's sign may differ (a sum without its 0·s terms).
+            assert!(h == w, "{}: {h:e} against {w:e} at x = {x:?}", M::NAME);
+        }
+    }
+}
+
+#[test]
+fn jac_x_times_is_the_dense_product() {
+    use smooth_mpc_generated as g;
+    jac_x_times_is_dense::<g::three_link_planar::Model, 5, 3, 2>(11);
+    jac_x_times_is_dense::<g::ur5_locked::Model, 6, 3, 3>(12);
+    jac_x_times_is_dense::<g::cart_pole::Model, 4, 1, 2>(13);
+    jac_x_times_is_dense::<g::unicycle::Model, 3, 2, 2>(14);
+    jac_x_times_is_dense::<g::torque_arm::Model, 4, 2, 2>(15);
+    jac_x_times_is_dense::<g::planar_quadrotor::Model, 6, 2, 2>(16);
+    jac_x_times_is_dense::<g::panda::Model, 10, 7, 3>(17);
+}
