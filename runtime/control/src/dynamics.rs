@@ -211,7 +211,7 @@ pub fn rk4_with_hessian<
     dt: f64,
     substeps: usize,
 ) -> Option<StepWithHessian<NX, NU>> {
-    // The tape is a fixed array of the sub-steps' f-evaluations, made (zeroed) at each
+    // The tape is a fixed array of the sub-steps' f-evaluations, made (empty) at each
     // call: one sub-step's (4 evaluations, 2.2 KiB at nx = 5, nu = 3) where one is asked
     // for, as OCP 1's one-sub-step Hessian is, else room for RK4_SUBSTEPS (9 KiB).
     match substeps.max(1) {
@@ -241,15 +241,11 @@ fn hessian_on_tape<
     let h = dt / n as f64;
     let c = nodes(h);
     let w = h / 6.0;
-    let blank = Tape {
-        p: SVector::zeros(),
-        fx: SMatrix::zeros(),
-        sx: SMatrix::zeros(),
-        su: SMatrix::zeros(),
-    };
-    let mut tape = [blank; T];
+    // Empty slots (`None`: a tag each, not kilobytes of zeros), every one of the first 4n
+    // filled by the forward pass.
+    let mut tape: [Option<Tape<NX, NU>>; T] = [None; T];
     // Forward: `rk4_with_jacobians`'s arithmetic, its points on the tape.
-    let (xs, ax, bu) = rk4_forward::<M, NX, NU, NPOS>(x, u, dt, n, |e, t| tape[e] = t);
+    let (xs, ax, bu) = rk4_forward::<M, NX, NU, NPOS>(x, u, dt, n, |e, t| tape[e] = Some(t));
     // Reverse: X̄ the adjoint of a sub-step's end, K̄ᵢ of its slopes (the weights λₑ).
     let mut hess = WeightedHessian::<NX, NU>::zeros();
     let mut xbar = *nu;
@@ -258,7 +254,7 @@ fn hessian_on_tape<
         let mut pbar_next = SVector::<f64, NX>::zeros();
         let mut xbar_prev = xbar;
         for i in (0..STAGES).rev() {
-            let t = &tape[s * STAGES + i];
+            let t = tape[s * STAGES + i].as_ref()?;
             // K_i feeds the end with weight b_i w and the next stage's point with c_{i+1}.
             let kbar = if i + 1 < STAGES {
                 xbar * (b[i] * w) + pbar_next * c[i + 1]
