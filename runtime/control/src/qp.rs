@@ -131,7 +131,9 @@ impl<const NX: usize, const NU: usize> StageHessian<NX, NU> {
     }
 
     /// The gradient of the term at (x, u): (H_xx Δx + H_uxᵀ Δu, H_ux Δx + H_uu Δu).
+    /// Inlined everywhere, so that the Riccati solver's AVX2 steps run it as theirs.
     #[must_use]
+    #[inline(always)]
     pub fn gradient(
         &self,
         x: &SVector<f64, NX>,
@@ -146,6 +148,7 @@ impl<const NX: usize, const NU: usize> StageHessian<NX, NU> {
 
     /// The term's value at (x, u).
     #[must_use]
+    #[inline(always)]
     pub fn value(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let (gx, gu) = self.gradient(x, u);
         0.5 * ((x - self.x).dot(&gx) + (u - self.u).dot(&gu))
