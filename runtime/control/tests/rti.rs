@@ -24,13 +24,23 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
 {
+    run_logged::<M, C, NX, NU, NPOS>(c, task).summary
+}
+
+/// The undisturbed closed loop of `c` on `task` from its start, every row kept.
+fn run_logged<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    c: &mut C,
+    task: &Task<NX, NU, NPOS>,
+) -> smooth_mpc_control::record::Run<NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
     let mut plant = Plant::<M, NX, NU, NPOS>::new(
         task.initial_state(),
         PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
     );
-    simulate(c, &mut plant, task, task.default_duration(), 0)
-        .map(|r| r.summary)
-        .expect("the plant stays finite")
+    simulate(c, &mut plant, task, task.default_duration(), 0).expect("the plant stays finite")
 }
 
 fn rti_follows_ideal<M, const NX: usize, const NU: usize, const NPOS: usize>(name: &str)
@@ -296,12 +306,8 @@ where
     let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
     settings.ocp1.vectors = vectors;
     let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), settings).expect("rti");
-    let mut plant = Plant::<M, NX, NU, NPOS>::new(
-        task.initial_state(),
-        PlantSettings::for_model::<M, NX, NU, NPOS>(Disturbance::None, 0.0, 0),
-    );
-    let run = simulate(&mut c, &mut plant, &task, task.default_duration(), 0).expect("finite");
-    run.rows
+    run_logged::<M, _, NX, NU, NPOS>(&mut c, &task)
+        .rows
         .iter()
         .flat_map(|r| r.x.iter().chain(r.u.iter()).map(|v| v.to_bits()))
         .collect()
