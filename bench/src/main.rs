@@ -72,6 +72,7 @@ fn structure(name: &str) -> Ocp2Structure {
         terminal_slack: name != "ocp2_qp",
         initial_cone: false,
         feedback: false,
+        linear: Vec::new(),
     }
 }
 

@@ -109,7 +109,8 @@ def test_a_reference_array_is_the_reference_file(tmp_path):
     path.write_text("t,endpoint_x,endpoint_y\n" + "".join(f"{float(a)!r},{float(b)!r},{float(c)!r}\n" for a, b, c in table))
     a = smooth_mpc.simulate("three_link_planar", "rti", reference=table, duration=1.0)
     b = smooth_mpc.simulate("three_link_planar", "rti", reference=str(path), duration=1.0)
-    s = a.columns.index("solve_time_s")
+    # The wall-clock columns: the feedback's solve time and RTI's preparation time.
+    s = [a.columns.index("solve_time_s"), a.columns.index("preparation_time_s")]
     assert np.array_equal(np.delete(a.data, s, axis=1), np.delete(b.data, s, axis=1))
     with pytest.raises(ValueError, match="reference: 2 columns"):
         smooth_mpc.Controller("three_link_planar", reference=table[:, :2])

@@ -84,7 +84,8 @@ pub fn plot_info<
 }
 
 /// The CSV text: `t`, states by name, inputs by name, `ref_*`, `pos_err`, `stage_cost`,
-/// `solve_time_s` (empty where no solve ended).
+/// `solve_time_s` (empty where no solve ended), and for a controller with a preparation
+/// phase (RTI) `preparation_time_s` (empty where none ran).
 pub fn trajectory_csv<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -102,7 +103,13 @@ pub fn trajectory_csv<
     for a in axes.iter().take(NPOS) {
         let _ = write!(s, ",ref_{a}");
     }
-    s.push_str(",pos_err,stage_cost,solve_time_s\n");
+    let preparation = run.summary.preparation_time_s.is_some();
+    s.push_str(",pos_err,stage_cost,solve_time_s");
+    s.push_str(if preparation {
+        ",preparation_time_s\n"
+    } else {
+        "\n"
+    });
     for r in &run.rows {
         let _ = write!(s, "{}", r.t);
         for v in r.x.iter().chain(r.u.iter()).chain(r.reference.iter()) {
@@ -111,6 +118,12 @@ pub fn trajectory_csv<
         let _ = write!(s, ",{},{},", r.pos_err, r.stage_cost);
         if let Some(t) = r.solve_time {
             let _ = write!(s, "{t}");
+        }
+        if preparation {
+            s.push(',');
+            if let Some(t) = r.preparation_time {
+                let _ = write!(s, "{t}");
+            }
         }
         s.push('\n');
     }

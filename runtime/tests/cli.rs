@@ -332,8 +332,8 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// (track/smooth's by 6.6e-10, track/ideal's by 1.3e-10, the reach runs' below 1e-12) and
 /// the reach runs' final errors in their fifth and sixth digits, every count unchanged):
 /// every summary field but the wall-clock
-/// `solve_time_s`, and every trajectory value (a hash of `trajectory.csv` without its
-/// `solve_time_s` column).
+/// `solve_time_s` and `preparation_time_s` (RTI's, added with every number unchanged), and
+/// every trajectory value (a hash of `trajectory.csv` without those columns).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
     let golden: serde_json::Value =
         serde_json::from_str(include_str!("golden/demo.json")).expect("golden");
@@ -341,7 +341,22 @@ fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
     let mut have: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary"))
             .expect("json");
-    have.as_object_mut().expect("object").remove("solve_time_s");
+    let summary = have.as_object_mut().expect("object");
+    summary.remove("solve_time_s");
+    // RTI's preparation times are wall clock too; `null` for the other controllers.
+    let preparation = summary
+        .remove("preparation_time_s")
+        .expect("preparation_time_s");
+    assert_eq!(
+        preparation.is_null(),
+        !key.ends_with("/rti"),
+        "{key}: preparation_time_s {preparation}"
+    );
+    if !preparation.is_null() {
+        let (median, max) = (&preparation["median"], &preparation["max"]);
+        let (median, max) = (median.as_f64().expect("median"), max.as_f64().expect("max"));
+        assert!(median > 0.0 && max >= median, "{key}: {preparation}");
+    }
     assert_eq!(
         &have, &want["summary"],
         "{key}: summary.json differs from the reference"
@@ -352,12 +367,16 @@ fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
         .iter()
         .position(|c| *c == "solve_time_s")
         .expect("solve_time_s column");
+    // RTI's `preparation_time_s` column (the last) is wall clock too.
+    let last = rows[0].len() - 1;
+    let prepared = rows[0][last] == "preparation_time_s";
+    assert_eq!(prepared, key.ends_with("/rti"), "{key}: {:?}", rows[0]);
     let mut stripped = String::new();
     for r in &rows {
         let kept: Vec<&str> = r
             .iter()
             .enumerate()
-            .filter(|(i, _)| *i != drop)
+            .filter(|(i, _)| *i != drop && !(prepared && *i == last))
             .map(|(_, c)| *c)
             .collect();
         stripped.push_str(&kept.join(","));

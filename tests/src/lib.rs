@@ -299,3 +299,60 @@ pub fn plant_sim(smpc: &str, args: &[&str]) -> (std::process::Child, String, Pla
         .to_owned();
     (sim, addr, lines)
 }
+
+/// The Riccati solver's plan as the QP layout's variables z = (x₀, v₀, …, x_N [, σ], ξ…).
+pub fn riccati_z<const NX: usize, const NU: usize>(
+    r: &smooth_mpc_control::riccati::RiccatiSolver<NX, NU>,
+    s: &smooth_mpc_control::qp::Ocp2Structure,
+) -> Vec<f64> {
+    let mut z = Vec::new();
+    for k in 0..s.n {
+        z.extend(r.states()[k].iter());
+        z.extend(r.inputs()[k].iter());
+    }
+    z.extend(r.states()[s.n].iter());
+    if s.terminal && s.terminal_slack {
+        z.push(r.slack());
+    }
+    z.extend(r.row_slacks());
+    z
+}
+
+/// The largest violation by `z` of `qp`'s rows `Az + s = b`, `s ∈ K` (0 when it meets them).
+///
+/// # Panics
+/// On a cone other than the zero, nonnegative and second-order ones (the layout has no
+/// other).
+pub fn qp_violation(qp: &smooth_mpc_control::qp::AssembledQp, z: &[f64]) -> f64 {
+    use smooth_mpc_control::__private::clarabel::solver::SupportedConeT::{
+        NonnegativeConeT, SecondOrderConeT, ZeroConeT,
+    };
+    let mut slack = qp.b.clone();
+    for (col, zc) in z.iter().enumerate().take(qp.a.n) {
+        for idx in qp.a.colptr[col]..qp.a.colptr[col + 1] {
+            slack[qp.a.rowval[idx]] -= qp.a.nzval[idx] * zc;
+        }
+    }
+    let (mut worst, mut row) = (0.0f64, 0);
+    for cone in &qp.cones {
+        match *cone {
+            ZeroConeT(n) => {
+                worst = slack[row..row + n]
+                    .iter()
+                    .fold(worst, |w, s| w.max(s.abs()));
+                row += n;
+            }
+            NonnegativeConeT(n) => {
+                worst = slack[row..row + n].iter().fold(worst, |w, s| w.max(-s));
+                row += n;
+            }
+            SecondOrderConeT(n) => {
+                let tail = slack[row + 1..row + n].iter().map(|v| v * v).sum::<f64>();
+                worst = worst.max(tail.sqrt() - slack[row]);
+                row += n;
+            }
+            _ => panic!("unexpected cone"),
+        }
+    }
+    worst
+}

@@ -283,6 +283,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
                     terminal_slack: #slack,
                     initial_cone: #initial_cone,
                     feedback: #feedback,
+                    linear: ::std::vec::Vec::new(),
                 }
             }
 

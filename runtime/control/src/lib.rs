@@ -84,7 +84,7 @@ extern crate self as smooth_mpc_control;
 pub mod check;
 pub mod controller;
 pub mod dynamics;
-
+pub mod engine;
 pub mod model;
 pub mod ocp;
 pub mod plant;

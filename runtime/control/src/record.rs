@@ -34,6 +34,8 @@ pub struct Row<const NX: usize, const NU: usize, const NPOS: usize> {
     pub stage_cost: f64,
     /// Wall time of a solve that ended at this sample.
     pub solve_time: Option<f64>,
+    /// Wall time of the preparation phase run for this sample (RTI).
+    pub preparation_time: Option<f64>,
     /// Whether that solve used the terminal slack.
     pub slack_used: bool,
     /// Why that solve failed (the documented fallback was applied), if it did.
@@ -110,6 +112,9 @@ pub struct Summary {
     pub solves: usize,
     /// Their wall times.
     pub solve_time_s: SolveTimes,
+    /// The wall times of the preparation phases (RTI: with the feedback's `solve_time_s`,
+    /// the per-sample cost; `null` for controllers without one).
+    pub preparation_time_s: Option<SolveTimes>,
     /// Samples whose answer was not ready (real-time runs; 0 in simulation).
     pub deadline_misses: usize,
     /// Solves that used the terminal slack.
@@ -192,6 +197,7 @@ pub fn position<
 pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     rows: Vec<Row<NX, NU, NPOS>>,
     times: Vec<f64>,
+    preparation_times: Vec<f64>,
     slack: usize,
     fallbacks: usize,
     failures: [Option<(crate::controller::Failure, usize, usize)>; FAILURE_KINDS],
@@ -214,6 +220,7 @@ where
         Recorder {
             rows: Vec::with_capacity(samples + 1),
             times: Vec::with_capacity(samples + 1),
+            preparation_times: Vec::with_capacity(samples + 1),
             slack: 0,
             fallbacks: 0,
             failures: [None; FAILURE_KINDS],
@@ -296,6 +303,9 @@ where
         if let Some(s) = solve_time {
             self.times.push(s);
         }
+        if let Some(s) = action.and_then(|a| a.preparation_time) {
+            self.preparation_times.push(s);
+        }
         for i in 0..NX {
             self.violation.0 = self
                 .violation
@@ -330,6 +340,7 @@ where
             error: task.error(x, &pos, &r),
             stage_cost,
             solve_time,
+            preparation_time: action.and_then(|a| a.preparation_time),
             slack_used: action.is_some_and(|a| a.slack_used),
             failure: action.and_then(|a| a.failure),
         });
@@ -365,8 +376,10 @@ where
         guarantee: Option<Guarantee>,
     ) -> Run<NX, NU, NPOS> {
         self.times.sort_by(f64::total_cmp);
+        self.preparation_times.sort_by(f64::total_cmp);
         let rows = self.rows;
         let times = self.times;
+        let preparation = &self.preparation_times;
         let n = rows.len().max(1) as f64;
         let (predictions, contained, worst) = self.containment;
         let summary = Summary {
@@ -397,6 +410,11 @@ where
                 p99: quantile(&times, 0.99),
                 max: times.last().copied().unwrap_or(0.0),
             },
+            preparation_time_s: (!preparation.is_empty()).then(|| SolveTimes {
+                median: quantile(preparation, 0.5),
+                p99: quantile(preparation, 0.99),
+                max: preparation.last().copied().unwrap_or(0.0),
+            }),
             deadline_misses: 0,
             terminal_slack_used: self.slack,
             fallbacks: self.fallbacks,

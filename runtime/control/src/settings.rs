@@ -209,6 +209,7 @@ impl Ocp2Structure {
             terminal_slack: true,
             initial_cone: false,
             feedback: false,
+            linear: Vec::new(),
         }
     }
 }

@@ -29,6 +29,7 @@ fn structure() -> Ocp2Structure {
         terminal_slack: true,
         initial_cone: false,
         feedback: false,
+        linear: Vec::new(),
     }
 }
 

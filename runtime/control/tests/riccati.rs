@@ -13,7 +13,7 @@ use smooth_mpc_control::plant::PlantSettings;
 use smooth_mpc_control::qp::{self, AssembledQp, Ocp2Data, Ocp2Structure, QpSolver, QpStatus};
 use smooth_mpc_control::riccati::{GapMeasure, RiccatiSettings, RiccatiSolver, RiccatiStatus};
 use smooth_mpc_generated::three_link_planar as arm;
-use smooth_mpc_tests::{Rng, arm as fixtures};
+use smooth_mpc_tests::{Rng, arm as fixtures, qp_violation, riccati_z};
 
 fn structure(terminal: bool, slack: bool) -> Ocp2Structure {
     Ocp2Structure {
@@ -26,6 +26,7 @@ fn structure(terminal: bool, slack: bool) -> Ocp2Structure {
         terminal_slack: slack,
         initial_cone: false,
         feedback: false,
+        linear: Vec::new(),
     }
 }
 
@@ -33,56 +34,6 @@ fn closed_loop_data(task: fixtures::ArmTask) -> Vec<Ocp2Data<5, 3>> {
     let out = fixtures::ocp2_data(task);
     assert!(out.len() >= 10, "{} solves", out.len());
     out
-}
-
-fn z_of(r: &RiccatiSolver<5, 3>, s: &Ocp2Structure) -> Vec<f64> {
-    let mut z = Vec::new();
-    for k in 0..s.n {
-        z.extend(r.states()[k].iter());
-        z.extend(r.inputs()[k].iter());
-    }
-    z.extend(r.states()[s.n].iter());
-    if s.terminal && s.terminal_slack {
-        z.push(r.slack());
-    }
-    z
-}
-
-/// The largest violation by `z` of `qp`'s rows `Az + s = b`, `s ∈ K`.
-fn violation(qp: &AssembledQp, z: &[f64]) -> f64 {
-    let mut slack = qp.b.clone();
-    for (col, zc) in z.iter().enumerate().take(qp.a.n) {
-        for idx in qp.a.colptr[col]..qp.a.colptr[col + 1] {
-            slack[qp.a.rowval[idx]] -= qp.a.nzval[idx] * zc;
-        }
-    }
-    let mut worst = 0.0f64;
-    let mut row = 0;
-    for cone in &qp.cones {
-        match *cone {
-            clarabel::solver::SupportedConeT::ZeroConeT(n) => {
-                worst = slack[row..row + n]
-                    .iter()
-                    .fold(worst, |w, s| w.max(s.abs()));
-                row += n;
-            }
-            clarabel::solver::SupportedConeT::NonnegativeConeT(n) => {
-                worst = slack[row..row + n].iter().fold(worst, |w, s| w.max(-s));
-                row += n;
-            }
-            clarabel::solver::SupportedConeT::SecondOrderConeT(n) => {
-                let tail = slack[row + 1..row + n]
-                    .iter()
-                    .map(|v| v * v)
-                    .sum::<f64>()
-                    .sqrt();
-                worst = worst.max(tail - slack[row]);
-                row += n;
-            }
-            _ => panic!("unexpected cone"),
-        }
-    }
-    worst
 }
 
 /// Solves `d` both ways; returns (Clarabel status, Riccati status, relative objective gap,
@@ -93,10 +44,10 @@ fn compare(d: &Ocp2Data<5, 3>, s: &Ocp2Structure) -> (QpStatus, RiccatiStatus, f
     let cs = clarabel.solve();
     let mut r = RiccatiSolver::<5, 3>::new(s, RiccatiSettings::default()).expect("structure");
     let rs = r.solve(d);
-    let z = z_of(&r, s);
+    let z = riccati_z(&r, s);
     let obj = assembled.objective(&z);
     let gap = (obj - clarabel.objective()).abs() / clarabel.objective().abs().max(1.0);
-    let viol = violation(&assembled, &z);
+    let viol = qp_violation(&assembled, &z);
     // J and Clarabel's objective differ by the constant Σ rᵀQr + x^TᵀPx^T.
     let constant = d.cost_constant();
     if rs.solved() {
@@ -450,7 +401,7 @@ fn both_vector_builds_give_the_same_bits() {
             let of = |r: &mut RiccatiSolver<5, 3>| {
                 let status = r.solve(d);
                 let mut v = vec![f64::from(r.iterations()), r.cost(), r.slack()];
-                v.extend(z_of(r, &s));
+                v.extend(riccati_z(r, &s));
                 v.extend(r.initial_gain(d).iter().flat_map(|k| k.iter().copied()));
                 (status, v.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
             };

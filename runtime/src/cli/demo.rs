@@ -67,16 +67,19 @@ pub fn main(out: &std::path::Path, mcap: Option<&std::path::Path>) -> Result<()>
         crate::recording::write_mcap::<Arm, 5, 3, 2>(path, &all)?;
     }
     println!(
-        "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered |"
+        "| task | controller | final err | RMS err | J | max viol. x | max viol. u | solves | median solve | p99 solve | solve time / time-triggered | median per sample |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         let tt = rows
             .iter()
             .find(|t| t.task == r.task && t.controller == "time-triggered")
             .map_or(f64::NAN, |t| t.solve_time_s.median);
+        // What a sample costs the controller: RTI's preparation and feedback phases
+        // together (the medians' sum), the others' one solve.
+        let per_sample = r.solve_time_s.median + r.preparation_time_s.map_or(0.0, |p| p.median);
         println!(
-            "| {} | {} | {:.2e} | {:.4} | {:.4} | {:.1e} | {:.1e} | {} | {:.2} ms | {:.2} ms | {:.3} |",
+            "| {} | {} | {:.2e} | {:.4} | {:.4} | {:.1e} | {:.1e} | {} | {:.2} ms | {:.2} ms | {:.3} | {:.3} ms |",
             r.task,
             r.controller,
             r.final_pos_err,
@@ -87,7 +90,8 @@ pub fn main(out: &std::path::Path, mcap: Option<&std::path::Path>) -> Result<()>
             r.solves,
             1e3 * r.solve_time_s.median,
             1e3 * r.solve_time_s.p99,
-            r.solve_time_s.median / tt
+            r.solve_time_s.median / tt,
+            1e3 * per_sample
         );
     }
     println!(

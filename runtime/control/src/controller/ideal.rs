@@ -28,6 +28,9 @@ pub struct Ideal<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     one_step: bool,
     /// RTI: the sample the preparation phase ran for ([`Controller::prepare`]).
     prepared: Option<usize>,
+    /// RTI: the wall time of the last preparation phase, until the step it was for
+    /// reports it ([`Action::preparation_time`]).
+    preparation_time: Option<f64>,
     /// The first plan made before the clock started ([`Controller::first_plan`]), for
     /// the first sample: its failure and σ.
     first: Option<(Option<Failure>, f64)>,
@@ -83,6 +86,7 @@ where
             fail_next: false,
             one_step: false,
             prepared: None,
+            preparation_time: None,
             first: None,
             planned_at: 0,
         })
@@ -128,6 +132,7 @@ where
             } else {
                 set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
                 self.ocp.rti_forget_gain();
+                self.preparation_time = None;
             }
         }
         self.planned_at = sample;
@@ -195,7 +200,9 @@ where
                 &self.task,
                 next as f64 * M::SAMPLE_PERIOD,
             );
+            let start = Instant::now();
             self.ocp.rti_prepare();
+            self.preparation_time = Some(start.elapsed().as_secs_f64());
             self.prepared = Some(next);
         }
     }
@@ -216,6 +223,7 @@ where
             return Action {
                 u: self.applied_input(),
                 solve_time: None,
+                preparation_time: None,
                 slack_used: failure.is_none() && sigma > SLACK_USED,
                 failure,
             };
@@ -226,6 +234,9 @@ where
         Action {
             u: self.applied_input(),
             solve_time: Some(time),
+            // The preparation for this sample, by the loop after the last input or by
+            // `plan` itself (none when the feedback solved its QP from the state).
+            preparation_time: self.preparation_time.take(),
             slack_used: failure.is_none() && sigma > SLACK_USED,
             failure,
         }

@@ -25,6 +25,10 @@ pub struct Action<const NU: usize> {
     pub u: SVector<f64, NU>,
     /// Wall time of the solve that finished at this sample, if one did \[s\].
     pub solve_time: Option<f64>,
+    /// Wall time of the preparation phase run for this sample before its state was
+    /// measured (RTI: linearisation, the QP from the predicted state, K₀), if one ran \[s\]:
+    /// with [`Action::solve_time`] (the feedback phase) the sample's whole cost.
+    pub preparation_time: Option<f64>,
     /// Whether the terminal slack of that solve was used (σ > [`SLACK_USED`]).
     pub slack_used: bool,
     /// Why that solve failed, when it did and the documented fallback was applied.

@@ -910,6 +910,7 @@ where
         let mut action = Action {
             u: SVector::zeros(),
             solve_time: None,
+            preparation_time: None,
             slack_used: false,
             failure: None,
         };

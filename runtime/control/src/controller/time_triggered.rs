@@ -112,6 +112,7 @@ where
         let mut action = Action {
             u: self.held,
             solve_time: None,
+            preparation_time: None,
             slack_used: false,
             failure: None,
         };
@@ -124,6 +125,7 @@ where
                 action = Action {
                     u: self.held,
                     solve_time: Some(p.time),
+                    preparation_time: None,
                     slack_used: p.slack_used,
                     failure: p.failure,
                 };

@@ -54,12 +54,14 @@ mod boxes;
 mod cone;
 mod kernel;
 mod newton;
+mod rows;
 mod small;
 
 use boxes::BoxLayout;
 use cone::{NtScaling, Soc};
 use kernel::Gain;
 use newton::{Direction, Rhs};
+use rows::RowLayout;
 
 /// Relative residual and gap that an iterate must reach to be returned as
 /// [`RiccatiStatus::AlmostSolved`] (Clarabel's reduced tolerance).
@@ -221,6 +223,9 @@ pub enum RiccatiError {
     /// A horizon of 0.
     #[error("the horizon must be at least 1")]
     Horizon,
+    /// The general rows' blocks are out of place.
+    #[error(transparent)]
+    Linear(#[from] crate::qp::QpError),
 }
 
 /// The primal–dual iterate, stepped as a unit: states, inputs, dynamics multipliers, the
@@ -238,6 +243,8 @@ struct Iterate<const NX: usize, const NU: usize> {
     l_sig: f64,
     sc: Soc<NX>,
     lc: Soc<NX>,
+    /// The soft general rows' slacks ξ (their rows' s and λ are in `s`, `l`).
+    xi: Vec<f64>,
 }
 
 /// The factors of one Newton step's Riccati recursion (`factor` writes, `direction`
@@ -257,6 +264,12 @@ struct Factors<const NX: usize, const NU: usize> {
     t_xs: SVector<f64, NX>,
     t_ss: f64,
     w: NtScaling<NX>,
+    /// Each general row's effective weight W in the stage Hessian ([`rows`]).
+    big_w: Vec<f64>,
+    /// Each soft row's 1/h.
+    inv_h: Vec<f64>,
+    /// Each general row's red_eff for the current right-hand side (`direction`).
+    red_rows: Vec<f64>,
 }
 
 /// What the stopping tests read of an iterate ([`RiccatiSolver::measure`]).
@@ -277,6 +290,7 @@ struct Best<const NX: usize, const NU: usize> {
     x: Vec<SVector<f64, NX>>,
     u: Vec<SVector<f64, NU>>,
     sigma: f64,
+    xi: Vec<f64>,
     cost: f64,
 }
 
@@ -288,6 +302,10 @@ pub struct RiccatiSolver<const NX: usize, const NU: usize> {
     avx2: bool,
     /// Where each stage's box rows are.
     boxes: BoxLayout,
+    /// Where the general rows and their slacks are (after the box rows).
+    rows: RowLayout,
+    /// The box rows (the flat arrays' first).
+    box_rows: usize,
     /// The box rows' b (x̄_i, −x̲_i, ū_i, −u̲_i) of the data being solved.
     bnd: Vec<f64>,
     /// A_kᵀ and B_kᵀ of the data being solved (set at the start of each solve).
@@ -348,6 +366,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         if n == 0 {
             return Err(RiccatiError::Horizon);
         }
+        s.check_linear()?;
         let components = |v: &[usize]| {
             let mut v = v.to_vec();
             v.sort_unstable();
@@ -355,7 +374,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             v
         };
         let boxes = BoxLayout::new(n, components(&s.state_bounds), components(&s.input_bounds));
-        let rows = boxes.rows();
+        let box_rows = boxes.rows();
+        let general = RowLayout::new(n, &s.linear, box_rows);
+        let (lin, soft) = (general.rows(), general.slacks());
+        let rows = box_rows + general.flat_rows();
         let slack = s.terminal && s.terminal_slack;
         let m_deg = rows as f64 + f64::from(u8::from(slack)) + f64::from(u8::from(s.terminal));
         Ok(RiccatiSolver {
@@ -363,6 +385,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             settings,
             avx2: settings.vectors.avx2(),
             boxes,
+            rows: general,
+            box_rows,
             bnd: vec![0.0; rows],
             at: vec![SMatrix::zeros(); n],
             bt: vec![SMatrix::zeros(); n],
@@ -381,11 +405,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 l_sig: 1.0,
                 sc: Soc::e(),
                 lc: Soc::e(),
+                xi: vec![0.0; soft],
             },
-            dir: Direction::zeros(n, rows),
-            rhs: Rhs::zeros(n, rows),
-            refine: Rhs::zeros(n, rows),
-            alt: Direction::zeros(n, rows),
+            dir: Direction::zeros(n, rows, soft),
+            rhs: Rhs::zeros(n, rows, soft),
+            refine: Rhs::zeros(n, rows, soft),
+            alt: Direction::zeros(n, rows, soft),
             dd_soc: Soc::zeros(),
             fac: Factors {
                 inv_s: vec![0.0; rows],
@@ -401,6 +426,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                     w0: 1.0,
                     w1: SVector::zeros(),
                 },
+                big_w: vec![0.0; lin],
+                inv_h: vec![0.0; soft],
+                red_rows: vec![0.0; lin],
             },
             dx0: SVector::zeros(),
             last_k0: None,
@@ -408,6 +436,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 x: vec![SVector::zeros(); n + 1],
                 u: vec![SVector::zeros(); n],
                 sigma: 0.0,
+                xi: vec![0.0; soft],
                 cost: f64::NAN,
             },
             iterations: 0,
@@ -435,6 +464,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// Planned inputs v₀..v_{N−1} of the last solve.
     pub fn inputs(&self) -> &[SVector<f64, NU>] {
         &self.it.u
+    }
+
+    /// The slacks ξ of the soft general rows of the last solve, in row order (how far
+    /// each soft row is exceeded).
+    pub fn row_slacks(&self) -> &[f64] {
+        &self.it.xi
     }
 
     /// Terminal slack σ of the last solve (0 without one).
@@ -465,6 +500,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             + bytes(&self.bt)
             + bytes(&self.best.x)
             + bytes(&self.best.u)
+            + bytes(&self.it.xi)
+            + bytes(&self.best.xi)
+            + bytes(&self.fac.big_w)
+            + bytes(&self.fac.inv_h)
+            + bytes(&self.fac.red_rows)
     }
 
     /// Iterations of the last solve.
@@ -538,6 +578,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         j += (e.transpose() * d.terminal_p * e)[(0, 0)];
         if self.slack {
             j += d.slack_weight * self.it.sigma;
+        }
+        if !self.rows.is_empty() {
+            j += self.rows.slack_cost(&d.linear, &self.it.xi);
         }
         j
     }
@@ -724,6 +767,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             && d.u_min.len() == n
             && d.u_max.len() == n
             && d.stage_hessians.len() <= n
+            && d.linear.len() == self.rows.rows()
     }
 
     /// A_kᵀ and B_kᵀ of `d` (whose horizon is the solver's).
@@ -740,6 +784,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.best.x.copy_from_slice(&self.it.x);
         self.best.u.copy_from_slice(&self.it.u);
         self.best.sigma = self.it.sigma;
+        self.best.xi.copy_from_slice(&self.it.xi);
         self.best.cost = cost;
     }
 
@@ -747,6 +792,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.it.x.copy_from_slice(&self.best.x);
         self.it.u.copy_from_slice(&self.best.u);
         self.it.sigma = self.best.sigma;
+        self.it.xi.copy_from_slice(&self.best.xi);
         self.cost = self.best.cost;
     }
 
@@ -785,7 +831,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 d.u_max[k].as_slice(),
             );
         }
-        (s, g)
+        if !self.rows.is_empty() {
+            let (rs, rg) = self.rows.scale(&d.linear);
+            (s.max(rs), g.max(rg))
+        } else {
+            (s, g)
+        }
     }
 
     /// The start: the zero-input rollout (dynamics met), slacks moved inside their cones
@@ -839,7 +890,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         if shift > 0 {
             shift_stages(&mut self.it.nu, shift);
             shift_stages(&mut self.it.u, shift);
-            self.boxes.shift_rows(&mut self.it.l, shift);
+            self.boxes
+                .shift_rows(&mut self.it.l[..self.box_rows], shift);
+            self.rows.shift_rows(&mut self.it.l, shift);
         }
         self.it.x[0] = d.x_hat;
         for k in 0..n {
@@ -866,7 +919,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             && self.it.l.iter().all(|v| v.is_finite())
     }
 
-    /// The box rows' b of `d`, and the slacks s = max(b − Gz, `floor`) of the iterate.
+    /// The rows' b of `d`, the soft rows' ξ = max(g z − b, 0) + `floor`, and the slacks
+    /// s = max(b − Gz, `floor`) of the iterate.
     fn primal_slacks(&mut self, d: &Ocp2Data<NX, NU>, floor: f64) {
         let n = self.n;
         for k in 1..=n {
@@ -879,10 +933,23 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 .u(k)
                 .set_bounds(&d.u_min[k], &d.u_max[k], &mut self.bnd);
         }
+        if !self.rows.is_empty() {
+            self.rows.set_bounds(&d.linear, &mut self.bnd);
+            self.rows
+                .start_slacks(&d.linear, &self.it.x, &self.it.u, floor, &mut self.it.xi);
+        }
         for (s, b) in self.it.s.iter_mut().zip(&self.bnd) {
             *s = -b;
         }
-        self.boxes.add_g(&self.it.x, &self.it.u, &mut self.it.s);
+        self.boxes
+            .add_g(&self.it.x, &self.it.u, &mut self.it.s[..self.box_rows]);
+        self.rows.add_g::<NX, NU, false>(
+            &d.linear,
+            &self.it.x,
+            &self.it.u,
+            &self.it.xi,
+            &mut self.it.s,
+        );
         for s in &mut self.it.s {
             *s = (-*s).max(floor);
         }
@@ -924,6 +991,7 @@ mod tests {
             terminal_slack: true,
             initial_cone: false,
             feedback: false,
+            linear: Vec::new(),
         };
         let mut d = Ocp2Data::<2, 1>::new(n);
         for k in 0..n {

@@ -10,6 +10,7 @@ use super::cone::{NtScaling, Soc};
 use super::kernel::{self, CostToGo, Dynamics, StageCost};
 use super::{Factorisation, MAX_REFINEMENTS, RiccatiSolver, bytes};
 use super::{boxes, small};
+use crate::model::WeightedHessian;
 use crate::qp::Ocp2Data;
 
 /// The right-hand side of a Newton system (`direction` reads it).
@@ -27,6 +28,8 @@ pub(super) struct Rhs<const NX: usize, const NU: usize> {
     pub(super) rdx: Vec<SVector<f64, NX>>,
     pub(super) rdu: Vec<SVector<f64, NU>>,
     pub(super) rd_sig: f64,
+    /// Stationarity residuals r_ξ of the soft general rows' slacks.
+    pub(super) rxi: Vec<f64>,
 }
 
 impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
@@ -40,15 +43,16 @@ impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
         for v in &mut self.rdu {
             *v = SVector::zeros();
         }
+        self.rxi.fill(0.0);
         (self.rc_sig, self.ri_sig, self.rd_sig) = (0.0, 0.0, 0.0);
         (self.rc_soc, self.ri_soc) = (Soc::zeros(), Soc::zeros());
     }
 
     pub(super) fn bytes(&self) -> usize {
-        bytes(&self.rc) + bytes(&self.ri) + bytes(&self.rdx) + bytes(&self.rdu)
+        bytes(&self.rc) + bytes(&self.ri) + bytes(&self.rdx) + bytes(&self.rdu) + bytes(&self.rxi)
     }
 
-    pub(super) fn zeros(n: usize, rows: usize) -> Self {
+    pub(super) fn zeros(n: usize, rows: usize, slacks: usize) -> Self {
         Rhs {
             rc: vec![0.0; rows],
             rc_sig: 0.0,
@@ -59,6 +63,7 @@ impl<const NX: usize, const NU: usize> Rhs<NX, NU> {
             rdx: vec![SVector::zeros(); n + 1],
             rdu: vec![SVector::zeros(); n],
             rd_sig: 0.0,
+            rxi: vec![0.0; slacks],
         }
     }
 }
@@ -76,11 +81,18 @@ pub(super) struct Direction<const NX: usize, const NU: usize> {
     pub(super) dl_sig: f64,
     pub(super) dsc: Soc<NX>,
     pub(super) dlc: Soc<NX>,
+    /// Δξ of the soft general rows' slacks.
+    pub(super) dxi: Vec<f64>,
 }
 
 impl<const NX: usize, const NU: usize> Direction<NX, NU> {
     pub(super) fn bytes(&self) -> usize {
-        bytes(&self.dx) + bytes(&self.du) + bytes(&self.dnu) + bytes(&self.ds) + bytes(&self.dl)
+        bytes(&self.dx)
+            + bytes(&self.du)
+            + bytes(&self.dnu)
+            + bytes(&self.ds)
+            + bytes(&self.dl)
+            + bytes(&self.dxi)
     }
 
     /// self += o.
@@ -96,6 +108,7 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
         }
         boxes::axpy(&mut self.ds, 1.0, &o.ds);
         boxes::axpy(&mut self.dl, 1.0, &o.dl);
+        boxes::axpy(&mut self.dxi, 1.0, &o.dxi);
         self.dsigma += o.dsigma;
         self.ds_sig += o.ds_sig;
         self.dl_sig += o.dl_sig;
@@ -103,7 +116,7 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
         self.dlc = self.dlc.axpy(1.0, &o.dlc);
     }
 
-    pub(super) fn zeros(n: usize, rows: usize) -> Self {
+    pub(super) fn zeros(n: usize, rows: usize, slacks: usize) -> Self {
         Direction {
             dx: vec![SVector::zeros(); n + 1],
             du: vec![SVector::zeros(); n],
@@ -115,6 +128,7 @@ impl<const NX: usize, const NU: usize> Direction<NX, NU> {
             dl_sig: 0.0,
             dsc: Soc::zeros(),
             dlc: Soc::zeros(),
+            dxi: vec![0.0; slacks],
         }
     }
 }
@@ -151,7 +165,15 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             for ((r, s), b) in self.rhs.ri.iter_mut().zip(&self.it.s).zip(&self.bnd) {
                 *r = s - b;
             }
-            self.boxes.add_g(&self.it.x, &self.it.u, &mut self.rhs.ri);
+            self.boxes
+                .add_g(&self.it.x, &self.it.u, &mut self.rhs.ri[..self.box_rows]);
+            self.rows.add_g::<NX, NU, false>(
+                &d.linear,
+                &self.it.x,
+                &self.it.u,
+                &self.it.xi,
+                &mut self.rhs.ri,
+            );
         }
         let (mut gap, mut largest, mut res_p) =
             boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
@@ -163,7 +185,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut r = d.terminal_p * (it.x[n] - d.x_ref[n]) * 2.0;
         r -= it.nu[n - 1];
         self.boxes.x(n).add_gt(&it.l, &mut r);
+        self.rows
+            .add_gt(&d.linear, n, |_, f| it.l[f], Some(&mut r), None);
         self.rhs.rdx[n] = r;
+        if self.rows.slacks() > 0 {
+            // The slacks' stationarity, formed anew either way (a pass over the soft rows).
+            let big = self
+                .rows
+                .slack_residuals(&d.linear, &it.xi, &it.l, &mut self.rhs.rxi);
+            res_d = res_d.max(big);
+        }
         self.rhs.rd_sig = 0.0;
         if self.slack {
             // Row σ ≥ 0: s = σ; residual −σ + s.
@@ -216,6 +247,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 r += g.1;
             }
             self.boxes.u(k).add_gt(&it.l, &mut r);
+            if self.rows.has(k) {
+                self.rows
+                    .add_gt(&d.linear, k, |_, f| it.l[f], None, Some(&mut r));
+            }
             small::max_abs_into(&mut big_u, &r);
             *rdu = r;
             if k > 0 {
@@ -225,6 +260,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 }
                 r -= nu_prev;
                 self.boxes.x(k).add_gt(&it.l, &mut r);
+                if self.rows.has(k) {
+                    self.rows
+                        .add_gt(&d.linear, k, |_, f| it.l[f], Some(&mut r), None);
+                }
                 small::max_abs_into(&mut big_x, &r);
                 *rdx = r;
             }
@@ -354,6 +393,22 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut box_n = SVector::zeros();
         self.boxes.x(n).add_diag(&self.fac.w2, &mut box_n);
         let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&box_n);
+        let general = !self.rows.is_empty();
+        if general {
+            if !self.rows.weights(
+                &d.linear,
+                &self.fac.w2,
+                &mut self.fac.big_w,
+                &mut self.fac.inv_h,
+            ) {
+                return false;
+            }
+            if self.rows.has(n) {
+                let mut h = WeightedHessian::zeros();
+                self.rows.add_hessian(&d.linear, n, &self.fac.big_w, &mut h);
+                b0 += h.xx;
+            }
+        }
         let mut a = SVector::<f64, NX>::zeros();
         let (mut beta, mut w0, mut c0) = (0.0, 0.0, 0.0);
         if self.terminal {
@@ -385,11 +440,20 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         // term enters the vector recursion).
         let square_root = self.settings.factorisation == Factorisation::SquareRoot;
         let mut next = CostToGo::of(&p_n, square_root);
+        let mut with_rows: WeightedHessian<NX, NU>;
         for k in (0..n).rev() {
+            let mut h = d.stage_hessians.get(k).map(|h| &h.h);
+            if general && self.rows.has(k) {
+                // The rows' Σ W g gᵀ on top of the stage's own curvature.
+                with_rows = h.copied().unwrap_or_else(WeightedHessian::zeros);
+                self.rows
+                    .add_hessian(&d.linear, k, &self.fac.big_w, &mut with_rows);
+                h = Some(&with_rows);
+            }
             let mut cost = StageCost {
                 r: d.r * 2.0,
                 q: (k > 0).then(|| d.q * 2.0),
-                h: d.stage_hessians.get(k).map(|h| &h.h),
+                h,
             };
             self.boxes.u(k).add_diag(&self.fac.w2, &mut cost.r);
             if let Some(q) = &mut cost.q {
@@ -481,6 +545,23 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             *t = (l * ri - rc) * inv;
         }
         let mut t_x = self.boxes.x(n).reduced(&self.red, &self.rhs.rdx[n]);
+        let general = !self.rows.is_empty();
+        if general {
+            self.rows.reduced::<NX, NU>(
+                &self.red,
+                &self.fac.w2,
+                &self.rhs.rxi,
+                &self.fac.inv_h,
+                &mut self.fac.red_rows,
+            );
+            self.rows.add_gt(
+                &d.linear,
+                n,
+                |i, _| self.fac.red_rows[i],
+                Some(&mut t_x),
+                None,
+            );
+        }
         let mut t_s = 0.0;
         if self.slack {
             // G = −1 on σ: Gᵀ W⁻²(r_i + W d) = −(λ r_i − r_c)/s.
@@ -518,13 +599,32 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             .enumerate()
             .rev();
         for (k, ((((bt, at), g), kff), (rdu, rdx))) in stages {
-            let hu = self.boxes.u(k).reduced(&self.red, rdu) + small::mul_vec(bt, &pv);
+            let mut hu = self.boxes.u(k).reduced(&self.red, rdu) + small::mul_vec(bt, &pv);
+            let rows = general && self.rows.has(k);
+            if rows {
+                self.rows.add_gt(
+                    &d.linear,
+                    k,
+                    |i, _| self.fac.red_rows[i],
+                    None,
+                    Some(&mut hu),
+                );
+            }
             *kff = -small::mul_vec(&g.huu_inv, &hu);
             if k > 0 {
                 // H_uxᵀ k_ff = −H_uxᵀ H_uu⁻¹ h_u = Kᵀ h_u.
                 pv = self.boxes.x(k).reduced(&self.red, rdx)
                     + small::mul_vec(at, &pv)
                     + small::mul_vec(&g.kt, &hu);
+                if rows {
+                    self.rows.add_gt(
+                        &d.linear,
+                        k,
+                        |i, _| self.fac.red_rows[i],
+                        Some(&mut pv),
+                        None,
+                    );
+                }
             }
         }
     }
@@ -614,6 +714,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for (k, (((du, dx), (dnu, bt)), (rdu, out))) in stages {
             let mut r = du.component_mul(&d.r) * 2.0 + small::mul_vec(bt, dnu) + rdu;
             self.boxes.u(k).add_gt(&dir.dl, &mut r);
+            if self.rows.has(k) {
+                self.rows
+                    .add_gt(&d.linear, k, |_, f| dir.dl[f], None, Some(&mut r));
+            }
             if let Some(h) = d.stage_hessians.get(k) {
                 r += small::mul_vec(&h.h.ux, dx) + small::mul_vec(&h.h.uu, du);
             }
@@ -645,6 +749,8 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let n = self.n;
         let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n];
         self.boxes.x(n).add_gt(&self.dir.dl, &mut next);
+        self.rows
+            .add_gt(&d.linear, n, |_, f| self.dir.dl[f], Some(&mut next), None);
         if self.terminal {
             next -= d.terminal_factor.transpose() * self.dir.dlc.v;
         }
@@ -662,6 +768,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let k = j + 1;
             let mut v = dx.component_mul(&d.q) * 2.0 + rdx + small::mul_vec(at, &next);
             self.boxes.x(k).add_gt(&dir.dl, &mut v);
+            if self.rows.has(k) {
+                self.rows
+                    .add_gt(&d.linear, k, |_, f| dir.dl[f], Some(&mut v), None);
+            }
             if let Some(h) = d.stage_hessians.get(k) {
                 v += small::mul_vec(&h.h.xx, dx) + h.h.ux.tr_mul(du);
             }
@@ -682,8 +792,21 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for (ds, ri) in self.dir.ds.iter_mut().zip(&self.rhs.ri) {
             *ds = -ri;
         }
-        self.boxes
-            .sub_g(&self.dir.dx, &self.dir.du, &mut self.dir.ds);
+        self.boxes.sub_g(
+            &self.dir.dx,
+            &self.dir.du,
+            &mut self.dir.ds[..self.box_rows],
+        );
+        if !self.rows.is_empty() {
+            self.rows.recover(
+                &d.linear,
+                (&self.dir.dx, &self.dir.du),
+                (&self.rhs.ri, &self.rhs.rc, &self.rhs.rxi),
+                (&self.it.l, &self.fac.inv_s, &self.fac.w2, &self.fac.inv_h),
+                &mut self.dir.dxi,
+                &mut self.dir.ds,
+            );
+        }
         // λΔs + sΔλ = −r_c.
         let rows = self
             .dir
@@ -783,6 +906,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         boxes::axpy(&mut self.it.s, alpha, &self.dir.ds);
         boxes::axpy(&mut self.it.l, alpha, &self.dir.dl);
+        boxes::axpy(&mut self.it.xi, alpha, &self.dir.dxi);
         if self.slack {
             self.it.sigma += alpha * self.dir.dsigma;
             self.it.s_sig += alpha * self.dir.ds_sig;
