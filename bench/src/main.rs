@@ -73,6 +73,7 @@ fn structure(name: &str) -> Ocp2Structure {
         initial_cone: false,
         feedback: false,
         linear: Vec::new(),
+        stage_costs: false,
     }
 }
 

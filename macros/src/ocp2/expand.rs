@@ -284,6 +284,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
                     initial_cone: #initial_cone,
                     feedback: #feedback,
                     linear: ::std::vec::Vec::new(),
+                    stage_costs: false,
                 }
             }
 

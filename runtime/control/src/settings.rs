@@ -210,6 +210,7 @@ impl Ocp2Structure {
             initial_cone: false,
             feedback: false,
             linear: Vec::new(),
+            stage_costs: false,
         }
     }
 }

@@ -3,13 +3,16 @@
 //! the same structure and data) reach the same optimum on 1000 random well-posed
 //! instances of three shapes (an unstable 2-state system, a 4-state 2-input one, the
 //! arm's 5 × 3 size; boxes, a terminal cone with and without its slack, rows at stage 0
-//! and N); a hard row that no input can meet is reported infeasible, and the same row
+//! and N, on half of them a general quadratic cost: full stage blocks H_k and linear terms
+//! q_k, r_k); a hard row that no input can meet is reported infeasible, and the same row
 //! soft is solved with exactly the slack it needs.
 
 use nalgebra::{SMatrix, SVector};
 use smooth_mpc_control::engine::{EngineStatus, OcpEngine, Solver};
+use smooth_mpc_control::model::WeightedHessian;
 use smooth_mpc_control::qp::{
-    self, LinearBlock, LinearRow, Ocp2Data, Ocp2Structure, QpSolver, QpStatus,
+    self, LinearBlock, LinearRow, Ocp2Data, Ocp2Structure, QpSolver, QpStatus, StageHessian,
+    StageLinear,
 };
 use smooth_mpc_control::riccati::{RiccatiSettings, RiccatiSolver};
 use smooth_mpc_tests::{Rng, qp_violation, riccati_z};
@@ -26,6 +29,8 @@ fn instance<const NX: usize, const NU: usize>(
     let terminal_slack = terminal && u(0.0, 1.0) < 0.6;
     let state_bounds: Vec<usize> = (0..NX).filter(|_| u(0.0, 1.0) < 0.6).collect();
     let input_bounds: Vec<usize> = (0..NU).filter(|_| u(0.0, 1.0) < 0.8).collect();
+    // A general quadratic cost on half the instances: full stage blocks and linear terms.
+    let stage_costs = u(0.0, 1.0) < 0.5;
     // Blocks: a few stages (0 and N among the candidates), 1–3 rows each, hard or soft.
     let mut linear = Vec::new();
     let mut k = 0;
@@ -50,6 +55,7 @@ fn instance<const NX: usize, const NU: usize>(
         initial_cone: false,
         feedback: false,
         linear,
+        stage_costs,
     };
     let mut d = Ocp2Data::<NX, NU>::for_structure(&s);
     let gain = if unstable { 1.15 } else { 0.95 };
@@ -65,6 +71,28 @@ fn instance<const NX: usize, const NU: usize>(
     }
     for k in 0..n {
         d.u_ref[k] = SVector::from_fn(|_, _| u(-0.2, 0.2));
+    }
+    if stage_costs {
+        for _ in 0..=n {
+            d.stage_linear.push(StageLinear {
+                q: SVector::from_fn(|_, _| u(-1.0, 1.0)),
+                r: SVector::from_fn(|_, _| u(-1.0, 1.0)),
+            });
+        }
+        for _ in 0..n {
+            // H = GGᵀ ≥ 0 on (x, u), around a random point.
+            let gx = SMatrix::<f64, NX, NX>::from_fn(|_, _| u(-0.6, 0.6));
+            let gu = SMatrix::<f64, NU, NX>::from_fn(|_, _| u(-0.6, 0.6));
+            d.stage_hessians.push(StageHessian {
+                h: WeightedHessian {
+                    xx: gx * gx.transpose(),
+                    ux: gu * gx.transpose(),
+                    uu: gu * gu.transpose(),
+                },
+                x: SVector::from_fn(|_, _| u(-1.0, 1.0)),
+                u: SVector::from_fn(|_, _| u(-1.0, 1.0)),
+            });
+        }
     }
     let m = SMatrix::<f64, NX, NX>::from_fn(|_, _| u(-1.0, 1.0));
     d.terminal_p = m * m.transpose() + SMatrix::identity() * u(0.5, 3.0);
@@ -293,6 +321,7 @@ fn contradiction(soft: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
             rows: 1,
             soft,
         }],
+        stage_costs: false,
     };
     let mut d = Ocp2Data::<2, 1>::for_structure(&s);
     for k in 0..n {

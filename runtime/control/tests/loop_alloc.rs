@@ -30,6 +30,7 @@ fn structure() -> Ocp2Structure {
         initial_cone: false,
         feedback: false,
         linear: Vec::new(),
+        stage_costs: false,
     }
 }
 

@@ -27,6 +27,7 @@ fn structure(terminal: bool, slack: bool) -> Ocp2Structure {
         initial_cone: false,
         feedback: false,
         linear: Vec::new(),
+        stage_costs: false,
     }
 }
 

@@ -3,10 +3,10 @@
 
 #![allow(non_snake_case)]
 
-use super::{Ocp2Data, Ocp2Layout, Ocp2Structure, QpProblem};
+use super::{Ocp2Data, Ocp2Layout, Ocp2Structure, QpProblem, StageHessian, StageLinear};
 use ::clarabel::algebra::CscMatrix;
 use ::clarabel::solver::SupportedConeT;
-use nalgebra::SMatrix;
+use nalgebra::{SMatrix, SVector};
 
 /// A QP built at run time by [`assemble`] (the reference for `qp_layout!`).
 #[derive(Debug, Clone)]
@@ -195,6 +195,9 @@ pub enum QpError {
         /// N.
         horizon: usize,
     },
+    /// Whole stage costs and feedback inputs together (the layout writes one or the other).
+    #[error("`stage_costs` needs `feedback` off")]
+    StageCostsWithFeedback,
     /// The data's general rows are not the structure's count.
     #[error("the data has {found} general constraint rows, the structure {expected}")]
     LinearRows {
@@ -259,6 +262,9 @@ pub fn assemble<const NX: usize, const NU: usize>(
         }
     }
     s.check_linear()?;
+    if s.stage_costs && s.feedback {
+        return Err(QpError::StageCostsWithFeedback);
+    }
     if d.linear.len() != s.linear_rows() {
         return Err(QpError::LinearRows {
             expected: s.linear_rows(),
@@ -496,21 +502,44 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
         sink.cone(SupportedConeT::SecondOrderConeT(NX + 1));
     }
 
-    // Cost: upper triangle of 2·Hessian.
+    // Cost: upper triangle of 2·Hessian (with `stage_costs`, each stage's whole blocks:
+    // its ½(z − z̄)ᵀH(z − z̄) adds H to P and −H z̄ to q), and the linear terms.
+    let no_linear = StageLinear {
+        q: SVector::zeros(),
+        r: SVector::zeros(),
+    };
     for k in 0..n {
         let rk = SMatrix::<f64, NU, NX>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
         let hxx = d.k[k].transpose() * rk;
         let (gx, gv) = d.input_reference_gradient(k, s.feedback);
+        let h = s.stage_costs.then(|| {
+            d.stage_hessians
+                .get(k)
+                .copied()
+                .unwrap_or_else(StageHessian::zero)
+        });
+        let (hx, hu) = h.map_or((SVector::zeros(), SVector::zeros()), |h| {
+            h.gradient(&SVector::zeros(), &SVector::zeros())
+        });
+        let lin = d.stage_linear.get(k).unwrap_or(&no_linear);
         for c in 0..NX {
             if s.feedback {
                 for r in 0..=c {
                     let diag = if r == c { d.q[r] } else { 0.0 };
                     sink.p(x(k) + r, x(k) + c, 2.0 * (diag + hxx[(r, c)]));
                 }
+            } else if let Some(h) = &h {
+                for r in 0..=c {
+                    let diag = if r == c { 2.0 * d.q[r] } else { 0.0 };
+                    sink.p(x(k) + r, x(k) + c, diag + h.h.xx[(r, c)]);
+                }
             } else {
                 sink.p(x(k) + c, x(k) + c, 2.0 * d.q[c]);
             }
-            sink.q(x(k) + c, -2.0 * d.q[c] * d.x_ref[k][c] + gx[c]);
+            sink.q(
+                x(k) + c,
+                -2.0 * d.q[c] * d.x_ref[k][c] + gx[c] + hx[c] + lin.q[c],
+            );
         }
         for j in 0..NU {
             if s.feedback {
@@ -518,16 +547,27 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
                     sink.p(x(k) + i, v(k) + j, 2.0 * rk[(j, i)]);
                 }
             }
-            sink.p(v(k) + j, v(k) + j, 2.0 * d.r[j]);
-            sink.q(v(k) + j, gv[j]);
+            if let Some(h) = &h {
+                for i in 0..NX {
+                    sink.p(x(k) + i, v(k) + j, h.h.ux[(j, i)]);
+                }
+                for r in 0..=j {
+                    let diag = if r == j { 2.0 * d.r[j] } else { 0.0 };
+                    sink.p(v(k) + r, v(k) + j, diag + h.h.uu[(r, j)]);
+                }
+            } else {
+                sink.p(v(k) + j, v(k) + j, 2.0 * d.r[j]);
+            }
+            sink.q(v(k) + j, gv[j] + hu[j] + lin.r[j]);
         }
     }
     let px = d.terminal_p * d.x_ref[n];
+    let lin = d.stage_linear.get(n).unwrap_or(&no_linear);
     for c in 0..NX {
         for r in 0..=c {
             sink.p(x(n) + r, x(n) + c, 2.0 * d.terminal_p[(r, c)]);
         }
-        sink.q(x(n) + c, -2.0 * px[c]);
+        sink.q(x(n) + c, -2.0 * px[c] + lin.q[c]);
     }
     if s.terminal_slack {
         sink.q(sigma, d.slack_weight);

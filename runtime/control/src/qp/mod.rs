@@ -35,6 +35,7 @@ pub use clarabel::{
     OCP2_TOLERANCE, QpSolver, QpStatus, SolverSetupError, default_settings, ocp2_settings,
 };
 pub use rows::{LinearBlock, LinearRow};
+// (`StageLinear` and `StageHessian` are defined below, with the data.)
 
 use crate::model::WeightedHessian;
 use ::clarabel::solver::SupportedConeT;
@@ -63,6 +64,13 @@ pub struct Ocp2Structure {
     /// General linear rows `c·x_k + d·u_k ≤ b`, hard or soft, block by block in stage
     /// order ([`LinearBlock`]; their values are [`Ocp2Data::linear`]).
     pub linear: Vec<LinearBlock>,
+    /// The layout's cost carries each stage's full quadratic term too
+    /// ([`Ocp2Data::stage_hessians`], whole x–x, u–x and u–u blocks): a general cost
+    /// Q_k, S_k, R_k that the Riccati solver and Clarabel both solve. Off, those terms are
+    /// the Riccati solver's alone (OCP 1's Lagrangian curvature, which its Clarabel backup
+    /// leaves out by design). The linear terms ([`Ocp2Data::stage_linear`]) are in both
+    /// either way. Needs `feedback` off.
+    pub stage_costs: bool,
 }
 
 impl Ocp2Structure {
@@ -145,6 +153,27 @@ pub struct Ocp2Data<const NX: usize, const NU: usize> {
     /// The general rows' values, block after block of the structure's
     /// [`Ocp2Structure::linear`] (empty: none).
     pub linear: Vec<LinearRow<NX, NU>>,
+    /// Linear cost terms q_kᵀx_k + r_kᵀu_k per stage, k = 0..=N (r_N unused; empty: none):
+    /// with the diagonal Q, R and [`Ocp2Data::stage_hessians`], a general quadratic cost.
+    pub stage_linear: Vec<StageLinear<NX, NU>>,
+}
+
+/// A stage's linear cost q·x + r·u ([`Ocp2Data::stage_linear`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageLinear<const NX: usize, const NU: usize> {
+    /// q_k.
+    pub q: SVector<f64, NX>,
+    /// r_k.
+    pub r: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> StageLinear<NX, NU> {
+    /// Its value at (x, u) (`u` `None` at stage N).
+    #[must_use]
+    #[inline(always)]
+    pub fn value(&self, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
+        self.q.dot(x) + u.map_or(0.0, |u| self.r.dot(u))
+    }
 }
 
 /// A stage's curvature term ½ (z − z̄)ᵀ H (z − z̄) in z = (x, u), added to OCP 1's QP cost
@@ -222,6 +251,7 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
             slack_weight: 0.0,
             stage_hessians: Vec::new(),
             linear: Vec::new(),
+            stage_linear: Vec::new(),
         }
     }
 
@@ -247,6 +277,10 @@ impl<const NX: usize, const NU: usize> Ocp2Data<NX, NU> {
         }
         for u in &self.u_ref {
             c += u.component_mul(u).dot(&self.r);
+        }
+        // ½ z̄ᵀHz̄ of each stage term ½(z − z̄)ᵀH(z − z̄), for a layout that carries them.
+        for h in &self.stage_hessians {
+            c += h.value(&SVector::zeros(), &SVector::zeros());
         }
         c
     }

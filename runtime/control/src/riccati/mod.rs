@@ -573,6 +573,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             if let Some(h) = d.stage_hessians.get(k) {
                 j += h.value(&self.it.x[k], &self.it.u[k]);
             }
+            if let Some(l) = d.stage_linear.get(k) {
+                j += l.value(&self.it.x[k], Some(&self.it.u[k]));
+            }
+        }
+        if let Some(l) = d.stage_linear.get(self.n) {
+            j += l.value(&self.it.x[self.n], None);
         }
         let e = self.it.x[self.n] - d.x_ref[self.n];
         j += (e.transpose() * d.terminal_p * e)[(0, 0)];
@@ -768,6 +774,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             && d.u_max.len() == n
             && d.stage_hessians.len() <= n
             && d.linear.len() == self.rows.rows()
+            && d.stage_linear.len() <= n + 1
     }
 
     /// A_kᵀ and B_kᵀ of `d` (whose horizon is the solver's).
@@ -810,6 +817,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 .max((d.u_ref[k].component_mul(&d.r) * 2.0).amax());
         }
         g = g.max((d.terminal_p * d.x_ref[self.n] * 2.0).amax());
+        for l in &d.stage_linear {
+            g = g.max(l.q.amax()).max(l.r.amax());
+        }
         let mut s = d.x_hat.amax();
         let bounded = |s: f64, idx: &[usize], lo: &[f64], hi: &[f64]| {
             idx.iter()
@@ -992,6 +1002,7 @@ mod tests {
             initial_cone: false,
             feedback: false,
             linear: Vec::new(),
+            stage_costs: false,
         };
         let mut d = Ocp2Data::<2, 1>::new(n);
         for k in 0..n {

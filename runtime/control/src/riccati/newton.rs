@@ -183,6 +183,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         };
         let it = &self.it;
         let mut r = d.terminal_p * (it.x[n] - d.x_ref[n]) * 2.0;
+        if let Some(l) = d.stage_linear.get(n) {
+            r += l.q;
+        }
         r -= it.nu[n - 1];
         self.boxes.x(n).add_gt(&it.l, &mut r);
         self.rows
@@ -242,9 +245,13 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut nu_prev = SVector::<f64, NX>::zeros();
         for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
             let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
+            let lin = d.stage_linear.get(k);
             let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + small::mul_vec(bt, nu);
             if let Some(g) = &g {
                 r += g.1;
+            }
+            if let Some(l) = lin {
+                r += l.r;
             }
             self.boxes.u(k).add_gt(&it.l, &mut r);
             if self.rows.has(k) {
@@ -257,6 +264,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 let mut r = (x - x_ref).component_mul(&d.q) * 2.0 + small::mul_vec(at, nu);
                 if let Some(g) = &g {
                     r += g.0;
+                }
+                if let Some(l) = lin {
+                    r += l.q;
                 }
                 r -= nu_prev;
                 self.boxes.x(k).add_gt(&it.l, &mut r);
