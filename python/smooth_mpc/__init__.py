@@ -259,6 +259,46 @@ class Controller:
         """Fault injection: the next solve fails and the documented fallback runs."""
         self._c.inject_solve_failure()
 
+    def set_goal(self, **states: float) -> None:
+        """A new goal over named states (the others free), from the next solve on:
+        ``ctrl.set_goal(p=1, theta=0)``. The equilibrium input, the terminal set and (smooth)
+        the tube follow it. ``ValueError`` with ``smpc --goal``'s message when the model
+        cannot take it (the controller then keeps its goal)."""
+        self._c.set_goal([(str(k), float(v)) for k, v in states.items()])
+
+    def set_target(self, xyz: Iterable[float]) -> None:
+        """A new goal for the endpoint (as ``target=``), from the next solve on."""
+        self._c.set_target([float(v) for v in xyz])
+
+    def set_reference(self, t: Iterable[float], columns: Mapping[str, Iterable[float]]) -> None:
+        """A new reference table, from the next solve on: times ``t`` [s] (run times; the
+        last row is held after the end) and one sequence of values per named state or
+        ``endpoint_x``/``endpoint_y``/``endpoint_z``."""
+        t = [float(v) for v in t]
+        names = list(columns)
+        values = [[float(v) for v in columns[n]] for n in names]
+        for n, v in zip(names, values):
+            if len(v) != len(t):
+                raise ValueError(f"reference: column `{n}` has {len(v)} values, `t` has {len(t)}")
+        rows = ["t," + ",".join(names)]
+        rows += [",".join(repr(c) for c in (t[i], *(v[i] for v in values))) for i in range(len(t))]
+        self._c.set_reference("\n".join(rows) + "\n")
+
+    def set_parameters(self, **values: float) -> None:
+        """Values of the model's online parameters, from the next solve on. No model
+        declares one yet, so every name raises ``ValueError``."""
+        self._c.set_parameters([(str(k), float(v)) for k, v in values.items()])
+
+    @property
+    def state_names(self) -> list:
+        """The model's state names, in the order of ``x``."""
+        return list(self._c.state_names)
+
+    @property
+    def input_names(self) -> list:
+        """The model's input names, in the order of ``u``."""
+        return list(self._c.input_names)
+
     @property
     def prediction(self) -> Optional[dict]:
         """The last predicted set (Lemma 3): ``{"k", "x_hat", "radius"}``, or None for

@@ -28,9 +28,9 @@ use smooth_mpc_runtime::cli::campaign::CampaignArgs;
 use smooth_mpc_runtime::cli::simulate::SimArgs;
 use smooth_mpc_runtime::cli::{self, Cli, Cmd};
 use smooth_mpc_runtime::controller::ideal::IdealController;
-use smooth_mpc_runtime::controller::rti;
 use smooth_mpc_runtime::controller::smooth::SmoothController;
 use smooth_mpc_runtime::controller::time_triggered::TimeTriggeredController;
+use smooth_mpc_runtime::controller::{Retarget, rti};
 use smooth_mpc_runtime::model::{DynamicsModel, ModelInfo};
 use smooth_mpc_runtime::plant::Plant;
 
@@ -299,6 +299,17 @@ trait Stepper: Send + Sync {
     fn prediction(&self) -> Option<(usize, Vec<f64>, f64)>;
     fn guarantee_json(&self) -> Option<String>;
     fn inject_solve_failure(&mut self);
+    /// A new goal over named states, target, reference table (CSV) or parameter values
+    /// from the next solve on; `smpc`'s message for the flag when refused.
+    fn retarget(&mut self, to: Retargeting<'_>) -> Result<(), String>;
+}
+
+/// What [`Stepper::retarget`] sets.
+enum Retargeting<'a> {
+    Goal(&'a [(String, f64)]),
+    Target(&'a [f64]),
+    Reference(&'a str),
+    Parameters(&'a [(String, f64)]),
 }
 
 struct Erased<M, C, const NX: usize, const NU: usize, const NPOS: usize> {
@@ -317,8 +328,49 @@ impl<M, C, const NX: usize, const NU: usize, const NPOS: usize> Stepper
     for Erased<M, C, NX, NU, NPOS>
 where
     M: DynamicsModel<NX, NU, NPOS>,
-    C: smooth_mpc_runtime::controller::Controller<NX, NU> + Send + Sync,
+    C: smooth_mpc_runtime::controller::Controller<NX, NU> + Retarget<NX, NU, NPOS> + Send + Sync,
 {
+    fn retarget(&mut self, to: Retargeting<'_>) -> Result<(), String> {
+        let pairs = |v: &'_ [(String, f64)]| -> Vec<(String, f64)> { v.to_vec() };
+        match to {
+            Retargeting::Goal(g) => {
+                let g = pairs(g);
+                let named: Vec<(&str, f64)> = g.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+                self.c.set_goal(&named).map_err(|e| {
+                    // As `smpc … --goal` says it.
+                    let text = e.to_string();
+                    format!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
+                })
+            }
+            Retargeting::Target(t) => {
+                if t.len() != NPOS {
+                    return Err(format!(
+                        "--target {t:?}: expected {NPOS} finite comma-separated numbers for model `{}` (its endpoint is {NPOS}-D)",
+                        M::NAME
+                    ));
+                }
+                self.c
+                    .set_target(&SVector::from_column_slice(t))
+                    .map_err(|e| {
+                        let text = e.to_string();
+                        if text.starts_with("target") {
+                            format!("--{text}")
+                        } else {
+                            format!("--target: {text}")
+                        }
+                    })
+            }
+            Retargeting::Reference(csv) => self
+                .c
+                .set_reference(csv)
+                .map_err(|e| format!("reference: {e}")),
+            Retargeting::Parameters(p) => {
+                let named: Vec<(&str, f64)> = p.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+                self.c.set_parameters(&named).map_err(|e| e.to_string())
+            }
+        }
+    }
+
     fn step(&mut self, k: usize, t: f64, x: &[f64], u: &mut [f64]) -> StepInfo {
         let mut seen = SVector::<f64, NX>::from_column_slice(x);
         // As the simulator does: an impossible (non-finite) measurement never reaches the
@@ -377,7 +429,11 @@ fn erase<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
 ) -> Box<dyn Stepper>
 where
     M: DynamicsModel<NX, NU, NPOS> + Send + Sync + 'static,
-    C: smooth_mpc_runtime::controller::Controller<NX, NU> + Send + Sync + 'static,
+    C: smooth_mpc_runtime::controller::Controller<NX, NU>
+        + Retarget<NX, NU, NPOS>
+        + Send
+        + Sync
+        + 'static,
 {
     Box::new(Erased::<M, C, NX, NU, NPOS> {
         c,
@@ -617,6 +673,47 @@ impl PyController {
     /// The next solve fails (fault injection); the documented fallback runs.
     fn inject_solve_failure(&mut self) {
         self.inner.inject_solve_failure();
+    }
+
+    /// A goal over named states from the next solve on (`ValueError` with `smpc --goal`'s
+    /// message when refused; the controller then keeps its task).
+    fn set_goal(&mut self, py: Python<'_>, goal: Vec<(String, f64)>) -> PyResult<()> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.retarget(Retargeting::Goal(&goal)))
+            .map_err(PyValueError::new_err)
+    }
+
+    /// The endpoint's goal from the next solve on.
+    fn set_target(&mut self, py: Python<'_>, target: Vec<f64>) -> PyResult<()> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.retarget(Retargeting::Target(&target)))
+            .map_err(PyValueError::new_err)
+    }
+
+    /// A reference table (CSV text) from the next solve on.
+    fn set_reference(&mut self, py: Python<'_>, csv: String) -> PyResult<()> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.retarget(Retargeting::Reference(&csv)))
+            .map_err(PyValueError::new_err)
+    }
+
+    /// Values of online parameters (no model declares any yet: refused by name).
+    fn set_parameters(&mut self, values: Vec<(String, f64)>) -> PyResult<()> {
+        self.inner
+            .retarget(Retargeting::Parameters(&values))
+            .map_err(PyValueError::new_err)
+    }
+
+    /// The model's state names, in order.
+    #[getter]
+    fn state_names(&self) -> Vec<&'static str> {
+        self.info.state_names.to_vec()
+    }
+
+    /// The model's input names, in order.
+    #[getter]
+    fn input_names(&self) -> Vec<&'static str> {
+        self.info.input_names.to_vec()
     }
 
     /// `ideal`, `rti`, `time-triggered` or `smooth`.

@@ -358,6 +358,11 @@ where
         self.us.len()
     }
 
+    /// The solver's settings.
+    pub fn settings(&self) -> &Ocp1Settings {
+        &self.settings
+    }
+
     /// QPs that the Riccati solver did not converge on and Clarabel answered.
     pub fn backup_solves(&self) -> usize {
         self.backup_solves

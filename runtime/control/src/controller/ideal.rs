@@ -7,8 +7,8 @@ use crate::model::DynamicsModel;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    Action, Controller, Failure, PlanView, SLACK_USED, base_data, first_guess_gain, ocp1_failure,
-    set_reference,
+    Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED, base_data,
+    first_guess_gain, ocp1_failure, set_reference,
 };
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
 use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
@@ -168,6 +168,38 @@ where
     /// The current plan's inputs.
     pub(crate) fn plan_inputs(&self) -> &[SVector<f64, NU>] {
         self.ocp.inputs()
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Retarget<NX, NU, NPOS>
+    for Ideal<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    type Model = M;
+
+    fn task(&self) -> &Task<NX, NU, NPOS> {
+        &self.task
+    }
+
+    /// The next solve plans for `task`: OCP 1's references, its equilibrium input and the
+    /// stabilised first guess follow it. RTI's preparation made for the next sample under
+    /// the old task is kept as its linearisation, but its QP is solved again from the
+    /// measured state with the new references (the gain of the old one is dropped).
+    fn set_task(&mut self, task: Task<NX, NU, NPOS>) -> Result<(), RetargetError> {
+        let (dt, substeps) = (self.ocp.settings().dt, self.ocp.settings().substeps);
+        self.retry_gain = first_guess_gain::<M, NX, NU, NPOS>(&task, dt, substeps);
+        self.task = task;
+        if let Some(sample) = self.prepared {
+            set_reference::<M, NX, NU, NPOS>(
+                &mut self.ocp.data,
+                &self.task,
+                sample as f64 * M::SAMPLE_PERIOD,
+            );
+            self.ocp.rti_forget_gain();
+        }
+        Ok(())
     }
 }
 

@@ -8,6 +8,7 @@
 //!   ahead from the predicted set.
 
 pub mod ideal;
+pub mod retarget;
 pub mod rti;
 pub mod smooth;
 pub mod time_triggered;
@@ -17,6 +18,8 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::qp::Ocp2Data;
 use crate::task::Task;
+
+pub use retarget::{Retarget, RetargetError};
 
 /// What a controller did at one sample.
 #[derive(Debug, Clone, Copy, PartialEq)]

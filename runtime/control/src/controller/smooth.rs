@@ -48,8 +48,8 @@ use crate::model::DynamicsModel;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    Action, Controller, Failure, Guarantee, PlanView, Prediction, SLACK_USED, base_data,
-    first_guess_gain, ocp1_failure, set_reference,
+    Action, Controller, Failure, Guarantee, PlanView, Prediction, Retarget, RetargetError,
+    SLACK_USED, base_data, first_guess_gain, ocp1_failure, set_reference,
 };
 use crate::dynamics::rk4_with_jacobians;
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
@@ -512,6 +512,8 @@ where
 /// Algorithm 2 with the layout `L` (nominal inputs) for OCP 2 and `I` for the first plan.
 pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> {
     settings: SmoothSettings,
+    /// What the tube is designed for (a new goal designs it anew).
+    spec: TubeSpec,
     task: Task<NX, NU, NPOS>,
     tube: TubeDesign<NX, NU>,
     /// P^{1/2} and ε of the terminal set (dual mode).
@@ -590,6 +592,7 @@ where
         let (_, goal_gain_growth) = tube.bounds.step(goal_gain_norm, spec.dt, spec.eta);
         Ok(Smooth {
             settings,
+            spec,
             goal_gain,
             goal_gain_norm,
             goal_gain_growth,
@@ -859,6 +862,48 @@ where
             let e = self.terminal_factor * (x - self.plan.x[n]);
             e.norm() <= self.eps && (self.plan.start > 0)
         }
+    }
+}
+
+impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Retarget<NX, NU, NPOS>
+    for Smooth<M, L, I, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+    I: Ocp2Layout<NX, NU>,
+{
+    type Model = M;
+
+    fn task(&self) -> &Task<NX, NU, NPOS> {
+        &self.task
+    }
+
+    /// The next OCP 2 (and, before the loop starts, the first plan) plans for `task`:
+    /// the tube (K, P, r_m, the tightening), its terminal set and dual mode's LQR are
+    /// designed anew at the new goal, as [`Smooth::new`] designs them at the first. A plan
+    /// solved ahead for the old task is still applied when due (with feedback), as any
+    /// plan is; the next one is the new task's.
+    ///
+    /// # Errors
+    /// [`RetargetError::PlannerAway`] while OCP 2 runs on the scheduler's worker thread.
+    fn set_task(&mut self, task: Task<NX, NU, NPOS>) -> Result<(), RetargetError> {
+        let Some(planner) = &mut self.planner else {
+            return Err(RetargetError::PlannerAway);
+        };
+        let (dt, substeps) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
+        let goal = task.reference(0.0);
+        let tube = tube::design_at::<M, NX, NU, NPOS>(&self.spec, substeps, &goal.x, &goal.u);
+        self.goal_gain = first_guess_gain::<M, NX, NU, NPOS>(&task, dt, substeps);
+        self.goal_gain_norm = tube::norm2(&self.goal_gain);
+        self.goal_gain_growth = tube
+            .bounds
+            .step(self.goal_gain_norm, self.spec.dt, self.spec.eta)
+            .1;
+        planner.task = task.clone();
+        planner.tube = tube.clone();
+        self.task = task;
+        self.tube = tube;
+        Ok(())
     }
 }
 

@@ -7,7 +7,7 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
 use super::ideal::Ideal;
-use super::{Action, Controller, Failure, PlanView, SLACK_USED};
+use super::{Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED};
 use crate::ocp::Ocp1Settings;
 use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
 use crate::settings::{SetupError, TimeTriggeredSettings};
@@ -86,6 +86,24 @@ where
             held: SVector::zeros(),
             pending: None,
         })
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Retarget<NX, NU, NPOS>
+    for TimeTriggered<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    type Model = M;
+
+    fn task(&self) -> &Task<NX, NU, NPOS> {
+        self.inner.task()
+    }
+
+    /// The next solve plans for `task` (one in flight keeps the task it started with).
+    fn set_task(&mut self, task: Task<NX, NU, NPOS>) -> Result<(), RetargetError> {
+        self.inner.set_task(task)
     }
 }
 

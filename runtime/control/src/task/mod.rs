@@ -226,6 +226,14 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
         self
     }
 
+    /// The same task starting from `x` (a running task's own start, checked when it was
+    /// made).
+    #[must_use]
+    pub(crate) fn with_start(mut self, x: SVector<f64, NX>) -> Self {
+        self.start = x;
+        self
+    }
+
     /// Name used in files (`reach`, `track`, `goal`, `reference`, or a model's task).
     pub fn name(&self) -> &str {
         &self.name
