@@ -573,12 +573,12 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             if let Some(h) = d.stage_hessians.get(k) {
                 j += h.value(&self.it.x[k], &self.it.u[k]);
             }
-            if let Some(l) = d.stage_linear.get(k) {
-                j += l.value(&self.it.x[k], Some(&self.it.u[k]));
-            }
         }
-        if let Some(l) = d.stage_linear.get(self.n) {
-            j += l.value(&self.it.x[self.n], None);
+        // The linear terms (most problems have none: one test, not one per stage).
+        if !d.stage_linear.is_empty() {
+            for (k, l) in d.stage_linear.iter().enumerate().take(self.n + 1) {
+                j += l.value(&self.it.x[k], self.it.u.get(k));
+            }
         }
         let e = self.it.x[self.n] - d.x_ref[self.n];
         j += (e.transpose() * d.terminal_p * e)[(0, 0)];

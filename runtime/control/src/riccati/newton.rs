@@ -179,7 +179,9 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             boxes::gap_and_residual(&self.it.s, &self.it.l, &self.rhs.ri);
         let mut res_d = match stepped {
             Some(alpha) => self.stepped_stage_residuals(alpha),
-            None => self.stage_residuals(d),
+            // Box-only problems run the code without the general rows' passes.
+            None if self.rows.is_empty() => self.stage_residuals::<false>(d),
+            None => self.stage_residuals::<true>(d),
         };
         let it = &self.it;
         let mut r = d.terminal_p * (it.x[n] - d.x_ref[n]) * 2.0;
@@ -188,8 +190,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         }
         r -= it.nu[n - 1];
         self.boxes.x(n).add_gt(&it.l, &mut r);
-        self.rows
-            .add_gt(&d.linear, n, |_, f| it.l[f], Some(&mut r), None);
+        if !self.rows.is_empty() {
+            self.rows
+                .add_gt(&d.linear, n, |_, f| it.l[f], Some(&mut r), None);
+        }
         self.rhs.rdx[n] = r;
         if self.rows.slacks() > 0 {
             // The slacks' stationarity, formed anew either way (a pass over the soft rows).
@@ -232,8 +236,10 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// stage's curvature gradient (OCP 1) formed once: r_d,v of v_k and (k ≥ 1) r_d,x of
     /// x_k. Returns their ∞-norm.
     #[inline(always)]
-    fn stage_residuals(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
+    fn stage_residuals<const GENERAL: bool>(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let (mut big_u, mut big_x) = ([0.0; NU], [0.0; NX]);
+        let general = GENERAL;
+        let linear = !d.stage_linear.is_empty();
         let it = &self.it;
         let stages =
             it.x.iter()
@@ -245,7 +251,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut nu_prev = SVector::<f64, NX>::zeros();
         for (k, ((((x, u), ((nu, at), bt)), (rdx, rdu)), (x_ref, u_ref))) in stages {
             let g = d.stage_hessians.get(k).map(|h| h.gradient(x, u));
-            let lin = d.stage_linear.get(k);
+            let lin = if linear { d.stage_linear.get(k) } else { None };
             let mut r = (u - u_ref).component_mul(&d.r) * 2.0 + small::mul_vec(bt, nu);
             if let Some(g) = &g {
                 r += g.1;
@@ -254,7 +260,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 r += l.r;
             }
             self.boxes.u(k).add_gt(&it.l, &mut r);
-            if self.rows.has(k) {
+            if general && self.rows.has(k) {
                 self.rows
                     .add_gt(&d.linear, k, |_, f| it.l[f], None, Some(&mut r));
             }
@@ -270,7 +276,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
                 }
                 r -= nu_prev;
                 self.boxes.x(k).add_gt(&it.l, &mut r);
-                if self.rows.has(k) {
+                if general && self.rows.has(k) {
                     self.rows
                         .add_gt(&d.linear, k, |_, f| it.l[f], Some(&mut r), None);
                 }
@@ -390,6 +396,16 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(always)]
     fn factor_in(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
+        if self.rows.is_empty() {
+            self.factor_with::<false>(d)
+        } else {
+            self.factor_with::<true>(d)
+        }
+    }
+
+    /// [`Self::factor`], with the general rows' terms (`GENERAL`) or without.
+    #[inline(always)]
+    fn factor_with<const GENERAL: bool>(&mut self, d: &Ocp2Data<NX, NU>) -> bool {
         let n = self.n;
         // Terminal block on (x_N, σ): cost 2P, the box diagonal, the σ row, the cone.
         // Cone rows s = b − G z with G z = −M z, M(x_N, σ) = (σ, L x_N), add
@@ -403,7 +419,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         let mut box_n = SVector::zeros();
         self.boxes.x(n).add_diag(&self.fac.w2, &mut box_n);
         let mut b0 = d.terminal_p * 2.0 + SMatrix::from_diagonal(&box_n);
-        let general = !self.rows.is_empty();
+        let general = GENERAL;
         if general {
             if !self.rows.weights(
                 &d.linear,
@@ -529,7 +545,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     #[inline(always)]
     fn direction_of(&mut self, d: &Ocp2Data<NX, NU>, multipliers: bool, backward: bool) -> bool {
         if backward {
-            self.backward_vectors(d);
+            if self.rows.is_empty() {
+                self.backward_vectors::<false>(d);
+            } else {
+                self.backward_vectors::<true>(d);
+            }
         } else {
             self.fac.kff.fill(SVector::zeros());
             self.fac.g_sig = 0.0;
@@ -541,7 +561,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// The reduced gradient and the vector half of the Riccati recursion: the feedforward
     /// terms k_ff of every stage.
     #[inline(always)]
-    fn backward_vectors(&mut self, d: &Ocp2Data<NX, NU>) {
+    fn backward_vectors<const GENERAL: bool>(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
         // GᵀW⁻²(r_i + W d) of the box rows: per row (λ r_i − r_c)/s, flat.
         let rows = self
@@ -555,7 +575,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             *t = (l * ri - rc) * inv;
         }
         let mut t_x = self.boxes.x(n).reduced(&self.red, &self.rhs.rdx[n]);
-        let general = !self.rows.is_empty();
+        let general = GENERAL;
         if general {
             self.rows.reduced::<NX, NU>(
                 &self.red,
@@ -712,7 +732,18 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
     /// `refine` (the rest of `refine` stays 0); returns their ∞-norm.
     #[inline(always)]
     pub(super) fn newton_residual(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
+        if self.rows.is_empty() {
+            self.newton_residual_with::<false>(d)
+        } else {
+            self.newton_residual_with::<true>(d)
+        }
+    }
+
+    /// [`Self::newton_residual`], with the general rows' terms (`GENERAL`) or without.
+    #[inline(always)]
+    fn newton_residual_with<const GENERAL: bool>(&mut self, d: &Ocp2Data<NX, NU>) -> f64 {
         let mut big = [0.0; NU];
+        let general = GENERAL;
         let dir = &self.dir;
         let stages = dir
             .du
@@ -724,7 +755,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         for (k, (((du, dx), (dnu, bt)), (rdu, out))) in stages {
             let mut r = du.component_mul(&d.r) * 2.0 + small::mul_vec(bt, dnu) + rdu;
             self.boxes.u(k).add_gt(&dir.dl, &mut r);
-            if self.rows.has(k) {
+            if general && self.rows.has(k) {
                 self.rows
                     .add_gt(&d.linear, k, |_, f| dir.dl[f], None, Some(&mut r));
             }
@@ -756,11 +787,24 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
 
     #[inline(always)]
     fn multipliers_in(&mut self, d: &Ocp2Data<NX, NU>) {
+        if self.rows.is_empty() {
+            self.multipliers_with::<false>(d);
+        } else {
+            self.multipliers_with::<true>(d);
+        }
+    }
+
+    /// [`Self::multipliers`], with the general rows' terms (`GENERAL`) or without.
+    #[inline(always)]
+    fn multipliers_with<const GENERAL: bool>(&mut self, d: &Ocp2Data<NX, NU>) {
         let n = self.n;
+        let general = GENERAL;
         let mut next = d.terminal_p * self.dir.dx[n] * 2.0 + self.rhs.rdx[n];
         self.boxes.x(n).add_gt(&self.dir.dl, &mut next);
-        self.rows
-            .add_gt(&d.linear, n, |_, f| self.dir.dl[f], Some(&mut next), None);
+        if general {
+            self.rows
+                .add_gt(&d.linear, n, |_, f| self.dir.dl[f], Some(&mut next), None);
+        }
         if self.terminal {
             next -= d.terminal_factor.transpose() * self.dir.dlc.v;
         }
@@ -778,7 +822,7 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
             let k = j + 1;
             let mut v = dx.component_mul(&d.q) * 2.0 + rdx + small::mul_vec(at, &next);
             self.boxes.x(k).add_gt(&dir.dl, &mut v);
-            if self.rows.has(k) {
+            if general && self.rows.has(k) {
                 self.rows
                     .add_gt(&d.linear, k, |_, f| dir.dl[f], Some(&mut v), None);
             }
