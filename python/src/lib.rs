@@ -331,34 +331,24 @@ where
     C: smooth_mpc_runtime::controller::Controller<NX, NU> + Retarget<NX, NU, NPOS> + Send + Sync,
 {
     fn retarget(&mut self, to: Retargeting<'_>) -> Result<(), String> {
-        let pairs = |v: &'_ [(String, f64)]| -> Vec<(String, f64)> { v.to_vec() };
+        use smooth_mpc_runtime::controller::RetargetError;
+        // As `smpc … --goal` / `--target` say it.
+        let flag = |flag: &str, e: RetargetError| match e {
+            RetargetError::Task(e) => cli::task_flag_error(flag, &e),
+            e => e.to_string(),
+        };
         match to {
             Retargeting::Goal(g) => {
-                let g = pairs(g);
                 let named: Vec<(&str, f64)> = g.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-                self.c.set_goal(&named).map_err(|e| {
-                    // As `smpc … --goal` says it.
-                    let text = e.to_string();
-                    format!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
-                })
+                self.c.set_goal(&named).map_err(|e| flag("--goal", e))
             }
             Retargeting::Target(t) => {
                 if t.len() != NPOS {
-                    return Err(format!(
-                        "--target {t:?}: expected {NPOS} finite comma-separated numbers for model `{}` (its endpoint is {NPOS}-D)",
-                        M::NAME
-                    ));
+                    return Err(cli::target_length_error::<M, NX, NU, NPOS>(t));
                 }
                 self.c
                     .set_target(&SVector::from_column_slice(t))
-                    .map_err(|e| {
-                        let text = e.to_string();
-                        if text.starts_with("target") {
-                            format!("--{text}")
-                        } else {
-                            format!("--target: {text}")
-                        }
-                    })
+                    .map_err(|e| flag("--target", e))
             }
             Retargeting::Reference(csv) => self
                 .c

@@ -291,28 +291,46 @@ pub fn prepare<
     })
 }
 
+/// A refused task as `--FLAG` says it ("--target [2, 9] is not reachable…", "--task: …");
+/// for `--goal`, "--goal: model `m` has no state…" (the error's own `goal: ` dropped).
+/// The Python package's setters raise the same text.
+pub fn task_flag_error(flag: &str, e: &crate::task::TaskError) -> String {
+    let text = e.to_string();
+    let name = flag.trim_start_matches('-');
+    if flag == "--goal" {
+        format!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
+    } else if text.starts_with(name) {
+        format!("--{text}")
+    } else {
+        format!("{flag}: {text}")
+    }
+}
+
+/// `--target` with `given` coordinates where model `M`'s endpoint has NPOS.
+pub fn target_length_error<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    given: &[f64],
+) -> String {
+    format!(
+        "--target {given:?}: expected {NPOS} finite comma-separated numbers for model `{}` (its endpoint is {NPOS}-D)",
+        M::NAME
+    )
+}
+
 /// The task of `--task`, `--target`, `--goal` or `--reference`, checked against model `M`.
 pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
     c: &CommonArgs,
 ) -> Result<Task<NX, NU, NPOS>> {
-    // "--target [2, 9] is not reachable…", "--goal: model `m` has no state…".
     fn flag(flag: &'static str) -> impl Fn(crate::task::TaskError) -> anyhow::Error {
-        move |e| {
-            let text = e.to_string();
-            let name = flag.trim_start_matches('-');
-            if text.starts_with(name) {
-                anyhow::anyhow!("--{text}")
-            } else {
-                anyhow::anyhow!("{flag}: {text}")
-            }
-        }
+        move |e| anyhow::anyhow!(task_flag_error(flag, &e))
     }
     if let Some(g) = &c.goal {
         let goal: Vec<(&str, f64)> = g.0.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-        return Task::goal_checked::<M>(&goal).map_err(|e| {
-            let text = e.to_string();
-            anyhow::anyhow!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
-        });
+        return Task::goal_checked::<M>(&goal).map_err(flag("--goal"));
     }
     if let Some(text) = &c.reference_text {
         return Task::reference_checked::<M>(text).map_err(|e| anyhow::anyhow!("reference: {e}"));
@@ -333,11 +351,7 @@ pub fn task<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
         "reach" => {
             let target: SVector<f64, NPOS> = match &c.target {
                 Some(t) if t.0.len() == NPOS => SVector::from_fn(|i, _| t.0[i]),
-                Some(t) => bail!(
-                    "--target {:?}: expected {NPOS} finite comma-separated numbers for model `{}` (its endpoint is {NPOS}-D)",
-                    t.0,
-                    M::NAME
-                ),
+                Some(t) => bail!(target_length_error::<M, NX, NU, NPOS>(&t.0)),
                 None if M::NAME == "three_link_planar" => SVector::from_fn(|i, _| [2.0, 6.0][i]),
                 None => bail!(
                     "--task reach on model `{}` needs --target ({NPOS} numbers), or give --goal NAME=VALUE",
