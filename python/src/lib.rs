@@ -23,14 +23,10 @@ use nalgebra::SVector;
 use numpy::{PyArray1, PyReadonlyArray1, PyUntypedArrayMethods as _};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use smooth_mpc_runtime::cli::args::ControllerArg;
 use smooth_mpc_runtime::cli::campaign::CampaignArgs;
 use smooth_mpc_runtime::cli::simulate::SimArgs;
 use smooth_mpc_runtime::cli::{self, Cli, Cmd};
-use smooth_mpc_runtime::controller::ideal::IdealController;
-use smooth_mpc_runtime::controller::smooth::SmoothController;
-use smooth_mpc_runtime::controller::time_triggered::TimeTriggeredController;
-use smooth_mpc_runtime::controller::{Retarget, rti};
+use smooth_mpc_runtime::controller::Retarget;
 use smooth_mpc_runtime::model::{DynamicsModel, ModelInfo};
 use smooth_mpc_runtime::plant::Plant;
 
@@ -450,35 +446,13 @@ fn controller_model<
     fn v(e: impl std::fmt::Display) -> Fail {
         Fail::Value(e.to_string())
     }
-    Ok(match a.controller {
-        ControllerArg::Ideal => (
-            erase::<M, _, NX, NU, NPOS>(
-                IdealController::<M, NX, NU, NPOS>::for_model(task, p.ideal).map_err(v)?,
-                &p,
-            ),
-            dt,
-        ),
-        ControllerArg::Rti => (
-            erase::<M, _, NX, NU, NPOS>(
-                rti::for_model::<M, NX, NU, NPOS>(task, p.ideal).map_err(v)?,
-                &p,
-            ),
-            dt,
-        ),
-        ControllerArg::TimeTriggered => (
-            erase::<M, _, NX, NU, NPOS>(
-                TimeTriggeredController::<M, NX, NU, NPOS>::for_model(task, p.time_triggered)
-                    .map_err(v)?,
-                &p,
-            ),
-            p.m() as f64 * dt,
-        ),
-        ControllerArg::Smooth => {
-            let c = SmoothController::<M, NX, NU, NPOS>::for_model(task, p.smooth).map_err(v)?;
-            cli::warn_guarantee(&c, p.eta);
-            (erase::<M, _, NX, NU, NPOS>(c, &p), p.m() as f64 * dt)
-        }
-    })
+    let kind = a.controller.kind();
+    let c = p.controller::<M>(kind).map_err(v)?;
+    if let Some(smooth) = c.as_smooth() {
+        cli::warn_guarantee(smooth, p.eta);
+    }
+    let budget = kind.budget_samples(&p.controllers) as f64 * dt;
+    Ok((erase::<M, _, NX, NU, NPOS>(c, &p), budget))
 }
 
 /// Failures of one kind.

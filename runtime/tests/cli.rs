@@ -332,7 +332,8 @@ fn the_ideal_controller_has_no_guarantee_entry() {
 /// (track/smooth's by 6.6e-10, track/ideal's by 1.3e-10, the reach runs' below 1e-12) and
 /// the reach runs' final errors in their fifth and sixth digits, every count unchanged):
 /// every summary field but the wall-clock
-/// `solve_time_s` and `preparation_time_s` (RTI's, added with every number unchanged), and
+/// `solve_time_s` and `preparation_time_s` (RTI's, added with every number unchanged), the
+/// `retargets` counts (0; added with every number unchanged), and
 /// every trajectory value (a hash of `trajectory.csv` without those columns).
 fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
     let golden: serde_json::Value =
@@ -356,6 +357,14 @@ fn assert_matches_the_reference(run: &std::path::Path, key: &str) {
         let (median, max) = (&preparation["median"], &preparation["max"]);
         let (median, max) = (median.as_f64().expect("median"), max.as_f64().expect("max"));
         assert!(median > 0.0 && max >= median, "{key}: {preparation}");
+    }
+    // Added with every number unchanged: a demo run takes no new goal.
+    for count in ["retargets", "retargets_refused"] {
+        assert_eq!(
+            summary.remove(count),
+            Some(serde_json::json!(0)),
+            "{key}: {count}"
+        );
     }
     assert_eq!(
         &have, &want["summary"],

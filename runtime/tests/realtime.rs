@@ -387,3 +387,130 @@ fn an_in_loop_controller_past_its_deadlines_sends_the_safe_input() {
         );
     }
 }
+
+/// The last row of `dir/trajectory.csv` as (column, value) and `summary.json`.
+fn last_row_and_summary(dir: &std::path::Path) -> (Vec<(String, f64)>, serde_json::Value) {
+    let csv = std::fs::read_to_string(dir.join("trajectory.csv")).expect("trajectory.csv");
+    let mut lines = csv.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let last = lines.last().expect("rows");
+    let row = header
+        .into_iter()
+        .zip(
+            last.split(',')
+                .map(|v| v.parse::<f64>().unwrap_or(f64::NAN)),
+        )
+        .collect();
+    let summary = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    (row, serde_json::from_str(&summary).expect("json"))
+}
+
+/// Issue 35: a goal that changes while the robot runs, through `smpc run` (the smooth
+/// controller's OCP 2 on the scheduler's worker thread; RTI and ideal in the loop): the
+/// cart-pole (unstable) from `upright` to p = 1 after 1 s, the unicycle (nonholonomic) from
+/// `park` to (−1, 1.5, 0) after 4 s; every named state ends within 0.05 of the new goal
+/// and the summary counts the one retarget.
+#[test]
+fn smpc_run_takes_a_new_goal_on_the_worker_thread_and_reaches_it() {
+    let _cores = CORES
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = tempfile::tempdir().expect("tempdir");
+    // (model, task, --goal-at, --duration, the goal's named states)
+    type Case<'a> = (&'a str, &'a str, &'a str, &'a str, &'a [(&'a str, f64)]);
+    let cases: [Case; 2] = [
+        (
+            "cart_pole",
+            "upright",
+            "1:p=1,theta=0",
+            "6",
+            &[("p", 1.0), ("theta", 0.0)],
+        ),
+        (
+            "unicycle",
+            "park",
+            "4:x=-1,y=1.5,theta=0",
+            "12",
+            &[("x", -1.0), ("y", 1.5), ("theta", 0.0)],
+        ),
+    ];
+    for (model, task, goal_at, duration, goal) in cases {
+        for controller in ["smooth", "rti", "ideal"] {
+            let out = dir.path().join(format!("{model}-{controller}"));
+            let o = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
+                .args([
+                    "run",
+                    "--model",
+                    model,
+                    "--task",
+                    task,
+                    "--goal-at",
+                    goal_at,
+                ])
+                .args(["--duration", duration, "--controller", controller])
+                .args(["--time-scale", "4", "--out"])
+                .arg(&out)
+                .output()
+                .expect("smpc runs");
+            assert!(
+                o.status.success(),
+                "{model} {controller}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            let (row, summary) = last_row_and_summary(&out);
+            assert_eq!(summary["retargets"], 1, "{model} {controller}");
+            assert_eq!(summary["retargets_refused"], 0, "{model} {controller}");
+            assert_eq!(
+                summary["task"], task,
+                "{model} {controller}: the run keeps its name"
+            );
+            for (name, want) in goal {
+                let got = row.iter().find(|(c, _)| c == name).expect("column").1;
+                assert!(
+                    (got - want).abs() <= 0.05,
+                    "{model} {controller}: {name} = {got}, goal {want}"
+                );
+            }
+            // The error recorded is against the new goal.
+            let err = summary["final_error"].as_f64().expect("final_error");
+            assert!(err <= 0.05, "{model} {controller}: final_error {err}");
+        }
+    }
+}
+
+/// A `--goal-at` goal the model cannot take is refused before the run starts, with
+/// `--goal`'s message and exit 2 (out of the box, an unknown state, after the run's end).
+#[test]
+fn a_goal_at_outside_the_box_is_refused_before_the_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (goal_at, says) in [
+        ("1:p=99", "p = 99"),
+        ("1:q=0", "no state `q`"),
+        ("60:p=1", "after the run's end"),
+        ("x:p=1", "not a number of seconds"),
+    ] {
+        for command in ["run", "simulate"] {
+            let o = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
+                .args([command, "--model", "cart_pole", "--task", "upright"])
+                .args(["--controller", "smooth", "--goal-at", goal_at, "--out"])
+                .arg(dir.path().join("refused"))
+                .output()
+                .expect("smpc runs");
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{command} {goal_at}: {err}");
+            assert!(
+                err.contains("--goal-at") && err.contains(says),
+                "{command} {goal_at}: {err}"
+            );
+            assert!(
+                !dir.path().join("refused").exists(),
+                "{command} {goal_at}: nothing written"
+            );
+        }
+    }
+}

@@ -137,6 +137,12 @@ pub struct Summary {
     pub realtime: Option<RealtimeStats>,
     /// Measurements that were not finite and were replaced by the model's prediction.
     pub bad_measurements: usize,
+    /// New tasks (goals) the controller took while the run went on (`--goal-at`, a
+    /// [`crate::controller::retarget::TaskSource`]); from each on, the rows' error and
+    /// cost are against the new goal.
+    pub retargets: usize,
+    /// New tasks the controller refused (it kept the task it had).
+    pub retargets_refused: usize,
     /// Faults injected into the run.
     pub faults: Faults,
 }
@@ -446,6 +452,8 @@ where
             guarantee,
             realtime: None,
             bad_measurements: 0,
+            retargets: 0,
+            retargets_refused: 0,
             faults: Faults::default(),
         };
         Run {

@@ -41,6 +41,8 @@ use nalgebra::SVector;
 
 use crate::controller::Action;
 use crate::controller::Controller;
+use crate::controller::registry::AnyController;
+use crate::controller::retarget::{FixedTask, Retarget, TaskSource, take_new_task};
 use crate::controller::smooth::{Job, Planner, Smooth};
 use crate::plant::{Plant, PlantError};
 use crate::qp::Ocp2Layout;
@@ -238,16 +240,16 @@ fn stats(mut v: Vec<f64>) -> SolveTimes {
 }
 
 /// What the worker thread sends back: the job and when it finished.
-struct Done<const NX: usize, const NU: usize> {
-    job: Job<NX, NU>,
+struct Done<const NX: usize, const NU: usize, const NPOS: usize> {
+    job: Job<NX, NU, NPOS>,
     finished: Instant,
     wall: f64,
 }
 
 fn worker<M, L, const NX: usize, const NU: usize, const NPOS: usize>(
     mut planner: Planner<M, L, NX, NU, NPOS>,
-    jobs: Receiver<Job<NX, NU>>,
-    done: SyncSender<Done<NX, NU>>,
+    jobs: Receiver<Job<NX, NU, NPOS>>,
+    done: SyncSender<Done<NX, NU, NPOS>>,
     delay: Option<SolveDelay>,
 ) where
     M: DynamicsModel<NX, NU, NPOS>,
@@ -297,11 +299,11 @@ fn wait_until(t: Instant) {
 
 /// The loop side of a real-time run: the plan pipeline (spare job, job in flight, job back
 /// early), the safe-mode counter and what the run records, stepped once per sample.
-struct LoopState<const NX: usize, const NU: usize> {
+struct LoopState<const NX: usize, const NU: usize, const NPOS: usize> {
     /// The job the loop owns while none is in flight.
-    spare: Option<Job<NX, NU>>,
+    spare: Option<Job<NX, NU, NPOS>>,
     /// A job back early, waiting for its due sample.
-    ready: Option<Done<NX, NU>>,
+    ready: Option<Done<NX, NU, NPOS>>,
     /// The deadline of the job in flight (moves on by m at each miss).
     in_flight: Option<usize>,
     /// The first sample at which the next job may be sent.
@@ -322,9 +324,11 @@ struct LoopState<const NX: usize, const NU: usize> {
     stats: RealtimeStats,
     timing: Timing,
     solve_walls: Vec<f64>,
+    /// New tasks taken and refused.
+    retargets: (usize, usize),
 }
 
-impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
+impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS> {
     /// A loop of `samples` samples at `period` that solves every `m` samples (`n`: the
     /// plan's horizon, for the spare job; 0 for a loop without jobs).
     fn new(
@@ -370,11 +374,12 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
                 solve_slack: Vec::with_capacity(samples / m + 2),
             },
             solve_walls: Vec::with_capacity(samples / m + 2),
+            retargets: (0, 0),
         }
     }
 
     /// The stats and timing of the run, with its record: the summary gains them.
-    fn finish<P, const NPOS: usize>(
+    fn finish<P>(
         self,
         plant: &P,
         mut out: Run<NX, NU, NPOS>,
@@ -411,7 +416,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     }
 
     /// The first state, which must be one the model can take (else the run does not start).
-    fn first_state<M, P, const NPOS: usize>(
+    fn first_state<M, P>(
         &mut self,
         plant: &mut P,
         settings: &SchedulerSettings,
@@ -434,7 +439,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     /// The state of sample `k`: read and checked, or on a lost or refused state the
     /// model's prediction from the last state and input (the documented fallback, counted);
     /// [`PlantIoError::Silent`] after `max_silence` of them in a row.
-    fn measure<M, P, const NPOS: usize>(
+    fn measure<M, P>(
         &mut self,
         plant: &mut P,
         k: usize,
@@ -486,7 +491,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
 
     /// The input to send: the safe input in place of a non-finite one, then clamped to
     /// the box (both counted).
-    fn checked<M, const NPOS: usize>(&mut self, u: SVector<f64, NU>) -> SVector<f64, NU>
+    fn checked<M>(&mut self, u: SVector<f64, NU>) -> SVector<f64, NU>
     where
         M: DynamicsModel<NX, NU, NPOS>,
     {
@@ -506,7 +511,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     /// samples: each deadline that passes without it is a miss).
     fn collect(
         &mut self,
-        from_worker: &Receiver<Done<NX, NU>>,
+        from_worker: &Receiver<Done<NX, NU, NPOS>>,
         k: usize,
         m: usize,
     ) -> Result<(), PlantIoError> {
@@ -534,7 +539,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
 
     /// Adopts the job back for a due sample ≤ `k` into the controller, recording its
     /// solve in `action` and its slack against the due time.
-    fn adopt<M, L, I, const NPOS: usize>(
+    fn adopt<M, L, I>(
         &mut self,
         smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
         k: usize,
@@ -575,10 +580,10 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
 
     /// Sends the next job (due m samples on) when none is in flight or waiting.
     #[allow(clippy::too_many_arguments)]
-    fn request<M, L, I, const NPOS: usize>(
+    fn request<M, L, I>(
         &mut self,
         smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
-        to_worker: &SyncSender<Job<NX, NU>>,
+        to_worker: &SyncSender<Job<NX, NU, NPOS>>,
         k: usize,
         x: &SVector<f64, NX>,
         m: usize,
@@ -617,7 +622,7 @@ impl<const NX: usize, const NU: usize> LoopState<NX, NU> {
     /// The input of sample `k`: the plan with feedback, or safe mode (level 1: tube
     /// feedback to the held plan state, saturated; level 2, or a lost link: the model's
     /// safe input), counted.
-    fn input<M, L, I, const NPOS: usize>(
+    fn input<M, L, I>(
         &mut self,
         smooth: &Smooth<M, L, I, NX, NU, NPOS>,
         k: usize,
@@ -701,9 +706,8 @@ where
 /// # Errors
 /// [`Aborted`] (a plant error other than a lost state, or [`PlantIoError::Silent`]), with
 /// what the run recorded until then.
-#[allow(clippy::too_many_lines)]
 pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
-    mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
+    smooth: Smooth<M, L, I, NX, NU, NPOS>,
     plant: &mut P,
     task: &Task<NX, NU, NPOS>,
     samples: usize,
@@ -716,12 +720,44 @@ where
     I: Ocp2Layout<NX, NU>,
     P: RtPlant<NX, NU>,
 {
-    let dt = M::SAMPLE_PERIOD;
-    let period = settings.wall_period(dt);
+    let mut fixed = FixedTask;
+    run_retargeted(smooth, plant, task, samples, seed, settings, &mut fixed)
+}
+
+/// [`run`] whose task may change while the loop runs: `tasks` is polled at each sample
+/// before the input is computed, and a new task goes to [`Retarget::set_task`]; its tube
+/// is designed on the loop's thread and travels to the worker with the next job
+/// ([`Job::retask`]), so the next plan solved is the new goal's (counted in
+/// `retargets`; a plan already in flight is still applied when due, with feedback).
+///
+/// # Errors
+/// As [`run`].
+pub fn run_retargeted<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    samples: usize,
+    seed: u64,
+    settings: &SchedulerSettings,
+    tasks: &mut dyn TaskSource<NX, NU, NPOS>,
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+where
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    L: Ocp2Layout<NX, NU> + Send,
+    I: Ocp2Layout<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
     let n = smooth.horizon();
     let m = smooth.m();
     let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
-    let mut st = LoopState::new(n, m, samples, period, settings);
+    let mut st = LoopState::new(
+        n,
+        m,
+        samples,
+        period_of::<M, NX, NU, NPOS>(settings),
+        settings,
+    );
+    let mut current = None;
     let result = match smooth.take_planner() {
         None => Err(PlantIoError::Protocol(
             "the controller's planner is already taken".to_owned(),
@@ -730,15 +766,54 @@ where
             &mut smooth,
             planner,
             plant,
-            task,
+            (task, &mut current, tasks),
             samples,
             settings,
             &mut st,
             &mut rec,
         ),
     };
-    let out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    let task = current.as_ref().unwrap_or(task);
+    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    (out.summary.retargets, out.summary.retargets_refused) = st.retargets;
     st.finish(plant, out, result)
+}
+
+/// The wall period of model `M`'s loop.
+fn period_of<M, const NX: usize, const NU: usize, const NPOS: usize>(
+    settings: &SchedulerSettings,
+) -> Duration
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    settings.wall_period(M::SAMPLE_PERIOD)
+}
+
+/// Runs a controller of any kind on `plant` in real time for `samples` samples, following
+/// the tasks `tasks` brings: a kind that solves ahead ([`crate::controller::ControllerKind::solves_ahead`],
+/// the smooth controller) with its solver on a worker thread ([`run_retargeted`]), the
+/// others in the loop ([`run_direct_retargeted`]).
+///
+/// # Errors
+/// As [`run`].
+pub fn run_any<M, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: AnyController<M, NX, NU, NPOS>,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    (samples, seed): (usize, u64),
+    settings: &SchedulerSettings,
+    tasks: &mut dyn TaskSource<NX, NU, NPOS>,
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+where
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    P: RtPlant<NX, NU>,
+{
+    match controller {
+        AnyController::Smooth(s) => run_retargeted(*s, plant, task, samples, seed, settings, tasks),
+        mut c => run_direct_retargeted::<M, _, _, NX, NU, NPOS>(
+            &mut c, plant, task, samples, seed, settings, tasks,
+        ),
+    }
 }
 
 /// Runs a controller that solves inside the loop — the real-time iteration (`rti`: one QP
@@ -771,13 +846,81 @@ where
     C: Controller<NX, NU>,
     P: RtPlant<NX, NU>,
 {
-    let period = settings.wall_period(M::SAMPLE_PERIOD);
+    direct::<M, C, P, NX, NU, NPOS>(
+        controller,
+        plant,
+        task,
+        (samples, seed),
+        settings,
+        &mut |_, _, _, _, _| {},
+    )
+}
+
+/// [`run_direct`] whose task may change while the loop runs: `tasks` is polled at each
+/// sample before the controller steps, and a new task goes to [`Retarget::set_task`]
+/// (counted in `retargets`).
+///
+/// # Errors
+/// As [`run_direct`].
+pub fn run_direct_retargeted<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    samples: usize,
+    seed: u64,
+    settings: &SchedulerSettings,
+    tasks: &mut dyn TaskSource<NX, NU, NPOS>,
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU> + Retarget<NX, NU, NPOS>,
+    P: RtPlant<NX, NU>,
+{
+    direct::<M, C, P, NX, NU, NPOS>(
+        controller,
+        plant,
+        task,
+        (samples, seed),
+        settings,
+        &mut |c, k, t, current, counts| take_new_task(c, tasks, k, t, current, counts),
+    )
+}
+
+/// What [`direct_loop`] calls at each sample before the controller steps: it may hand the
+/// controller a new task, set the one the run records and count (taken, refused).
+type NewTask<'a, C, const NX: usize, const NU: usize, const NPOS: usize> =
+    dyn FnMut(&mut C, usize, f64, &mut Option<Task<NX, NU, NPOS>>, &mut (usize, usize)) + 'a;
+
+/// [`run_direct`] and [`run_direct_retargeted`].
+fn direct<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut P,
+    task: &Task<NX, NU, NPOS>,
+    (samples, seed): (usize, u64),
+    settings: &SchedulerSettings,
+    new_task: &mut NewTask<'_, C, NX, NU, NPOS>,
+) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let period = period_of::<M, NX, NU, NPOS>(settings);
     let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
     let mut st = LoopState::new(0, 1, samples, period, settings);
+    let mut current = None;
     let result = direct_loop(
-        controller, plant, task, samples, settings, &mut st, &mut rec,
+        controller,
+        plant,
+        (task, &mut current, new_task),
+        samples,
+        settings,
+        &mut st,
+        &mut rec,
     );
-    let out = rec.finish(task, controller.name(), seed, controller.guarantee());
+    let task = current.as_ref().unwrap_or(task);
+    let mut out = rec.finish(task, controller.name(), seed, controller.guarantee());
+    (out.summary.retargets, out.summary.retargets_refused) = st.retargets;
     st.finish(plant, out, result)
 }
 
@@ -785,10 +928,14 @@ where
 fn direct_loop<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
     controller: &mut C,
     plant: &mut P,
-    task: &Task<NX, NU, NPOS>,
+    (first_task, current, new_task): (
+        &Task<NX, NU, NPOS>,
+        &mut Option<Task<NX, NU, NPOS>>,
+        &mut NewTask<'_, C, NX, NU, NPOS>,
+    ),
     samples: usize,
     settings: &SchedulerSettings,
-    st: &mut LoopState<NX, NU>,
+    st: &mut LoopState<NX, NU, NPOS>,
     rec: &mut Recorder<M, NX, NU, NPOS>,
 ) -> Result<(), PlantIoError>
 where
@@ -798,7 +945,7 @@ where
 {
     let dt = M::SAMPLE_PERIOD;
     let period = settings.wall_period(dt);
-    let x0 = st.first_state::<M, P, NPOS>(plant, settings)?;
+    let x0 = st.first_state::<M, P>(plant, settings)?;
     let mut first = controller.first_plan(0.0, &x0);
     let t0 = Instant::now() + Duration::from_millis(1);
     for k in 0..=samples {
@@ -808,7 +955,11 @@ where
         if Instant::now() > scheduled + period {
             st.stats.overruns += 1;
         }
-        let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt, settings)?;
+        let x = st.measure::<M, P>(plant, k, &x0, dt, settings)?;
+        if k < samples {
+            new_task(controller, k, t, current, &mut st.retargets);
+        }
+        let task = current.as_ref().unwrap_or(first_task);
         if k == samples {
             rec.record(k, t, &x, None, None, task);
             break;
@@ -830,7 +981,7 @@ where
             st.stats.safe_mode_samples[1] += 1;
             action.u = SVector::from(M::SAFE_INPUT);
         }
-        action.u = st.checked::<M, NPOS>(action.u);
+        action.u = st.checked::<M>(action.u);
         plant.apply(k, &action.u)?;
         st.timing.latency.push(
             Instant::now()
@@ -870,10 +1021,14 @@ fn loop_on<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
     smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
     planner: Planner<M, L, NX, NU, NPOS>,
     plant: &mut P,
-    task: &Task<NX, NU, NPOS>,
+    (first_task, current, tasks): (
+        &Task<NX, NU, NPOS>,
+        &mut Option<Task<NX, NU, NPOS>>,
+        &mut dyn TaskSource<NX, NU, NPOS>,
+    ),
     samples: usize,
     settings: &SchedulerSettings,
-    st: &mut LoopState<NX, NU>,
+    st: &mut LoopState<NX, NU, NPOS>,
     rec: &mut Recorder<M, NX, NU, NPOS>,
 ) -> Result<(), PlantIoError>
 where
@@ -885,14 +1040,14 @@ where
     let dt = M::SAMPLE_PERIOD;
     let period = settings.wall_period(dt);
     let m = smooth.m();
-    let (to_worker, jobs) = sync_channel::<Job<NX, NU>>(1);
-    let (done_tx, from_worker) = sync_channel::<Done<NX, NU>>(1);
+    let (to_worker, jobs) = sync_channel::<Job<NX, NU, NPOS>>(1);
+    let (done_tx, from_worker) = sync_channel::<Done<NX, NU, NPOS>>(1);
     let delay = settings.solve_delay;
     std::thread::scope(|scope| -> Result<(), PlantIoError> {
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
         // from the first state, which must be one the model can take.
-        let x0 = st.first_state::<M, P, NPOS>(plant, settings)?;
+        let x0 = st.first_state::<M, P>(plant, settings)?;
         // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
         let mut first = smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);
@@ -904,7 +1059,11 @@ where
             if Instant::now() > scheduled + period {
                 st.stats.overruns += 1;
             }
-            let x = st.measure::<M, P, NPOS>(plant, k, &x0, dt, settings)?;
+            let x = st.measure::<M, P>(plant, k, &x0, dt, settings)?;
+            if k < samples {
+                take_new_task(smooth, tasks, k, t, current, &mut st.retargets);
+            }
+            let task = current.as_ref().unwrap_or(first_task);
             if k == samples {
                 rec.record(k, t, &x, None, None, task);
                 break;
@@ -925,7 +1084,7 @@ where
             st.request(smooth, &to_worker, k, &x, m, samples, delay)?;
             rec.predicted(smooth.prediction(), k);
             let u = st.input(smooth, k, &x, settings);
-            action.u = st.checked::<M, NPOS>(u);
+            action.u = st.checked::<M>(u);
             plant.apply(k, &action.u)?;
             st.timing.latency.push(
                 Instant::now()

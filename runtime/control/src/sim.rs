@@ -5,6 +5,7 @@ use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
 use crate::controller::Controller;
+use crate::controller::retarget::{Retarget, TaskSource, take_new_task};
 use crate::plant::{Plant, PlantError};
 use crate::task::Task;
 
@@ -70,6 +71,74 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
 {
+    drive(
+        controller,
+        plant,
+        task,
+        (duration, seed),
+        faults,
+        log_horizon,
+        &mut |_, _, _, _| {},
+    )
+}
+
+/// [`simulate_logged`] whose task may change while the run goes on: `tasks` is polled at
+/// each sample before the controller steps, and a new task is handed to
+/// [`Retarget::set_task`] (counted in `retargets`, or `retargets_refused` when the
+/// controller refuses it and keeps its task). The rows' error and the run's cost are
+/// against the task followed at each sample.
+///
+/// # Errors
+/// [`PlantError`] when the plant state becomes non-finite (the run stops there).
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_retargeted<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    task: &Task<NX, NU, NPOS>,
+    duration: f64,
+    seed: u64,
+    faults: &Faults,
+    log_horizon: Option<usize>,
+    tasks: &mut dyn TaskSource<NX, NU, NPOS>,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU> + Retarget<NX, NU, NPOS>,
+{
+    let mut counts = (0, 0);
+    let mut run = drive(
+        controller,
+        plant,
+        task,
+        (duration, seed),
+        faults,
+        log_horizon,
+        &mut |c, k, t, current| take_new_task(c, tasks, k, t, current, &mut counts),
+    )?;
+    (run.summary.retargets, run.summary.retargets_refused) = counts;
+    Ok(run)
+}
+
+/// What a driver calls at each sample before the controller steps: it may hand the
+/// controller a new task and set the one the run records.
+type NewTask<'a, C, const NX: usize, const NU: usize, const NPOS: usize> =
+    dyn FnMut(&mut C, usize, f64, &mut Option<Task<NX, NU, NPOS>>) + 'a;
+
+/// The closed loop of the simulator.
+fn drive<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut Plant<M, NX, NU, NPOS>,
+    first_task: &Task<NX, NU, NPOS>,
+    (duration, seed): (f64, u64),
+    faults: &Faults,
+    log_horizon: Option<usize>,
+    new_task: &mut NewTask<'_, C, NX, NU, NPOS>,
+) -> Result<Run<NX, NU, NPOS>, PlantError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    let mut current: Option<Task<NX, NU, NPOS>> = None;
     let dt = M::SAMPLE_PERIOD;
     let samples = (duration / dt).round() as usize;
     let mut rec = match log_horizon {
@@ -83,6 +152,10 @@ where
     for k in 0..=samples {
         let t = k as f64 * dt;
         let x = *plant.state();
+        if k < samples {
+            new_task(controller, k, t, &mut current);
+        }
+        let task = current.as_ref().unwrap_or(first_task);
         if k == samples {
             rec.record(k, t, &x, None, None, task);
             break;
@@ -120,6 +193,7 @@ where
         plant.step(&a.u, dt)?;
         controller.prepare();
     }
+    let task = current.as_ref().unwrap_or(first_task);
     let mut run = rec.finish(task, controller.name(), seed, controller.guarantee());
     run.summary.bad_measurements = bad;
     run.summary.faults = *faults;

@@ -139,3 +139,62 @@ fn every_controller_kind_of_the_unicycle_reaches_a_goal_set_while_it_runs() {
         14.0,
     );
 }
+
+/// A `TaskSchedule` hands each task once, at the first sample at or after its time, the
+/// last of several due at one sample; `simulate_retargeted` counts what it took.
+#[test]
+fn a_task_schedule_hands_each_goal_once_at_its_time() {
+    use smooth_mpc_control::controller::retarget::{TaskSchedule, TaskSource};
+    let base = Task::<4, 1, 2>::named::<CartPole>("upright").expect("task");
+    let mut s = TaskSchedule::<4, 1, 2>::new();
+    s.push_goal::<CartPole>(1.0, &[("p", 1.0)], &base)
+        .expect("goal");
+    s.push_goal::<CartPole>(0.5, &[("p", -1.0)], &base)
+        .expect("goal");
+    s.push_goal::<CartPole>(0.5, &[("p", 0.5)], &base)
+        .expect("goal");
+    assert!(s.push_goal::<CartPole>(2.0, &[("p", 99.0)], &base).is_err());
+    assert_eq!(s.len(), 3);
+    let dt = 0.025;
+    let mut got = Vec::new();
+    for k in 0..80 {
+        if let Some(t) = s.poll(k, k as f64 * dt) {
+            assert_eq!(t.name(), "upright", "the run keeps its name");
+            got.push((k, t.reference(0.0).x[0]));
+        }
+    }
+    assert_eq!(got, vec![(20, 0.5), (40, 1.0)]);
+    let mut ctrl = IdealController::<CartPole, 4, 1, 2>::for_model(
+        base.clone(),
+        IdealSettings::for_model::<CartPole, 4, 1, 2>(),
+    )
+    .expect("controller");
+    let mut plant = Plant::<CartPole, 4, 1, 2>::new(
+        base.initial_state(),
+        PlantSettings::for_model::<CartPole, 4, 1, 2>(Disturbance::None, 0.0, 0),
+    );
+    let mut again = TaskSchedule::<4, 1, 2>::new();
+    again
+        .push_goal::<CartPole>(1.0, &[("p", 1.0), ("theta", 0.0)], &base)
+        .expect("goal");
+    let run = smooth_mpc_control::sim::simulate_retargeted(
+        &mut ctrl,
+        &mut plant,
+        &base,
+        4.0,
+        0,
+        &Default::default(),
+        None,
+        &mut again,
+    )
+    .expect("runs");
+    assert_eq!(
+        (run.summary.retargets, run.summary.retargets_refused),
+        (1, 0)
+    );
+    assert!(
+        run.summary.final_error < 0.05,
+        "{}",
+        run.summary.final_error
+    );
+}

@@ -1,6 +1,7 @@
 //! Arguments shared by several commands, with clap value parsers for the typed ones
 //! (targets, shards, plant addresses), and what they become in the library's types.
 
+use crate::controller::ControllerKind;
 use crate::controller::smooth::Linearise;
 use crate::plant::Disturbance;
 use crate::sim::Faults;
@@ -76,6 +77,41 @@ impl std::str::FromStr for Goal {
             out.push((name.trim().to_owned(), v));
         }
         Ok(Goal(out))
+    }
+}
+
+/// `--goal-at SECONDS:NAME=VALUE[,NAME=VALUE…]`: a goal that takes over at a run time
+/// (checked against the model later).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalAt {
+    /// Run time \[s\] from which the goal is followed.
+    pub t: f64,
+    /// The goal.
+    pub goal: Goal,
+}
+
+impl std::str::FromStr for GoalAt {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let Some((t, goal)) = s.split_once(':') else {
+            return Err(format!(
+                "`{s}`: expected SECONDS:NAME=VALUE[,NAME=VALUE…] (e.g. `1.0:p=1,theta=0`)"
+            ));
+        };
+        let t: f64 = t
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{s}`: `{}` is not a number of seconds", t.trim()))?;
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(format!(
+                "`{s}`: the time must be a finite number of seconds >= 0"
+            ));
+        }
+        Ok(GoalAt {
+            t,
+            goal: goal.parse()?,
+        })
     }
 }
 
@@ -201,6 +237,13 @@ pub struct CommonArgs {
     /// by the equilibrium closest to the initial state.
     #[arg(long, conflicts_with_all = ["target", "reference"])]
     pub goal: Option<Goal>,
+    /// A new goal from a run time on, `SECONDS:NAME=VALUE[,NAME=VALUE…]` (repeatable): the
+    /// controller takes it at the first sample at or after SECONDS, as the library's
+    /// `Retarget::set_goal` or Python's `Controller.set_goal` would, and the run's error
+    /// and cost are against it from there (`retargets` in summary.json). Each goal is
+    /// checked as `--goal` is before the run starts.
+    #[arg(long = "goal-at", value_name = "SECONDS:GOAL")]
+    pub goal_at: Vec<GoalAt>,
     /// Start the run from this state instead of the model's initial state (or the task's
     /// own `start`): `NAME=VALUE[,NAME=VALUE…]`, the states not named from the model's
     /// initial state.
@@ -279,14 +322,19 @@ pub enum ControllerArg {
 }
 
 impl ControllerArg {
+    /// The library's kind (the one registry: [`ControllerKind`]).
+    pub fn kind(self) -> ControllerKind {
+        match self {
+            ControllerArg::Ideal => ControllerKind::Ideal,
+            ControllerArg::Rti => ControllerKind::Rti,
+            ControllerArg::TimeTriggered => ControllerKind::TimeTriggered,
+            ControllerArg::Smooth => ControllerKind::Smooth,
+        }
+    }
+
     /// The name used on the command line and in the run files.
     pub fn name(self) -> &'static str {
-        match self {
-            ControllerArg::Ideal => "ideal",
-            ControllerArg::Rti => "rti",
-            ControllerArg::TimeTriggered => "time-triggered",
-            ControllerArg::Smooth => "smooth",
-        }
+        self.kind().name()
     }
 }
 

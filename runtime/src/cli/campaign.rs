@@ -136,7 +136,7 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     if controllers.contains(&ControllerArg::Smooth) {
         // Once for the campaign: what the tube says (the runs are quiet).
         warn_guarantee(
-            &SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?,
+            &SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.controllers.smooth)?,
             p.eta,
         );
     }

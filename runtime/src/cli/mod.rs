@@ -17,14 +17,13 @@ pub mod plant_sim;
 pub mod run;
 pub mod simulate;
 
-use crate::controller::ideal::IdealController;
-use crate::controller::rti;
+use crate::controller::retarget::TaskSchedule;
 use crate::controller::smooth::{MAX_TIGHTENING, SmoothController, SmoothSettings};
-use crate::controller::time_triggered::TimeTriggeredController;
+use crate::controller::{AnyController, ControllerKind, ControllerSettings};
 use crate::model::DynamicsModel;
 use crate::plant::{Plant, PlantSettings};
-use crate::settings::{IdealSettings, SettingsError, TimeTriggeredSettings};
-use crate::sim::{Run, simulate_logged};
+use crate::settings::SettingsError;
+use crate::sim::{Run, simulate_retargeted};
 use crate::task::Task;
 use anyhow::{Result, bail};
 use nalgebra::SVector;
@@ -204,23 +203,33 @@ pub struct Prepared<const NX: usize, const NU: usize, const NPOS: usize> {
     pub eta: f64,
     /// The simulated plant.
     pub plant: PlantSettings,
-    /// The smooth controller (its tube for the model's declared η).
-    pub smooth: SmoothSettings,
-    /// The ideal controller.
-    pub ideal: IdealSettings,
-    /// The time-triggered controller.
-    pub time_triggered: TimeTriggeredSettings,
+    /// Every controller kind's settings (the smooth controller's tube for the model's
+    /// declared η).
+    pub controllers: ControllerSettings,
+    /// The goals of `--goal-at`, each checked.
+    pub schedule: TaskSchedule<NX, NU, NPOS>,
 }
 
 impl<const NX: usize, const NU: usize, const NPOS: usize> Prepared<NX, NU, NPOS> {
     /// The computation budget m.
     pub fn m(&self) -> usize {
-        self.smooth.m
+        self.controllers.smooth.m
     }
 
     /// The horizon N.
     pub fn horizon(&self) -> usize {
-        self.smooth.horizon
+        self.controllers.smooth.horizon
+    }
+
+    /// The controller of `kind` for the task ([`AnyController::build`]).
+    ///
+    /// # Errors
+    /// Its settings out of range, or a structure its layouts cannot hold.
+    pub fn controller<M: DynamicsModel<NX, NU, NPOS>>(
+        &self,
+        kind: ControllerKind,
+    ) -> Result<AnyController<M, NX, NU, NPOS>, crate::settings::SetupError> {
+        AnyController::build(kind, self.task.clone(), &self.controllers)
     }
 }
 
@@ -247,15 +256,7 @@ pub fn prepare<
     // voids the guarantee (the run says so).
     smooth.linearise = c.linearise.into();
     smooth.validate().map_err(flag_error)?;
-    let ideal = IdealSettings {
-        horizon: smooth.horizon,
-        ocp1: smooth.ocp1,
-    };
-    let time_triggered = TimeTriggeredSettings {
-        horizon: smooth.horizon,
-        delay: smooth.m,
-        ocp1: smooth.ocp1,
-    };
+    let controllers = ControllerSettings::from_smooth(smooth);
     let plant = c.d.plant::<M, NX, NU, NPOS>()?;
     let mut task = task::<M, NX, NU, NPOS>(c)?;
     if let Some(start) = &c.start {
@@ -280,14 +281,28 @@ pub fn prepare<
             args::MAX_SAMPLES
         );
     }
+    let mut schedule = TaskSchedule::new();
+    for at in &c.goal_at {
+        let goal: Vec<(&str, f64)> = at.goal.0.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        if at.t >= duration {
+            bail!("--goal-at {}: after the run's end ({duration} s)", at.t);
+        }
+        schedule.push_goal::<M>(at.t, &goal, &task).map_err(|e| {
+            let text = e.to_string();
+            anyhow::anyhow!(
+                "--goal-at {}: {}",
+                at.t,
+                text.strip_prefix("goal: ").unwrap_or(&text)
+            )
+        })?;
+    }
     Ok(Prepared {
         task,
         duration,
+        schedule,
         eta: plant.eta,
         plant,
-        smooth,
-        ideal,
-        time_triggered,
+        controllers,
     })
 }
 
@@ -475,39 +490,30 @@ pub fn run_controller<
     warn: bool,
     log: bool,
 ) -> Result<Run<NX, NU, NPOS>> {
-    let (task, duration, seed) = (p.task.clone(), p.duration, c.d.seed);
+    let (duration, seed) = (p.duration, c.d.seed);
     let faults = c.faults.faults()?;
     let log = log.then_some(p.horizon());
-    let mut run = match controller {
-        ControllerArg::Ideal => {
-            let mut c = IdealController::<M, NX, NU, NPOS>::for_model(task.clone(), p.ideal)?;
-            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
-        }
-        ControllerArg::Rti => {
-            let mut c = rti::for_model::<M, NX, NU, NPOS>(task.clone(), p.ideal)?;
-            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
-        }
-        ControllerArg::TimeTriggered => {
-            let mut c = TimeTriggeredController::<M, NX, NU, NPOS>::for_model(
-                task.clone(),
-                p.time_triggered,
-            )?;
-            simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?
-        }
-        ControllerArg::Smooth => {
-            let mut c = SmoothController::<M, NX, NU, NPOS>::for_model(task.clone(), p.smooth)?;
-            if warn {
-                warn_guarantee(&c, p.eta);
-            }
-            let held = crate::controller::Controller::guarantee(&c)
-                .is_some_and(|g| g.holds && p.eta <= g.eta);
-            let run = simulate_logged(&mut c, plant, &task, duration, seed, &faults, log)?;
-            if warn && held {
-                warn_capped(M::NAME, &run.summary);
-            }
-            run
-        }
-    };
+    let mut ctrl = p.controller::<M>(controller.kind())?;
+    let smooth = ctrl.as_smooth();
+    if warn && let Some(s) = smooth {
+        warn_guarantee(s, p.eta);
+    }
+    let held = smooth
+        .and_then(crate::controller::Controller::guarantee)
+        .is_some_and(|g| g.holds && p.eta <= g.eta);
+    let mut run = simulate_retargeted(
+        &mut ctrl,
+        plant,
+        &p.task,
+        duration,
+        seed,
+        &faults,
+        log,
+        &mut p.schedule.clone(),
+    )?;
+    if warn && held {
+        warn_capped(M::NAME, &run.summary);
+    }
     if let Some(g) = run.summary.guarantee.as_mut()
         && p.eta > g.eta
     {

@@ -1,11 +1,8 @@
-//! `smpc run`: a controller on the wall clock against the simulator or a UDP plant — the
-//! smooth one (OCP 2 on its own thread, [`scheduler::run`]) or one that solves in the loop
-//! (`rti`, `ideal`: [`scheduler::run_direct`]); the files of `simulate` plus `latency.csv`
-//! and a histogram.
+//! `smpc run`: a controller on the wall clock against the simulator or a UDP plant
+//! ([`scheduler::run_any`]: the smooth one with OCP 2 on its own thread, `rti` and `ideal`
+//! solving in the loop), following `--goal-at`'s goals; the files of `simulate` plus
+//! `latency.csv` and a histogram.
 
-use crate::controller::ideal::IdealController;
-use crate::controller::rti;
-use crate::controller::smooth::SmoothController;
 use crate::model::DynamicsModel;
 use crate::output::write_run;
 use crate::scheduler::{self, SchedulerSettings, SimPlant, SolveDelay, Timing};
@@ -163,26 +160,18 @@ fn run<
         log_horizon: a.mcap.is_some().then_some(p.horizon()),
     };
     settings.validate().map_err(super::flag_error)?;
-    let mut design_held = false;
-    let controller = match a.controller {
-        ControllerArg::Smooth => {
-            let smooth = SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.smooth)?;
-            warn_guarantee(&smooth, p.eta);
-            design_held = crate::controller::Controller::guarantee(&smooth)
-                .is_some_and(|g| g.holds && p.eta <= g.eta);
-            Loop::Smooth(Box::new(smooth))
-        }
-        ControllerArg::Rti => Loop::Direct(Box::new(rti::for_model::<M, NX, NU, NPOS>(
-            p.task.clone(),
-            p.ideal,
-        )?)),
-        ControllerArg::Ideal => Loop::Direct(Box::new(
-            IdealController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.ideal)?,
-        )),
-        ControllerArg::TimeTriggered => bail!(
+    if a.controller == ControllerArg::TimeTriggered {
+        bail!(
             "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`; `run` measures the real computation of smooth, rti or ideal"
-        ),
-    };
+        );
+    }
+    let controller = p.controller::<M>(a.controller.kind())?;
+    let mut design_held = false;
+    if let Some(smooth) = controller.as_smooth() {
+        warn_guarantee(smooth, p.eta);
+        design_held = crate::controller::Controller::guarantee(smooth)
+            .is_some_and(|g| g.holds && p.eta <= g.eta);
+    }
     if a.plant != PlantAddr::Mujoco {
         a.mujoco.refuse("give --plant mujoco")?;
     }
@@ -195,14 +184,28 @@ fn run<
             let mut plant = SimPlant {
                 plant: sim_plant::<M, NX, NU, NPOS>(&p),
             };
-            controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings)
+            scheduler::run_any(
+                controller,
+                &mut plant,
+                &p.task,
+                (samples, a.c.d.seed),
+                &settings,
+                &mut p.schedule.clone(),
+            )
         }
         PlantAddr::Udp(addr) => {
             let timeout = a.udp_timeout_ms.map_or(0.3 * wall, |ms| ms * 1e-3);
             let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
             let key = super::link_key(a.key_file.as_deref())?;
             let mut plant = UdpPlant::<NX, NU>::connect(addr, timeout, key)?;
-            let out = controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings);
+            let out = scheduler::run_any(
+                controller,
+                &mut plant,
+                &p.task,
+                (samples, a.c.d.seed),
+                &settings,
+                &mut p.schedule.clone(),
+            );
             plant.close();
             out
         }
@@ -221,7 +224,14 @@ fn run<
             let timeout = super::args::wait_duration("--udp-timeout-ms (s)", timeout)?;
             let key = super::link_key(key_file)?;
             let mut plant = UdpPlant::<NX, NU>::connect(spawned.addr, timeout, key)?;
-            let out = controller.run(&mut plant, &p.task, samples, a.c.d.seed, &settings);
+            let out = scheduler::run_any(
+                controller,
+                &mut plant,
+                &p.task,
+                (samples, a.c.d.seed),
+                &settings,
+                &mut p.schedule.clone(),
+            );
             plant.close();
             // Its failure is raised after the run's files are written.
             mujoco = Some(spawned.finish());
@@ -299,40 +309,6 @@ fn mujoco_flags(a: &RunArgs, key_file: Option<&std::path::Path>) -> Result<Vec<S
     }
     f.extend(a.mujoco.plant_flags());
     Ok(f)
-}
-
-/// The loop a controller runs in: the smooth controller's ahead-solve scheduler, or the
-/// in-loop one of the controllers that solve between state and input.
-enum Loop<M, const NX: usize, const NU: usize, const NPOS: usize>
-where
-    M: DynamicsModel<NX, NU, NPOS>,
-{
-    Smooth(Box<SmoothController<M, NX, NU, NPOS>>),
-    Direct(Box<IdealController<M, NX, NU, NPOS>>),
-}
-
-type Outcome<const NX: usize, const NU: usize, const NPOS: usize> =
-    Result<(crate::sim::Run<NX, NU, NPOS>, Timing), Box<scheduler::Aborted<NX, NU, NPOS>>>;
-
-impl<M, const NX: usize, const NU: usize, const NPOS: usize> Loop<M, NX, NU, NPOS>
-where
-    M: DynamicsModel<NX, NU, NPOS> + Send,
-{
-    fn run<P: scheduler::RtPlant<NX, NU>>(
-        self,
-        plant: &mut P,
-        task: &crate::task::Task<NX, NU, NPOS>,
-        samples: usize,
-        seed: u64,
-        settings: &SchedulerSettings,
-    ) -> Outcome<NX, NU, NPOS> {
-        match self {
-            Loop::Smooth(s) => scheduler::run(*s, plant, task, samples, seed, settings),
-            Loop::Direct(mut c) => scheduler::run_direct::<M, _, _, NX, NU, NPOS>(
-                &mut *c, plant, task, samples, seed, settings,
-            ),
-        }
-    }
 }
 
 /// [`OVERLOAD_SHARE`]: warns, and fails unless `allow`.

@@ -8,6 +8,7 @@
 //!   ahead from the predicted set.
 
 pub mod ideal;
+pub mod registry;
 pub mod retarget;
 pub mod rti;
 pub mod smooth;
@@ -19,6 +20,7 @@ use nalgebra::{SMatrix, SVector};
 use crate::qp::Ocp2Data;
 use crate::task::Task;
 
+pub use registry::{AnyController, ControllerKind, ControllerSettings};
 pub use retarget::{Retarget, RetargetError};
 
 /// What a controller did at one sample.

@@ -312,7 +312,10 @@ where
 /// One OCP 2 job: the request (due sample, x̂, r_m, the plan to linearise along) and the
 /// answer, preallocated once and moved between the control loop and the solver.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Job<const NX: usize, const NU: usize> {
+pub struct Job<const NX: usize, const NU: usize, const NPOS: usize> {
+    /// A new task for the planner, and the tube designed at its goal (set by
+    /// [`Retarget::set_task`] while the planner is on the worker thread; taken by the solve).
+    pub retask: Option<Box<(Task<NX, NU, NPOS>, TubeDesign<NX, NU>)>>,
     /// Sample the answer is for.
     pub due: usize,
     /// Predicted state at `due`.
@@ -327,10 +330,11 @@ pub struct Job<const NX: usize, const NU: usize> {
     pub outcome: SolveOutcome,
 }
 
-impl<const NX: usize, const NU: usize> Job<NX, NU> {
+impl<const NX: usize, const NU: usize, const NPOS: usize> Job<NX, NU, NPOS> {
     /// An empty job of horizon `n`.
     pub fn new(n: usize) -> Self {
         Job {
+            retask: None,
             due: 0,
             x_hat: SVector::zeros(),
             r_m: 0.0,
@@ -392,7 +396,10 @@ where
 
     /// Solves the job: OCP 2 for `job.due` from x̂ with radius r_m, linearised along
     /// `job.basis` shifted to `job.due`; writes `job.answer` and `job.outcome`.
-    pub fn solve(&mut self, job: &mut Job<NX, NU>) {
+    pub fn solve(&mut self, job: &mut Job<NX, NU, NPOS>) {
+        if let Some(retask) = job.retask.take() {
+            (self.task, self.tube) = *retask;
+        }
         let n = job.basis.v.len();
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         let (plan_x, plan_v) = (&job.basis.x, &job.basis.v);
@@ -521,7 +528,7 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     eps: f64,
     plan: Plan<NX, NU>,
     planner: Option<Planner<M, L, NX, NU, NPOS>>,
-    job: Option<Job<NX, NU>>,
+    job: Option<Job<NX, NU, NPOS>>,
     /// A job was solved and waits for its due sample.
     pending: bool,
     /// Sample at which the next plan is due.
@@ -539,6 +546,8 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     capped: bool,
     /// Fault injection: the next OCP 2 solve fails.
     fail_next: bool,
+    /// A new task for the planner on the worker thread, sent with the next job.
+    retask: Option<Box<(Task<NX, NU, NPOS>, TubeDesign<NX, NU>)>>,
 }
 
 impl<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> Smooth<M, L, I, NX, NU, NPOS>
@@ -617,6 +626,7 @@ where
             tube,
             plan: Plan::zeros(n),
             job: Some(Job::new(n)),
+            retask: None,
             pending: false,
             next_due: 0,
             prediction: None,
@@ -777,7 +787,13 @@ where
     /// nominal prediction x̂(t_due) under the law being applied and the radius r_m of the
     /// set the real state will lie in (Lemma 3 with the closed-loop step of the module
     /// docs), and the current plan to linearise along.
-    pub fn prepare(&mut self, k: usize, due: usize, x: &SVector<f64, NX>, job: &mut Job<NX, NU>) {
+    pub fn prepare(
+        &mut self,
+        k: usize,
+        due: usize,
+        x: &SVector<f64, NX>,
+        job: &mut Job<NX, NU, NPOS>,
+    ) {
         let (dt, sub) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         let t = &self.tube;
         let mut xh = *x;
@@ -822,6 +838,9 @@ where
         job.due = due;
         job.x_hat = xh;
         job.r_m = r_m;
+        if self.retask.is_some() {
+            job.retask = self.retask.take();
+        }
         job.basis.copy_from(&self.plan);
         self.next_due = due;
     }
@@ -829,7 +848,7 @@ where
     /// Takes over a solved job's plan (when it did not fail); the old plan buffers go into
     /// the job. Returns whether the plan changed. A plan adopted after its due sample is
     /// applied shifted, as the tube allows.
-    pub fn adopt(&mut self, job: &mut Job<NX, NU>) -> bool {
+    pub fn adopt(&mut self, job: &mut Job<NX, NU, NPOS>) -> bool {
         self.capped |= job.outcome.capped;
         if job.outcome.failure.is_some() {
             return false;
@@ -885,11 +904,12 @@ where
     /// plan is; the next one is the new task's.
     ///
     /// # Errors
-    /// [`RetargetError::PlannerAway`] while OCP 2 runs on the scheduler's worker thread.
+    /// While OCP 2 runs on the scheduler's worker thread, the new task and its tube travel
+    /// to the planner with the next job ([`Job::retask`]).
+    ///
+    /// # Errors
+    /// None today (every task that [`Task`]'s checks let through is taken).
     fn set_task(&mut self, task: Task<NX, NU, NPOS>) -> Result<(), RetargetError> {
-        let Some(planner) = &mut self.planner else {
-            return Err(RetargetError::PlannerAway);
-        };
         let (dt, substeps) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         let goal = task.reference(0.0);
         let tube = tube::design_at::<M, NX, NU, NPOS>(&self.spec, substeps, &goal.x, &goal.u);
@@ -899,8 +919,13 @@ where
             .bounds
             .step(self.goal_gain_norm, self.spec.dt, self.spec.eta)
             .1;
-        planner.task = task.clone();
-        planner.tube = tube.clone();
+        match &mut self.planner {
+            Some(planner) => {
+                planner.task = task.clone();
+                planner.tube = tube.clone();
+            }
+            None => self.retask = Some(Box::new((task.clone(), tube.clone()))),
+        }
         self.task = task;
         self.tube = tube;
         Ok(())
