@@ -211,8 +211,9 @@ class Controller:
 
     :meth:`step` gives the input for a measured state; call :meth:`prepare` once the input
     is sent (the RTI controller's preparation phase; a step that was not given it runs it
-    first). A non-finite measurement is never given to the solver: the model's prediction
-    from the last good one is (as ``smpc simulate`` does), counted in
+    first). A measurement that is not finite or lies outside the state box by more than 5 %
+    of a range's width is never given to the solver: the model's prediction from the last
+    good one is (as ``smpc simulate`` and ``smpc run`` do), counted in
     ``stats["bad_measurements"]``.
     """
 

@@ -29,6 +29,7 @@ use smooth_mpc_runtime::cli::{self, Cli, Cmd};
 use smooth_mpc_runtime::controller::Retarget;
 use smooth_mpc_runtime::model::{DynamicsModel, ModelInfo};
 use smooth_mpc_runtime::plant::Plant;
+use smooth_mpc_runtime::predict::{STATE_TOLERANCE, StatePredictor};
 
 /// Why a call failed, before it becomes a Python exception (built without the GIL).
 #[derive(Debug)]
@@ -311,10 +312,8 @@ enum Retargeting<'a> {
 struct Erased<M, C, const NX: usize, const NU: usize, const NPOS: usize> {
     c: C,
     dt: f64,
-    /// The first state of the task (the prediction when the first measurement is bad).
-    initial: SVector<f64, NX>,
-    /// The last good measurement and the input applied from it.
-    last: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
+    /// The lost-measurement rule's predictor (the task's first state before any).
+    predictor: StatePredictor<NX, NU>,
     /// The plant's disturbance bound (`eta=`): above the design's, the guarantee is void.
     plant_eta: f64,
     model: PhantomData<fn() -> M>,
@@ -358,24 +357,17 @@ where
     }
 
     fn step(&mut self, k: usize, t: f64, x: &[f64], u: &mut [f64]) -> StepInfo {
-        let mut seen = SVector::<f64, NX>::from_column_slice(x);
-        // As the simulator does: an impossible (non-finite) measurement never reaches the
-        // controller; the model's prediction from the last good one does, and it is counted.
-        let bad = !seen.iter().all(|v| v.is_finite());
-        if bad {
-            seen = match self.last {
-                Some((xs, us)) => smooth_mpc_runtime::dynamics::rk4::<M, NX, NU, NPOS>(
-                    &xs,
-                    &us,
-                    self.dt,
-                    smooth_mpc_runtime::dynamics::RK4_SUBSTEPS,
-                ),
-                None => self.initial,
-            };
-        }
+        // As every loop does (`smooth_mpc_control::predict`): an impossible measurement
+        // (not finite, or outside the state box by more than 5 % of its width) never
+        // reaches the controller; the model's prediction from the last good one does, and
+        // it is counted.
+        let x = SVector::<f64, NX>::from_column_slice(x);
+        let (seen, bad) = self
+            .predictor
+            .state::<M, NPOS>(Some(&x), STATE_TOLERANCE, self.dt);
         let a = self.c.step(k, t, &seen);
         u.copy_from_slice(a.u.as_slice());
-        self.last = Some((seen, a.u));
+        self.predictor.applied(seen, a.u);
         StepInfo {
             solve_time: a.solve_time,
             slack_used: a.slack_used,
@@ -424,8 +416,7 @@ where
     Box::new(Erased::<M, C, NX, NU, NPOS> {
         c,
         dt: M::SAMPLE_PERIOD,
-        initial: p.task.initial_state(),
-        last: None,
+        predictor: StatePredictor::new(p.task.initial_state()),
         plant_eta: p.eta,
         model: PhantomData,
     })
@@ -441,7 +432,6 @@ fn controller_model<
     a: &SimArgs,
 ) -> Result<(Box<dyn Stepper>, f64), Fail> {
     let p = cli::prepare::<M, NX, NU, NPOS>(&a.c).map_err(|e| Fail::value(&e))?;
-    let task = p.task.clone();
     let dt = M::SAMPLE_PERIOD;
     fn v(e: impl std::fmt::Display) -> Fail {
         Fail::Value(e.to_string())

@@ -14,8 +14,8 @@ pub mod recording;
 pub mod udp;
 
 pub use smooth_mpc_control::{
-    check, controller, dynamics, model, ocp, plant, qp, qp_layout, record, riccati, rng, scheduler,
-    settings, sim, task, tube,
+    check, controller, dynamics, model, ocp, plant, predict, qp, qp_layout, record, riccati, rng,
+    scheduler, settings, sim, task, tube,
 };
 
 /// The generated model registry: one module per model plus [`models::MODELS`].

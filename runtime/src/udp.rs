@@ -679,9 +679,6 @@ where
         _ => SVector::from(M::INITIAL_STATE),
     };
     let safe = SVector::<f64, NU>::from(M::SAFE_INPUT);
-    let clamp = |u: &SVector<f64, NU>| {
-        SVector::<f64, NU>::from_fn(|i, _| u[i].clamp(M::INPUT_MIN[i], M::INPUT_MAX[i]))
-    };
     let mut plant = Plant::<M, NX, NU, NPOS>::new(x0, settings.plant);
     let (mut s, mut last_u) = (0usize, safe);
     // The session: peer address and id.
@@ -800,7 +797,7 @@ where
                     continue;
                 } else {
                     let raw = SVector::<f64, NU>::from_fn(|i, _| p.values[i]);
-                    let u = clamp(&raw);
+                    let u = M::clamp_input(&raw);
                     stats.clamped += usize::from(u != raw);
                     // The samples of a gap after the watchdog fired were held at the safe input.
                     let held_safe = tripped;

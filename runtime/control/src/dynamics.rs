@@ -287,6 +287,34 @@ pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, con
     dt: f64,
     substeps: usize,
 ) -> SVector<f64, NX> {
+    rk4_of(x, dt, substeps, |p| M::f(p, u))
+}
+
+/// The plant's RK4 step over δ of ẋ = f(x, u) + e with the input and the disturbance e held
+/// (the simulator's [`crate::plant::Plant`]); with e = 0 the state of [`rk4`] bit for bit.
+pub fn rk4_disturbed<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    e: &SVector<f64, NX>,
+    dt: f64,
+    substeps: usize,
+) -> SVector<f64, NX> {
+    rk4_of(x, dt, substeps, |p| M::f(p, u) + e)
+}
+
+/// `substeps` classical RK4 steps of ẋ = g(x) over `dt`: the one RK4 of the crate (the
+/// Jacobian and Hessian forms above take the same stages in the same order).
+fn rk4_of<const NX: usize>(
+    x: &SVector<f64, NX>,
+    dt: f64,
+    substeps: usize,
+    g: impl Fn(&SVector<f64, NX>) -> SVector<f64, NX>,
+) -> SVector<f64, NX> {
     let n = substeps.max(1);
     let h = dt / n as f64;
     let mut xs = *x;
@@ -295,7 +323,7 @@ pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, con
         for i in 0..4 {
             let c = nodes(h)[i];
             let pt = if i == 0 { xs } else { xs + k[i - 1] * c };
-            k[i] = M::f(&pt, u);
+            k[i] = g(&pt);
         }
         let w = h / 6.0;
         xs += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * w;

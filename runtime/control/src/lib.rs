@@ -88,6 +88,7 @@ pub mod engine;
 pub mod model;
 pub mod ocp;
 pub mod plant;
+pub mod predict;
 pub mod qp;
 pub mod record;
 pub mod riccati;

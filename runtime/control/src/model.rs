@@ -187,6 +187,12 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
     const TASKS: &'static [NamedTask] = &[];
     /// ẋ = f(x, u).
     fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX>;
+
+    /// `u` clamped to the input box: the one clamp that every controller and loop applies
+    /// before an input leaves it.
+    fn clamp_input(u: &SVector<f64, NU>) -> SVector<f64, NU> {
+        SVector::from_fn(|j, _| u[j].clamp(Self::INPUT_MIN[j], Self::INPUT_MAX[j]))
+    }
     /// ∂f/∂x.
     fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SMatrix<f64, NX, NX>;
     /// ∂f/∂u.

@@ -57,42 +57,9 @@ impl Default for PlantSettings {
     }
 }
 
-/// One RK4 step of ẋ = f(x, u) + e over `h`.
-pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    e: &SVector<f64, NX>,
-    h: f64,
-) -> SVector<f64, NX> {
-    let g = |x: &SVector<f64, NX>| M::f(x, u) + e;
-    let k1 = g(x);
-    let k2 = g(&(x + k1 * (0.5 * h)));
-    let k3 = g(&(x + k2 * (0.5 * h)));
-    let k4 = g(&(x + k3 * h));
-    x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
-}
-
-/// `substeps` RK4 steps over one sample `dt` with the input and disturbance held.
-pub fn integrate<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    e: &SVector<f64, NX>,
-    dt: f64,
-    substeps: usize,
-) -> SVector<f64, NX> {
-    let n = substeps.max(1);
-    let h = dt / n as f64;
-    let mut x = *x;
-    for _ in 0..n {
-        x = rk4::<M, NX, NU, NPOS>(&x, u, e, h);
-    }
-    x
-}
+/// `substeps` RK4 steps over one sample `dt` with the input and disturbance held
+/// ([`crate::dynamics::rk4_disturbed`]).
+pub use crate::dynamics::rk4_disturbed as integrate;
 
 /// The simulated plant.
 #[derive(Debug, Clone)]

@@ -45,6 +45,7 @@ use crate::controller::registry::AnyController;
 use crate::controller::retarget::{FixedTask, Retarget, TaskSource, take_new_task};
 use crate::controller::smooth::{Job, Planner, Smooth};
 use crate::plant::{Plant, PlantError};
+use crate::predict::StatePredictor;
 use crate::qp::Ocp2Layout;
 use crate::record::{Recorder, Run, SolveTimes, quantile};
 use crate::task::Task;
@@ -212,7 +213,7 @@ impl Default for SchedulerSettings {
             max_misses: 3,
             max_lost: 3,
             max_silence: 10,
-            state_tolerance: 0.05,
+            state_tolerance: crate::predict::STATE_TOLERANCE,
             solve_delay: None,
             log_horizon: None,
         }
@@ -314,7 +315,7 @@ struct LoopState<const NX: usize, const NU: usize, const NPOS: usize> {
     /// The state safe mode level 1 holds.
     hold: Option<SVector<f64, NX>>,
     /// The last state and input, for the model's prediction of a lost state.
-    x_prev: Option<(SVector<f64, NX>, SVector<f64, NU>)>,
+    predictor: StatePredictor<NX, NU>,
     /// Consecutive lost or refused states, of them refused, and the first of them.
     lost_run: usize,
     refused_run: usize,
@@ -346,7 +347,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
             jobs_sent: 0,
             consecutive: 0,
             hold: None,
-            x_prev: None,
+            predictor: StatePredictor::new(SVector::zeros()),
             lost_run: 0,
             refused_run: 0,
             lost_since: 0,
@@ -433,6 +434,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
                 x0.as_slice()
             )));
         }
+        self.predictor = StatePredictor::new(x0);
         Ok(x0)
     }
 
@@ -480,13 +482,9 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
                 safe_from: self.safe_from.unwrap_or(k),
             });
         }
-        Ok(match self.x_prev {
-            Some((xp, up)) => {
-                crate::dynamics::rk4::<M, NX, NU, NPOS>(&xp, &up, dt, crate::dynamics::RK4_SUBSTEPS)
-            }
-            // Sample 0's state is checked before the loop starts: never reached.
-            None => *x0,
-        })
+        // (Sample 0's state is checked before the loop starts: the prediction always has
+        // a state to start from.)
+        Ok(self.predictor.predicted::<M, NPOS>(dt))
     }
 
     /// The input to send: the safe input in place of a non-finite one, then clamped to
@@ -501,7 +499,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
             self.stats.inputs_refused += 1;
             SVector::from(M::SAFE_INPUT)
         };
-        let c = SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]));
+        let c = M::clamp_input(&u);
         self.stats.inputs_clamped += usize::from(c != u);
         c
     }
@@ -656,7 +654,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
                 let i = (k - smooth.plan().start).min(n);
                 let target = *self.hold.get_or_insert(smooth.plan().x[i]);
                 let u = smooth.lqr().k * (x - target);
-                SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+                M::clamp_input(&u)
             }
             _ => SVector::from(M::SAFE_INPUT),
         };
@@ -681,25 +679,8 @@ where
     }
 }
 
-/// Whether a measured state can be taken: finite, and inside the state box up to
-/// `tolerance` of each bounded state's box width.
-pub fn plausible<M, const NX: usize, const NU: usize, const NPOS: usize>(
-    x: &SVector<f64, NX>,
-    tolerance: f64,
-) -> bool
-where
-    M: DynamicsModel<NX, NU, NPOS>,
-{
-    (0..NX).all(|i| {
-        let (lo, hi) = (M::STATE_MIN[i], M::STATE_MAX[i]);
-        let slack = if (hi - lo).is_finite() {
-            tolerance * (hi - lo)
-        } else {
-            f64::INFINITY
-        };
-        x[i].is_finite() && x[i] >= lo - slack && x[i] <= hi + slack
-    })
-}
+/// Whether a measured state can be taken ([`crate::predict::plausible`]).
+pub use crate::predict::plausible;
 
 /// Runs the smooth controller on `plant` in real time for `samples` samples of the task.
 ///
@@ -994,7 +975,7 @@ where
         rec.record(k, t, &x, Some(&action.u), Some(&action), task);
         rec.predicted(controller.prediction(), k);
         rec.log(controller.plan_view(), controller.prediction());
-        st.x_prev = Some((x, action.u));
+        st.predictor.applied(x, action.u);
         controller.prepare();
         let next = scheduled + period;
         let now = Instant::now();
@@ -1093,7 +1074,7 @@ where
             );
             rec.record(k, t, &x, Some(&action.u), Some(&action), task);
             rec.log(smooth.plan_view(), smooth.prediction());
-            st.x_prev = Some((x, action.u));
+            st.predictor.applied(x, action.u);
         }
         drop(to_worker);
         Ok(())

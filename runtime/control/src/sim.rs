@@ -7,6 +7,7 @@ use nalgebra::SVector;
 use crate::controller::Controller;
 use crate::controller::retarget::{Retarget, TaskSource, take_new_task};
 use crate::plant::{Plant, PlantError};
+use crate::predict::{STATE_TOLERANCE, StatePredictor};
 use crate::task::Task;
 
 pub use crate::record::{
@@ -32,9 +33,11 @@ where
 }
 
 /// [`simulate`] with injected faults. A measurement that is not finite (the NaN fault, or a
-/// broken sensor) is never given to the controller: it gets the model's prediction from the
-/// last good measurement and the input applied since, and the sample is counted in
-/// `bad_measurements` (the documented fallback).
+/// broken sensor) or lies outside the state box by more than
+/// [`crate::predict::STATE_TOLERANCE`] of its width is never given to the controller: it
+/// gets the model's prediction from the last good measurement and the input applied since,
+/// and the sample is counted in `bad_measurements` (the rule of [`crate::predict`], the
+/// same in every loop).
 ///
 /// # Errors
 /// [`PlantError`] when the plant state becomes non-finite (the run stops there).
@@ -146,7 +149,7 @@ where
         None => Recorder::<M, NX, NU, NPOS>::new(samples),
     };
     let mut noise = crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265);
-    let mut last: Option<(SVector<f64, NX>, SVector<f64, NU>)> = None;
+    let mut predictor = StatePredictor::<NX, NU>::new(first_task.initial_state());
     let mut stuck: Option<SVector<f64, NU>> = None;
     let mut bad = 0usize;
     for k in 0..=samples {
@@ -167,29 +170,19 @@ where
         if faults.nan_measurement_at == Some(k) {
             seen[0] = f64::NAN;
         }
-        if !seen.iter().all(|v| v.is_finite()) {
-            bad += 1;
-            seen = match last {
-                Some((xs, us)) => crate::dynamics::rk4::<M, NX, NU, NPOS>(
-                    &xs,
-                    &us,
-                    dt,
-                    crate::dynamics::RK4_SUBSTEPS,
-                ),
-                None => task.initial_state(),
-            };
-        }
+        let (seen, replaced) = predictor.state::<M, NPOS>(Some(&seen), STATE_TOLERANCE, dt);
+        bad += usize::from(replaced);
         if faults.solve_failure_at == Some(k) {
             controller.inject_solve_failure();
         }
         let mut a = controller.step(k, t, &seen);
         if faults.stuck_input_from.is_some_and(|s| k >= s) {
-            a.u = *stuck.get_or_insert(last.map_or(a.u, |l| l.1));
+            a.u = *stuck.get_or_insert(predictor.last_input().unwrap_or(a.u));
         }
         rec.record(k, t, &x, Some(&a.u), Some(&a), task);
         rec.predicted(controller.prediction(), k);
         rec.log(controller.plan_view(), controller.prediction());
-        last = Some((seen, a.u));
+        predictor.applied(seen, a.u);
         plant.step(&a.u, dt)?;
         controller.prepare();
     }

@@ -162,7 +162,7 @@ where
     /// bound by rounding (6e-13 on the arm's track task); the plant is given it clamped.
     pub(crate) fn applied_input(&self) -> SVector<f64, NU> {
         let u = self.plan_inputs()[0];
-        SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+        M::clamp_input(&u)
     }
 
     /// The current plan's inputs.

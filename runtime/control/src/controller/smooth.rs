@@ -433,8 +433,7 @@ where
         for j in 0..n {
             let kj = job.basis.gain_at(shift + j, &self.tube.lqr.k);
             let u = self.lin.v[j] + kj * (xc - self.lin.x[j]);
-            let u =
-                SVector::<f64, NU>::from_fn(|c, _| u[c].clamp(M::INPUT_MIN[c], M::INPUT_MAX[c]));
+            let u = M::clamp_input(&u);
             self.candidate.x[j] = xc;
             self.candidate.v[j] = u;
             xc = self.data.a[j] * xc + self.data.b[j] * u + self.data.c[j];
@@ -775,7 +774,7 @@ where
             (self.plan.x[n], self.terminal_input())
         };
         let u = vs + self.gain_at(i) * (x - xs);
-        SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+        M::clamp_input(&u)
     }
 
     /// The tube feedback at stage `i` of the current plan (the tube's K past its end).
@@ -863,7 +862,7 @@ where
         if self.in_terminal_set(x) {
             let n = self.horizon();
             let u = self.terminal_input() + self.goal_gain * (x - self.plan.x[n]);
-            SVector::from_fn(|j, _| u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]))
+            M::clamp_input(&u)
         } else {
             self.input_at(k.saturating_sub(self.plan.start), x)
         }

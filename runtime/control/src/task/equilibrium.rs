@@ -86,7 +86,7 @@ where
     for &(i, v) in &p.fixed {
         base[i] = v;
     }
-    let u0 = SVector::<f64, NU>::from_fn(|j, _| 0.0f64.clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]));
+    let u0 = M::clamp_input(&SVector::zeros());
     let mut starts = vec![base];
     if p.grid {
         let n = free.len().min(6);
@@ -165,9 +165,7 @@ where
         for &i in free {
             x[i] = x[i].clamp(M::STATE_MIN[i], M::STATE_MAX[i]);
         }
-        for j in 0..NU {
-            u[j] = u[j].clamp(M::INPUT_MIN[j], M::INPUT_MAX[j]);
-        }
+        *u = M::clamp_input(u);
         if let Some(pos) = M::POSITION_STATES {
             let e = M::endpoint(x);
             for (j, &i) in pos.iter().enumerate() {
