@@ -85,6 +85,7 @@ pub mod check;
 pub mod controller;
 pub mod dynamics;
 pub mod engine;
+mod error;
 pub mod model;
 pub mod ocp;
 pub mod plant;

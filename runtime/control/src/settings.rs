@@ -8,41 +8,13 @@ use crate::ocp::{Ocp1Error, Ocp1Settings};
 use crate::plant::{Disturbance, PlantSettings};
 use crate::qp::{Ocp2Structure, QpError};
 
+pub use crate::error::SettingsError;
+pub(crate) use crate::error::{
+    check_at_least_one, check_budget, check_nonnegative, check_positive, invalid,
+};
+
 /// The paper's computation budget m in samples (Section 4).
 pub const DEFAULT_BUDGET: usize = 4;
-
-/// A setting out of its range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SettingsError {
-    /// A value outside its documented range.
-    #[error("`{field}` = {value} {requirement}")]
-    Invalid {
-        /// The settings field.
-        field: &'static str,
-        /// Its value, as written.
-        value: String,
-        /// What it must be.
-        requirement: &'static str,
-    },
-    /// The horizon does not cover the samples a plan is applied for.
-    #[error(
-        "`horizon` = {horizon} is shorter than `m` = {m}: the plan must cover the samples it is applied for"
-    )]
-    HorizonBelowBudget {
-        /// N.
-        horizon: usize,
-        /// m.
-        m: usize,
-    },
-    /// The layouts handed to a controller are for another horizon than its settings.
-    #[error("the layout is for horizon {layout}, the settings for {settings}")]
-    LayoutHorizon {
-        /// The layout's N.
-        layout: usize,
-        /// The settings' N.
-        settings: usize,
-    },
-}
 
 /// Why a controller could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -56,52 +28,6 @@ pub enum SetupError {
     /// OCP 1's solver could not be set up.
     #[error(transparent)]
     Ocp1(#[from] Ocp1Error),
-}
-
-pub(crate) fn invalid(
-    field: &'static str,
-    value: impl std::fmt::Display,
-    requirement: &'static str,
-) -> SettingsError {
-    SettingsError::Invalid {
-        field,
-        value: value.to_string(),
-        requirement,
-    }
-}
-
-pub(crate) fn check_positive(field: &'static str, v: f64) -> Result<(), SettingsError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be a finite number > 0"))
-    }
-}
-
-pub(crate) fn check_nonnegative(field: &'static str, v: f64) -> Result<(), SettingsError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be a finite number >= 0"))
-    }
-}
-
-pub(crate) fn check_at_least_one(field: &'static str, v: usize) -> Result<(), SettingsError> {
-    if v >= 1 {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be at least 1"))
-    }
-}
-
-/// N ≥ m ≥ 1.
-pub(crate) fn check_budget(horizon: usize, m: usize) -> Result<(), SettingsError> {
-    check_at_least_one("m", m)?;
-    check_at_least_one("horizon", horizon)?;
-    if horizon < m {
-        return Err(SettingsError::HorizonBelowBudget { horizon, m });
-    }
-    Ok(())
 }
 
 impl Ocp1Settings {

@@ -1,0 +1,156 @@
+//! One QP of the SQP: the Riccati solver, the fallback from the Lagrangian Hessian to the
+//! cost's, Clarabel as the backup; the reports.
+
+use super::*;
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Ocp1Solver<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    /// The QP at the current linearisation: its solution into the trial buffers, its slack
+    /// and the largest dynamics multiplier; the Riccati solver first (with the cost's
+    /// Hessian again when the Lagrangian's does not factor), Clarabel when that does not
+    /// converge. With `keep`, its dynamics multipliers become the next Hessian's weights.
+    pub(super) fn solve_qp(
+        &mut self,
+        qp_iterations: &mut u32,
+        keep: bool,
+    ) -> Result<(f64, f64), QpStatus> {
+        let n = self.horizon();
+        self.last_qp_by_riccati = false;
+        if self.solver.is_none() && self.riccati.is_some() {
+            // The backup is built at the first QP, so that a later backup solve allocates
+            // nothing (as OCP 2's); updated only when it is used.
+            self.layout.fill_from(&self.data);
+            self.solver = QpSolver::new(&self.layout, qp_settings()).ok();
+        }
+        if let Some(r) = &mut self.riccati {
+            let mut status = match self.qp_shift {
+                Some(shift) if self.settings.warm_start => r.solve_warm(&self.data, shift),
+                _ => r.solve(&self.data),
+            };
+            *qp_iterations += r.iterations();
+            if !status.solved()
+                && self
+                    .data
+                    .stage_hessians
+                    .iter()
+                    .any(|h| h.h != WeightedHessian::zeros())
+            {
+                self.hessian_fallbacks += 1;
+                for h in &mut self.data.stage_hessians {
+                    *h = StageHessian::zero();
+                }
+                self.hessian_age.fill(STALE);
+                status = r.solve(&self.data);
+                *qp_iterations += r.iterations();
+            }
+            self.last_qp_by_riccati = status.solved();
+            self.qp_shift = status.solved().then_some(0);
+            if status.solved() {
+                self.trial_x.copy_from_slice(r.states());
+                self.trial_u.copy_from_slice(r.inputs());
+                // The multipliers of an iterate stopped by rounding short of the tolerances
+                // are not the QP's (1e13 to 1e17 on the cart-pole's swing-up, where the
+                // merit's μ then made every step fail): they leave μ as it was.
+                let lam = if status == crate::riccati::RiccatiStatus::Solved {
+                    if keep {
+                        self.nu.copy_from_slice(r.dynamics_multipliers());
+                        self.nu_valid = true;
+                    }
+                    r.dynamics_multipliers()
+                        .iter()
+                        .fold(0.0f64, |m, v| m.max(v.amax()))
+                } else {
+                    if keep {
+                        self.nu_valid = false;
+                    }
+                    0.0
+                };
+                return Ok((r.slack(), lam));
+            }
+            self.backup_solves += 1;
+        }
+        // Clarabel's QP has the cost's Hessian only (and its multipliers another sign).
+        if keep {
+            self.nu_valid = false;
+        }
+        self.layout.fill_from(&self.data);
+        let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
+        else {
+            return Err(QpStatus::Failed);
+        };
+        let status = solver.solve();
+        *qp_iterations += solver.iterations();
+        if status != QpStatus::Solved {
+            return Err(status);
+        }
+        let z = solver.x();
+        let stage = NX + NU;
+        for k in 0..=n {
+            self.trial_x[k] = SVector::from_fn(|i, _| z[k * stage + i]);
+            if k < n {
+                self.trial_u[k] = SVector::from_fn(|j, _| z[k * stage + NX + j]);
+            }
+        }
+        let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
+        // Dynamics multipliers: the zero-cone rows after the initial equality.
+        let lam = solver.duals()[NX..NX + n * NX]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        Ok((sigma_qp, lam))
+    }
+
+    /// ∇J(z)·d with d = (trial − current).
+    pub(super) fn cost_directional(&self, sigma_qp: f64) -> f64 {
+        let d = &self.data;
+        let n = self.us.len();
+        let mut g = 0.0;
+        for k in 0..n {
+            let e = self.xs[k] - d.x_ref[k];
+            g += 2.0 * e.component_mul(&d.q).dot(&(self.trial_x[k] - self.xs[k]));
+            g += 2.0
+                * (self.us[k] - d.u_ref[k])
+                    .component_mul(&d.r)
+                    .dot(&(self.trial_u[k] - self.us[k]));
+        }
+        let e = self.xs[n] - d.x_ref[n];
+        g += 2.0 * (d.terminal_p * e).dot(&(self.trial_x[n] - self.xs[n]));
+        if self.slack_col.is_some() {
+            g += d.slack_weight * (sigma_qp - self.sigma);
+        }
+        g
+    }
+
+    pub(super) fn report(
+        &self,
+        status: Ocp1Status,
+        iterations: usize,
+        qp_iterations: u32,
+        step: f64,
+    ) -> Ocp1Report {
+        Ocp1Report {
+            defect: self.defect_l1(&self.xs, &self.us).1,
+            ..self.report_without_defect(status, iterations, qp_iterations, step)
+        }
+    }
+
+    /// [`Self::report`] with the defect left NaN, for the caller to fill.
+    pub(super) fn report_without_defect(
+        &self,
+        status: Ocp1Status,
+        iterations: usize,
+        qp_iterations: u32,
+        step: f64,
+    ) -> Ocp1Report {
+        Ocp1Report {
+            status,
+            iterations,
+            qp_iterations,
+            defect: f64::NAN,
+            step,
+            cost: self.cost(&self.xs, &self.us, self.sigma),
+        }
+    }
+}
