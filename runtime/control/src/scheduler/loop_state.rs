@@ -1,0 +1,341 @@
+//! The loop side of a real-time run, stepped once per sample: the plan pipeline (the spare
+//! job, the job in flight, the job back early), deadline misses and safe mode, the link
+//! checks of each state and input, and what the run records.
+
+use super::*;
+
+impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS> {
+    /// A loop of `samples` samples at `period` that solves every `m` samples (`n`: the
+    /// plan's horizon, for the spare job; 0 for a loop without jobs).
+    pub(super) fn new(
+        n: usize,
+        m: usize,
+        samples: usize,
+        period: Duration,
+        settings: &SchedulerSettings,
+    ) -> Self {
+        LoopState {
+            spare: (n > 0).then(|| Job::new(n)),
+            ready: None,
+            in_flight: None,
+            next_request: 0,
+            jobs_sent: 0,
+            consecutive: 0,
+            hold: None,
+            predictor: StatePredictor::new(SVector::zeros()),
+            lost_run: 0,
+            refused_run: 0,
+            lost_since: 0,
+            safe_from: None,
+            stats: RealtimeStats {
+                period_s: period.as_secs_f64(),
+                time_scale: settings.time_scale,
+                latency_s: stats(Vec::new()),
+                solve_s: stats(Vec::new()),
+                solve_slack_s: stats(Vec::new()),
+                deadline_misses: 0,
+                injected_delays: 0,
+                safe_mode_samples: [0, 0],
+                state_losses: 0,
+                plant_losses: 0,
+                overruns: 0,
+                bad_states: 0,
+                link_safe_samples: 0,
+                inputs_clamped: 0,
+                inputs_refused: 0,
+                link: LinkStats::default(),
+            },
+            timing: Timing {
+                latency: Vec::with_capacity(samples + 1),
+                solve_slack: Vec::with_capacity(samples / m + 2),
+            },
+            solve_walls: Vec::with_capacity(samples / m + 2),
+            retargets: (0, 0),
+        }
+    }
+
+    /// The stats and timing of the run, with its record: the summary gains them.
+    pub(super) fn finish<P>(
+        self,
+        plant: &P,
+        mut out: Run<NX, NU, NPOS>,
+        result: Result<(), PlantIoError>,
+    ) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
+    where
+        P: RtPlant<NX, NU>,
+    {
+        let LoopState {
+            stats: mut rt,
+            timing,
+            solve_walls,
+            ..
+        } = self;
+        rt.link = plant.link();
+        rt.plant_losses = rt.link.lost;
+        rt.latency_s = stats(timing.latency.clone());
+        rt.solve_s = stats(solve_walls);
+        rt.solve_slack_s = stats(timing.solve_slack.iter().map(|s| s.1).collect());
+        out.summary.deadline_misses = rt.deadline_misses;
+        out.summary.realtime = Some(rt);
+        match result {
+            Ok(()) => Ok((out, timing)),
+            Err(error) => {
+                out.summary.status = "error".to_owned();
+                out.summary.error = Some(error.to_string());
+                Err(Box::new(Aborted {
+                    error,
+                    run: Box::new(out),
+                    timing,
+                }))
+            }
+        }
+    }
+
+    /// The first state, which must be one the model can take (else the run does not start).
+    pub(super) fn first_state<M, P>(
+        &mut self,
+        plant: &mut P,
+        settings: &SchedulerSettings,
+    ) -> Result<SVector<f64, NX>, PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        let x0 = plant.read(0)?;
+        if !plausible::<M, NX, NU, NPOS>(&x0, settings.state_tolerance) {
+            self.stats.bad_states += 1;
+            return Err(PlantIoError::Protocol(format!(
+                "the plant's first state {:?} is not finite or lies outside the state box: not starting",
+                x0.as_slice()
+            )));
+        }
+        self.predictor = StatePredictor::new(x0);
+        Ok(x0)
+    }
+
+    /// The state of sample `k`: read and checked, or on a lost or refused state the
+    /// model's prediction from the last state and input (the documented fallback, counted);
+    /// [`PlantIoError::Silent`] after `max_silence` of them in a row.
+    pub(super) fn measure<M, P>(
+        &mut self,
+        plant: &mut P,
+        k: usize,
+        x0: &SVector<f64, NX>,
+        dt: f64,
+        settings: &SchedulerSettings,
+    ) -> Result<SVector<f64, NX>, PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        let read = if k == 0 { Ok(*x0) } else { plant.read(k) };
+        match read {
+            Ok(x) if plausible::<M, NX, NU, NPOS>(&x, settings.state_tolerance) => {
+                self.lost_run = 0;
+                self.refused_run = 0;
+                self.safe_from = None;
+                return Ok(x);
+            }
+            Ok(_) => {
+                self.stats.bad_states += 1;
+                self.refused_run += 1;
+            }
+            Err(PlantIoError::Lost { .. }) => self.stats.state_losses += 1,
+            Err(e) => return Err(e),
+        }
+        if self.lost_run == 0 {
+            self.lost_since = k;
+        }
+        self.lost_run += 1;
+        if self.lost_run >= settings.max_silence {
+            return Err(PlantIoError::Silent {
+                samples: self.lost_run,
+                lost: self.lost_run - self.refused_run,
+                refused: self.refused_run,
+                since: self.lost_since,
+                k,
+                safe_from: self.safe_from.unwrap_or(k),
+            });
+        }
+        // (Sample 0's state is checked before the loop starts: the prediction always has
+        // a state to start from.)
+        Ok(self.predictor.predicted::<M, NPOS>(dt))
+    }
+
+    /// The input to send: the safe input in place of a non-finite one, then clamped to
+    /// the box (both counted).
+    pub(super) fn checked<M>(&mut self, u: SVector<f64, NU>) -> SVector<f64, NU>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        let u = if u.iter().all(|v| v.is_finite()) {
+            u
+        } else {
+            self.stats.inputs_refused += 1;
+            SVector::from(M::SAFE_INPUT)
+        };
+        let c = M::clamp_input(&u);
+        self.stats.inputs_clamped += usize::from(c != u);
+        c
+    }
+
+    /// Takes a finished job from the worker, if one is back; then counts a miss when the
+    /// deadline of the job still in flight is this sample (a plan is expected every m
+    /// samples: each deadline that passes without it is a miss).
+    pub(super) fn collect(
+        &mut self,
+        from_worker: &Receiver<Done<NX, NU, NPOS>>,
+        k: usize,
+        m: usize,
+    ) -> Result<(), PlantIoError> {
+        if self.in_flight.is_some() {
+            match from_worker.try_recv() {
+                Ok(d) => {
+                    self.in_flight = None;
+                    self.ready = Some(d);
+                }
+                Err(TryRecvError::Empty) => {}
+                Err(TryRecvError::Disconnected) => {
+                    return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+                }
+            }
+        }
+        if let Some(deadline) = self.in_flight.as_mut()
+            && *deadline == k
+        {
+            self.stats.deadline_misses += 1;
+            self.consecutive += 1;
+            *deadline += m;
+        }
+        Ok(())
+    }
+
+    /// Adopts the job back for a due sample ≤ `k` into the controller, recording its
+    /// solve in `action` and its slack against the due time.
+    pub(super) fn adopt<M, L, I>(
+        &mut self,
+        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+        k: usize,
+        due_time: impl Fn(usize) -> Instant,
+        action: &mut Action<NU>,
+    ) where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        let Some(d) = self.ready.take_if(|d| d.job.due <= k) else {
+            return;
+        };
+        let Done {
+            mut job,
+            finished,
+            wall,
+        } = d;
+        let due_at = due_time(job.due);
+        let slack = if finished <= due_at {
+            (due_at - finished).as_secs_f64()
+        } else {
+            -(finished - due_at).as_secs_f64()
+        };
+        self.timing.solve_slack.push((job.due, slack));
+        self.solve_walls.push(wall);
+        action.solve_time = Some(job.outcome.time);
+        action.slack_used = job.outcome.slack_used;
+        action.failure = job.outcome.failure;
+        if smooth.adopt(&mut job) {
+            self.consecutive = 0;
+            self.hold = None;
+        } else {
+            self.consecutive += 1;
+        }
+        self.spare = Some(job);
+    }
+
+    /// Sends the next job (due m samples on) when none is in flight or waiting.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn request<M, L, I>(
+        &mut self,
+        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+        to_worker: &SyncSender<Job<NX, NU, NPOS>>,
+        k: usize,
+        x: &SVector<f64, NX>,
+        m: usize,
+        samples: usize,
+        delay: Option<SolveDelay>,
+    ) -> Result<(), PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        if self.in_flight.is_some() || self.ready.is_some() || k < self.next_request {
+            return Ok(());
+        }
+        let Some(mut job) = self.spare.take() else {
+            return Ok(());
+        };
+        let due = k + m;
+        smooth.prepare(k, due, x, &mut job);
+        self.jobs_sent += 1;
+        if let Some(d) = delay
+            && d.every > 0
+            && self.jobs_sent.is_multiple_of(d.every)
+            && due < samples
+        {
+            self.stats.injected_delays += 1;
+        }
+        if to_worker.send(job).is_err() {
+            return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
+        }
+        self.in_flight = Some(due);
+        self.next_request = due;
+        Ok(())
+    }
+
+    /// The input of sample `k`: the plan with feedback, or safe mode (level 1: tube
+    /// feedback to the held plan state, saturated; level 2, or a lost link: the model's
+    /// safe input), counted.
+    pub(super) fn input<M, L, I>(
+        &mut self,
+        smooth: &Smooth<M, L, I, NX, NU, NPOS>,
+        k: usize,
+        x: &SVector<f64, NX>,
+        settings: &SchedulerSettings,
+    ) -> SVector<f64, NU>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        L: Ocp2Layout<NX, NU>,
+        I: Ocp2Layout<NX, NU>,
+    {
+        let max_misses = settings.max_misses;
+        if self.lost_run >= settings.max_lost {
+            // The link is lost: nothing the plan says can be trusted to fit the robot.
+            self.stats.link_safe_samples += 1;
+            self.safe_from.get_or_insert(k);
+            return SVector::from(M::SAFE_INPUT);
+        }
+        let n = smooth.horizon();
+        let used_up = k >= smooth.plan().start + n;
+        let level = if self.consecutive >= 2 * max_misses || (self.consecutive > 0 && used_up) {
+            2
+        } else if self.consecutive >= max_misses {
+            1
+        } else {
+            0
+        };
+        let u = match level {
+            0 => smooth.control(k, x),
+            1 => {
+                let i = (k - smooth.plan().start).min(n);
+                let target = *self.hold.get_or_insert(smooth.plan().x[i]);
+                let u = smooth.lqr().k * (x - target);
+                M::clamp_input(&u)
+            }
+            _ => SVector::from(M::SAFE_INPUT),
+        };
+        if level > 0 {
+            self.stats.safe_mode_samples[level - 1] += 1;
+        }
+        u
+    }
+}
