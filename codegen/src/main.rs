@@ -61,8 +61,9 @@ enum Cmd {
         #[arg(long)]
         no_profile: bool,
     },
-    /// Everything CI runs: the venv (with the `smooth_mpc` package), fmt, clippy, `cargo
-    /// bench --no-run`, `cargo test --workspace`, then pytest over python/tests.
+    /// Everything CI runs: the venv (with the `smooth_mpc` package), fmt, clippy, the
+    /// release `smpc`, the benches built in the test profile, `cargo test --workspace`,
+    /// then pytest over python/tests.
     Test {
         /// Extra arguments for `cargo test`.
         #[arg(trailing_var_arg = true)]
@@ -193,10 +194,26 @@ fn run(cli: Cli) -> Result<()> {
                 ],
                 &[],
             )?;
-            // The benches must build (release); they run with `cargo bench`.
+            // The release `smpc` that pytest runs, built with the wheel's packages so that
+            // cargo unifies the same features and reuses what maturin just compiled.
             step(
-                "cargo bench --no-run",
-                &["bench", "--workspace", "--no-run"],
+                "cargo build --release (smpc, with the wheel's features)",
+                &[
+                    "build",
+                    "--release",
+                    "-p",
+                    "smooth-mpc-python",
+                    "-p",
+                    "smooth-mpc-runtime",
+                ],
+                &[],
+            )?;
+            // The benches must build; they are compiled in the test profile, with the
+            // test suite's artifacts (a release build of the whole workspace's feature set
+            // took 6–8 minutes on its own); they run with `cargo bench`.
+            step(
+                "cargo test --benches --no-run",
+                &["test", "--workspace", "--benches", "--no-run"],
                 &[],
             )?;
             // The test suite: stdout is echoed line by line and its `test result:` lines
@@ -236,19 +253,7 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("the test suite failed ({status})");
             }
             // The Python package's tests: against the wheel just installed and the release
-            // `smpc` (for the trajectories and messages it must equal).
-            step(
-                "cargo build --release --bin smpc",
-                &[
-                    "build",
-                    "--release",
-                    "-p",
-                    "smooth-mpc-runtime",
-                    "--bin",
-                    "smpc",
-                ],
-                &[],
-            )?;
+            // `smpc` built above (for the trajectories and messages it must equal).
             let smpc = paths.root.join("target").join("release").join("smpc");
             eprintln!("==> python -m pytest python/tests");
             let mut child = Command::new(&py)

@@ -119,6 +119,7 @@ def _run_argv(
     *,
     task: Optional[str] = None,
     goal: Union[None, str, Mapping[str, float]] = None,
+    goal_at: Optional[Mapping[float, Union[str, Mapping[str, float]]]] = None,
     target: Optional[Iterable[float]] = None,
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Any = None,
@@ -148,6 +149,11 @@ def _run_argv(
 
     flag("task", task)
     flag("goal", goal, _named)
+    if goal_at is not None:
+        if not isinstance(goal_at, Mapping):
+            raise TypeError(f"goal_at: expected a mapping of run times to goals, got {goal_at!r}")
+        for t, g in goal_at.items():
+            argv.append(f"--goal-at={_num(t)}:{_named(g)}")
     if target is not None:
         argv.append("--target=" + ",".join(_num(v) for v in np.atleast_1d(np.asarray(target, dtype=float))))
     flag("start", start, _named)
@@ -172,7 +178,7 @@ def _run_argv(
 
 #: The keyword arguments of `_run_argv` (every run's flags).
 _RUN_KEYS = (
-    "task", "goal", "target", "start", "reference", "disturbance", "eta", "seed", "m",
+    "task", "goal", "goal_at", "target", "start", "reference", "disturbance", "eta", "seed", "m",
     "horizon", "duration", "linearise", "measurement_noise", "nan_measurement_at",
     "fail_solve_at", "stuck_input_from", "allow_failures", "out",
 )
@@ -453,6 +459,7 @@ def simulate(
     *,
     task: Optional[str] = None,
     goal: Union[None, str, Mapping[str, float]] = None,
+    goal_at: Optional[Mapping[float, Union[str, Mapping[str, float]]]] = None,
     target: Optional[Iterable[float]] = None,
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Reference = None,
@@ -476,8 +483,10 @@ def simulate(
     trajectory.csv in memory; with ``out=DIR`` the run files and plots are written there
     too; with ``mcap=FILE`` the run is recorded as MCAP (``smpc simulate --mcap``). A
     reference array has rows ``t, endpoint...`` or ``t, states...`` (or name its
-    columns with ``reference_columns``). More failed solves than 5 % raise RuntimeError
-    unless ``allow_failures``."""
+    columns with ``reference_columns``). ``goal_at={1.0: {"p": 1, "theta": 0}}`` hands the
+    controller a new goal from a run time on (``--goal-at``; ``summary["retargets"]``
+    counts them). More failed solves than 5 % raise RuntimeError unless
+    ``allow_failures``."""
     argv = ["simulate", f"--controller={controller}"] + _run_argv(model, **_run_flags(locals()))
     if mcap is not None:
         argv.append(f"--mcap={os.fspath(mcap)}")
@@ -509,6 +518,7 @@ def campaign(
     resume: bool = False,
     task: Optional[str] = None,
     goal: Union[None, str, Mapping[str, float]] = None,
+    goal_at: Optional[Mapping[float, Union[str, Mapping[str, float]]]] = None,
     target: Optional[Iterable[float]] = None,
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Union[None, str, "os.PathLike[str]"] = None,

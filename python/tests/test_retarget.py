@@ -83,3 +83,21 @@ def test_a_reference_set_while_it_runs_is_followed():
         plant.step(ctrl.step(k, k * dt, plant.state))
         ctrl.prepare()
     assert abs(plant.state[0] - 0.5) <= 0.05 and abs(plant.state[1]) <= 0.05, plant.state
+
+
+@pytest.mark.parametrize("kind", ["ideal", "smooth"])
+def test_simulate_takes_goal_at_as_smpc_does(kind):
+    # `goal_at` is `--goal-at`: the new goal from a run time on, counted in `retargets`.
+    r = smooth_mpc.simulate("unicycle", kind, task="park", goal_at={4.0: {"x": -1, "y": 1.5, "theta": 0}}, duration=12)
+    assert r.summary["retargets"] == 1 and r.summary["retargets_refused"] == 0
+    assert r.summary["task"] == "park"
+    last = {c: r.data[-1, r.columns.index(c)] for c in ("x", "y", "theta")}
+    for name, want in {"x": -1.0, "y": 1.5, "theta": 0.0}.items():
+        assert abs(last[name] - want) <= 0.05, (kind, name, last)
+
+
+def test_a_goal_at_outside_the_box_raises_value_error():
+    with pytest.raises(ValueError, match=r"--goal-at 1: p = 99 lies outside its bounds"):
+        smooth_mpc.simulate("cart_pole", "smooth", task="upright", goal_at={1: {"p": 99}})
+    with pytest.raises(TypeError, match="goal_at"):
+        smooth_mpc.simulate("cart_pole", "smooth", task="upright", goal_at=[1, {"p": 1}])

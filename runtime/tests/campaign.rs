@@ -138,8 +138,9 @@ fn three_shards_merged_equal_the_unsharded_campaign() {
     );
 }
 
-/// One smooth campaign of 1000 seeded runs (`--jobs` all cores): its aggregate.
-fn smooth_campaign(task: &str, eta: &str, out: &Path) -> serde_json::Value {
+/// One smooth campaign of `runs` seeded runs (`--jobs` all cores): its aggregate.
+fn smooth_campaign(task: &str, eta: &str, runs: u64, out: &Path) -> serde_json::Value {
+    let runs = runs.to_string();
     let o = smpc(&[
         "campaign",
         "--model",
@@ -149,7 +150,7 @@ fn smooth_campaign(task: &str, eta: &str, out: &Path) -> serde_json::Value {
         "--controllers",
         "smooth",
         "--runs",
-        "1000",
+        &runs,
         "--disturbance",
         "uniform",
         "--eta",
@@ -162,16 +163,17 @@ fn smooth_campaign(task: &str, eta: &str, out: &Path) -> serde_json::Value {
     json(&out.join("campaign.json"))["controllers"]["smooth"].clone()
 }
 
-#[test]
-fn a_thousand_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
+/// `runs` uniform runs of each of the paper's tasks at its η: no bound violated, every
+/// predicted set contains the real state, no fallback.
+fn every_bound_and_every_prediction_kept(runs: u64) {
     let dir = tempfile::tempdir().expect("tempdir");
     for task in ["reach", "track"] {
-        let s = smooth_campaign(task, "0.2", &dir.path().join(task));
-        assert_eq!(s["runs"], 1000);
+        let s = smooth_campaign(task, "0.2", runs, &dir.path().join(task));
+        assert_eq!(s["runs"], runs);
         assert_eq!(s["runs_with_violation"], 0, "{task}: {s}");
         assert_eq!(s["containment_rate"], 1.0, "{task}: {s}");
         assert!(
-            s["predictions"].as_u64().is_some_and(|p| p >= 9000),
+            s["predictions"].as_u64().is_some_and(|p| p >= 9 * runs),
             "{task}: {s}"
         );
         assert!(
@@ -182,6 +184,19 @@ fn a_thousand_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
         );
         assert_eq!(s["fallbacks"], 0, "{task}: {s}");
     }
+}
+
+#[test]
+fn two_hundred_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
+    every_bound_and_every_prediction_kept(200);
+}
+
+/// The same over 1000 seeds per task, outside the default suite (CI's time):
+/// `cargo test -p smooth-mpc-runtime --test campaign -- --ignored`.
+#[test]
+#[ignore = "1000-run campaigns: run with `cargo test -p smooth-mpc-runtime --test campaign -- --ignored`"]
+fn a_thousand_uniform_runs_of_smooth_keep_every_bound_and_every_prediction() {
+    every_bound_and_every_prediction_kept(1000);
 }
 
 #[test]

@@ -116,13 +116,7 @@ impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
             QpStatus::Failed => return EngineStatus::Failed,
         }
         let z = solver.x();
-        let (n, stage) = (self.structure.n, NX + NU);
-        for k in 0..n {
-            self.x[k] = SVector::from_column_slice(&z[k * stage..k * stage + NX]);
-            self.u[k] = SVector::from_column_slice(&z[k * stage + NX..(k + 1) * stage]);
-        }
-        self.x[n] = SVector::from_column_slice(&z[n * stage..n * stage + NX]);
-        let mut at = n * stage + NX;
+        let mut at = crate::qp::read_plan(z, &mut self.x, &mut self.u);
         self.sigma = if self.structure.terminal_slack {
             at += 1;
             z[at - 1]

@@ -87,13 +87,7 @@ where
             return Err(status);
         }
         let z = solver.x();
-        let stage = NX + NU;
-        for k in 0..=n {
-            self.trial_x[k] = SVector::from_fn(|i, _| z[k * stage + i]);
-            if k < n {
-                self.trial_u[k] = SVector::from_fn(|j, _| z[k * stage + NX + j]);
-            }
-        }
+        crate::qp::read_plan(z, &mut self.trial_x, &mut self.trial_u);
         let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
         // Dynamics multipliers: the zero-cone rows after the initial equality.
         let lam = solver.duals()[NX..NX + n * NX]

@@ -356,6 +356,25 @@ impl Sink for Scatter<'_> {
     fn cone(&mut self, _: SupportedConeT<f64>) {}
 }
 
+/// The plan in a solution `z` of a layout that [`assemble`] wrote: stage k's x_k at
+/// k·(NX + NU) with its u_k after it, x_N last. Writes `xs` (N + 1 states) and `us` (N
+/// inputs, N = `us.len()`) and returns the offset after x_N, where σ follows when the
+/// structure has the terminal slack, then the rows' slacks ξ: the one reader of the order
+/// written here.
+pub fn read_plan<const NX: usize, const NU: usize>(
+    z: &[f64],
+    xs: &mut [SVector<f64, NX>],
+    us: &mut [SVector<f64, NU>],
+) -> usize {
+    let (n, stage) = (us.len(), NX + NU);
+    for k in 0..n {
+        xs[k] = SVector::from_column_slice(&z[k * stage..k * stage + NX]);
+        us[k] = SVector::from_column_slice(&z[k * stage + NX..(k + 1) * stage]);
+    }
+    xs[n] = SVector::from_column_slice(&z[n * stage..n * stage + NX]);
+    n * stage + NX
+}
+
 /// Slot of each triplet (in emission order) in the CSC value array: the order [`csc`] sorts to.
 fn slots(t: &[(usize, usize, f64)]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..t.len()).collect();

@@ -166,7 +166,6 @@ where
                 Err(_) => false,
             },
         };
-        let n_stage = NX + NU;
         if riccati_ok && let Some(r) = &self.riccati {
             job.answer.x.copy_from_slice(r.states());
             job.answer.v.copy_from_slice(r.inputs());
@@ -188,13 +187,9 @@ where
                 return;
             };
             let z = solver.x();
-            for j in 0..=n {
-                job.answer.x[j] = SVector::from_fn(|i, _| z[j * n_stage + i]);
-                if j < n {
-                    job.answer.v[j] = SVector::from_fn(|c, _| z[j * n_stage + NX + c]);
-                }
-            }
-            job.outcome.slack_used = z.get(n * n_stage + NX).copied().unwrap_or(0.0) > SLACK_USED;
+            let after = crate::qp::read_plan(z, &mut job.answer.x, &mut job.answer.v);
+            // σ follows x_N: OCP 2's structure always has the terminal slack.
+            job.outcome.slack_used = z.get(after).copied().unwrap_or(0.0) > SLACK_USED;
         }
         along_plan(
             &self.tube,
