@@ -1,8 +1,9 @@
 //! The checked-in generated code is what the generator makes today.
 //!
 //! * `rust_stage_is_fresh`: stage 2 (IR → Rust) from the checked-in IR, no Python.
-//! * `casadi_stage_is_fresh`: both stages end to end through the pinned venv, into a
-//!   temporary folder, compared file by file with `generated/`.
+//! * `casadi_stage_is_fresh`: stage 1 (CasADi → IR) through the pinned venv, into a
+//!   temporary folder, compared file by file with `generated/ir/`; with the first, both
+//!   stages end to end.
 //!
 //! A failure prints the unified diff and the command that fixes it.
 
@@ -29,13 +30,28 @@ fn rust_stage_is_fresh() {
     fail_with_diff(generate::check(&paths.out, &files));
 }
 
+/// Stage 1 (CasADi → IR) of every model through the pinned venv, written to a temporary
+/// folder and compared file by file with the checked-in IR. With [`rust_stage_is_fresh`]
+/// (stage 2 of that IR is the checked-in Rust, and stage 2 is deterministic: its bound
+/// search is seeded) this is both stages end to end, without a second run of the
+/// certified-bound search, which made this test binary the suite's longest (197 s in a clean
+/// CI run).
 #[test]
 fn casadi_stage_is_fresh() {
     let paths = Paths::workspace();
     let python = venv::ensure(&paths.root).expect("the pinned venv (codegen/requirements.txt)");
     let names = generate::list_models(&paths.models).expect("models/");
-    let files =
-        generate::generate(&paths, &names, Stages::Full, Some(&python)).expect("both stages");
+    let files: Vec<generate::OutFile> = names
+        .iter()
+        .map(|name| {
+            let spec = generate::load_spec(&paths, name).expect("spec");
+            generate::OutFile {
+                rel: std::path::PathBuf::from("ir").join(format!("{name}.json")),
+                text: generate::run_casadi(&paths, &spec, &python).expect("stage 1"),
+            }
+        })
+        .collect();
+    assert_eq!(files.len(), names.len(), "one IR per model");
     let tmp = tempfile::tempdir().expect("tempdir");
     generate::write_all(tmp.path(), &files).expect("write");
     // Compare what landed on disk in the temporary folder, not just the in-memory text.
@@ -46,10 +62,6 @@ fn casadi_stage_is_fresh() {
             text: fs::read_to_string(tmp.path().join(&f.rel)).expect("written"),
         })
         .collect();
-    assert!(
-        on_disk.iter().any(|f| f.rel.starts_with("ir")),
-        "the IR is part of the output"
-    );
     fail_with_diff(generate::check(&paths.out, &on_disk));
 }
 

@@ -203,8 +203,8 @@ pub struct CampaignSpec {
     pub model: String,
     /// Task name.
     pub task: String,
-    /// The task as asked for (`--goal`, `--reference` with its contents' hash, `--start`),
-    /// empty for a named task.
+    /// The task as asked for (`--goal`, `--reference` with its contents' hash, `--start`,
+    /// `--goal-at`), empty for a named task.
     pub task_args: String,
     /// The controllers, in campaign order.
     pub controllers: Vec<String>,

@@ -156,7 +156,7 @@ pub struct Ocp1Settings {
     /// far as the plan has been since ([`crate::riccati::RiccatiSolver::solve_warm`]; a
     /// cold start when that does not converge). Default `true`: RTI's QP per sample takes
     /// 2.6–5.9× fewer interior-point iterations on the cart-pole, unicycle, torque-driven
-    /// arm and quadrotor (`tests/rti.rs`), and the arm's SQP 10–18 % fewer instructions.
+    /// arm and quadrotor (`tests/suite/rti.rs`), and the arm's SQP 10–18 % fewer instructions.
     pub warm_start: bool,
     /// RTI recomputes each stage's Lagrangian Hessian every this many samples, and carries
     /// it over from sample to sample with the plan in between (the Jacobians and the

@@ -67,6 +67,10 @@ fn task_args(c: &CommonArgs) -> Result<String> {
     if let Some(g) = &c.start {
         parts.push(format!("start {:?}", g.0));
     }
+    // A resumed or merged campaign must have followed the same goals.
+    for at in &c.goal_at {
+        parts.push(format!("goal at {} s {:?}", at.t, at.goal.0));
+    }
     if let Some(r) = &c.reference {
         let bytes = std::fs::read(r).with_context(|| format!("--reference {}", r.display()))?;
         parts.push(format!(

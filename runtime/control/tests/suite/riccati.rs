@@ -419,7 +419,7 @@ fn a_warm_start_reaches_the_cold_starts_answers() {
     // on (the receding horizon's shift), against the same QP from the cold start. (On
     // these OCP 2 sequences, tightened anew each sample and solved to 1e-8, the warm start
     // is not faster: 91 against 127 iterations on reach, 130 against 106 on track, which is
-    // why only OCP 1's QPs use it; `tests/rti.rs` measures those.)
+    // why only OCP 1's QPs use it; `rti.rs` measures those.)
     let s = structure(true, true);
     let new = || RiccatiSolver::<5, 3>::new(&s, RiccatiSettings::default()).expect("structure");
     let (mut cold, mut warm) = (new(), new());

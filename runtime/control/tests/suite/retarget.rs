@@ -87,7 +87,7 @@ fn every_kind<M, const NX: usize, const NU: usize, const NPOS: usize>(
         run::<M, _, NX, NU, NPOS>(&mut c, &task, goal, switch, seconds),
     ));
     // Its answer one sample late: with the paper's m = 4 it loses the unstable cart-pole
-    // with no goal change at all (tests/other_shapes.rs).
+    // with no goal change at all (other_shapes.rs).
     let mut c = TimeTriggeredController::<M, NX, NU, NPOS>::for_model(
         task.clone(),
         TimeTriggeredSettings {
