@@ -2,7 +2,7 @@
 //! sharded by seed ranges, merged into the same files as an unsharded campaign.
 
 use crate::campaign::{self, Aggregate, CampaignRow, CampaignSpec};
-use crate::controller::smooth::SmoothController;
+use crate::controller::ControllerKind;
 use crate::model::DynamicsModel;
 use crate::sim::FailureCount;
 use anyhow::{Context, Result, bail};
@@ -139,10 +139,9 @@ fn campaign<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
     let order: Vec<String> = controllers.iter().map(|c| c.name().to_owned()).collect();
     if controllers.contains(&ControllerArg::Smooth) {
         // Once for the campaign: what the tube says (the runs are quiet).
-        warn_guarantee(
-            &SmoothController::<M, NX, NU, NPOS>::for_model(p.task.clone(), p.controllers.smooth)?,
-            p.eta,
-        );
+        if let Some(smooth) = p.controller::<M>(ControllerKind::Smooth)?.as_smooth() {
+            warn_guarantee(smooth, p.eta);
+        }
     }
     let spec = CampaignSpec {
         smpc_version: env!("CARGO_PKG_VERSION").to_owned(),
