@@ -9,7 +9,8 @@ use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result, anyhow, bail};
 
-use crate::bounds::{self, Bound, Domain, NormKind, Slope};
+use crate::bounds::Domain;
+use crate::certify;
 use crate::emit::{self, ModelOutput};
 use crate::interval::Interval;
 use crate::ir::Ir;
@@ -349,59 +350,25 @@ pub fn parse_ir(spec: &ModelSpec, text: &str, shown: &Path) -> Result<Ir> {
     Ok(ir)
 }
 
-/// Stage 2: certified bounds and the Rust source of one model.
+/// Stage 2: certified bounds and the Rust source of one model. The bounds are those of
+/// `cached` (the text of the model's bounds file, [`crate::certify`]) when its key is
+/// this IR's, else searched; the second string returned is the bounds file to write.
 ///
 /// # Errors
-/// Bounds that cannot be certified, an IR that lacks a function, or an initial state
-/// whose endpoint states contradict `endpoint(x0)`.
-pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str, ir_shown: &str) -> Result<String> {
+/// Bounds that cannot be certified, an IR that lacks a function, a broken bounds file, or
+/// an initial state whose endpoint states contradict `endpoint(x0)`.
+pub fn emit_model(
+    spec: &ModelSpec,
+    (ir, ir_text): (&Ir, &str),
+    cached: Option<&str>,
+    command: &str,
+    ir_shown: &str,
+) -> Result<(String, String)> {
     let params: Vec<f64> = spec.parameters.iter().map(|(_, v)| *v).collect();
-    let dom = Domain {
-        x: spec
-            .state_min
-            .iter()
-            .zip(&spec.state_max)
-            .map(|(&l, &h)| Interval::new(l, h))
-            .collect(),
-        u: spec
-            .input_min
-            .iter()
-            .zip(&spec.input_max)
-            .map(|(&l, &h)| Interval::new(l, h))
-            .collect(),
-        p: &params,
-    };
-    let hessians = ir.function("hessians", spec.nx())?;
-    let slope_x = Slope {
-        hessians,
-        offset: 0,
-    };
-    let slope_u = Slope {
-        hessians,
-        offset: spec.nx(),
-    };
-    let certify = |fname: &str,
-                   n_out: usize,
-                   kind: NormKind,
-                   slope: Option<&Slope<'_>>,
-                   seed: u64|
-     -> Result<Bound> {
-        let fun = ir.function(fname, n_out)?;
-        bounds::certify(fun, kind, &dom, slope, seed)
-            .with_context(|| format!("model `{}`", spec.name))
-    };
-    // The three bounds are independent: certify them on separate threads.
-    let (l1, l2, eta_r) = std::thread::scope(|s| {
-        let l1 = s.spawn(|| certify("jac_x", 1, NormKind::Spectral, Some(&slope_x), 1));
-        let l2 = s.spawn(|| certify("jac_u", 1, NormKind::Spectral, Some(&slope_u), 2));
-        let eta_r = certify("hessians", spec.nx(), NormKind::RootSumSquares, None, 3);
-        let join = |h: std::thread::ScopedJoinHandle<'_, Result<Bound>>| {
-            h.join()
-                .unwrap_or_else(|_| Err(anyhow!("bound certification panicked")))
-        };
-        (join(l1), join(l2), eta_r)
-    });
-    let (l1, l2, eta_r) = (l1?, l2?, eta_r?);
+    let dom = certify::domain(spec, &params);
+    let bounds_shown = ir_shown.replace(".json", ".bounds.json");
+    let found = certify::model_bounds(spec, ir, ir_text, cached, &bounds_shown)?;
+    let [l1, l2, eta_r] = found.bounds;
     for (name, b) in [("l1", &l1), ("l2", &l2), ("eta_R", &eta_r)] {
         if !b.tight {
             eprintln!(
@@ -426,7 +393,7 @@ pub fn emit_model(spec: &ModelSpec, ir: &Ir, command: &str, ir_shown: &str) -> R
         command,
         ir_shown,
     };
-    Ok(emit::model_file(&o)?)
+    Ok((emit::model_file(&o)?, found.file))
 }
 
 /// Which state bounds are proven inactive: an endpoint state j whose forward kinematics,
@@ -540,13 +507,25 @@ pub fn generate(
         };
         let spec = resolve_limits(paths, name, spec, &ir_text, &ir_rel)?;
         let ir = parse_ir(&spec, &ir_text, &ir_rel)?;
-        let rust = emit_model(&spec, &ir, paths.command(), &paths.ir_shown(name))?;
+        let bounds_rel = PathBuf::from("ir").join(format!("{name}.bounds.json"));
+        let cached = fs::read_to_string(paths.out.join(&bounds_rel)).ok();
+        let (rust, bounds) = emit_model(
+            &spec,
+            (&ir, &ir_text),
+            cached.as_deref(),
+            paths.command(),
+            &paths.ir_shown(name),
+        )?;
         if stages == Stages::Full {
             files.push(OutFile {
                 rel: ir_rel,
                 text: ir_text,
             });
         }
+        files.push(OutFile {
+            rel: bounds_rel,
+            text: bounds,
+        });
         files.push(OutFile {
             rel: paths.model_rel(name),
             text: rust,

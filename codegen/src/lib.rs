@@ -9,13 +9,15 @@
 //!    `generated/ir/<name>.json` (checked in).
 //! 2. **Rust** ([`generate::emit_model`]): the IR is validated ([`ir`]), the bounds
 //!    l1, l2, η_R are certified over the constraint box by interval arithmetic
-//!    ([`interval`], [`bounds`]), and the module is emitted with `quote!` and
+//!    ([`interval`], [`bounds`]; reused from `generated/ir/<name>.bounds.json` while their
+//!    key matches, [`certify`]), and the module is emitted with `quote!` and
 //!    `prettyplease` ([`emit`]).
 //!
 //! The stale-code test re-runs stage 2 without Python; `cargo xtask test` also re-runs
 //! stage 1 end to end.
 
 pub mod bounds;
+pub mod certify;
 pub mod emit;
 pub mod expr;
 pub mod generate;

@@ -1,6 +1,12 @@
 //! The checked-in generated code is what the generator makes today.
 //!
-//! * `rust_stage_is_fresh`: stage 2 (IR → Rust) from the checked-in IR, no Python.
+//! * `rust_stage_is_fresh`: stage 2 (IR → Rust) from the checked-in IR, no Python; the
+//!   certified bounds are taken from the checked-in `generated/ir/<name>.bounds.json`
+//!   where their key (the IR, the box, the search's code) matches, and the files are
+//!   compared too, so a stale key fails here.
+//! * `bounds_are_what_the_search_finds` (`#[ignore]`d: minutes): the bound search run
+//!   for every model without the files, compared with them:
+//!   `cargo test -p smooth-mpc-codegen --test fresh -- --ignored`.
 //! * `casadi_stage_is_fresh`: stage 1 (CasADi → IR) through the pinned venv, into a
 //!   temporary folder, compared file by file with `generated/ir/`; with the first, both
 //!   stages end to end.
@@ -63,6 +69,31 @@ fn casadi_stage_is_fresh() {
         })
         .collect();
     fail_with_diff(generate::check(&paths.out, &on_disk));
+}
+
+/// The bounds files hold what the search finds (the search is seeded, so it finds the same
+/// again): the search run for every model, without the files.
+#[test]
+#[ignore = "runs the certified-bound search of every model (minutes); the suite reuses the checked-in bounds files while their key matches: cargo test -p smooth-mpc-codegen --test fresh -- --ignored"]
+fn bounds_are_what_the_search_finds() {
+    let paths = Paths::workspace();
+    let names = generate::list_models(&paths.models).expect("models/");
+    for name in &names {
+        let rel = std::path::PathBuf::from("ir").join(format!("{name}.json"));
+        let ir_text = fs::read_to_string(paths.out.join(&rel)).expect("IR");
+        let spec = generate::load_spec(&paths, name).expect("spec");
+        let spec = generate::resolve_limits(&paths, name, spec, &ir_text, &rel).expect("limits");
+        let ir = generate::parse_ir(&spec, &ir_text, &rel).expect("IR");
+        let searched = smooth_mpc_codegen::certify::model_bounds(&spec, &ir, &ir_text, None, "")
+            .expect("bounds");
+        assert!(!searched.reused);
+        let bounds_rel = format!("ir/{name}.bounds.json");
+        let file = fs::read_to_string(paths.out.join(&bounds_rel)).expect("bounds file");
+        assert!(
+            searched.file == file,
+            "generated/{bounds_rel} is not what the search finds; run `cargo xtask codegen {name}`"
+        );
+    }
 }
 
 #[test]

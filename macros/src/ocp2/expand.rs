@@ -4,16 +4,17 @@
 use proc_macro2::{Span, TokenStream};
 use quote::{format_ident, quote};
 
-use super::layout::{Initial, InputMode, Sizes, Sourced, Src, Structure, to_csc};
+use super::layout::{Entries, Named, Sourced, Src, to_csc};
 use super::{parse, validate};
 use crate::{float, index};
+use smooth_mpc_ocp_structure::{Ocp2Structure, Sizes};
 
 /// Emits the writes of `values[range]` for one stage template. `base` is the offset
 /// expression of the first nonzero of the range.
-fn writes(buf: &syn::Ident, src: &[Src], base: &TokenStream, input: InputMode) -> TokenStream {
+fn writes(buf: &syn::Ident, src: &[Src], base: &TokenStream, feedback: bool) -> TokenStream {
     let w = src.iter().enumerate().map(|(t, s)| {
         let t = index(t);
-        let v = s.tokens(input);
+        let v = s.tokens(feedback);
         quote!(#buf[#base + #t] = #v;)
     });
     quote!(#(#w)*)
@@ -22,7 +23,7 @@ fn writes(buf: &syn::Ident, src: &[Src], base: &TokenStream, input: InputMode) -
 /// The fill code of one matrix: stage 0 alone, stages `first..n` as one loop over a
 /// periodic template (checked here), the rest alone. `cols_of(k)` is the first column of stage k.
 fn stage_fill(
-    s: &Structure,
+    s: &Ocp2Structure,
     m: &Sourced,
     buf: &syn::Ident,
     first_loop_stage: usize,
@@ -34,7 +35,7 @@ fn stage_fill(
     for k in 0..first_loop_stage.min(s.n) {
         let r = range(k);
         let base = index(r.start);
-        let body = writes(buf, &m.src[r], &quote!(#base), s.input);
+        let body = writes(buf, &m.src[r], &quote!(#base), s.feedback);
         let kk = index(k);
         out.push(quote!({ let k: ::core::primitive::usize = #kk; #prelude #body }));
     }
@@ -70,7 +71,7 @@ fn stage_fill(
             index(first_loop_stage),
             index(s.n),
         );
-        let body = writes(buf, &m.src[t0], &quote!(base), s.input);
+        let body = writes(buf, &m.src[t0], &quote!(base), s.feedback);
         out.push(quote! {
             for k in #f..#n {
                 let base = #start + (k - #f) * #len_l;
@@ -82,7 +83,7 @@ fn stage_fill(
     let tail = m.csc.colptr[col(s.n)]..m.csc.rowind.len();
     let base = index(tail.start);
     let kk = index(s.n);
-    let body = writes(buf, &m.src[tail], &quote!(#base), s.input);
+    let body = writes(buf, &m.src[tail], &quote!(#base), s.feedback);
     out.push(quote!({ let k: ::core::primitive::usize = #kk; let _ = k; #body }));
     Ok(quote!(#(#out)*))
 }
@@ -103,12 +104,13 @@ pub fn expand(input: TokenStream) -> TokenStream {
 ///
 /// # Errors
 /// Only on an internal inconsistency of the layout (a bug), as a compile error.
-pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
+pub fn emit(named: &Named) -> syn::Result<TokenStream> {
+    let s = &named.structure;
     let sz = s.sizes();
     let p = to_csc(sz.n_var, sz.n_var, s.p_entries());
     let a = to_csc(sz.n_con, sz.n_var, s.a_entries());
     let rt = quote!(::smooth_mpc_control);
-    let name = &s.name;
+    let name = &named.name;
     let (nx, nu, n) = (index(s.nx), index(s.nu), index(s.n));
     let (n_var, n_con, p_nnz, a_nnz) = (
         index(sz.n_var),
@@ -131,9 +133,9 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     let us = quote!(::core::primitive::usize);
     let fl = quote!(::core::primitive::f64);
 
-    let (a_prelude, p_prelude) = match s.input {
-        InputMode::Nominal => (quote!(), quote!()),
-        InputMode::Feedback => (
+    let (a_prelude, p_prelude) = match s.feedback {
+        false => (quote!(), quote!()),
+        true => (
             quote!(let abar = d.a[k] + d.b[k] * d.k[k];),
             quote! {
                 let rk = #na::SMatrix::<::core::primitive::f64, #nu, #nx>::from_fn(|j, i| d.r[j] * d.k[k][(j, i)]);
@@ -157,7 +159,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     } else {
         quote!()
     };
-    let init_eq = if s.initial == Initial::Equality {
+    let init_eq = if !s.initial_cone {
         quote!(for i in 0..#nx { self.b_values[i] = d.x_hat[i]; })
     } else {
         quote!()
@@ -189,7 +191,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     } else {
         quote!()
     };
-    let soc_init = if s.initial == Initial::Cone {
+    let soc_init = if s.initial_cone {
         let r = index(s.soc_init_row());
         quote! {
             self.b_values[#r] = d.r_init;
@@ -212,8 +214,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
     let sb = arr(&s.state_bounds);
     let ib = arr(&s.input_bounds);
     let (terminal, slack) = (s.terminal, s.terminal_slack);
-    let initial_cone = s.initial == Initial::Cone;
-    let feedback = s.input == InputMode::Feedback;
+    let (initial_cone, feedback) = (s.initial_cone, s.feedback);
     let doc = format!(
         " OCP 2 (Eq. 31–32) as a sparse QP specialised for nx = {}, nu = {}, N = {} (`qp_layout!`).",
         s.nx, s.nu, s.n
@@ -340,7 +341,7 @@ pub fn emit(s: &Structure) -> syn::Result<TokenStream> {
 }
 
 /// The cones of the rows, in row order: zero, nonnegative, initial set, terminal set.
-fn cones(s: &Structure, sz: &Sizes, rt: &TokenStream) -> Vec<TokenStream> {
+fn cones(s: &Ocp2Structure, sz: &Sizes, rt: &TokenStream) -> Vec<TokenStream> {
     let mut c = vec![];
     let nz = index(sz.n_zero);
     c.push(quote!(#rt::__private::clarabel::solver::SupportedConeT::ZeroConeT(#nz)));
@@ -349,7 +350,7 @@ fn cones(s: &Structure, sz: &Sizes, rt: &TokenStream) -> Vec<TokenStream> {
         c.push(quote!(#rt::__private::clarabel::solver::SupportedConeT::NonnegativeConeT(#nn)));
     }
     let soc = index(s.nx + 1);
-    if s.initial == Initial::Cone {
+    if s.initial_cone {
         c.push(quote!(#rt::__private::clarabel::solver::SupportedConeT::SecondOrderConeT(#soc)));
     }
     if s.terminal {

@@ -5,48 +5,17 @@ use proc_macro2::TokenStream;
 use quote::quote;
 
 use crate::{Csc, index};
+use smooth_mpc_ocp_structure::Ocp2Structure;
 
-/// How the initial state enters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Initial {
-    /// `x₀ = x̂` (zero cone).
-    Equality,
-    /// `‖x₀ − x̂‖₂ ≤ r` (second-order cone): the predicted set of Lemma 3.
-    Cone,
-}
-
-/// Which input the bounds and the cost act on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum InputMode {
-    /// ū = v.
-    Nominal,
-    /// ū = K x + v (pre-stabilised, Eq. 30).
-    Feedback,
-}
-
-/// The validated structure of one QP.
+/// A validated `qp_layout!` invocation: the type to emit and the one structure
+/// ([`Ocp2Structure`], the runtime's own) it is specialised for. The macro has no syntax
+/// for general rows or whole stage costs: its structures have none.
 #[derive(Debug, Clone)]
-pub struct Structure {
+pub struct Named {
     /// Name of the emitted type.
     pub name: syn::Ident,
-    /// States.
-    pub nx: usize,
-    /// Inputs.
-    pub nu: usize,
-    /// Horizon N.
-    pub n: usize,
-    /// Bounded states (sorted).
-    pub state_bounds: Vec<usize>,
-    /// Bounded inputs (sorted).
-    pub input_bounds: Vec<usize>,
-    /// Terminal ellipsoid as a second-order cone.
-    pub terminal: bool,
-    /// Exact-penalty slack on the terminal cone.
-    pub terminal_slack: bool,
-    /// Initial-state constraint.
-    pub initial: Initial,
-    /// Input parametrisation.
-    pub input: InputMode,
+    /// The structure.
+    pub structure: Ocp2Structure,
 }
 
 /// Where an entry's value comes from; `k` is the stage.
@@ -86,16 +55,17 @@ impl Src {
         }
     }
 
-    pub(super) fn tokens(self, input: InputMode) -> TokenStream {
+    pub(super) fn tokens(self, feedback: bool) -> TokenStream {
         let ix = |v: usize| index(v);
         match self {
             Src::One => quote!(1.0),
             Src::NegOne => quote!(-1.0),
             Src::NegAbar(_, r, c) => {
                 let (r, c) = (ix(r), ix(c));
-                match input {
-                    InputMode::Nominal => quote!(-d.a[k][(#r, #c)]),
-                    InputMode::Feedback => quote!(-abar[(#r, #c)]),
+                if feedback {
+                    quote!(-abar[(#r, #c)])
+                } else {
+                    quote!(-d.a[k][(#r, #c)])
                 }
             }
             Src::NegB(_, r, c) => {
@@ -116,10 +86,10 @@ impl Src {
             }
             Src::Hxx(_, r, c) => {
                 let (rr, cc) = (ix(r), ix(c));
-                match (input, r == c) {
-                    (InputMode::Nominal, _) => quote!(2.0 * d.q[#rr]),
-                    (InputMode::Feedback, true) => quote!(2.0 * (d.q[#rr] + hxx[(#rr, #cc)])),
-                    (InputMode::Feedback, false) => quote!(2.0 * hxx[(#rr, #cc)]),
+                match (feedback, r == c) {
+                    (false, _) => quote!(2.0 * d.q[#rr]),
+                    (true, true) => quote!(2.0 * (d.q[#rr] + hxx[(#rr, #cc)])),
+                    (true, false) => quote!(2.0 * hxx[(#rr, #cc)]),
                 }
             }
             Src::Hxv(_, i, j) => {
@@ -138,90 +108,18 @@ impl Src {
     }
 }
 
-/// Row and column bookkeeping of a structure.
-#[derive(Debug, Clone, Copy)]
-pub struct Sizes {
-    /// Variables.
-    pub n_var: usize,
-    /// Rows.
-    pub n_con: usize,
-    /// Zero-cone rows.
-    pub n_zero: usize,
-    /// Nonnegative-cone rows.
-    pub n_nonneg: usize,
+/// The entries of A and P with their sources, in the order of the layout that
+/// [`Ocp2Structure`]'s bookkeeping defines (the runtime's assembler writes the same).
+pub(super) trait Entries {
+    fn a_entries(&self) -> Vec<(usize, usize, Src)>;
+    fn p_entries(&self) -> Vec<(usize, usize, Src)>;
 }
 
-impl Structure {
-    pub(super) fn stage(&self) -> usize {
-        self.nx + self.nu
-    }
-    pub(super) fn x_col(&self, k: usize) -> usize {
-        k * self.stage()
-    }
-    pub(super) fn v_col(&self, k: usize) -> usize {
-        k * self.stage() + self.nx
-    }
-    pub(super) fn sigma_col(&self) -> usize {
-        self.n * self.stage() + self.nx
-    }
-    pub(super) fn n_init_eq(&self) -> usize {
-        if self.initial == Initial::Equality {
-            self.nx
-        } else {
-            0
-        }
-    }
-    pub(super) fn dyn_row(&self, k: usize) -> usize {
-        self.n_init_eq() + k * self.nx
-    }
-    pub(super) fn xb_row(&self, k: usize) -> usize {
-        let z = self.sizes().n_zero;
-        z + (k - 1) * 2 * self.state_bounds.len()
-    }
-    pub(super) fn ub_row(&self, k: usize) -> usize {
-        let z = self.sizes().n_zero;
-        z + self.n * 2 * self.state_bounds.len() + k * 2 * self.input_bounds.len()
-    }
-    pub(super) fn slack_row(&self) -> usize {
-        let z = self.sizes().n_zero;
-        z + self.n * 2 * (self.state_bounds.len() + self.input_bounds.len())
-    }
-    pub(super) fn soc_init_row(&self) -> usize {
-        let s = self.sizes();
-        s.n_zero + s.n_nonneg
-    }
-    pub(super) fn soc_term_row(&self) -> usize {
-        self.soc_init_row()
-            + if self.initial == Initial::Cone {
-                self.nx + 1
-            } else {
-                0
-            }
-    }
-
-    /// Variable and row counts.
-    pub fn sizes(&self) -> Sizes {
-        let n_var = self.n * self.stage() + self.nx + usize::from(self.terminal_slack);
-        let n_zero = self.n_init_eq() + self.n * self.nx;
-        let n_nonneg = self.n * 2 * (self.state_bounds.len() + self.input_bounds.len())
-            + usize::from(self.terminal_slack);
-        let n_soc = if self.initial == Initial::Cone {
-            self.nx + 1
-        } else {
-            0
-        } + if self.terminal { self.nx + 1 } else { 0 };
-        Sizes {
-            n_var,
-            n_con: n_zero + n_nonneg + n_soc,
-            n_zero,
-            n_nonneg,
-        }
-    }
-
-    pub(super) fn a_entries(&self) -> Vec<(usize, usize, Src)> {
+impl Entries for Ocp2Structure {
+    fn a_entries(&self) -> Vec<(usize, usize, Src)> {
         let (nx, nu) = (self.nx, self.nu);
         let mut e = Vec::new();
-        if self.initial == Initial::Equality {
+        if !self.initial_cone {
             for i in 0..nx {
                 e.push((i, self.x_col(0) + i, Src::One));
             }
@@ -250,7 +148,7 @@ impl Structure {
                 let row = self.ub_row(k) + 2 * t;
                 e.push((row, self.v_col(k) + j, Src::One));
                 e.push((row + 1, self.v_col(k) + j, Src::NegOne));
-                if self.input == InputMode::Feedback {
+                if self.feedback {
                     for i in 0..nx {
                         e.push((row, self.x_col(k) + i, Src::K(k, j, i, true)));
                         e.push((row + 1, self.x_col(k) + i, Src::K(k, j, i, false)));
@@ -261,7 +159,7 @@ impl Structure {
         if self.terminal_slack {
             e.push((self.slack_row(), self.sigma_col(), Src::NegOne));
         }
-        if self.initial == Initial::Cone {
+        if self.initial_cone {
             for i in 0..nx {
                 e.push((self.soc_init_row() + 1 + i, self.x_col(0) + i, Src::One));
             }
@@ -280,23 +178,22 @@ impl Structure {
         e
     }
 
-    pub(super) fn p_entries(&self) -> Vec<(usize, usize, Src)> {
+    fn p_entries(&self) -> Vec<(usize, usize, Src)> {
         let (nx, nu) = (self.nx, self.nu);
         let mut e = Vec::new();
         for k in 0..self.n {
             let (xc, vc) = (self.x_col(k), self.v_col(k));
             for c in 0..nx {
-                match self.input {
-                    InputMode::Nominal => e.push((xc + c, xc + c, Src::Hxx(k, c, c))),
-                    InputMode::Feedback => {
-                        for r in 0..=c {
-                            e.push((xc + r, xc + c, Src::Hxx(k, r, c)));
-                        }
+                if self.feedback {
+                    for r in 0..=c {
+                        e.push((xc + r, xc + c, Src::Hxx(k, r, c)));
                     }
+                } else {
+                    e.push((xc + c, xc + c, Src::Hxx(k, c, c)));
                 }
             }
             for j in 0..nu {
-                if self.input == InputMode::Feedback {
+                if self.feedback {
                     for i in 0..nx {
                         e.push((xc + i, vc + j, Src::Hxv(k, i, j)));
                     }
@@ -333,8 +230,9 @@ pub(super) fn to_csc(rows: usize, cols: usize, mut entries: Vec<(usize, usize, S
     }
 }
 
-/// The patterns of `P` and `A` as `(colptr, rowind)`, for tests of the emitter itself.
-pub fn patterns(s: &Structure) -> (Csc, Csc) {
+/// The patterns of `P` and `A` as `(colptr, rowind)`, for tests of the emitter itself
+/// (of the structures the macro takes: no general rows, no whole stage costs).
+pub fn patterns(s: &Ocp2Structure) -> (Csc, Csc) {
     let sz = s.sizes();
     (
         to_csc(sz.n_var, sz.n_var, s.p_entries()).csc,

@@ -14,8 +14,10 @@
 //!   (`input = feedback`, Ā = A + BK).
 
 //!
-//! Files: `parse.rs` (the syntax), `validate.rs` (spanned semantic checks → [`Structure`]),
-//! `layout.rs` (the structure's sizes and the P/A patterns with each entry's source),
+//! Files: `parse.rs` (the syntax), `validate.rs` (spanned semantic checks → [`Named`], the runtime's own
+//! [`Ocp2Structure`] and the type's name),
+//! `layout.rs` (the P/A patterns with each entry's source, placed by the structure's
+//! own row and column bookkeeping),
 //! `expand.rs` (the tokens of the type and its `fill`).
 
 mod expand;
@@ -24,7 +26,8 @@ mod parse;
 mod validate;
 
 pub use expand::{emit, expand};
-pub use layout::{Initial, InputMode, Sizes, Structure, patterns};
+pub use layout::{Named, patterns};
+pub use smooth_mpc_ocp_structure::{Ocp2Structure, Sizes};
 pub use validate::{MAX_DIM, MAX_HORIZON};
 
 #[cfg(test)]
@@ -33,9 +36,9 @@ mod tests {
     use proc_macro2::Span;
     use quote::quote;
 
-    fn structure(src: &str) -> syn::Result<Structure> {
+    fn structure(src: &str) -> syn::Result<Ocp2Structure> {
         let input: parse::Input = syn::parse_str(src)?;
-        validate::validate(&input, Span::call_site())
+        validate::validate(&input, Span::call_site()).map(|n| n.structure)
     }
 
     /// The smallest problem, derived by hand from the layout contract.

@@ -1,11 +1,12 @@
 //! Semantic checks of the arguments, each error spanned on the offending argument and all
-//! collected (`syn::Error::combine`), then the typed [`Structure`].
+//! collected (`syn::Error::combine`), then the typed [`Named`] (the shared `Ocp2Structure` and the name).
 
 use proc_macro2::Span;
 use syn::{Ident, Lit};
 
+use super::Named;
 use super::parse::{Input, Value};
-use super::{Initial, InputMode, Structure};
+use smooth_mpc_ocp_structure::Ocp2Structure;
 
 const KEYS: &[&str] = &[
     "name",
@@ -115,14 +116,13 @@ fn indices(v: &Value, key: &str, errs: &mut Errors) -> Option<(Span, Vec<usize>)
 ///
 /// # Errors
 /// A combined `syn::Error` with one spanned message per problem.
-pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
+pub fn validate(input: &Input, call_site: Span) -> syn::Result<Named> {
     let mut errs = Errors(None);
     let mut seen: Vec<String> = Vec::new();
     let mut name: Option<Ident> = None;
     let (mut nx, mut nu, mut n) = (None, None, None);
     let (mut sb, mut ib) = (None, None);
-    let (mut terminal, mut slack, mut initial, mut mode) =
-        (true, None, Initial::Equality, InputMode::Nominal);
+    let (mut terminal, mut slack, mut initial_cone, mut feedback) = (true, None, false, false);
     let (mut n_span, mut slack_span) = (call_site, call_site);
     for arg in &input.args {
         let key = arg.key.to_string();
@@ -171,21 +171,12 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
                     choice(v, "terminal_slack", &["true", "false"], &mut errs).map(|c| c == "true");
             }
             "initial" => {
-                let cone = choice(v, "initial", &["equality", "cone"], &mut errs) == Some("cone");
-                initial = if cone {
-                    Initial::Cone
-                } else {
-                    Initial::Equality
-                };
+                initial_cone =
+                    choice(v, "initial", &["equality", "cone"], &mut errs) == Some("cone");
             }
             "input" => {
-                let fb =
+                feedback =
                     choice(v, "input", &["nominal", "feedback"], &mut errs) == Some("feedback");
-                mode = if fb {
-                    InputMode::Feedback
-                } else {
-                    InputMode::Nominal
-                };
             }
             _ => {}
         }
@@ -264,8 +255,7 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
             "internal: missing argument without a diagnostic",
         ));
     };
-    Ok(Structure {
-        name,
+    let structure = Ocp2Structure {
         nx,
         nu,
         n,
@@ -273,7 +263,14 @@ pub fn validate(input: &Input, call_site: Span) -> syn::Result<Structure> {
         input_bounds,
         terminal,
         terminal_slack,
-        initial,
-        input: mode,
-    })
+        initial_cone,
+        feedback,
+        linear: Vec::new(),
+        stage_costs: false,
+    };
+    // The spanned checks above cover what the shared check does; this is its backstop.
+    structure
+        .check()
+        .map_err(|e| syn::Error::new(call_site, format!("internal: {e}")))?;
+    Ok(Named { name, structure })
 }

@@ -6,7 +6,7 @@ use crate::dynamics::RK4_SUBSTEPS;
 use crate::model::DynamicsModel;
 use crate::ocp::{Ocp1Error, Ocp1Settings};
 use crate::plant::{Disturbance, PlantSettings};
-use crate::qp::{Ocp2Structure, QpError};
+use crate::qp::QpError;
 
 pub use crate::error::SettingsError;
 pub(crate) use crate::error::{
@@ -108,36 +108,6 @@ impl PlantSettings {
     pub fn validate(&self) -> Result<(), SettingsError> {
         check_at_least_one("substeps", self.substeps)?;
         check_nonnegative("eta", self.eta)
-    }
-}
-
-impl Ocp2Structure {
-    /// The OCP 2 (and OCP 1) structure every controller of model `M` uses: horizon N,
-    /// every input bounded, every state bounded except those the model proves inactive
-    /// ([`DynamicsModel::INACTIVE_STATE_BOUNDS`]: endpoint states whose kinematics stay in
-    /// their box), the terminal cone with its slack, initial equality, nominal inputs.
-    #[must_use]
-    pub fn for_model<
-        M: DynamicsModel<NX, NU, NPOS>,
-        const NX: usize,
-        const NU: usize,
-        const NPOS: usize,
-    >(
-        horizon: usize,
-    ) -> Self {
-        Ocp2Structure {
-            nx: NX,
-            nu: NU,
-            n: horizon,
-            state_bounds: (0..NX).filter(|&i| !M::INACTIVE_STATE_BOUNDS[i]).collect(),
-            input_bounds: (0..NU).collect(),
-            terminal: true,
-            terminal_slack: true,
-            initial_cone: false,
-            feedback: false,
-            linear: Vec::new(),
-            stage_costs: false,
-        }
     }
 }
 

@@ -19,19 +19,7 @@ static GLOBAL: CountingAllocator = CountingAllocator::new();
 use smooth_mpc_tests::arm::Ocp2Qp;
 
 fn structure() -> Ocp2Structure {
-    Ocp2Structure {
-        nx: 5,
-        nu: 3,
-        n: 30,
-        state_bounds: vec![2, 3, 4],
-        input_bounds: vec![0, 1, 2],
-        terminal: true,
-        terminal_slack: true,
-        initial_cone: false,
-        feedback: false,
-        linear: Vec::new(),
-        stage_costs: false,
-    }
+    Ocp2Structure::standard((5, 3, 30), vec![2, 3, 4], vec![0, 1, 2])
 }
 
 /// The arm at its initial state under the uniform disturbance of η = 0.2 (seed 3).

@@ -11,7 +11,7 @@ use super::{
     first_guess_gain, ocp1_failure, set_reference,
 };
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
-use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
+use crate::qp::{DynamicLayout, Ocp2Layout, model_structure};
 use crate::settings::{IdealSettings, SetupError};
 use crate::task::Task;
 
@@ -47,7 +47,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The ideal controller of model `M` for `task`, on a layout of the model's standard
-    /// structure ([`Ocp2Structure::for_model`]).
+    /// structure ([`model_structure`](crate::qp::model_structure)).
     ///
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
@@ -56,7 +56,7 @@ where
         settings: IdealSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
         Ideal::new(DynamicLayout::new(structure)?, task, settings.ocp1)
     }
 }

@@ -54,7 +54,7 @@ use super::{
 use crate::dynamics::rk4_with_jacobians;
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
 use crate::qp::{
-    DynamicLayout, Ocp2Data, Ocp2Layout, Ocp2Structure, QpSolver, QpStatus, ocp2_settings,
+    DynamicLayout, Ocp2Data, Ocp2Layout, QpSolver, QpStatus, model_structure, ocp2_settings,
 };
 use crate::riccati::{RiccatiSettings, RiccatiSolver};
 use crate::settings::{SettingsError, SetupError};
@@ -141,7 +141,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The smooth controller of model `M` for `task`, on layouts of the model's standard
-    /// structure ([`Ocp2Structure::for_model`]) built at run time.
+    /// structure ([`model_structure`](crate::qp::model_structure)) built at run time.
     ///
     /// # Errors
     /// Settings out of range, or a structure the layouts cannot hold.
@@ -150,7 +150,7 @@ where
         settings: SmoothSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
         Smooth::new(
             DynamicLayout::new(structure.clone())?,
             DynamicLayout::new(structure)?,

@@ -9,7 +9,7 @@ use nalgebra::SVector;
 use super::ideal::Ideal;
 use super::{Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED};
 use crate::ocp::Ocp1Settings;
-use crate::qp::{DynamicLayout, Ocp2Layout, Ocp2Structure};
+use crate::qp::{DynamicLayout, Ocp2Layout, model_structure};
 use crate::settings::{SetupError, TimeTriggeredSettings};
 use crate::task::Task;
 
@@ -45,7 +45,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The time-triggered controller of model `M` for `task`, on a layout of the model's
-    /// standard structure ([`Ocp2Structure::for_model`]).
+    /// standard structure ([`model_structure`](crate::qp::model_structure)).
     ///
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
@@ -54,7 +54,7 @@ where
         settings: TimeTriggeredSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = Ocp2Structure::for_model::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
         TimeTriggered::new(
             DynamicLayout::new(structure)?,
             task,

@@ -3,7 +3,9 @@
 
 #![allow(non_snake_case)]
 
-use super::{Ocp2Data, Ocp2Layout, Ocp2Structure, QpProblem, StageHessian, StageLinear};
+use super::{
+    Ocp2Data, Ocp2Layout, Ocp2Structure, QpProblem, StageHessian, StageLinear, StructureError,
+};
 use ::clarabel::algebra::CscMatrix;
 use ::clarabel::solver::SupportedConeT;
 use nalgebra::{SMatrix, SVector};
@@ -183,21 +185,10 @@ pub enum QpError {
         /// Data's value.
         found: usize,
     },
-    /// A general block's stage is past the horizon or before the block ahead of it.
-    #[error(
-        "general constraint block {block} is at stage {stage}: the blocks must be in stage order, each at most the horizon {horizon}"
-    )]
-    Linear {
-        /// The block's index in the structure.
-        block: usize,
-        /// Its stage.
-        stage: usize,
-        /// N.
-        horizon: usize,
-    },
-    /// Whole stage costs and feedback inputs together (the layout writes one or the other).
-    #[error("`stage_costs` needs `feedback` off")]
-    StageCostsWithFeedback,
+    /// The structure itself cannot be laid out (a bound index, a general block out of
+    /// place, stage costs with feedback).
+    #[error(transparent)]
+    Structure(#[from] StructureError),
     /// The data's general rows are not the structure's count.
     #[error("the data has {found} general constraint rows, the structure {expected}")]
     LinearRows {
@@ -205,16 +196,6 @@ pub enum QpError {
         expected: usize,
         /// Rows of the data.
         found: usize,
-    },
-    /// A bound index is out of range.
-    #[error("{what} index {index} out of range 0..{dim}")]
-    BoundIndex {
-        /// Which list.
-        what: &'static str,
-        /// The index.
-        index: usize,
-        /// The dimension.
-        dim: usize,
     },
 }
 
@@ -253,18 +234,7 @@ pub fn assemble<const NX: usize, const NU: usize>(
             found: d.horizon(),
         });
     }
-    for (what, list, dim) in [
-        ("state_bounds", &s.state_bounds, NX),
-        ("input_bounds", &s.input_bounds, NU),
-    ] {
-        if let Some(&index) = list.iter().find(|&&i| i >= dim) {
-            return Err(QpError::BoundIndex { what, index, dim });
-        }
-    }
-    s.check_linear()?;
-    if s.stage_costs && s.feedback {
-        return Err(QpError::StageCostsWithFeedback);
-    }
+    s.check()?;
     if d.linear.len() != s.linear_rows() {
         return Err(QpError::LinearRows {
             expected: s.linear_rows(),
@@ -393,14 +363,14 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
     d: &Ocp2Data<NX, NU>,
     sink: &mut S,
 ) -> (usize, usize) {
+    // The columns and counts are the structure's own bookkeeping (the macro's too).
     let n = s.n;
-    let stage = NX + NU;
-    let x = |k: usize| k * stage;
-    let v = |k: usize| k * stage + NX;
-    let sigma = n * stage + NX;
+    let x = |k: usize| s.x_col(k);
+    let v = |k: usize| s.v_col(k);
+    let sigma = s.sigma_col();
     // The soft general rows' slacks ξ follow σ.
-    let xi0 = sigma + usize::from(s.terminal_slack);
-    let n_var = xi0 + s.linear_slacks();
+    let xi0 = s.xi_col();
+    let n_var = s.sizes().n_var;
     sink.zero_q(n_var);
 
     // Constraint rows, appended in cone order.
@@ -603,6 +573,11 @@ fn emit<S: Sink, const NX: usize, const NU: usize>(
             }
         }
     }
+    debug_assert_eq!(
+        row,
+        s.sizes().n_con,
+        "the rows written are the structure's count"
+    );
     (n_var, row)
 }
 

@@ -34,74 +34,33 @@ pub use assemble::{AssembledQp, DynamicLayout, QpError, assemble, read_plan};
 pub use clarabel::{
     OCP2_TOLERANCE, QpSolver, QpStatus, SolverSetupError, default_settings, ocp2_settings,
 };
-pub use rows::{LinearBlock, LinearRow};
+pub use rows::LinearRow;
+/// The structure (the shared description, also `qp_layout!`'s): see its crate.
+pub use smooth_mpc_ocp_structure::{LinearBlock, Ocp2Structure, Sizes, StructureError};
 // (`StageLinear` and `StageHessian` are defined below, with the data.)
 
-use crate::model::WeightedHessian;
+use crate::model::{DynamicsModel, WeightedHessian};
 use ::clarabel::solver::SupportedConeT;
 use nalgebra::{SMatrix, SVector};
-/// The structure a QP is specialised for (what `qp_layout!` takes as arguments).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Ocp2Structure {
-    /// States.
-    pub nx: usize,
-    /// Inputs.
-    pub nu: usize,
-    /// Horizon N.
-    pub n: usize,
-    /// Bounded states, sorted.
-    pub state_bounds: Vec<usize>,
-    /// Bounded inputs, sorted.
-    pub input_bounds: Vec<usize>,
-    /// Terminal ellipsoid as a second-order cone.
-    pub terminal: bool,
-    /// Exact-penalty slack on the terminal cone.
-    pub terminal_slack: bool,
-    /// `‖x₀ − x̂‖ ≤ r` instead of `x₀ = x̂`.
-    pub initial_cone: bool,
-    /// ū = K x + v instead of ū = v.
-    pub feedback: bool,
-    /// General linear rows `c·x_k + d·u_k ≤ b`, hard or soft, block by block in stage
-    /// order ([`LinearBlock`]; their values are [`Ocp2Data::linear`]).
-    pub linear: Vec<LinearBlock>,
-    /// The layout's cost carries each stage's full quadratic term too
-    /// ([`Ocp2Data::stage_hessians`], whole x–x, u–x and u–u blocks): a general cost
-    /// Q_k, S_k, R_k that the Riccati solver and Clarabel both solve. Off, those terms are
-    /// the Riccati solver's alone (OCP 1's Lagrangian curvature, which its Clarabel backup
-    /// leaves out by design). The linear terms ([`Ocp2Data::stage_linear`]) are in both
-    /// either way. Needs `feedback` off.
-    pub stage_costs: bool,
-}
 
-impl Ocp2Structure {
-    /// Checks the general rows' blocks: each stage at most N, the blocks in stage order.
-    ///
-    /// # Errors
-    /// [`QpError::Linear`] naming the first block that is out of place.
-    pub fn check_linear(&self) -> Result<(), QpError> {
-        let mut last = 0;
-        for (i, b) in self.linear.iter().enumerate() {
-            if b.stage > self.n || b.stage < last {
-                return Err(QpError::Linear {
-                    block: i,
-                    stage: b.stage,
-                    horizon: self.n,
-                });
-            }
-            last = b.stage;
-        }
-        Ok(())
-    }
-
-    /// Rows of all general blocks.
-    pub fn linear_rows(&self) -> usize {
-        rows::row_count(&self.linear)
-    }
-
-    /// Slacks ξ of the soft general rows.
-    pub fn linear_slacks(&self) -> usize {
-        rows::soft_count(&self.linear)
-    }
+/// The OCP 2 (and OCP 1) structure every controller of model `M` uses: horizon N,
+/// every input bounded, every state bounded except those the model proves inactive
+/// ([`DynamicsModel::INACTIVE_STATE_BOUNDS`]: endpoint states whose kinematics stay in
+/// their box), the terminal cone with its slack, initial equality, nominal inputs.
+#[must_use]
+pub fn model_structure<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    horizon: usize,
+) -> Ocp2Structure {
+    Ocp2Structure::standard(
+        (NX, NU, horizon),
+        (0..NX).filter(|&i| !M::INACTIVE_STATE_BOUNDS[i]).collect(),
+        (0..NU).collect(),
+    )
 }
 
 /// Numeric data of one OCP 2: per-stage linearisation, weights, references, bounds.

@@ -3,25 +3,13 @@
 //! with `zu, Zu`): a workspace plane, a linearised obstacle, an output bound.
 //!
 //! The pattern (which stage, how many rows, hard or soft) is the structure's
-//! ([`LinearBlock`], in [`super::Ocp2Structure::linear`]); the values are the data's
+//! ([`super::LinearBlock`], in [`super::Ocp2Structure::linear`]); the values are the data's
 //! ([`LinearRow`], in [`super::Ocp2Data::linear`], block after block, row after row), and
 //! change from solve to solve. Both solvers read the same rows: the Riccati solver adds
 //! each row's `gᵀ W g` to its stage's Hessian (a soft row's slack eliminated row by row),
 //! the Clarabel layout writes them as nonnegative-cone rows with ξ as variables after σ.
 
 use nalgebra::SVector;
-
-/// One block of rows of one stage (0 ≤ stage ≤ N; stage N's rows read x_N only).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LinearBlock {
-    /// The stage k whose (x_k, u_k) the rows constrain. At stage 0, x₀ = x̂ is fixed, so
-    /// a row there constrains u₀ alone (its `c·x̂` is a constant).
-    pub stage: usize,
-    /// Rows in the block.
-    pub rows: usize,
-    /// Each row softened by its own slack ξ ≥ 0 (cost `l1·ξ + l2·ξ²`, the row's weights).
-    pub soft: bool,
-}
 
 /// The values of one row `c·x + d·u ≤ upper` (soft: `c·x + d·u − ξ ≤ upper`, ξ ≥ 0, cost
 /// `l1·ξ + l2·ξ²`; the weights are read only where the block is soft).
@@ -58,14 +46,4 @@ impl<const NX: usize, const NU: usize> LinearRow<NX, NU> {
     pub fn value(&self, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
         self.c.dot(x) + u.map_or(0.0, |u| self.d.dot(u))
     }
-}
-
-/// Rows of all blocks.
-pub(crate) fn row_count(blocks: &[LinearBlock]) -> usize {
-    blocks.iter().map(|b| b.rows).sum()
-}
-
-/// Soft rows of all blocks (the slacks ξ).
-pub(crate) fn soft_count(blocks: &[LinearBlock]) -> usize {
-    blocks.iter().filter(|b| b.soft).map(|b| b.rows).sum()
 }

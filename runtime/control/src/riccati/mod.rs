@@ -231,7 +231,7 @@ pub enum RiccatiError {
     Horizon,
     /// The general rows' blocks are out of place.
     #[error(transparent)]
-    Linear(#[from] crate::qp::QpError),
+    Linear(#[from] crate::qp::StructureError),
 }
 
 /// The primal–dual iterate, stepped as a unit: states, inputs, dynamics multipliers, the

@@ -11,19 +11,7 @@ use crate::qp::StageHessian;
 fn pendulum(states: &[usize], curvature: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
     let n = 20;
     let h = 0.1;
-    let s = Ocp2Structure {
-        nx: 2,
-        nu: 1,
-        n,
-        state_bounds: states.to_vec(),
-        input_bounds: vec![0],
-        terminal: true,
-        terminal_slack: true,
-        initial_cone: false,
-        feedback: false,
-        linear: Vec::new(),
-        stage_costs: false,
-    };
+    let s = Ocp2Structure::standard((2, 1, n), states.to_vec(), vec![0]);
     let mut d = Ocp2Data::<2, 1>::new(n);
     for k in 0..n {
         d.a[k] = SMatrix::<f64, 2, 2>::new(1.0, h, 9.81 * h, 1.0);

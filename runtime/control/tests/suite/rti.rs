@@ -131,11 +131,9 @@ where
 {
     use smooth_mpc_control::controller::{base_data, first_guess_gain, set_reference};
     use smooth_mpc_control::ocp::Ocp1Solver;
-    use smooth_mpc_control::qp::{DynamicLayout, Ocp2Structure};
-    let layout = DynamicLayout::new(Ocp2Structure::for_model::<M, NX, NU, NPOS>(
-        settings.horizon,
-    ))
-    .expect("layout");
+    use smooth_mpc_control::qp::{self, DynamicLayout};
+    let layout = DynamicLayout::new(qp::model_structure::<M, NX, NU, NPOS>(settings.horizon))
+        .expect("layout");
     let mut s = Ocp1Solver::<M, _, NX, NU, NPOS>::new(layout, settings.ocp1).expect("ocp");
     base_data::<M, NX, NU, NPOS>(&mut s.data);
     let gain = first_guess_gain::<M, NX, NU, NPOS>(task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
