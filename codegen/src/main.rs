@@ -61,9 +61,9 @@ enum Cmd {
         #[arg(long)]
         no_profile: bool,
     },
-    /// Everything CI runs: the venv (with the `smooth_mpc` package), fmt, clippy, the
-    /// release `smpc`, the benches built in the test profile, `cargo test --workspace`,
-    /// then pytest over python/tests.
+    /// Everything CI runs: the venv (with the `smooth_mpc` package), fmt, clippy over every
+    /// target (the benches too), the release `smpc`, `cargo test --workspace`, then
+    /// pytest over python/tests.
     Test {
         /// Extra arguments for `cargo test`.
         #[arg(trailing_var_arg = true)]
@@ -208,14 +208,9 @@ fn run(cli: Cli) -> Result<()> {
                 ],
                 &[],
             )?;
-            // The benches must build; they are compiled in the test profile, with the
-            // test suite's artifacts (a release build of the whole workspace's feature set
-            // took 6–8 minutes on its own); they run with `cargo bench`.
-            step(
-                "cargo test --benches --no-run",
-                &["test", "--workspace", "--benches", "--no-run"],
-                &[],
-            )?;
+            // (The benches are type- and borrow-checked by clippy's `--all-targets` above;
+            // building their binaries as well cost the CI a minute of the test profile's
+            // build. `cargo bench` builds and runs them.)
             // The test suite: stdout is echoed line by line and its `test result:` lines
             // are summed, so the run ends with one plain total (the last binary cargo
             // reports is often a doc-test target with 0 tests). `--no-fail-fast`: a failing
