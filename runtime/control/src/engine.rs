@@ -5,15 +5,25 @@
 //! a layout. Clarabel also certifies what the Riccati iteration cannot: a problem with
 //! no feasible point ([`EngineStatus::Infeasible`]).
 //!
-//! Everything is allocated in [`OcpEngine::new`] but Clarabel's solver, built at the first
-//! solve that needs it; a solve after that allocates nothing and never panics.
+//! The Clarabel layout is any [`Ocp2Layout`] of the structure: the run-time
+//! [`DynamicLayout`] ([`OcpEngine::new`]) or a `qp_layout!` type ([`OcpEngine::with_layout`]).
+//! Every controller's QP goes through an engine: OCP 2 of the smooth controller's planner
+//! ([`OcpEngine::solve`]), and each QP of OCP 1's SQP (the ideal, time-triggered and RTI
+//! controllers, the smooth controller's first plan), which runs the two solvers one at a
+//! time ([`OcpEngine::solve_riccati`], [`OcpEngine::solve_clarabel`]) for its own retry
+//! between them (the cost's Hessian in place of the Lagrangian's).
+//!
+//! Everything is allocated in the constructor and at the first solve, which builds
+//! Clarabel's solver even when the Riccati solver answers, so that a later backup solve
+//! allocates nothing; no solve panics.
 
+use clarabel::solver::DefaultSettings;
 use nalgebra::SVector;
 
 use crate::qp::{
     DynamicLayout, Ocp2Data, Ocp2Layout, Ocp2Structure, QpError, QpSolver, QpStatus, ocp2_settings,
 };
-use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::riccati::{RiccatiSettings, RiccatiSolver, RiccatiStatus};
 
 /// Which solver answered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,11 +53,12 @@ impl EngineStatus {
 }
 
 /// The engine: both solvers of one structure, and the plan of the last solve.
-pub struct OcpEngine<const NX: usize, const NU: usize> {
+pub struct OcpEngine<const NX: usize, const NU: usize, L = DynamicLayout<NX, NU>> {
     structure: Ocp2Structure,
     riccati: Option<RiccatiSolver<NX, NU>>,
-    layout: DynamicLayout<NX, NU>,
+    layout: L,
     clarabel: Option<QpSolver>,
+    clarabel_settings: fn() -> DefaultSettings<f64>,
     /// Clarabel's plan, unpacked (when it answered).
     x: Vec<SVector<f64, NX>>,
     u: Vec<SVector<f64, NU>>,
@@ -59,21 +70,41 @@ pub struct OcpEngine<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
-    /// The engine of `s` (dims NX, NU). The Riccati solver takes every structure with
-    /// `initial = equality` and `input = nominal`; others are Clarabel's alone.
+    /// The engine of `s` (dims NX, NU) on the run-time layout, the Riccati solver with its
+    /// default settings, Clarabel with OCP 2's. The Riccati solver takes every structure with `initial = equality` and
+    /// `input = nominal`; others are Clarabel's alone.
     ///
     /// # Errors
     /// [`QpError`] when the structure does not fit (NX, NU) or its general blocks are out
     /// of place.
     pub fn new(s: &Ocp2Structure) -> Result<Self, QpError> {
+        Self::with_layout(
+            DynamicLayout::new(s.clone())?,
+            RiccatiSettings::default(),
+            ocp2_settings,
+        )
+    }
+}
+
+impl<const NX: usize, const NU: usize, L: Ocp2Layout<NX, NU>> OcpEngine<NX, NU, L> {
+    /// The engine of `layout`'s structure: the Riccati solver with `riccati` (where the
+    /// structure is one it solves), Clarabel with `clarabel_settings`.
+    ///
+    /// # Errors
+    /// [`QpError`] when the structure's general blocks are out of place.
+    pub fn with_layout(
+        layout: L,
+        riccati: RiccatiSettings,
+        clarabel_settings: fn() -> DefaultSettings<f64>,
+    ) -> Result<Self, QpError> {
+        let s = layout.layout_structure();
         s.check_linear()?;
-        let layout = DynamicLayout::new(s.clone())?;
-        let riccati = RiccatiSolver::new(s, RiccatiSettings::default()).ok();
+        let riccati = RiccatiSolver::new(&s, riccati).ok();
         Ok(OcpEngine {
-            structure: s.clone(),
             riccati,
             layout,
             clarabel: None,
+            clarabel_settings,
             x: vec![SVector::zeros(); s.n + 1],
             u: vec![SVector::zeros(); s.n],
             sigma: 0.0,
@@ -81,6 +112,7 @@ impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
             cost: f64::NAN,
             last: None,
             backups: 0,
+            structure: s,
         })
     }
 
@@ -91,29 +123,102 @@ impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
         }
     }
 
+    /// The structure.
+    pub fn structure(&self) -> &Ocp2Structure {
+        &self.structure
+    }
+
+    /// The Riccati solver, when the structure has one.
+    pub fn riccati(&self) -> Option<&RiccatiSolver<NX, NU>> {
+        self.riccati.as_ref()
+    }
+
+    /// The Riccati solver, when the structure has one (its factors, its gains).
+    pub fn riccati_mut(&mut self) -> Option<&mut RiccatiSolver<NX, NU>> {
+        self.riccati.as_mut()
+    }
+
+    /// Drops the Riccati solver: every solve is Clarabel's (for comparisons, benchmarks).
+    pub fn clarabel_only(&mut self) {
+        self.riccati = None;
+    }
+
+    /// The Clarabel layout (its values are those of the last solve that filled it).
+    pub fn layout(&self) -> &L {
+        &self.layout
+    }
+
+    /// The warm Clarabel solver, once the first solve has built it.
+    pub fn clarabel(&self) -> Option<&QpSolver> {
+        self.clarabel.as_ref()
+    }
+
     /// Solves `d`: the Riccati solver first, Clarabel where it does not converge.
     pub fn solve(&mut self, d: &Ocp2Data<NX, NU>) -> EngineStatus {
-        self.last = None;
-        self.cost = f64::NAN;
-        if let Some(r) = &mut self.riccati
-            && r.solve(d).solved()
+        if self
+            .solve_riccati(d, None)
+            .is_some_and(RiccatiStatus::solved)
         {
-            self.cost = r.cost();
-            self.last = Some(Solver::Riccati);
             return EngineStatus::Solved(Solver::Riccati);
         }
         if self.riccati.is_some() {
             self.backups += 1;
         }
-        self.layout.fill_from(d);
-        let Ok(solver) = QpSolver::update_or_build(&mut self.clarabel, &self.layout, ocp2_settings)
-        else {
-            return EngineStatus::Failed;
+        match self.solve_clarabel(d) {
+            QpStatus::Solved => EngineStatus::Solved(Solver::Clarabel),
+            QpStatus::Infeasible => EngineStatus::Infeasible,
+            QpStatus::Failed => EngineStatus::Failed,
+        }
+    }
+
+    /// Builds Clarabel's solver at the first solve (from `d`), so that no later backup
+    /// allocates.
+    fn prebuild(&mut self, d: &Ocp2Data<NX, NU>) {
+        if self.clarabel.is_none() {
+            self.layout.fill_from(d);
+            self.clarabel = QpSolver::new(&self.layout, (self.clarabel_settings)()).ok();
+        }
+    }
+
+    /// The Riccati solver alone (warm-started from its last iterate shifted by
+    /// `warm_shift` stages when given); `None` when the structure has none. Its plan is
+    /// the engine's when it solved.
+    pub fn solve_riccati(
+        &mut self,
+        d: &Ocp2Data<NX, NU>,
+        warm_shift: Option<usize>,
+    ) -> Option<RiccatiStatus> {
+        self.last = None;
+        self.cost = f64::NAN;
+        self.riccati.as_ref()?;
+        self.prebuild(d);
+        let r = self.riccati.as_mut()?;
+        let status = match warm_shift {
+            Some(shift) => r.solve_warm(d, shift),
+            None => r.solve(d),
         };
-        match solver.solve() {
-            QpStatus::Solved => {}
-            QpStatus::Infeasible => return EngineStatus::Infeasible,
-            QpStatus::Failed => return EngineStatus::Failed,
+        if status.solved() {
+            self.cost = r.cost();
+            self.last = Some(Solver::Riccati);
+        }
+        Some(status)
+    }
+
+    /// Clarabel alone, on the layout filled from `d`. Its plan (and σ, ξ) is the engine's
+    /// when it solved.
+    pub fn solve_clarabel(&mut self, d: &Ocp2Data<NX, NU>) -> QpStatus {
+        self.last = None;
+        self.cost = f64::NAN;
+        self.prebuild(d);
+        self.layout.fill_from(d);
+        let Ok(solver) =
+            QpSolver::update_or_build(&mut self.clarabel, &self.layout, self.clarabel_settings)
+        else {
+            return QpStatus::Failed;
+        };
+        let status = solver.solve();
+        if status != QpStatus::Solved {
+            return status;
         }
         let z = solver.x();
         let mut at = crate::qp::read_plan(z, &mut self.x, &mut self.u);
@@ -127,7 +232,12 @@ impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
         self.xi.copy_from_slice(&z[at..at + m]);
         self.cost = solver.objective() + d.cost_constant();
         self.last = Some(Solver::Clarabel);
-        EngineStatus::Solved(Solver::Clarabel)
+        QpStatus::Solved
+    }
+
+    /// Which solver answered the last solve (`None` when neither did).
+    pub fn answered_by(&self) -> Option<Solver> {
+        self.last
     }
 
     /// States x₀..x_N of the last plan.
@@ -167,7 +277,8 @@ impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
         self.cost
     }
 
-    /// Solves that the Riccati solver did not converge on and Clarabel was asked.
+    /// Solves that the Riccati solver did not converge on and Clarabel was asked
+    /// ([`OcpEngine::solve`]'s; a caller of the two solvers counts its own).
     pub fn backups(&self) -> usize {
         self.backups
     }

@@ -24,10 +24,11 @@ use crate::dynamics::{RK4_SUBSTEPS, rk4_with_hessian, rk4_with_jacobians};
 use crate::model::{DynamicsModel, WeightedHessian};
 use nalgebra::SVector;
 
+use crate::engine::OcpEngine;
 use crate::qp::{
     Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, StageHessian, default_settings,
 };
-use crate::riccati::{RiccatiSettings, RiccatiSolver, Vectors};
+use crate::riccati::{RiccatiSettings, Vectors};
 
 mod qp_step;
 mod rti;
@@ -243,14 +244,13 @@ pub enum Ocp1Error {
 /// The OCP 1 solver: preallocated iterate and data, the Riccati QP solver and its warm
 /// Clarabel backup.
 pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
-    layout: L,
-    /// The QPs' solver (`None` where the structure is not one it solves).
-    riccati: Option<RiccatiSolver<NX, NU>>,
+    /// The QPs' engine: the Riccati solver (where the structure is one it solves), the
+    /// warm Clarabel backup on the layout `L`.
+    engine: OcpEngine<NX, NU, L>,
     /// QPs the Riccati solver did not converge on, answered by Clarabel instead.
     backup_solves: usize,
     /// Whether the linearisation runs its AVX2 build ([`Ocp1Settings::vectors`]).
     avx2: bool,
-    solver: Option<QpSolver>,
     /// The problem: weights, references, bounds, terminal set, `x_hat` = x₀. The
     /// dynamics fields are overwritten by the SQP.
     pub data: Ocp2Data<NX, NU>,
@@ -322,11 +322,14 @@ where
             data.stage_hessians = vec![StageHessian::zero(); n];
         }
         Ok(Ocp1Solver {
-            riccati: RiccatiSolver::new(&s, riccati_settings(QP_TOLERANCE, settings.vectors)).ok(),
+            engine: OcpEngine::with_layout(
+                layout,
+                riccati_settings(QP_TOLERANCE, settings.vectors),
+                qp_settings,
+            )
+            .map_err(|_| Ocp1Error::Layout)?,
             avx2: settings.vectors.avx2(),
             backup_solves: 0,
-            layout,
-            solver: None,
             data,
             xs: vec![SVector::zeros(); n + 1],
             us: vec![SVector::zeros(); n],
@@ -397,7 +400,7 @@ where
 
     /// Solves every QP with Clarabel (the backup alone): for comparisons and benchmarks.
     pub fn clarabel_only(&mut self) {
-        self.riccati = None;
+        self.engine.clarabel_only();
     }
 
     /// Planned states x₀..x_N of the last solve.

@@ -52,11 +52,10 @@ use super::{
     SLACK_USED, base_data, first_guess_gain, ocp1_failure, set_reference,
 };
 use crate::dynamics::rk4_with_jacobians;
+use crate::engine::{EngineStatus, OcpEngine};
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
-use crate::qp::{
-    DynamicLayout, Ocp2Data, Ocp2Layout, QpSolver, QpStatus, model_structure, ocp2_settings,
-};
-use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::qp::{DynamicLayout, Ocp2Data, Ocp2Layout, QpStatus, model_structure, ocp2_settings};
+use crate::riccati::RiccatiSettings;
 use crate::settings::{SettingsError, SetupError};
 use crate::task::Task;
 use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
@@ -256,11 +255,8 @@ where
                 settings,
                 task,
                 // The structure-exploiting solver where the layout allows it (initial
-                // equality; the initial cone keeps Clarabel alone).
-                riccati: RiccatiSolver::new(&s, RiccatiSettings::default()).ok(),
-                backup_solves: 0,
-                layout: ocp2,
-                solver: None,
+                // equality; the initial cone keeps Clarabel alone), Clarabel its backup.
+                engine: OcpEngine::with_layout(ocp2, RiccatiSettings::default(), ocp2_settings)?,
                 data,
                 tube: tube.clone(),
                 lin: Plan::zeros(n),
@@ -329,10 +325,8 @@ where
     /// Sets the Riccati solver's settings (when the layout has one); e.g. an iteration
     /// limit of 1 sends every solve to the Clarabel backup.
     pub fn set_riccati_settings(&mut self, settings: RiccatiSettings) {
-        if let Some(p) = &mut self.planner
-            && let Some(r) = &mut p.riccati
-        {
-            r.set_settings(settings);
+        if let Some(p) = &mut self.planner {
+            p.engine.set_riccati_settings(settings);
         }
     }
 

@@ -19,18 +19,14 @@ where
     ) -> Result<(f64, f64), QpStatus> {
         let n = self.horizon();
         self.last_qp_by_riccati = false;
-        if self.solver.is_none() && self.riccati.is_some() {
-            // The backup is built at the first QP, so that a later backup solve allocates
-            // nothing (as OCP 2's); updated only when it is used.
-            self.layout.fill_from(&self.data);
-            self.solver = QpSolver::new(&self.layout, qp_settings()).ok();
-        }
-        if let Some(r) = &mut self.riccati {
-            let mut status = match self.qp_shift {
-                Some(shift) if self.settings.warm_start => r.solve_warm(&self.data, shift),
-                _ => r.solve(&self.data),
-            };
-            *qp_iterations += r.iterations();
+        let warm = match self.qp_shift {
+            Some(shift) if self.settings.warm_start => Some(shift),
+            _ => None,
+        };
+        let riccati_iterations =
+            |e: &OcpEngine<NX, NU, L>| e.riccati().map_or(0, |r| r.iterations());
+        if let Some(mut status) = self.engine.solve_riccati(&self.data, warm) {
+            *qp_iterations += riccati_iterations(&self.engine);
             if !status.solved()
                 && self
                     .data
@@ -43,14 +39,17 @@ where
                     *h = StageHessian::zero();
                 }
                 self.hessian_age.fill(STALE);
-                status = r.solve(&self.data);
-                *qp_iterations += r.iterations();
+                status = self
+                    .engine
+                    .solve_riccati(&self.data, None)
+                    .unwrap_or(status);
+                *qp_iterations += riccati_iterations(&self.engine);
             }
             self.last_qp_by_riccati = status.solved();
             self.qp_shift = status.solved().then_some(0);
-            if status.solved() {
-                self.trial_x.copy_from_slice(r.states());
-                self.trial_u.copy_from_slice(r.inputs());
+            if let (true, Some(r)) = (status.solved(), self.engine.riccati()) {
+                self.trial_x.copy_from_slice(self.engine.states());
+                self.trial_u.copy_from_slice(self.engine.inputs());
                 // The multipliers of an iterate stopped by rounding short of the tolerances
                 // are not the QP's (1e13 to 1e17 on the cart-pole's swing-up, where the
                 // merit's μ then made every step fail): they leave μ as it was.
@@ -68,7 +67,7 @@ where
                     }
                     0.0
                 };
-                return Ok((r.slack(), lam));
+                return Ok((self.engine.slack(), lam));
             }
             self.backup_solves += 1;
         }
@@ -76,23 +75,20 @@ where
         if keep {
             self.nu_valid = false;
         }
-        self.layout.fill_from(&self.data);
-        let Ok(solver) = QpSolver::update_or_build(&mut self.solver, &self.layout, qp_settings)
-        else {
-            return Err(QpStatus::Failed);
-        };
-        let status = solver.solve();
-        *qp_iterations += solver.iterations();
+        let status = self.engine.solve_clarabel(&self.data);
+        *qp_iterations += self.engine.clarabel().map_or(0, QpSolver::iterations);
         if status != QpStatus::Solved {
             return Err(status);
         }
-        let z = solver.x();
-        crate::qp::read_plan(z, &mut self.trial_x, &mut self.trial_u);
-        let sigma_qp = self.slack_col.map_or(0.0, |c| z[c]);
+        self.trial_x.copy_from_slice(self.engine.states());
+        self.trial_u.copy_from_slice(self.engine.inputs());
+        let sigma_qp = self.engine.slack();
         // Dynamics multipliers: the zero-cone rows after the initial equality.
-        let lam = solver.duals()[NX..NX + n * NX]
-            .iter()
-            .fold(0.0f64, |m, v| m.max(v.abs()));
+        let lam = self.engine.clarabel().map_or(0.0, |s| {
+            s.duals()[NX..NX + n * NX]
+                .iter()
+                .fold(0.0f64, |m, v| m.max(v.abs()))
+        });
         Ok((sigma_qp, lam))
     }
 

@@ -30,7 +30,7 @@ where
             let report = s.rti_iteration();
             if report.status == Ocp1Status::MaxIterations
                 && s.last_qp_by_riccati
-                && let Some(r) = &mut s.riccati
+                && let Some(r) = s.engine.riccati_mut()
             {
                 s.rti_gain = r.initial_gain(&s.data);
             }
@@ -124,9 +124,8 @@ where
     /// K₀), then back at the SQP's [`QP_TOLERANCE`] (Clarabel, the backup, keeps that).
     pub(super) fn at_rti_tolerance<R>(&mut self, f: impl FnOnce(&mut Self) -> R) -> R {
         let set = |s: &mut Self, tolerance: f64| {
-            if let Some(r) = &mut s.riccati {
-                r.set_settings(riccati_settings(tolerance, s.settings.vectors));
-            }
+            s.engine
+                .set_riccati_settings(riccati_settings(tolerance, s.settings.vectors));
         };
         set(self, self.settings.rti_qp_tolerance);
         let answer = f(self);

@@ -42,18 +42,15 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Job<NX, NU, NPOS> {
 
 /// The OCP 2 solve of Algorithm 2 (Eq. 31–32) with layout `L`.
 ///
-/// OCP 2 is solved by the Riccati interior-point solver ([`crate::riccati`]); when that
-/// does not converge, the same QP is filled into `L` and solved by Clarabel (counted in
-/// [`Planner::backup_solves`]). Layouts with the initial cone use Clarabel only. The
-/// Clarabel solver is built at the first solve either way, so that a later backup solve
-/// allocates nothing.
+/// OCP 2 goes to the engine ([`OcpEngine`]): the Riccati interior-point solver
+/// ([`crate::riccati`]); when that does not converge, the same QP filled into `L` and
+/// solved by Clarabel (counted in [`Planner::backup_solves`]). Layouts with the initial
+/// cone use Clarabel only. The Clarabel solver is built at the first solve either way, so
+/// that a later backup solve allocates nothing.
 pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     pub(super) settings: SmoothSettings,
     pub(super) task: Task<NX, NU, NPOS>,
-    pub(super) riccati: Option<RiccatiSolver<NX, NU>>,
-    pub(super) backup_solves: usize,
-    pub(super) layout: L,
-    pub(super) solver: Option<QpSolver>,
+    pub(super) engine: OcpEngine<NX, NU, L>,
     pub(super) data: Ocp2Data<NX, NU>,
     pub(super) tube: TubeDesign<NX, NU>,
     /// The trajectory of the last linearisation (the shifted plan, its tail rolled out).
@@ -71,7 +68,7 @@ where
 {
     /// The QP of the last solve (its pattern and values).
     pub fn qp(&self) -> &L {
-        &self.layout
+        self.engine.layout()
     }
 
     /// The data of the last solve (linearisation, references, tightened bounds).
@@ -81,12 +78,12 @@ where
 
     /// Solves that the Riccati solver did not converge on and Clarabel answered instead.
     pub fn backup_solves(&self) -> usize {
-        self.backup_solves
+        self.engine.backups()
     }
 
     /// The warm Clarabel solver, once the first solve has built it.
-    pub fn qp_solver(&self) -> Option<&QpSolver> {
-        self.solver.as_ref()
+    pub fn qp_solver(&self) -> Option<&crate::qp::QpSolver> {
+        self.engine.clarabel()
     }
 
     /// Solves the job: OCP 2 for `job.due` from x̂ with radius r_m, linearised along
@@ -147,49 +144,22 @@ where
             failure: Some(Failure::Ocp2(QpStatus::Failed)),
             capped,
         };
-        let riccati_ok = match &mut self.riccati {
-            Some(r) => r.solve(&self.data).solved(),
-            None => false,
-        };
-        if self.solver.is_none() || !riccati_ok {
-            self.layout.fill_from(&self.data);
-        }
-        // Built at the first solve (the backup must not allocate later), updated only
-        // when it is used.
-        let built = match &mut self.solver {
-            Some(_) => true,
-            None => match QpSolver::new(&self.layout, ocp2_settings()) {
-                Ok(s) => {
-                    self.solver = Some(s);
-                    true
-                }
-                Err(_) => false,
-            },
-        };
-        if riccati_ok && let Some(r) = &self.riccati {
-            job.answer.x.copy_from_slice(r.states());
-            job.answer.v.copy_from_slice(r.inputs());
-            job.outcome.slack_used = r.slack() > SLACK_USED;
-        } else {
-            if self.riccati.is_some() {
-                self.backup_solves += 1;
+        match self.engine.solve(&self.data) {
+            EngineStatus::Solved(_) => {
+                job.answer.x.copy_from_slice(self.engine.states());
+                job.answer.v.copy_from_slice(self.engine.inputs());
+                job.outcome.slack_used = self.engine.slack() > SLACK_USED;
             }
-            let status = match (&mut self.solver, built) {
-                (Some(s), true) => match s.update(&self.layout) {
-                    Ok(()) => s.solve(),
-                    Err(_) => QpStatus::Failed,
-                },
-                _ => QpStatus::Failed,
-            };
-            let (Some(solver), QpStatus::Solved) = (&self.solver, status) else {
+            failed => {
+                let status = if failed == EngineStatus::Infeasible {
+                    QpStatus::Infeasible
+                } else {
+                    QpStatus::Failed
+                };
                 job.outcome.failure = Some(Failure::Ocp2(status));
                 job.outcome.time = start.elapsed().as_secs_f64();
                 return;
-            };
-            let z = solver.x();
-            let after = crate::qp::read_plan(z, &mut job.answer.x, &mut job.answer.v);
-            // σ follows x_N: OCP 2's structure always has the terminal slack.
-            job.outcome.slack_used = z.get(after).copied().unwrap_or(0.0) > SLACK_USED;
+            }
         }
         along_plan(
             &self.tube,
