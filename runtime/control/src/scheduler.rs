@@ -43,7 +43,7 @@ use crate::controller::Action;
 use crate::controller::Controller;
 use crate::controller::registry::AnyController;
 use crate::controller::retarget::{FixedTask, Retarget, TaskSource, take_new_task};
-use crate::controller::smooth::{Job, Planner, Smooth};
+use crate::controller::smooth::{Job, Planner, Smooth, Switch};
 use crate::plant::{Plant, PlantError};
 use crate::predict::StatePredictor;
 use crate::qp::Ocp2Layout;
@@ -272,14 +272,9 @@ fn wait_until(t: Instant) {
 /// The loop side of a real-time run: the plan pipeline (spare job, job in flight, job back
 /// early), the safe-mode counter and what the run records, stepped once per sample.
 struct LoopState<const NX: usize, const NU: usize, const NPOS: usize> {
-    /// The job the loop owns while none is in flight.
-    spare: Option<Job<NX, NU, NPOS>>,
-    /// A job back early, waiting for its due sample.
-    ready: Option<Done<NX, NU, NPOS>>,
-    /// The deadline of the job in flight (moves on by m at each miss).
-    in_flight: Option<usize>,
-    /// The first sample at which the next job may be sent.
-    next_request: usize,
+    /// Algorithm 2's switching (the one the in-thread step runs too): the spare job, the
+    /// deadline of the job in flight (moved on by m at each miss), the job back early.
+    switch: Switch<NX, NU, NPOS, Done<NX, NU, NPOS>>,
     jobs_sent: usize,
     /// Consecutive misses or failed plans (safe mode past `max_misses`).
     consecutive: usize,

@@ -62,8 +62,10 @@ use crate::tube::{self, Lqr, TubeDesign, TubeSpec};
 
 mod plan;
 mod planner;
+mod switch;
 pub use plan::{Plan, SolveOutcome, along_plan, tighten};
 pub use planner::{Job, Planner};
+pub use switch::Switch;
 
 /// Largest tightening of a bound, as a fraction of its half-range. Where the tube asks for
 /// more (the declared η cannot be rejected within U over the horizon, so no robust
@@ -171,9 +173,8 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     eps: f64,
     plan: Plan<NX, NU>,
     planner: Option<Planner<M, L, NX, NU, NPOS>>,
-    job: Option<Job<NX, NU, NPOS>>,
-    /// A job was solved and waits for its due sample.
-    pending: bool,
+    /// Algorithm 2's switching when the planner is on this thread ([`Controller::step`]).
+    switch: Switch<NX, NU, NPOS, Job<NX, NU, NPOS>>,
     /// Sample at which the next plan is due.
     next_due: usize,
     prediction: Option<Prediction<NX>>,
@@ -265,9 +266,8 @@ where
             }),
             tube,
             plan: Plan::zeros(n),
-            job: Some(Job::new(n)),
+            switch: Switch::new(n),
             retask: None,
-            pending: false,
             next_due: 0,
             prediction: None,
             initial: Some(initial),
@@ -626,27 +626,25 @@ where
         if let Some((failure, _)) = self.initialise(k, t, x) {
             action.failure = failure;
         }
-        if k == self.next_due
-            && let Some(mut job) = self.job.take()
-        {
-            if self.pending {
-                self.pending = false;
-                action.solve_time = Some(job.outcome.time);
-                action.slack_used = job.outcome.slack_used;
-                action.failure = job.outcome.failure;
-                // On failure the current plan goes on (shifted), as the tube allows.
-                self.adopt(&mut job);
-            }
-            if let Some(mut planner) = self.planner.take() {
-                self.prepare(k, k + self.m(), x, &mut job);
+        // The plan solved for this sample is taken over (on failure the current plan goes
+        // on, shifted, as the tube allows), then the next is solved for k + m.
+        if let Some(mut job) = self.switch.due(k, |j| j.due) {
+            action.solve_time = Some(job.outcome.time);
+            action.slack_used = job.outcome.slack_used;
+            action.failure = job.outcome.failure;
+            self.adopt(&mut job);
+            self.switch.recycle(job);
+        }
+        if let Some(mut planner) = self.planner.take() {
+            if let Some((mut job, due)) = self.switch.request(k, self.m()) {
+                self.prepare(k, due, x, &mut job);
                 planner.solve(&mut job);
                 if std::mem::take(&mut self.fail_next) {
                     job.outcome.failure = Some(Failure::Injected);
                 }
-                self.planner = Some(planner);
-                self.pending = true;
+                self.switch.answer(job);
             }
-            self.job = Some(job);
+            self.planner = Some(planner);
         }
         action.u = self.control(k, x);
         action

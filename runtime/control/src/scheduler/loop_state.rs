@@ -15,10 +15,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         settings: &SchedulerSettings,
     ) -> Self {
         LoopState {
-            spare: (n > 0).then(|| Job::new(n)),
-            ready: None,
-            in_flight: None,
-            next_request: 0,
+            switch: Switch::new(n),
             jobs_sent: 0,
             consecutive: 0,
             hold: None,
@@ -188,19 +185,16 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         k: usize,
         m: usize,
     ) -> Result<(), PlantIoError> {
-        if self.in_flight.is_some() {
+        if self.switch.in_flight().is_some() {
             match from_worker.try_recv() {
-                Ok(d) => {
-                    self.in_flight = None;
-                    self.ready = Some(d);
-                }
+                Ok(d) => self.switch.answer(d),
                 Err(TryRecvError::Empty) => {}
                 Err(TryRecvError::Disconnected) => {
                     return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
                 }
             }
         }
-        if let Some(deadline) = self.in_flight.as_mut()
+        if let Some(deadline) = self.switch.in_flight()
             && *deadline == k
         {
             self.stats.deadline_misses += 1;
@@ -223,7 +217,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         L: Ocp2Layout<NX, NU>,
         I: Ocp2Layout<NX, NU>,
     {
-        let Some(d) = self.ready.take_if(|d| d.job.due <= k) else {
+        let Some(d) = self.switch.due(k, |d| d.job.due) else {
             return;
         };
         let Done {
@@ -248,7 +242,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         } else {
             self.consecutive += 1;
         }
-        self.spare = Some(job);
+        self.switch.recycle(job);
     }
 
     /// Sends the next job (due m samples on) when none is in flight or waiting.
@@ -268,13 +262,9 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         L: Ocp2Layout<NX, NU>,
         I: Ocp2Layout<NX, NU>,
     {
-        if self.in_flight.is_some() || self.ready.is_some() || k < self.next_request {
-            return Ok(());
-        }
-        let Some(mut job) = self.spare.take() else {
+        let Some((mut job, due)) = self.switch.request(k, m) else {
             return Ok(());
         };
-        let due = k + m;
         smooth.prepare(k, due, x, &mut job);
         self.jobs_sent += 1;
         if let Some(d) = delay
@@ -287,8 +277,6 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         if to_worker.send(job).is_err() {
             return Err(PlantIoError::Protocol("the solver thread ended".to_owned()));
         }
-        self.in_flight = Some(due);
-        self.next_request = due;
         Ok(())
     }
 
