@@ -41,12 +41,12 @@ use nalgebra::SVector;
 
 use crate::controller::Action;
 use crate::controller::Controller;
+use crate::controller::ahead::{AheadJob, AheadSolver, SolvesAhead};
 use crate::controller::registry::AnyController;
 use crate::controller::retarget::{FixedTask, Retarget, TaskSource, take_new_task};
-use crate::controller::smooth::{Job, Planner, Smooth, Switch};
+use crate::controller::smooth::{Job, Switch};
 use crate::plant::{Plant, PlantError};
 use crate::predict::StatePredictor;
-use crate::qp::Ocp2Layout;
 use crate::record::{Recorder, Run, SolveTimes, quantile};
 use crate::task::Task;
 
@@ -247,8 +247,8 @@ fn stats(mut v: Vec<f64>) -> SolveTimes {
 }
 
 /// What the worker thread sends back: the job and when it finished.
-struct Done<const NX: usize, const NU: usize, const NPOS: usize> {
-    job: Job<NX, NU, NPOS>,
+struct Done<J> {
+    job: J,
     finished: Instant,
     wall: f64,
 }
@@ -271,10 +271,10 @@ fn wait_until(t: Instant) {
 
 /// The loop side of a real-time run: the plan pipeline (spare job, job in flight, job back
 /// early), the safe-mode counter and what the run records, stepped once per sample.
-struct LoopState<const NX: usize, const NU: usize, const NPOS: usize> {
+struct LoopState<const NX: usize, const NU: usize, const NPOS: usize, J = Job<NX, NU, NPOS>> {
     /// Algorithm 2's switching (the one the in-thread step runs too): the spare job, the
     /// deadline of the job in flight (moved on by m at each miss), the job back early.
-    switch: Switch<NX, NU, NPOS, Done<NX, NU, NPOS>>,
+    switch: Switch<J, Done<J>>,
     jobs_sent: usize,
     /// Consecutive misses or failed plans (safe mode past `max_misses`).
     consecutive: usize,
@@ -312,13 +312,14 @@ where
 /// Whether a measured state can be taken ([`crate::predict::plausible`]).
 pub use crate::predict::plausible;
 
-/// Runs the smooth controller on `plant` in real time for `samples` samples of the task.
+/// Runs a controller that solves ahead ([`SolvesAhead`]: the smooth controller) on `plant`
+/// in real time for `samples` samples of the task, its solver on a worker thread.
 ///
 /// # Errors
 /// [`Aborted`] (a plant error other than a lost state, or [`PlantIoError::Silent`]), with
 /// what the run recorded until then.
-pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
-    smooth: Smooth<M, L, I, NX, NU, NPOS>,
+pub fn run<C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: C,
     plant: &mut P,
     task: &Task<NX, NU, NPOS>,
     samples: usize,
@@ -326,25 +327,23 @@ pub fn run<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
     settings: &SchedulerSettings,
 ) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
 where
-    M: DynamicsModel<NX, NU, NPOS> + Send,
-    L: Ocp2Layout<NX, NU> + Send,
-    I: Ocp2Layout<NX, NU>,
+    C: SolvesAhead<NX, NU, NPOS>,
     P: RtPlant<NX, NU>,
 {
     let mut fixed = FixedTask;
-    run_retargeted(smooth, plant, task, samples, seed, settings, &mut fixed)
+    run_retargeted(controller, plant, task, samples, seed, settings, &mut fixed)
 }
 
 /// [`run`] whose task may change while the loop runs: `tasks` is polled at each sample
-/// before the input is computed, and a new task goes to [`Retarget::set_task`]; its tube
-/// is designed on the loop's thread and travels to the worker with the next job
-/// ([`Job::retask`]), so the next plan solved is the new goal's (counted in
+/// before the input is computed, and a new task goes to [`Retarget::set_task`]; the smooth
+/// controller designs its tube on the loop's thread and sends it to the worker with the
+/// next job ([`Job::retask`]), so the next plan solved is the new goal's (counted in
 /// `retargets`; a plan already in flight is still applied when due, with feedback).
 ///
 /// # Errors
 /// As [`run`].
-pub fn run_retargeted<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
-    mut smooth: Smooth<M, L, I, NX, NU, NPOS>,
+pub fn run_retargeted<C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    mut controller: C,
     plant: &mut P,
     task: &Task<NX, NU, NPOS>,
     samples: usize,
@@ -353,29 +352,27 @@ pub fn run_retargeted<M, L, I, P, const NX: usize, const NU: usize, const NPOS: 
     tasks: &mut dyn TaskSource<NX, NU, NPOS>,
 ) -> Result<(Run<NX, NU, NPOS>, Timing), Box<Aborted<NX, NU, NPOS>>>
 where
-    M: DynamicsModel<NX, NU, NPOS> + Send,
-    L: Ocp2Layout<NX, NU> + Send,
-    I: Ocp2Layout<NX, NU>,
+    C: SolvesAhead<NX, NU, NPOS>,
     P: RtPlant<NX, NU>,
 {
-    let n = smooth.horizon();
-    let m = smooth.m();
-    let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
-    let mut st = LoopState::new(
+    let n = controller.horizon();
+    let m = controller.budget();
+    let mut rec = recorder::<C::Model, NX, NU, NPOS>(samples, settings);
+    let mut st = LoopState::<NX, NU, NPOS, C::Job>::new(
         n,
         m,
         samples,
-        period_of::<M, NX, NU, NPOS>(settings),
+        period_of::<C::Model, NX, NU, NPOS>(settings),
         settings,
     );
     let mut current = None;
-    let result = match smooth.take_planner() {
+    let result = match controller.take_solver() {
         None => Err(PlantIoError::Protocol(
             "the controller's planner is already taken".to_owned(),
         )),
-        Some(planner) => loop_on(
-            &mut smooth,
-            planner,
+        Some(solver) => loop_on(
+            &mut controller,
+            solver,
             plant,
             (task, &mut current, tasks),
             samples,
@@ -385,7 +382,7 @@ where
         ),
     };
     let task = current.as_ref().unwrap_or(task);
-    let mut out = rec.finish(task, smooth.name(), seed, smooth.guarantee());
+    let mut out = rec.finish(task, controller.name(), seed, controller.guarantee());
     (out.summary.retargets, out.summary.retargets_refused) = st.retargets;
     st.finish(plant, out, result)
 }

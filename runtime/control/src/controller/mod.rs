@@ -7,6 +7,7 @@
 //! * [`smooth::Smooth`] — Algorithm 2: the stored plan with tube feedback, OCP 2 solved
 //!   ahead from the predicted set.
 
+pub mod ahead;
 pub mod ideal;
 pub mod registry;
 pub mod retarget;

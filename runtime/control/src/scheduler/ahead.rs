@@ -3,15 +3,12 @@
 
 use super::*;
 
-fn worker<M, L, const NX: usize, const NU: usize, const NPOS: usize>(
-    mut planner: Planner<M, L, NX, NU, NPOS>,
-    jobs: Receiver<Job<NX, NU, NPOS>>,
-    done: SyncSender<Done<NX, NU, NPOS>>,
+fn worker<J, S: AheadSolver<J>>(
+    mut planner: S,
+    jobs: Receiver<J>,
+    done: SyncSender<Done<J>>,
     delay: Option<SolveDelay>,
-) where
-    M: DynamicsModel<NX, NU, NPOS>,
-    L: Ocp2Layout<NX, NU>,
-{
+) {
     let mut count = 0usize;
     while let Ok(mut job) = jobs.recv() {
         count += 1;
@@ -40,9 +37,9 @@ fn worker<M, L, const NX: usize, const NU: usize, const NPOS: usize>(
 
 /// The wall-clock loop of [`run`]: the worker thread, the first plan, the samples.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn loop_on<M, L, I, P, const NX: usize, const NU: usize, const NPOS: usize>(
-    smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
-    planner: Planner<M, L, NX, NU, NPOS>,
+pub(super) fn loop_on<C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    smooth: &mut C,
+    planner: C::Solver,
     plant: &mut P,
     (first_task, current, tasks): (
         &Task<NX, NU, NPOS>,
@@ -51,26 +48,24 @@ pub(super) fn loop_on<M, L, I, P, const NX: usize, const NU: usize, const NPOS: 
     ),
     samples: usize,
     settings: &SchedulerSettings,
-    st: &mut LoopState<NX, NU, NPOS>,
-    rec: &mut Recorder<M, NX, NU, NPOS>,
+    st: &mut LoopState<NX, NU, NPOS, C::Job>,
+    rec: &mut Recorder<C::Model, NX, NU, NPOS>,
 ) -> Result<(), PlantIoError>
 where
-    M: DynamicsModel<NX, NU, NPOS> + Send,
-    L: Ocp2Layout<NX, NU> + Send,
-    I: Ocp2Layout<NX, NU>,
+    C: SolvesAhead<NX, NU, NPOS>,
     P: RtPlant<NX, NU>,
 {
-    let dt = M::SAMPLE_PERIOD;
+    let dt = <C::Model as DynamicsModel<NX, NU, NPOS>>::SAMPLE_PERIOD;
     let period = settings.wall_period(dt);
-    let m = smooth.m();
-    let (to_worker, jobs) = sync_channel::<Job<NX, NU, NPOS>>(1);
-    let (done_tx, from_worker) = sync_channel::<Done<NX, NU, NPOS>>(1);
+    let m = smooth.budget();
+    let (to_worker, jobs) = sync_channel::<C::Job>(1);
+    let (done_tx, from_worker) = sync_channel::<Done<C::Job>>(1);
     let delay = settings.solve_delay;
     std::thread::scope(|scope| -> Result<(), PlantIoError> {
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
         // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
         // from the first state, which must be one the model can take.
-        let x0 = st.first_state::<M, P>(plant, settings)?;
+        let x0 = st.first_state::<C::Model, P>(plant, settings)?;
         // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
         let mut first = smooth.initialise(0, 0.0, &x0);
         let t0 = Instant::now() + Duration::from_millis(1);
@@ -82,7 +77,7 @@ where
             if Instant::now() > scheduled + period {
                 st.stats.overruns += 1;
             }
-            let x = st.measure::<M, P>(plant, k, &x0, dt, settings)?;
+            let x = st.measure::<C::Model, P>(plant, k, &x0, dt, settings)?;
             if k < samples {
                 take_new_task(smooth, tasks, k, t, current, &mut st.retargets);
             }
@@ -107,7 +102,7 @@ where
             st.request(smooth, &to_worker, k, &x, m, samples, delay)?;
             rec.predicted(smooth.prediction(), k);
             let u = st.input(smooth, k, &x, settings);
-            action.u = st.checked::<M>(u);
+            action.u = st.checked::<C::Model>(u);
             plant.apply(k, &action.u)?;
             st.timing.latency.push(
                 Instant::now()

@@ -4,7 +4,7 @@
 
 use super::*;
 
-impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS> {
+impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState<NX, NU, NPOS, J> {
     /// A loop of `samples` samples at `period` that solves every `m` samples (`n`: the
     /// plan's horizon, for the spare job; 0 for a loop without jobs).
     pub(super) fn new(
@@ -181,7 +181,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
     /// samples: each deadline that passes without it is a miss).
     pub(super) fn collect(
         &mut self,
-        from_worker: &Receiver<Done<NX, NU, NPOS>>,
+        from_worker: &Receiver<Done<J>>,
         k: usize,
         m: usize,
     ) -> Result<(), PlantIoError> {
@@ -206,18 +206,16 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
 
     /// Adopts the job back for a due sample ≤ `k` into the controller, recording its
     /// solve in `action` and its slack against the due time.
-    pub(super) fn adopt<M, L, I>(
+    pub(super) fn adopt<C>(
         &mut self,
-        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
+        smooth: &mut C,
         k: usize,
         due_time: impl Fn(usize) -> Instant,
         action: &mut Action<NU>,
     ) where
-        M: DynamicsModel<NX, NU, NPOS>,
-        L: Ocp2Layout<NX, NU>,
-        I: Ocp2Layout<NX, NU>,
+        C: SolvesAhead<NX, NU, NPOS, Job = J>,
     {
-        let Some(d) = self.switch.due(k, |d| d.job.due) else {
+        let Some(d) = self.switch.due(k, |d| d.job.due()) else {
             return;
         };
         let Done {
@@ -225,18 +223,20 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
             finished,
             wall,
         } = d;
-        let due_at = due_time(job.due);
+        let due = job.due();
+        let due_at = due_time(due);
         let slack = if finished <= due_at {
             (due_at - finished).as_secs_f64()
         } else {
             -(finished - due_at).as_secs_f64()
         };
-        self.timing.solve_slack.push((job.due, slack));
+        self.timing.solve_slack.push((due, slack));
         self.solve_walls.push(wall);
-        action.solve_time = Some(job.outcome.time);
-        action.slack_used = job.outcome.slack_used;
-        action.failure = job.outcome.failure;
-        if smooth.adopt(&mut job) {
+        let outcome = job.outcome();
+        action.solve_time = Some(outcome.time);
+        action.slack_used = outcome.slack_used;
+        action.failure = outcome.failure;
+        if smooth.adopt_job(&mut job) {
             self.consecutive = 0;
             self.hold = None;
         } else {
@@ -247,10 +247,10 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
 
     /// Sends the next job (due m samples on) when none is in flight or waiting.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn request<M, L, I>(
+    pub(super) fn request<C>(
         &mut self,
-        smooth: &mut Smooth<M, L, I, NX, NU, NPOS>,
-        to_worker: &SyncSender<Job<NX, NU, NPOS>>,
+        smooth: &mut C,
+        to_worker: &SyncSender<J>,
         k: usize,
         x: &SVector<f64, NX>,
         m: usize,
@@ -258,14 +258,12 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         delay: Option<SolveDelay>,
     ) -> Result<(), PlantIoError>
     where
-        M: DynamicsModel<NX, NU, NPOS>,
-        L: Ocp2Layout<NX, NU>,
-        I: Ocp2Layout<NX, NU>,
+        C: SolvesAhead<NX, NU, NPOS, Job = J>,
     {
         let Some((mut job, due)) = self.switch.request(k, m) else {
             return Ok(());
         };
-        smooth.prepare(k, due, x, &mut job);
+        smooth.prepare_job(k, due, x, &mut job);
         self.jobs_sent += 1;
         if let Some(d) = delay
             && d.every > 0
@@ -283,27 +281,24 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
     /// The input of sample `k`: the plan with feedback, or safe mode (level 1: tube
     /// feedback to the held plan state, saturated; level 2, or a lost link: the model's
     /// safe input), counted.
-    pub(super) fn input<M, L, I>(
+    pub(super) fn input<C>(
         &mut self,
-        smooth: &Smooth<M, L, I, NX, NU, NPOS>,
+        smooth: &C,
         k: usize,
         x: &SVector<f64, NX>,
         settings: &SchedulerSettings,
     ) -> SVector<f64, NU>
     where
-        M: DynamicsModel<NX, NU, NPOS>,
-        L: Ocp2Layout<NX, NU>,
-        I: Ocp2Layout<NX, NU>,
+        C: SolvesAhead<NX, NU, NPOS>,
     {
         let max_misses = settings.max_misses;
         if self.lost_run >= settings.max_lost {
             // The link is lost: nothing the plan says can be trusted to fit the robot.
             self.stats.link_safe_samples += 1;
             self.safe_from.get_or_insert(k);
-            return SVector::from(M::SAFE_INPUT);
+            return SVector::from(<C::Model as DynamicsModel<NX, NU, NPOS>>::SAFE_INPUT);
         }
-        let n = smooth.horizon();
-        let used_up = k >= smooth.plan().start + n;
+        let used_up = smooth.plan_used_up(k);
         let level = if self.consecutive >= 2 * max_misses || (self.consecutive > 0 && used_up) {
             2
         } else if self.consecutive >= max_misses {
@@ -311,15 +306,11 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> LoopState<NX, NU, NPOS
         } else {
             0
         };
+        let safe = SVector::from(<C::Model as DynamicsModel<NX, NU, NPOS>>::SAFE_INPUT);
         let u = match level {
             0 => smooth.control(k, x),
-            1 => {
-                let i = (k - smooth.plan().start).min(n);
-                let target = *self.hold.get_or_insert(smooth.plan().x[i]);
-                let u = smooth.lqr().k * (x - target);
-                M::clamp_input(&u)
-            }
-            _ => SVector::from(M::SAFE_INPUT),
+            1 => smooth.hold(k, x, &mut self.hold),
+            _ => safe,
         };
         if level > 0 {
             self.stats.safe_mode_samples[level - 1] += 1;

@@ -58,7 +58,8 @@ pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     /// The candidate of recursive feasibility: from x̂, the shifted plan under its tube
     /// feedback on the linearised dynamics (inputs clamped to U).
     pub(super) candidate: Plan<NX, NU>,
-    pub(super) _model: std::marker::PhantomData<M>,
+    /// (A function pointer's marker: the planner moves to a worker thread whatever `M` is.)
+    pub(super) _model: std::marker::PhantomData<fn() -> M>,
 }
 
 impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Planner<M, L, NX, NU, NPOS>
@@ -172,5 +173,30 @@ where
         job.answer.start = due;
         job.outcome.failure = None;
         job.outcome.time = start.elapsed().as_secs_f64();
+    }
+}
+
+impl<const NX: usize, const NU: usize, const NPOS: usize> crate::controller::ahead::AheadJob
+    for Job<NX, NU, NPOS>
+{
+    fn new(n: usize) -> Self {
+        Job::new(n)
+    }
+    fn due(&self) -> usize {
+        self.due
+    }
+    fn outcome(&self) -> &SolveOutcome {
+        &self.outcome
+    }
+}
+
+impl<M, L, const NX: usize, const NU: usize, const NPOS: usize>
+    crate::controller::ahead::AheadSolver<Job<NX, NU, NPOS>> for Planner<M, L, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    L: Ocp2Layout<NX, NU>,
+{
+    fn solve(&mut self, job: &mut Job<NX, NU, NPOS>) {
+        Planner::solve(self, job);
     }
 }

@@ -1,27 +1,27 @@
 //! Algorithm 2's switching, one sample at a time: the plan solved ahead is taken over at
 //! its due sample, and the next request goes out then, due m samples on. The one place of
-//! it: [`Controller::step`] runs it with the solve on the same thread, the real-time
+//! it: [`crate::controller::Controller::step`] runs it with the solve on the same thread, the real-time
 //! scheduler ([`crate::scheduler`]) with the solve on a worker thread.
 
-use super::*;
+use crate::controller::ahead::AheadJob;
 
 /// The pipeline of jobs between a controller and its solver: the spare job, the due
 /// sample of the one at the solver, the answer back (early) and the first sample at which
-/// the next may go. `A` is what the solver hands back (a [`Job`], or the scheduler's job
-/// with its timing).
+/// the next may go. `J` is the job ([`super::Job`] for the smooth controller), `A` what the
+/// solver hands back (the job, or the scheduler's job with its timing).
 #[derive(Debug)]
-pub struct Switch<const NX: usize, const NU: usize, const NPOS: usize, A> {
-    spare: Option<Job<NX, NU, NPOS>>,
+pub struct Switch<J, A> {
+    spare: Option<J>,
     answered: Option<A>,
     in_flight: Option<usize>,
     next_request: usize,
 }
 
-impl<const NX: usize, const NU: usize, const NPOS: usize, A> Switch<NX, NU, NPOS, A> {
+impl<J: AheadJob, A> Switch<J, A> {
     /// A pipeline with one job of horizon `n` (none for `n` = 0: a loop without jobs).
     pub fn new(n: usize) -> Self {
         Switch {
-            spare: (n > 0).then(|| Job::new(n)),
+            spare: (n > 0).then(|| J::new(n)),
             answered: None,
             in_flight: None,
             next_request: 0,
@@ -36,7 +36,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, A> Switch<NX, NU, NPOS
     /// The job to prepare and send at sample `k`, due at the returned sample k + m: when
     /// none is at the solver or back waiting, and `k` is at or past the last request's
     /// due sample.
-    pub fn request(&mut self, k: usize, m: usize) -> Option<(Job<NX, NU, NPOS>, usize)> {
+    pub fn request(&mut self, k: usize, m: usize) -> Option<(J, usize)> {
         if self.in_flight.is_some() || self.answered.is_some() || k < self.next_request {
             return None;
         }
@@ -54,7 +54,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, A> Switch<NX, NU, NPOS
     }
 
     /// A job whose answer has been taken over, for the next request.
-    pub fn recycle(&mut self, job: Job<NX, NU, NPOS>) {
+    pub fn recycle(&mut self, job: J) {
         self.spare = Some(job);
     }
 
