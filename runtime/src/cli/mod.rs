@@ -287,14 +287,9 @@ pub fn prepare<
         if at.t >= duration {
             bail!("--goal-at {}: after the run's end ({duration} s)", at.t);
         }
-        schedule.push_goal::<M>(at.t, &goal, &task).map_err(|e| {
-            let text = e.to_string();
-            anyhow::anyhow!(
-                "--goal-at {}: {}",
-                at.t,
-                text.strip_prefix("goal: ").unwrap_or(&text)
-            )
-        })?;
+        schedule
+            .push_goal::<M>(at.t, &goal, &task)
+            .map_err(|e| anyhow::anyhow!(task_flag_error(&format!("--goal-at {}", at.t), &e)))?;
     }
     Ok(Prepared {
         task,
@@ -307,13 +302,13 @@ pub fn prepare<
 }
 
 /// A refused task as `--FLAG` says it ("--target [2, 9] is not reachable…", "--task: …");
-/// for `--goal`, "--goal: model `m` has no state…" (the error's own `goal: ` dropped).
-/// The Python package's setters raise the same text.
+/// for `--goal` and `--goal-at T`, "--goal: model `m` has no state…" (the error's own
+/// `goal: ` dropped). The Python package's setters raise the same text.
 pub fn task_flag_error(flag: &str, e: &crate::task::TaskError) -> String {
     let text = e.to_string();
     let name = flag.trim_start_matches('-');
-    if flag == "--goal" {
-        format!("--goal: {}", text.strip_prefix("goal: ").unwrap_or(&text))
+    if flag == "--goal" || flag.starts_with("--goal-at ") {
+        format!("{flag}: {}", text.strip_prefix("goal: ").unwrap_or(&text))
     } else if text.starts_with(name) {
         format!("--{text}")
     } else {
