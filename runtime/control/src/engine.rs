@@ -71,8 +71,8 @@ pub struct OcpEngine<const NX: usize, const NU: usize, L = DynamicLayout<NX, NU>
 
 impl<const NX: usize, const NU: usize> OcpEngine<NX, NU> {
     /// The engine of `s` (dims NX, NU) on the run-time layout, the Riccati solver with its
-    /// default settings, Clarabel with OCP 2's. The Riccati solver takes every structure with `initial = equality` and
-    /// `input = nominal`; others are Clarabel's alone.
+    /// default settings, Clarabel with OCP 2's. The Riccati solver takes every structure
+    /// with `initial = equality` and `input = nominal`; others are Clarabel's alone.
     ///
     /// # Errors
     /// [`QpError`] when the structure does not fit (NX, NU) or its general blocks are out
