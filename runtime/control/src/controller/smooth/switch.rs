@@ -63,3 +63,62 @@ impl<J: AheadJob, A> Switch<J, A> {
         self.in_flight.as_mut()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::smooth::Job;
+
+    type J = Job<2, 1, 1>;
+
+    /// The in-thread sequence: a request at 0 due at m, nothing more until its answer is
+    /// taken over at m, then the next request at once.
+    #[test]
+    fn one_request_per_plan_and_the_answer_taken_at_its_due_sample() {
+        let m = 3;
+        let mut s = Switch::<J, J>::new(5);
+        let (mut job, due) = s.request(0, m).expect("the first request");
+        assert_eq!(due, 3);
+        job.due = due;
+        s.answer(job);
+        for k in 1..3 {
+            assert!(
+                s.request(k, m).is_none(),
+                "an answer waits: no request at {k}"
+            );
+            assert!(s.due(k, AheadJob::due).is_none(), "not due at {k}");
+        }
+        let job = s.due(3, AheadJob::due).expect("due at 3");
+        assert!(
+            s.request(3, m).is_none(),
+            "no spare job until it is recycled"
+        );
+        s.recycle(job);
+        assert_eq!(s.request(3, m).map(|(_, due)| due), Some(6));
+    }
+
+    /// The real-time sequence: a job not back by its deadline moves the deadline on by m
+    /// (the scheduler's misses); the late answer is taken at once and the next request
+    /// goes out at the same sample.
+    #[test]
+    fn a_late_answer_is_taken_when_it_comes_and_the_next_request_follows() {
+        let m = 2;
+        let mut s = Switch::<J, J>::new(4);
+        let (mut job, due) = s.request(0, m).expect("request");
+        job.due = due;
+        if let Some(deadline) = s.in_flight() {
+            *deadline += m;
+        }
+        assert_eq!(s.in_flight().copied(), Some(4), "moved on by m at the miss");
+        assert!(s.request(3, m).is_none(), "one job at the solver at a time");
+        s.answer(job);
+        assert!(s.in_flight().is_none());
+        let job = s.due(3, AheadJob::due).expect("late: due 2 ≤ 3");
+        s.recycle(job);
+        assert_eq!(s.request(3, m).map(|(_, due)| due), Some(5));
+        assert!(
+            Switch::<J, J>::new(0).request(0, m).is_none(),
+            "no job: no request"
+        );
+    }
+}
