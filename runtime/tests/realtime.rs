@@ -411,7 +411,8 @@ fn last_row_and_summary(dir: &std::path::Path) -> (Vec<(String, f64)>, serde_jso
 }
 
 /// Issue 35: a goal that changes while the robot runs, through `smpc run` (the smooth
-/// controller's OCP 2 on the scheduler's worker thread; RTI and ideal in the loop): the
+/// controller's OCP 2 and the time-triggered controller's OCP 1 on the scheduler's worker
+/// thread; RTI and ideal in the loop): the
 /// cart-pole (unstable) from `upright` to p = 1 after 1 s, the unicycle (nonholonomic) from
 /// `park` to (−1, 1.5, 0) after 4 s; every named state ends within 0.05 of the new goal
 /// and the summary counts the one retarget.
@@ -440,7 +441,14 @@ fn smpc_run_takes_a_new_goal_on_the_worker_thread_and_reaches_it() {
         ),
     ];
     for (model, task, goal_at, duration, goal) in cases {
-        for controller in ["smooth", "rti", "ideal"] {
+        // (The time-triggered answer one sample late, on the worker thread: with the
+        // paper's m = 4 it loses the cart-pole, the point of the paper.)
+        for (controller, m) in [
+            ("smooth", "4"),
+            ("rti", "4"),
+            ("ideal", "4"),
+            ("time-triggered", "1"),
+        ] {
             let out = dir.path().join(format!("{model}-{controller}"));
             let o = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
                 .args([
@@ -453,7 +461,7 @@ fn smpc_run_takes_a_new_goal_on_the_worker_thread_and_reaches_it() {
                     goal_at,
                 ])
                 .args(["--duration", duration, "--controller", controller])
-                .args(["--time-scale", "4", "--out"])
+                .args(["--delay-steps", m, "--time-scale", "4", "--out"])
                 .arg(&out)
                 .output()
                 .expect("smpc runs");

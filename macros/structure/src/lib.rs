@@ -62,6 +62,22 @@ pub struct LinearBlock {
     pub soft: bool,
 }
 
+impl LinearBlock {
+    /// A box block on `bounded` states or inputs of `stage` (x_k[i] ≤ hi and −x_k[i] ≤ −lo
+    /// for each): two rows per bounded variable, in the order of
+    /// `LinearRow::state_bounds`/`input_bounds` of the runtime; `soft` gives each bound its
+    /// own slack (acados' `idxsbx`/`idxsbu` with `zl, zu, Zl, Zu`). The structure's own boxes
+    /// (`state_bounds`, `input_bounds`) stay hard: the tube's tightening is written on them.
+    #[must_use]
+    pub fn bounds(stage: usize, bounded: usize, soft: bool) -> Self {
+        LinearBlock {
+            stage,
+            rows: 2 * bounded,
+            soft,
+        }
+    }
+}
+
 /// Why a structure cannot be laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StructureError {

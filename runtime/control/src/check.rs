@@ -263,7 +263,7 @@ impl CheckReport {
 }
 
 /// The tube section for model `M` (see the module docs).
-pub fn tube_report<
+pub(crate) fn tube_report<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
     const NU: usize,

@@ -82,6 +82,7 @@ macro_rules! vectorised {
 extern crate self as smooth_mpc_control;
 
 pub mod check;
+mod closed_loop;
 pub mod controller;
 pub mod dynamics;
 pub mod engine;

@@ -297,7 +297,8 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     hessian_fallbacks: usize,
     /// Second-order corrections tried, and accepted.
     corrections: (usize, usize),
-    _model: std::marker::PhantomData<M>,
+    /// (A function pointer's marker: the solver moves to a worker thread whatever `M` is.)
+    _model: std::marker::PhantomData<fn() -> M>,
 }
 
 impl<M, L, const NX: usize, const NU: usize, const NPOS: usize> Ocp1Solver<M, L, NX, NU, NPOS>
@@ -440,7 +441,7 @@ where
     /// A first guess that does not fall away on an unstable plant: the rollout from x̂ of
     /// u_k = u_ref,k + K(x_k − x_ref,k), clamped to U (K from
     /// [`crate::controller::first_guess_gain`]). The retry after a failed cold start.
-    pub fn stabilised_start(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) {
+    pub(crate) fn stabilised_start(&mut self, gain: &nalgebra::SMatrix<f64, NU, NX>) {
         let n = self.horizon();
         self.nu_valid = false;
         self.qp_shift = None;

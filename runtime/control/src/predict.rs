@@ -84,7 +84,7 @@ impl<const NX: usize, const NU: usize> StatePredictor<NX, NU> {
     }
 
     /// The input applied from the last state taken, if one was.
-    pub fn last_input(&self) -> Option<SVector<f64, NU>> {
+    pub(crate) fn last_input(&self) -> Option<SVector<f64, NU>> {
         self.last.map(|(_, u)| u)
     }
 

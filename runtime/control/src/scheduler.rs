@@ -39,8 +39,10 @@ use std::time::{Duration, Instant};
 use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
+use crate::closed_loop::{self, LoopSide, NewTask, Tasks};
 use crate::controller::Action;
 use crate::controller::Controller;
+use crate::controller::Failure;
 use crate::controller::ahead::{AheadJob, AheadSolver, SolvesAhead};
 use crate::controller::registry::AnyController;
 use crate::controller::retarget::{FixedTask, Retarget, TaskSource, take_new_task};
@@ -253,6 +255,36 @@ struct Done<J> {
     wall: f64,
 }
 
+/// The loop's clock: sample k is due at t0 + k·period.
+struct WallClock {
+    t0: Instant,
+    period: Duration,
+}
+
+impl WallClock {
+    /// A clock whose sample 0 is due 1 ms from now.
+    fn start(period: Duration) -> Self {
+        WallClock {
+            t0: Instant::now() + Duration::from_millis(1),
+            period,
+        }
+    }
+
+    /// When sample `k` is due.
+    fn due(&self, k: usize) -> Instant {
+        self.t0 + self.period * k as u32
+    }
+
+    /// Waits for sample `k`; counts an overrun when it is already a period late.
+    fn wait_for(&self, k: usize, stats: &mut RealtimeStats) {
+        let scheduled = self.due(k);
+        wait_until(scheduled);
+        if Instant::now() > scheduled + self.period {
+            stats.overruns += 1;
+        }
+    }
+}
+
 /// Sleeps, then spins, until `t`.
 fn wait_until(t: Instant) {
     loop {
@@ -291,8 +323,6 @@ struct LoopState<const NX: usize, const NU: usize, const NPOS: usize, J = Job<NX
     stats: RealtimeStats,
     timing: Timing,
     solve_walls: Vec<f64>,
-    /// New tasks taken and refused.
-    retargets: (usize, usize),
 }
 
 /// The loop's recorder, logging plans when [`SchedulerSettings::log_horizon`] asks for it.
@@ -365,25 +395,20 @@ where
         period_of::<C::Model, NX, NU, NPOS>(settings),
         settings,
     );
-    let mut current = None;
-    let result = match controller.take_solver() {
-        None => Err(PlantIoError::Protocol(
-            "the controller's planner is already taken".to_owned(),
-        )),
-        Some(solver) => loop_on(
-            &mut controller,
-            solver,
-            plant,
-            (task, &mut current, tasks),
-            samples,
-            settings,
-            &mut st,
-            &mut rec,
-        ),
+    let mut poll = |c: &mut C, k, t, current: &mut _, counts: &mut _| {
+        take_new_task(c, tasks, k, t, current, counts);
     };
-    let task = current.as_ref().unwrap_or(task);
-    let mut out = rec.finish(task, controller.name(), seed, controller.guarantee());
-    (out.summary.retargets, out.summary.retargets_refused) = st.retargets;
+    let mut tasks = Tasks::new(task, &mut poll);
+    let result = loop_on(
+        &mut controller,
+        plant,
+        &mut tasks,
+        samples,
+        settings,
+        &mut st,
+        &mut rec,
+    );
+    let out = closed_loop::finish(rec, &tasks, &controller, seed);
     st.finish(plant, out, result)
 }
 
@@ -398,8 +423,8 @@ where
 }
 
 /// Runs a controller of any kind on `plant` in real time for `samples` samples, following
-/// the tasks `tasks` brings: a kind that solves ahead ([`crate::controller::ControllerKind::solves_ahead`],
-/// the smooth controller) with its solver on a worker thread ([`run_retargeted`]), the
+/// the tasks `tasks` brings: a kind that solves ahead ([`crate::controller::ControllerKind::solves_ahead`]:
+/// the smooth and time-triggered controllers) with its solver on a worker thread ([`run_retargeted`]), the
 /// others in the loop ([`run_direct_retargeted`]).
 ///
 /// # Errors
@@ -418,6 +443,9 @@ where
 {
     match controller {
         AnyController::Smooth(s) => run_retargeted(*s, plant, task, samples, seed, settings, tasks),
+        AnyController::TimeTriggered(c) => {
+            run_retargeted(c, plant, task, samples, seed, settings, tasks)
+        }
         mut c => run_direct_retargeted::<M, _, _, NX, NU, NPOS>(
             &mut c, plant, task, samples, seed, settings, tasks,
         ),
@@ -493,8 +521,3 @@ where
         &mut |c, k, t, current, counts| take_new_task(c, tasks, k, t, current, counts),
     )
 }
-
-/// What [`direct_loop`] calls at each sample before the controller steps: it may hand the
-/// controller a new task, set the one the run records and count (taken, refused).
-type NewTask<'a, C, const NX: usize, const NU: usize, const NPOS: usize> =
-    dyn FnMut(&mut C, usize, f64, &mut Option<Task<NX, NU, NPOS>>, &mut (usize, usize)) + 'a;

@@ -4,8 +4,9 @@
 use crate::model::DynamicsModel;
 use nalgebra::SVector;
 
-use crate::controller::Controller;
+use crate::closed_loop::{self, LoopSide, NewTask, Tasks};
 use crate::controller::retarget::{Retarget, TaskSource, take_new_task};
+use crate::controller::{Action, Controller};
 use crate::plant::{Plant, PlantError};
 use crate::predict::{STATE_TOLERANCE, StatePredictor};
 use crate::task::Task;
@@ -81,7 +82,7 @@ where
         (duration, seed),
         faults,
         log_horizon,
-        &mut |_, _, _, _| {},
+        &mut |_, _, _, _, _| {},
     )
 }
 
@@ -108,26 +109,85 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU> + Retarget<NX, NU, NPOS>,
 {
-    let mut counts = (0, 0);
-    let mut run = drive(
+    drive(
         controller,
         plant,
         task,
         (duration, seed),
         faults,
         log_horizon,
-        &mut |c, k, t, current| take_new_task(c, tasks, k, t, current, &mut counts),
-    )?;
-    (run.summary.retargets, run.summary.retargets_refused) = counts;
-    Ok(run)
+        &mut |c, k, t, current, counts| take_new_task(c, tasks, k, t, current, counts),
+    )
 }
 
-/// What a driver calls at each sample before the controller steps: it may hand the
-/// controller a new task and set the one the run records.
-type NewTask<'a, C, const NX: usize, const NU: usize, const NPOS: usize> =
-    dyn FnMut(&mut C, usize, f64, &mut Option<Task<NX, NU, NPOS>>) + 'a;
+/// The simulator's side of the closed loop: the plant integrated over each sample, the
+/// faults injected, a bad measurement replaced by the model's prediction.
+struct SimSide<'a, M, C, const NX: usize, const NU: usize, const NPOS: usize> {
+    plant: &'a mut Plant<M, NX, NU, NPOS>,
+    faults: &'a Faults,
+    noise: crate::rng::SplitMix64,
+    predictor: StatePredictor<NX, NU>,
+    /// What the controller was given at this sample.
+    seen: SVector<f64, NX>,
+    stuck: Option<SVector<f64, NU>>,
+    /// Measurements replaced.
+    bad: usize,
+    _controller: std::marker::PhantomData<fn(&mut C)>,
+}
 
-/// The closed loop of the simulator.
+impl<M, C, const NX: usize, const NU: usize, const NPOS: usize> LoopSide<C, NX, NU>
+    for SimSide<'_, M, C, NX, NU, NPOS>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+{
+    type Error = PlantError;
+
+    fn measure(&mut self, _k: usize) -> Result<SVector<f64, NX>, PlantError> {
+        Ok(*self.plant.state())
+    }
+
+    fn act(
+        &mut self,
+        controller: &mut C,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> Result<Action<NU>, PlantError> {
+        let mut seen = *x;
+        if self.faults.measurement_noise > 0.0 {
+            seen += self.noise.in_ball::<NX>(self.faults.measurement_noise);
+        }
+        if self.faults.nan_measurement_at == Some(k) {
+            seen[0] = f64::NAN;
+        }
+        let (seen, replaced) =
+            self.predictor
+                .state::<M, NPOS>(Some(&seen), STATE_TOLERANCE, M::SAMPLE_PERIOD);
+        self.bad += usize::from(replaced);
+        self.seen = seen;
+        if self.faults.solve_failure_at == Some(k) {
+            controller.inject_solve_failure();
+        }
+        Ok(controller.step(k, t, &seen))
+    }
+
+    fn apply(&mut self, k: usize, a: &mut Action<NU>) -> Result<(), PlantError> {
+        if self.faults.stuck_input_from.is_some_and(|s| k >= s) {
+            a.u = *self
+                .stuck
+                .get_or_insert(self.predictor.last_input().unwrap_or(a.u));
+        }
+        self.plant.step(&a.u, M::SAMPLE_PERIOD).map(|_| ())
+    }
+
+    fn after(&mut self, controller: &mut C, _k: usize, a: &Action<NU>) {
+        self.predictor.applied(self.seen, a.u);
+        controller.prepare();
+    }
+}
+
+/// The closed loop of the simulator ([`closed_loop::run`] on the [`SimSide`]).
 fn drive<M, C, const NX: usize, const NU: usize, const NPOS: usize>(
     controller: &mut C,
     plant: &mut Plant<M, NX, NU, NPOS>,
@@ -141,54 +201,25 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
 {
-    let mut current: Option<Task<NX, NU, NPOS>> = None;
-    let dt = M::SAMPLE_PERIOD;
-    let samples = (duration / dt).round() as usize;
+    let samples = (duration / M::SAMPLE_PERIOD).round() as usize;
     let mut rec = match log_horizon {
         Some(n) => Recorder::<M, NX, NU, NPOS>::with_log(samples, n),
         None => Recorder::<M, NX, NU, NPOS>::new(samples),
     };
-    let mut noise = crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265);
-    let mut predictor = StatePredictor::<NX, NU>::new(first_task.initial_state());
-    let mut stuck: Option<SVector<f64, NU>> = None;
-    let mut bad = 0usize;
-    for k in 0..=samples {
-        let t = k as f64 * dt;
-        let x = *plant.state();
-        if k < samples {
-            new_task(controller, k, t, &mut current);
-        }
-        let task = current.as_ref().unwrap_or(first_task);
-        if k == samples {
-            rec.record(k, t, &x, None, None, task);
-            break;
-        }
-        let mut seen = x;
-        if faults.measurement_noise > 0.0 {
-            seen += noise.in_ball::<NX>(faults.measurement_noise);
-        }
-        if faults.nan_measurement_at == Some(k) {
-            seen[0] = f64::NAN;
-        }
-        let (seen, replaced) = predictor.state::<M, NPOS>(Some(&seen), STATE_TOLERANCE, dt);
-        bad += usize::from(replaced);
-        if faults.solve_failure_at == Some(k) {
-            controller.inject_solve_failure();
-        }
-        let mut a = controller.step(k, t, &seen);
-        if faults.stuck_input_from.is_some_and(|s| k >= s) {
-            a.u = *stuck.get_or_insert(predictor.last_input().unwrap_or(a.u));
-        }
-        rec.record(k, t, &x, Some(&a.u), Some(&a), task);
-        rec.predicted(controller.prediction(), k);
-        rec.log(controller.plan_view(), controller.prediction());
-        predictor.applied(seen, a.u);
-        plant.step(&a.u, dt)?;
-        controller.prepare();
-    }
-    let task = current.as_ref().unwrap_or(first_task);
-    let mut run = rec.finish(task, controller.name(), seed, controller.guarantee());
-    run.summary.bad_measurements = bad;
+    let mut side = SimSide::<M, C, NX, NU, NPOS> {
+        plant,
+        faults,
+        noise: crate::rng::SplitMix64::new(seed ^ 0x006d_6561_7375_7265),
+        predictor: StatePredictor::new(first_task.initial_state()),
+        seen: SVector::zeros(),
+        stuck: None,
+        bad: 0,
+        _controller: std::marker::PhantomData,
+    };
+    let mut tasks = Tasks::new(first_task, new_task);
+    closed_loop::run(controller, &mut side, samples, &mut tasks, &mut rec)?;
+    let mut run = closed_loop::finish(rec, &tasks, controller, seed);
+    run.summary.bad_measurements = side.bad;
     run.summary.faults = *faults;
     Ok(run)
 }

@@ -160,11 +160,6 @@ fn run<
         log_horizon: a.mcap.is_some().then_some(p.horizon()),
     };
     settings.validate().map_err(super::flag_error)?;
-    if a.controller == ControllerArg::TimeTriggered {
-        bail!(
-            "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`; `run` measures the real computation of smooth, rti or ideal"
-        );
-    }
     let controller = p.controller::<M>(a.controller.kind())?;
     let mut design_held = false;
     if let Some(smooth) = controller.as_smooth() {

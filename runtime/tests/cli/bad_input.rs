@@ -224,12 +224,8 @@ fn run_and_plant_sim_reject_bad_input() {
     let out = dir.path().join("rt");
     let o = out.to_str().expect("utf-8");
     let base = ["run", "--model", "three_link_planar", "--task", "reach"];
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 6] = [
         (&["--period", "0.05"], "is generated for delta = 0.1 s"),
-        (
-            &["--controller", "time-triggered"],
-            "--controller time-triggered simulates an answer m samples late: run it with `smpc simulate`",
-        ),
         // Validated by the library (it was silently raised to 1).
         (&["--max-misses", "0"], "--max-misses 0 must be at least 1"),
         (

@@ -26,7 +26,8 @@ pub trait AheadSolver<J> {
     fn solve(&mut self, job: &mut J);
 }
 
-/// A controller that solves ahead: the smooth controller.
+/// A controller that solves ahead: the smooth controller (OCP 2) and the time-triggered
+/// controller (OCP 1, its answer m samples late).
 pub trait SolvesAhead<const NX: usize, const NU: usize, const NPOS: usize>:
     Controller<NX, NU> + Retarget<NX, NU, NPOS>
 {

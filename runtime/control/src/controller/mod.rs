@@ -42,6 +42,18 @@ pub struct Action<const NU: usize> {
 }
 
 impl<const NU: usize> Action<NU> {
+    /// The input `u` with no solve finished at this sample.
+    #[must_use]
+    pub fn input(u: SVector<f64, NU>) -> Self {
+        Action {
+            u,
+            solve_time: None,
+            preparation_time: None,
+            slack_used: false,
+            failure: None,
+        }
+    }
+
     /// Whether the solve that finished at this sample failed and the fallback was applied.
     pub fn fallback(&self) -> bool {
         self.failure.is_some()
@@ -164,7 +176,7 @@ pub struct Guarantee {
 
 /// The failure an OCP 1 status is (`None` for converged or at the iteration limit, whose
 /// iterate is the best available and is applied).
-pub fn ocp1_failure(status: crate::ocp::Ocp1Status) -> Option<Failure> {
+pub(crate) fn ocp1_failure(status: crate::ocp::Ocp1Status) -> Option<Failure> {
     use crate::ocp::Ocp1Status;
     match status {
         Ocp1Status::Converged | Ocp1Status::MaxIterations => None,

@@ -65,9 +65,11 @@ impl ControllerKind {
     }
 
     /// Whether its solves run ahead on a worker thread in a real-time loop (the smooth
-    /// controller's OCP 2); the others solve in the loop, between state and input.
+    /// controller's OCP 2, the time-triggered controller's OCP 1: both
+    /// [`crate::controller::ahead::SolvesAhead`]); the others solve in the loop, between
+    /// state and input.
     pub fn solves_ahead(self) -> bool {
-        self == ControllerKind::Smooth
+        matches!(self, ControllerKind::Smooth | ControllerKind::TimeTriggered)
     }
 }
 

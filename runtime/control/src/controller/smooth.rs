@@ -64,9 +64,10 @@ mod plan;
 mod planner;
 mod solves_ahead;
 mod switch;
-pub use plan::{Plan, SolveOutcome, along_plan, tighten};
+pub use plan::{Plan, SolveOutcome};
+pub(crate) use plan::{along_plan, tighten};
 pub use planner::{Job, Planner};
-pub use switch::Switch;
+pub(crate) use switch::Switch;
 
 /// Largest tightening of a bound, as a fraction of its half-range. Where the tube asks for
 /// more (the declared η cannot be rejected within U over the horizon, so no robust
@@ -333,7 +334,7 @@ where
 
     /// Moves the OCP 2 solver out (for a worker thread); [`Controller::step`] then no longer
     /// works and the caller drives [`Smooth::prepare`] / [`Smooth::adopt`].
-    pub fn take_planner(&mut self) -> Option<Planner<M, L, NX, NU, NPOS>> {
+    pub(crate) fn take_planner(&mut self) -> Option<Planner<M, L, NX, NU, NPOS>> {
         self.planner.take()
     }
 
@@ -343,7 +344,7 @@ where
     /// Returns, the first time, why that OCP 1 ([`Ocp1Solver::solve_cold`]) failed (`None`
     /// when it did not; a plan that failed is still used as the first plan, counted) and
     /// its wall time.
-    pub fn initialise(
+    pub(crate) fn initialise(
         &mut self,
         k: usize,
         t: f64,
@@ -487,7 +488,7 @@ where
     /// Takes over a solved job's plan (when it did not fail); the old plan buffers go into
     /// the job. Returns whether the plan changed. A plan adopted after its due sample is
     /// applied shifted, as the tube allows.
-    pub fn adopt(&mut self, job: &mut Job<NX, NU, NPOS>) -> bool {
+    pub(crate) fn adopt(&mut self, job: &mut Job<NX, NU, NPOS>) -> bool {
         self.capped |= job.outcome.capped;
         if job.outcome.failure.is_some() {
             return false;
@@ -616,13 +617,7 @@ where
     }
 
     fn step(&mut self, k: usize, t: f64, x: &SVector<f64, NX>) -> Action<NU> {
-        let mut action = Action {
-            u: SVector::zeros(),
-            solve_time: None,
-            preparation_time: None,
-            slack_used: false,
-            failure: None,
-        };
+        let mut action = Action::input(SVector::zeros());
         // The first plan's time is not a solve of the loop's: only a failure is recorded.
         if let Some((failure, _)) = self.initialise(k, t, x) {
             action.failure = failure;

@@ -94,7 +94,7 @@ where
 
     /// Drops the prepared step's gain (it was prepared for another sample): the feedback
     /// phase then solves its QP from the state.
-    pub fn rti_forget_gain(&mut self) {
+    pub(crate) fn rti_forget_gain(&mut self) {
         self.rti_gain = None;
     }
 

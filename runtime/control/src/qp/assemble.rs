@@ -331,7 +331,7 @@ impl Sink for Scatter<'_> {
 /// inputs, N = `us.len()`) and returns the offset after x_N, where σ follows when the
 /// structure has the terminal slack, then the rows' slacks ξ: the one reader of the order
 /// written here.
-pub fn read_plan<const NX: usize, const NU: usize>(
+pub(crate) fn read_plan<const NX: usize, const NU: usize>(
     z: &[f64],
     xs: &mut [SVector<f64, NX>],
     us: &mut [SVector<f64, NU>],

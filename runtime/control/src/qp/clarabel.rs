@@ -113,7 +113,7 @@ impl QpSolver {
     ///
     /// # Errors
     /// As [`QpSolver::new`] and [`QpSolver::update`].
-    pub fn update_or_build<'a>(
+    pub(crate) fn update_or_build<'a>(
         slot: &'a mut Option<QpSolver>,
         qp: &impl QpProblem,
         settings: impl FnOnce() -> DefaultSettings<f64>,

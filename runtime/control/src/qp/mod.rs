@@ -30,7 +30,8 @@ mod assemble;
 mod clarabel;
 mod rows;
 
-pub use assemble::{AssembledQp, DynamicLayout, QpError, assemble, read_plan};
+pub use assemble::{AssembledQp, DynamicLayout, QpError, assemble};
+pub(crate) use assemble::read_plan;
 pub use clarabel::{
     OCP2_TOLERANCE, QpSolver, QpStatus, SolverSetupError, default_settings, ocp2_settings,
 };

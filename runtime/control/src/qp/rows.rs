@@ -40,6 +40,48 @@ impl<const NX: usize, const NU: usize> LinearRow<NX, NU> {
         }
     }
 
+    /// The two rows of lo ≤ x[i] ≤ hi (`x[i] ≤ hi`, then `−x[i] ≤ −lo`): a state box as
+    /// a block of general rows ([`super::LinearBlock::bounds`]), hard, or soft with
+    /// [`LinearRow::weighted`]. An infinite side is the row 0 ≤ 0.
+    #[must_use]
+    pub fn state_bounds(i: usize, lo: f64, hi: f64) -> [Self; 2] {
+        let mut e = SVector::zeros();
+        e[i] = 1.0;
+        Self::bounds_of(e, SVector::zeros(), lo, hi)
+    }
+
+    /// The two rows of lo ≤ u[i] ≤ hi, as [`LinearRow::state_bounds`].
+    #[must_use]
+    pub fn input_bounds(i: usize, lo: f64, hi: f64) -> [Self; 2] {
+        let mut e = SVector::zeros();
+        e[i] = 1.0;
+        Self::bounds_of(SVector::zeros(), e, lo, hi)
+    }
+
+    fn bounds_of(c: SVector<f64, NX>, d: SVector<f64, NU>, lo: f64, hi: f64) -> [Self; 2] {
+        let side = |sign: f64, bound: f64| {
+            if bound.is_finite() {
+                LinearRow {
+                    c: c * sign,
+                    d: d * sign,
+                    upper: sign * bound,
+                    l1: 0.0,
+                    l2: 0.0,
+                }
+            } else {
+                LinearRow::zero()
+            }
+        };
+        [side(1.0, hi), side(-1.0, lo)]
+    }
+
+    /// The row with the slack weights `l1` (linear: an exact penalty where it exceeds the
+    /// row's multiplier) and `l2` (quadratic), read where its block is soft.
+    #[must_use]
+    pub fn weighted(self, l1: f64, l2: f64) -> Self {
+        LinearRow { l1, l2, ..self }
+    }
+
     /// `c·x + d·u`.
     #[must_use]
     #[inline(always)]

@@ -35,17 +35,81 @@ fn worker<J, S: AheadSolver<J>>(
     }
 }
 
-/// The wall-clock loop of [`run`]: the worker thread, the first plan, the samples.
-#[allow(clippy::too_many_arguments)]
+/// The wall-clock side of [`run`]: at each sample the answer due is taken over, the next
+/// job sent to the worker thread, and the law applied (or safe mode's).
+struct AheadSide<'a, C, P, const NX: usize, const NU: usize, const NPOS: usize>
+where
+    C: SolvesAhead<NX, NU, NPOS>,
+{
+    st: &'a mut LoopState<NX, NU, NPOS, C::Job>,
+    plant: &'a mut P,
+    settings: &'a SchedulerSettings,
+    clock: WallClock,
+    x0: SVector<f64, NX>,
+    /// The state of this sample (measured or predicted), for the predictor.
+    x: SVector<f64, NX>,
+    /// The first plan's outcome, for sample 0.
+    first: Option<(Option<Failure>, f64)>,
+    to_worker: SyncSender<C::Job>,
+    from_worker: Receiver<Done<C::Job>>,
+    samples: usize,
+}
+
+impl<C, P, const NX: usize, const NU: usize, const NPOS: usize> LoopSide<C, NX, NU>
+    for AheadSide<'_, C, P, NX, NU, NPOS>
+where
+    C: SolvesAhead<NX, NU, NPOS>,
+    P: RtPlant<NX, NU>,
+{
+    type Error = PlantIoError;
+
+    fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
+        self.clock.wait_for(k, &mut self.st.stats);
+        let dt = <C::Model as DynamicsModel<NX, NU, NPOS>>::SAMPLE_PERIOD;
+        let x = self
+            .st
+            .measure::<C::Model, P>(self.plant, k, &self.x0, dt, self.settings)?;
+        self.x = x;
+        Ok(x)
+    }
+
+    fn act(
+        &mut self,
+        smooth: &mut C,
+        k: usize,
+        _t: f64,
+        x: &SVector<f64, NX>,
+    ) -> Result<Action<NU>, PlantIoError> {
+        let mut action = Action::input(SVector::zeros());
+        // (Its time is not a solve of the loop's: only a failure is recorded.)
+        if let Some((failure, _)) = self.first.take() {
+            action.failure = failure;
+        }
+        let m = smooth.budget();
+        let st = &mut *self.st;
+        st.collect(&self.from_worker, k, m)?;
+        st.adopt(smooth, k, |j| self.clock.due(j), &mut action);
+        let delay = self.settings.solve_delay;
+        st.request(smooth, &self.to_worker, k, x, m, self.samples, delay)?;
+        action.u = st.input(smooth, k, x, self.settings);
+        Ok(action)
+    }
+
+    fn apply(&mut self, k: usize, action: &mut Action<NU>) -> Result<(), PlantIoError> {
+        self.st
+            .send::<C::Model, P>(self.plant, k, action, &self.clock)
+    }
+
+    fn after(&mut self, _smooth: &mut C, _k: usize, action: &Action<NU>) {
+        self.st.predictor.applied(self.x, action.u);
+    }
+}
+
+/// The wall-clock loop of [`run`]: the first plan, the worker thread, the samples.
 pub(super) fn loop_on<C, P, const NX: usize, const NU: usize, const NPOS: usize>(
     smooth: &mut C,
-    planner: C::Solver,
     plant: &mut P,
-    (first_task, current, tasks): (
-        &Task<NX, NU, NPOS>,
-        &mut Option<Task<NX, NU, NPOS>>,
-        &mut dyn TaskSource<NX, NU, NPOS>,
-    ),
+    tasks: &mut Tasks<'_, '_, C, NX, NU, NPOS>,
     samples: usize,
     settings: &SchedulerSettings,
     st: &mut LoopState<NX, NU, NPOS, C::Job>,
@@ -56,64 +120,35 @@ where
     P: RtPlant<NX, NU>,
 {
     let dt = <C::Model as DynamicsModel<NX, NU, NPOS>>::SAMPLE_PERIOD;
-    let period = settings.wall_period(dt);
-    let m = smooth.budget();
     let (to_worker, jobs) = sync_channel::<C::Job>(1);
     let (done_tx, from_worker) = sync_channel::<Done<C::Job>>(1);
     let delay = settings.solve_delay;
+    // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1 from
+    // the first state, which must be one the model can take. Its failure (counted, as the
+    // first sample's) leaves its best iterate as the plan.
+    let x0 = st.first_state::<C::Model, P>(plant, settings)?;
+    let first = smooth.initialise(0, 0.0, &x0);
+    // Then the solver moves to the worker thread.
+    let Some(planner) = smooth.take_solver() else {
+        return Err(PlantIoError::Protocol(
+            "the controller's solver is already taken".to_owned(),
+        ));
+    };
     std::thread::scope(|scope| -> Result<(), PlantIoError> {
         scope.spawn(move || worker(planner, jobs, done_tx, delay));
-        // Algorithm 2's "Require" step before the clock starts: the first plan by OCP 1
-        // from the first state, which must be one the model can take.
-        let x0 = st.first_state::<C::Model, P>(plant, settings)?;
-        // Its failure (counted, as the first sample's) leaves its best iterate as the plan.
-        let mut first = smooth.initialise(0, 0.0, &x0);
-        let t0 = Instant::now() + Duration::from_millis(1);
-        let due_time = |k: usize| t0 + period * k as u32;
-        for k in 0..=samples {
-            let t = k as f64 * dt;
-            let scheduled = due_time(k);
-            wait_until(scheduled);
-            if Instant::now() > scheduled + period {
-                st.stats.overruns += 1;
-            }
-            let x = st.measure::<C::Model, P>(plant, k, &x0, dt, settings)?;
-            if k < samples {
-                take_new_task(smooth, tasks, k, t, current, &mut st.retargets);
-            }
-            let task = current.as_ref().unwrap_or(first_task);
-            if k == samples {
-                rec.record(k, t, &x, None, None, task);
-                break;
-            }
-            let mut action = Action {
-                u: SVector::zeros(),
-                solve_time: None,
-                preparation_time: None,
-                slack_used: false,
-                failure: None,
-            };
-            // (Its time is not a solve of the loop's: only a failure is recorded.)
-            if let Some((failure, _)) = first.take() {
-                action.failure = failure;
-            }
-            st.collect(&from_worker, k, m)?;
-            st.adopt(smooth, k, due_time, &mut action);
-            st.request(smooth, &to_worker, k, &x, m, samples, delay)?;
-            rec.predicted(smooth.prediction(), k);
-            let u = st.input(smooth, k, &x, settings);
-            action.u = st.checked::<C::Model>(u);
-            plant.apply(k, &action.u)?;
-            st.timing.latency.push(
-                Instant::now()
-                    .saturating_duration_since(scheduled)
-                    .as_secs_f64(),
-            );
-            rec.record(k, t, &x, Some(&action.u), Some(&action), task);
-            rec.log(smooth.plan_view(), smooth.prediction());
-            st.predictor.applied(x, action.u);
-        }
-        drop(to_worker);
-        Ok(())
+        let mut side = AheadSide::<C, P, NX, NU, NPOS> {
+            st,
+            plant,
+            settings,
+            clock: WallClock::start(settings.wall_period(dt)),
+            x0,
+            x: x0,
+            first,
+            to_worker,
+            from_worker,
+            samples,
+        };
+        // (The side, and with it the job channel, is dropped at the end: the worker ends.)
+        closed_loop::run(smooth, &mut side, samples, tasks, rec)
     })
 }

@@ -20,95 +20,87 @@ where
     let period = period_of::<M, NX, NU, NPOS>(settings);
     let mut rec = recorder::<M, NX, NU, NPOS>(samples, settings);
     let mut st = LoopState::new(0, 1, samples, period, settings);
-    let mut current = None;
+    let mut tasks = Tasks::new(task, new_task);
     let result = direct_loop(
-        controller,
-        plant,
-        (task, &mut current, new_task),
-        samples,
-        settings,
-        &mut st,
-        &mut rec,
+        controller, plant, &mut tasks, samples, settings, &mut st, &mut rec,
     );
-    let task = current.as_ref().unwrap_or(task);
-    let mut out = rec.finish(task, controller.name(), seed, controller.guarantee());
-    (out.summary.retargets, out.summary.retargets_refused) = st.retargets;
+    let out = closed_loop::finish(rec, &tasks, controller, seed);
     st.finish(plant, out, result)
 }
 
-/// The wall-clock loop of [`run_direct`].
-fn direct_loop<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
-    controller: &mut C,
-    plant: &mut P,
-    (first_task, current, new_task): (
-        &Task<NX, NU, NPOS>,
-        &mut Option<Task<NX, NU, NPOS>>,
-        &mut NewTask<'_, C, NX, NU, NPOS>,
-    ),
-    samples: usize,
-    settings: &SchedulerSettings,
-    st: &mut LoopState<NX, NU, NPOS>,
-    rec: &mut Recorder<M, NX, NU, NPOS>,
-) -> Result<(), PlantIoError>
+/// The wall-clock side of [`run_direct`]: the controller steps between state and input,
+/// prepares after the input is sent; safe mode after `max_misses` failed or late samples.
+struct DirectSide<'a, M, P, const NX: usize, const NU: usize, const NPOS: usize> {
+    st: &'a mut LoopState<NX, NU, NPOS>,
+    plant: &'a mut P,
+    settings: &'a SchedulerSettings,
+    clock: WallClock,
+    x0: SVector<f64, NX>,
+    /// The state of this sample (measured or predicted), for the predictor.
+    x: SVector<f64, NX>,
+    /// The first plan's failure, for sample 0.
+    first: Option<Failure>,
+    _model: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M, C, P, const NX: usize, const NU: usize, const NPOS: usize> LoopSide<C, NX, NU>
+    for DirectSide<'_, M, P, NX, NU, NPOS>
 where
     M: DynamicsModel<NX, NU, NPOS>,
     C: Controller<NX, NU>,
     P: RtPlant<NX, NU>,
 {
-    let dt = M::SAMPLE_PERIOD;
-    let period = settings.wall_period(dt);
-    let x0 = st.first_state::<M, P>(plant, settings)?;
-    let mut first = controller.first_plan(0.0, &x0);
-    let t0 = Instant::now() + Duration::from_millis(1);
-    for k in 0..=samples {
-        let t = k as f64 * dt;
-        let scheduled = t0 + period * k as u32;
-        wait_until(scheduled);
-        if Instant::now() > scheduled + period {
-            st.stats.overruns += 1;
-        }
-        let x = st.measure::<M, P>(plant, k, &x0, dt, settings)?;
-        if k < samples {
-            new_task(controller, k, t, current, &mut st.retargets);
-        }
-        let task = current.as_ref().unwrap_or(first_task);
-        if k == samples {
-            rec.record(k, t, &x, None, None, task);
-            break;
-        }
+    type Error = PlantIoError;
+
+    fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
+        self.clock.wait_for(k, &mut self.st.stats);
+        let x =
+            self.st
+                .measure::<M, P>(self.plant, k, &self.x0, M::SAMPLE_PERIOD, self.settings)?;
+        self.x = x;
+        Ok(x)
+    }
+
+    fn act(
+        &mut self,
+        controller: &mut C,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> Result<Action<NU>, PlantIoError> {
+        let st = &mut *self.st;
         // The controller steps on every sample (on the prediction when the state was
         // lost), so that its plan stays in step with the clock.
-        let mut action = controller.step(k, t, &x);
+        let mut action = controller.step(k, t, x);
         if k == 0 {
-            action.failure = action.failure.or(first.take());
+            action.failure = action.failure.or(self.first.take());
         }
         if action.failure.is_some() {
             st.consecutive += 1;
         }
-        if st.lost_run >= settings.max_lost {
+        if st.lost_run >= self.settings.max_lost {
             st.stats.link_safe_samples += 1;
             st.safe_from.get_or_insert(k);
             action.u = SVector::from(M::SAFE_INPUT);
-        } else if st.consecutive >= settings.max_misses {
+        } else if st.consecutive >= self.settings.max_misses {
             st.stats.safe_mode_samples[1] += 1;
             action.u = SVector::from(M::SAFE_INPUT);
         }
-        action.u = st.checked::<M>(action.u);
-        plant.apply(k, &action.u)?;
-        st.timing.latency.push(
-            Instant::now()
-                .saturating_duration_since(scheduled)
-                .as_secs_f64(),
-        );
         if let Some(time) = action.solve_time {
             st.solve_walls.push(time);
         }
-        rec.record(k, t, &x, Some(&action.u), Some(&action), task);
-        rec.predicted(controller.prediction(), k);
-        rec.log(controller.plan_view(), controller.prediction());
-        st.predictor.applied(x, action.u);
+        Ok(action)
+    }
+
+    fn apply(&mut self, k: usize, action: &mut Action<NU>) -> Result<(), PlantIoError> {
+        self.st.send::<M, P>(self.plant, k, action, &self.clock)
+    }
+
+    fn after(&mut self, controller: &mut C, k: usize, action: &Action<NU>) {
+        let st = &mut *self.st;
+        st.predictor.applied(self.x, action.u);
         controller.prepare();
-        let next = scheduled + period;
+        let next = self.clock.due(k + 1);
         let now = Instant::now();
         let slack = if now <= next {
             (next - now).as_secs_f64()
@@ -124,5 +116,34 @@ where
             st.consecutive = 0;
         }
     }
-    Ok(())
+}
+
+/// The wall-clock loop of [`run_direct`].
+fn direct_loop<M, C, P, const NX: usize, const NU: usize, const NPOS: usize>(
+    controller: &mut C,
+    plant: &mut P,
+    tasks: &mut Tasks<'_, '_, C, NX, NU, NPOS>,
+    samples: usize,
+    settings: &SchedulerSettings,
+    st: &mut LoopState<NX, NU, NPOS>,
+    rec: &mut Recorder<M, NX, NU, NPOS>,
+) -> Result<(), PlantIoError>
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+    C: Controller<NX, NU>,
+    P: RtPlant<NX, NU>,
+{
+    let x0 = st.first_state::<M, P>(plant, settings)?;
+    let first = controller.first_plan(0.0, &x0);
+    let mut side = DirectSide::<M, P, NX, NU, NPOS> {
+        st,
+        plant,
+        settings,
+        clock: WallClock::start(settings.wall_period(M::SAMPLE_PERIOD)),
+        x0,
+        x: x0,
+        first,
+        _model: std::marker::PhantomData,
+    };
+    closed_loop::run(controller, &mut side, samples, tasks, rec)
 }

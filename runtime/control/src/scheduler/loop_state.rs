@@ -47,7 +47,6 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
                 solve_slack: Vec::with_capacity(samples / m + 2),
             },
             solve_walls: Vec::with_capacity(samples / m + 2),
-            retargets: (0, 0),
         }
     }
 
@@ -174,6 +173,29 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         let c = M::clamp_input(&u);
         self.stats.inputs_clamped += usize::from(c != u);
         c
+    }
+
+    /// Sends sample `k`'s input to the plant after [`LoopState::checked`] (the action
+    /// records what was sent) and records its latency from the sample's due time.
+    pub(super) fn send<M, P>(
+        &mut self,
+        plant: &mut P,
+        k: usize,
+        action: &mut Action<NU>,
+        clock: &WallClock,
+    ) -> Result<(), PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        action.u = self.checked::<M>(action.u);
+        plant.apply(k, &action.u)?;
+        self.timing.latency.push(
+            Instant::now()
+                .saturating_duration_since(clock.due(k))
+                .as_secs_f64(),
+        );
+        Ok(())
     }
 
     /// Takes a finished job from the worker, if one is back; then counts a miss when the

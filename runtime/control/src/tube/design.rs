@@ -97,7 +97,7 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
     }
 
     /// The tube for one K with the given step constants.
-    pub fn with_bounds<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
+    pub(crate) fn with_bounds<M: DynamicsModel<NX, NU, NPOS>, const NPOS: usize>(
         lqr: Lqr<NX, NU>,
         r_scale: f64,
         a: &SMatrix<f64, NX, NX>,
@@ -202,7 +202,7 @@ impl<const NX: usize, const NU: usize> TubeDesign<NX, NU> {
 
 /// [`design`] on the RK4 linearisation of `M` at its initial state with zero input (over
 /// `spec.dt`, `substeps` RK4 sub-steps): the task-free design `smpc check` reports.
-pub fn design_at_initial_state<
+pub(crate) fn design_at_initial_state<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
     const NU: usize,
@@ -258,7 +258,7 @@ pub fn design<
 
 /// [`design`], then, when no certified tube fits, the same search with `fallback`'s
 /// constants; the first that fits is kept, else the timidest certified K.
-pub fn design_with<
+pub(crate) fn design_with<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
     const NU: usize,

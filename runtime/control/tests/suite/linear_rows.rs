@@ -323,7 +323,21 @@ fn contradiction(soft: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
         }],
         stage_costs: false,
     };
-    let mut d = Ocp2Data::<2, 1>::for_structure(&s);
+    let mut d = integrator_data(&s);
+    d.linear[0] = LinearRow {
+        c: SVector::zeros(),
+        d: SVector::from_element(-1.0),
+        upper: -2.0,
+        l1: 10.0,
+        l2: 5.0,
+    };
+    (s, d)
+}
+
+/// The data of [`contradiction`]'s double integrator for the structure `s` (its rows 0 ≤ 0).
+fn integrator_data(s: &Ocp2Structure) -> Ocp2Data<2, 1> {
+    let n = s.n;
+    let mut d = Ocp2Data::<2, 1>::for_structure(s);
     for k in 0..n {
         d.a[k] = SMatrix::<f64, 2, 2>::new(1.0, 0.1, 0.0, 1.0);
         d.b[k] = SMatrix::<f64, 2, 1>::new(0.005, 0.1);
@@ -339,14 +353,7 @@ fn contradiction(soft: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
     d.terminal_p = SMatrix::identity();
     d.terminal_factor = SMatrix::identity();
     d.x_hat = SVector::<f64, 2>::new(1.0, 0.0);
-    d.linear[0] = LinearRow {
-        c: SVector::zeros(),
-        d: SVector::from_element(-1.0),
-        upper: -2.0,
-        l1: 10.0,
-        l2: 5.0,
-    };
-    (s, d)
+    d
 }
 
 #[test]
@@ -375,4 +382,57 @@ fn an_infeasible_hard_row_is_reported_and_its_soft_version_takes_the_slack_it_ne
     assert!((u0 - 1.0).abs() < 1e-7, "u₀ = {u0}");
     assert!((xi - 1.0).abs() < 1e-7, "ξ = {xi}");
     assert_eq!(engine.row_slacks().len(), 1);
+}
+
+/// A double integrator at x̂ = (1, 0.5) whose positions at stages 1..=3 are boxed to
+/// [−0.5, 0.5] by box blocks of general rows ([`LinearBlock::bounds`],
+/// [`LinearRow::state_bounds`]): with |u| ≤ 1 no input brings the position under 0.5 by
+/// then, so the hard box is infeasible and the soft one takes a slack per bound.
+fn boxed_position(soft: bool) -> (Ocp2Structure, Ocp2Data<2, 1>) {
+    let (mut s, _) = contradiction(soft);
+    s.linear = (1..=3).map(|k| LinearBlock::bounds(k, 1, soft)).collect();
+    let mut d = integrator_data(&s);
+    d.x_hat = SVector::<f64, 2>::new(1.0, 0.5);
+    for (b, rows) in d.linear.chunks_mut(2).enumerate() {
+        let [upper, lower] = LinearRow::<2, 1>::state_bounds(0, -0.5, 0.5);
+        // (Each stage its own price: the slacks are then unique.)
+        let w = 10.0 * (b + 1) as f64;
+        rows[0] = upper.weighted(w, 5.0);
+        rows[1] = lower.weighted(w, 5.0);
+    }
+    (s, d)
+}
+
+#[test]
+fn a_box_block_is_hard_or_soft_and_both_solvers_agree_on_its_slacks() {
+    let (s, d) = boxed_position(false);
+    let mut engine = OcpEngine::<2, 1>::new(&s).expect("structure");
+    assert_eq!(engine.solve(&d), EngineStatus::Infeasible, "the hard box");
+
+    let (s, d) = boxed_position(true);
+    let mut engine = OcpEngine::<2, 1>::new(&s).expect("structure");
+    let riccati = engine.solve_riccati(&d, None).expect("a Riccati solver");
+    assert!(riccati.solved(), "Riccati: {riccati:?}");
+    let (x_r, xi_r) = (engine.states().to_vec(), engine.row_slacks().to_vec());
+    assert_eq!(engine.solve_clarabel(&d), QpStatus::Solved);
+    assert_eq!(xi_r.len(), 6, "one slack per bound");
+    for (a, b) in xi_r.iter().zip(engine.row_slacks()) {
+        assert!((a - b).abs() < 1e-7, "ξ: Riccati {a}, Clarabel {b}");
+    }
+    // The same optimum at tight tolerances (objectives within 1e-8, the plans within 1e-4
+    // or Clarabel's the costlier), as the 1000 random instances.
+    let (gap, _, _) = compare(&s, &d, "the soft box");
+    assert!(gap <= 1e-8, "objectives differ by {gap:e}");
+    // Each upper bound takes exactly the slack its stage's position needs; the lower
+    // bounds none.
+    for k in 1..=3 {
+        let over = x_r[k][0] - 0.5;
+        assert!(over > 0.5, "stage {k}: position {}", x_r[k][0]);
+        let (up, low) = (xi_r[2 * (k - 1)], xi_r[2 * (k - 1) + 1]);
+        assert!(
+            (up - over).abs() < 1e-7,
+            "stage {k}: ξ = {up}, over by {over}"
+        );
+        assert!(low.abs() < 1e-7, "stage {k}: lower ξ = {low}");
+    }
 }

@@ -19,7 +19,7 @@ pub struct Plan<const NX: usize, const NU: usize> {
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
     /// The tube feedback at stage `i`; `fallback` past the plan's gains.
-    pub fn gain_at(&self, i: usize, fallback: &SMatrix<f64, NU, NX>) -> SMatrix<f64, NU, NX> {
+    pub(crate) fn gain_at(&self, i: usize, fallback: &SMatrix<f64, NU, NX>) -> SMatrix<f64, NU, NX> {
         self.k.get(i).copied().unwrap_or(*fallback)
     }
 
@@ -34,7 +34,7 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
     }
 
     /// Copies `other` (same horizon) without allocating.
-    pub fn copy_from(&mut self, other: &Plan<NX, NU>) {
+    pub(crate) fn copy_from(&mut self, other: &Plan<NX, NU>) {
         self.x.copy_from_slice(&other.x);
         self.v.copy_from_slice(&other.v);
         self.k.copy_from_slice(&other.k);
@@ -50,7 +50,7 @@ impl<const NX: usize, const NU: usize> Plan<NX, NU> {
 /// follow. Only where the tube's linearisation is controllable in every direction (else
 /// every stage gets the tube's one K, from [`crate::tube`]'s subspace split); a stage
 /// whose (R + BᵀPB) is not invertible keeps the tube's K. No allocation.
-pub fn along_plan<const NX: usize, const NU: usize>(
+pub(crate) fn along_plan<const NX: usize, const NU: usize>(
     tube: &TubeDesign<NX, NU>,
     q: &SVector<f64, NX>,
     r: &SVector<f64, NU>,
@@ -104,7 +104,7 @@ pub struct SolveOutcome {
 /// a tightening makes the OCP infeasible and protects nothing (the tube no longer fits
 /// there). The cart-pole's swing-up, whose plans ride the cart's speed and force bounds,
 /// has OCP 2 infeasible from its first solve without the last one.
-pub fn tighten<M, const NX: usize, const NU: usize, const NPOS: usize>(
+pub(crate) fn tighten<M, const NX: usize, const NU: usize, const NPOS: usize>(
     data: &mut Ocp2Data<NX, NU>,
     tube: &TubeDesign<NX, NU>,
     e0: f64,

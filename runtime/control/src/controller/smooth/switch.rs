@@ -10,7 +10,7 @@ use crate::controller::ahead::AheadJob;
 /// the next may go. `J` is the job ([`super::Job`] for the smooth controller), `A` what the
 /// solver hands back (the job, or the scheduler's job with its timing).
 #[derive(Debug)]
-pub struct Switch<J, A> {
+pub(crate) struct Switch<J, A> {
     spare: Option<J>,
     answered: Option<A>,
     in_flight: Option<usize>,
