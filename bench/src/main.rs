@@ -27,7 +27,8 @@ use serde::{Deserialize, Serialize};
 use smooth_mpc_runtime::controller::Controller;
 use smooth_mpc_runtime::controller::ideal::IdealController;
 use smooth_mpc_runtime::controller::smooth::{SmoothController, SmoothSettings};
-use smooth_mpc_runtime::controller::{base_data, set_reference};
+use smooth_mpc_runtime::model::ModelOps;
+
 use smooth_mpc_runtime::models::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_runtime::ocp::Ocp1Solver;
 use smooth_mpc_runtime::plant::{Disturbance, PlantSettings};
@@ -232,8 +233,8 @@ fn vecs<const R: usize>(v: &[nalgebra::SVector<f64, R>]) -> Vec<Vec<f64>> {
 fn ocp1_solver() -> Result<Ocp1Solver<Arm, fixtures::Ocp1Qp, 5, 3, 2>> {
     let mut s =
         Ocp1Solver::<Arm, _, 5, 3, 2>::new(fixtures::Ocp1Qp::new(), fixtures::ocp1_settings())?;
-    base_data::<Arm, 5, 3, 2>(&mut s.data);
-    set_reference::<Arm, 5, 3, 2>(&mut s.data, &fixtures::reach(), 0.0);
+    Arm::base_data(&mut s.data);
+    Arm::set_reference(&mut s.data, &fixtures::reach(), 0.0);
     s.data.x_hat = nalgebra::SVector::from(arm::INITIAL_STATE);
     Ok(s)
 }

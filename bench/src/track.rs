@@ -100,7 +100,7 @@ pub(super) fn track(dir: &Path, name: &str) -> Result<()> {
     let duration = task.default_duration();
     let samples = (duration / arm::SAMPLE_PERIOD).round() as usize;
     let mut s = ocp1_solver()?;
-    set_reference::<Arm, 5, 3, 2>(&mut s.data, &task, 0.0);
+    Arm::set_reference(&mut s.data, &task, 0.0);
     let ocp = ocp1_problem(&s)?;
     let reference = (0..=samples + arm::N_HORIZON)
         .map(|k| {

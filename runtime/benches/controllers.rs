@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use nalgebra::SVector;
-use smooth_mpc_control::model::DynamicsModel;
+use smooth_mpc_control::model::{DynamicsModel, ModelOps};
 use smooth_mpc_runtime::controller::Controller;
 use smooth_mpc_runtime::controller::ideal::Ideal;
 use smooth_mpc_runtime::controller::smooth::{Linearise, Smooth, SmoothSettings};
@@ -262,7 +262,7 @@ fn benches(c: &mut Criterion) {
         BenchmarkId::new("rk4_with_jacobians", "three_link_planar"),
         |b| {
             b.iter(|| {
-                smooth_mpc_control::dynamics::rk4_with_jacobians::<Arm, 5, 3, 2>(
+                Arm::rk4_with_jacobians(
                     black_box(&x),
                     black_box(&u),
                     arm::SAMPLE_PERIOD,
@@ -308,8 +308,8 @@ fn benches(c: &mut Criterion) {
             if clarabel {
                 s.clarabel_only();
             }
-            smooth_mpc_runtime::controller::base_data::<Arm, 5, 3, 2>(&mut s.data);
-            smooth_mpc_runtime::controller::set_reference::<Arm, 5, 3, 2>(&mut s.data, &reach, 0.0);
+            Arm::base_data(&mut s.data);
+            Arm::set_reference(&mut s.data, &reach, 0.0);
             s.data.x_hat = x;
             b.iter(|| {
                 s.cold_start();

@@ -1,11 +1,11 @@
 //! The one home of the model's discrete dynamics and their linearisation (Eq. 5, 13–14).
 //!
-//! * [`rk4_with_jacobians`] / [`rk4_discrete`]: the plant's RK4 step over δ (sub-steps
+//! * [`ModelOps::rk4_with_jacobians`](crate::model::ModelOps::rk4_with_jacobians) / [`rk4_discrete`]: the plant's RK4 step over δ (sub-steps
 //!   inside, input held) and its exact Jacobians, by forward differentiation through the
 //!   RK4 stages — what OCP 1, OCP 2, the tube and the predictors linearise with.
 //! * [`rk4_with_hessian`]: the same step, its Jacobians and the curvature ∇²(νᵀF) of the
 //!   step weighted by ν (the SQP's Lagrangian Hessian), by the step's discrete adjoint.
-//! * [`rk4`]: the same step's state alone (bit-identical), for what needs no Jacobians.
+//! * [`ModelOps::rk4`](crate::model::ModelOps::rk4): the same step's state alone (bit-identical), for what needs no Jacobians.
 //! * [`discretise`]: the zero-order-hold discretisation of the continuous linearisation.
 //!
 //! Zero-order hold: at (x̄, ū), A = ∂f/∂x, B = ∂f/∂u and the affine
@@ -93,26 +93,10 @@ pub fn discretise<
     }
 }
 
-/// One RK4 shooting step over `dt` and its exact Jacobians ∂F/∂x, ∂F/∂u.
-#[inline(always)]
-pub fn rk4_with_jacobians<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    dt: f64,
-    substeps: usize,
-) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
-    rk4_forward::<M, NX, NU, NPOS>(x, u, dt, substeps, |_, _| {})
-}
-
 /// The RK4 step with its Jacobians by forward differentiation through the stages, each
 /// f-evaluation handed to `record` (its index and [`Tape`]) for an adjoint pass.
 #[inline(always)]
-fn rk4_forward<
+pub(crate) fn rk4_forward<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
     const NU: usize,
@@ -174,7 +158,7 @@ fn nodes(h: f64) -> [f64; STAGES] {
 /// One f-evaluation of the RK4 step, kept for the adjoint pass of [`rk4_with_hessian`]:
 /// its point P, ∂f/∂x there, and dP/d(x, u).
 #[derive(Clone, Copy)]
-struct Tape<const NX: usize, const NU: usize> {
+pub(crate) struct Tape<const NX: usize, const NU: usize> {
     p: SVector<f64, NX>,
     fx: SMatrix<f64, NX, NX>,
     sx: SMatrix<f64, NX, NX>,
@@ -190,7 +174,7 @@ pub type StepWithHessian<const NX: usize, const NU: usize> = (
     WeightedHessian<NX, NU>,
 );
 
-/// One RK4 step (as [`rk4_with_jacobians`], the same successor and Jacobians bit for bit)
+/// One RK4 step (as [`ModelOps::rk4_with_jacobians`](crate::model::ModelOps::rk4_with_jacobians), the same successor and Jacobians bit for bit)
 /// and the Hessian of νᵀF(x, u) in (x, u), exact: the step's adjoint weights λₑ of every
 /// f-evaluation e (a reverse sweep through the stages from ν), then
 /// Σₑ Wₑᵀ (Σᵢ λₑ,ᵢ ∇²fᵢ(Pₑ, u)) Wₑ with Wₑ = d(Pₑ, u)/d(x, u), the forward sensitivities —
@@ -278,38 +262,9 @@ fn hessian_on_tape<
     Some((xs, ax, bu, hess))
 }
 
-/// The plant's RK4 step over δ without Jacobians: the state of [`rk4_with_jacobians`]
-/// bit for bit (the same stages in the same order), at the cost of the `f` evaluations
-/// alone — for what only needs the successor (OCP 1's merit and shift, predictors).
-pub fn rk4<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    dt: f64,
-    substeps: usize,
-) -> SVector<f64, NX> {
-    rk4_of(x, dt, substeps, |p| M::f(p, u))
-}
-
-/// The plant's RK4 step over δ of ẋ = f(x, u) + e with the input and the disturbance e held
-/// (the simulator's [`crate::plant::Plant`]); with e = 0 the state of [`rk4`] bit for bit.
-pub fn rk4_disturbed<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
-    e: &SVector<f64, NX>,
-    dt: f64,
-    substeps: usize,
-) -> SVector<f64, NX> {
-    rk4_of(x, dt, substeps, |p| M::f(p, u) + e)
-}
-
 /// `substeps` classical RK4 steps of ẋ = g(x) over `dt`: the one RK4 of the crate (the
 /// Jacobian and Hessian forms above take the same stages in the same order).
-fn rk4_of<const NX: usize>(
+pub(crate) fn rk4_of<const NX: usize>(
     x: &SVector<f64, NX>,
     dt: f64,
     substeps: usize,
@@ -344,7 +299,7 @@ pub fn rk4_discrete<
     dt: f64,
     substeps: usize,
 ) -> Discrete<NX, NU> {
-    let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, dt, substeps);
+    let (xn, a, b) = M::rk4_with_jacobians(x, u, dt, substeps);
     Discrete {
         a,
         b,

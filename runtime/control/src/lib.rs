@@ -118,7 +118,7 @@ pub use controller::ideal::{Ideal, IdealController};
 pub use controller::smooth::{Linearise, Smooth, SmoothController, SmoothSettings};
 pub use controller::time_triggered::{TimeTriggered, TimeTriggeredController};
 pub use controller::{Action, Controller, Guarantee, Prediction};
-pub use model::{DynamicsModel, ModelInfo};
+pub use model::{DynamicsModel, ModelInfo, ModelOps};
 pub use ocp::Ocp1Settings;
 pub use plant::{Disturbance, Plant, PlantSettings};
 pub use settings::{IdealSettings, SettingsError, SetupError, TimeTriggeredSettings};
@@ -130,7 +130,7 @@ pub mod prelude {
     pub use crate::controller::smooth::{Linearise, Smooth, SmoothController, SmoothSettings};
     pub use crate::controller::time_triggered::{TimeTriggered, TimeTriggeredController};
     pub use crate::controller::{Action, Controller};
-    pub use crate::model::DynamicsModel;
+    pub use crate::model::{DynamicsModel, ModelOps};
     pub use crate::ocp::Ocp1Settings;
     pub use crate::plant::{Disturbance, Plant, PlantSettings};
     pub use crate::settings::{IdealSettings, SetupError, TimeTriggeredSettings};

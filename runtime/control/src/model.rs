@@ -6,6 +6,9 @@
 
 use nalgebra::{SMatrix, SVector};
 
+mod ops;
+pub use ops::ModelOps;
+
 /// A compressed-column sparsity pattern (structural nonzeros).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CscPattern {
@@ -145,7 +148,9 @@ impl<const NX: usize, const NU: usize> WeightedHessian<NX, NU> {
 
 /// A model as a type: dims as const parameters, functions at the nominal parameters.
 /// Each generated model module defines `Model` implementing it.
-pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize> {
+pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize>:
+    ModelOps<NX, NU, NPOS>
+{
     /// Model name.
     const NAME: &'static str;
     /// Sample period δ \[s\].

@@ -20,7 +20,7 @@
 //! primal and stationarity parts of the KKT residual), or the defect is and the full step
 //! changes J by no more than the QPs' accuracy (a step left in a flat direction).
 
-use crate::dynamics::{RK4_SUBSTEPS, rk4_with_hessian, rk4_with_jacobians};
+use crate::dynamics::{RK4_SUBSTEPS, rk4_with_hessian};
 use crate::model::{DynamicsModel, WeightedHessian};
 use nalgebra::SVector;
 
@@ -427,7 +427,7 @@ where
         self.xs[0] = self.data.x_hat;
         for k in 0..n {
             self.us[k] = SVector::zeros();
-            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
+            let xn = M::rk4(
                 &self.xs[k],
                 &self.us[k],
                 self.settings.dt,
@@ -450,7 +450,7 @@ where
             let u = self.data.u_ref[k] + gain * (self.xs[k] - self.data.x_ref[k]);
             self.us[k] =
                 SVector::from_fn(|j, _| u[j].clamp(self.data.u_min[k][j], self.data.u_max[k][j]));
-            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
+            let xn = M::rk4(
                 &self.xs[k],
                 &self.us[k],
                 self.settings.dt,
@@ -466,7 +466,7 @@ where
     }
 
     /// A solve from no previous plan: from [`Self::cold_start`] and again from
-    /// [`Self::stabilised_start`] with `gain`; the better of the two stays (a converged one
+    /// `stabilised_start` with `gain`; the better of the two stays (a converged one
     /// over one that is not, else the lower cost). On an unstable plant the zero-input
     /// rollout falls away and the SQP follows it to a far worse local plan, converged or
     /// not (a cart-pole 0.2 rad from upright, whose pole may swing round: the zero-input
@@ -554,7 +554,7 @@ where
             self.us[k] = last;
         }
         for k in n + 1 - s..=n {
-            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
+            let xn = M::rk4(
                 &self.xs[k - 1],
                 &self.us[k - 1],
                 self.settings.dt,
@@ -592,12 +592,7 @@ where
         let mut l1 = 0.0;
         let mut inf: f64 = 0.0;
         for k in 0..us.len() {
-            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(
-                &xs[k],
-                &us[k],
-                self.settings.dt,
-                self.settings.substeps,
-            );
+            let xn = M::rk4(&xs[k], &us[k], self.settings.dt, self.settings.substeps);
             let r = xs[k + 1] - xn;
             l1 += r.abs().sum();
             inf = inf.max(r.amax());

@@ -57,10 +57,6 @@ impl Default for PlantSettings {
     }
 }
 
-/// `substeps` RK4 steps over one sample `dt` with the input and disturbance held
-/// ([`crate::dynamics::rk4_disturbed`]).
-pub use crate::dynamics::rk4_disturbed as integrate;
-
 /// The simulated plant.
 #[derive(Debug, Clone)]
 pub struct Plant<M, const NX: usize, const NU: usize, const NPOS: usize> {
@@ -124,7 +120,7 @@ impl<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPO
                 self.direction * (eta * (std::f64::consts::TAU * self.t / self.period).sin())
             }
         };
-        let next = integrate::<M, NX, NU, NPOS>(&self.x, u, &e, dt, self.settings.substeps);
+        let next = M::rk4_disturbed(&self.x, u, &e, dt, self.settings.substeps);
         if !next.iter().all(|v| v.is_finite()) || !u.iter().all(|v| v.is_finite()) {
             return Err(PlantError::NonFinite { t: self.t });
         }

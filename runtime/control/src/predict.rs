@@ -1,8 +1,8 @@
 //! The lost-measurement rule, one for every loop (the simulator, the real-time scheduler,
 //! the Python package's `Controller.step`): a measured state is taken when it is
-//! [`plausible`] — finite, and outside the state box by at most a tolerance of the box's
+//! [`ModelOps::plausible`](crate::model::ModelOps::plausible) — finite, and outside the state box by at most a tolerance of the box's
 //! width — and otherwise never given to the controller: the model's one-sample prediction
-//! (RK4, [`crate::dynamics::rk4`]) from the last state taken and the input applied since
+//! (RK4, [`crate::model::ModelOps::rk4`]) from the last state taken and the input applied since
 //! replaces it (before any, the task's initial state), and the loop counts it.
 
 use nalgebra::SVector;
@@ -12,26 +12,6 @@ use crate::model::DynamicsModel;
 /// The fraction of a state bound's range by which a measured state may lie outside the
 /// box before it is refused (`smpc run --state-tolerance`'s default).
 pub const STATE_TOLERANCE: f64 = 0.05;
-
-/// Whether a measured state is one the model can take: finite, and outside the state box
-/// by at most `tolerance` of each bounded range's width.
-pub fn plausible<M, const NX: usize, const NU: usize, const NPOS: usize>(
-    x: &SVector<f64, NX>,
-    tolerance: f64,
-) -> bool
-where
-    M: DynamicsModel<NX, NU, NPOS>,
-{
-    (0..NX).all(|i| {
-        let (lo, hi) = (M::STATE_MIN[i], M::STATE_MAX[i]);
-        let slack = if (hi - lo).is_finite() {
-            tolerance * (hi - lo)
-        } else {
-            f64::INFINITY
-        };
-        x[i].is_finite() && x[i] >= lo - slack && x[i] <= hi + slack
-    })
-}
 
 /// The last state a loop took and the input it applied from it: what the model predicts
 /// a lost or refused state from.
@@ -52,7 +32,7 @@ impl<const NX: usize, const NU: usize> StatePredictor<NX, NU> {
     }
 
     /// The state to give the controller for a measurement `x` (`None`: lost): `x` when it
-    /// is [`plausible`] with `tolerance`, else the prediction. The flag says whether the
+    /// is [`ModelOps::plausible`](crate::model::ModelOps::plausible) with `tolerance`, else the prediction. The flag says whether the
     /// prediction replaced it.
     pub fn state<M, const NPOS: usize>(
         &self,
@@ -64,7 +44,7 @@ impl<const NX: usize, const NU: usize> StatePredictor<NX, NU> {
         M: DynamicsModel<NX, NU, NPOS>,
     {
         match x {
-            Some(x) if plausible::<M, NX, NU, NPOS>(x, tolerance) => (*x, false),
+            Some(x) if M::plausible(x, tolerance) => (*x, false),
             _ => (self.predicted::<M, NPOS>(dt), true),
         }
     }
@@ -76,9 +56,7 @@ impl<const NX: usize, const NU: usize> StatePredictor<NX, NU> {
         M: DynamicsModel<NX, NU, NPOS>,
     {
         match self.last {
-            Some((x, u)) => {
-                crate::dynamics::rk4::<M, NX, NU, NPOS>(&x, &u, dt, crate::dynamics::RK4_SUBSTEPS)
-            }
+            Some((x, u)) => M::rk4(&x, &u, dt, crate::dynamics::RK4_SUBSTEPS),
             None => self.initial,
         }
     }

@@ -1,7 +1,7 @@
 //! The real-time ahead-solve scheduler (Algorithm 2 on a wall clock).
 //!
 //! The control loop runs at the wall period δ / `time_scale`; OCP 2 runs on a worker thread
-//! that owns the [`Planner`]. At each sample the loop reads the state from an [`RtPlant`],
+//! that owns the [`crate::controller::smooth::Planner`]. At each sample the loop reads the state from an [`RtPlant`],
 //! applies the stored plan with tube feedback at once (u = v* + K(x − x*), Eq. 30), and at a
 //! switch sample hands the worker one preallocated [`Job`] (x̂, r_m, the plan) over a bounded
 //! channel; the worker solves and hands the job back. No lock is held across a solve and
@@ -338,9 +338,6 @@ where
         None => Recorder::new(samples),
     }
 }
-
-/// Whether a measured state can be taken ([`crate::predict::plausible`]).
-pub use crate::predict::plausible;
 
 /// Runs a controller that solves ahead ([`SolvesAhead`]: the smooth controller) on `plant`
 /// in real time for `samples` samples of the task, its solver on a worker thread.

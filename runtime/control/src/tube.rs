@@ -28,8 +28,8 @@ use nalgebra::{DMatrix, SMatrix, SVector};
 
 mod design;
 mod lqr;
-pub use design::{design, design_at};
 pub(crate) use design::design_at_initial_state;
+pub use design::{design, design_at};
 pub use lqr::{Lqr, LqrSettings, lqr, norm2, power_sum, spectral_radius};
 
 /// What a tube is designed for: the computation budget, horizon, sample period and

@@ -1,7 +1,7 @@
 //! Controllers that solve ahead (Algorithm 2), as the real-time scheduler drives them: the
 //! loop prepares a job from the sampled state at a switch sample, a solver answers it on
 //! the scheduler's worker thread by the job's due sample, and the loop takes the answer
-//! over then ([`crate::controller::smooth::Switch`] is the switching, one place for the
+//! over then (`controller::smooth::Switch` is the switching, one place for the
 //! in-thread step and the scheduler). A new kind that solves ahead implements
 //! [`SolvesAhead`] and [`crate::scheduler::run_retargeted`] runs it.
 

@@ -7,11 +7,10 @@ use crate::model::DynamicsModel;
 use nalgebra::{SMatrix, SVector};
 
 use super::{
-    Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED, base_data,
-    first_guess_gain, ocp1_failure, set_reference,
+    Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED, ocp1_failure,
 };
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
-use crate::qp::{DynamicLayout, Ocp2Layout, model_structure};
+use crate::qp::{DynamicLayout, Ocp2Layout};
 use crate::settings::{IdealSettings, SetupError};
 use crate::task::Task;
 
@@ -47,7 +46,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The ideal controller of model `M` for `task`, on a layout of the model's standard
-    /// structure ([`model_structure`](crate::qp::model_structure)).
+    /// structure ([`ModelOps::ocp_structure`](crate::model::ModelOps::ocp_structure)).
     ///
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
@@ -56,7 +55,7 @@ where
         settings: IdealSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = M::ocp_structure(settings.horizon);
         Ideal::new(DynamicLayout::new(structure)?, task, settings.ocp1)
     }
 }
@@ -77,10 +76,10 @@ where
     ) -> Result<Self, SetupError> {
         settings.validate()?;
         let mut ocp = Ocp1Solver::new(layout, settings)?;
-        base_data::<M, NX, NU, NPOS>(&mut ocp.data);
+        M::base_data(&mut ocp.data);
         Ok(Ideal {
             ocp,
-            retry_gain: first_guess_gain::<M, NX, NU, NPOS>(&task, settings.dt, settings.substeps),
+            retry_gain: M::first_guess_gain(&task, settings.dt, settings.substeps),
             task,
             started: false,
             fail_next: false,
@@ -117,7 +116,7 @@ where
         let sample = (t / M::SAMPLE_PERIOD).round() as usize;
         let cold = !self.started;
         if cold || !self.one_step {
-            set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+            M::set_reference(&mut self.ocp.data, &self.task, t);
             self.ocp.data.x_hat = *x;
             if !cold {
                 self.ocp.shift(1);
@@ -130,7 +129,7 @@ where
                 self.prepare();
                 self.prepared = None;
             } else {
-                set_reference::<M, NX, NU, NPOS>(&mut self.ocp.data, &self.task, t);
+                M::set_reference(&mut self.ocp.data, &self.task, t);
                 self.ocp.rti_forget_gain();
                 self.preparation_time = None;
             }
@@ -189,10 +188,10 @@ where
     /// measured state with the new references (the gain of the old one is dropped).
     fn set_task(&mut self, task: Task<NX, NU, NPOS>) -> Result<(), RetargetError> {
         let (dt, substeps) = (self.ocp.settings().dt, self.ocp.settings().substeps);
-        self.retry_gain = first_guess_gain::<M, NX, NU, NPOS>(&task, dt, substeps);
+        self.retry_gain = M::first_guess_gain(&task, dt, substeps);
         self.task = task;
         if let Some(sample) = self.prepared {
-            set_reference::<M, NX, NU, NPOS>(
+            M::set_reference(
                 &mut self.ocp.data,
                 &self.task,
                 sample as f64 * M::SAMPLE_PERIOD,
@@ -227,7 +226,7 @@ where
     fn prepare(&mut self) {
         if self.one_step && self.started && self.prepared.is_none() {
             let next = self.planned_at + 1;
-            set_reference::<M, NX, NU, NPOS>(
+            M::set_reference(
                 &mut self.ocp.data,
                 &self.task,
                 next as f64 * M::SAMPLE_PERIOD,

@@ -15,11 +15,7 @@ pub mod rti;
 pub mod smooth;
 pub mod time_triggered;
 
-use crate::model::DynamicsModel;
-use nalgebra::{SMatrix, SVector};
-
-use crate::qp::Ocp2Data;
-use crate::task::Task;
+use nalgebra::SVector;
 
 pub use registry::{AnyController, ControllerKind, ControllerSettings};
 pub use retarget::{Retarget, RetargetError};
@@ -184,97 +180,9 @@ pub(crate) fn ocp1_failure(status: crate::ocp::Ocp1Status) -> Option<Failure> {
     }
 }
 
-/// The gain of a stabilised first guess for OCP 1: the LQR of the dynamics (over `dt` in
-/// `substeps` RK4 steps, as the controller's OCP) linearised at the task's reference at
-/// time 0 (Q: the model's weights, 10⁻³ on free states; R: its
-/// input weights), so that the rollout u_k = u_ref + K(x_k − x_ref) stays near the goal on
-/// an unstable plant where the zero-input rollout falls away. Set-up code.
-pub fn first_guess_gain<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    task: &Task<NX, NU, NPOS>,
-    dt: f64,
-    substeps: usize,
-) -> SMatrix<f64, NU, NX> {
-    let r = task.reference(0.0);
-    let (_, a, b) =
-        crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(&r.x, &r.u, dt, substeps);
-    let q = SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from(
-        M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0).max(1e-3)),
-    ));
-    let rr = SMatrix::<f64, NU, NU>::from_diagonal(&SVector::from(
-        M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0).max(1e-6)),
-    ));
-    let k = crate::tube::lqr(&a, &b, &q, &rr, &crate::tube::LqrSettings::default()).k;
-    if k.iter().all(|v| v.is_finite()) {
-        k
-    } else {
-        SMatrix::zeros()
-    }
-}
-
 /// Weight of the terminal cost on the endpoint, relative to the stage weight Q.
 pub const TERMINAL_WEIGHT_FACTOR: f64 = 10.0;
 /// Radius ε of the terminal ellipsoid on the endpoint \[m\].
 pub const TERMINAL_RADIUS: f64 = 0.1;
 /// Weight of the exact-penalty terminal slack σ.
 pub const SLACK_WEIGHT: f64 = 100.0;
-
-/// The OCP data shared by all controllers: weights, box bounds, and a terminal cost and
-/// ellipsoid on the weighted states (the model's free states, e.g. the paper's joint
-/// angles, are left out).
-pub fn base_data<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    d: &mut Ocp2Data<NX, NU>,
-) {
-    let n = d.horizon();
-    d.q = SVector::from(M::STATE_WEIGHTS.map(|w| w.unwrap_or(0.0)));
-    d.r = SVector::from(M::INPUT_WEIGHTS.map(|w| w.unwrap_or(0.0)));
-    for k in 0..=n {
-        d.x_min[k] = SVector::from(M::STATE_MIN);
-        d.x_max[k] = SVector::from(M::STATE_MAX);
-    }
-    for k in 0..n {
-        d.u_min[k] = SVector::from(M::INPUT_MIN);
-        d.u_max[k] = SVector::from(M::INPUT_MAX);
-    }
-    let mut p = SMatrix::<f64, NX, NX>::zeros();
-    let mut l = SMatrix::<f64, NX, NX>::zeros();
-    // On the weighted states (for the paper's arm: its endpoint states).
-    for i in (0..NX).filter(|&i| d.q[i] > 0.0) {
-        p[(i, i)] = TERMINAL_WEIGHT_FACTOR * d.q[i];
-        l[(i, i)] = 1.0;
-    }
-    d.terminal_p = p;
-    d.terminal_factor = l;
-    d.eps = TERMINAL_RADIUS;
-    d.slack_weight = SLACK_WEIGHT;
-}
-
-/// Writes the task's reference over the horizon starting at `t` into `d.x_ref`, `d.u_ref`.
-pub fn set_reference<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    d: &mut Ocp2Data<NX, NU>,
-    task: &Task<NX, NU, NPOS>,
-    t: f64,
-) {
-    let n = d.horizon();
-    for k in 0..=n {
-        let r = task.reference(t + k as f64 * M::SAMPLE_PERIOD);
-        d.x_ref[k] = r.x;
-        if k < n {
-            d.u_ref[k] = r.u;
-        }
-    }
-}

@@ -28,13 +28,13 @@
 //! w̄ Σ Lⁱ with L = e^{l1 δ}(1 + δ l2 ‖K‖). The one approximation left: a prediction that
 //! crosses the dual-mode boundary is treated as staying on one side. The stage
 //! tightening is the row-wise first-order tube of [`crate::tube::TubeDesign`] about the
-//! design-time A + BK ([`tighten`]). Where the tube asks for more than [`MAX_TIGHTENING`]
+//! design-time A + BK (`tighten`). Where the tube asks for more than [`MAX_TIGHTENING`]
 //! of a bound, or would put the start x̂, the stage's reference or the shifted plan outside
 //! it, the tightening is capped, OCP 2 stays feasible, and [`Smooth::tightening_capped`]
 //! says that the robust guarantee is void. When no tube with the certified constants fits,
 //! the first-order tube at the goal is used ([`crate::tube::TubeKind::FirstOrder`]: a
 //! margin, no guarantee). The feedback K is per stage along each plan where the goal's
-//! linearisation is controllable in every direction ([`along_plan`]). That the real state stays inside the predicted set is
+//! linearisation is controllable in every direction (`along_plan`). That the real state stays inside the predicted set is
 //! measured by the simulator (containment), not assumed.
 //!
 //! **Pieces.** [`Planner`] is the OCP 2 solve (layout, Clarabel, stage data); [`Job`] is one
@@ -49,12 +49,12 @@ use nalgebra::{SMatrix, SVector};
 
 use super::{
     Action, Controller, Failure, Guarantee, PlanView, Prediction, Retarget, RetargetError,
-    SLACK_USED, base_data, first_guess_gain, ocp1_failure, set_reference,
+    SLACK_USED, ocp1_failure,
 };
-use crate::dynamics::rk4_with_jacobians;
+
 use crate::engine::{EngineStatus, OcpEngine};
 use crate::ocp::{Ocp1Settings, Ocp1Solver};
-use crate::qp::{DynamicLayout, Ocp2Data, Ocp2Layout, QpStatus, model_structure, ocp2_settings};
+use crate::qp::{DynamicLayout, Ocp2Data, Ocp2Layout, QpStatus, ocp2_settings};
 use crate::riccati::RiccatiSettings;
 use crate::settings::{SettingsError, SetupError};
 use crate::task::Task;
@@ -144,7 +144,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The smooth controller of model `M` for `task`, on layouts of the model's standard
-    /// structure ([`model_structure`](crate::qp::model_structure)) built at run time.
+    /// structure ([`ModelOps::ocp_structure`](crate::model::ModelOps::ocp_structure)) built at run time.
     ///
     /// # Errors
     /// Settings out of range, or a structure the layouts cannot hold.
@@ -153,7 +153,7 @@ where
         settings: SmoothSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = M::ocp_structure(settings.horizon);
         Smooth::new(
             DynamicLayout::new(structure.clone())?,
             DynamicLayout::new(structure)?,
@@ -181,7 +181,7 @@ pub struct Smooth<M, L, I, const NX: usize, const NU: usize, const NPOS: usize> 
     next_due: usize,
     prediction: Option<Prediction<NX>>,
     initial: Option<Ocp1Solver<M, I, NX, NU, NPOS>>,
-    /// The LQR of the model's Q and R at the task's goal ([`first_guess_gain`]): the law
+    /// The LQR of the model's Q and R at the task's goal ([`ModelOps::first_guess_gain`](crate::model::ModelOps::first_guess_gain)): the law
     /// of dual mode, and of the stabilised first guess of the first plan.
     goal_gain: nalgebra::SMatrix<f64, NU, NX>,
     /// ‖goal_gain‖₂.
@@ -229,7 +229,7 @@ where
         let initial_cone = s.initial_cone;
         let n = s.n;
         let mut data = Ocp2Data::new(n);
-        base_data::<M, NX, NU, NPOS>(&mut data);
+        M::base_data(&mut data);
         let spec = TubeSpec {
             m: settings.m,
             n,
@@ -241,8 +241,7 @@ where
         let tube =
             tube::design_at::<M, NX, NU, NPOS>(&spec, settings.ocp1.substeps, &goal.x, &goal.u);
         let initial = Ocp1Solver::new(ocp1, settings.ocp1)?;
-        let goal_gain =
-            first_guess_gain::<M, NX, NU, NPOS>(&task, settings.ocp1.dt, settings.ocp1.substeps);
+        let goal_gain = M::first_guess_gain(&task, settings.ocp1.dt, settings.ocp1.substeps);
         let goal_gain_norm = tube::norm2(&goal_gain);
         let (_, goal_gain_growth) = tube.bounds.step(goal_gain_norm, spec.dt, spec.eta);
         Ok(Smooth {
@@ -319,7 +318,7 @@ where
         self.tube.r_m
     }
 
-    /// The OCP 2 solver, unless it was moved out by [`Smooth::take_planner`].
+    /// The OCP 2 solver, unless it was moved out by `SolvesAhead::take_solver`.
     pub fn planner(&self) -> Option<&Planner<M, L, NX, NU, NPOS>> {
         self.planner.as_ref()
     }
@@ -352,8 +351,8 @@ where
     ) -> Option<(Option<Failure>, f64)> {
         let mut init = self.initial.take()?;
         let start = Instant::now();
-        base_data::<M, NX, NU, NPOS>(&mut init.data);
-        set_reference::<M, NX, NU, NPOS>(&mut init.data, &self.task, t);
+        M::base_data(&mut init.data);
+        M::set_reference(&mut init.data, &self.task, t);
         init.data.x_hat = *x;
         let first = init.solve_cold(&self.goal_gain);
         let failure = ocp1_failure(first.status);
@@ -454,7 +453,7 @@ where
                 let kn = tube::norm2_bound(&kj);
                 (kj, kn, t.bounds.step(kn, dt, 0.0).1)
             };
-            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xh, &u, dt, sub);
+            let (xn, a, b) = M::rk4_with_jacobians(&xh, &u, dt, sub);
             let inside = (0..NU).all(|c| {
                 let reach = k_gain.row(c).norm() * r;
                 u[c] - M::INPUT_MIN[c] >= reach && M::INPUT_MAX[c] - u[c] >= reach
@@ -553,7 +552,7 @@ where
         let (dt, substeps) = (self.settings.ocp1.dt, self.settings.ocp1.substeps);
         let goal = task.reference(0.0);
         let tube = tube::design_at::<M, NX, NU, NPOS>(&self.spec, substeps, &goal.x, &goal.u);
-        self.goal_gain = first_guess_gain::<M, NX, NU, NPOS>(&task, dt, substeps);
+        self.goal_gain = M::first_guess_gain(&task, dt, substeps);
         self.goal_gain_norm = tube::norm2(&self.goal_gain);
         self.goal_gain_growth = tube
             .bounds

@@ -3,7 +3,7 @@
 //! next solve starts from the state sampled then. Until an answer arrives the previous input
 //! is held; the answer's first input is then applied (late) and held for m samples.
 //!
-//! The switching is Algorithm 2's ([`Switch`], the one the smooth controller runs): a job
+//! The switching is Algorithm 2's (`Switch`, the one the smooth controller runs): a job
 //! ([`TtJob`]: the sampled state and its time) goes to the solver at a switch sample and its
 //! answer is taken over at the due sample. [`Controller::step`] solves it on the same
 //! thread; the real-time scheduler, through [`SolvesAhead`], on its worker thread, so the
@@ -17,7 +17,7 @@ use super::ideal::Ideal;
 use super::smooth::{SolveOutcome, Switch};
 use super::{Action, Controller, Failure, PlanView, Retarget, RetargetError, SLACK_USED};
 use crate::ocp::Ocp1Settings;
-use crate::qp::{DynamicLayout, Ocp2Layout, model_structure};
+use crate::qp::{DynamicLayout, Ocp2Layout};
 use crate::settings::{SetupError, TimeTriggeredSettings};
 use crate::task::Task;
 
@@ -134,7 +134,7 @@ where
     M: DynamicsModel<NX, NU, NPOS>,
 {
     /// The time-triggered controller of model `M` for `task`, on a layout of the model's
-    /// standard structure ([`model_structure`](crate::qp::model_structure)).
+    /// standard structure ([`ModelOps::ocp_structure`](crate::model::ModelOps::ocp_structure)).
     ///
     /// # Errors
     /// Settings out of range, or a structure the layout cannot hold.
@@ -143,7 +143,7 @@ where
         settings: TimeTriggeredSettings,
     ) -> Result<Self, SetupError> {
         settings.validate()?;
-        let structure = model_structure::<M, NX, NU, NPOS>(settings.horizon);
+        let structure = M::ocp_structure(settings.horizon);
         TimeTriggered::new(
             DynamicLayout::new(structure)?,
             task,

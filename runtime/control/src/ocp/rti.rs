@@ -14,10 +14,10 @@ where
     /// (the plan's stage 0, [`Self::rti_feedback`] leaves them there), the plan shifted by
     /// one sample and anchored at that prediction, the dynamics linearised along it (with
     /// the Lagrangian Hessian), one QP from the predicted state and its full step, and the
-    /// first input's sensitivity to the state, K₀ ([`RiccatiSolver::initial_gain`]).
+    /// first input's sensitivity to the state, K₀ (`RiccatiSolver::initial_gain`).
     /// Everything but the correction for the prediction's error, which is the feedback.
     pub fn rti_prepare(&mut self) -> Ocp1Report {
-        let predicted = crate::dynamics::rk4::<M, NX, NU, NPOS>(
+        let predicted = M::rk4(
             &self.xs[0],
             &self.us[0],
             self.settings.dt,

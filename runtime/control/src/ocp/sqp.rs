@@ -302,7 +302,7 @@ where
             // The Hessian kept (its expansion point moved to the plan's).
             let h = self.data.stage_hessians[k].h;
             self.data.stage_hessians[k] = StageHessian { h, x, u };
-            rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+            M::rk4_with_jacobians(&x, &u, dt, sub)
         } else if self.curvature_on() {
             let coarse = self.settings.hessian_substeps;
             match rk4_with_hessian::<M, NX, NU, NPOS>(&x, &u, &self.nu[k], dt, coarse) {
@@ -318,12 +318,12 @@ where
                     if coarse == sub {
                         (xn, a, b)
                     } else {
-                        rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+                        M::rk4_with_jacobians(&x, &u, dt, sub)
                     }
                 }
                 None => {
                     self.data.stage_hessians = Vec::new();
-                    rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+                    M::rk4_with_jacobians(&x, &u, dt, sub)
                 }
             }
         } else {
@@ -331,7 +331,7 @@ where
                 *h = StageHessian::zero();
             }
             self.hessian_age[k] = STALE;
-            rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, sub)
+            M::rk4_with_jacobians(&x, &u, dt, sub)
         };
         self.data.a[k] = a;
         self.data.b[k] = b;
@@ -354,7 +354,7 @@ where
         self.corrections.0 += 1;
         self.qp_c.copy_from_slice(&self.data.c);
         for k in 0..self.horizon() {
-            let xn = crate::dynamics::rk4::<M, NX, NU, NPOS>(&self.qp_x[k], &self.qp_u[k], dt, sub);
+            let xn = M::rk4(&self.qp_x[k], &self.qp_u[k], dt, sub);
             self.data.c[k] += xn - self.qp_x[k + 1];
         }
         let corrected = match self.solve_qp(qp_iterations, false) {

@@ -30,8 +30,8 @@ mod assemble;
 mod clarabel;
 mod rows;
 
-pub use assemble::{AssembledQp, DynamicLayout, QpError, assemble};
 pub(crate) use assemble::read_plan;
+pub use assemble::{AssembledQp, DynamicLayout, QpError, assemble};
 pub use clarabel::{
     OCP2_TOLERANCE, QpSolver, QpStatus, SolverSetupError, default_settings, ocp2_settings,
 };
@@ -40,29 +40,9 @@ pub use rows::LinearRow;
 pub use smooth_mpc_ocp_structure::{LinearBlock, Ocp2Structure, Sizes, StructureError};
 // (`StageLinear` and `StageHessian` are defined below, with the data.)
 
-use crate::model::{DynamicsModel, WeightedHessian};
+use crate::model::WeightedHessian;
 use ::clarabel::solver::SupportedConeT;
 use nalgebra::{SMatrix, SVector};
-
-/// The OCP 2 (and OCP 1) structure every controller of model `M` uses: horizon N,
-/// every input bounded, every state bounded except those the model proves inactive
-/// ([`DynamicsModel::INACTIVE_STATE_BOUNDS`]: endpoint states whose kinematics stay in
-/// their box), the terminal cone with its slack, initial equality, nominal inputs.
-#[must_use]
-pub fn model_structure<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
-    horizon: usize,
-) -> Ocp2Structure {
-    Ocp2Structure::standard(
-        (NX, NU, horizon),
-        (0..NX).filter(|&i| !M::INACTIVE_STATE_BOUNDS[i]).collect(),
-        (0..NU).collect(),
-    )
-}
 
 /// Numeric data of one OCP 2: per-stage linearisation, weights, references, bounds.
 ///

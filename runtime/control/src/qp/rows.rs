@@ -40,7 +40,7 @@ impl<const NX: usize, const NU: usize> LinearRow<NX, NU> {
         }
     }
 
-    /// The two rows of lo ≤ x[i] ≤ hi (`x[i] ≤ hi`, then `−x[i] ≤ −lo`): a state box as
+    /// The two rows of `lo ≤ x[i] ≤ hi` (`x[i] ≤ hi`, then `−x[i] ≤ −lo`): a state box as
     /// a block of general rows ([`super::LinearBlock::bounds`]), hard, or soft with
     /// [`LinearRow::weighted`]. An infinite side is the row 0 ≤ 0.
     #[must_use]
@@ -50,7 +50,7 @@ impl<const NX: usize, const NU: usize> LinearRow<NX, NU> {
         Self::bounds_of(e, SVector::zeros(), lo, hi)
     }
 
-    /// The two rows of lo ≤ u[i] ≤ hi, as [`LinearRow::state_bounds`].
+    /// The two rows of `lo ≤ u[i] ≤ hi`, as [`LinearRow::state_bounds`].
     #[must_use]
     pub fn input_bounds(i: usize, lo: f64, hi: f64) -> [Self; 2] {
         let mut e = SVector::zeros();

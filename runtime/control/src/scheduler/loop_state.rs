@@ -98,7 +98,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         P: RtPlant<NX, NU>,
     {
         let x0 = plant.read(0)?;
-        if !plausible::<M, NX, NU, NPOS>(&x0, settings.state_tolerance) {
+        if !M::plausible(&x0, settings.state_tolerance) {
             self.stats.bad_states += 1;
             return Err(PlantIoError::Protocol(format!(
                 "the plant's first state {:?} is not finite or lies outside the state box: not starting",
@@ -126,7 +126,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
     {
         let read = if k == 0 { Ok(*x0) } else { plant.read(k) };
         match read {
-            Ok(x) if plausible::<M, NX, NU, NPOS>(&x, settings.state_tolerance) => {
+            Ok(x) if M::plausible(&x, settings.state_tolerance) => {
                 self.lost_run = 0;
                 self.refused_run = 0;
                 self.safe_from = None;

@@ -232,7 +232,7 @@ pub fn design_at<
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
 ) -> TubeDesign<NX, NU> {
-    let (_, a, b) = crate::dynamics::rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, spec.dt, substeps);
+    let (_, a, b) = M::rk4_with_jacobians(x, u, spec.dt, substeps);
     let first_order = StepBounds::first_order::<M, NX, NU, NPOS>(x, u, spec.dt);
     design_with::<M, NX, NU, NPOS>(&a, &b, spec, Some(&first_order))
 }

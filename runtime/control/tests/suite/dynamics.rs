@@ -4,7 +4,7 @@
 use nalgebra::{SMatrix, SVector};
 use smooth_mpc_control::dynamics::*;
 use smooth_mpc_control::model::DynamicsModel;
-use smooth_mpc_control::plant::integrate;
+
 use smooth_mpc_control::rng::SplitMix64;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 use smooth_mpc_generated::ur5_locked::{self as ur5, Model as Ur5};
@@ -46,7 +46,7 @@ fn second_order<
         let zero = SVector::zeros();
         // Step-size order at the linearisation point: O(δ²).
         let mismatch = |dt: f64| {
-            (integrate::<M, NX, NU, NPOS>(&x, &u, &zero, dt, 50)
+            (M::rk4_disturbed(&x, &u, &zero, dt, 50)
                 - discretise::<M, NX, NU, NPOS>(&x, &u, dt).step(&x, &u))
             .norm()
         };
@@ -63,7 +63,7 @@ fn second_order<
         let d = discretise::<M, NX, NU, NPOS>(&x, &u, 0.1);
         let off = |s: f64| {
             let (xs, us) = (x + dx * s, u + du * s);
-            (integrate::<M, NX, NU, NPOS>(&xs, &us, &zero, 0.1, 50) - d.step(&xs, &us)).norm()
+            (M::rk4_disturbed(&xs, &us, &zero, 0.1, 50) - d.step(&xs, &us)).norm()
         };
         let bound = M::BOUNDS.eta_r.certified;
         // ‖mismatch‖ ≤ ½ η_R δ (‖d‖ + δ‖ẋ‖)² e^{l1 δ}-style: check against a generous multiple.

@@ -3,6 +3,7 @@
 
 use nalgebra::SVector;
 use smooth_mpc_control::model::DynamicsModel;
+use smooth_mpc_control::model::ModelOps;
 use smooth_mpc_control::plant::*;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 
@@ -12,8 +13,8 @@ fn rk4_is_fourth_order() {
     let u = SVector::<f64, 3>::new(0.15, -0.1, 0.19);
     let e = SVector::zeros();
     // A long interval, so truncation (not rounding) dominates the error.
-    let exact = integrate::<Arm, 5, 3, 2>(&x0, &u, &e, 4.0, 4000);
-    let err = |n| (integrate::<Arm, 5, 3, 2>(&x0, &u, &e, 4.0, n) - exact).norm();
+    let exact = Arm::rk4_disturbed(&x0, &u, &e, 4.0, 4000);
+    let err = |n| (Arm::rk4_disturbed(&x0, &u, &e, 4.0, n) - exact).norm();
     let (e1, e2) = (err(4), err(8));
     assert!(
         e1 / e2 > 12.0,

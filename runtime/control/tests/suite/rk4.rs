@@ -1,9 +1,9 @@
-//! `dynamics::rk4` (the step without Jacobians, used by OCP 1's merit function, its shift
+//! `ModelOps::rk4` (the step without Jacobians, used by OCP 1's merit function, its shift
 //! and the predictors) gives the state of `rk4_with_jacobians` bit for bit, on every
 //! built-in model at random points of its box and inputs of its input box.
 
 use nalgebra::SVector;
-use smooth_mpc_control::dynamics::{RK4_SUBSTEPS, rk4, rk4_with_jacobians};
+use smooth_mpc_control::dynamics::RK4_SUBSTEPS;
 use smooth_mpc_control::model::DynamicsModel;
 use smooth_mpc_control::rng::SplitMix64;
 
@@ -35,9 +35,8 @@ where
     for _ in 0..200 {
         let (x, u) = random_point::<M, NX, NU, NPOS>(&mut rng);
         for substeps in [1, RK4_SUBSTEPS] {
-            let (want, _, _) =
-                rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, M::SAMPLE_PERIOD, substeps);
-            let have = rk4::<M, NX, NU, NPOS>(&x, &u, M::SAMPLE_PERIOD, substeps);
+            let (want, _, _) = M::rk4_with_jacobians(&x, &u, M::SAMPLE_PERIOD, substeps);
+            let have = M::rk4(&x, &u, M::SAMPLE_PERIOD, substeps);
             for i in 0..NX {
                 assert_eq!(
                     have[i].to_bits(),
@@ -84,7 +83,7 @@ where
             RK4_SUBSTEPS,
         )
         .expect("a generated model has second derivatives");
-        let (xw, aw, bw) = rk4_with_jacobians::<M, NX, NU, NPOS>(&x, &u, dt, RK4_SUBSTEPS);
+        let (xw, aw, bw) = M::rk4_with_jacobians(&x, &u, dt, RK4_SUBSTEPS);
         assert!(
             xn.iter()
                 .zip(xw.iter())
@@ -102,7 +101,7 @@ where
         );
         // Column j of the Hessian: the central difference of the gradient (Aᵀν, Bᵀν).
         let grad = |x: &SVector<f64, NX>, u: &SVector<f64, NU>| {
-            let (_, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(x, u, dt, RK4_SUBSTEPS);
+            let (_, a, b) = M::rk4_with_jacobians(x, u, dt, RK4_SUBSTEPS);
             (a.transpose() * nu, b.transpose() * nu)
         };
         let scale = 1.0 + h.xx.amax().max(h.ux.amax()).max(h.uu.amax());

@@ -129,15 +129,13 @@ fn solved_cold<M, const NX: usize, const NU: usize, const NPOS: usize>(
 where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    use smooth_mpc_control::controller::{base_data, first_guess_gain, set_reference};
     use smooth_mpc_control::ocp::Ocp1Solver;
-    use smooth_mpc_control::qp::{self, DynamicLayout};
-    let layout = DynamicLayout::new(qp::model_structure::<M, NX, NU, NPOS>(settings.horizon))
-        .expect("layout");
+    use smooth_mpc_control::qp::DynamicLayout;
+    let layout = DynamicLayout::new(M::ocp_structure(settings.horizon)).expect("layout");
     let mut s = Ocp1Solver::<M, _, NX, NU, NPOS>::new(layout, settings.ocp1).expect("ocp");
-    base_data::<M, NX, NU, NPOS>(&mut s.data);
-    let gain = first_guess_gain::<M, NX, NU, NPOS>(task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
-    set_reference::<M, NX, NU, NPOS>(&mut s.data, task, 0.0);
+    M::base_data(&mut s.data);
+    let gain = M::first_guess_gain(task, M::SAMPLE_PERIOD, settings.ocp1.substeps);
+    M::set_reference(&mut s.data, task, 0.0);
     s.data.x_hat = task.initial_state();
     s.solve_cold(&gain);
     s
@@ -154,7 +152,6 @@ fn feedback_is_the_tangential_predictor<M, const NX: usize, const NU: usize, con
 where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    use smooth_mpc_control::controller::set_reference;
     let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
     let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
     // The predictor is measured against QPs solved from states 1e-3 and 1e-4 away: their
@@ -165,7 +162,7 @@ where
     let (mut exact, mut worst) = (0, 0.0f64);
     let samples = 12;
     for k in 1..=samples {
-        set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
+        M::set_reference(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
         s.rti_prepare();
         let (predicted, u0) = (s.data.x_hat, s.inputs()[0]);
         let k0 = s.rti_gain().expect("a prepared gain");
@@ -227,7 +224,6 @@ fn rti_iterations<M, const NX: usize, const NU: usize, const NPOS: usize>(
 where
     M: DynamicsModel<NX, NU, NPOS>,
 {
-    use smooth_mpc_control::controller::set_reference;
     let task = Task::<NX, NU, NPOS>::named::<M>(name).expect("the model's task");
     let mut settings = IdealSettings::for_model::<M, NX, NU, NPOS>();
     settings.ocp1.warm_start = warm;
@@ -235,7 +231,7 @@ where
     let samples = (task.default_duration() / M::SAMPLE_PERIOD).round() as usize;
     let mut iterations = 0;
     for k in 1..samples {
-        set_reference::<M, NX, NU, NPOS>(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
+        M::set_reference(&mut s.data, &task, k as f64 * M::SAMPLE_PERIOD);
         let report = s.rti_prepare();
         assert!(
             !matches!(

@@ -4,7 +4,7 @@
 
 use nalgebra::SVector;
 use smooth_mpc_control::prelude::*;
-use smooth_mpc_control::qp::{self, DynamicLayout};
+use smooth_mpc_control::qp::DynamicLayout;
 use smooth_mpc_control::settings::SettingsError;
 use smooth_mpc_control::task::TaskError;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
@@ -96,8 +96,7 @@ fn constructors_refuse_what_they_used_to_repair() {
     // Layouts for N = 30 with settings for N = 20.
     let mut s = SmoothSettings::for_model::<Arm, 5, 3, 2>();
     s.horizon = 20;
-    let layout =
-        || DynamicLayout::<5, 3>::new(qp::model_structure::<Arm, 5, 3, 2>(30)).expect("layout");
+    let layout = || DynamicLayout::<5, 3>::new(Arm::ocp_structure(30)).expect("layout");
     assert!(matches!(
         Smooth::<Arm, _, _, 5, 3, 2>::new(layout(), layout(), task.clone(), s),
         Err(SetupError::Settings(SettingsError::LayoutHorizon {
@@ -194,8 +193,7 @@ fn every_controller_builds_for_a_3d_model_and_steps() {
 #[test]
 fn the_ocp1_solver_refuses_settings_out_of_range() {
     use smooth_mpc_control::ocp::{Ocp1Error, Ocp1Settings, Ocp1Solver};
-    let layout =
-        || DynamicLayout::new(qp::model_structure::<Arm, 5, 3, 2>(arm::N_HORIZON)).expect("layout");
+    let layout = || DynamicLayout::new(Arm::ocp_structure(arm::N_HORIZON)).expect("layout");
     let settings = Ocp1Settings::for_model::<Arm, 5, 3, 2>();
     assert!(Ocp1Solver::<Arm, _, 5, 3, 2>::new(layout(), settings).is_ok());
     let bad = Ocp1Settings {

@@ -3,6 +3,7 @@
 
 use nalgebra::{SMatrix, SVector};
 use smooth_mpc_control::dynamics::discretise;
+use smooth_mpc_control::model::ModelOps;
 use smooth_mpc_control::tube::*;
 use smooth_mpc_generated::three_link_planar::{self as arm, Model as Arm};
 
@@ -100,12 +101,7 @@ fn the_arm_has_two_uncontrollable_directions_handled_explicitly() {
 
 fn arm_design() -> (TubeDesign<5, 3>, SMatrix<f64, 5, 5>, TubeSpec) {
     let x = SVector::<f64, 5>::from(arm::INITIAL_STATE);
-    let (_, a, b) = smooth_mpc_control::dynamics::rk4_with_jacobians::<Arm, 5, 3, 2>(
-        &x,
-        &SVector::zeros(),
-        arm::SAMPLE_PERIOD,
-        4,
-    );
+    let (_, a, b) = Arm::rk4_with_jacobians(&x, &SVector::zeros(), arm::SAMPLE_PERIOD, 4);
     let spec = TubeSpec {
         m: 4,
         n: 30,
@@ -179,12 +175,7 @@ fn the_arm_tube_for_the_declared_eta_does_not_fit_and_says_so() {
         d.state_fraction
     );
     let x = SVector::<f64, 5>::from(arm::INITIAL_STATE);
-    let (_, a, b) = smooth_mpc_control::dynamics::rk4_with_jacobians::<Arm, 5, 3, 2>(
-        &x,
-        &SVector::zeros(),
-        arm::SAMPLE_PERIOD,
-        4,
-    );
+    let (_, a, b) = Arm::rk4_with_jacobians(&x, &SVector::zeros(), arm::SAMPLE_PERIOD, 4);
     let small = design::<Arm, 5, 3, 2>(&a, &b, &TubeSpec { eta: 0.02, ..spec });
     assert!(
         small.fits(),
@@ -381,9 +372,7 @@ fn no_certified_tube_fits_the_cart_pole_and_the_first_order_one_is_named() {
         eta: 0.01,
         initial_cone: false,
     };
-    let (_, a, b) = smooth_mpc_control::dynamics::rk4_with_jacobians::<CartPole, 4, 1, 2>(
-        &goal.x, &goal.u, spec.dt, 4,
-    );
+    let (_, a, b) = CartPole::rk4_with_jacobians(&goal.x, &goal.u, spec.dt, 4);
     let certified = design::<CartPole, 4, 1, 2>(&a, &b, &spec);
     assert!(!certified.fits());
     assert_eq!(certified.bounds.kind, TubeKind::Certified);

@@ -11,7 +11,7 @@ pub struct Plan<const NX: usize, const NU: usize> {
     /// Nominal inputs.
     pub v: Vec<SVector<f64, NU>>,
     /// The tube feedback per stage, u = v*ᵢ + Kᵢ(x − x*ᵢ) (Eq. 30): the time-varying LQR
-    /// along the plan ([`along_plan`]), or the tube's one K everywhere.
+    /// along the plan (`along_plan`), or the tube's one K everywhere.
     pub k: Vec<SMatrix<f64, NU, NX>>,
     /// Sample of stage 0.
     pub start: usize,
@@ -19,7 +19,11 @@ pub struct Plan<const NX: usize, const NU: usize> {
 
 impl<const NX: usize, const NU: usize> Plan<NX, NU> {
     /// The tube feedback at stage `i`; `fallback` past the plan's gains.
-    pub(crate) fn gain_at(&self, i: usize, fallback: &SMatrix<f64, NU, NX>) -> SMatrix<f64, NU, NX> {
+    pub(crate) fn gain_at(
+        &self,
+        i: usize,
+        fallback: &SMatrix<f64, NU, NX>,
+    ) -> SMatrix<f64, NU, NX> {
         self.k.get(i).copied().unwrap_or(*fallback)
     }
 

@@ -111,7 +111,7 @@ where
                 Linearise::Plan => (if src <= n { plan_x[src.min(n)] } else { xl }, ul),
                 Linearise::Point => (xh, plan_v[shift.min(n - 1)]),
             };
-            let (xn, a, b) = rk4_with_jacobians::<M, NX, NU, NPOS>(&xa, &ua, dt, sub);
+            let (xn, a, b) = M::rk4_with_jacobians(&xa, &ua, dt, sub);
             self.data.a[j] = a;
             self.data.b[j] = b;
             self.data.c[j] = xn - a * xa - b * ua;
@@ -132,7 +132,7 @@ where
             xc = self.data.a[j] * xc + self.data.b[j] * u + self.data.c[j];
         }
         self.candidate.x[n] = xc;
-        set_reference::<M, NX, NU, NPOS>(&mut self.data, &self.task, due as f64 * dt);
+        M::set_reference(&mut self.data, &self.task, due as f64 * dt);
         self.data.x_hat = xh;
         self.data.r_init = r_m;
         // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
