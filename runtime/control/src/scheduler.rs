@@ -314,6 +314,8 @@ struct LoopState<const NX: usize, const NU: usize, const NPOS: usize, J = Job<NX
     hold: Option<SVector<f64, NX>>,
     /// The last state and input, for the model's prediction of a lost state.
     predictor: StatePredictor<NX, NU>,
+    /// The state of this sample (measured or predicted).
+    x: SVector<f64, NX>,
     /// Consecutive lost or refused states, of them refused, and the first of them.
     lost_run: usize,
     refused_run: usize,

@@ -46,8 +46,6 @@ where
     settings: &'a SchedulerSettings,
     clock: WallClock,
     x0: SVector<f64, NX>,
-    /// The state of this sample (measured or predicted), for the predictor.
-    x: SVector<f64, NX>,
     /// The first plan's outcome, for sample 0.
     first: Option<(Option<Failure>, f64)>,
     to_worker: SyncSender<C::Job>,
@@ -64,13 +62,9 @@ where
     type Error = PlantIoError;
 
     fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
-        self.clock.wait_for(k, &mut self.st.stats);
-        let dt = <C::Model as DynamicsModel<NX, NU, NPOS>>::SAMPLE_PERIOD;
-        let x = self
-            .st
-            .measure::<C::Model, P>(self.plant, k, &self.x0, dt, self.settings)?;
-        self.x = x;
-        Ok(x)
+        let at = (&self.clock, &self.x0);
+        self.st
+            .measure::<C::Model, P>(self.plant, k, at, self.settings)
     }
 
     fn act(
@@ -101,7 +95,7 @@ where
     }
 
     fn after(&mut self, _smooth: &mut C, _k: usize, action: &Action<NU>) {
-        self.st.predictor.applied(self.x, action.u);
+        self.st.applied(action.u);
     }
 }
 
@@ -142,7 +136,6 @@ where
             settings,
             clock: WallClock::start(settings.wall_period(dt)),
             x0,
-            x: x0,
             first,
             to_worker,
             from_worker,

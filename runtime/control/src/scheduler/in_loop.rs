@@ -36,8 +36,6 @@ struct DirectSide<'a, M, P, const NX: usize, const NU: usize, const NPOS: usize>
     settings: &'a SchedulerSettings,
     clock: WallClock,
     x0: SVector<f64, NX>,
-    /// The state of this sample (measured or predicted), for the predictor.
-    x: SVector<f64, NX>,
     /// The first plan's failure, for sample 0.
     first: Option<Failure>,
     _model: std::marker::PhantomData<fn() -> M>,
@@ -53,12 +51,8 @@ where
     type Error = PlantIoError;
 
     fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
-        self.clock.wait_for(k, &mut self.st.stats);
-        let x =
-            self.st
-                .measure::<M, P>(self.plant, k, &self.x0, M::SAMPLE_PERIOD, self.settings)?;
-        self.x = x;
-        Ok(x)
+        let at = (&self.clock, &self.x0);
+        self.st.measure::<M, P>(self.plant, k, at, self.settings)
     }
 
     fn act(
@@ -98,7 +92,7 @@ where
 
     fn after(&mut self, controller: &mut C, k: usize, action: &Action<NU>) {
         let st = &mut *self.st;
-        st.predictor.applied(self.x, action.u);
+        st.applied(action.u);
         controller.prepare();
         let next = self.clock.due(k + 1);
         let now = Instant::now();
@@ -141,7 +135,6 @@ where
         settings,
         clock: WallClock::start(settings.wall_period(M::SAMPLE_PERIOD)),
         x0,
-        x: x0,
         first,
         _model: std::marker::PhantomData,
     };

@@ -20,6 +20,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
             consecutive: 0,
             hold: None,
             predictor: StatePredictor::new(SVector::zeros()),
+            x: SVector::zeros(),
             lost_run: 0,
             refused_run: 0,
             lost_since: 0,
@@ -109,15 +110,39 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         Ok(x0)
     }
 
-    /// The state of sample `k`: read and checked, or on a lost or refused state the
-    /// model's prediction from the last state and input (the documented fallback, counted);
-    /// [`PlantIoError::Silent`] after `max_silence` of them in a row.
+    /// The state of sample `k`, when `clock` says it is due: read and checked, or on a lost
+    /// or refused state the model's prediction from the last state and input (the
+    /// documented fallback, counted); [`PlantIoError::Silent`] after `max_silence` of them
+    /// in a row. [`LoopState::applied`] later tells the predictor the input sent from it.
     pub(super) fn measure<M, P>(
         &mut self,
         plant: &mut P,
         k: usize,
+        (clock, x0): (&WallClock, &SVector<f64, NX>),
+        settings: &SchedulerSettings,
+    ) -> Result<SVector<f64, NX>, PlantIoError>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+        P: RtPlant<NX, NU>,
+    {
+        clock.wait_for(k, &mut self.stats);
+        let x = self.read::<M, P>(plant, k, x0, settings)?;
+        self.x = x;
+        Ok(x)
+    }
+
+    /// The input `u` was sent from the state [`LoopState::measure`] gave (for the
+    /// prediction of a lost state).
+    pub(super) fn applied(&mut self, u: SVector<f64, NU>) {
+        self.predictor.applied(self.x, u);
+    }
+
+    /// [`LoopState::measure`]'s reading and checks.
+    fn read<M, P>(
+        &mut self,
+        plant: &mut P,
+        k: usize,
         x0: &SVector<f64, NX>,
-        dt: f64,
         settings: &SchedulerSettings,
     ) -> Result<SVector<f64, NX>, PlantIoError>
     where
@@ -155,7 +180,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         }
         // (Sample 0's state is checked before the loop starts: the prediction always has
         // a state to start from.)
-        Ok(self.predictor.predicted::<M, NPOS>(dt))
+        Ok(self.predictor.predicted::<M, NPOS>(M::SAMPLE_PERIOD))
     }
 
     /// The input to send: the safe input in place of a non-finite one, then clamped to
