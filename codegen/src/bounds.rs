@@ -605,6 +605,11 @@ pub fn round_sig(v: f64, digits: i32, up: bool) -> f64 {
     }
     let e = v.abs().log10().floor() as i32 - (digits - 1);
     let scale = 10f64.powi(e.abs());
+    if !scale.is_finite() {
+        // Past f64's range of powers of ten (a subnormal `v`: the zero bound of a function
+        // that is identically zero, inflated by one ulp), `v` itself is the answer either way.
+        return v;
+    }
     let scaled = if e >= 0 { v / scale } else { v * scale };
     let r = if up { scaled.ceil() } else { scaled.floor() };
     let out = if e >= 0 { r * scale } else { r / scale };
@@ -684,5 +689,24 @@ mod tests {
             assert!(round_sig(v, 6, false) <= v);
         }
         assert_eq!(round_sig(0.87812345, 6, true), 0.878124);
+    }
+
+    /// A Hessian that is identically zero (x' = u) certifies (0)^½ inflated by one ulp, a
+    /// subnormal: its rounding must stay that number, not NaN (it made codegen panic).
+    #[test]
+    fn rounding_keeps_subnormal_and_tiny_values_finite() {
+        for v in [
+            0.0f64.next_up(),
+            f64::MIN_POSITIVE,
+            f64::MIN_POSITIVE * 3.0,
+            1e-300,
+            1e300,
+        ] {
+            for up in [true, false] {
+                let r = round_sig(v, 6, up);
+                assert!(r.is_finite(), "round_sig({v:e}, {up}) = {r}");
+                assert!(if up { r >= v } else { r <= v }, "{v:e} → {r:e}");
+            }
+        }
     }
 }
