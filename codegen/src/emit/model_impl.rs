@@ -50,12 +50,23 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
     };
     let wh_body = body(hs, &xup, &w_store);
     let jxt = jac_x_times(&jx.outputs[0]);
+    let (f_out, jx_out, ju_out, ep_out, ej_out) = (
+        out_binding(quote!(SVector::<f64, NX>), f.outputs[0].nnz()),
+        out_binding(quote!(SMatrix::<f64, NX, NX>), jx.outputs[0].nnz()),
+        out_binding(quote!(SMatrix::<f64, NX, NU>), ju.outputs[0].nnz()),
+        out_binding(quote!(SVector::<f64, NPOS>), ep.outputs[0].nnz()),
+        out_binding(quote!(SMatrix::<f64, NPOS, NX>), ej.outputs[0].nnz()),
+    );
+    let wh_out = out_binding(
+        quote!(SMatrix::<f64, NZ, NZ>),
+        hs.outputs.iter().map(crate::ir::Sparsity::nnz).sum(),
+    );
     quote! {
         /// Continuous nominal dynamics ẋ = f(x, u) (Eq. 3).
         #[must_use]
         #[inline]
         pub fn f(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SVector<f64, NX> {
-            let mut out = SVector::<f64, NX>::zeros();
+            #f_out
             #f_body
             out
         }
@@ -64,7 +75,7 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         #[must_use]
         #[inline]
         pub fn jac_x(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NX> {
-            let mut out = SMatrix::<f64, NX, NX>::zeros();
+            #jx_out
             #jx_body
             out
         }
@@ -73,7 +84,7 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         #[must_use]
         #[inline]
         pub fn jac_u(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &Params) -> SMatrix<f64, NX, NU> {
-            let mut out = SMatrix::<f64, NX, NU>::zeros();
+            #ju_out
             #ju_body
             out
         }
@@ -92,7 +103,7 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         #[must_use]
         #[inline]
         pub fn weighted_hessian(x: &SVector<f64, NX>, u: &SVector<f64, NU>, w: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NZ, NZ> {
-            let mut out = SMatrix::<f64, NZ, NZ>::zeros();
+            #wh_out
             #wh_body
             out
         }
@@ -100,7 +111,7 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         /// Endpoint position from the state (forward kinematics).
         #[must_use]
         pub fn endpoint(x: &SVector<f64, NX>, p: &Params) -> SVector<f64, NPOS> {
-            let mut out = SVector::<f64, NPOS>::zeros();
+            #ep_out
             #ep_body
             out
         }
@@ -108,10 +119,21 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         /// ∂endpoint/∂x.
         #[must_use]
         pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> {
-            let mut out = SMatrix::<f64, NPOS, NX>::zeros();
+            #ej_out
             #ej_body
             out
         }
+    }
+}
+
+/// `let out = T::zeros();`, `mut` where `nnz` structural nonzeros are written into it (a
+/// function that is identically zero, e.g. ∂f/∂x of x' = u, writes none: a `mut` binding
+/// would be an `unused_mut` warning in the user's crate).
+fn out_binding(ty: TokenStream, nnz: usize) -> TokenStream {
+    if nnz > 0 {
+        quote!(let mut out = #ty::zeros();)
+    } else {
+        quote!(let out = #ty::zeros();)
     }
 }
 
@@ -149,6 +171,7 @@ fn jac_x_times(sp: &crate::ir::Sparsity) -> TokenStream {
             });
             quote!(out[(#rl, j)] = #(#terms)+*;)
         });
+    let out = out_binding(quote!(SMatrix::<f64, NX, K>), sp.nnz());
     quote! {
         /// (∂f/∂x)·S for `a` = [`jac_x`] at some point: the sums over its structural nonzeros
         /// alone, in the dense product's order (the same values to the sign of a zero); what
@@ -156,7 +179,7 @@ fn jac_x_times(sp: &crate::ir::Sparsity) -> TokenStream {
         #[must_use]
         #[inline]
         pub fn jac_x_times<const K: usize>(a: &SMatrix<f64, NX, NX>, s: &SMatrix<f64, NX, K>) -> SMatrix<f64, NX, K> {
-            let mut out = SMatrix::<f64, NX, K>::zeros();
+            #out
             for j in 0..K {
                 #(#stmts)*
             }
@@ -285,5 +308,38 @@ pub(super) fn model_type(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStrea
             bounds: BOUNDS,
             tasks: TASKS,
         };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ir::Sparsity;
+
+    /// ∂f/∂x of a kinematic model (x' = u) has no structural nonzero: its product with the
+    /// RK4 sensitivities writes nothing, so its `out` is not `mut` (an `unused_mut` warning
+    /// in the user's crate), while a Jacobian with a nonzero keeps `mut`.
+    #[test]
+    fn an_identically_zero_function_binds_its_output_without_mut() {
+        let zero = Sparsity {
+            rows: 2,
+            cols: 2,
+            colind: vec![0, 0, 0],
+            row: vec![],
+        };
+        let one = Sparsity {
+            rows: 2,
+            cols: 2,
+            colind: vec![0, 1, 1],
+            row: vec![1],
+        };
+        let text = |t: TokenStream| t.to_string();
+        assert!(!text(jac_x_times(&zero)).contains("let mut out"));
+        assert!(text(jac_x_times(&zero)).contains("let out"));
+        assert!(text(jac_x_times(&one)).contains("let mut out"));
+        assert_eq!(
+            text(out_binding(quote!(SVector::<f64, NX>), 0)),
+            text(quote!(let out = SVector::<f64, NX>::zeros();))
+        );
     }
 }
