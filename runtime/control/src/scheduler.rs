@@ -127,6 +127,35 @@ pub trait RtPlant<const NX: usize, const NU: usize> {
     fn link(&self) -> LinkStats {
         LinkStats::default()
     }
+    /// What the loop did at a sample, once its input is sent (a link that publishes it to
+    /// tools: a ROS 2 node's plan, predicted set and diagnostics). It must not block: the
+    /// next sample waits for it.
+    fn report(&mut self, report: &SampleReport<'_, NX, NU>) {
+        let _ = report;
+    }
+}
+
+/// What [`RtPlant::report`] is told after each sample's input is sent.
+#[derive(Debug, Clone, Copy)]
+pub struct SampleReport<'a, const NX: usize, const NU: usize> {
+    /// The sample.
+    pub k: usize,
+    /// Its state (measured, or the prediction of a lost one).
+    pub x: &'a SVector<f64, NX>,
+    /// The input sent.
+    pub u: &'a SVector<f64, NU>,
+    /// The solve that ended at this sample failed (its fallback ran).
+    pub failed: bool,
+    /// The wall time of the solve that ended at this sample \[s\], if one did.
+    pub solve_time: Option<f64>,
+    /// The controller's plan now, when it has one.
+    pub plan: Option<crate::controller::PlanView<'a, NX>>,
+    /// The set the controller predicts a coming sample's state in, when it predicts one.
+    pub prediction: Option<crate::controller::Prediction<NX>>,
+    /// The loop's counts so far (misses, safe mode, lost and refused states).
+    pub stats: &'a RealtimeStats,
+    /// The controller's robust guarantee, when it has one.
+    pub guarantee: Option<crate::controller::Guarantee>,
 }
 
 pub use crate::record::LinkStats;
@@ -178,6 +207,11 @@ pub struct SchedulerSettings {
     pub state_tolerance: f64,
     /// Fault injection.
     pub solve_delay: Option<SolveDelay>,
+    /// The plant sets the pace (a ROS 2 node answering each state message): the loop does
+    /// not wait on its own clock, each state read is a sample (the plant's read blocks up
+    /// to its timeout), and a sample's due time, from which latency and slack count, is
+    /// when its state arrived. Overruns are not counted (there is no clock to overrun).
+    pub paced_by_plant: bool,
     /// Some(N): log each sample's plan (up to N + 1 states) and predicted set into
     /// [`Run::log`] (for a recording, `--mcap`; preallocated, a copy of the plan's states
     /// per sample).
@@ -223,6 +257,7 @@ impl Default for SchedulerSettings {
             max_silence: 10,
             state_tolerance: crate::predict::STATE_TOLERANCE,
             solve_delay: None,
+            paced_by_plant: false,
             log_horizon: None,
         }
     }
@@ -255,32 +290,58 @@ struct Done<J> {
     wall: f64,
 }
 
-/// The loop's clock: sample k is due at t0 + k·period.
+/// The loop's clock: sample k is due at t0 + k·period, or, paced by the plant
+/// ([`SchedulerSettings::paced_by_plant`]), when its state arrived (a sample not yet come:
+/// one period after the last that did).
 struct WallClock {
     t0: Instant,
     period: Duration,
+    /// Paced by the plant: the arrival of each sample's state (preallocated).
+    arrivals: Option<Vec<Instant>>,
 }
 
 impl WallClock {
-    /// A clock whose sample 0 is due 1 ms from now.
-    fn start(period: Duration) -> Self {
+    /// A clock whose sample 0 is due 1 ms from now (of a run of `samples`, paced by the
+    /// plant when `settings` say so).
+    fn start(period: Duration, samples: usize, settings: &SchedulerSettings) -> Self {
         WallClock {
             t0: Instant::now() + Duration::from_millis(1),
             period,
+            arrivals: settings
+                .paced_by_plant
+                .then(|| Vec::with_capacity(samples + 1)),
         }
     }
 
     /// When sample `k` is due.
     fn due(&self, k: usize) -> Instant {
-        self.t0 + self.period * k as u32
+        match &self.arrivals {
+            Some(a) if k < a.len() => a[k],
+            Some(a) if !a.is_empty() => a[a.len() - 1] + self.period * (k + 1 - a.len()) as u32,
+            _ => self.t0 + self.period * k as u32,
+        }
     }
 
-    /// Waits for sample `k`; counts an overrun when it is already a period late.
+    /// Waits for sample `k`; counts an overrun when it is already a period late. Paced by
+    /// the plant, it does not wait (the plant's read does).
     fn wait_for(&self, k: usize, stats: &mut RealtimeStats) {
+        if self.arrivals.is_some() {
+            return;
+        }
         let scheduled = self.due(k);
         wait_until(scheduled);
         if Instant::now() > scheduled + self.period {
             stats.overruns += 1;
+        }
+    }
+
+    /// Sample `k`'s state is read (paced by the plant: its due time is now).
+    fn arrived(&mut self, k: usize) {
+        if let Some(a) = &mut self.arrivals
+            && a.len() == k
+            && a.len() < a.capacity()
+        {
+            a.push(Instant::now());
         }
     }
 }

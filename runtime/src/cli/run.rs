@@ -19,10 +19,10 @@ pub struct RunArgs {
     /// The arguments every simulated run takes.
     #[command(flatten)]
     pub c: CommonArgs,
-    /// Controller: `smooth` (Algorithm 2, OCP 2 on its own thread), `rti` (one QP per
-    /// sample in the loop: the feedback phase between state and input, the preparation
-    /// phase after the input) or `ideal` (OCP 1 to convergence in the loop). The
-    /// time-triggered controller is a simulation of a late answer: `simulate` only.
+    /// Controller: `smooth` (Algorithm 2, OCP 2 on its own thread), `time-triggered`
+    /// (OCP 1 on its own thread, its answer applied `--delay-steps` samples late), `rti`
+    /// (one QP per sample in the loop: the feedback phase between state and input, the
+    /// preparation phase after the input) or `ideal` (OCP 1 to convergence in the loop).
     #[arg(long, value_enum, default_value = "smooth")]
     pub controller: ControllerArg,
     /// Sample period δ in seconds of model time [default and only value: the model's, which is
@@ -69,7 +69,7 @@ pub struct RunArgs {
     /// Lost or refused states in a row that apply the model's safe input.
     #[arg(long, default_value_t = 3)]
     pub max_lost: usize,
-    /// Lost or refused states in a row that end the run with an error (exit 1).
+    /// Lost or refused states in a row that end the run with an error (exit 2).
     #[arg(long, default_value_t = 10)]
     pub max_silence: usize,
     /// A measured state outside the state box by more than this fraction of the box's width
@@ -83,7 +83,7 @@ pub struct RunArgs {
 }
 
 /// A run is overloaded when more than this share of its samples started over their period
-/// or were in safe mode (either level, or for a lost link): a warning, and exit 1 unless
+/// or were in safe mode (either level, or for a lost link): a warning, and exit 2 unless
 /// `--allow-overload`.
 pub const OVERLOAD_SHARE: f64 = 0.05;
 
@@ -157,6 +157,7 @@ fn run<
         max_silence: a.max_silence,
         state_tolerance: a.state_tolerance,
         solve_delay,
+        paced_by_plant: false,
         log_horizon: a.mcap.is_some().then_some(p.horizon()),
     };
     settings.validate().map_err(super::flag_error)?;
@@ -240,28 +241,8 @@ fn run<
         std::fs::write(&path, serde_json::to_string_pretty(stats)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    let (run, timing) = match outcome {
-        Ok(done) => done,
-        Err(aborted) => {
-            // What the run recorded is kept, marked as an error, before the error is raised.
-            let rows = aborted.run.rows.len();
-            let kept = write_run::<M, NX, NU, NPOS>(&a.c.out, &aborted.run)
-                .map_err(anyhow::Error::from)
-                .and_then(|()| write_timing(&a.c.out, &aborted.timing))
-                .and_then(|()| record::<M, NX, NU, NPOS>(a, &aborted.run));
-            return Err(match kept {
-                Ok(()) => anyhow::anyhow!(
-                    "{}; the {rows} samples recorded are in {}/trajectory.csv and summary.json (status \"error\")",
-                    aborted.error,
-                    a.c.out.display()
-                ),
-                Err(e) => anyhow::anyhow!(
-                    "{}; writing the samples recorded failed too: {e:#}",
-                    aborted.error
-                ),
-            });
-        }
-    };
+    let (run, timing) =
+        kept::<M, NX, NU, NPOS>(&a.c.out, outcome, |run| record::<M, NX, NU, NPOS>(a, run))?;
     if design_held {
         super::warn_capped(M::NAME, &run.summary);
     }
@@ -277,6 +258,45 @@ fn run<
     super::check_failures(&run.summary, a.c.allow_failures)?;
     check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
+}
+
+/// The run of a real-time loop that ended, or the error that ended it once what it recorded
+/// is written to `out` (marked as an error; `also` writes what else the run keeps, a
+/// recording).
+///
+/// # Errors
+/// The run's error, naming where its samples are.
+pub(super) fn kept<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    out: &std::path::Path,
+    outcome: Result<(crate::sim::Run<NX, NU, NPOS>, Timing), Box<scheduler::Aborted<NX, NU, NPOS>>>,
+    also: impl Fn(&crate::sim::Run<NX, NU, NPOS>) -> Result<()>,
+) -> Result<(crate::sim::Run<NX, NU, NPOS>, Timing)> {
+    let aborted = match outcome {
+        Ok(done) => return Ok(done),
+        Err(aborted) => aborted,
+    };
+    // What the run recorded is kept, marked as an error, before the error is raised.
+    let rows = aborted.run.rows.len();
+    let kept = write_run::<M, NX, NU, NPOS>(out, &aborted.run)
+        .map_err(anyhow::Error::from)
+        .and_then(|()| write_timing(out, &aborted.timing))
+        .and_then(|()| also(&aborted.run));
+    Err(match kept {
+        Ok(()) => anyhow::anyhow!(
+            "{}; the {rows} samples recorded are in {}/trajectory.csv and summary.json (status \"error\")",
+            aborted.error,
+            out.display()
+        ),
+        Err(e) => anyhow::anyhow!(
+            "{}; writing the samples recorded failed too: {e:#}",
+            aborted.error
+        ),
+    })
 }
 
 /// The arguments of `python -m plants.mujoco` for `run --plant mujoco` (its address is
@@ -307,7 +327,7 @@ fn mujoco_flags(a: &RunArgs, key_file: Option<&std::path::Path>) -> Result<Vec<S
 }
 
 /// [`OVERLOAD_SHARE`]: warns, and fails unless `allow`.
-fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
+pub(super) fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
     let Some(rt) = &s.realtime else {
         return Ok(());
     };
@@ -347,7 +367,7 @@ fn record<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, cons
 }
 
 /// latency histogram `latency.png/.svg`.
-fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
+pub(super) fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
     use std::fmt::Write as _;
     let mut csv = String::from("k,latency_s,solve_slack_s\n");
     let mut slack = timing.solve_slack.iter().peekable();

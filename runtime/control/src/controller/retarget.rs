@@ -88,8 +88,9 @@ pub trait Retarget<const NX: usize, const NU: usize, const NPOS: usize> {
 }
 
 /// `task` with the name, start and run length of the task it replaces (what a run's
-/// record names and how long it lasts do not change with the goal).
-fn keep_run<const NX: usize, const NU: usize, const NPOS: usize>(
+/// record names and how long it lasts do not change with the goal): what a
+/// [`TaskSource`] of new goals hands the driver.
+pub fn keep_run<const NX: usize, const NU: usize, const NPOS: usize>(
     task: Task<NX, NU, NPOS>,
     old: &Task<NX, NU, NPOS>,
 ) -> Task<NX, NU, NPOS> {

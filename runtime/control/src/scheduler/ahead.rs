@@ -62,7 +62,7 @@ where
     type Error = PlantIoError;
 
     fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
-        let at = (&self.clock, &self.x0);
+        let at = (&mut self.clock, &self.x0);
         self.st
             .measure::<C::Model, P>(self.plant, k, at, self.settings)
     }
@@ -94,8 +94,9 @@ where
             .send::<C::Model, P>(self.plant, k, action, &self.clock)
     }
 
-    fn after(&mut self, _smooth: &mut C, _k: usize, action: &Action<NU>) {
+    fn after(&mut self, smooth: &mut C, k: usize, action: &Action<NU>) {
         self.st.applied(action.u);
+        self.st.report(self.plant, smooth, k, action);
     }
 }
 
@@ -134,7 +135,7 @@ where
             st,
             plant,
             settings,
-            clock: WallClock::start(settings.wall_period(dt)),
+            clock: WallClock::start(settings.wall_period(dt), samples, settings),
             x0,
             first,
             to_worker,

@@ -51,7 +51,7 @@ where
     type Error = PlantIoError;
 
     fn measure(&mut self, k: usize) -> Result<SVector<f64, NX>, PlantIoError> {
-        let at = (&self.clock, &self.x0);
+        let at = (&mut self.clock, &self.x0);
         self.st.measure::<M, P>(self.plant, k, at, self.settings)
     }
 
@@ -109,6 +109,7 @@ where
         } else if action.failure.is_none() {
             st.consecutive = 0;
         }
+        st.report(self.plant, controller, k, action);
     }
 }
 
@@ -133,7 +134,7 @@ where
         st,
         plant,
         settings,
-        clock: WallClock::start(settings.wall_period(M::SAMPLE_PERIOD)),
+        clock: WallClock::start(settings.wall_period(M::SAMPLE_PERIOD), samples, settings),
         x0,
         first,
         _model: std::marker::PhantomData,

@@ -118,7 +118,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         &mut self,
         plant: &mut P,
         k: usize,
-        (clock, x0): (&WallClock, &SVector<f64, NX>),
+        (clock, x0): (&mut WallClock, &SVector<f64, NX>),
         settings: &SchedulerSettings,
     ) -> Result<SVector<f64, NX>, PlantIoError>
     where
@@ -126,7 +126,9 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
         P: RtPlant<NX, NU>,
     {
         clock.wait_for(k, &mut self.stats);
-        let x = self.read::<M, P>(plant, k, x0, settings)?;
+        let x = self.read::<M, P>(plant, k, x0, settings);
+        clock.arrived(k);
+        let x = x?;
         self.x = x;
         Ok(x)
     }
@@ -135,6 +137,25 @@ impl<const NX: usize, const NU: usize, const NPOS: usize, J: AheadJob> LoopState
     /// prediction of a lost state).
     pub(super) fn applied(&mut self, u: SVector<f64, NU>) {
         self.predictor.applied(self.x, u);
+    }
+
+    /// Tells the plant what sample `k` did ([`RtPlant::report`]).
+    pub(super) fn report<P, C>(&self, plant: &mut P, controller: &C, k: usize, action: &Action<NU>)
+    where
+        P: RtPlant<NX, NU>,
+        C: Controller<NX, NU>,
+    {
+        plant.report(&SampleReport {
+            k,
+            x: &self.x,
+            u: &action.u,
+            failed: action.failure.is_some(),
+            solve_time: action.solve_time,
+            plan: controller.plan_view(),
+            prediction: controller.prediction(),
+            stats: &self.stats,
+            guarantee: controller.guarantee(),
+        });
     }
 
     /// [`LoopState::measure`]'s reading and checks.

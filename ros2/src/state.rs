@@ -1,0 +1,190 @@
+//! A `sensor_msgs/JointState` as the model's state: positions matched by name to the
+//! model's states, velocity states from the `velocity` field, endpoint states from the
+//! kinematics.
+
+use nalgebra::SVector;
+use smooth_mpc_control::model::DynamicsModel;
+
+/// Where one state comes from in a JointState.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Source {
+    /// `position` of the joint named as the state.
+    Position,
+    /// `velocity` of the joint named as state `of` (ẋ_of = this state, exactly).
+    Velocity { of: usize },
+    /// The endpoint's coordinate `i`, from the kinematics of the joints.
+    Endpoint { i: usize },
+}
+
+/// How a JointState becomes model `M`'s state.
+///
+/// A state whose name is a joint's is that joint's `position`. A state `v` that is some
+/// state `q`'s time derivative exactly (ẋ_q = x_v, whatever x and u: read off the model's
+/// dynamics at points of its box, not typed in) is `q`'s `velocity` (the cart-pole's `v` of
+/// `p`, `omega` of `theta`). The endpoint states of the kinematic arms are filled in from
+/// the joints by the model's forward kinematics.
+#[derive(Debug, Clone)]
+pub struct JointMap<const NX: usize> {
+    sources: [Source; NX],
+    names: [&'static str; NX],
+    /// The message's names the map was bound to, and each state's index among them.
+    bound: Vec<String>,
+    index: [usize; NX],
+}
+
+impl<const NX: usize> JointMap<NX> {
+    /// The map of model `M`.
+    pub fn of<M, const NU: usize, const NPOS: usize>() -> Self
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        let mut sources = [Source::Position; NX];
+        if let Some(pos) = M::POSITION_STATES {
+            for (i, &s) in pos.iter().enumerate() {
+                sources[s] = Source::Endpoint { i };
+            }
+        }
+        for v in 0..NX {
+            if sources[v] != Source::Position {
+                continue;
+            }
+            if let Some(q) = (0..NX).find(|&q| {
+                q != v && sources[q] == Source::Position && derivative_of::<M, NX, NU, NPOS>(q, v)
+            }) {
+                sources[v] = Source::Velocity { of: q };
+            }
+        }
+        JointMap {
+            sources,
+            names: M::STATE_NAMES,
+            bound: Vec::new(),
+            index: [0; NX],
+        }
+    }
+
+    /// The joints a JointState must name (each position state's name).
+    pub fn joints(&self) -> impl Iterator<Item = &'static str> + '_ {
+        (0..NX)
+            .filter(|&i| self.sources[i] == Source::Position)
+            .map(|i| self.names[i])
+    }
+
+    /// The state names read from `velocity`, with their joints.
+    pub fn velocities(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
+        (0..NX).filter_map(|i| match self.sources[i] {
+            Source::Velocity { of } => Some((self.names[i], self.names[of])),
+            _ => None,
+        })
+    }
+
+    /// The state of a JointState with `names`, `position` and `velocity`.
+    ///
+    /// # Errors
+    /// A joint of the model missing from `names` (naming it and the names given), or
+    /// `position`/`velocity` shorter than `names` where the model reads them.
+    pub fn state<M, const NU: usize, const NPOS: usize>(
+        &mut self,
+        names: &[String],
+        position: &[f64],
+        velocity: &[f64],
+    ) -> Result<SVector<f64, NX>, String>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        if self.bound.as_slice() != names {
+            self.bind(names)?;
+        }
+        if position.len() != names.len() {
+            return Err(format!(
+                "{} names but {} positions",
+                names.len(),
+                position.len()
+            ));
+        }
+        let needs_velocity = self.velocities().next().is_some();
+        if needs_velocity && velocity.len() != names.len() {
+            return Err(format!(
+                "{} names but {} velocities (the model's {} come from `velocity`)",
+                names.len(),
+                velocity.len(),
+                self.velocities()
+                    .map(|(v, q)| format!("{v} = d{q}/dt"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
+        let mut x = SVector::<f64, NX>::zeros();
+        for i in 0..NX {
+            match self.sources[i] {
+                Source::Position => x[i] = position[self.index[i]],
+                Source::Velocity { of } => x[i] = velocity[self.index[of]],
+                Source::Endpoint { .. } => {}
+            }
+        }
+        if M::POSITION_STATES.is_some() {
+            let e = M::endpoint(&x);
+            for i in 0..NX {
+                if let Source::Endpoint { i: c } = self.sources[i] {
+                    x[i] = e[c];
+                }
+            }
+        }
+        Ok(x)
+    }
+
+    fn bind(&mut self, names: &[String]) -> Result<(), String> {
+        for i in 0..NX {
+            if self.sources[i] != Source::Position {
+                continue;
+            }
+            match names.iter().position(|n| n == self.names[i]) {
+                Some(j) => self.index[i] = j,
+                None => {
+                    self.bound.clear();
+                    return Err(format!(
+                        "no joint `{}` (the model's joints: {}; the message names: {})",
+                        self.names[i],
+                        self.joints().collect::<Vec<_>>().join(", "),
+                        if names.is_empty() {
+                            "none".to_owned()
+                        } else {
+                            names.join(", ")
+                        }
+                    ));
+                }
+            }
+        }
+        self.bound = names.to_vec();
+        Ok(())
+    }
+}
+
+/// Whether ẋ_q = x_v exactly at points across the box (and never depends on u).
+fn derivative_of<M, const NX: usize, const NU: usize, const NPOS: usize>(q: usize, v: usize) -> bool
+where
+    M: DynamicsModel<NX, NU, NPOS>,
+{
+    let at = |lo: f64, hi: f64, s: f64| {
+        if lo.is_finite() && hi.is_finite() {
+            lo + s * (hi - lo)
+        } else {
+            2.0 * s - 1.0
+        }
+    };
+    [0.23, 0.5, 0.71].iter().all(|&s| {
+        let x = SVector::<f64, NX>::from_fn(|i, _| {
+            // Each state at another fraction of its range: no accidental equalities.
+            let s = (s + 0.137 * i as f64).fract();
+            at(M::STATE_MIN[i], M::STATE_MAX[i], s)
+        });
+        let u = SVector::<f64, NU>::from_fn(|j, _| {
+            let s = (s + 0.311 * j as f64).fract();
+            at(M::INPUT_MIN[j], M::INPUT_MAX[j], s)
+        });
+        let f = M::f(&x, &u);
+        let (a, b) = (M::jac_x(&x, &u), M::jac_u(&x, &u));
+        (f[q] - x[v]).abs() <= 1e-12 * (1.0 + x[v].abs())
+            && (0..NX).all(|j| a[(q, j)] == if j == v { 1.0 } else { 0.0 })
+            && (0..NU).all(|j| b[(q, j)] == 0.0)
+    })
+}

@@ -1,0 +1,245 @@
+//! `smpc ros2`: the controller as a ROS 2 node (`smooth-mpc-ros2`): state in on `~/state`
+//! or `joint_states`, command out on `~/command`, goals on `~/goal` and `~/target`, the
+//! plan, the predicted set and diagnostics for tools; each state message one sample
+//! ([`scheduler::SchedulerSettings::paced_by_plant`]). The files of `run` when it ends.
+
+use std::time::Duration;
+
+use anyhow::{Result, bail};
+use smooth_mpc_ros2::{Ros2Node, Ros2Settings, StateTopic};
+
+use super::args::{CommonArgs, ControllerArg, DisturbanceArg};
+use super::run::{check_overload, kept, write_timing};
+use super::{prepare, warn_guarantee};
+use crate::model::DynamicsModel;
+use crate::output::write_run;
+use crate::scheduler::{self, SchedulerSettings};
+use crate::sim::{Faults, Summary};
+
+/// Where the node reads the state.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateTopicArg {
+    /// `~/state`: `std_msgs/msg/Float64MultiArray`, the full state in the model's order.
+    State,
+    /// `joint_states`: `sensor_msgs/msg/JointState`, positions by joint name, velocity
+    /// states from `velocity`, endpoint states from the kinematics.
+    #[value(name = "joint_states")]
+    JointStates,
+}
+
+/// Arguments of `smpc ros2`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Ros2Args {
+    /// The model, task, goal and horizon, as `simulate` takes them (the disturbances and
+    /// faults are the real plant's, not flags).
+    #[command(flatten)]
+    pub c: CommonArgs,
+    /// Controller: `smooth` (its answer ready ahead: the state in → command out path is
+    /// the feedback law), `time-triggered`, `rti` or `ideal` (solving between state and
+    /// command).
+    #[arg(long, value_enum, default_value = "smooth")]
+    pub controller: ControllerArg,
+    /// The node's name.
+    #[arg(long, default_value = "smpc")]
+    pub node_name: String,
+    /// The node's namespace (`/robot1`): `~/x` is `/robot1/<node>/x`, `joint_states`
+    /// `/robot1/joint_states`.
+    #[arg(long, default_value = "/")]
+    pub namespace: String,
+    /// The DDS domain [default: `ROS_DOMAIN_ID`, else 0].
+    #[arg(long)]
+    pub domain_id: Option<u16>,
+    /// Where the state comes from.
+    #[arg(long, value_enum, default_value = "state")]
+    pub state_topic: StateTopicArg,
+    /// No valid state for this long (s of wall time) → the safe input on `~/command` and a
+    /// diagnostic at ERROR, again at each further timeout [default: 3 sample periods].
+    #[arg(long)]
+    pub state_timeout: Option<f64>,
+    /// How long to wait for the plant's first state (s).
+    #[arg(long, default_value_t = 30.0)]
+    pub startup_timeout: f64,
+    /// A JointState whose (nonzero) stamp is further than this (s) from the node's clock is
+    /// stale: dropped, counted, a diagnostic at WARN [default: the state timeout].
+    #[arg(long)]
+    pub max_age: Option<f64>,
+    /// The frame of `~/plan` and `~/predicted_set`.
+    #[arg(long, default_value = "world")]
+    pub frame_id: String,
+    /// Model time per wall time of the plant (for the default timeouts).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Run length in samples (state messages answered or timed out) [default: --duration / δ].
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// Consecutive deadline misses or failed solves that enter safe mode.
+    #[arg(long, default_value_t = 3)]
+    pub max_misses: usize,
+    /// Timeouts in a row that end the node with an error (exit 2; the files are written).
+    #[arg(long, default_value_t = 100)]
+    pub max_silence: usize,
+    /// A state outside the state box by more than this fraction of the box's width is
+    /// refused (non-finite ones always are).
+    #[arg(long, default_value_t = 0.05)]
+    pub state_tolerance: f64,
+    /// Keep exit 0 when more than 5 % of the samples were in safe mode.
+    #[arg(long)]
+    pub allow_overload: bool,
+}
+
+fn seconds(flag: &str, v: f64) -> Result<Duration> {
+    if !(v.is_finite() && v > 0.0 && v <= super::args::MAX_WAIT_S) {
+        bail!(
+            "--{flag} {v}: a number of seconds in (0, {}]",
+            super::args::MAX_WAIT_S
+        );
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+/// The DDS domain: `--domain-id`, else `ROS_DOMAIN_ID`, else 0 (ROS 2 allows 0..=232).
+fn domain_id(flag: Option<u16>) -> Result<u16> {
+    let (id, from) = match flag {
+        Some(id) => (id, "--domain-id".to_owned()),
+        None => match std::env::var("ROS_DOMAIN_ID") {
+            Ok(v) if !v.trim().is_empty() => (
+                v.trim()
+                    .parse::<u16>()
+                    .map_err(|_| anyhow::anyhow!("ROS_DOMAIN_ID={v}: not a domain id (0..=232)"))?,
+                format!("ROS_DOMAIN_ID={v}"),
+            ),
+            _ => (0, String::new()),
+        },
+    };
+    if id > 232 {
+        bail!("{from}: domain id {id} is out of ROS 2's range 0..=232");
+    }
+    Ok(id)
+}
+
+fn node<
+    M: DynamicsModel<NX, NU, NPOS> + Send,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    a: &Ros2Args,
+) -> Result<Summary> {
+    let p = prepare::<M, NX, NU, NPOS>(&a.c)?;
+    if a.c.faults.faults()? != Faults::default()
+        || a.c.d.disturbance != DisturbanceArg::None
+        || a.c.d.eta.is_some()
+    {
+        bail!(
+            "--disturbance, --eta and the simulation faults disturb the simulator; `ros2` drives the plant on the topics"
+        );
+    }
+    if !a.c.goal_at.is_empty() {
+        bail!("--goal-at: `ros2` takes new goals on ~/goal and ~/target while it runs");
+    }
+    if !(a.time_scale.is_finite() && a.time_scale > 0.0) {
+        bail!("--time-scale {} must be a positive number", a.time_scale);
+    }
+    let period = M::SAMPLE_PERIOD / a.time_scale;
+    let state_timeout = seconds("state-timeout", a.state_timeout.unwrap_or(3.0 * period))?;
+    let settings = Ros2Settings {
+        node_name: a.node_name.clone(),
+        namespace: a.namespace.clone(),
+        domain_id: domain_id(a.domain_id)?,
+        state_topic: match a.state_topic {
+            StateTopicArg::State => StateTopic::State,
+            StateTopicArg::JointStates => StateTopic::JointStates,
+        },
+        state_timeout,
+        startup_timeout: seconds("startup-timeout", a.startup_timeout)?,
+        frame_id: a.frame_id.clone(),
+        max_age: match a.max_age {
+            Some(s) => seconds("max-age", s)?,
+            None => state_timeout,
+        },
+    };
+    let samples = match a.samples {
+        Some(0) => bail!("--samples must be at least 1"),
+        Some(n) if n > super::args::MAX_SAMPLES => {
+            bail!("--samples {n}: at most {}", super::args::MAX_SAMPLES)
+        }
+        Some(n) => n,
+        None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
+    };
+    let loop_settings = SchedulerSettings {
+        time_scale: a.time_scale,
+        max_misses: a.max_misses,
+        // The timeout is the silence that sends the safe input: at the first one.
+        max_lost: 1,
+        max_silence: a.max_silence,
+        state_tolerance: a.state_tolerance,
+        paced_by_plant: true,
+        ..SchedulerSettings::default()
+    };
+    loop_settings.validate().map_err(super::flag_error)?;
+    let controller = p.controller::<M>(a.controller.kind())?;
+    if let Some(smooth) = controller.as_smooth() {
+        warn_guarantee(smooth, p.eta);
+    }
+    let ros = Ros2Node::new(settings)?;
+    let state_name = match a.state_topic {
+        StateTopicArg::State => ros.dds_name("~/state"),
+        StateTopicArg::JointStates => ros.dds_name("joint_states"),
+    };
+    let command_name = ros.dds_name("~/command");
+    let (mut plant, mut goals) = ros.split::<M, NX, NU, NPOS>(&p.task)?;
+    eprintln!(
+        "smpc ros2: {} on {state_name} → {command_name}, waiting for the first state (trusted network only: DDS traffic is not authenticated)",
+        M::NAME,
+    );
+    let outcome = scheduler::run_any(
+        controller,
+        &mut plant,
+        &p.task,
+        (samples, a.c.d.seed),
+        &loop_settings,
+        &mut goals,
+    );
+    let (run, timing) = kept::<M, NX, NU, NPOS>(&a.c.out, outcome, |_| Ok(()))?;
+    write_run::<M, NX, NU, NPOS>(&a.c.out, &run)?;
+    write_timing(&a.c.out, &timing)?;
+    if goals.refused() > 0 || plant.dropped_commands() > 0 {
+        eprintln!(
+            "smpc ros2: {} goals, targets or parameters refused; {} commands dropped (send window full)",
+            goals.refused(),
+            plant.dropped_commands()
+        );
+    }
+    super::check_failures(&run.summary, a.c.allow_failures)?;
+    check_overload(&run.summary, samples, a.allow_overload)?;
+    Ok(run.summary)
+}
+
+/// `smpc ros2`.
+pub fn main(args: &Ros2Args) -> Result<()> {
+    crate::model(&args.c.model)?;
+    let s = crate::models::dispatch_model!(args.c.model.as_str(), node, args)
+        .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
+    if let Some(rt) = &s.realtime {
+        println!(
+            "{} {} {} over ROS 2: J {:.4}, {} deadline misses, safe mode {}+{} samples, {} states lost, {} refused; state in → command out p50 {:.1} µs p99 {:.1} µs max {:.1} µs",
+            s.model,
+            s.task,
+            s.controller,
+            s.total_cost,
+            rt.deadline_misses,
+            rt.safe_mode_samples[0],
+            rt.safe_mode_samples[1] + rt.link_safe_samples,
+            rt.state_losses,
+            rt.bad_states + rt.link.refused,
+            1e6 * rt.latency_s.median,
+            1e6 * rt.latency_s.p99,
+            1e6 * rt.latency_s.max,
+        );
+    }
+    println!(
+        "wrote {}/trajectory.csv, summary.json, latency.csv and the plots",
+        args.c.out.display()
+    );
+    Ok(())
+}
