@@ -46,6 +46,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="state names published as the joints' velocities, in --joints order (comma-separated)")
     p.add_argument("--goal-at", action="append", default=[],
                    help="T:NAME=V,... publish this goal on ~/goal before the sample of run time T (repeatable)")
+    p.add_argument("--target-at", action="append", default=[],
+                   help="T:X,Y[,Z] publish this endpoint target on ~/target before the sample of run time T (repeatable)")
+    p.add_argument("--param-at", action="append", default=[],
+                   help="T:NAME=V,... publish these parameter values on ~/parameters at run time T (repeatable)")
     p.add_argument("--inject", action="append", default=[],
                    help="K:KIND publish a bad state message at sample K instead of the state: "
                         "short (one value too few), nan, missing (a joint left out), stale (a stamp 10 s old)")
@@ -87,6 +91,8 @@ def main(argv=None) -> int:
     state_w = DataWriter(dp, state_topic, qos=QOS)
     command_r = DataReader(dp, Topic(dp, f"rt{node}/command", msgs.Float64MultiArray), qos=QOS)
     goal_w = DataWriter(dp, Topic(dp, f"rt{node}/goal", msgs.JointState), qos=QOS)
+    target_w = DataWriter(dp, Topic(dp, f"rt{node}/target", msgs.PointStamped), qos=QOS)
+    param_w = DataWriter(dp, Topic(dp, f"rt{node}/parameters", msgs.JointState), qos=QOS)
     diag_r = DataReader(dp, Topic(dp, f"rt{ns}/diagnostics", msgs.DiagnosticArray), qos=QOS)
     ws = WaitSet(dp)
     ws.attach(ReadCondition(command_r, SampleState.NotRead | ViewState.Any | InstanceState.Any))
@@ -94,13 +100,24 @@ def main(argv=None) -> int:
     _wait_matched("the command topic", lambda: command_r.get_matched_publications())
     if a.goal_at:
         _wait_matched("the goal topic", lambda: goal_w.get_matched_subscriptions())
+    if a.target_at:
+        _wait_matched("the target topic", lambda: target_w.get_matched_subscriptions())
+    if a.param_at:
+        _wait_matched("the parameters topic", lambda: param_w.get_matched_subscriptions())
 
     goals = []
     for g in a.goal_at:
         t_goal, spec = g.split(":", 1)
         pairs = [kv.split("=") for kv in spec.split(",")]
         goals.append((float(t_goal), [p[0] for p in pairs], [float(p[1]) for p in pairs]))
-    goals.sort()
+    for g in a.target_at:
+        t_goal, spec = g.split(":", 1)
+        goals.append((float(t_goal), "target", [float(v) for v in spec.split(",")]))
+    for g in a.param_at:
+        t_goal, spec = g.split(":", 1)
+        pairs = [kv.split("=") for kv in spec.split(",")]
+        goals.append((float(t_goal), "parameters", ([p[0] for p in pairs], [float(p[1]) for p in pairs])))
+    goals.sort(key=lambda g: g[0])
     inject = {int(k): kind for k, kind in (i.split(":", 1) for i in a.inject)}
 
     def publish(x, bad=None):
@@ -152,8 +169,15 @@ def main(argv=None) -> int:
             silent_at = time.monotonic()
             break
         while goals and t >= goals[0][0] - 1e-9:
-            _, names, values = goals.pop(0)
-            goal_w.write(msgs.JointState(name=names, position=values))
+            _, what, values = goals.pop(0)
+            if what == "target":
+                p = (values + [0.0, 0.0])[:3]
+                target_w.write(msgs.PointStamped(header=msgs.Header(stamp=msgs.Time.now()),
+                                                 point=msgs.Point(*p)))
+            elif what == "parameters":
+                param_w.write(msgs.JointState(name=values[0], position=values[1]))
+            else:
+                goal_w.write(msgs.JointState(name=what, position=values))
         while time.monotonic() < t0 + k * period:
             time.sleep(max(0.0, min(1e-3, t0 + k * period - time.monotonic())))
         xs.append([float(v) for v in x])

@@ -86,7 +86,7 @@ def test_cart_pole_state_topic_follows_simulate_and_takes_a_goal(tmp_path):
         tmp_path,
         ["--model=cart_pole", "--task=upright", "--duration=6"],
         ["--model=cart_pole", "--task=upright", "--duration=6",
-         "--goal-at=1:p=5,theta=0", f"--goal-at={goal}"],
+         "--goal-at=1:p=5,theta=0", f"--goal-at={goal}", "--param-at=3:m_pole=0.2"],
     )
     assert rc == 0, log + plant_log
     sim = states(simulate(tmp_path, ["--model=cart_pole", "--task=upright", "--duration=6", f"--goal-at={goal}"]), CART)
@@ -101,6 +101,9 @@ def test_cart_pole_state_topic_follows_simulate_and_takes_a_goal(tmp_path):
     assert summary["retargets"] == 1
     # The goal outside the track was refused, with a diagnostic, and the old goal kept.
     assert any(d["level"] == 1 and "goal refused" in d["message"] for d in rep["diagnostics"]), rep["diagnostics"]
+    # Parameters: none of the built-in models declares an online one (a diagnostic).
+    assert any(d["level"] == 1 and "parameters refused" in d["message"] and "m_pole" in d["message"]
+               for d in rep["diagnostics"]), rep["diagnostics"]
     assert summary["realtime"]["state_losses"] == 0 and summary["realtime"]["link_safe_samples"] == 0
 
 
@@ -117,6 +120,22 @@ def test_paper_arm_joint_states_follows_simulate(tmp_path):
     dev = np.max(np.abs(plant - sim))
     print(f"three_link_planar reach over ROS 2 (joint_states): max state deviation from simulate {dev:.2e}")
     assert dev <= 0.02
+
+
+def test_a_target_published_mid_run_is_reached(tmp_path):
+    rc, log, rep, plant_log, out = loop(
+        tmp_path,
+        ["--model=three_link_planar", "--task=reach", "--state-topic=joint_states", "--duration=6"],
+        ["--model=three_link_planar", "--task=reach", "--duration=6", "--joints=theta1,theta2,theta3",
+         "--target-at=1:1,5.5", "--target-at=2:9,9"],
+    )
+    assert rc == 0, log + plant_log
+    summary = json.loads((out / "summary.json").read_text())
+    end = rep["states"][-1]
+    print(f"three_link_planar: target (1, 5.5) published at 1 s, endpoint at the end ({end[0]:.4f}, {end[1]:.4f})")
+    assert summary["retargets"] == 1
+    assert np.hypot(end[0] - 1.0, end[1] - 5.5) <= 0.05
+    assert any(d["level"] == 1 and "target refused" in d["message"] for d in rep["diagnostics"]), rep["diagnostics"]
 
 
 def test_a_silent_plant_gets_the_safe_input_within_the_timeout(tmp_path):

@@ -57,6 +57,9 @@ pub enum Ros2Error {
         /// Why not.
         why: String,
     },
+    /// Joint names that do not fit the model.
+    #[error("--joint-names: {0}")]
+    Joints(String),
     /// The DDS stack refused.
     #[error("DDS: {0}")]
     Dds(String),

@@ -49,11 +49,38 @@ pub struct Ros2Settings {
     pub state_timeout: Duration,
     /// How long the node waits for the first state.
     pub startup_timeout: Duration,
+    /// The robot's joint names for some of the model's joint states (state, joint), for
+    /// `joint_states`.
+    pub joint_names: Vec<(String, String)>,
     /// The frame of the plan and the predicted set (`world`).
     pub frame_id: String,
     /// A JointState whose (nonzero) stamp is further than this from the node's clock is
     /// stale: dropped and counted.
     pub max_age: Duration,
+}
+
+impl Ros2Settings {
+    /// Checks what can be checked before the node joins the network: the joint names fit
+    /// model `M` and are given only for `joint_states`.
+    ///
+    /// # Errors
+    /// [`Ros2Error::Joints`] naming the first misfit.
+    pub fn check<M, const NX: usize, const NU: usize, const NPOS: usize>(
+        &self,
+    ) -> Result<JointMap<NX>, Ros2Error>
+    where
+        M: DynamicsModel<NX, NU, NPOS>,
+    {
+        if self.state_topic != StateTopic::JointStates && !self.joint_names.is_empty() {
+            return Err(Ros2Error::Joints(
+                "joint names rename the joints of `joint_states`: the state comes on `~/state`"
+                    .to_owned(),
+            ));
+        }
+        JointMap::of::<M, NU, NPOS>()
+            .renamed(&self.joint_names)
+            .map_err(Ros2Error::Joints)
+    }
 }
 
 /// ROS 2's default QoS: reliable, volatile, keep-last 10; a publisher never waits (a full
@@ -186,12 +213,12 @@ impl Ros2Node {
     where
         M: DynamicsModel<NX, NU, NPOS>,
     {
+        let map = self.settings.check::<M, NX, NU, NPOS>()?;
         let mut state = match self.settings.state_topic {
             StateTopic::State => StateSub::Array(self.subscription("~/state")?),
-            StateTopic::JointStates => StateSub::Joints(
-                self.subscription("joint_states")?,
-                Box::new(JointMap::of::<M, NU, NPOS>()),
-            ),
+            StateTopic::JointStates => {
+                StateSub::Joints(self.subscription("joint_states")?, Box::new(map))
+            }
         };
         let state_name = match self.settings.state_topic {
             StateTopic::State => self.dds_name("~/state"),

@@ -26,7 +26,10 @@ enum Source {
 #[derive(Debug, Clone)]
 pub struct JointMap<const NX: usize> {
     sources: [Source; NX],
-    names: [&'static str; NX],
+    /// The model's state names.
+    states: [&'static str; NX],
+    /// The joint name each state is read from (the state's own unless renamed).
+    names: [String; NX],
     /// The message's names the map was bound to, and each state's index among them.
     bound: Vec<String>,
     index: [usize; NX],
@@ -56,23 +59,45 @@ impl<const NX: usize> JointMap<NX> {
         }
         JointMap {
             sources,
-            names: M::STATE_NAMES,
+            states: M::STATE_NAMES,
+            names: M::STATE_NAMES.map(str::to_owned),
             bound: Vec::new(),
             index: [0; NX],
         }
     }
 
-    /// The joints a JointState must name (each position state's name).
-    pub fn joints(&self) -> impl Iterator<Item = &'static str> + '_ {
-        (0..NX)
-            .filter(|&i| self.sources[i] == Source::Position)
-            .map(|i| self.names[i])
+    /// The map with some joints named otherwise in the messages: (state, joint) pairs, as
+    /// `--joint-names q1=panda_joint1,…` (the robot's joint names for the model's states).
+    ///
+    /// # Errors
+    /// A name that is not one of the model's joint states (naming the joints).
+    pub fn renamed(mut self, pairs: &[(String, String)]) -> Result<Self, String> {
+        for (state, joint) in pairs {
+            match (0..NX).find(|&i| self.states[i] == state) {
+                Some(i) if self.sources[i] == Source::Position => self.names[i].clone_from(joint),
+                _ => {
+                    return Err(format!(
+                        "`{state}` is not a joint state of the model (its joints: {})",
+                        self.joints().collect::<Vec<_>>().join(", ")
+                    ));
+                }
+            }
+        }
+        self.bound.clear();
+        Ok(self)
     }
 
-    /// The state names read from `velocity`, with their joints.
-    pub fn velocities(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
+    /// The joints a JointState must name (each position state's joint name).
+    pub fn joints(&self) -> impl Iterator<Item = &str> + '_ {
+        (0..NX)
+            .filter(|&i| self.sources[i] == Source::Position)
+            .map(|i| self.names[i].as_str())
+    }
+
+    /// The states read from `velocity`, with the joints whose velocity they are.
+    pub fn velocities(&self) -> impl Iterator<Item = (&'static str, &str)> + '_ {
         (0..NX).filter_map(|i| match self.sources[i] {
-            Source::Velocity { of } => Some((self.names[i], self.names[of])),
+            Source::Velocity { of } => Some((self.states[i], self.names[of].as_str())),
             _ => None,
         })
     }
@@ -137,7 +162,7 @@ impl<const NX: usize> JointMap<NX> {
             if self.sources[i] != Source::Position {
                 continue;
             }
-            match names.iter().position(|n| n == self.names[i]) {
+            match names.iter().position(|n| *n == self.names[i]) {
                 Some(j) => self.index[i] = j,
                 None => {
                     self.bound.clear();

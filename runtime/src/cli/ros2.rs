@@ -52,6 +52,10 @@ pub struct Ros2Args {
     /// Where the state comes from.
     #[arg(long, value_enum, default_value = "state")]
     pub state_topic: StateTopicArg,
+    /// The robot's joint names for the model's joint states, `STATE=JOINT,…`
+    /// (`q1=panda_joint1,q2=panda_joint2`): what `joint_states` names them.
+    #[arg(long, value_parser = joint_names)]
+    pub joint_names: Option<JointNames>,
     /// No valid state for this long (s of wall time) → the safe input on `~/command` and a
     /// diagnostic at ERROR, again at each further timeout [default: 3 sample periods].
     #[arg(long)]
@@ -85,6 +89,22 @@ pub struct Ros2Args {
     /// Keep exit 0 when more than 5 % of the samples were in safe mode.
     #[arg(long)]
     pub allow_overload: bool,
+}
+
+/// `--joint-names`' pairs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointNames(pub Vec<(String, String)>);
+
+fn joint_names(s: &str) -> Result<JointNames, String> {
+    s.split(',')
+        .map(|p| match p.split_once('=') {
+            Some((a, b)) if !a.trim().is_empty() && !b.trim().is_empty() => {
+                Ok((a.trim().to_owned(), b.trim().to_owned()))
+            }
+            _ => Err(format!("`{p}`: expected STATE=JOINT")),
+        })
+        .collect::<Result<_, _>>()
+        .map(JointNames)
 }
 
 fn seconds(flag: &str, v: f64) -> Result<Duration> {
@@ -152,6 +172,7 @@ fn node<
         },
         state_timeout,
         startup_timeout: seconds("startup-timeout", a.startup_timeout)?,
+        joint_names: a.joint_names.clone().map(|j| j.0).unwrap_or_default(),
         frame_id: a.frame_id.clone(),
         max_age: match a.max_age {
             Some(s) => seconds("max-age", s)?,
@@ -177,10 +198,12 @@ fn node<
         ..SchedulerSettings::default()
     };
     loop_settings.validate().map_err(super::flag_error)?;
+    settings.check::<M, NX, NU, NPOS>()?;
     let controller = p.controller::<M>(a.controller.kind())?;
     if let Some(smooth) = controller.as_smooth() {
         warn_guarantee(smooth, p.eta);
     }
+    // (Everything checked: only now does the node join the network.)
     let ros = Ros2Node::new(settings)?;
     let state_name = match a.state_topic {
         StateTopicArg::State => ros.dds_name("~/state"),

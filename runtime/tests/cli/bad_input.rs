@@ -276,6 +276,63 @@ fn run_and_plant_sim_reject_bad_input() {
     assert!(err.contains("no answer to HELLO"), "{err}");
 }
 
+/// `smpc ros2`'s flags are checked before the node joins the network: each bad one is a
+/// clean error naming it, with no DDS traffic and no files.
+#[test]
+fn ros2_rejects_bad_input_before_joining_the_network() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("ros2");
+    let o = out.to_str().expect("utf-8");
+    let base = ["ros2", "--model", "cart_pole", "--task", "upright"];
+    let cases: [(&[&str], &str); 8] = [
+        (
+            &["--domain-id", "300"],
+            "domain id 300 is out of ROS 2's range",
+        ),
+        (
+            &["--state-timeout", "0"],
+            "--state-timeout 0: a number of seconds",
+        ),
+        (&["--max-age=-1"], "--max-age -1: a number of seconds"),
+        (&["--joint-names", "p"], "`p`: expected STATE=JOINT"),
+        (
+            &[
+                "--state-topic",
+                "joint_states",
+                "--joint-names",
+                "v=cart_speed",
+            ],
+            "`v` is not a joint state of the model (its joints: p, theta)",
+        ),
+        (
+            &["--joint-names", "p=slider"],
+            "joint names rename the joints of `joint_states`",
+        ),
+        (
+            &["--disturbance", "uniform"],
+            "`ros2` drives the plant on the topics",
+        ),
+        (&["--goal-at", "1:p=1"], "`ros2` takes new goals on ~/goal"),
+    ];
+    for (args, needle) in cases {
+        let mut full = base.to_vec();
+        full.extend_from_slice(args);
+        full.extend_from_slice(&["--out", o]);
+        let r = smpc(&full);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote output");
+    }
+    let r = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
+        .args(["ros2", "--model", "cart_pole", "--task", "upright", "--out", o])
+        .env("ROS_DOMAIN_ID", "abc")
+        .output()
+        .expect("smpc");
+    assert!(String::from_utf8_lossy(&r.stderr).contains("ROS_DOMAIN_ID=abc: not a domain id"));
+}
+
 /// Issue 15's CLI values that panicked, aborted, hung or silently succeeded: each is now a
 /// clean error (exit 2, a message naming the flag, no panic) and writes nothing.
 #[test]
