@@ -194,13 +194,17 @@ fn run(cli: Cli) -> Result<()> {
                 ],
                 &[],
             )?;
-            // The release `smpc` that pytest runs, built with the wheel's packages so that
-            // cargo unifies the same features and reuses what maturin just compiled.
+            // The release `smpc` that pytest runs, built with the wheel's packages and
+            // features (no `ros2`: the wheel has no DDS stack) so that cargo reuses what
+            // maturin just compiled; pytest's ROS 2 tests run the test profile's `smpc`,
+            // which `cargo test` builds with the default features (`ros2`), so that the
+            // DDS stack is not compiled a second time in release.
             step(
                 "cargo build --release (smpc, with the wheel's features)",
                 &[
                     "build",
                     "--release",
+                    "--no-default-features",
                     "-p",
                     "smooth-mpc-python",
                     "-p",
@@ -250,6 +254,7 @@ fn run(cli: Cli) -> Result<()> {
             // The Python package's tests: against the wheel just installed and the release
             // `smpc` built above (for the trajectories and messages it must equal).
             let smpc = paths.root.join("target").join("release").join("smpc");
+            let smpc_ros2 = paths.root.join("target").join("debug").join("smpc");
             eprintln!("==> python -m pytest python/tests");
             let mut child = Command::new(&py)
                 .args([
@@ -262,6 +267,7 @@ fn run(cli: Cli) -> Result<()> {
                 ])
                 .current_dir(&paths.root)
                 .env("SMPC_BIN", &smpc)
+                .env("SMPC_ROS2_BIN", &smpc_ros2)
                 .env("SMPC_PYTHON", &py)
                 .stdout(std::process::Stdio::piped())
                 .spawn()

@@ -94,6 +94,8 @@ def main(argv=None) -> int:
     target_w = DataWriter(dp, Topic(dp, f"rt{node}/target", msgs.PointStamped), qos=QOS)
     param_w = DataWriter(dp, Topic(dp, f"rt{node}/parameters", msgs.JointState), qos=QOS)
     diag_r = DataReader(dp, Topic(dp, f"rt{ns}/diagnostics", msgs.DiagnosticArray), qos=QOS)
+    plan_r = DataReader(dp, Topic(dp, f"rt{node}/plan", msgs.Path), qos=QOS)
+    set_r = DataReader(dp, Topic(dp, f"rt{node}/predicted_set", msgs.Marker), qos=QOS)
     ws = WaitSet(dp)
     ws.attach(ReadCondition(command_r, SampleState.NotRead | ViewState.Any | InstanceState.Any))
     _wait_matched("the state topic", lambda: state_w.get_matched_subscriptions())
@@ -139,8 +141,18 @@ def main(argv=None) -> int:
             state_w.write(msgs.Float64MultiArray(data=x[:-1] if bad == "short" else x))
 
     diagnostics = []
+    tools = {"plans": 0, "plan": None, "sets": 0, "set": None}
 
     def diagnose():
+        for p in plan_r.take(N=64):
+            if isinstance(p, msgs.Path):
+                tools["plans"] += 1
+                tools["plan"] = [[q.pose.position.x, q.pose.position.y, q.pose.position.z] for q in p.poses]
+        for m in set_r.take(N=64):
+            if isinstance(m, msgs.Marker):
+                tools["sets"] += 1
+                tools["set"] = {"type": int(m.type), "centre": [m.pose.position.x, m.pose.position.y, m.pose.position.z],
+                                "diameter": m.scale.x, "frame": m.header.frame_id, "ns": m.ns}
         for d in diag_r.take(N=64):
             if not isinstance(d, msgs.DiagnosticArray):
                 continue  # (a dispose or unregister: no data)
@@ -215,6 +227,7 @@ def main(argv=None) -> int:
         "extra_commands": extra,
         "silence": silence,
         "diagnostics": diagnostics,
+        "tools": tools,
     }
     with open(a.out, "w") as f:
         json.dump(report, f)

@@ -20,7 +20,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _smpc() -> str:
-    return os.environ.get("SMPC_BIN", str(ROOT / "target" / "release" / "smpc"))
+    """The `smpc` with `ros2` (`cargo xtask test` passes the test profile's, built with the
+    default features; its release `smpc` is the wheel's, without them)."""
+    return os.environ.get("SMPC_ROS2_BIN") or os.environ.get("SMPC_BIN", str(ROOT / "target" / "release" / "smpc"))
 
 
 def _python() -> str:
@@ -86,7 +88,7 @@ def test_cart_pole_state_topic_follows_simulate_and_takes_a_goal(tmp_path):
         tmp_path,
         ["--model=cart_pole", "--task=upright", "--duration=6"],
         ["--model=cart_pole", "--task=upright", "--duration=6",
-         "--goal-at=1:p=5,theta=0", f"--goal-at={goal}", "--param-at=3:m_pole=0.2"],
+         "--goal-at=1:p=5,theta=0", "--goal-at=1.5:q=1", f"--goal-at={goal}", "--param-at=3:m_pole=0.2"],
     )
     assert rc == 0, log + plant_log
     sim = states(simulate(tmp_path, ["--model=cart_pole", "--task=upright", "--duration=6", f"--goal-at={goal}"]), CART)
@@ -99,8 +101,10 @@ def test_cart_pole_state_topic_follows_simulate_and_takes_a_goal(tmp_path):
     assert abs(plant[-1, 0] - 0.5) <= 0.05 and abs(plant[-1, 1]) <= 0.05
     summary = json.loads((out / "summary.json").read_text())
     assert summary["retargets"] == 1
-    # The goal outside the track was refused, with a diagnostic, and the old goal kept.
-    assert any(d["level"] == 1 and "goal refused" in d["message"] for d in rep["diagnostics"]), rep["diagnostics"]
+    # The goal outside the track and the one over a state the model does not have were
+    # refused, each with a diagnostic, and the old goal kept.
+    refused = [d["message"] for d in rep["diagnostics"] if d["level"] == 1 and "goal refused" in d["message"]]
+    assert len(refused) == 2 and "`q`" in refused[1], rep["diagnostics"]
     # Parameters: none of the built-in models declares an online one (a diagnostic).
     assert any(d["level"] == 1 and "parameters refused" in d["message"] and "m_pole" in d["message"]
                for d in rep["diagnostics"]), rep["diagnostics"]
@@ -120,6 +124,14 @@ def test_paper_arm_joint_states_follows_simulate(tmp_path):
     dev = np.max(np.abs(plant - sim))
     print(f"three_link_planar reach over ROS 2 (joint_states): max state deviation from simulate {dev:.2e}")
     assert dev <= 0.02
+    # The tools' topics decode in Cyclone DDS (CDR is positional: a field out of order would
+    # not): the endpoint along the plan (N + 1 stages), the predicted set as a sphere.
+    tools = rep["tools"]
+    assert tools["plans"] > 0 and tools["sets"] > 0, tools
+    import smooth_mpc
+    horizon = {m["name"]: m for m in smooth_mpc.models()}["three_link_planar"]["horizon"]
+    assert len(tools["plan"]) == horizon + 1 and all(abs(p[2]) == 0.0 for p in tools["plan"]), tools["plan"]
+    assert tools["set"]["type"] == 2 and tools["set"]["frame"] == "world" and tools["set"]["diameter"] > 0, tools["set"]
 
 
 def test_a_target_published_mid_run_is_reached(tmp_path):

@@ -43,8 +43,35 @@ mod node;
 mod state;
 mod tools;
 
-pub use node::{Ros2Goals, Ros2Node, Ros2Plant, Ros2Settings, StateTopic};
+pub use node::{Ros2Goals, Ros2Node, Ros2Plant, Ros2Settings, StateTopic, dds_name};
 pub use state::JointMap;
+
+/// Prints the DDS stack's warnings and errors (`log` records at `warn` and above: a QoS
+/// that does not match, a message that does not decode) to stderr, the first time it is
+/// called; later calls, or another logger already set, leave things as they are.
+pub fn log_warnings() {
+    struct Stderr;
+    impl log::Log for Stderr {
+        fn enabled(&self, m: &log::Metadata<'_>) -> bool {
+            m.level() <= log::Level::Warn
+        }
+        fn log(&self, r: &log::Record<'_>) {
+            if self.enabled(r.metadata()) {
+                eprintln!(
+                    "{} {}: {}",
+                    r.level().as_str().to_lowercase(),
+                    r.target(),
+                    r.args()
+                );
+            }
+        }
+        fn flush(&self) {}
+    }
+    static LOGGER: Stderr = Stderr;
+    if log::set_logger(&LOGGER).is_ok() {
+        log::set_max_level(log::LevelFilter::Warn);
+    }
+}
 
 /// Why the node could not start.
 #[derive(Debug, thiserror::Error)]

@@ -92,6 +92,19 @@ fn default_qos() -> QosProfile {
         .history(History::KeepLast { depth: 10 })
 }
 
+/// The DDS name of `topic` for node `node` in `namespace` (ROS 2's mapping: the `rt`
+/// prefix; `~/x` under the node, a relative name under the namespace, `/x` as it is).
+pub fn dds_name(namespace: &str, node: &str, topic: &str) -> String {
+    let ns = namespace.trim_end_matches('/');
+    if let Some(t) = topic.strip_prefix("~/") {
+        format!("rt{ns}/{node}/{t}")
+    } else if topic.starts_with('/') {
+        format!("rt{topic}")
+    } else {
+        format!("rt{ns}/{topic}")
+    }
+}
+
 /// The node's DDS participant and name, from which its topics are made.
 pub struct Ros2Node {
     node: Node,
@@ -153,11 +166,7 @@ impl Ros2Node {
 
     /// The DDS name of a topic: `~/x` under the node, others under its namespace.
     pub fn dds_name(&self, topic: &str) -> String {
-        let ns = self.settings.namespace.trim_end_matches('/');
-        match topic.strip_prefix("~/") {
-            Some(t) => format!("rt{}/{t}", self.private),
-            None => format!("rt{ns}/{topic}"),
-        }
+        dds_name(&self.settings.namespace, &self.settings.node_name, topic)
     }
 
     fn name(&self, topic: &str) -> Result<Name, Ros2Error> {

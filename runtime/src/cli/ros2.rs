@@ -204,6 +204,7 @@ fn node<
         warn_guarantee(smooth, p.eta);
     }
     // (Everything checked: only now does the node join the network.)
+    smooth_mpc_ros2::log_warnings();
     let ros = Ros2Node::new(settings)?;
     let state_name = match a.state_topic {
         StateTopicArg::State => ros.dds_name("~/state"),

@@ -326,7 +326,15 @@ fn ros2_rejects_bad_input_before_joining_the_network() {
         assert!(!out.exists(), "{args:?} wrote output");
     }
     let r = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
-        .args(["ros2", "--model", "cart_pole", "--task", "upright", "--out", o])
+        .args([
+            "ros2",
+            "--model",
+            "cart_pole",
+            "--task",
+            "upright",
+            "--out",
+            o,
+        ])
         .env("ROS_DOMAIN_ID", "abc")
         .output()
         .expect("smpc");
