@@ -40,14 +40,19 @@ def _netns_or_fail():
         )
 
 
+# The plants run at twice real time (the node's default timeouts follow `--time-scale`):
+# the same samples, in half the wall time.
+TIME_SCALE = 2.0
+
+
 def loop(tmp_path, node_args, plant_args, node_timeout=90):
     """Runs `smpc ros2 NODE_ARGS` and `python -m plants.ros2 PLANT_ARGS` in one private
     network namespace; returns (node exit code, node stderr+stdout, plant report, plant log)."""
     _netns_or_fail()
     out = tmp_path / "node"
     report = tmp_path / "plant.json"
-    node = " ".join([_smpc(), "ros2", *node_args, "--startup-timeout=20", f"--out={out}"])
-    plant = " ".join([_python(), "-m", "plants.ros2", *plant_args, f"--out={report}"])
+    node = " ".join([_smpc(), "ros2", *node_args, f"--time-scale={TIME_SCALE}", "--startup-timeout=20", f"--out={out}"])
+    plant = " ".join([_python(), "-m", "plants.ros2", *plant_args, f"--time-scale={TIME_SCALE}", f"--out={report}"])
     script = textwrap.dedent(f"""
         set -u
         ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo
@@ -159,10 +164,10 @@ def test_a_silent_plant_gets_the_safe_input_within_the_timeout(tmp_path):
     # The node ends with the lost link (exit 2) after 4 timeouts, its files written.
     assert rc == 2 and "no valid state from the plant for 4 samples" in log, log
     first = rep["silence"][0]
-    timeout = 3 * 0.05
+    timeout = 3 * 0.05 / TIME_SCALE
     print(f"cart_pole: the safe input {first[0] * 1e3:.1f} ms after the plant went silent (timeout {timeout * 1e3:.0f} ms)")
     assert first[1] == [0.0]
-    assert timeout <= first[0] + 0.01 <= timeout + 0.1
+    assert timeout <= first[0] + 0.01 <= timeout + 0.05
     assert any(d["level"] == 2 for d in rep["diagnostics"]), rep["diagnostics"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "error" and summary["realtime"]["link_safe_samples"] >= 1

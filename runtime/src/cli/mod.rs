@@ -14,8 +14,6 @@ pub mod demo;
 pub mod models;
 pub mod mujoco;
 pub mod plant_sim;
-#[cfg(feature = "ros2")]
-pub mod ros2;
 pub mod run;
 pub mod simulate;
 
@@ -61,11 +59,6 @@ pub enum Cmd {
     /// Run the smooth controller in real time (solver on its own thread) against the
     /// simulator or a UDP plant; the files of `simulate` plus latency.csv and a histogram.
     Run(run::RunArgs),
-    /// The controller as a ROS 2 node: state in on `~/state` (or `joint_states`), command
-    /// out on `~/command`, goals on `~/goal` and `~/target`, the plan, the predicted set and
-    /// diagnostics; one command per state message. The files of `run` when it ends.
-    #[cfg(feature = "ros2")]
-    Ros2(ros2::Ros2Args),
     /// Play the robot for `smpc run --plant udp://ADDR`: the model simulated behind a UDP
     /// socket.
     PlantSim(plant_sim::PlantSimArgs),
@@ -109,8 +102,6 @@ pub fn run(cli: &Cli) -> Result<()> {
         Cmd::Demo { out, mcap } => demo::main(out, mcap.as_deref()),
         Cmd::Simulate(a) => simulate::main(a),
         Cmd::Run(a) => run::main(a),
-        #[cfg(feature = "ros2")]
-        Cmd::Ros2(a) => ros2::main(a),
         Cmd::PlantSim(a) => plant_sim::main(a),
         Cmd::Campaign(a) => campaign::main(a),
         Cmd::CampaignMerge { shards, out } => campaign::merge(shards, out),

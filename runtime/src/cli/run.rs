@@ -266,12 +266,7 @@ fn run<
 ///
 /// # Errors
 /// The run's error, naming where its samples are.
-pub(super) fn kept<
-    M: DynamicsModel<NX, NU, NPOS>,
-    const NX: usize,
-    const NU: usize,
-    const NPOS: usize,
->(
+pub fn kept<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, const NPOS: usize>(
     out: &std::path::Path,
     outcome: Result<(crate::sim::Run<NX, NU, NPOS>, Timing), Box<scheduler::Aborted<NX, NU, NPOS>>>,
     also: impl Fn(&crate::sim::Run<NX, NU, NPOS>) -> Result<()>,
@@ -327,7 +322,7 @@ fn mujoco_flags(a: &RunArgs, key_file: Option<&std::path::Path>) -> Result<Vec<S
 }
 
 /// [`OVERLOAD_SHARE`]: warns, and fails unless `allow`.
-pub(super) fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
+pub fn check_overload(s: &Summary, samples: usize, allow: bool) -> Result<()> {
     let Some(rt) = &s.realtime else {
         return Ok(());
     };
@@ -367,7 +362,7 @@ fn record<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, cons
 }
 
 /// latency histogram `latency.png/.svg`.
-pub(super) fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
+pub fn write_timing(dir: &std::path::Path, timing: &Timing) -> Result<()> {
     use std::fmt::Write as _;
     let mut csv = String::from("k,latency_s,solve_slack_s\n");
     let mut slack = timing.solve_slack.iter().peekable();

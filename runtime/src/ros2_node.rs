@@ -1,20 +1,21 @@
-//! `smpc ros2`: the controller as a ROS 2 node (`smooth-mpc-ros2`): state in on `~/state`
+//! `smpc ros2` (a module of the `smpc` binary, not of the library, so that the library,
+//! the Python package and the test binaries link no DDS stack): the controller as a ROS 2 node (`smooth-mpc-ros2`): state in on `~/state`
 //! or `joint_states`, command out on `~/command`, goals on `~/goal` and `~/target`, the
 //! plan, the predicted set and diagnostics for tools; each state message one sample
-//! ([`scheduler::SchedulerSettings::paced_by_plant`]). The files of `run` when it ends.
+//! (`SchedulerSettings::paced_by_plant`). The files of `run` when it ends.
 
 use std::time::Duration;
 
 use anyhow::{Result, bail};
 use smooth_mpc_ros2::{Ros2Node, Ros2Settings, StateTopic};
 
-use super::args::{CommonArgs, ControllerArg, DisturbanceArg};
-use super::run::{check_overload, kept, write_timing};
-use super::{prepare, warn_guarantee};
-use crate::model::DynamicsModel;
-use crate::output::write_run;
-use crate::scheduler::{self, SchedulerSettings};
-use crate::sim::{Faults, Summary};
+use smooth_mpc_runtime::cli::args::{self, CommonArgs, ControllerArg, DisturbanceArg};
+use smooth_mpc_runtime::cli::run::{check_overload, kept, write_timing};
+use smooth_mpc_runtime::cli::{check_failures, flag_error, prepare, warn_guarantee};
+use smooth_mpc_runtime::model::DynamicsModel;
+use smooth_mpc_runtime::output::write_run;
+use smooth_mpc_runtime::scheduler::{self, SchedulerSettings};
+use smooth_mpc_runtime::sim::{Faults, Summary};
 
 /// Where the node reads the state.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,10 +109,10 @@ fn joint_names(s: &str) -> Result<JointNames, String> {
 }
 
 fn seconds(flag: &str, v: f64) -> Result<Duration> {
-    if !(v.is_finite() && v > 0.0 && v <= super::args::MAX_WAIT_S) {
+    if !(v.is_finite() && v > 0.0 && v <= args::MAX_WAIT_S) {
         bail!(
             "--{flag} {v}: a number of seconds in (0, {}]",
-            super::args::MAX_WAIT_S
+            args::MAX_WAIT_S
         );
     }
     Ok(Duration::from_secs_f64(v))
@@ -181,8 +182,8 @@ fn node<
     };
     let samples = match a.samples {
         Some(0) => bail!("--samples must be at least 1"),
-        Some(n) if n > super::args::MAX_SAMPLES => {
-            bail!("--samples {n}: at most {}", super::args::MAX_SAMPLES)
+        Some(n) if n > args::MAX_SAMPLES => {
+            bail!("--samples {n}: at most {}", args::MAX_SAMPLES)
         }
         Some(n) => n,
         None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
@@ -197,7 +198,7 @@ fn node<
         paced_by_plant: true,
         ..SchedulerSettings::default()
     };
-    loop_settings.validate().map_err(super::flag_error)?;
+    loop_settings.validate().map_err(flag_error)?;
     settings.check::<M, NX, NU, NPOS>()?;
     let controller = p.controller::<M>(a.controller.kind())?;
     if let Some(smooth) = controller.as_smooth() {
@@ -234,15 +235,15 @@ fn node<
             plant.dropped_commands()
         );
     }
-    super::check_failures(&run.summary, a.c.allow_failures)?;
+    check_failures(&run.summary, a.c.allow_failures)?;
     check_overload(&run.summary, samples, a.allow_overload)?;
     Ok(run.summary)
 }
 
 /// `smpc ros2`.
 pub fn main(args: &Ros2Args) -> Result<()> {
-    crate::model(&args.c.model)?;
-    let s = crate::models::dispatch_model!(args.c.model.as_str(), node, args)
+    smooth_mpc_runtime::model(&args.c.model)?;
+    let s = smooth_mpc_runtime::models::dispatch_model!(args.c.model.as_str(), node, args)
         .ok_or_else(|| anyhow::anyhow!("unknown model `{}`", args.c.model))??;
     if let Some(rt) = &s.realtime {
         println!(
