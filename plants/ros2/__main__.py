@@ -195,12 +195,13 @@ def main(argv=None) -> int:
         xs.append([float(v) for v in x])
         sent = time.monotonic()
         publish(x, inject.get(k))
-        diagnose()
         u, n = command(max(1.0, 10 * period))
         if u is None:
             print(f"error: no command for sample {k} within {max(1.0, 10 * period)} s", file=sys.stderr)
             break
         rtt.append(time.monotonic() - sent)
+        # (After the round trip: decoding the tools' messages is not part of it.)
+        diagnose()
         extra += n - 1
         us.append(list(u))
         x = plant.step(u)

@@ -44,7 +44,7 @@ mod state;
 mod tools;
 
 pub use node::{Ros2Goals, Ros2Node, Ros2Plant, Ros2Settings, StateTopic, dds_name};
-pub use state::JointMap;
+pub use state::{JointError, JointMap};
 
 /// Prints the DDS stack's warnings and errors (`log` records at `warn` and above: a QoS
 /// that does not match, a message that does not decode) to stderr, the first time it is

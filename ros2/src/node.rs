@@ -21,7 +21,7 @@ use smooth_mpc_control::task::Task;
 
 use crate::Ros2Error;
 use crate::msg::{self, Float64MultiArray, JointState, Msg, PointStamped};
-use crate::state::JointMap;
+use crate::state::{JointError, JointMap};
 use crate::tools::{self, Frame, ToolMsg};
 
 /// Which topic brings the state.
@@ -309,23 +309,29 @@ where
         let _ = self.to_tools.try_send(ToolMsg::Event { level, message });
     }
 
-    /// The state of one message, or why it was dropped (`Err(Some(_))`: refused; the
-    /// start-up refuses a missing joint for good).
-    fn decode(&mut self) -> Result<Option<SVector<f64, NX>>, String> {
+    /// The state of one message (`None`: none waiting), or why it was dropped (with
+    /// whether a joint of the model is missing, which the start-up refuses for good).
+    fn decode(&mut self) -> Result<Option<SVector<f64, NX>>, (String, bool)> {
         match &mut self.state {
             StateSub::Array(s) => match s.take() {
                 Ok(Some((m, _))) if m.data.len() == NX => {
                     Ok(Some(SVector::from_fn(|i, _| m.data[i])))
                 }
-                Ok(Some((m, _))) => Err(format!(
-                    "{}: {} values, model `{}` has {NX} states ({})",
-                    self.state_name,
-                    m.data.len(),
-                    M::NAME,
-                    M::STATE_NAMES.join(", ")
+                Ok(Some((m, _))) => Err((
+                    format!(
+                        "{}: {} values, model `{}` has {NX} states ({})",
+                        self.state_name,
+                        m.data.len(),
+                        M::NAME,
+                        M::STATE_NAMES.join(", ")
+                    ),
+                    false,
                 )),
                 Ok(None) => Ok(None),
-                Err(e) => Err(format!("{}: unreadable message: {e:?}", self.state_name)),
+                Err(e) => Err((
+                    format!("{}: unreadable message: {e:?}", self.state_name),
+                    false,
+                )),
             },
             StateSub::Joints(s, map) => match s.take() {
                 Ok(Some((m, _))) => {
@@ -333,20 +339,29 @@ where
                     if stamp != msg::Time::default() {
                         let age = msg::Time::now().secs() - stamp.secs();
                         if age.abs() > self.settings.max_age.as_secs_f64() {
-                            return Err(format!(
-                                "{}: stale message (stamp {:.6} s is {age:+.3} s from the node's clock; at most {} s)",
-                                self.state_name,
-                                stamp.secs(),
-                                self.settings.max_age.as_secs_f64()
+                            return Err((
+                                format!(
+                                    "{}: stale message (stamp {:.6} s is {age:+.3} s from the node's clock; at most {} s)",
+                                    self.state_name,
+                                    stamp.secs(),
+                                    self.settings.max_age.as_secs_f64()
+                                ),
+                                false,
                             ));
                         }
                     }
                     map.state::<M, NU, NPOS>(&m.name, &m.position, &m.velocity)
                         .map(Some)
-                        .map_err(|e| format!("{}: {e}", self.state_name))
+                        .map_err(|e| {
+                            let missing = matches!(e, JointError::Missing(_));
+                            (format!("{}: {e}", self.state_name), missing)
+                        })
                 }
                 Ok(None) => Ok(None),
-                Err(e) => Err(format!("{}: unreadable message: {e:?}", self.state_name)),
+                Err(e) => Err((
+                    format!("{}: unreadable message: {e:?}", self.state_name),
+                    false,
+                )),
             },
         }
     }
@@ -374,9 +389,9 @@ where
                         latest = Some(x);
                     }
                     Ok(None) => break,
-                    Err(why) => {
+                    Err((why, missing_joint)) => {
                         self.link.refused += 1;
-                        if k == 0 && why.contains("no joint") {
+                        if k == 0 && missing_joint {
                             return Err(PlantIoError::Protocol(format!("{why}: not starting")));
                         }
                         self.event(msg::level::WARN, format!("{why}: dropped"));

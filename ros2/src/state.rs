@@ -16,6 +16,17 @@ enum Source {
     Endpoint { i: usize },
 }
 
+/// Why a JointState is not a state of the model.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum JointError {
+    /// One of the model's joints is not in the message (naming it).
+    #[error("{0}")]
+    Missing(String),
+    /// A field shorter or longer than the names.
+    #[error("{0}")]
+    Lengths(String),
+}
+
 /// How a JointState becomes model `M`'s state.
 ///
 /// A state whose name is a joint's is that joint's `position`. A state `v` that is some
@@ -105,14 +116,15 @@ impl<const NX: usize> JointMap<NX> {
     /// The state of a JointState with `names`, `position` and `velocity`.
     ///
     /// # Errors
-    /// A joint of the model missing from `names` (naming it and the names given), or
-    /// `position`/`velocity` shorter than `names` where the model reads them.
+    /// [`JointError::Missing`]: a joint of the model missing from `names` (naming it and
+    /// the names given); [`JointError::Lengths`]: `position`/`velocity` not as long as
+    /// `names` where the model reads them.
     pub fn state<M, const NU: usize, const NPOS: usize>(
         &mut self,
         names: &[String],
         position: &[f64],
         velocity: &[f64],
-    ) -> Result<SVector<f64, NX>, String>
+    ) -> Result<SVector<f64, NX>, JointError>
     where
         M: DynamicsModel<NX, NU, NPOS>,
     {
@@ -120,15 +132,15 @@ impl<const NX: usize> JointMap<NX> {
             self.bind(names)?;
         }
         if position.len() != names.len() {
-            return Err(format!(
+            return Err(JointError::Lengths(format!(
                 "{} names but {} positions",
                 names.len(),
                 position.len()
-            ));
+            )));
         }
         let needs_velocity = self.velocities().next().is_some();
         if needs_velocity && velocity.len() != names.len() {
-            return Err(format!(
+            return Err(JointError::Lengths(format!(
                 "{} names but {} velocities (the model's {} come from `velocity`)",
                 names.len(),
                 velocity.len(),
@@ -136,7 +148,7 @@ impl<const NX: usize> JointMap<NX> {
                     .map(|(v, q)| format!("{v} = d{q}/dt"))
                     .collect::<Vec<_>>()
                     .join(", ")
-            ));
+            )));
         }
         let mut x = SVector::<f64, NX>::zeros();
         for i in 0..NX {
@@ -157,7 +169,7 @@ impl<const NX: usize> JointMap<NX> {
         Ok(x)
     }
 
-    fn bind(&mut self, names: &[String]) -> Result<(), String> {
+    fn bind(&mut self, names: &[String]) -> Result<(), JointError> {
         for i in 0..NX {
             if self.sources[i] != Source::Position {
                 continue;
@@ -166,7 +178,7 @@ impl<const NX: usize> JointMap<NX> {
                 Some(j) => self.index[i] = j,
                 None => {
                     self.bound.clear();
-                    return Err(format!(
+                    return Err(JointError::Missing(format!(
                         "no joint `{}` (the model's joints: {}; the message names: {})",
                         self.names[i],
                         self.joints().collect::<Vec<_>>().join(", "),
@@ -175,7 +187,7 @@ impl<const NX: usize> JointMap<NX> {
                         } else {
                             names.join(", ")
                         }
-                    ));
+                    )));
                 }
             }
         }

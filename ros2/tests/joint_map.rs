@@ -78,23 +78,27 @@ fn endpoint_states_come_from_the_kinematics() {
 #[test]
 fn a_missing_joint_or_short_field_is_named() {
     let mut m = JointMap::<4>::of::<cart_pole::Model, 1, 2>();
-    let e = m
+    let err = m
         .state::<cart_pole::Model, 1, 2>(&names(&["p"]), &[0.0], &[0.0])
         .unwrap_err();
+    assert!(matches!(err, smooth_mpc_ros2::JointError::Missing(_)));
+    let e = err.to_string();
     assert!(
         e.contains("no joint `theta`") && e.contains("the message names: p"),
         "{e}"
     );
     let e = m
         .state::<cart_pole::Model, 1, 2>(&names(&["p", "theta"]), &[0.0, 0.0], &[])
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("2 names but 0 velocities") && e.contains("v = dp/dt"),
         "{e}"
     );
     let e = m
         .state::<cart_pole::Model, 1, 2>(&names(&["p", "theta"]), &[0.0], &[0.0, 0.0])
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("2 names but 1 positions"), "{e}");
 }
 
