@@ -7,7 +7,6 @@ use super::*;
 fn simulate_rejects_bad_input_with_a_clear_message() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("run");
-    let o = out.to_str().expect("utf-8");
     let bad_ref = dir.path().join("bad.csv");
     std::fs::write(&bad_ref, "t,px,pz\n0,0,4\n").expect("write");
     let bad_ref = bad_ref.to_str().expect("utf-8").to_owned();
@@ -208,14 +207,22 @@ fn simulate_rejects_bad_input_with_a_clear_message() {
     for (args, needle) in cases {
         let mut full = vec!["simulate"];
         full.extend_from_slice(args);
-        full.extend_from_slice(&["--out", o]);
-        let r = smpc(&full);
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert!(!r.status.success(), "{args:?} succeeded");
-        assert!(err.contains(needle), "{args:?}: {err}");
-        assert!(!err.contains("panicked"), "{args:?}: {err}");
-        assert!(!out.exists(), "{args:?} wrote output");
+        refused(&full, needle, &out);
     }
+}
+
+/// `smpc ARGS… --out OUT` fails cleanly: exit 2, `needle` in its message, no panic, no
+/// output written.
+fn refused(args: &[&str], needle: &str, out: &std::path::Path) {
+    let mut full = args.to_vec();
+    let o = out.to_str().expect("utf-8");
+    full.extend_from_slice(&["--out", o]);
+    let r = smpc(&full);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+    assert!(err.contains(needle), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?}: {err}");
+    assert!(!out.exists(), "{args:?} wrote output");
 }
 
 #[test]
@@ -242,13 +249,7 @@ fn run_and_plant_sim_reject_bad_input() {
     for (args, needle) in cases {
         let mut full = base.to_vec();
         full.extend_from_slice(args);
-        full.extend_from_slice(&["--out", o]);
-        let r = smpc(&full);
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert!(!r.status.success(), "{args:?} succeeded");
-        assert!(err.contains(needle), "{args:?}: {err}");
-        assert!(!err.contains("panicked"), "{args:?}: {err}");
-        assert!(!out.exists(), "{args:?} wrote output");
+        refused(&full, needle, &out);
     }
     let r = smpc(&[
         "plant-sim",
@@ -317,13 +318,7 @@ fn ros2_rejects_bad_input_before_joining_the_network() {
     for (args, needle) in cases {
         let mut full = base.to_vec();
         full.extend_from_slice(args);
-        full.extend_from_slice(&["--out", o]);
-        let r = smpc(&full);
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(needle), "{args:?}: {err}");
-        assert!(!err.contains("panicked"), "{args:?}: {err}");
-        assert!(!out.exists(), "{args:?} wrote output");
+        refused(&full, needle, &out);
     }
     let r = std::process::Command::new(env!("CARGO_BIN_EXE_smpc"))
         .args([
