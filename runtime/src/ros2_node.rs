@@ -4,8 +4,6 @@
 //! plan, the predicted set and diagnostics for tools; each state message one sample
 //! (`SchedulerSettings::paced_by_plant`). The files of `run` when it ends.
 
-use std::time::Duration;
-
 use anyhow::{Result, bail};
 use smooth_mpc_ros2::{Ros2Node, Ros2Settings, StateTopic};
 
@@ -108,16 +106,6 @@ fn joint_names(s: &str) -> Result<JointNames, String> {
         .map(JointNames)
 }
 
-fn seconds(flag: &str, v: f64) -> Result<Duration> {
-    if !(v.is_finite() && v > 0.0 && v <= args::MAX_WAIT_S) {
-        bail!(
-            "--{flag} {v}: a number of seconds in (0, {}]",
-            args::MAX_WAIT_S
-        );
-    }
-    Ok(Duration::from_secs_f64(v))
-}
-
 /// The DDS domain: `--domain-id`, else `ROS_DOMAIN_ID`, else 0 (ROS 2 allows 0..=232).
 fn domain_id(flag: Option<u16>) -> Result<u16> {
     let (id, from) = match flag {
@@ -162,7 +150,8 @@ fn node<
         bail!("--time-scale {} must be a positive number", a.time_scale);
     }
     let period = M::SAMPLE_PERIOD / a.time_scale;
-    let state_timeout = seconds("state-timeout", a.state_timeout.unwrap_or(3.0 * period))?;
+    let state_timeout =
+        args::wait_duration("--state-timeout", a.state_timeout.unwrap_or(3.0 * period))?;
     let settings = Ros2Settings {
         node_name: a.node_name.clone(),
         namespace: a.namespace.clone(),
@@ -172,22 +161,15 @@ fn node<
             StateTopicArg::JointStates => StateTopic::JointStates,
         },
         state_timeout,
-        startup_timeout: seconds("startup-timeout", a.startup_timeout)?,
+        startup_timeout: args::wait_duration("--startup-timeout", a.startup_timeout)?,
         joint_names: a.joint_names.clone().map(|j| j.0).unwrap_or_default(),
         frame_id: a.frame_id.clone(),
         max_age: match a.max_age {
-            Some(s) => seconds("max-age", s)?,
+            Some(s) => args::wait_duration("--max-age", s)?,
             None => state_timeout,
         },
     };
-    let samples = match a.samples {
-        Some(0) => bail!("--samples must be at least 1"),
-        Some(n) if n > args::MAX_SAMPLES => {
-            bail!("--samples {n}: at most {}", args::MAX_SAMPLES)
-        }
-        Some(n) => n,
-        None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
-    };
+    let samples = args::samples(a.samples, p.duration, M::SAMPLE_PERIOD)?;
     let loop_settings = SchedulerSettings {
         time_scale: a.time_scale,
         max_misses: a.max_misses,

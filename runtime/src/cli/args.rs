@@ -31,6 +31,20 @@ pub fn wait_duration(flag: &str, value: f64) -> Result<std::time::Duration> {
         .map_err(|e| anyhow::anyhow!("{flag} {value}: {e}"))
 }
 
+/// A real-time run's length: `--samples` when given (1..=[`MAX_SAMPLES`]), else the run's
+/// duration over the sample period `dt`.
+///
+/// # Errors
+/// `--samples` 0 or over the limit.
+pub fn samples(flag: Option<usize>, duration: f64, dt: f64) -> Result<usize> {
+    match flag {
+        Some(0) => bail!("--samples must be at least 1"),
+        Some(n) if n > MAX_SAMPLES => bail!("--samples {n}: at most {MAX_SAMPLES}"),
+        Some(n) => Ok(n),
+        None => Ok((duration / dt).round() as usize),
+    }
+}
+
 /// `--target x,y[,z]`: finite comma-separated numbers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Target(pub Vec<f64>);

@@ -128,14 +128,7 @@ fn run<
             a.time_scale
         );
     }
-    let samples = match a.samples {
-        Some(0) => bail!("--samples must be at least 1"),
-        Some(n) if n > super::args::MAX_SAMPLES => {
-            bail!("--samples {n}: at most {}", super::args::MAX_SAMPLES)
-        }
-        Some(n) => n,
-        None => (p.duration / M::SAMPLE_PERIOD).round() as usize,
-    };
+    let samples = super::args::samples(a.samples, p.duration, M::SAMPLE_PERIOD)?;
     let solve_delay = match a.inject_solve_delay {
         None => None,
         Some(0.0) if a.inject_every > 0 => Some(SolveDelay {

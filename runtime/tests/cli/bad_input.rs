@@ -292,9 +292,12 @@ fn ros2_rejects_bad_input_before_joining_the_network() {
         ),
         (
             &["--state-timeout", "0"],
-            "--state-timeout 0: a number of seconds",
+            "--state-timeout 0: expected a positive number of seconds",
         ),
-        (&["--max-age=-1"], "--max-age -1: a number of seconds"),
+        (
+            &["--max-age=-1"],
+            "--max-age -1: expected a positive number of seconds",
+        ),
         (&["--joint-names", "p"], "`p`: expected STATE=JOINT"),
         (
             &[
