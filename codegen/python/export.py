@@ -15,6 +15,7 @@ errors in what it returns (wrong type or shape) name the function and exit code 
 """
 
 import importlib.util
+import inspect
 import json
 import math
 import sys
@@ -121,15 +122,114 @@ def build(req):
         (ca.Function("endpoint", [x, p], [e]), ["x", "p"]),
         (ca.Function("endpoint_jac", [x, p], [ca.jacobian(e, x)]), ["x", "p"]),
     ]
+    online = [p[req["parameters"].index(n)] for n in req.get("online", [])]
+    for name, sym in zip(req.get("online", []), online):
+        if ca.depends_on(f, sym):
+            raise ModelError(
+                f"dynamics(x, u, p) depends on the online parameter `{name}`: online parameters may enter "
+                "path_constraints, terminal_constraints and outputs only (write it as a constant in model.yaml)"
+            )
+    constraints = {}
+    path = named_constraints(module, "path_constraints", (x, u, params), [x, u, p], x, u)
+    if path is not None:
+        names, g = path
+        constraints["path"] = constraint_info(names, g, x, u)
+        fns += [
+            (ca.Function("path", xup, [g]), ["x", "u", "p"]),
+            (ca.Function("path_jac", xup, [ca.jacobian(g, x), ca.jacobian(g, u)]), ["x", "u", "p"]),
+            (ca.Function("path_hess", xup, [ca.hessian(g[i], z)[0] for i in range(g.size1())]), ["x", "u", "p"]),
+        ]
+    terminal = named_constraints(module, "terminal_constraints", (x, params), [x, p], x, None)
+    if terminal is not None:
+        names, g = terminal
+        constraints["terminal"] = constraint_info(names, g, x, None)
+        fns += [
+            (ca.Function("terminal", [x, p], [g]), ["x", "p"]),
+            (ca.Function("terminal_jac", [x, p], [ca.jacobian(g, x)]), ["x", "p"]),
+            (ca.Function("terminal_hess", [x, p], [ca.hessian(g[i], x)[0] for i in range(g.size1())]), ["x", "p"]),
+        ]
     ir = {
         "format": 1,
         "casadi": ca.__version__,
         "model": req["name"],
         "functions": [export(fn, inputs) for fn, inputs in fns],
     }
+    if constraints:
+        ir["constraints"] = constraints
     if callable(getattr(module, "limits", None)):
         ir["limits"] = model_limits(module, req)
     return ir
+
+
+def named_constraints(module, fname, args, symbols, x, u):
+    """model.py's `fname(*args)` as (names, SX column), or None when it is not defined: a
+    dict of name -> SX scalar g <= 0, each built from the function's own arguments."""
+    fn = getattr(module, fname, None)
+    if fn is None:
+        return None
+    if not callable(fn):
+        raise ModelError(f"`{fname}` must be a function")
+    sig = "(x, u, p)" if u is not None else "(x, p)"
+    try:
+        params = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        params = None
+    if params is not None and not any(q.kind == q.VAR_POSITIONAL for q in params):
+        names = [q.name for q in params]
+        if len(names) != len(args):
+            why = " (a terminal constraint cannot depend on u: the last stage has no input)" if u is None else ""
+            raise ModelError(f"{fname} must take {sig}, found ({', '.join(names)}){why}")
+    try:
+        got = fn(*args)
+    except Exception:
+        raise_user(fname)
+    if not isinstance(got, dict) or not got:
+        kind = type(got).__name__ if not isinstance(got, dict) else "an empty dict"
+        raise ModelError(f"{fname}{sig} must return a non-empty dict of name -> SX scalar g <= 0, not {kind}")
+    allowed = ca.vertcat(*symbols)
+    names, rows = [], []
+    for name, g in got.items():
+        if not isinstance(name, str) or not name.isidentifier() or name.startswith("_"):
+            raise ModelError(f"{fname}{sig}: constraint name {name!r} is not an identifier (letters, digits, `_`)")
+        if isinstance(g, (int, float)):
+            g = ca.SX(g)
+        if isinstance(g, ca.DM):
+            g = ca.SX(g)
+        if isinstance(g, ca.MX):
+            raise ModelError(f"{fname}{sig}[{name!r}] is a CasADi MX expression; build it from the SX arguments")
+        if not isinstance(g, ca.SX):
+            raise ModelError(f"{fname}{sig}[{name!r}] is {type(g).__name__}, expected a CasADi SX scalar")
+        if (g.size1(), g.size2()) != (1, 1):
+            raise ModelError(
+                f"{fname}{sig}[{name!r}] has shape ({g.size1()}, {g.size2()}): each constraint is one scalar g <= 0 "
+                "(give each row its own name)"
+            )
+        for s in ca.symvar(g):
+            if not ca.depends_on(allowed, s):
+                extra = " (a terminal constraint reads x and p only, not u)" if u is None else ""
+                raise ModelError(
+                    f"{fname}{sig}[{name!r}] depends on the symbol `{s.name()}`, which is not an argument of {fname}{extra}"
+                )
+        if not ca.depends_on(g, x) and (u is None or not ca.depends_on(g, u)):
+            raise ModelError(f"{fname}{sig}[{name!r}] depends on neither x nor u: a constant constraint constrains nothing")
+        names.append(name)
+        rows.append(g)
+    return names, ca.densify(ca.vertcat(*rows))
+
+
+def constraint_info(names, g, x, u):
+    """Per constraint: its name, whether it is linear in (x, u) (a constant Jacobian) and
+    whether it reads u."""
+    z = x if u is None else ca.vertcat(x, u)
+    out = []
+    for i, name in enumerate(names):
+        jac = ca.jacobian(g[i], z)
+        out.append({
+            "name": name,
+            "linear": not ca.depends_on(jac, z),
+            "input": u is not None and bool(ca.depends_on(g[i], u)),
+        })
+    return out
 
 
 def model_limits(module, req):
@@ -174,6 +274,8 @@ def write(ir, out):
     out.write(f'  "model": {json.dumps(ir["model"])},\n')
     if "limits" in ir:
         out.write(f'  "limits": {json.dumps(ir["limits"])},\n')
+    if "constraints" in ir:
+        out.write(f'  "constraints": {json.dumps(ir["constraints"])},\n')
     out.write('  "functions": [\n')
     for i, fn in enumerate(ir["functions"]):
         out.write("    {\n")

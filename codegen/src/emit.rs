@@ -11,6 +11,7 @@ use crate::bounds::Bound;
 use crate::ir::{Function, Instr, Ir, Op};
 use crate::spec::ModelSpec;
 
+mod constraints;
 mod model_impl;
 use model_impl::{functions, model_type};
 
@@ -27,6 +28,8 @@ pub struct ModelOutput<'a> {
     /// Per state: its bounds are proven inactive over the box (an endpoint state whose
     /// forward kinematics, enclosed over the other states' box, stays inside its bounds).
     pub inactive_state_bounds: Vec<bool>,
+    /// The named constraints, certified.
+    pub constraints: &'a crate::constraints::ModelConstraints,
     /// The command that regenerates the file (without the model name).
     pub command: &'a str,
     /// Where the IR is, as the header shows it.
@@ -182,13 +185,15 @@ pub fn model_file(o: &ModelOutput<'_>) -> Result<String, EmitError> {
     let params = params(o);
     let bounds = bounds_and_patterns(o, &fns);
     let functions = functions(o, &fns);
-    let model = model_type(o, &fns);
+    let (constraint_items, constraint_impl) = constraints::items(o)?;
+    let model = model_type(o, &fns, &constraint_impl);
     let file = quote! {
         #head
         #constants
         #params
         #bounds
         #functions
+        #constraint_items
         #model
     };
     unparse(file, &format!("module of model `{}`", o.spec.name))
@@ -285,6 +290,11 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
             let (n, v) = (&s.states[*i], float(*v));
             quote!((#n, #v))
         });
+        let params = t.parameters.values.iter().map(|(i, v)| {
+            let (n, v) = (&s.online[*i].name, float(*v));
+            quote!((#n, #v))
+        });
+        let table = &t.parameters.table;
         quote! {
             ::smooth_mpc_control::model::NamedTask {
                 name: #tn,
@@ -293,6 +303,8 @@ fn constants(o: &ModelOutput<'_>, npos: usize) -> TokenStream {
                 target: &[#(#target),*],
                 reference: #reference,
                 start: &[#(#start),*],
+                parameters: &[#(#params),*],
+                parameter_table: #table,
                 duration: #dur,
             }
         }

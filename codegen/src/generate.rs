@@ -300,6 +300,7 @@ pub fn run_casadi(paths: &Paths, spec: &ModelSpec, python: &Path) -> Result<Stri
         "inputs": spec.inputs,
         "parameters": spec.parameters.iter().map(|(n, _)| n).collect::<Vec<_>>(),
         "parameter_values": spec.parameters.iter().map(|(_, v)| v).collect::<Vec<_>>(),
+        "online": spec.online.iter().map(|o| &o.name).collect::<Vec<_>>(),
         "position_states": spec.position_states,
     });
     let script = paths.root.join("codegen").join("python").join("export.py");
@@ -384,12 +385,16 @@ pub fn emit_model(
     }
     let initial_state = resolve_initial_state(spec, ir, &params)?;
     let inactive_state_bounds = inactive_state_bounds(spec, ir, &dom)?;
+    let yaml = PathBuf::from(format!("models/{}/model.yaml", spec.name));
+    let constraints = crate::constraints::model_constraints(spec, ir, &yaml)?;
+    check_initial_constraints(spec, ir, &constraints, &initial_state, &params, &yaml)?;
     let o = ModelOutput {
         spec,
         ir,
         bounds: [l1, l2, eta_r],
         initial_state,
         inactive_state_bounds,
+        constraints: &constraints,
         command,
         ir_shown,
     };
@@ -416,6 +421,51 @@ fn inactive_state_bounds(spec: &ModelSpec, ir: &Ir, dom: &Domain<'_>) -> Result<
         }
     }
     Ok(inactive)
+}
+
+/// A hard constraint that the model's initial state (or a task's start, with zero
+/// input) violates makes every run of it infeasible from the first sample: refused here,
+/// naming the constraint and its value.
+fn check_initial_constraints(
+    spec: &ModelSpec,
+    ir: &Ir,
+    c: &crate::constraints::ModelConstraints,
+    x0: &[f64],
+    params: &[f64],
+    yaml: &Path,
+) -> Result<()> {
+    if c.is_empty() {
+        return Ok(());
+    }
+    let mut starts = vec![("initial_state".to_owned(), x0.to_vec())];
+    for t in spec.tasks.iter().filter(|t| !t.start.is_empty()) {
+        let mut x = x0.to_vec();
+        for &(i, v) in &t.start {
+            x[i] = v;
+        }
+        starts.push((format!("tasks.{}.start", t.name), x));
+    }
+    let u = vec![0.0; spec.nu()];
+    for (what, x) in &starts {
+        let mut out = vec![Vec::new()];
+        if !c.path.is_empty() {
+            ir.function("path", 1)?
+                .eval(&[x, &u, params], &mut Vec::new(), &mut out);
+            for (k, info) in c.path.iter().enumerate() {
+                let g = out[0][k];
+                // A constraint on the state alone: x₀ must meet it (an input-dependent one
+                // the first input can still meet).
+                if info.soft.is_none() && !info.input && g > 1e-9 {
+                    bail!(
+                        "{}: field `{what}`: the hard path constraint `{}` is violated there (g = {g:.6e} > 0): every run from it starts infeasible; move the start, or make the constraint soft",
+                        yaml.display(),
+                        info.name
+                    );
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn resolve_initial_state(spec: &ModelSpec, ir: &Ir, params: &[f64]) -> Result<Vec<f64>> {

@@ -207,6 +207,33 @@ pub struct Ir {
     pub model: String,
     /// The functions, in file order.
     pub functions: Vec<Function>,
+    /// model.py's named constraints (`path_constraints`, `terminal_constraints`), in the
+    /// order of the rows of the functions `path` and `terminal`.
+    pub constraints: IrConstraints,
+}
+
+/// The named constraints the CasADi stage found.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IrConstraints {
+    /// `path_constraints(x, u, p)`, one per row of `path`.
+    #[serde(default)]
+    pub path: Vec<ConstraintMeta>,
+    /// `terminal_constraints(x, p)`, one per row of `terminal`.
+    #[serde(default)]
+    pub terminal: Vec<ConstraintMeta>,
+}
+
+/// One named constraint g ≤ 0 as the CasADi stage found it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConstraintMeta {
+    /// Its name.
+    pub name: String,
+    /// Its Jacobian in (x, u) is constant (it may still depend on the parameters).
+    pub linear: bool,
+    /// It reads u.
+    pub input: bool,
 }
 
 #[derive(Deserialize)]
@@ -219,6 +246,8 @@ struct RawIr {
     #[serde(default)]
     #[allow(dead_code)]
     limits: Option<crate::spec::ModelLimits>,
+    #[serde(default)]
+    constraints: IrConstraints,
     functions: Vec<RawFunction>,
 }
 
@@ -265,6 +294,7 @@ impl Ir {
             casadi: raw.casadi,
             model: raw.model,
             functions,
+            constraints: raw.constraints,
         })
     }
 

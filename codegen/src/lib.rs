@@ -18,6 +18,7 @@
 
 pub mod bounds;
 pub mod certify;
+pub mod constraints;
 pub mod emit;
 pub mod expr;
 pub mod generate;

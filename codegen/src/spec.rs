@@ -14,7 +14,10 @@ use serde_saphyr::Spanned;
 use crate::expr;
 
 mod checks;
+mod constraints;
 mod names;
+pub use constraints::{ConstraintSpec, OnlineSpec, TaskParams, check_names, check_table};
+use constraints::{RawConstraint, RawParam, RawTaskParams};
 pub use names::{
     PYTHON_KEYWORDS, RESERVED_TASKS, RUST_KEYWORDS, is_identifier, module_name_problem,
 };
@@ -149,7 +152,9 @@ struct RawModel {
     sample_period: Spanned<Scalar>,
     horizon: Spanned<i64>,
     #[serde(default)]
-    parameters: BTreeMap<String, Spanned<Scalar>>,
+    parameters: BTreeMap<String, Spanned<RawParam>>,
+    #[serde(default)]
+    constraints: BTreeMap<String, Spanned<RawConstraint>>,
     states: SVec<String>,
     inputs: SVec<String>,
     bounds: RawBounds,
@@ -177,6 +182,8 @@ struct RawTask {
     reference: Option<Spanned<String>>,
     #[serde(default)]
     start: Option<BTreeMap<String, Spanned<Scalar>>>,
+    #[serde(default)]
+    parameters: Option<Spanned<RawTaskParams>>,
     duration: Spanned<Scalar>,
 }
 
@@ -224,8 +231,14 @@ pub struct ModelSpec {
     pub sample_period: f64,
     /// Prediction horizon N in samples.
     pub horizon: usize,
-    /// Parameters by name, sorted by name (the order of the CasADi parameter vector).
+    /// Parameters by name, sorted by name (the order of the CasADi parameter vector);
+    /// an online parameter's value is its nominal one.
     pub parameters: Vec<(String, f64)>,
+    /// The online parameters (`{value, online: [lo, hi]}`), in parameter order.
+    pub online: Vec<OnlineSpec>,
+    /// model.yaml's `constraints`: how each named constraint of model.py is kept (a name
+    /// model.py defines but this leaves out is hard).
+    pub constraints: Vec<ConstraintSpec>,
     /// State names.
     pub states: Vec<String>,
     /// Input names.
@@ -276,6 +289,8 @@ pub struct TaskSpec {
     pub reference: String,
     /// Where the run starts, by state index (empty: the model's initial state).
     pub start: Vec<(usize, f64)>,
+    /// Its online parameters' values or schedule (none: their nominal values).
+    pub parameters: TaskParams,
     /// Run length \[s\].
     pub duration: f64,
     /// The line of the task in `model.yaml` (for later errors).
@@ -394,6 +409,7 @@ pub fn parse_with_limits(
     }
     let mut vars = BTreeMap::new();
     let mut parameters = Vec::new();
+    let mut online = Vec::new();
     // Generated `Params` fields are the lower-cased names: two names that fold together
     // (acados' `M` and `m`) would be one field.
     let mut fields: BTreeMap<String, String> = BTreeMap::new();
@@ -434,7 +450,26 @@ pub fn parse_with_limits(
         }
         fields.insert(lower, k.clone());
         // Parameters may use constants but not each other, so their order never matters.
-        if let Some(x) = cx.scalar(v, &field, &BTreeMap::new()) {
+        let (value, range) = match &v.value {
+            RawParam::Constant(c) => (c.clone(), None),
+            RawParam::Online { value, online } => (value.clone(), Some(online)),
+        };
+        let value = Spanned {
+            value,
+            referenced: v.referenced,
+            defined: v.defined,
+        };
+        if let Some(x) = cx.scalar(&value, &field, &BTreeMap::new()) {
+            if let Some(range) = range
+                && let Some((min, max)) = cx.online_range(v, k, x, range)
+            {
+                online.push(OnlineSpec {
+                    name: k.clone(),
+                    index: parameters.len(),
+                    min,
+                    max,
+                });
+            }
             vars.insert(k.clone(), x);
             parameters.push((k.clone(), x));
         }
@@ -613,7 +648,8 @@ pub fn parse_with_limits(
         &vars,
     );
 
-    let tasks = cx.tasks(&raw.tasks, &states, &vars);
+    let tasks = cx.tasks(&raw.tasks, &states, &vars, &online);
+    let constraints = cx.constraints(&raw.constraints, &vars);
 
     if !cx.diags.is_empty() {
         return Err(SpecError::Invalid(cx.diags));
@@ -636,6 +672,8 @@ pub fn parse_with_limits(
         sample_period,
         horizon: usize::try_from(horizon).unwrap_or(1),
         parameters,
+        online,
+        constraints,
         states,
         inputs,
         state_min,

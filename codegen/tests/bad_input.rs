@@ -534,3 +534,126 @@ fn model_py_limits_of_an_unknown_name() {
     let e = c.fails(MODEL);
     assert_has(&e, &["limits(p): `elbow` is not a state or input"]);
 }
+
+/// A wall the fixture's endpoint stays left of (px ≤ 4): a path constraint to break.
+const WALL: &str = r#"
+
+
+def path_constraints(x, u, p):
+    return {"wall": x[0] - 4.0}
+"#;
+
+#[test]
+fn a_constraints_entry_that_model_py_does_not_define() {
+    let c = case();
+    c.edit("model.py", "", WALL);
+    let base = c.append_yaml("constraints:\n  door: hard\n");
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:", base + 2),
+            "field `constraints.door`",
+            "model.py defines no constraint `door`",
+            "they define: wall",
+        ],
+    );
+}
+
+#[test]
+fn a_terminal_constraint_that_takes_the_input() {
+    let c = case();
+    c.edit(
+        "model.py",
+        "",
+        "\n\ndef terminal_constraints(x, u, p):\n    return {\"stop\": u[0]}\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "model.py",
+            "terminal_constraints must take (x, p), found (x, u, p)",
+            "cannot depend on u",
+        ],
+    );
+}
+
+#[test]
+fn a_constraint_that_is_not_a_scalar() {
+    let c = case();
+    c.edit(
+        "model.py",
+        "",
+        "\n\ndef path_constraints(x, u, p):\n    return {\"box\": ca.vertcat(x[0] - 4, x[1] - 4)}\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "model.py",
+            "path_constraints(x, u, p)['box'] has shape (2, 1)",
+            "one scalar g <= 0",
+        ],
+    );
+}
+
+#[test]
+fn an_online_range_that_excludes_the_value() {
+    let c = case();
+    let line = c.edit(
+        "model.yaml",
+        "  L3: sqrt(10)",
+        "  L3: sqrt(10)\n  wall: {value: 4, online: [0, 3]}",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            &format!("model.yaml:{}:", line + 1),
+            "field `parameters.wall.online`",
+            "the range [0, 3] excludes the parameter's value 4",
+        ],
+    );
+}
+
+#[test]
+fn a_hard_constraint_violated_at_the_initial_state() {
+    // The fixture starts at px = 0: a wall at px <= -1 is violated there.
+    let c = case();
+    c.edit(
+        "model.py",
+        "",
+        "\n\ndef path_constraints(x, u, p):\n    return {\"wall\": x[0] + 1.0}\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "field `initial_state`",
+            "hard path constraint `wall` is violated there (g = 1.000000e0 > 0)",
+        ],
+    );
+}
+
+#[test]
+fn task_parameters_that_are_not_online_or_leave_their_range() {
+    let c = case();
+    c.edit("model.py", "", WALL);
+    c.edit(
+        "model.yaml",
+        "  L3: sqrt(10)",
+        "  L3: sqrt(10)\n  wall_x: {value: 4, online: [3, 5]}",
+    );
+    c.append_yaml(
+        "tasks:\n  a:\n    goal: {theta1: 2}\n    parameters: {L1: 2}\n    duration: 1\n  b:\n    goal: {theta1: 2}\n    parameters: {wall_x: 9}\n    duration: 1\n",
+    );
+    let e = c.fails(MODEL);
+    assert_has(
+        &e,
+        &[
+            "field `tasks.a.parameters.L1`: `L1` is not an online parameter (online parameters: wall_x)",
+            "field `tasks.b.parameters.wall_x`: 9 lies outside `wall_x`'s online range [3, 5]",
+        ],
+    );
+}

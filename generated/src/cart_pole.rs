@@ -72,6 +72,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[],
         reference: "t,p,theta\n0,0,0\n1.5,0,0\n3,1,0\n4.5,1,0\n6,0,0\n",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 9f64,
     },
     ::smooth_mpc_control::model::NamedTask {
@@ -81,6 +83,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[],
         reference: "",
         start: &[("theta", 3f64)],
+        parameters: &[],
+        parameter_table: "",
         duration: 8f64,
     },
     ::smooth_mpc_control::model::NamedTask {
@@ -90,6 +94,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[],
         reference: "",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 4f64,
     },
 ];

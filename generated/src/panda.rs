@@ -148,6 +148,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[0.5f64, 0.2f64, 0.4f64],
         reference: "",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 8f64,
     },
 ];

@@ -81,6 +81,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[],
         reference: "",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 4f64,
     },
 ];

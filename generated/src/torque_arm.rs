@@ -72,6 +72,8 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         target: &[0.6f64, 0.3f64],
         reference: "",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 3f64,
     },
 ];

@@ -21,7 +21,7 @@ pub const NU: usize = 2;
 /// Length of z = (x, u), the variable of the Hessians.
 pub const NZ: usize = 5;
 /// Number of parameters.
-pub const NP: usize = 0;
+pub const NP: usize = 3;
 /// Dimension of the endpoint position.
 pub const NPOS: usize = 2;
 /// Sample period δ in seconds.
@@ -33,7 +33,7 @@ pub const STATE_NAMES: [&str; NX] = ["x", "y", "theta"];
 /// Input names, in input order.
 pub const INPUT_NAMES: [&str; NU] = ["v", "omega"];
 /// Parameter names, in the order of [`Params`]' fields.
-pub const PARAM_NAMES: [&str; NP] = [];
+pub const PARAM_NAMES: [&str; NP] = ["cx", "cy", "radius"];
 /// Lower state bounds (the constraint box X).
 pub const STATE_MIN: [f64; NX] = [-3f64, -3f64, -3.141592653589793f64];
 /// Upper state bounds.
@@ -61,22 +61,46 @@ pub const INACTIVE_STATE_BOUNDS: [bool; NX] = [false, false, false];
 /// The model's named tasks (`tasks` of model.yaml), sorted by name.
 pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
     ::smooth_mpc_control::model::NamedTask {
+        name: "avoid",
+        description: "park at (2, 1) past a disc of radius 0.3 at (1, 0.5), on the straight way",
+        goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],
+        target: &[],
+        reference: "",
+        start: &[],
+        parameters: &[("cx", 1f64), ("cy", 0.5f64)],
+        parameter_table: "",
+        duration: 8f64,
+    },
+    ::smooth_mpc_control::model::NamedTask {
         name: "park",
         description: "park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)",
         goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],
         target: &[],
         reference: "",
         start: &[],
+        parameters: &[],
+        parameter_table: "",
         duration: 6f64,
     },
 ];
 /// Model parameters; [`Params::NOMINAL`] holds the values of model.yaml, for which
 /// [`BOUNDS`] is certified.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Params {}
+pub struct Params {
+    /// `cx` (model.yaml value -2.5)
+    pub cx: f64,
+    /// `cy` (model.yaml value 2.5)
+    pub cy: f64,
+    /// `radius` (model.yaml value 0.3)
+    pub radius: f64,
+}
 impl Params {
     /// The values of model.yaml.
-    pub const NOMINAL: Params = Params {};
+    pub const NOMINAL: Params = Params {
+        cx: -2.5f64,
+        cy: 2.5f64,
+        radius: 0.3f64,
+    };
 }
 impl Default for Params {
     fn default() -> Self {
@@ -253,6 +277,108 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(1, 1)] = v0;
     out
 }
+/// The online parameters (model.yaml's `{value, online: [lo, hi]}`), in the order
+/// of [`with_online`]'s slice: the constraints' bounds hold over their ranges.
+pub const ONLINE_PARAMS: &[::smooth_mpc_control::model::OnlineParam] = &[
+    ::smooth_mpc_control::model::OnlineParam {
+        name: "cx",
+        nominal: -2.5f64,
+        min: -3f64,
+        max: 3f64,
+    },
+    ::smooth_mpc_control::model::OnlineParam {
+        name: "cy",
+        nominal: 2.5f64,
+        min: -3f64,
+        max: 3f64,
+    },
+];
+/// [`Params::NOMINAL`] with the online parameters set from `p` ([`ONLINE_PARAMS`]
+/// order; a missing one keeps its nominal value).
+#[must_use]
+pub fn with_online(p: &[f64]) -> Params {
+    let mut q = Params::NOMINAL;
+    for (i, v) in p.iter().enumerate() {
+        match i {
+            0 => q.cx = *v,
+            1 => q.cy = *v,
+            _ => {}
+        }
+    }
+    q
+}
+/// Number of path constraints g(x, u, p) ≤ 0 (model.py's `path_constraints`).
+pub const N_PATH: usize = 1;
+/// The path constraints, in row order: hard or soft, linear or not, and their
+/// certified gradient bounds over X × U × P.
+pub const PATH_CONSTRAINTS: [::smooth_mpc_control::model::ConstraintInfo; N_PATH] = [
+    ::smooth_mpc_control::model::ConstraintInfo {
+        name: "obstacle",
+        soft: None,
+        linear: false,
+        reads_input: false,
+        lipschitz_x: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 16.9706f64,
+            sampled: 16.9705f64,
+        },
+        lipschitz_u: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 0f64,
+            sampled: 0f64,
+        },
+        curvature: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 2.00001f64,
+            sampled: 2f64,
+        },
+    },
+];
+/// The path constraints g(x, u, p), one row each (g ≤ 0 is feasible).
+#[must_use]
+pub fn path(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SVector<f64, N_PATH> {
+    let mut out = SVector::<f64, N_PATH>::zeros();
+    let v0: f64 = p.radius;
+    let v1: f64 = v0 * v0;
+    let v2: f64 = x[0];
+    let v3: f64 = p.cx;
+    let v4: f64 = v2 - v3;
+    let v5: f64 = v4 * v4;
+    let v6: f64 = v1 - v5;
+    let v7: f64 = x[1];
+    let v8: f64 = p.cy;
+    let v9: f64 = v7 - v8;
+    let v10: f64 = v9 * v9;
+    let v11: f64 = v6 - v10;
+    out[(0, 0)] = v11;
+    out
+}
+/// (∂g/∂x, ∂g/∂u) of the path constraints.
+#[must_use]
+pub fn path_jac(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> (SMatrix<f64, N_PATH, NX>, SMatrix<f64, N_PATH, NU>) {
+    let mut out = (
+        SMatrix::<f64, N_PATH, NX>::zeros(),
+        SMatrix::<f64, N_PATH, NU>::zeros(),
+    );
+    let v0: f64 = x[0];
+    let v1: f64 = p.cx;
+    let v2: f64 = v0 - v1;
+    let v3: f64 = v2 + v2;
+    let v4: f64 = -v3;
+    out.0[(0, 0)] = v4;
+    let v6: f64 = x[1];
+    let v7: f64 = p.cy;
+    let v8: f64 = v6 - v7;
+    let v9: f64 = v8 + v8;
+    let v10: f64 = -v9;
+    out.0[(0, 1)] = v10;
+    out
+}
 /// This model as a type, for code generic over models ([`smooth_mpc_control::model::DynamicsModel`]),
 /// evaluated at [`Params::NOMINAL`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -314,6 +440,32 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
             uu: m.fixed_view::<NU, NU>(NX, NX).into_owned(),
         })
     }
+    const ONLINE_PARAMS: &'static [::smooth_mpc_control::model::OnlineParam] = ONLINE_PARAMS;
+    const PATH_CONSTRAINTS: &'static [::smooth_mpc_control::model::ConstraintInfo] = &PATH_CONSTRAINTS;
+    #[inline]
+    fn path(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64], out: &mut [f64]) {
+        let q = with_online(p);
+        for (o, v) in out.iter_mut().zip(path(x, u, &q).iter()) {
+            *o = *v;
+        }
+    }
+    #[inline]
+    fn path_jacobians(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &[f64],
+        gx: &mut [SVector<f64, NX>],
+        gu: &mut [SVector<f64, NU>],
+    ) {
+        let q = with_online(p);
+        let (jx, ju) = path_jac(x, u, &q);
+        for (i, r) in gx.iter_mut().enumerate().take(N_PATH) {
+            *r = jx.row(i).transpose();
+        }
+        for (i, r) in gu.iter_mut().enumerate().take(N_PATH) {
+            *r = ju.row(i).transpose();
+        }
+    }
 }
 /// The smooth controller of this model on run-time layouts:
 /// `Smooth::for_model(task, SmoothSettings::for_model::<Model, _, _, _>())`.
@@ -348,7 +500,7 @@ pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::
     state_names: &STATE_NAMES,
     input_names: &INPUT_NAMES,
     param_names: &PARAM_NAMES,
-    param_values: &[],
+    param_values: &[-2.5f64, 2.5f64, 0.3f64],
     state_min: &STATE_MIN,
     state_max: &STATE_MAX,
     input_min: &INPUT_MIN,

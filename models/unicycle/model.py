@@ -13,3 +13,8 @@ def dynamics(x, u, p):
 def endpoint(x, p):
     """The robot's position."""
     return [x[0], x[1]]
+
+
+def path_constraints(x, u, p):
+    """A disc the robot keeps out of: its centre (cx, cy) may move while it runs."""
+    return {"obstacle": p.radius**2 - (x[0] - p.cx) ** 2 - (x[1] - p.cy) ** 2}

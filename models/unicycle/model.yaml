@@ -8,6 +8,13 @@ sample_period: 0.1          # [s]
 horizon: 30                 # 3 s
 states: [x, y, theta]
 inputs: [v, omega]
+parameters:
+  radius: 0.3               # [m] of the keep-out disc
+  # Its centre, online: away from the floor's used part unless a task sets it.
+  cx: {value: -2.5, online: [-3, 3]}
+  cy: {value: 2.5, online: [-3, 3]}
+constraints:
+  obstacle: hard            # path_constraints of model.py: outside the disc
 bounds:
   state:
     min: [-3, -3, -pi]      # a 6 m x 6 m floor; the heading within one turn
@@ -25,3 +32,8 @@ tasks:
     description: park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)
     goal: {x: 2, y: 1, theta: 0}
     duration: 6
+  avoid:
+    description: park at (2, 1) past a disc of radius 0.3 at (1, 0.5), on the straight way
+    goal: {x: 2, y: 1, theta: 0}
+    parameters: {cx: 1.0, cy: 0.5}
+    duration: 8

@@ -85,7 +85,9 @@ pub fn plot_info<
 
 /// The CSV text: `t`, states by name, inputs by name, `ref_*`, `pos_err`, `stage_cost`,
 /// `solve_time_s` (empty where no solve ended), and for a controller with a preparation
-/// phase (RTI) `preparation_time_s` (empty where none ran).
+/// phase (RTI) `preparation_time_s` (empty where none ran); then for a model with named
+/// path constraints `g_<name>` (g at that sample, ≤ 0 where met) and with online
+/// parameters `p_<name>` (their true values at that sample).
 pub fn trajectory_csv<
     M: DynamicsModel<NX, NU, NPOS>,
     const NX: usize,
@@ -105,12 +107,18 @@ pub fn trajectory_csv<
     }
     let preparation = run.summary.preparation_time_s.is_some();
     s.push_str(",pos_err,stage_cost,solve_time_s");
-    s.push_str(if preparation {
-        ",preparation_time_s\n"
-    } else {
-        "\n"
-    });
-    for r in &run.rows {
+    if preparation {
+        s.push_str(",preparation_time_s");
+    }
+    for c in M::PATH_CONSTRAINTS {
+        let _ = write!(s, ",g_{}", c.name);
+    }
+    for p in M::ONLINE_PARAMS {
+        let _ = write!(s, ",p_{}", p.name);
+    }
+    s.push('\n');
+    let (nc, np) = (M::PATH_CONSTRAINTS.len(), M::ONLINE_PARAMS.len());
+    for (i, r) in run.rows.iter().enumerate() {
         let _ = write!(s, "{}", r.t);
         for v in r.x.iter().chain(r.u.iter()).chain(r.reference.iter()) {
             let _ = write!(s, ",{v}");
@@ -124,6 +132,20 @@ pub fn trajectory_csv<
             if let Some(t) = r.preparation_time {
                 let _ = write!(s, "{t}");
             }
+        }
+        for v in run
+            .constraint_values
+            .get(i * nc..(i + 1) * nc)
+            .unwrap_or(&[])
+        {
+            let _ = write!(s, ",{v}");
+        }
+        for v in run
+            .parameter_values
+            .get(i * np..(i + 1) * np)
+            .unwrap_or(&[])
+        {
+            let _ = write!(s, ",{v}");
         }
         s.push('\n');
     }

@@ -73,7 +73,7 @@ fn check_says_which_tube_and_why_the_guarantee_is_void() {
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).expect("json");
     assert_eq!(v["tube_kind"], "certified");
-    assert_eq!(v["design_point"], "goal of task park");
+    assert_eq!(v["design_point"], "goal of task avoid");
     assert_eq!(v["invariant"], serde_json::Value::Null);
     let why = v["void_reason"].as_str().expect("a reason");
     assert!(why.contains("controllable in 2 of 3 directions"), "{why}");

@@ -189,7 +189,11 @@ fn jac_x_times(sp: &crate::ir::Sparsity) -> TokenStream {
 }
 
 /// `Model` implementing `DynamicsModel`, the model's `qp_layout!` shorthand and `INFO`.
-pub(super) fn model_type(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream {
+pub(super) fn model_type(
+    o: &ModelOutput<'_>,
+    fns: &Functions<'_>,
+    constraint_impl: &TokenStream,
+) -> TokenStream {
     let s = o.spec;
     let jxt = if sparse_jac_x(&fns.jac_x.outputs[0]) {
         quote! {
@@ -269,6 +273,7 @@ pub(super) fn model_type(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStrea
                     uu: m.fixed_view::<NU, NU>(NX, NX).into_owned(),
                 })
             }
+            #constraint_impl
         }
 
         /// The smooth controller of this model on run-time layouts:

@@ -229,6 +229,7 @@ impl Ctx<'_> {
         raw: &BTreeMap<String, Spanned<RawTask>>,
         states: &[String],
         vars: &BTreeMap<String, f64>,
+        online: &[super::OnlineSpec],
     ) -> Vec<TaskSpec> {
         let mut out = Vec::new();
         for (name, t) in raw {
@@ -293,8 +294,15 @@ impl Ctx<'_> {
                     "give exactly one of `goal` (state values), `target` (an endpoint) and `reference` (a CSV file beside model.yaml)",
                 );
             }
+            let parameters = self.task_params(
+                t.value.parameters.as_ref(),
+                &format!("{field}.parameters"),
+                online,
+                vars,
+            );
             if let Some(duration) = duration {
                 out.push(TaskSpec {
+                    parameters,
                     name: name.clone(),
                     description: t.value.description.clone(),
                     goal,

@@ -83,6 +83,7 @@ extern crate self as smooth_mpc_control;
 
 pub mod check;
 mod closed_loop;
+pub mod constraints;
 pub mod controller;
 pub mod dynamics;
 pub mod engine;

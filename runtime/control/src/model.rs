@@ -6,7 +6,9 @@
 
 use nalgebra::{SMatrix, SVector};
 
+mod constraints;
 mod ops;
+pub use constraints::{ConstraintInfo, OnlineParam, SoftWeights};
 pub use ops::ModelOps;
 
 /// A compressed-column sparsity pattern (structural nonzeros).
@@ -73,6 +75,11 @@ pub struct NamedTask {
     pub reference: &'static str,
     /// Where the run starts, by state name (empty: the model's initial state).
     pub start: &'static [(&'static str, f64)],
+    /// Online parameter values held over the run, by name (empty: their nominal values).
+    pub parameters: &'static [(&'static str, f64)],
+    /// A parameter schedule's CSV text (`t` then online parameter names; empty: none),
+    /// as `--parameters` reads it.
+    pub parameter_table: &'static str,
     /// Run length \[s\].
     pub duration: f64,
 }
@@ -228,5 +235,38 @@ pub trait DynamicsModel<const NX: usize, const NU: usize, const NPOS: usize>:
     ) -> Option<WeightedHessian<NX, NU>> {
         let _ = (x, u, w);
         None
+    }
+
+    /// The online parameters (model.yaml's `{value, online: [lo, hi]}`), in the order of
+    /// the `p` slices below; none by default.
+    const ONLINE_PARAMS: &'static [OnlineParam] = &[];
+    /// The path constraints g(x, u, p) ≤ 0, in row order; none by default.
+    const PATH_CONSTRAINTS: &'static [ConstraintInfo] = &[];
+    /// The terminal constraints g_N(x, p) ≤ 0, in row order; none by default.
+    const TERMINAL_CONSTRAINTS: &'static [ConstraintInfo] = &[];
+
+    /// g(x, u, p) into `out` (one entry per [`Self::PATH_CONSTRAINTS`]); `p` holds the
+    /// online parameters' values ([`Self::ONLINE_PARAMS`] order; a missing one is its
+    /// nominal value).
+    fn path(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64], out: &mut [f64]) {
+        let _ = (x, u, p, out);
+    }
+    /// The rows of ∂g/∂x into `gx` and of ∂g/∂u into `gu` (one per path constraint).
+    fn path_jacobians(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &[f64],
+        gx: &mut [SVector<f64, NX>],
+        gu: &mut [SVector<f64, NU>],
+    ) {
+        let _ = (x, u, p, gx, gu);
+    }
+    /// g_N(x, p) into `out` (one entry per [`Self::TERMINAL_CONSTRAINTS`]).
+    fn terminal(x: &SVector<f64, NX>, p: &[f64], out: &mut [f64]) {
+        let _ = (x, p, out);
+    }
+    /// The rows of ∂g_N/∂x into `gx`.
+    fn terminal_jacobians(x: &SVector<f64, NX>, p: &[f64], gx: &mut [SVector<f64, NX>]) {
+        let _ = (x, p, gx);
     }
 }

@@ -24,6 +24,7 @@ use crate::dynamics::{RK4_SUBSTEPS, rk4_with_hessian};
 use crate::model::{DynamicsModel, WeightedHessian};
 use nalgebra::SVector;
 
+use crate::constraints::ConstraintRows;
 use crate::engine::OcpEngine;
 use crate::qp::{
     Ocp2Data, Ocp2Layout, QpSolver, QpStatus, SolverSetupError, StageHessian, default_settings,
@@ -239,6 +240,9 @@ pub enum Ocp1Error {
     /// A setting out of range ([`Ocp1Settings::validate`]).
     #[error(transparent)]
     Settings(#[from] crate::error::SettingsError),
+    /// The layout lacks the model's constraint rows.
+    #[error(transparent)]
+    ConstraintRows(#[from] crate::constraints::MissingRows),
 }
 
 /// The OCP 1 solver: preallocated iterate and data, the Riccati QP solver and its warm
@@ -279,6 +283,8 @@ pub struct Ocp1Solver<M, L, const NX: usize, const NU: usize, const NPOS: usize>
     watchdogs: usize,
     /// Gauss–Newton iterations taken where the Lagrangian Hessian's step found no decrease.
     gauss_newton_steps: usize,
+    /// The model's constraint rows: linearised at each iterate, in the merit.
+    cons: ConstraintRows<NX, NU>,
     /// Whether the last QP was the Riccati solver's (its factors are the QP's).
     last_qp_by_riccati: bool,
     /// Stages the plan has moved since the Riccati solver's last answer (`None`: no answer
@@ -318,7 +324,8 @@ where
             return Err(Ocp1Error::Layout);
         }
         let n = s.n;
-        let mut data = Ocp2Data::new(n);
+        let cons = ConstraintRows::new::<M, NPOS>(&s)?;
+        let mut data = Ocp2Data::for_structure(&s);
         if settings.lagrangian_hessian {
             data.stage_hessians = vec![StageHessian::zero(); n];
         }
@@ -350,6 +357,7 @@ where
             watch_qu: vec![SVector::zeros(); n],
             watchdogs: 0,
             gauss_newton_steps: 0,
+            cons,
             last_qp_by_riccati: false,
             qp_shift: None,
             hessian_age: vec![STALE; n],
@@ -417,6 +425,29 @@ where
     /// Terminal slack σ of the last solve.
     pub fn slack(&self) -> f64 {
         self.sigma
+    }
+
+    /// The references of `task` over the horizon from time `t` (`data.x_ref`, `data.u_ref`)
+    /// and each stage's online parameters from its schedule.
+    pub fn set_reference(&mut self, task: &crate::task::Task<NX, NU, NPOS>, t: f64) {
+        M::set_reference(&mut self.data, task, t);
+        self.cons
+            .set_params_from::<M, NPOS>(task, t, self.settings.dt);
+    }
+
+    /// The model's constraint rows (their parameters, their last linearisation).
+    pub fn constraint_rows(&self) -> &ConstraintRows<NX, NU> {
+        &self.cons
+    }
+
+    /// The model's constraint rows, to set their tightening ([`ConstraintRows::set_radii`]).
+    pub fn constraint_rows_mut(&mut self) -> &mut ConstraintRows<NX, NU> {
+        &mut self.cons
+    }
+
+    /// How far the current plan violates the model's constraints.
+    pub fn constraint_violation(&self) -> crate::constraints::Violation {
+        self.cons.violation::<M, NPOS>(&self.xs, &self.us)
     }
 
     /// Initialises the iterate with a rollout of zero input from `data.x_hat`.
@@ -586,11 +617,22 @@ where
             } else {
                 0.0
             }
+            + if self.cons.is_empty() {
+                0.0
+            } else {
+                self.cons.violation::<M, NPOS>(xs, us).soft_cost
+            }
     }
 
+    /// The ℓ1 and ℓ∞ norms of the plan's infeasibility: its dynamics defect and, with
+    /// hard model constraints, their violations max(0, g) (the merit's penalty term).
     fn defect_l1(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> (f64, f64) {
-        let mut l1 = 0.0;
-        let mut inf: f64 = 0.0;
+        let (mut l1, mut inf) = if self.cons.is_empty() {
+            (0.0, 0.0f64)
+        } else {
+            let v = self.cons.violation::<M, NPOS>(xs, us);
+            (v.hard_l1, v.hard_max.max(0.0))
+        };
         for k in 0..us.len() {
             let xn = M::rk4(&xs[k], &us[k], self.settings.dt, self.settings.substeps);
             let r = xs[k + 1] - xn;

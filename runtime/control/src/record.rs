@@ -90,6 +90,9 @@ pub struct Summary {
     pub task: String,
     /// Controller.
     pub controller: String,
+    /// The model's named constraints over the run, by name (left out without any).
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub constraints: std::collections::BTreeMap<String, ConstraintStats>,
     /// Disturbance seed.
     pub seed: u64,
     /// ‖p − p^T‖ at the end.
@@ -172,6 +175,27 @@ pub struct Run<const NX: usize, const NU: usize, const NPOS: usize> {
     pub summary: Summary,
     /// Each sample's plan and predicted set, when the loop was asked to log them.
     pub log: Option<RunLog<NX>>,
+    /// The path constraints' values g at each row (row after row, one per
+    /// [`DynamicsModel::PATH_CONSTRAINTS`], at the row's input and the parameters' true
+    /// values then; empty without constraints).
+    pub constraint_values: Vec<f64>,
+    /// The online parameters' true values at each row (row after row, one per
+    /// [`DynamicsModel::ONLINE_PARAMS`]).
+    pub parameter_values: Vec<f64>,
+}
+
+/// One named constraint over a run (`summary.json`'s `constraints.<name>`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ConstraintStats {
+    /// `hard` or `soft`.
+    pub kind: &'static str,
+    /// The largest violation max(0, g) over the plant's trajectory (terminal constraints:
+    /// at its last state).
+    pub max_violation: f64,
+    /// The smallest margin −g (negative where violated).
+    pub min_margin: f64,
+    /// A soft constraint's largest slack max(0, g) (`null` for a hard one).
+    pub max_slack: Option<f64>,
 }
 
 /// Quantile of sorted data (nearest rank; 0 for no data).
@@ -212,6 +236,11 @@ pub struct Recorder<M, const NX: usize, const NU: usize, const NPOS: usize> {
     pending: Option<Prediction<NX>>,
     weights: (SVector<f64, NX>, SVector<f64, NU>),
     log: Option<RunLog<NX>>,
+    /// Path constraint values and parameter values per row, preallocated.
+    constraint_values: Vec<f64>,
+    parameter_values: Vec<f64>,
+    /// Each path constraint's largest g (terminal ones are taken at the end).
+    constraint_max: Vec<f64>,
     _model: std::marker::PhantomData<M>,
 }
 
@@ -235,6 +264,9 @@ where
             pending: None,
             weights: (q, r),
             log: None,
+            constraint_values: Vec::with_capacity((samples + 1) * M::PATH_CONSTRAINTS.len()),
+            parameter_values: Vec::with_capacity((samples + 1) * M::ONLINE_PARAMS.len()),
+            constraint_max: vec![f64::NEG_INFINITY; M::PATH_CONSTRAINTS.len()],
             _model: std::marker::PhantomData,
         }
     }
@@ -328,6 +360,7 @@ where
                     .max(u[j] - M::INPUT_MAX[j]);
             }
         }
+        self.record_constraints(t, x, u.unwrap_or(&zero), task);
         let pos = position::<M, NX, NU, NPOS>(x);
         let ex = x - r.x;
         let mut stage_cost = ex.component_mul(&ex).dot(&self.weights.0);
@@ -350,6 +383,37 @@ where
             slack_used: action.is_some_and(|a| a.slack_used),
             failure: action.and_then(|a| a.failure),
         });
+    }
+
+    /// The path constraints at (x, u) with the parameters' true values at `t`, appended
+    /// within the preallocated room (no allocation in the loop).
+    fn record_constraints(
+        &mut self,
+        t: f64,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        task: &Task<NX, NU, NPOS>,
+    ) {
+        let (nc, np) = (M::PATH_CONSTRAINTS.len(), M::ONLINE_PARAMS.len());
+        if np > 0 && self.parameter_values.len() + np <= self.parameter_values.capacity() {
+            let at = self.parameter_values.len();
+            self.parameter_values.resize(at + np, 0.0);
+            task.parameters()
+                .values_at::<M, NX, NU, NPOS>(t, &mut self.parameter_values[at..]);
+        }
+        if nc > 0 && self.constraint_values.len() + nc <= self.constraint_values.capacity() {
+            let p_at = self.parameter_values.len().saturating_sub(np);
+            let at = self.constraint_values.len();
+            self.constraint_values.resize(at + nc, 0.0);
+            let (p, out) = (
+                &self.parameter_values[p_at..],
+                &mut self.constraint_values[at..],
+            );
+            M::path(x, u, p, out);
+            for (m, g) in self.constraint_max.iter_mut().zip(out.iter()) {
+                *m = m.max(*g);
+            }
+        }
     }
 
     fn count_failure(&mut self, f: crate::controller::Failure, k: usize) {
@@ -388,7 +452,31 @@ where
         let preparation = &self.preparation_times;
         let n = rows.len().max(1) as f64;
         let (predictions, contained, worst) = self.containment;
+        let mut constraints = std::collections::BTreeMap::new();
+        let stats = |info: &crate::model::ConstraintInfo, g: f64| ConstraintStats {
+            kind: if info.hard() { "hard" } else { "soft" },
+            max_violation: g.max(0.0),
+            min_margin: -g,
+            max_slack: info.soft.map(|_| g.max(0.0)),
+        };
+        for (info, &g) in M::PATH_CONSTRAINTS.iter().zip(&self.constraint_max) {
+            if g.is_finite() {
+                constraints.insert(info.name.to_owned(), stats(info, g));
+            }
+        }
+        if let Some(last) = rows.last()
+            && !M::TERMINAL_CONSTRAINTS.is_empty()
+        {
+            let mut p: Vec<f64> = M::ONLINE_PARAMS.iter().map(|p| p.nominal).collect();
+            task.parameters().write(last.t, &mut p);
+            let mut g = vec![0.0; M::TERMINAL_CONSTRAINTS.len()];
+            M::terminal(&last.x, &p, &mut g);
+            for (info, &g) in M::TERMINAL_CONSTRAINTS.iter().zip(&g) {
+                constraints.insert(info.name.to_owned(), stats(info, g));
+            }
+        }
         let summary = Summary {
+            constraints,
             status: "ok".to_owned(),
             error: None,
             model: M::NAME.to_owned(),
@@ -460,6 +548,8 @@ where
             rows,
             summary,
             log: self.log,
+            constraint_values: self.constraint_values,
+            parameter_values: self.parameter_values,
         }
     }
 }

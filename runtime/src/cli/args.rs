@@ -263,6 +263,16 @@ pub struct CommonArgs {
     /// initial state.
     #[arg(long)]
     pub start: Option<Goal>,
+    /// Online parameters held over the run, `NAME=VALUE[,NAME=VALUE…]` (the model's
+    /// `{value, online: [lo, hi]}` parameters, e.g. an obstacle's centre; `smpc models`
+    /// lists them), in place of the task's own.
+    #[arg(long = "param", conflicts_with = "parameters")]
+    pub param: Option<Goal>,
+    /// A schedule of online parameters (CSV): `t` then online parameter names, linearly
+    /// interpolated and held after its end; the controller previews it over its horizon,
+    /// the plant and the run files use the value at each time.
+    #[arg(long)]
+    pub parameters: Option<std::path::PathBuf>,
     /// A reference table (CSV): `t` and state names and/or `endpoint_x`, `endpoint_y`,
     /// `endpoint_z`, linearly interpolated and held after its end.
     #[arg(long, conflicts_with = "target")]

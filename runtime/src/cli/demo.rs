@@ -32,6 +32,8 @@ pub fn main(out: &std::path::Path, mcap: Option<&std::path::Path>) -> Result<()>
                     task: Some(task_name.to_owned()),
                     goal: None,
                     start: None,
+                    param: None,
+                    parameters: None,
                     goal_at: Vec::new(),
                     reference: None,
                     reference_text: None,

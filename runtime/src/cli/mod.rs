@@ -24,8 +24,8 @@ use crate::model::DynamicsModel;
 use crate::plant::{Plant, PlantSettings};
 use crate::settings::SettingsError;
 use crate::sim::{Run, simulate_retargeted};
-use crate::task::Task;
-use anyhow::{Result, bail};
+use crate::task::{ParamSchedule, Task};
+use anyhow::{Context as _, Result, bail};
 use nalgebra::SVector;
 
 use args::{CommonArgs, ControllerArg, DisturbanceArgs};
@@ -266,6 +266,34 @@ pub fn prepare<
             anyhow::anyhow!("--start: {}", text.strip_prefix("start: ").unwrap_or(&text))
         })?;
     }
+    if let Some(p) = &c.param {
+        let values: Vec<(&str, f64)> = p.0.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        let s = ParamSchedule::held::<M, NX, NU, NPOS>(&values).map_err(|e| {
+            let text = e.to_string();
+            anyhow::anyhow!(
+                "--param: {}",
+                text.strip_prefix("parameters: ").unwrap_or(&text)
+            )
+        })?;
+        task = task.with_parameters(s);
+    }
+    if let Some(path) = &c.parameters {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("--parameters {}: cannot read it", path.display()))?;
+        let s = ParamSchedule::from_csv::<M, NX, NU, NPOS>(&text).map_err(|e| {
+            let text = e.to_string();
+            anyhow::anyhow!(
+                "--parameters {}: {}",
+                path.display(),
+                text.strip_prefix("parameters: ").unwrap_or(&text)
+            )
+        })?;
+        task = task.with_parameters(s);
+    }
+    // A hard constraint the start violates makes every plan infeasible from the first
+    // sample: refused before the run, naming it.
+    smooth_mpc_control::constraints::check_start::<M, NX, NU, NPOS>(&task)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     for w in task.warnings() {
         eprintln!("warning: {w}");
     }

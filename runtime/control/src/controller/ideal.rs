@@ -116,7 +116,7 @@ where
         let sample = (t / M::SAMPLE_PERIOD).round() as usize;
         let cold = !self.started;
         if cold || !self.one_step {
-            M::set_reference(&mut self.ocp.data, &self.task, t);
+            self.ocp.set_reference(&self.task, t);
             self.ocp.data.x_hat = *x;
             if !cold {
                 self.ocp.shift(1);
@@ -129,7 +129,7 @@ where
                 self.prepare();
                 self.prepared = None;
             } else {
-                M::set_reference(&mut self.ocp.data, &self.task, t);
+                self.ocp.set_reference(&self.task, t);
                 self.ocp.rti_forget_gain();
                 self.preparation_time = None;
             }
@@ -191,11 +191,8 @@ where
         self.retry_gain = M::first_guess_gain(&task, dt, substeps);
         self.task = task;
         if let Some(sample) = self.prepared {
-            M::set_reference(
-                &mut self.ocp.data,
-                &self.task,
-                sample as f64 * M::SAMPLE_PERIOD,
-            );
+            self.ocp
+                .set_reference(&self.task, sample as f64 * M::SAMPLE_PERIOD);
             self.ocp.rti_forget_gain();
         }
         Ok(())
@@ -226,11 +223,8 @@ where
     fn prepare(&mut self) {
         if self.one_step && self.started && self.prepared.is_none() {
             let next = self.planned_at + 1;
-            M::set_reference(
-                &mut self.ocp.data,
-                &self.task,
-                next as f64 * M::SAMPLE_PERIOD,
-            );
+            self.ocp
+                .set_reference(&self.task, next as f64 * M::SAMPLE_PERIOD);
             let start = Instant::now();
             self.ocp.rti_prepare();
             self.preparation_time = Some(start.elapsed().as_secs_f64());

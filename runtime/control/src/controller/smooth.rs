@@ -228,7 +228,9 @@ where
         }
         let initial_cone = s.initial_cone;
         let n = s.n;
-        let mut data = Ocp2Data::new(n);
+        let cons = crate::constraints::ConstraintRows::new::<M, NPOS>(&s)
+            .map_err(crate::ocp::Ocp1Error::from)?;
+        let mut data = Ocp2Data::for_structure(&s);
         M::base_data(&mut data);
         let spec = TubeSpec {
             m: settings.m,
@@ -263,6 +265,7 @@ where
                 tube: tube.clone(),
                 lin: Plan::zeros(n),
                 candidate: Plan::zeros(n),
+                cons,
                 _model: std::marker::PhantomData,
             }),
             tube,
@@ -352,7 +355,7 @@ where
         let mut init = self.initial.take()?;
         let start = Instant::now();
         M::base_data(&mut init.data);
-        M::set_reference(&mut init.data, &self.task, t);
+        init.set_reference(&self.task, t);
         init.data.x_hat = *x;
         let first = init.solve_cold(&self.goal_gain);
         let failure = ocp1_failure(first.status);
@@ -372,6 +375,12 @@ where
         if failure.is_none() {
             let slack = init.slack();
             let capped = tighten::<M, NX, NU, NPOS>(&mut init.data, &self.tube, 0.0, x, None);
+            // The constraints tightened alike, for a plan that starts at the state itself.
+            let tube = &self.tube;
+            init.constraint_rows_mut().set_radii(|j| {
+                let (rx, ru) = tube.radii(j.min(tube.horizon()), 0.0);
+                (rx.norm(), ru.norm())
+            });
             let good = |r: &crate::ocp::Ocp1Report, s: f64| {
                 r.status == crate::ocp::Ocp1Status::Converged
                     && (s <= slack + SLACK_USED

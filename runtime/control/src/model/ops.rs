@@ -52,7 +52,8 @@ pub trait ModelOps<const NX: usize, const NU: usize, const NPOS: usize> {
     /// The standard structure of its OCPs over `horizon` stages: every input bounded,
     /// every state bounded except those the model proves inactive
     /// ([`DynamicsModel::INACTIVE_STATE_BOUNDS`]: endpoint states whose kinematics stay in
-    /// their box), the terminal cone with its slack, initial equality, nominal inputs.
+    /// their box), the terminal cone with its slack, initial equality, nominal inputs, and
+    /// the rows of the model's named constraints ([`crate::constraints::blocks`]).
     fn ocp_structure(horizon: usize) -> Ocp2Structure;
 
     /// The OCP data shared by all controllers: weights, box bounds, and a terminal cost and
@@ -123,11 +124,14 @@ where
     }
 
     fn ocp_structure(horizon: usize) -> Ocp2Structure {
-        Ocp2Structure::standard(
+        let mut s = Ocp2Structure::standard(
             (NX, NU, horizon),
             (0..NX).filter(|&i| !M::INACTIVE_STATE_BOUNDS[i]).collect(),
             (0..NU).collect(),
-        )
+        );
+        s.linear
+            .extend(crate::constraints::blocks::<M, NX, NU, NPOS>(horizon));
+        s
     }
 
     fn base_data(d: &mut Ocp2Data<NX, NU>) {

@@ -58,9 +58,14 @@ where
                         self.nu.copy_from_slice(r.dynamics_multipliers());
                         self.nu_valid = true;
                     }
+                    // The merit penalises the dynamics and the hard rows alike: μ above
+                    // both kinds of multiplier.
+                    let rows = r.row_multipliers()[self.cons.offset()..]
+                        .iter()
+                        .fold(0.0f64, |m, v| m.max(v.abs()));
                     r.dynamics_multipliers()
                         .iter()
-                        .fold(0.0f64, |m, v| m.max(v.amax()))
+                        .fold(rows, |m, v| m.max(v.amax()))
                 } else {
                     if keep {
                         self.nu_valid = false;
@@ -109,6 +114,23 @@ where
         g += 2.0 * (d.terminal_p * e).dot(&(self.trial_x[n] - self.xs[n]));
         if self.slack_col.is_some() {
             g += d.slack_weight * (sigma_qp - self.sigma);
+        }
+        if !self.cons.is_empty() {
+            // The soft rows' cost: its linearised model at the QP point less its value
+            // here (the model is convex, so this bounds the slope from above).
+            let mut slacks = self.engine.row_slacks().iter();
+            let (mut at_qp, mut row) = (0.0, 0);
+            for block in &self.engine.structure().linear {
+                for _ in 0..block.rows {
+                    if block.soft
+                        && let (Some(xi), Some(r)) = (slacks.next(), self.data.linear.get(row))
+                    {
+                        at_qp += r.l1 * xi + r.l2 * xi * xi;
+                    }
+                    row += 1;
+                }
+            }
+            g += at_qp - self.cons.violation::<M, NPOS>(&self.xs, &self.us).soft_cost;
         }
         g
     }

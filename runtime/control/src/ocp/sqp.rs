@@ -281,6 +281,12 @@ where
         for k in 0..self.horizon() {
             defect = defect.max(self.linearise_stage(k, period));
         }
+        if !self.cons.is_empty() {
+            // The constraints linearised at the iterate (tightened where a tube set radii:
+            // the smooth controller's first plan).
+            self.cons
+                .linearise::<M, NPOS>(&self.xs, &self.us, &mut self.data.linear);
+        }
         defect
     }
 

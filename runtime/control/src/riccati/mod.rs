@@ -523,6 +523,11 @@ impl<const NX: usize, const NU: usize> RiccatiSolver<NX, NU> {
         self.cost
     }
 
+    /// Multipliers λ ≥ 0 of the general rows of the last solve, in row order.
+    pub fn row_multipliers(&self) -> &[f64] {
+        &self.it.l[self.box_rows..self.box_rows + self.rows.rows()]
+    }
+
     /// Dynamics multipliers ν_k of x_{k+1} = A_k x_k + B_k v_k + c_k, k = 0..N−1.
     pub fn dynamics_multipliers(&self) -> &[SVector<f64, NX>] {
         &self.it.nu

@@ -73,6 +73,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             ));
         }
         Ok(Task {
+            params: ParamSchedule::nominal(),
             name: "reach".to_owned(),
             source: Source::Constant(Reference {
                 x: s.x,
@@ -155,6 +156,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             return Err(no_equilibrium::<M, NX, NU, NPOS>(format!("goal {at}"), &s));
         }
         Ok(Task {
+            params: ParamSchedule::nominal(),
             name: "goal".to_owned(),
             source: Source::Constant(Reference {
                 x: s.x,
@@ -245,6 +247,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             None => Source::Table { t: ts, knots: refs },
         };
         Ok(Task {
+            params: ParamSchedule::nominal(),
             name: "track".to_owned(),
             source,
             measure: Measure::Endpoint,
@@ -290,7 +293,15 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
         } else {
             task.with_start_checked::<M>(t.start)?
         };
-        Ok(task.with_name(t.name).with_duration(t.duration))
+        let params = if t.parameter_table.is_empty() {
+            ParamSchedule::held::<M, NX, NU, NPOS>(t.parameters)?
+        } else {
+            ParamSchedule::from_csv::<M, NX, NU, NPOS>(t.parameter_table)?
+        };
+        Ok(task
+            .with_name(t.name)
+            .with_duration(t.duration)
+            .with_parameters(params))
     }
 
     /// A user's reference table: a header `t,NAME,…` naming states and/or the endpoint's
@@ -472,6 +483,7 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
             Measure::Endpoint
         };
         Ok(Task {
+            params: ParamSchedule::nominal(),
             name: "reference".to_owned(),
             source: Source::Table { t: ts, knots: refs },
             measure,

@@ -6,6 +6,9 @@ use super::*;
 /// Why a task does not suit a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TaskError {
+    /// An online parameter's name or value that the model does not take.
+    #[error("parameters: {0}")]
+    BadParameter(String),
     /// Eq. 45's path is planar.
     #[error("task track is the planar path of Eq. 45; model `{model}` has a {npos}-D endpoint")]
     TrackNotPlanar {

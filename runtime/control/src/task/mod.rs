@@ -17,9 +17,11 @@ use equilibrium::{EQUILIBRIUM_TOLERANCE, Problem};
 
 mod checked;
 mod error;
+mod parameters;
 pub use checked::closest_reachable;
 use checked::initial;
 pub use error::TaskError;
+pub use parameters::ParamSchedule;
 
 /// The reference at one time: every state, every input and the endpoint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -77,6 +79,7 @@ pub struct Task<const NX: usize, const NU: usize, const NPOS: usize> {
     duration: f64,
     warnings: Vec<String>,
     start: SVector<f64, NX>,
+    params: ParamSchedule,
 }
 
 /// The paper's Eq. 45: a quarter circle of radius 2 about (2, 4) for 2.4 s, then a line
@@ -237,6 +240,18 @@ impl<const NX: usize, const NU: usize, const NPOS: usize> Task<NX, NU, NPOS> {
     #[must_use]
     pub(crate) fn with_start(mut self, x: SVector<f64, NX>) -> Self {
         self.start = x;
+        self
+    }
+
+    /// The online parameters over the run (nominal unless set).
+    pub fn parameters(&self) -> &ParamSchedule {
+        &self.params
+    }
+
+    /// The same task with these online parameters.
+    #[must_use]
+    pub fn with_parameters(mut self, params: ParamSchedule) -> Self {
+        self.params = params;
         self
     }
 

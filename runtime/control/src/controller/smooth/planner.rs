@@ -58,6 +58,8 @@ pub struct Planner<M, L, const NX: usize, const NU: usize, const NPOS: usize> {
     /// The candidate of recursive feasibility: from x̂, the shifted plan under its tube
     /// feedback on the linearised dynamics (inputs clamped to U).
     pub(super) candidate: Plan<NX, NU>,
+    /// The model's constraint rows of OCP 2 (linearised at the plan, tightened by the tube).
+    pub(super) cons: crate::constraints::ConstraintRows<NX, NU>,
     /// (A function pointer's marker: the planner moves to a worker thread whatever `M` is.)
     pub(super) _model: std::marker::PhantomData<fn() -> M>,
 }
@@ -137,8 +139,26 @@ where
         self.data.r_init = r_m;
         // Tightened bounds per stage (Eq. 32d): the plan starts within e₀ of the real state.
         let e0 = self.tube.initial_error(r_m);
-        let capped =
+        let mut capped =
             tighten::<M, NX, NU, NPOS>(&mut self.data, &self.tube, e0, &xh, Some(&self.candidate));
+        if !self.cons.is_empty() {
+            // The constraints at the plan, each hard row tightened by the tube's radii of
+            // its stage (and relaxed where the candidate would leave it).
+            self.cons
+                .set_params_from::<M, NPOS>(&self.task, due as f64 * dt, dt);
+            let tube = &self.tube;
+            self.cons.set_radii(|j| {
+                let (rx, ru) = tube.radii(j.min(tube.horizon()), e0);
+                (rx.norm(), ru.norm())
+            });
+            self.cons
+                .linearise::<M, NPOS>(&self.lin.x, &self.lin.v, &mut self.data.linear);
+            capped |= self.cons.keep_feasible(
+                &mut self.data.linear,
+                &self.candidate.x,
+                &self.candidate.v,
+            );
+        }
         job.outcome = SolveOutcome {
             time: 0.0,
             slack_used: false,
