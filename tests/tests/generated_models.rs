@@ -276,3 +276,109 @@ fn ur5_urdf_endpoint_is_ur5_locked_at_1000_configurations() {
         "identical to the last bit: the URDF model is not the URDF's"
     );
 }
+
+/// A model's named path constraints against finite differences and their certified
+/// bounds: ∂g/∂x and ∂g/∂u of the generated code (through the `DynamicsModel` items, the
+/// online parameters drawn from their ranges) at 1000 points of X × U × P, and L_gx, L_gu,
+/// H_g above every sampled ‖∂g/∂x‖, ‖∂g/∂u‖, ‖∇²g‖ (the Hessian by differences of the
+/// generated gradient).
+macro_rules! constraint_tests {
+    ($m:ident) => {
+        mod $m {
+            use super::*;
+            use smooth_mpc_control::model::DynamicsModel;
+            use smooth_mpc_generated::$m as model;
+            use model::{Model, N_PATH, NU, NX};
+
+            const POINTS: usize = 1000;
+            const SAMPLES: usize = 20_000;
+
+            fn point(rng: &mut Rng) -> (SVector<f64, NX>, SVector<f64, NU>, Vec<f64>) {
+                let x = rng.in_box(&model::STATE_MIN, &model::STATE_MAX);
+                let u = rng.in_box(&model::INPUT_MIN, &model::INPUT_MAX);
+                let lo: Vec<f64> = Model::ONLINE_PARAMS.iter().map(|p| p.min).collect();
+                let hi: Vec<f64> = Model::ONLINE_PARAMS.iter().map(|p| p.max).collect();
+                let p = lo.iter().zip(&hi).map(|(l, h)| l + (h - l) * rng.next_f64()).collect();
+                (x, u, p)
+            }
+
+            fn g(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64]) -> SVector<f64, N_PATH> {
+                let mut out = [0.0; N_PATH];
+                Model::path(x, u, p, &mut out);
+                SVector::from(out)
+            }
+
+            /// (∂g/∂x, ∂g/∂u) as matrices, from the trait's rows.
+            fn jac(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64]) -> (SMatrix<f64, N_PATH, NX>, SMatrix<f64, N_PATH, NU>) {
+                let (mut gx, mut gu) = ([SVector::zeros(); N_PATH], [SVector::zeros(); N_PATH]);
+                Model::path_jacobians(x, u, p, &mut gx, &mut gu);
+                (
+                    SMatrix::from_fn(|i, j| gx[i][j]),
+                    SMatrix::from_fn(|i, j| gu[i][j]),
+                )
+            }
+
+            #[test]
+            fn constraint_jacobians_match_finite_differences_and_the_bounds_hold() {
+                let mut rng = Rng::new(0x5EED_0C01);
+                let (mut lx, mut lu, mut h) = ([0.0f64; N_PATH], [0.0f64; N_PATH], [0.0f64; N_PATH]);
+                let mut worst = 0.0f64;
+                for k in 0..SAMPLES {
+                    let (x, u, p) = point(&mut rng);
+                    let (jx, ju) = jac(&x, &u, &p);
+                    for i in 0..N_PATH {
+                        lx[i] = lx[i].max(jx.row(i).norm());
+                        lu[i] = lu[i].max(ju.row(i).norm());
+                    }
+                    if k >= POINTS {
+                        continue;
+                    }
+                    let mut fx = SMatrix::<f64, N_PATH, NX>::zeros();
+                    let mut hess = vec![SMatrix::<f64, { NX + NU }, { NX + NU }>::zeros(); N_PATH];
+                    for j in 0..NX + NU {
+                        let (mut xp, mut xm, mut up, mut um) = (x, x, u, u);
+                        let s = if j < NX { step(x[j]) } else { step(u[j - NX]) };
+                        if j < NX {
+                            xp[j] += s;
+                            xm[j] -= s;
+                        } else {
+                            up[j - NX] += s;
+                            um[j - NX] -= s;
+                        }
+                        let d = (g(&xp, &up, &p) - g(&xm, &um, &p)) / (2.0 * s);
+                        if j < NX {
+                            fx.set_column(j, &d);
+                        }
+                        let ((ax, au), (bx, bu)) = (jac(&xp, &up, &p), jac(&xm, &um, &p));
+                        for (i, hi) in hess.iter_mut().enumerate() {
+                            for r in 0..NX + NU {
+                                let (a, b) = if r < NX { (ax[(i, r)], bx[(i, r)]) } else { (au[(i, r - NX)], bu[(i, r - NX)]) };
+                                hi[(r, j)] = (a - b) / (2.0 * s);
+                            }
+                        }
+                    }
+                    worst = worst.max(assert_rel(&jx, &fx, 1e-6, "dg/dx"));
+                    for (i, hi) in hess.iter().enumerate() {
+                        h[i] = h[i].max(spectral(hi));
+                    }
+                }
+                for (i, c) in model::PATH_CONSTRAINTS.iter().enumerate() {
+                    eprintln!(
+                        "{} {}: L_gx {} >= {:.6}, L_gu {} >= {:.6}, H_g {} >= {:.6}",
+                        model::NAME, c.name, c.lipschitz_x.certified, lx[i], c.lipschitz_u.certified, lu[i], c.curvature.certified, h[i]
+                    );
+                    assert!(c.lipschitz_x.certified >= lx[i], "{}: L_gx {:?} < sampled {}", c.name, c.lipschitz_x, lx[i]);
+                    assert!(c.lipschitz_u.certified >= lu[i], "{}: L_gu {:?} < sampled {}", c.name, c.lipschitz_u, lu[i]);
+                    assert!(c.curvature.certified >= h[i] * (1.0 - 1e-6), "{}: H_g {:?} < sampled {}", c.name, c.curvature, h[i]);
+                    assert!(c.lipschitz_x.certified >= c.lipschitz_x.sampled);
+                }
+                eprintln!("{}: worst relative FD error dg/dx {worst:.1e}", model::NAME);
+            }
+        }
+    };
+}
+
+mod constraints {
+    use super::*;
+    constraint_tests!(unicycle);
+}

@@ -7,6 +7,7 @@
 
 mod check;
 mod closed_loop;
+mod constraints;
 mod dynamics;
 mod linear_rows;
 mod other_shapes;
