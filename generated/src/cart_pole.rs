@@ -21,7 +21,7 @@ pub const NU: usize = 1;
 /// Length of z = (x, u), the variable of the Hessians.
 pub const NZ: usize = 5;
 /// Number of parameters.
-pub const NP: usize = 4;
+pub const NP: usize = 5;
 /// Dimension of the endpoint position.
 pub const NPOS: usize = 2;
 /// Sample period δ in seconds.
@@ -33,7 +33,7 @@ pub const STATE_NAMES: [&str; NX] = ["p", "theta", "v", "omega"];
 /// Input names, in input order.
 pub const INPUT_NAMES: [&str; NU] = ["F"];
 /// Parameter names, in the order of [`Params`]' fields.
-pub const PARAM_NAMES: [&str; NP] = ["g", "l", "m_cart", "m_pole"];
+pub const PARAM_NAMES: [&str; NP] = ["g", "l", "m_cart", "m_pole", "p_max"];
 /// Lower state bounds (the constraint box X).
 pub const STATE_MIN: [f64; NX] = [-2f64, -6.283185307179586f64, -5f64, -10f64];
 /// Upper state bounds.
@@ -77,6 +77,17 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         duration: 9f64,
     },
     ::smooth_mpc_control::model::NamedTask {
+        name: "shuttle_soft",
+        description: "the shuttle with the cart softly kept within 0.8 m of the centre (the reference goes to 1 m)",
+        goal: &[],
+        target: &[],
+        reference: "t,p,theta\n0,0,0\n1.5,0,0\n3,1,0\n4.5,1,0\n6,0,0\n",
+        start: &[],
+        parameters: &[("p_max", 0.8f64)],
+        parameter_table: "",
+        duration: 9f64,
+    },
+    ::smooth_mpc_control::model::NamedTask {
         name: "swing_up",
         description: "swing the pole up from hanging and balance it over the track's centre",
         goal: &[("p", 0f64), ("theta", 0f64)],
@@ -111,6 +122,8 @@ pub struct Params {
     pub m_cart: f64,
     /// `m_pole` (model.yaml value 0.1)
     pub m_pole: f64,
+    /// `p_max` (model.yaml value 2)
+    pub p_max: f64,
 }
 impl Params {
     /// The values of model.yaml.
@@ -119,6 +132,7 @@ impl Params {
         l: 0.8f64,
         m_cart: 1f64,
         m_pole: 0.1f64,
+        p_max: 2f64,
     };
 }
 impl Default for Params {
@@ -612,6 +626,111 @@ pub fn endpoint_jac(x: &SVector<f64, NX>, p: &Params) -> SMatrix<f64, NPOS, NX> 
     out[(1, 1)] = v10;
     out
 }
+/// The online parameters (model.yaml's `{value, online: [lo, hi]}`), in the order
+/// of [`with_online`]'s slice: the constraints' bounds hold over their ranges.
+pub const ONLINE_PARAMS: &[::smooth_mpc_control::model::OnlineParam] = &[
+    ::smooth_mpc_control::model::OnlineParam {
+        name: "p_max",
+        nominal: 2f64,
+        min: 0.2f64,
+        max: 2f64,
+    },
+];
+/// [`Params::NOMINAL`] with the online parameters set from `p` ([`ONLINE_PARAMS`]
+/// order; a missing one keeps its nominal value).
+#[must_use]
+pub fn with_online(p: &[f64]) -> Params {
+    let mut q = Params::NOMINAL;
+    for (i, v) in p.iter().enumerate() {
+        match i {
+            0 => q.p_max = *v,
+            _ => {}
+        }
+    }
+    q
+}
+/// Number of path constraints g(x, u, p) ≤ 0 (model.py's `path_constraints`).
+pub const N_PATH: usize = 2;
+/// The path constraints, in row order: hard or soft, linear or not, and their
+/// certified gradient bounds over X × U × P.
+pub const PATH_CONSTRAINTS: [::smooth_mpc_control::model::ConstraintInfo; N_PATH] = [
+    ::smooth_mpc_control::model::ConstraintInfo {
+        name: "cart_right",
+        soft: Some(::smooth_mpc_control::model::SoftWeights {
+            l1: 1000f64,
+            l2: 100f64,
+        }),
+        linear: true,
+        reads_input: false,
+        lipschitz_x: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 1.00001f64,
+            sampled: 1f64,
+        },
+        lipschitz_u: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 0f64,
+            sampled: 0f64,
+        },
+        curvature: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 0f64,
+            sampled: 0f64,
+        },
+    },
+    ::smooth_mpc_control::model::ConstraintInfo {
+        name: "cart_left",
+        soft: Some(::smooth_mpc_control::model::SoftWeights {
+            l1: 1000f64,
+            l2: 100f64,
+        }),
+        linear: true,
+        reads_input: false,
+        lipschitz_x: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 1.00001f64,
+            sampled: 1f64,
+        },
+        lipschitz_u: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 0f64,
+            sampled: 0f64,
+        },
+        curvature: ::smooth_mpc_control::model::CertifiedBound {
+            certified: 0f64,
+            sampled: 0f64,
+        },
+    },
+];
+/// The path constraints g(x, u, p), one row each (g ≤ 0 is feasible).
+#[must_use]
+pub fn path(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> SVector<f64, N_PATH> {
+    let mut out = SVector::<f64, N_PATH>::zeros();
+    let v0: f64 = x[0];
+    let v1: f64 = p.p_max;
+    let v2: f64 = v0 - v1;
+    out[(0, 0)] = v2;
+    let v4: f64 = v0 + v1;
+    let v5: f64 = -v4;
+    out[(1, 0)] = v5;
+    out
+}
+/// (∂g/∂x, ∂g/∂u) of the path constraints.
+#[must_use]
+pub fn path_jac(
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    p: &Params,
+) -> (SMatrix<f64, N_PATH, NX>, SMatrix<f64, N_PATH, NU>) {
+    let mut out = (
+        SMatrix::<f64, N_PATH, NX>::zeros(),
+        SMatrix::<f64, N_PATH, NU>::zeros(),
+    );
+    let v0: f64 = 1f64;
+    out.0[(0, 0)] = v0;
+    let v2: f64 = -1f64;
+    out.0[(1, 0)] = v2;
+    out
+}
 /// This model as a type, for code generic over models ([`smooth_mpc_control::model::DynamicsModel`]),
 /// evaluated at [`Params::NOMINAL`].
 #[derive(Debug, Clone, Copy, Default)]
@@ -673,6 +792,32 @@ impl ::smooth_mpc_control::model::DynamicsModel<NX, NU, NPOS> for Model {
             uu: m.fixed_view::<NU, NU>(NX, NX).into_owned(),
         })
     }
+    const ONLINE_PARAMS: &'static [::smooth_mpc_control::model::OnlineParam] = ONLINE_PARAMS;
+    const PATH_CONSTRAINTS: &'static [::smooth_mpc_control::model::ConstraintInfo] = &PATH_CONSTRAINTS;
+    #[inline]
+    fn path(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64], out: &mut [f64]) {
+        let q = with_online(p);
+        for (o, v) in out.iter_mut().zip(path(x, u, &q).iter()) {
+            *o = *v;
+        }
+    }
+    #[inline]
+    fn path_jacobians(
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &[f64],
+        gx: &mut [SVector<f64, NX>],
+        gu: &mut [SVector<f64, NU>],
+    ) {
+        let q = with_online(p);
+        let (jx, ju) = path_jac(x, u, &q);
+        for (i, r) in gx.iter_mut().enumerate().take(N_PATH) {
+            *r = jx.row(i).transpose();
+        }
+        for (i, r) in gu.iter_mut().enumerate().take(N_PATH) {
+            *r = ju.row(i).transpose();
+        }
+    }
 }
 /// The smooth controller of this model on run-time layouts:
 /// `Smooth::for_model(task, SmoothSettings::for_model::<Model, _, _, _>())`.
@@ -707,7 +852,7 @@ pub static INFO: ::smooth_mpc_control::model::ModelInfo = ::smooth_mpc_control::
     state_names: &STATE_NAMES,
     input_names: &INPUT_NAMES,
     param_names: &PARAM_NAMES,
-    param_values: &[9.81f64, 0.8f64, 1f64, 0.1f64],
+    param_values: &[9.81f64, 0.8f64, 1f64, 0.1f64, 2f64],
     state_min: &STATE_MIN,
     state_max: &STATE_MAX,
     input_min: &INPUT_MIN,

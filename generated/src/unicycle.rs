@@ -72,6 +72,17 @@ pub const TASKS: &[::smooth_mpc_control::model::NamedTask] = &[
         duration: 8f64,
     },
     ::smooth_mpc_control::model::NamedTask {
+        name: "avoid_moving",
+        description: "park at (2, 1) while the disc crosses the way at 0.5 m/s (crossing.csv)",
+        goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],
+        target: &[],
+        reference: "",
+        start: &[],
+        parameters: &[],
+        parameter_table: "# The keep-out disc of task avoid_moving: its centre crosses the straight way from\n# (0, 0) to (2, 1) upwards at 0.5 m/s, reaching it when the robot would.\nt,cx,cy\n0,1.0,-0.15\n6,1.0,2.85\n",
+        duration: 8f64,
+    },
+    ::smooth_mpc_control::model::NamedTask {
         name: "park",
         description: "park at (2, 1) facing +x, 2.2 m away (it cannot move sideways)",
         goal: &[("theta", 0f64), ("x", 2f64), ("y", 1f64)],

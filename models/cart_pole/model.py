@@ -28,3 +28,9 @@ def dynamics(x, u, p):
 def endpoint(x, p):
     """The tip of the pole (its mass), in the plane of the track."""
     return [x[0] - p.l * ca.sin(x[1]), p.l * ca.cos(x[1])]
+
+
+def path_constraints(x, u, p):
+    """A cart-position limit inside the track, |p| <= p_max (linear in x), softened in
+    model.yaml: a task may ask the cart to stay nearer the centre than the track allows."""
+    return {"cart_right": x[0] - p.p_max, "cart_left": -x[0] - p.p_max}

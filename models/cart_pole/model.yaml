@@ -11,6 +11,12 @@ parameters:
   m_pole: 0.1               # [kg] (acados' m)
   l: 0.8                    # [m] pole length to its mass
   g: 9.81                   # [m/s^2]
+  # A soft limit on the cart's position (model.py's path_constraints), online: at the
+  # track's ends unless a task moves it in.
+  p_max: {value: 2, online: [0.2, 2]}
+constraints:
+  cart_right: {soft: {l1: 1000, l2: 100}}
+  cart_left: {soft: {l1: 1000, l2: 100}}
 states: [p, theta, v, omega]
 inputs: [F]
 bounds:
@@ -44,4 +50,9 @@ tasks:
   shuttle:
     description: move the cart 1 m along the track and back with the pole kept upright (shuttle.csv)
     reference: shuttle.csv
+    duration: 9
+  shuttle_soft:
+    description: the shuttle with the cart softly kept within 0.8 m of the centre (the reference goes to 1 m)
+    reference: shuttle.csv
+    parameters: {p_max: 0.8}
     duration: 9

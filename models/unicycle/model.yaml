@@ -37,3 +37,8 @@ tasks:
     goal: {x: 2, y: 1, theta: 0}
     parameters: {cx: 1.0, cy: 0.5}
     duration: 8
+  avoid_moving:
+    description: park at (2, 1) while the disc crosses the way at 0.5 m/s (crossing.csv)
+    goal: {x: 2, y: 1, theta: 0}
+    parameters: crossing.csv
+    duration: 8

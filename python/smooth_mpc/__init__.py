@@ -123,6 +123,7 @@ def _run_argv(
     target: Optional[Iterable[float]] = None,
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Any = None,
+    parameters: Union[None, str, "os.PathLike[str]", Mapping[str, float]] = None,
     disturbance: Optional[str] = None,
     eta: Optional[float] = None,
     seed: Optional[int] = None,
@@ -159,6 +160,12 @@ def _run_argv(
     flag("start", start, _named)
     if isinstance(reference, (str, os.PathLike)):
         argv.append(f"--reference={os.fspath(reference)}")
+    if isinstance(parameters, (str, os.PathLike)):
+        argv.append(f"--parameters={os.fspath(parameters)}")
+    elif parameters is not None:
+        if not isinstance(parameters, Mapping):
+            raise TypeError(f"parameters: expected a mapping of online parameter names to values or a CSV path, got {parameters!r}")
+        argv.append(f"--param={_named(parameters)}")
     flag("disturbance", disturbance)
     flag("eta", eta, _num)
     flag("seed", seed, _num)
@@ -178,7 +185,7 @@ def _run_argv(
 
 #: The keyword arguments of `_run_argv` (every run's flags).
 _RUN_KEYS = (
-    "task", "goal", "goal_at", "target", "start", "reference", "disturbance", "eta", "seed", "m",
+    "task", "goal", "goal_at", "target", "start", "reference", "parameters", "disturbance", "eta", "seed", "m",
     "horizon", "duration", "linearise", "measurement_noise", "nan_measurement_at",
     "fail_solve_at", "stuck_input_from", "allow_failures", "out",
 )
@@ -234,6 +241,7 @@ class Controller:
         start: Union[None, str, Mapping[str, float]] = None,
         reference: Reference = None,
         reference_columns: Optional[Sequence[str]] = None,
+        parameters: Union[None, str, "os.PathLike[str]", Mapping[str, float]] = None,
         horizon: Optional[int] = None,
         m: Optional[int] = None,
         eta: Optional[float] = None,
@@ -246,6 +254,7 @@ class Controller:
             target=target,
             start=start,
             reference=reference,
+            parameters=parameters,
             eta=eta,
             m=m,
             horizon=horizon,
@@ -292,8 +301,9 @@ class Controller:
         self._c.set_reference("\n".join(rows) + "\n")
 
     def set_parameters(self, **values: float) -> None:
-        """Values of the model's online parameters, from the next solve on. No model
-        declares one yet, so every name raises ``ValueError``."""
+        """Values of the model's online parameters (``{value, online: [lo, hi]}`` in its
+        model.yaml), held over the horizon from the next solve on; the others keep theirs.
+        ``ValueError`` for a name that is not one, or a value outside its range."""
         self._c.set_parameters([(str(k), float(v)) for k, v in values.items()])
 
     @property
@@ -464,6 +474,7 @@ def simulate(
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Reference = None,
     reference_columns: Optional[Sequence[str]] = None,
+    parameters: Union[None, str, "os.PathLike[str]", Mapping[str, float]] = None,
     disturbance: Optional[str] = None,
     eta: Optional[float] = None,
     seed: Optional[int] = None,
@@ -485,7 +496,8 @@ def simulate(
     reference array has rows ``t, endpoint...`` or ``t, states...`` (or name its
     columns with ``reference_columns``). ``goal_at={1.0: {"p": 1, "theta": 0}}`` hands the
     controller a new goal from a run time on (``--goal-at``; ``summary["retargets"]``
-    counts them). More failed solves than 5 % raise RuntimeError unless
+    counts them). ``parameters={"cx": 1.0}`` holds online parameters over the run
+    (``--param``), ``parameters="schedule.csv"`` schedules them (``--parameters``). More failed solves than 5 % raise RuntimeError unless
     ``allow_failures``."""
     argv = ["simulate", f"--controller={controller}"] + _run_argv(model, **_run_flags(locals()))
     if mcap is not None:
@@ -522,6 +534,7 @@ def campaign(
     target: Optional[Iterable[float]] = None,
     start: Union[None, str, Mapping[str, float]] = None,
     reference: Union[None, str, "os.PathLike[str]"] = None,
+    parameters: Union[None, str, "os.PathLike[str]", Mapping[str, float]] = None,
     disturbance: Optional[str] = None,
     eta: Optional[float] = None,
     seed: Optional[int] = None,

@@ -489,7 +489,8 @@ impl PyController {
             .map_err(PyValueError::new_err)
     }
 
-    /// Values of online parameters (no model declares any yet: refused by name).
+    /// Values of online parameters held over the horizon from the next solve on
+    /// (`ValueError` for a name that is not one or a value outside its range).
     fn set_parameters(&mut self, values: Vec<(String, f64)>) -> PyResult<()> {
         self.inner
             .retarget(Retargeting::Parameters(&values))

@@ -58,8 +58,10 @@ def test_refused_goals_raise_the_cli_message_and_keep_the_goal(smpc, tmp_path):
     assert str(e.value) == expected
     with pytest.raises(ValueError, match="has no state `speed`"):
         ctrl.set_goal(speed=1.0)
-    with pytest.raises(ValueError, match="parameter `mass`: model `cart_pole` declares no online parameters"):
+    with pytest.raises(ValueError, match=r"`mass` is not an online parameter of model `cart_pole` \(online parameters: p_max\)"):
         ctrl.set_parameters(mass=1.0)
+    with pytest.raises(ValueError, match=r"p_max = 5 lies outside its online range \[0.2, 2\]"):
+        ctrl.set_parameters(p_max=5.0)
     with pytest.raises(ValueError, match="reference: "):
         ctrl.set_reference([0.0, 1.0], {"p": [0.0, 99.0]})
     with pytest.raises(ValueError, match=r"--target \[1.0\]: expected 2"):
@@ -101,3 +103,30 @@ def test_a_goal_at_outside_the_box_raises_value_error():
         smooth_mpc.simulate("cart_pole", "smooth", task="upright", goal_at={1: {"p": 99}})
     with pytest.raises(TypeError, match="goal_at"):
         smooth_mpc.simulate("cart_pole", "smooth", task="upright", goal_at=[1, {"p": 1}])
+
+
+def test_online_parameters_move_a_soft_limit_in_a_run_and_in_a_controller(tmp_path):
+    """The cart-pole's soft cart-position limit |p| <= p_max (an online parameter): held
+    at 0.5 by `simulate(parameters=...)`, by a schedule file, and by
+    `Controller.set_parameters` while it runs, the cart stays near it (its slack small)
+    though the shuttle's reference goes to 1 m; without it the cart goes to 1 m."""
+    free = smooth_mpc.simulate("cart_pole", "ideal", task="shuttle", duration=4.5)
+    held = smooth_mpc.simulate("cart_pole", "ideal", task="shuttle", duration=4.5, parameters={"p_max": 0.5})
+    table = tmp_path / "p_max.csv"
+    table.write_text("t,p_max\n0,0.5\n")
+    scheduled = smooth_mpc.simulate("cart_pole", "ideal", task="shuttle", duration=4.5, parameters=table)
+    p_free, p_held = max(free["p"]), max(held["p"])
+    print(f"cart_pole shuttle: max p {p_free:.3f} free, {p_held:.3f} with p_max = 0.5 (soft)")
+    assert p_free > 0.95 and p_held < 0.52
+    assert max(scheduled["p"]) == p_held
+    assert held.summary["constraints"]["cart_right"]["kind"] == "soft"
+    assert max(held["p_p_max"]) == 0.5
+    ctrl = smooth_mpc.Controller("cart_pole", kind="ideal", task="shuttle")
+    plant = smooth_mpc.Plant("cart_pole", task="shuttle")
+    top = 0.0
+    for k in range(90):
+        if k == 10:
+            ctrl.set_parameters(p_max=0.5)
+        plant.step(ctrl.step(k, k * ctrl.sample_period, plant.state))
+        top = max(top, plant.state[0])
+    assert top < 0.52, top

@@ -452,12 +452,14 @@ where
 
 /// New goals from `~/goal` (state names and values, as `--goal`) and `~/target` (the
 /// endpoint, as `--target`), each checked against the model as the command line checks
-/// them: a refused one gets a diagnostic and the old goal stays. `~/parameters` is read and
-/// refused (no built-in model declares online parameters yet).
+/// them: a refused one gets a diagnostic and the old goal stays. `~/parameters` (names and
+/// positions: online parameter values, as `--param`) holds them from the next solve on,
+/// checked against their ranges; a refused message changes nothing.
 pub struct Ros2Goals<M, const NX: usize, const NU: usize, const NPOS: usize> {
     goal: Subscription<JointState>,
     target: Subscription<PointStamped>,
     parameters: Subscription<JointState>,
+    /// The task followed now (the first one until a goal, target or parameters came).
     base: Task<NX, NU, NPOS>,
     events: SyncSender<ToolMsg<NX>>,
     refused: usize,
@@ -505,6 +507,43 @@ where
         }
     }
 
+    fn parameters(
+        &mut self,
+        m: &JointState,
+        over: Option<&Task<NX, NU, NPOS>>,
+    ) -> Option<Task<NX, NU, NPOS>> {
+        if M::ONLINE_PARAMS.is_empty() {
+            self.refuse(format!(
+                "parameters refused: model `{}` declares no online parameters (given: {})",
+                M::NAME,
+                m.name.join(", ")
+            ));
+            return None;
+        }
+        if m.name.len() != m.position.len() {
+            self.refuse(format!(
+                "parameters refused: {} names but {} positions; the old values stay",
+                m.name.len(),
+                m.position.len()
+            ));
+            return None;
+        }
+        let values: Vec<(&str, f64)> = m
+            .name
+            .iter()
+            .map(String::as_str)
+            .zip(m.position.iter().copied())
+            .collect();
+        let task = over.unwrap_or(&self.base);
+        match task.parameters().with_held::<M, NX, NU, NPOS>(&values) {
+            Ok(p) => Some(task.clone().with_parameters(p)),
+            Err(e) => {
+                self.refuse(format!("parameters refused: {e}; the old values stay"));
+                None
+            }
+        }
+    }
+
     fn target(&mut self, m: &PointStamped) -> Option<Task<NX, NU, NPOS>> {
         let p = [m.point.x, m.point.y, m.point.z];
         if NPOS > 3 || NPOS == 0 {
@@ -539,11 +578,10 @@ where
             next = self.target(&m).or(next);
         }
         while let Ok(Some((m, _))) = self.parameters.take() {
-            self.refuse(format!(
-                "parameters refused: model `{}` declares no online parameters (given: {})",
-                M::NAME,
-                m.name.join(", ")
-            ));
+            next = self.parameters(&m, next.as_ref()).or(next);
+        }
+        if let Some(t) = &next {
+            self.base = t.clone();
         }
         next
     }

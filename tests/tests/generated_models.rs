@@ -286,9 +286,9 @@ macro_rules! constraint_tests {
     ($m:ident) => {
         mod $m {
             use super::*;
+            use model::{Model, N_PATH, NU, NX};
             use smooth_mpc_control::model::DynamicsModel;
             use smooth_mpc_generated::$m as model;
-            use model::{Model, N_PATH, NU, NX};
 
             const POINTS: usize = 1000;
             const SAMPLES: usize = 20_000;
@@ -298,7 +298,11 @@ macro_rules! constraint_tests {
                 let u = rng.in_box(&model::INPUT_MIN, &model::INPUT_MAX);
                 let lo: Vec<f64> = Model::ONLINE_PARAMS.iter().map(|p| p.min).collect();
                 let hi: Vec<f64> = Model::ONLINE_PARAMS.iter().map(|p| p.max).collect();
-                let p = lo.iter().zip(&hi).map(|(l, h)| l + (h - l) * rng.next_f64()).collect();
+                let p = lo
+                    .iter()
+                    .zip(&hi)
+                    .map(|(l, h)| l + (h - l) * rng.next_f64())
+                    .collect();
                 (x, u, p)
             }
 
@@ -309,7 +313,11 @@ macro_rules! constraint_tests {
             }
 
             /// (∂g/∂x, ∂g/∂u) as matrices, from the trait's rows.
-            fn jac(x: &SVector<f64, NX>, u: &SVector<f64, NU>, p: &[f64]) -> (SMatrix<f64, N_PATH, NX>, SMatrix<f64, N_PATH, NU>) {
+            fn jac(
+                x: &SVector<f64, NX>,
+                u: &SVector<f64, NU>,
+                p: &[f64],
+            ) -> (SMatrix<f64, N_PATH, NX>, SMatrix<f64, N_PATH, NU>) {
                 let (mut gx, mut gu) = ([SVector::zeros(); N_PATH], [SVector::zeros(); N_PATH]);
                 Model::path_jacobians(x, u, p, &mut gx, &mut gu);
                 (
@@ -321,7 +329,8 @@ macro_rules! constraint_tests {
             #[test]
             fn constraint_jacobians_match_finite_differences_and_the_bounds_hold() {
                 let mut rng = Rng::new(0x5EED_0C01);
-                let (mut lx, mut lu, mut h) = ([0.0f64; N_PATH], [0.0f64; N_PATH], [0.0f64; N_PATH]);
+                let (mut lx, mut lu, mut h) =
+                    ([0.0f64; N_PATH], [0.0f64; N_PATH], [0.0f64; N_PATH]);
                 let mut worst = 0.0f64;
                 for k in 0..SAMPLES {
                     let (x, u, p) = point(&mut rng);
@@ -352,7 +361,11 @@ macro_rules! constraint_tests {
                         let ((ax, au), (bx, bu)) = (jac(&xp, &up, &p), jac(&xm, &um, &p));
                         for (i, hi) in hess.iter_mut().enumerate() {
                             for r in 0..NX + NU {
-                                let (a, b) = if r < NX { (ax[(i, r)], bx[(i, r)]) } else { (au[(i, r - NX)], bu[(i, r - NX)]) };
+                                let (a, b) = if r < NX {
+                                    (ax[(i, r)], bx[(i, r)])
+                                } else {
+                                    (au[(i, r - NX)], bu[(i, r - NX)])
+                                };
                                 hi[(r, j)] = (a - b) / (2.0 * s);
                             }
                         }
@@ -365,11 +378,36 @@ macro_rules! constraint_tests {
                 for (i, c) in model::PATH_CONSTRAINTS.iter().enumerate() {
                     eprintln!(
                         "{} {}: L_gx {} >= {:.6}, L_gu {} >= {:.6}, H_g {} >= {:.6}",
-                        model::NAME, c.name, c.lipschitz_x.certified, lx[i], c.lipschitz_u.certified, lu[i], c.curvature.certified, h[i]
+                        model::NAME,
+                        c.name,
+                        c.lipschitz_x.certified,
+                        lx[i],
+                        c.lipschitz_u.certified,
+                        lu[i],
+                        c.curvature.certified,
+                        h[i]
                     );
-                    assert!(c.lipschitz_x.certified >= lx[i], "{}: L_gx {:?} < sampled {}", c.name, c.lipschitz_x, lx[i]);
-                    assert!(c.lipschitz_u.certified >= lu[i], "{}: L_gu {:?} < sampled {}", c.name, c.lipschitz_u, lu[i]);
-                    assert!(c.curvature.certified >= h[i] * (1.0 - 1e-6), "{}: H_g {:?} < sampled {}", c.name, c.curvature, h[i]);
+                    assert!(
+                        c.lipschitz_x.certified >= lx[i],
+                        "{}: L_gx {:?} < sampled {}",
+                        c.name,
+                        c.lipschitz_x,
+                        lx[i]
+                    );
+                    assert!(
+                        c.lipschitz_u.certified >= lu[i],
+                        "{}: L_gu {:?} < sampled {}",
+                        c.name,
+                        c.lipschitz_u,
+                        lu[i]
+                    );
+                    assert!(
+                        c.curvature.certified >= h[i] * (1.0 - 1e-6),
+                        "{}: H_g {:?} < sampled {}",
+                        c.name,
+                        c.curvature,
+                        h[i]
+                    );
                     assert!(c.lipschitz_x.certified >= c.lipschitz_x.sampled);
                 }
                 eprintln!("{}: worst relative FD error dg/dx {worst:.1e}", model::NAME);

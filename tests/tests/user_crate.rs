@@ -95,7 +95,12 @@ fn a_scratch_crate_generates_its_robot_and_steps_its_controller() {
         "the user's controller failed:\n{stdout}\n{}",
         String::from_utf8_lossy(&r.stderr)
     );
-    assert!(stdout.contains("scara2: endpoint error"), "{stdout}");
+    for kind in ["ideal", "rti", "time-triggered", "smooth"] {
+        assert!(
+            stdout.contains(&format!("scara2 {kind}: endpoint error")),
+            "{stdout}"
+        );
+    }
     eprintln!("{stdout}");
 
     // A hand edit is caught by the user's freshness check.

@@ -191,25 +191,34 @@ pub struct ConstraintRows<const NX: usize, const NU: usize> {
     /// The last linearisation's g(z̄) and ‖∇g(z̄)‖ (x, u parts) per row.
     value: Vec<f64>,
     grad_norm: Vec<(f64, f64)>,
-    /// Per row: the radii (ρx, ρu) of the error about the plan that its hard row is
-    /// tightened for (zero: none), and the margin the last linearisation took.
-    radii: Vec<(f64, f64)>,
+    /// Per row: the per-component radii (ρx, ρu) of the error about the plan that its hard
+    /// row is tightened for (zero: none), and the margin the last linearisation took.
+    radii: Vec<(SVector<f64, NX>, SVector<f64, NU>)>,
     margin: Vec<f64>,
 }
 
-/// The margin that keeps g ≤ 0 for every error ‖e_x‖ ≤ ρx, ‖e_u‖ ≤ ρu about a plan point z̄
-/// where ‖∂g/∂x‖ = `cn`, ‖∂g/∂u‖ = `dn`: the smaller of the certified Lipschitz form
-/// L_gx·ρx + L_gu·ρu and the second-order form at the plan's own gradient,
-/// cn·ρx + dn·ρu + ½ H_g (ρx² + ρu²) (Taylor with the certified curvature H_g). 0 for a
-/// soft constraint (its slack absorbs the error).
+/// The margin that keeps g ≤ 0 for every error |e_x,i| ≤ ρx_i, |e_u,j| ≤ ρu_j about a plan
+/// point z̄ where ∂g/∂x = `c`, ∂g/∂u = `d`: the smaller of the certified Lipschitz form
+/// L_gx‖ρx‖ + L_gu‖ρu‖ and the second-order form at the plan's own gradient,
+/// |c|·ρx + |d|·ρu + ½ H_g (‖ρx‖² + ‖ρu‖²) (Taylor with the certified curvature H_g; the
+/// first-order term per component, so that a constraint on a few states is tightened by
+/// their radii alone). 0 for a soft constraint (its slack absorbs the error).
 #[must_use]
-pub fn tube_margin(info: &ConstraintInfo, cn: f64, dn: f64, rho_x: f64, rho_u: f64) -> f64 {
-    if info.soft.is_some() || (rho_x == 0.0 && rho_u == 0.0) {
+pub fn tube_margin<const NX: usize, const NU: usize>(
+    info: &ConstraintInfo,
+    c: &SVector<f64, NX>,
+    d: &SVector<f64, NU>,
+    rho_x: &SVector<f64, NX>,
+    rho_u: &SVector<f64, NU>,
+) -> f64 {
+    let (rx, ru) = (rho_x.norm(), rho_u.norm());
+    if info.soft.is_some() || (rx == 0.0 && ru == 0.0) {
         return 0.0;
     }
-    let lipschitz = info.lipschitz_x.certified * rho_x + info.lipschitz_u.certified * rho_u;
-    let taylor =
-        cn * rho_x + dn * rho_u + 0.5 * info.curvature.certified * (rho_x * rho_x + rho_u * rho_u);
+    let lipschitz = info.lipschitz_x.certified * rx + info.lipschitz_u.certified * ru;
+    let taylor = c.abs().dot(rho_x)
+        + d.abs().dot(rho_u)
+        + 0.5 * info.curvature.certified * (rx * rx + ru * ru);
     lipschitz.min(taylor)
 }
 
@@ -243,7 +252,7 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
             }),
             value: vec![0.0; rows.len()],
             grad_norm: vec![(0.0, 0.0); rows.len()],
-            radii: vec![(0.0, 0.0); rows.len()],
+            radii: vec![(SVector::zeros(), SVector::zeros()); rows.len()],
             margin: vec![0.0; rows.len()],
             rows,
         })
@@ -284,9 +293,9 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
         }
     }
 
-    /// Each hard row tightened for an error of radii `radii(stage)` = (ρx, ρu) about the
-    /// plan ([`tube_margin`]); soft rows are not.
-    pub fn set_radii(&mut self, radii: impl Fn(usize) -> (f64, f64)) {
+    /// Each hard row tightened for an error of per-component radii `radii(stage)` =
+    /// (ρx, ρu) about the plan ([`tube_margin`]); soft rows are not.
+    pub fn set_radii(&mut self, radii: impl Fn(usize) -> (SVector<f64, NX>, SVector<f64, NU>)) {
         for (r, row) in self.radii.iter_mut().zip(&self.rows) {
             *r = radii(row.stage);
         }
@@ -294,7 +303,7 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
 
     /// No tightening (OCP 1's rows).
     pub fn clear_radii(&mut self) {
-        self.radii.fill((0.0, 0.0));
+        self.radii.fill((SVector::zeros(), SVector::zeros()));
     }
 
     /// The margin each row took at the last linearisation, in row order.
@@ -334,8 +343,8 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
             let (cn, dn) = (c.norm(), d.norm());
             self.value[r] = b.g[i];
             self.grad_norm[r] = (cn, dn);
-            let (rho_x, rho_u) = self.radii[r];
-            let margin = tube_margin(info, cn, dn, rho_x, rho_u);
+            let (rho_x, rho_u) = &self.radii[r];
+            let margin = tube_margin(info, &c, &d, rho_x, rho_u);
             self.margin[r] = margin;
             let upper = c.dot(&xs[k]) + d.dot(u) - b.g[i] - margin;
             let lr = LinearRow {

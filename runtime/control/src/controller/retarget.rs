@@ -70,26 +70,35 @@ pub trait Retarget<const NX: usize, const NU: usize, const NPOS: usize> {
         self.set_task(keep_run(task, self.task()))
     }
 
-    /// Values of the model's online parameters. No model declares any yet (the
-    /// parameters of `model.yaml` are constants of the generated code), so every name is
-    /// refused.
+    /// Values of the model's online parameters, held over the horizon from the next solve
+    /// on (the others keep the values they were held at, else their nominal ones; a
+    /// schedule the task had is replaced), as `--param`.
     ///
     /// # Errors
-    /// [`RetargetError::NotOnline`] naming the first parameter.
+    /// [`RetargetError::NotOnline`] for a model without online parameters; the values'
+    /// [`TaskError::BadParameter`] (not an online parameter, outside its range).
     fn set_parameters(&mut self, values: &[(&str, f64)]) -> Result<(), RetargetError> {
-        match values.first() {
-            Some(&(name, _)) => Err(RetargetError::NotOnline {
+        let online = <Self::Model as DynamicsModel<NX, NU, NPOS>>::ONLINE_PARAMS;
+        if online.is_empty()
+            && let Some(&(name, _)) = values.first()
+        {
+            return Err(RetargetError::NotOnline {
                 model: <Self::Model as DynamicsModel<NX, NU, NPOS>>::NAME,
                 name: name.to_owned(),
-            }),
-            None => Ok(()),
+            });
         }
+        let held = self
+            .task()
+            .parameters()
+            .with_held::<Self::Model, NX, NU, NPOS>(values)?;
+        let task: Task<NX, NU, NPOS> = self.task().clone().with_parameters(held);
+        self.set_task(task)
     }
 }
 
-/// `task` with the name, start and run length of the task it replaces (what a run's
-/// record names and how long it lasts do not change with the goal): what a
-/// [`TaskSource`] of new goals hands the driver.
+/// `task` with the name, start, run length and online parameters of the task it replaces
+/// (what a run's record names, how long it lasts and where its obstacles are do not change
+/// with the goal): what a [`TaskSource`] of new goals hands the driver.
 pub fn keep_run<const NX: usize, const NU: usize, const NPOS: usize>(
     task: Task<NX, NU, NPOS>,
     old: &Task<NX, NU, NPOS>,
@@ -97,6 +106,7 @@ pub fn keep_run<const NX: usize, const NU: usize, const NPOS: usize>(
     task.with_name(old.name())
         .with_duration(old.default_duration())
         .with_start(old.initial_state())
+        .with_parameters(old.parameters().clone())
 }
 
 /// New tasks that arrive while a run goes on (a script of goal changes, a topic of a

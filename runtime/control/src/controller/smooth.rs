@@ -379,7 +379,7 @@ where
             let tube = &self.tube;
             init.constraint_rows_mut().set_radii(|j| {
                 let (rx, ru) = tube.radii(j.min(tube.horizon()), 0.0);
-                (rx.norm(), ru.norm())
+                (rx, ru)
             });
             let good = |r: &crate::ocp::Ocp1Report, s: f64| {
                 r.status == crate::ocp::Ocp1Status::Converged

@@ -65,6 +65,33 @@ impl ParamSchedule {
         Ok(s)
     }
 
+    /// `values` held for all time over this schedule's held values (a schedule of one knot;
+    /// a table's are dropped, those parameters back at their nominal values).
+    ///
+    /// # Errors
+    /// As [`Self::held`].
+    pub fn with_held<
+        M: DynamicsModel<NX, NU, NPOS>,
+        const NX: usize,
+        const NU: usize,
+        const NPOS: usize,
+    >(
+        &self,
+        values: &[(&str, f64)],
+    ) -> Result<Self, TaskError> {
+        let mut merged: Vec<(&str, f64)> = Vec::new();
+        if self.t.len() == 1 {
+            for (j, &c) in self.cols.iter().enumerate() {
+                let name = M::ONLINE_PARAMS[c].name;
+                if !values.iter().any(|(n, _)| *n == name) {
+                    merged.push((name, self.values[j]));
+                }
+            }
+        }
+        merged.extend_from_slice(values);
+        Self::held::<M, NX, NU, NPOS>(&merged)
+    }
+
     /// A schedule from CSV text: a header `t` then online parameter names (each once), rows
     /// with t strictly increasing and each value within its range (`#` comments and blank
     /// lines skipped).

@@ -149,7 +149,7 @@ where
             let tube = &self.tube;
             self.cons.set_radii(|j| {
                 let (rx, ru) = tube.radii(j.min(tube.horizon()), e0);
-                (rx.norm(), ru.norm())
+                (rx, ru)
             });
             self.cons
                 .linearise::<M, NPOS>(&self.lin.x, &self.lin.v, &mut self.data.linear);
