@@ -641,11 +641,9 @@ pub const ONLINE_PARAMS: &[::smooth_mpc_control::model::OnlineParam] = &[
 #[must_use]
 pub fn with_online(p: &[f64]) -> Params {
     let mut q = Params::NOMINAL;
-    for (i, v) in p.iter().enumerate() {
-        match i {
-            0 => q.p_max = *v,
-            _ => {}
-        }
+    let set: [fn(&mut Params, f64); 1] = [|q: &mut Params, v: f64| q.p_max = v];
+    for (v, set) in p.iter().zip(set) {
+        set(&mut q, *v);
     }
     q
 }

@@ -309,12 +309,12 @@ pub const ONLINE_PARAMS: &[::smooth_mpc_control::model::OnlineParam] = &[
 #[must_use]
 pub fn with_online(p: &[f64]) -> Params {
     let mut q = Params::NOMINAL;
-    for (i, v) in p.iter().enumerate() {
-        match i {
-            0 => q.cx = *v,
-            1 => q.cy = *v,
-            _ => {}
-        }
+    let set: [fn(&mut Params, f64); 2] = [
+        |q: &mut Params, v: f64| q.cx = v,
+        |q: &mut Params, v: f64| q.cy = v,
+    ];
+    for (v, set) in p.iter().zip(set) {
+        set(&mut q, *v);
     }
     q
 }

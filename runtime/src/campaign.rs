@@ -29,7 +29,7 @@ pub use files::{FILES, JOURNAL, check_out, staging_dir, write};
 pub use shards::{Journal, JournalEntry, Shard, merge, read_shard};
 
 /// The columns of `campaign.csv`, in order.
-pub const COLUMNS: [&str; 19] = [
+pub const COLUMNS: [&str; 20] = [
     "seed",
     "controller",
     "final_pos_err",
@@ -49,6 +49,7 @@ pub const COLUMNS: [&str; 19] = [
     "bad_measurements",
     "guarantee_holds",
     "samples",
+    "max_hard_constraint_violation",
 ];
 
 /// One run of a campaign.
@@ -59,7 +60,7 @@ pub struct CampaignRow {
     /// Controller name.
     pub controller: String,
     /// The summary metrics (as in `summary.json`).
-    pub values: [f64; 17],
+    pub values: [f64; 18],
     /// ‖p − p^T‖ per sample (for the envelope; not in the CSV).
     pub pos_err: Vec<f64>,
 }
@@ -91,6 +92,12 @@ impl CampaignRow {
                     .guarantee
                     .map_or(f64::NAN, |g| f64::from(u8::from(g.holds))),
                 pos_err.len() as f64,
+                summary
+                    .constraints
+                    .values()
+                    .filter(|c| c.kind == "hard")
+                    .map(|c| c.max_violation)
+                    .fold(0.0, f64::max),
             ],
             pos_err,
         }
@@ -191,7 +198,16 @@ pub struct ControllerAggregate {
     pub bad_measurements: usize,
     /// Runs whose robust guarantee was void (smooth; 0 for the others).
     pub guarantee_void_runs: usize,
+    /// Runs in which the plant violated a hard named constraint of the model by more than
+    /// [`CONSTRAINT_TOLERANCE`].
+    pub runs_with_constraint_violation: usize,
+    /// The largest violation of a hard named constraint over the runs.
+    pub max_hard_constraint_violation: f64,
 }
+
+/// A hard named constraint's violation (its g) above which a run counts in
+/// `runs_with_constraint_violation`: the solvers' tolerance, not a physical margin.
+pub const CONSTRAINT_TOLERANCE: f64 = 1e-6;
 
 /// What a campaign ran: every setting that changes its rows (shards of one campaign
 /// agree on all of it but `shard`).
@@ -326,6 +342,11 @@ pub fn aggregate(rows: &mut [CampaignRow], order: &[String], spec: CampaignSpec)
                     .iter()
                     .filter(|r| r.value("guarantee_holds") == 0.0)
                     .count(),
+                runs_with_constraint_violation: rs
+                    .iter()
+                    .filter(|r| r.value("max_hard_constraint_violation") > CONSTRAINT_TOLERANCE)
+                    .count(),
+                max_hard_constraint_violation: max("max_hard_constraint_violation"),
             },
         );
     }

@@ -12,6 +12,7 @@
 //! | `PREFIX/solver` | sample | `t`, `k`, `solve_time_s` (null: no solve ended), `slack_used`, `fallback`, `failure` |
 //! | `PREFIX/plan` | sample with a plan | `t`, `k`, `start_k`, `start_t`, `dt`, `x` [{state: value}, …] |
 //! | `PREFIX/predicted_set` | sample with a prediction (smooth) | `t`, `k`, `for_k`, `for_t`, `x_hat` {state: value}, `radius` |
+//! | `PREFIX/constraints` | row, for a model with named path constraints or online parameters | `t`, `k`, `g` {constraint: g}, `parameters` {name: value} (true values then) |
 //!
 //! Timestamps (log and publish time) are the samples' model time `t` in nanoseconds. Numbers
 //! are written in Rust's shortest round-trip form, so they read back as the run's values
@@ -201,6 +202,38 @@ fn write_to<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             )
             .map_err(mc)?;
     }
+    let names = |v: Vec<&'static str>| -> Value {
+        let props: Map<String, Value> = v
+            .into_iter()
+            .map(|n| (n.to_owned(), json!({"type": "number"})))
+            .collect();
+        json!({"type": "object", "properties": props})
+    };
+    let constrained = !M::PATH_CONSTRAINTS.is_empty() || !M::ONLINE_PARAMS.is_empty();
+    let constraint_schema = if constrained {
+        let schema = object_schema(&[
+            ("t", json!({"type": "number"})),
+            ("k", json!({"type": "integer"})),
+            (
+                "g",
+                names(M::PATH_CONSTRAINTS.iter().map(|c| c.name).collect()),
+            ),
+            (
+                "parameters",
+                names(M::ONLINE_PARAMS.iter().map(|p| p.name).collect()),
+            ),
+        ]);
+        Some(
+            w.add_schema(
+                &format!("smooth_mpc.{}.Constraints", M::NAME),
+                "jsonschema",
+                schema.to_string().as_bytes(),
+            )
+            .map_err(mc)?,
+        )
+    } else {
+        None
+    };
     let dt = M::SAMPLE_PERIOD;
     let axes = &["x", "y", "z"][..NPOS];
     for (prefix, run) in runs {
@@ -219,6 +252,14 @@ fn write_to<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
                 .add_channel(schema, &format!("{prefix}/{topic}"), "json", &meta)
                 .map_err(mc)?;
         }
+        let constraint_channel = match constraint_schema {
+            Some(schema) => Some(
+                w.add_channel(schema, &format!("{prefix}/constraints"), "json", &meta)
+                    .map_err(mc)?,
+            ),
+            None => None,
+        };
+        let mut constraint_seq = 0u32;
         let mut seq = [0u32; 6];
         let mut put = |w: &mut mcap::Writer<BufWriter<std::fs::File>>,
                        which: usize,
@@ -239,8 +280,34 @@ fn write_to<M: DynamicsModel<NX, NU, NPOS>, const NX: usize, const NU: usize, co
             .map_err(mc)
         };
         let last = run.rows.len().saturating_sub(1);
+        let (nc, np) = (M::PATH_CONSTRAINTS.len(), M::ONLINE_PARAMS.len());
         for (k, r) in run.rows.iter().enumerate() {
             let t = r.t;
+            if let Some(channel) = constraint_channel {
+                let g = run
+                    .constraint_values
+                    .get(k * nc..(k + 1) * nc)
+                    .unwrap_or(&[]);
+                let p = run
+                    .parameter_values
+                    .get(k * np..(k + 1) * np)
+                    .unwrap_or(&[]);
+                let v = json!({"t": t, "k": k,
+                    "g": named(&M::PATH_CONSTRAINTS.iter().map(|c| c.name).collect::<Vec<_>>(), g.iter().copied()),
+                    "parameters": named(&M::ONLINE_PARAMS.iter().map(|p| p.name).collect::<Vec<_>>(), p.iter().copied())});
+                let time = (t * 1e9).round().max(0.0) as u64;
+                constraint_seq += 1;
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence: constraint_seq,
+                        log_time: time,
+                        publish_time: time,
+                    },
+                    v.to_string().as_bytes(),
+                )
+                .map_err(mc)?;
+            }
             put(
                 &mut w,
                 0,

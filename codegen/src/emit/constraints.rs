@@ -57,11 +57,11 @@ pub(super) fn items(o: &ModelOutput<'_>) -> Result<(TokenStream, TokenStream), E
             );
             quote!(::smooth_mpc_control::model::OnlineParam { name: #name, nominal: #v, min: #lo, max: #hi })
         });
-        let sets = s.online.iter().enumerate().map(|(i, p)| {
+        let sets = s.online.iter().map(|p| {
             let fld = &fields[p.index];
-            let il = usize_lit(i);
-            quote!(#il => q.#fld = *v,)
+            quote!(|q: &mut Params, v: f64| q.#fld = v)
         });
+        let n_online = usize_lit(s.online.len());
         module.extend(quote! {
             /// The online parameters (model.yaml's `{value, online: [lo, hi]}`), in the order
             /// of [`with_online`]'s slice: the constraints' bounds hold over their ranges.
@@ -72,11 +72,9 @@ pub(super) fn items(o: &ModelOutput<'_>) -> Result<(TokenStream, TokenStream), E
             #[must_use]
             pub fn with_online(p: &[f64]) -> Params {
                 let mut q = Params::NOMINAL;
-                for (i, v) in p.iter().enumerate() {
-                    match i {
-                        #(#sets)*
-                        _ => {}
-                    }
+                let set: [fn(&mut Params, f64); #n_online] = [#(#sets),*];
+                for (v, set) in p.iter().zip(set) {
+                    set(&mut q, *v);
                 }
                 q
             }

@@ -121,8 +121,38 @@ pub struct TubeReport {
     pub state_tightening_fraction: f64,
     /// The tightening fits the bounds (≤ 0.5 of every input range, ≤ 0.25 of every state range).
     pub tube_fits: bool,
-    /// Theorem 1 holds and the tube fits: the robust guarantee holds for this m, δ, η.
+    /// Theorem 1 holds, the tube fits, and every hard named constraint leaves room for its
+    /// tightening at the design point: the robust guarantee holds for this m, δ, η.
     pub guarantee_holds: bool,
+    /// The model's named constraints at the design point (empty: it has none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub constraints: Vec<ConstraintReport>,
+}
+
+/// One named constraint in `smpc check` (`constraints` in JSON).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConstraintReport {
+    /// Its name.
+    pub name: String,
+    /// `path` or `terminal`.
+    pub kind: &'static str,
+    /// `hard` or `soft`.
+    pub keep: &'static str,
+    /// Its Jacobian in (x, u) is constant.
+    pub linear: bool,
+    /// L_gx ≥ sup‖∂g/∂x‖₂ over X × U × P.
+    pub lipschitz_x: BoundReport,
+    /// L_gu ≥ sup‖∂g/∂u‖₂.
+    pub lipschitz_u: BoundReport,
+    /// H_g ≥ sup‖∇²g‖₂.
+    pub curvature: BoundReport,
+    /// g at the design point (with its task's parameters).
+    pub value: f64,
+    /// The tube's tightening there, at the horizon's last stage (the largest radii; 0 for
+    /// a soft one).
+    pub margin: f64,
+    /// g + margin ≤ 0: the tightened constraint leaves the design point inside.
+    pub room: bool,
 }
 
 impl CheckReport {
@@ -245,6 +275,29 @@ impl CheckReport {
                     "does NOT fit (capped at 0.5 in OCP 2)"
                 }
             );
+            for c in &t.constraints {
+                let _ = writeln!(
+                    s,
+                    "    {} {} constraint `{}`{}: L_gx {:.4e} (sampled {:.4e}), L_gu {:.4e}, H_g {:.4e}; at the design point g = {:.4e}, tube margin {:.4e}: {}",
+                    c.keep,
+                    c.kind,
+                    c.name,
+                    if c.linear { " (linear)" } else { "" },
+                    c.lipschitz_x.certified,
+                    c.lipschitz_x.sampled,
+                    c.lipschitz_u.certified,
+                    c.curvature.certified,
+                    c.value,
+                    c.margin,
+                    if c.keep == "soft" {
+                        "soft (its slack takes what the tube does not fit)"
+                    } else if c.room {
+                        "leaves room"
+                    } else {
+                        "leaves NO room"
+                    }
+                );
+            }
             let _ = writeln!(
                 s,
                 "    robust guarantee: {}",
@@ -282,27 +335,45 @@ pub(crate) fn tube_report<
     let goal = M::TASKS.first().and_then(|t| {
         crate::task::Task::<NX, NU, NPOS>::named::<M>(t.name)
             .ok()
-            .map(|task| (t.name, task.reference(0.0)))
+            .map(|task| (t.name, task.reference(0.0), task))
     });
-    let (design_point, design) = match goal {
-        Some((name, r)) => (
-            format!("goal of task {name}"),
-            tube::design_at::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS, &r.x, &r.u),
-        ),
-        None => (
-            "initial state with zero input (the model has no named task; the controller designs it at its task's goal)".to_owned(),
-            tube::design_at_initial_state::<M, NX, NU, NPOS>(&spec, crate::dynamics::RK4_SUBSTEPS),
-        ),
+    let (design_point, design, constraints) = match &goal {
+        Some((name, r, task)) => {
+            let design = tube::design_at::<M, NX, NU, NPOS>(
+                &spec,
+                crate::dynamics::RK4_SUBSTEPS,
+                &r.x,
+                &r.u,
+            );
+            let c = constraint_reports::<M, NX, NU, NPOS>(Some(task), &r.x, &r.u, &design);
+            (format!("goal of task {name}"), design, c)
+        }
+        None => {
+            let design = tube::design_at_initial_state::<M, NX, NU, NPOS>(
+                &spec,
+                crate::dynamics::RK4_SUBSTEPS,
+            );
+            let x0 = nalgebra::SVector::from(M::INITIAL_STATE);
+            let c = constraint_reports::<M, NX, NU, NPOS>(
+                None,
+                &x0,
+                &nalgebra::SVector::zeros(),
+                &design,
+            );
+            (
+                "initial state with zero input (the model has no named task; the controller designs it at its task's goal)".to_owned(),
+                design,
+                c,
+            )
+        }
     };
     let l = &design.lqr;
     let t1 = design.theorem1;
     TubeReport {
         m,
-        design_point,
         tube_kind: design.bounds.kind.as_str(),
         invariant: t1.invariant.is_finite().then_some(t1.invariant),
         paper_34_holds: t1.paper_holds(),
-        void_reason: design.void_reason(),
         k: (0..NU)
             .map(|i| (0..NX).map(|j| l.k[(i, j)]).collect())
             .collect(),
@@ -326,6 +397,74 @@ pub(crate) fn tube_report<
         input_tightening_fraction: design.input_fraction,
         state_tightening_fraction: design.state_fraction,
         tube_fits: design.fits(),
-        guarantee_holds: design.guarantee_holds(),
+        guarantee_holds: design.guarantee_holds() && constraints.iter().all(|c| c.room),
+        void_reason: match constraints.iter().find(|c| !c.room) {
+            Some(c) if design.guarantee_holds() => Some(format!(
+                "the tube's tightening of the hard {} constraint `{}` leaves no room at the {design_point}: g = {:.4e}, margin {:.4e}",
+                c.kind, c.name, c.value, c.margin
+            )),
+            _ => design.void_reason(),
+        },
+        design_point,
+        constraints,
     }
+}
+
+/// The named constraints of `M` at the design point `(x, u)` with `task`'s parameters, each
+/// hard one tightened by the radii of the tube's last stage.
+fn constraint_reports<
+    M: DynamicsModel<NX, NU, NPOS>,
+    const NX: usize,
+    const NU: usize,
+    const NPOS: usize,
+>(
+    task: Option<&crate::task::Task<NX, NU, NPOS>>,
+    x: &nalgebra::SVector<f64, NX>,
+    u: &nalgebra::SVector<f64, NU>,
+    design: &tube::TubeDesign<NX, NU>,
+) -> Vec<ConstraintReport> {
+    use nalgebra::SVector;
+    let mut p: Vec<f64> = M::ONLINE_PARAMS.iter().map(|p| p.nominal).collect();
+    if let Some(t) = task {
+        t.parameters().write(0.0, &mut p);
+    }
+    let (rx, ru) = design.radii(design.horizon(), design.initial_error(design.r_m));
+    let mut out = Vec::new();
+    for (kind, list) in [
+        ("path", M::PATH_CONSTRAINTS),
+        ("terminal", M::TERMINAL_CONSTRAINTS),
+    ] {
+        let n = list.len();
+        if n == 0 {
+            continue;
+        }
+        let (mut g, mut gx, mut gu) = (
+            vec![0.0; n],
+            vec![SVector::<f64, NX>::zeros(); n],
+            vec![SVector::<f64, NU>::zeros(); n],
+        );
+        if kind == "path" {
+            M::path(x, u, &p, &mut g);
+            M::path_jacobians(x, u, &p, &mut gx, &mut gu);
+        } else {
+            M::terminal(x, &p, &mut g);
+            M::terminal_jacobians(x, &p, &mut gx);
+        }
+        for (i, c) in list.iter().enumerate() {
+            let margin = crate::constraints::tube_margin(c, &gx[i], &gu[i], &rx, &ru);
+            out.push(ConstraintReport {
+                name: c.name.to_owned(),
+                kind,
+                keep: if c.hard() { "hard" } else { "soft" },
+                linear: c.linear,
+                lipschitz_x: c.lipschitz_x.into(),
+                lipschitz_u: c.lipschitz_u.into(),
+                curvature: c.curvature.into(),
+                value: g[i],
+                margin,
+                room: !c.hard() || g[i] + margin <= 0.0,
+            });
+        }
+    }
+    out
 }

@@ -9,7 +9,7 @@
 //! iterate; OCP 2 at the nominal plan, each hard row tightened by the tube
 //! ([`ConstraintRows::linearise`]'s `margin`).
 
-use std::cell::RefCell;
+use std::sync::Mutex;
 
 use nalgebra::SVector;
 
@@ -176,7 +176,7 @@ pub struct Violation {
 /// The model's constraint rows of one OCP: where they are in its data, the online
 /// parameters of each stage, and the buffers that evaluate them (no allocation after
 /// [`ConstraintRows::new`]).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ConstraintRows<const NX: usize, const NU: usize> {
     rows: Vec<RowRef>,
     /// Index of the first model row in the data's `linear`.
@@ -185,9 +185,10 @@ pub struct ConstraintRows<const NX: usize, const NU: usize> {
     params: Vec<f64>,
     np: usize,
     n: usize,
-    /// The evaluation buffers (behind a cell, so that [`ConstraintRows::violation`] reads
-    /// a plan through `&self`, as OCP 1's merit does).
-    bufs: RefCell<Buffers<NX, NU>>,
+    /// The evaluation buffers (behind a lock, never contended, so that
+    /// [`ConstraintRows::violation`] reads a plan through `&self`, as OCP 1's merit does,
+    /// and the controllers stay `Sync`).
+    bufs: Mutex<Buffers<NX, NU>>,
     /// The last linearisation's g(z̄) and ‖∇g(z̄)‖ (x, u parts) per row.
     value: Vec<f64>,
     grad_norm: Vec<(f64, f64)>,
@@ -245,7 +246,7 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
             params: nominal.repeat(s.n + 1),
             np,
             n: s.n,
-            bufs: RefCell::new(Buffers {
+            bufs: Mutex::new(Buffers {
                 g: vec![0.0; m],
                 gx: vec![SVector::zeros(); m],
                 gu: vec![SVector::zeros(); m],
@@ -324,7 +325,11 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
         let zero = SVector::<f64, NU>::zeros();
         let mut at: Option<(usize, bool)> = None;
         let np = self.np;
-        let b = self.bufs.get_mut();
+        let mut guard = match self.bufs.get_mut() {
+            Ok(b) => b,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let b = &mut guard;
         for r in 0..self.rows.len() {
             let row = self.rows[r];
             let terminal = matches!(row.which, Which::Terminal(_));
@@ -374,7 +379,7 @@ impl<const NX: usize, const NU: usize> ConstraintRows<NX, NU> {
             hard_max: f64::NEG_INFINITY,
             ..Violation::default()
         };
-        let Ok(mut b) = self.bufs.try_borrow_mut() else {
+        let Ok(mut b) = self.bufs.try_lock() else {
             return Violation {
                 hard_l1: f64::INFINITY,
                 hard_max: f64::INFINITY,

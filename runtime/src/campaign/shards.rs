@@ -161,7 +161,7 @@ pub fn read_shard(dir: &Path) -> Result<Shard, CampaignError> {
         let seed = cells[0]
             .parse()
             .map_err(|_| bad(i + 2, format!("seed `{}` is not an integer", cells[0])))?;
-        let mut values = [0.0; 17];
+        let mut values = [0.0; 18];
         for (j, v) in values.iter_mut().enumerate() {
             *v = cells[j + 2].parse().map_err(|_| {
                 bad(

@@ -67,6 +67,17 @@ fn task_args(c: &CommonArgs) -> Result<String> {
     if let Some(g) = &c.start {
         parts.push(format!("start {:?}", g.0));
     }
+    if let Some(p) = &c.param {
+        parts.push(format!("param {:?}", p.0));
+    }
+    if let Some(r) = &c.parameters {
+        let bytes = std::fs::read(r).with_context(|| format!("--parameters {}", r.display()))?;
+        parts.push(format!(
+            "parameters {} fnv1a64 {}",
+            r.display(),
+            campaign::fnv1a64(&bytes)
+        ));
+    }
     // A resumed or merged campaign must have followed the same goals.
     for at in &c.goal_at {
         parts.push(format!("goal at {} s {:?}", at.t, at.goal.0));
