@@ -541,3 +541,52 @@ fn a_killed_campaign_resumes_to_the_uninterrupted_result() {
         "mine"
     );
 }
+
+/// The unicycle past its disc (`avoid`) and past the disc crossing its way (`avoid_moving`)
+/// under uniform disturbances at its declared bound: the smooth controller, whose OCP 2
+/// tightens the hard constraint by its tube, never lets the plant into the disc in 200
+/// seeded runs each, while the ideal controller, whose OCP 1 takes the constraint as it is,
+/// does in some (57 and 69 of 200 when measured; the test asks for at least 10), so the
+/// disturbance is one that matters. 2 × 400 runs, about 4 s each on 2 cores.
+#[test]
+fn two_hundred_disturbed_runs_of_smooth_keep_out_of_the_disc_where_ideal_does_not() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for task in ["avoid", "avoid_moving"] {
+        let out = dir.path().join(task);
+        ok(&smpc(&[
+            "campaign",
+            "--model",
+            "unicycle",
+            "--task",
+            task,
+            "--controllers",
+            "smooth,ideal",
+            "--runs",
+            "200",
+            "--disturbance",
+            "uniform",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]));
+        let c = &json(&out.join("campaign.json"))["controllers"];
+        let (smooth, ideal) = (&c["smooth"], &c["ideal"]);
+        eprintln!(
+            "unicycle {task}: runs into the disc: smooth {} (max {}), ideal {} (max {})",
+            smooth["runs_with_constraint_violation"],
+            smooth["max_hard_constraint_violation"],
+            ideal["runs_with_constraint_violation"],
+            ideal["max_hard_constraint_violation"]
+        );
+        assert_eq!(
+            smooth["runs_with_constraint_violation"], 0,
+            "{task}: {smooth}"
+        );
+        assert_eq!(smooth["fallbacks"], 0, "{task}: {smooth}");
+        assert!(
+            ideal["runs_with_constraint_violation"]
+                .as_u64()
+                .is_some_and(|n| n >= 10),
+            "{task}: {ideal}"
+        );
+    }
+}
