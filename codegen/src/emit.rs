@@ -38,6 +38,29 @@ pub struct ModelOutput<'a> {
 
 use smooth_mpc_qp_emit::{Csc, float, index as usize_lit};
 
+/// Element `nz` of the state argument `x` (an IR input of `x`).
+fn x_arg(nz: usize) -> TokenStream {
+    let i = usize_lit(nz);
+    quote!(x[#i])
+}
+
+/// Element `nz` of the input argument `u`.
+fn u_arg(nz: usize) -> TokenStream {
+    let i = usize_lit(nz);
+    quote!(u[#i])
+}
+
+/// The writes of one matrix output into `out[(row, col)]`, nonzero by nonzero, for
+/// [`body`]'s `store`.
+fn store_matrix(sp: &crate::ir::Sparsity) -> impl Fn(usize, usize, &TokenStream) -> TokenStream {
+    let entries = sp.entries();
+    move |_out: usize, nz: usize, v: &TokenStream| {
+        let (r, c) = entries[nz];
+        let (r, c) = (usize_lit(r), usize_lit(c));
+        quote!(out[(#r, #c)] = #v;)
+    }
+}
+
 /// Rust field name of a parameter.
 pub fn param_field(name: &str) -> String {
     name.to_ascii_lowercase()

@@ -7,7 +7,6 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use serde::de::{self, Deserializer, Visitor};
 use serde::{Deserialize, Serialize};
 use serde_saphyr::Spanned;
 
@@ -16,11 +15,13 @@ use crate::expr;
 mod checks;
 mod constraints;
 mod names;
+mod scalar;
 pub use constraints::{ConstraintSpec, OnlineSpec, TaskParams, check_names, check_table};
 use constraints::{RawConstraint, RawParam, RawTaskParams};
 pub use names::{
     PYTHON_KEYWORDS, RESERVED_TASKS, RUST_KEYWORDS, is_identifier, module_name_problem,
 };
+pub use scalar::{RawWeight, Scalar};
 
 /// One problem found in a `model.yaml`, with where it is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -61,84 +62,6 @@ pub enum SpecError {
     /// The YAML is malformed or does not match the schema, or values are inconsistent.
     #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("\n"))]
     Invalid(Vec<Diagnostic>),
-}
-
-/// A number or a constant expression such as `pi/16` (see [`crate::expr`]).
-#[derive(Debug, Clone, PartialEq)]
-pub enum Scalar {
-    /// A YAML number.
-    Number(f64),
-    /// A YAML string, evaluated as an expression.
-    Expr(String),
-}
-
-impl<'de> Deserialize<'de> for Scalar {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl Visitor<'_> for V {
-            type Value = Scalar;
-            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str("a number or an expression string such as `pi/16`")
-            }
-            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Scalar, E> {
-                Ok(Scalar::Number(v))
-            }
-            fn visit_i64<E: de::Error>(self, v: i64) -> Result<Scalar, E> {
-                Ok(Scalar::Number(v as f64))
-            }
-            fn visit_u64<E: de::Error>(self, v: u64) -> Result<Scalar, E> {
-                Ok(Scalar::Number(v as f64))
-            }
-            fn visit_str<E: de::Error>(self, v: &str) -> Result<Scalar, E> {
-                Ok(Scalar::Expr(v.to_owned()))
-            }
-        }
-        d.deserialize_any(V)
-    }
-}
-
-/// A weight: a number, or `free` (or `~`) for a dimension the cost does not weigh.
-#[derive(Debug, Clone, PartialEq)]
-pub enum RawWeight {
-    /// A weight value.
-    Value(Scalar),
-    /// A free dimension.
-    Free,
-}
-
-impl<'de> Deserialize<'de> for RawWeight {
-    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        struct V;
-        impl Visitor<'_> for V {
-            type Value = RawWeight;
-            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str("a number, an expression string, or `free`")
-            }
-            fn visit_f64<E: de::Error>(self, v: f64) -> Result<RawWeight, E> {
-                Ok(RawWeight::Value(Scalar::Number(v)))
-            }
-            fn visit_i64<E: de::Error>(self, v: i64) -> Result<RawWeight, E> {
-                Ok(RawWeight::Value(Scalar::Number(v as f64)))
-            }
-            fn visit_u64<E: de::Error>(self, v: u64) -> Result<RawWeight, E> {
-                Ok(RawWeight::Value(Scalar::Number(v as f64)))
-            }
-            fn visit_str<E: de::Error>(self, v: &str) -> Result<RawWeight, E> {
-                Ok(if v == "free" {
-                    RawWeight::Free
-                } else {
-                    RawWeight::Value(Scalar::Expr(v.to_owned()))
-                })
-            }
-            fn visit_unit<E: de::Error>(self) -> Result<RawWeight, E> {
-                Ok(RawWeight::Free)
-            }
-            fn visit_none<E: de::Error>(self) -> Result<RawWeight, E> {
-                Ok(RawWeight::Free)
-            }
-        }
-        d.deserialize_any(V)
-    }
 }
 
 type SVec<T> = Spanned<Vec<Spanned<T>>>;

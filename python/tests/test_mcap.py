@@ -58,6 +58,17 @@ def check_against_csv(path_mcap, path_csv, model, prefix="", predicts=False):
         if cell:
             worst = max(worst, abs(sv["solve_time_s"] - float(cell)))
         assert sv["fallback"] == (sv["failure"] is not None)
+    # A model with named constraints or online parameters: one `constraints` message per
+    # row, its g and parameter values those of trajectory.csv's g_ and p_ columns.
+    named = [h for h in header if h.startswith(("g_", "p_"))]
+    if named:
+        assert len(msgs[f"{prefix}/constraints"]) == n
+        for c, row in zip(msgs[f"{prefix}/constraints"], rows):
+            for h in named:
+                got = (c["g"] if h.startswith("g_") else c["parameters"])[h[2:]]
+                worst = max(worst, abs(got - float(row[col[h]])))
+    else:
+        assert f"{prefix}/constraints" not in msgs
     assert worst <= 1e-12, worst
     # Timestamps are the samples' model time; every channel has a JSON Schema.
     assert times[f"{prefix}/state"] == [round(float(r[col["t"]]) * 1e9) for r in rows]

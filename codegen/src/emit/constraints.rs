@@ -88,28 +88,13 @@ pub(super) fn items(o: &ModelOutput<'_>) -> Result<(TokenStream, TokenStream), E
     } else {
         quote!(let q = with_online(p);)
     };
-    let x_in = |nz: usize| {
-        let i = usize_lit(nz);
-        quote!(x[#i])
-    };
-    let u_in = |nz: usize| {
-        let i = usize_lit(nz);
-        quote!(u[#i])
-    };
     let p_in = |nz: usize| {
         let fld = &fields[nz];
         quote!(p.#fld)
     };
-    let xup: [&dyn Fn(usize) -> TokenStream; 3] = [&x_in, &u_in, &p_in];
-    let xp: [&dyn Fn(usize) -> TokenStream; 2] = [&x_in, &p_in];
-    let store = |sp: &crate::ir::Sparsity| {
-        let entries = sp.entries();
-        move |_out: usize, nz: usize, v: &TokenStream| {
-            let (r, c) = entries[nz];
-            let (r, c) = (usize_lit(r), usize_lit(c));
-            quote!(out[(#r, #c)] = #v;)
-        }
-    };
+    let xup: [&dyn Fn(usize) -> TokenStream; 3] = [&x_arg, &u_arg, &p_in];
+    let xp: [&dyn Fn(usize) -> TokenStream; 2] = [&x_arg, &p_in];
+    let store = store_matrix;
     // A two-output Jacobian (∂g/∂x, ∂g/∂u) written into a pair.
     let store_pair = |a: &crate::ir::Sparsity, b: &crate::ir::Sparsity| {
         let (ea, eb) = (a.entries(), b.entries());

@@ -14,28 +14,13 @@ pub(super) fn functions(o: &ModelOutput<'_>, fns: &Functions<'_>) -> TokenStream
         endpoint: ep,
         endpoint_jac: ej,
     } = fns;
-    let x_in = |nz: usize| {
-        let i = usize_lit(nz);
-        quote!(x[#i])
-    };
-    let u_in = |nz: usize| {
-        let i = usize_lit(nz);
-        quote!(u[#i])
-    };
     let p_in = |nz: usize| {
         let fld = &fields[nz];
         quote!(p.#fld)
     };
-    let store_mat = |sp: &crate::ir::Sparsity| {
-        let entries = sp.entries();
-        move |_out: usize, nz: usize, v: &TokenStream| {
-            let (r, c) = entries[nz];
-            let (r, c) = (usize_lit(r), usize_lit(c));
-            quote!(out[(#r, #c)] = #v;)
-        }
-    };
-    let xup: [&dyn Fn(usize) -> TokenStream; 3] = [&x_in, &u_in, &p_in];
-    let xp: [&dyn Fn(usize) -> TokenStream; 2] = [&x_in, &p_in];
+    let store_mat = store_matrix;
+    let xup: [&dyn Fn(usize) -> TokenStream; 3] = [&x_arg, &u_arg, &p_in];
+    let xp: [&dyn Fn(usize) -> TokenStream; 2] = [&x_arg, &p_in];
 
     let f_body = body(f, &xup, &store_mat(&f.outputs[0]));
     let jx_body = body(jx, &xup, &store_mat(&jx.outputs[0]));
