@@ -155,7 +155,7 @@ fn each_model_ships_its_task() {
     let e = Task::<3, 2, 2>::named::<Unicycle>("dance").unwrap_err();
     assert_eq!(
         e.to_string(),
-        "model `unicycle` has no task `dance` (tasks: reach, track, avoid, park)"
+        "model `unicycle` has no task `dance` (tasks: reach, track, avoid, avoid_moving, park)"
     );
     assert!(Task::<6, 2, 2>::named::<Quadrotor>("fly_to").is_ok());
 }
